@@ -1,0 +1,58 @@
+//! Types shared by the measurement models.
+
+use super::covariance::StepTerms;
+use super::geometry::Attitude;
+use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
+
+/// Per-frame sensor values at the frame's capture time.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FrameInput {
+    pub attitude: Attitude,
+    /// Vertical distance from the camera down to the ground plane, m (altimeter / LiDAR).
+    pub depth_m: f64,
+}
+
+impl FrameInput {
+    pub fn is_valid(&self) -> bool {
+        let a = &self.attitude;
+        self.depth_m.is_finite()
+            && self.depth_m > 0.0
+            && a.roll_rad.is_finite()
+            && a.pitch_rad.is_finite()
+            && a.yaw_rad.is_finite()
+    }
+}
+
+/// Which measurement model turns a frame pair into a displacement.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelKind {
+    /// Section 2.2.1, eq 2.1–2.6: mean disparity scaled by altitude; assumes a nadir camera.
+    Nadir,
+    /// Section 2.2.7, eq 2.10–2.15: per-keypoint rays with attitude, intersected with the ground.
+    Attitude,
+}
+
+impl ModelKind {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ModelKind::Nadir => "nadir",
+            ModelKind::Attitude => "attitude",
+        }
+    }
+}
+
+/// Per-source contributions to the step covariance, (name, [var_n, var_e, cov_ne]), each source
+/// taken alone (c_k²·u_k² of eq 2.16 and its cross term). Fixed capacity, no heap.
+pub type Contributions = heapless::Vec<(&'static str, [f64; 3]), 16>;
+
+/// The result of one model evaluation.
+#[derive(Clone, Debug)]
+pub struct ModelStep {
+    /// Displacement of the camera from the earlier to the later frame, north/east, m.
+    pub displacement_ne_m: Vector2<f64>,
+    pub terms: StepTerms,
+    pub contributions: Contributions,
+    pub keypoints_used: usize,
+}

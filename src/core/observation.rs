@@ -1,0 +1,120 @@
+//! What the front end hands to the models for one frame pair: plain data, no OpenCV types.
+
+/// One inlier correspondence, in undistorted pixel coordinates (origin top-left, px).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct KeypointPair {
+    /// (ε, η) in the earlier frame i−1, px.
+    pub prev_px: [f64; 2],
+    /// (ε, η) in the later frame i, px.
+    pub cur_px: [f64; 2],
+}
+
+/// Why a frame pair gives no estimate.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NoEstimate {
+    /// An image is smaller than the front end can work with.
+    TooSmall,
+    /// Mean intensity too low.
+    Dark,
+    /// Mean intensity too high.
+    Saturated,
+    /// Almost no intensity variation.
+    Featureless,
+    /// The images differ in size.
+    SizeMismatch,
+    TooFewFeatures,
+    TooFewMatches,
+    TooFewInliers,
+    /// RANSAC gave no homography, or one that is not a plausible ground-plane motion.
+    DegenerateHomography,
+    /// A keypoint ray does not reach the ground (attitude beyond the horizon).
+    RayMissesGround,
+    /// Altitude or attitude missing or not finite.
+    InvalidSensorInput,
+}
+
+impl NoEstimate {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            NoEstimate::TooSmall => "too_small",
+            NoEstimate::Dark => "dark",
+            NoEstimate::Saturated => "saturated",
+            NoEstimate::Featureless => "featureless",
+            NoEstimate::SizeMismatch => "size_mismatch",
+            NoEstimate::TooFewFeatures => "too_few_features",
+            NoEstimate::TooFewMatches => "too_few_matches",
+            NoEstimate::TooFewInliers => "too_few_inliers",
+            NoEstimate::DegenerateHomography => "degenerate_homography",
+            NoEstimate::RayMissesGround => "ray_misses_ground",
+            NoEstimate::InvalidSensorInput => "invalid_sensor_input",
+        }
+    }
+}
+
+impl std::fmt::Display for NoEstimate {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Statistics of one frame pair (Type A evidence) and its inlier set.
+///
+/// `pairs` is caller-owned and reused: cleared and refilled within its capacity each pair.
+#[derive(Clone, Debug, Default)]
+pub struct PairObservation {
+    pub pairs: Vec<KeypointPair>,
+    /// Features detected in the earlier frame.
+    pub features_prev: usize,
+    /// Tentative correspondences (matches or tracks) before RANSAC.
+    pub matches: usize,
+    /// Mean pixel disparity Δp̄ = mean(cur − prev) over inliers, (u, v) px.
+    pub mean_disparity_px: [f64; 2],
+    /// Sample covariance of the individual disparities, px² (row-major 2×2). The covariance of
+    /// the mean is this divided by the inlier count.
+    pub disparity_cov_px2: [[f64; 2]; 2],
+    /// Per-axis standard deviation of the homography transfer residuals, px
+    /// (residual = cur − H·prev, so it carries the localisation noise of both frames).
+    pub residual_sigma_px: [f64; 2],
+    /// Homography mapping prev → cur, row-major.
+    pub homography: [[f64; 3]; 3],
+}
+
+impl PairObservation {
+    pub fn with_capacity(n: usize) -> Self {
+        Self {
+            pairs: Vec::with_capacity(n),
+            ..Default::default()
+        }
+    }
+    pub fn inliers(&self) -> usize {
+        self.pairs.len()
+    }
+    /// Recomputes the disparity statistics from `pairs` (no allocation).
+    pub fn update_disparity_stats(&mut self) {
+        let n = self.pairs.len();
+        if n == 0 {
+            self.mean_disparity_px = [f64::NAN; 2];
+            self.disparity_cov_px2 = [[f64::NAN; 2]; 2];
+            return;
+        }
+        let (mut su, mut sv) = (0.0, 0.0);
+        for p in &self.pairs {
+            su += p.cur_px[0] - p.prev_px[0];
+            sv += p.cur_px[1] - p.prev_px[1];
+        }
+        let nf = n as f64;
+        let (mu, mv) = (su / nf, sv / nf);
+        let (mut cuu, mut cvv, mut cuv) = (0.0, 0.0, 0.0);
+        for p in &self.pairs {
+            let du = p.cur_px[0] - p.prev_px[0] - mu;
+            let dv = p.cur_px[1] - p.prev_px[1] - mv;
+            cuu += du * du;
+            cvv += dv * dv;
+            cuv += du * dv;
+        }
+        let dof = (nf - 1.0).max(1.0);
+        self.mean_disparity_px = [mu, mv];
+        self.disparity_cov_px2 = [[cuu / dof, cuv / dof], [cuv / dof, cvv / dof]];
+    }
+}

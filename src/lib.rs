@@ -1,0 +1,11 @@
+//! vouch: monocular visual odometry with a recursively stated position uncertainty.
+//!
+//! - [`core`]: the estimator core (models of thesis ch. 2 and their uncertainty), no I/O.
+//! - [`frontend`]: the OpenCV front end (detectors, matching/tracking, RANSAC).
+//! - [`config`]: typed TOML configuration.
+//! - [`cli`]: the command line.
+
+pub mod cli;
+pub mod config;
+pub mod core;
+pub mod frontend;
