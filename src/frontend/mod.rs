@@ -1,1 +1,12 @@
+//! OpenCV front end: preprocessing, detection, matching or KLT tracking, RANSAC homography, and
+//! the per-pair statistics the models need. Mats and vectors are kept between frames and reused.
 
+pub mod detect;
+pub mod pipeline;
+pub mod preprocess;
+
+pub use detect::{DetectorKind, ALL_DETECTORS};
+pub use pipeline::{
+    Association, FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError, ImageChecks,
+};
+pub use preprocess::{Preprocess, PreprocessKind};

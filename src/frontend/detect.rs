@@ -1,0 +1,282 @@
+//! Feature detectors, descriptors and spatial bucketing.
+
+use opencv::core::{KeyPoint, Mat, Ptr, Vector, NORM_HAMMING, NORM_L2};
+use opencv::features2d::{
+    AKAZE_DescriptorType, FastFeatureDetector, FastFeatureDetector_DetectorType, Feature2D,
+    Feature2DTrait, GFTTDetector, KAZE_DiffusivityType, ORB_ScoreType, AKAZE, BRISK, KAZE, ORB,
+    SIFT,
+};
+use opencv::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// The detectors the thesis names that Debian's OpenCV 4.6 provides. SURF, BRIEF and FREAK live
+/// in xfeatures2d, which Debian does not build: they are not offered.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DetectorKind {
+    Orb,
+    Sift,
+    Akaze,
+    Kaze,
+    Brisk,
+    /// FAST corners; matched by KLT, or by ORB descriptors computed at the FAST corners.
+    Fast,
+    /// Harris–Stephens corners (GFTT with the Harris score).
+    Harris,
+    /// Minimum-eigenvalue (Shi–Tomasi) corners.
+    Mef,
+}
+
+pub const ALL_DETECTORS: [DetectorKind; 8] = [
+    DetectorKind::Orb,
+    DetectorKind::Sift,
+    DetectorKind::Akaze,
+    DetectorKind::Kaze,
+    DetectorKind::Brisk,
+    DetectorKind::Fast,
+    DetectorKind::Harris,
+    DetectorKind::Mef,
+];
+
+impl DetectorKind {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            DetectorKind::Orb => "orb",
+            DetectorKind::Sift => "sift",
+            DetectorKind::Akaze => "akaze",
+            DetectorKind::Kaze => "kaze",
+            DetectorKind::Brisk => "brisk",
+            DetectorKind::Fast => "fast",
+            DetectorKind::Harris => "harris",
+            DetectorKind::Mef => "mef",
+        }
+    }
+    /// Parses a detector name; the error explains what is available and why some are not.
+    ///
+    /// # Errors
+    /// An unknown or unavailable name.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        let k = s.to_ascii_lowercase();
+        for d in ALL_DETECTORS {
+            if d.as_str() == k {
+                return Ok(d);
+            }
+        }
+        match k.as_str() {
+            "shi_tomasi" | "shi-tomasi" | "gftt" | "min_eigen" => Ok(DetectorKind::Mef),
+            "surf" | "brief" | "freak" => Err(format!(
+                "detector '{s}' needs OpenCV's xfeatures2d (opencv_contrib), which Debian's OpenCV 4.6 does not build; \
+                 available: {}",
+                Self::names()
+            )),
+            _ => Err(format!("unknown detector '{s}'; available: {}", Self::names())),
+        }
+    }
+    pub fn names() -> String {
+        ALL_DETECTORS
+            .iter()
+            .map(|d| d.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+    /// True for detectors with their own descriptor.
+    pub fn has_descriptor(&self) -> bool {
+        !matches!(
+            self,
+            DetectorKind::Fast | DetectorKind::Harris | DetectorKind::Mef
+        )
+    }
+    /// Norm for brute-force matching of this detector's descriptors (ORB descriptors for the corner
+    /// detectors).
+    pub fn norm(&self) -> i32 {
+        match self {
+            DetectorKind::Sift | DetectorKind::Kaze => NORM_L2,
+            _ => NORM_HAMMING,
+        }
+    }
+}
+
+/// FAST segment-test threshold (gray levels) for FAST and ORB.
+const FAST_THRESHOLD: i32 = 8;
+
+/// Detector parameters that matter for speed and coverage.
+#[derive(Clone, Copy, Debug)]
+pub struct DetectorParams {
+    /// How many candidates the detector may return before bucketing.
+    pub candidates: i32,
+    /// Minimum distance between corners (GFTT), px at detection scale.
+    pub min_distance_px: f64,
+}
+
+/// Creates the OpenCV detector.
+///
+/// # Errors
+/// OpenCV construction errors.
+pub fn create_detector(kind: DetectorKind, p: &DetectorParams) -> opencv::Result<Ptr<Feature2D>> {
+    let n = p.candidates.max(16);
+    // Thresholds are permissive on purpose: low-contrast ground (sand, grass, water-worn rock)
+    // gives weak responses, and the response-sorted bucketing that follows keeps the strongest
+    // `max_features` anyway, so a strict absolute threshold only loses texture.
+    Ok(match kind {
+        DetectorKind::Orb => ORB::create(
+            n,
+            1.2,
+            8,
+            31,
+            0,
+            2,
+            ORB_ScoreType::HARRIS_SCORE,
+            31,
+            FAST_THRESHOLD,
+        )?
+        .into(),
+        DetectorKind::Sift => SIFT::create(n, 3, 0.01, 10.0, 1.6)?.into(),
+        DetectorKind::Akaze => AKAZE::create(
+            AKAZE_DescriptorType::DESCRIPTOR_MLDB,
+            0,
+            3,
+            1e-4,
+            4,
+            4,
+            KAZE_DiffusivityType::DIFF_PM_G2,
+        )?
+        .into(),
+        DetectorKind::Kaze => {
+            KAZE::create(false, false, 1e-4, 4, 4, KAZE_DiffusivityType::DIFF_PM_G2)?.into()
+        }
+        DetectorKind::Brisk => BRISK::create(10, 3, 1.0)?.into(),
+        DetectorKind::Fast => FastFeatureDetector::create(
+            FAST_THRESHOLD,
+            true,
+            FastFeatureDetector_DetectorType::TYPE_9_16,
+        )?
+        .into(),
+        DetectorKind::Harris => {
+            GFTTDetector::create(n, 0.01, p.min_distance_px, 3, true, 0.04)?.into()
+        }
+        DetectorKind::Mef => {
+            GFTTDetector::create(n, 0.01, p.min_distance_px, 3, false, 0.04)?.into()
+        }
+    })
+}
+
+/// The descriptor extractor used for descriptor matching: the detector's own, or ORB's for corners.
+///
+/// # Errors
+/// OpenCV construction errors.
+pub fn create_describer(kind: DetectorKind, p: &DetectorParams) -> opencv::Result<Ptr<Feature2D>> {
+    if kind.has_descriptor() {
+        create_detector(kind, p)
+    } else {
+        Ok(ORB::create(
+            p.candidates.max(16),
+            1.2,
+            8,
+            31,
+            0,
+            2,
+            ORB_ScoreType::HARRIS_SCORE,
+            31,
+            FAST_THRESHOLD,
+        )?
+        .into())
+    }
+}
+
+/// Reusable buffers for bucketing.
+#[derive(Default)]
+pub struct Bucketing {
+    scratch: Vec<(f32, usize, usize)>,
+    per_cell: Vec<usize>,
+    taken: Vec<bool>,
+}
+
+impl Bucketing {
+    /// Keeps at most `max` keypoints spread over a `cols × rows` grid: the strongest in each
+    /// cell first (equal share per cell), then the strongest of the rest.
+    ///
+    /// # Errors
+    /// OpenCV vector access errors.
+    #[allow(clippy::too_many_arguments)]
+    pub fn select(
+        &mut self,
+        input: &Vector<KeyPoint>,
+        out: &mut Vector<KeyPoint>,
+        width: f32,
+        height: f32,
+        cols: usize,
+        rows: usize,
+        max: usize,
+    ) -> opencv::Result<()> {
+        out.clear();
+        let cells = (cols * rows).max(1);
+        self.scratch.clear();
+        for (i, kp) in input.iter().enumerate() {
+            let pt = kp.pt();
+            let cx = ((pt.x / width.max(1.0)) * cols as f32).clamp(0.0, cols as f32 - 1.0) as usize;
+            let cy =
+                ((pt.y / height.max(1.0)) * rows as f32).clamp(0.0, rows as f32 - 1.0) as usize;
+            self.scratch.push((kp.response(), cy * cols + cx, i));
+        }
+        // strongest first; stable ties by index keep the result deterministic
+        self.scratch
+            .sort_by(|a, b| b.0.total_cmp(&a.0).then(a.2.cmp(&b.2)));
+        let share = max.div_ceil(cells);
+        self.per_cell.clear();
+        self.per_cell.resize(cells, 0);
+        self.taken.clear();
+        self.taken.resize(self.scratch.len(), false);
+        let mut count = 0;
+        for (j, &(_, cell, i)) in self.scratch.iter().enumerate() {
+            if count >= max {
+                break;
+            }
+            if self.per_cell[cell] < share {
+                self.per_cell[cell] += 1;
+                self.taken[j] = true;
+                out.push(input.get(i)?);
+                count += 1;
+            }
+        }
+        for (j, &(_, _, i)) in self.scratch.iter().enumerate() {
+            if count >= max {
+                break;
+            }
+            if !self.taken[j] {
+                out.push(input.get(i)?);
+                count += 1;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Scales keypoint coordinates (and sizes) by `f`, in place.
+///
+/// # Errors
+/// OpenCV vector access errors.
+pub fn scale_keypoints(kps: &mut Vector<KeyPoint>, f: f32) -> opencv::Result<()> {
+    if (f - 1.0).abs() < f32::EPSILON {
+        return Ok(());
+    }
+    for i in 0..kps.len() {
+        let mut kp = kps.get(i)?;
+        let p = kp.pt();
+        kp.set_pt(opencv::core::Point2f::new(p.x * f, p.y * f));
+        kp.set_size(kp.size() * f);
+        kps.set(i, kp)?;
+    }
+    Ok(())
+}
+
+/// Detects on `img` (optionally with descriptors) into `kps` / `desc`.
+///
+/// # Errors
+/// OpenCV errors.
+pub fn detect(
+    det: &mut Ptr<Feature2D>,
+    img: &Mat,
+    kps: &mut Vector<KeyPoint>,
+) -> opencv::Result<()> {
+    det.detect(img, kps, &opencv::core::no_array())
+}

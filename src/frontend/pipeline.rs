@@ -1,0 +1,673 @@
+//! The per-frame pipeline: load → detect → associate (match or track) → fit (RANSAC) → commit.
+//! Each stage is a public method so benchmarks can time it alone; [`FrontEnd::push_frame`] runs
+//! them in order.
+
+use super::detect::{
+    create_describer, create_detector, scale_keypoints, Bucketing, DetectorKind, DetectorParams,
+};
+use super::preprocess::{apply_builtin, to_gray, Preprocess, PreprocessKind};
+use crate::core::{KeypointPair, NoEstimate, PairObservation};
+use opencv::calib3d;
+use opencv::core::{
+    self as cvcore, DMatch, KeyPoint, Mat, Point2f, Ptr, Size, TermCriteria, Vector,
+};
+use opencv::features2d::{BFMatcher, Feature2D, Feature2DTrait};
+use opencv::imgproc;
+use opencv::prelude::*;
+use opencv::video;
+use serde::{Deserialize, Serialize};
+
+/// How correspondences between frames are found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Association {
+    /// Descriptor matching for detectors that have descriptors, KLT for the corner detectors.
+    Auto,
+    /// Pyramidal Lucas–Kanade tracking of the earlier frame's features.
+    Klt,
+    /// Brute-force descriptor matching (ORB descriptors for FAST/Harris/MEF corners).
+    Descriptor,
+}
+
+/// Image sanity checks; failing one gives a reasoned "no estimate".
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImageChecks {
+    /// Smallest accepted width and height, px.
+    pub min_size_px: i32,
+    /// A frame whose mean gray level is at or below this is dark (0–255).
+    pub dark_mean_max: f64,
+    /// A frame whose mean gray level is at or above this is saturated (0–255).
+    pub saturated_mean_min: f64,
+    /// A frame whose gray-level standard deviation is at or below this is featureless.
+    pub featureless_std_max: f64,
+}
+
+impl Default for ImageChecks {
+    fn default() -> Self {
+        Self {
+            min_size_px: 32,
+            dark_mean_max: 12.0,
+            saturated_mean_min: 243.0,
+            featureless_std_max: 2.0,
+        }
+    }
+}
+
+/// Front-end settings. Defaults are the real-time configuration (see README, "Speed").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FrontEndConfig {
+    pub detector: DetectorKind,
+    pub association: Association,
+    /// Features kept per frame after bucketing.
+    pub max_features: usize,
+    /// Bucketing grid.
+    pub grid_cols: usize,
+    pub grid_rows: usize,
+    /// Detection runs on the image scaled by this factor (0 < s ≤ 1); tracking and descriptor
+    /// positions are mapped back to full resolution.
+    pub detect_scale: f64,
+    /// Minimum corner spacing for Harris/MEF, px at detection scale.
+    pub min_distance_px: f64,
+    /// Brute-force cross-check (ignored when the ratio test is on).
+    pub cross_check: bool,
+    /// Lowe ratio test threshold; 0 turns it off.
+    pub ratio_test: f32,
+    /// KLT window side, px.
+    pub klt_window_px: i32,
+    /// KLT pyramid levels above the base.
+    pub klt_levels: i32,
+    /// Forward-backward KLT check: tracks whose round trip misses by more than this are dropped
+    /// (px); 0 turns it off.
+    pub klt_fb_max_px: f32,
+    /// RANSAC homography inlier threshold, px (thesis: 2).
+    pub ransac_threshold_px: f64,
+    /// RANSAC iterations (thesis: 100).
+    pub ransac_max_iters: i32,
+    pub ransac_confidence: f64,
+    pub min_features: usize,
+    pub min_inliers: usize,
+    /// Contrast step applied to the detection image (not to the tracked image).
+    pub preprocess: PreprocessKind,
+    pub checks: ImageChecks,
+}
+
+impl Default for FrontEndConfig {
+    fn default() -> Self {
+        Self {
+            detector: DetectorKind::Mef,
+            association: Association::Auto,
+            max_features: 300,
+            grid_cols: 8,
+            grid_rows: 6,
+            detect_scale: 0.5,
+            min_distance_px: 8.0,
+            cross_check: true,
+            ratio_test: 0.0,
+            klt_window_px: 21,
+            klt_levels: 4,
+            klt_fb_max_px: 0.5,
+            ransac_threshold_px: 2.0,
+            ransac_max_iters: 100,
+            ransac_confidence: 0.995,
+            min_features: 20,
+            min_inliers: 12,
+            preprocess: PreprocessKind::Clahe,
+            checks: ImageChecks::default(),
+        }
+    }
+}
+
+impl FrontEndConfig {
+    /// The association actually used.
+    pub fn effective_association(&self) -> Association {
+        match self.association {
+            Association::Auto if self.detector.has_descriptor() => Association::Descriptor,
+            Association::Auto => Association::Klt,
+            a => a,
+        }
+    }
+}
+
+/// Front-end failure that is not a property of the images (an OpenCV error or bad settings).
+#[derive(Debug, thiserror::Error)]
+pub enum FrontEndError {
+    #[error("OpenCV: {0}")]
+    OpenCv(#[from] opencv::Error),
+    #[error("front-end setting {key}: {msg}")]
+    Setting { key: &'static str, msg: String },
+}
+
+/// What one pushed frame gave.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FrameOutcome {
+    /// First usable frame: nothing to pair with yet.
+    First { index: u64 },
+    /// A pair was measured; read it with [`FrontEnd::observation`].
+    Pair { prev_index: u64, cur_index: u64 },
+    /// No estimate for this frame. With `usable` the frame still becomes the next pair's earlier
+    /// frame; without, the earlier frame is kept.
+    NoEstimate {
+        prev_index: Option<u64>,
+        cur_index: u64,
+        reason: NoEstimate,
+        usable: bool,
+    },
+}
+
+#[derive(Default)]
+struct FrameBuf {
+    gray: Mat,
+    kps: Vector<KeyPoint>,
+    pts: Vector<Point2f>,
+    desc: Mat,
+}
+
+/// Camera model for undistorting keypoints.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Undistort {
+    /// Row-major camera matrix K.
+    pub k: [[f64; 3]; 3],
+    /// OpenCV distortion coefficients (k1, k2, p1, p2[, k3…]).
+    pub dist: Vec<f64>,
+}
+
+/// The front end with all its reusable buffers.
+pub struct FrontEnd {
+    cfg: FrontEndConfig,
+    assoc: Association,
+    detector: Ptr<Feature2D>,
+    describer: Option<Ptr<Feature2D>>,
+    matcher: Option<Ptr<BFMatcher>>,
+    undistort: Option<(Mat, Mat)>,
+    custom: Option<Box<dyn Preprocess>>,
+    bucketing: Bucketing,
+    prev: FrameBuf,
+    cur: FrameBuf,
+    has_prev: bool,
+    next_index: u64,
+    prev_index: u64,
+    raw_kps: Vector<KeyPoint>,
+    matches: Vector<DMatch>,
+    knn: Vector<Vector<DMatch>>,
+    src: Vector<Point2f>,
+    dst: Vector<Point2f>,
+    back: Vector<Point2f>,
+    src_u: Vector<Point2f>,
+    dst_u: Vector<Point2f>,
+    status: Vector<u8>,
+    status_back: Vector<u8>,
+    err: Vector<f32>,
+    mask: Mat,
+    pre: Mat,
+    tmp: Mat,
+    small: Mat,
+    clahe: Option<Ptr<imgproc::CLAHE>>,
+    obs: PairObservation,
+}
+
+impl FrontEnd {
+    /// # Errors
+    /// Invalid settings or OpenCV construction errors.
+    pub fn new(cfg: FrontEndConfig, undistort: Option<Undistort>) -> Result<Self, FrontEndError> {
+        if !(cfg.detect_scale > 0.0 && cfg.detect_scale <= 1.0) {
+            return Err(FrontEndError::Setting {
+                key: "frontend.detect_scale",
+                msg: format!("must be in (0, 1], got {}", cfg.detect_scale),
+            });
+        }
+        if cfg.max_features < 4 || cfg.grid_cols == 0 || cfg.grid_rows == 0 {
+            return Err(FrontEndError::Setting {
+                key: "frontend.max_features",
+                msg: "need max_features ≥ 4 and a grid of at least 1×1".into(),
+            });
+        }
+        if cfg.ransac_threshold_px <= 0.0 || cfg.ransac_max_iters <= 0 {
+            return Err(FrontEndError::Setting {
+                key: "frontend.ransac_threshold_px",
+                msg: "RANSAC threshold and iterations must be positive".into(),
+            });
+        }
+        let assoc = cfg.effective_association();
+        let params = DetectorParams {
+            candidates: (cfg.max_features * 4) as i32,
+            min_distance_px: cfg.min_distance_px,
+        };
+        let detector = create_detector(cfg.detector, &params)?;
+        let (describer, matcher) = if assoc == Association::Descriptor {
+            let cross = cfg.cross_check && cfg.ratio_test <= 0.0;
+            (
+                Some(create_describer(cfg.detector, &params)?),
+                Some(BFMatcher::create(cfg.detector.norm(), cross)?),
+            )
+        } else {
+            (None, None)
+        };
+        let undistort = match undistort {
+            Some(u) if u.dist.iter().any(|d| *d != 0.0) => {
+                let k = Mat::from_slice_2d(&u.k)?;
+                let d = Mat::from_slice(&u.dist)?.try_clone()?;
+                Some((k, d))
+            }
+            _ => None,
+        };
+        let cap = cfg.max_features.max(16);
+        Ok(Self {
+            assoc,
+            detector,
+            describer,
+            matcher,
+            undistort,
+            custom: None,
+            bucketing: Bucketing::default(),
+            prev: FrameBuf::default(),
+            cur: FrameBuf::default(),
+            has_prev: false,
+            next_index: 0,
+            prev_index: 0,
+            raw_kps: Vector::new(),
+            matches: Vector::new(),
+            knn: Vector::new(),
+            src: Vector::with_capacity(cap),
+            dst: Vector::with_capacity(cap),
+            back: Vector::with_capacity(cap),
+            src_u: Vector::with_capacity(cap),
+            dst_u: Vector::with_capacity(cap),
+            status: Vector::new(),
+            status_back: Vector::new(),
+            err: Vector::new(),
+            mask: Mat::default(),
+            pre: Mat::default(),
+            tmp: Mat::default(),
+            small: Mat::default(),
+            clahe: None,
+            obs: PairObservation::with_capacity(cap),
+            cfg,
+        })
+    }
+
+    pub fn config(&self) -> &FrontEndConfig {
+        &self.cfg
+    }
+    pub fn association(&self) -> Association {
+        self.assoc
+    }
+    /// Installs a custom preprocessing step (runs before gray conversion).
+    pub fn set_preprocess(&mut self, p: Box<dyn Preprocess>) {
+        self.custom = Some(p);
+    }
+    /// The last measured pair.
+    pub fn observation(&self) -> &PairObservation {
+        &self.obs
+    }
+    /// Forgets the earlier frame (the next frame starts a new chain).
+    pub fn reset(&mut self) {
+        self.has_prev = false;
+    }
+    /// Features of the most recent usable frame.
+    pub fn features_in_last_frame(&self) -> usize {
+        self.prev.kps.len()
+    }
+
+    /// Runs the whole pipeline on the next frame.
+    ///
+    /// # Errors
+    /// OpenCV failures only; image problems are a [`FrameOutcome::NoEstimate`].
+    pub fn push_frame(&mut self, img: &Mat) -> Result<FrameOutcome, FrontEndError> {
+        let index = self.next_index;
+        self.next_index += 1;
+        let prev_index = self.has_prev.then_some(self.prev_index);
+        if let Err(reason) = self.load(img)? {
+            return Ok(FrameOutcome::NoEstimate {
+                prev_index,
+                cur_index: index,
+                reason,
+                usable: false,
+            });
+        }
+        if self.has_prev && self.prev.gray.size()? != self.cur.gray.size()? {
+            self.has_prev = false;
+            self.detect_cur()?;
+            self.commit(index);
+            return Ok(FrameOutcome::NoEstimate {
+                prev_index,
+                cur_index: index,
+                reason: NoEstimate::SizeMismatch,
+                usable: true,
+            });
+        }
+        let descriptor = self.assoc == Association::Descriptor;
+        if descriptor || !self.has_prev {
+            self.detect_cur()?;
+        }
+        let outcome = if let Some(p) = prev_index {
+            let r = self.associate()?.and(self.fit()?);
+            match r {
+                Ok(()) => FrameOutcome::Pair {
+                    prev_index: p,
+                    cur_index: index,
+                },
+                Err(reason) => FrameOutcome::NoEstimate {
+                    prev_index,
+                    cur_index: index,
+                    reason,
+                    usable: true,
+                },
+            }
+        } else {
+            FrameOutcome::First { index }
+        };
+        if !descriptor && prev_index.is_some() {
+            self.detect_cur()?;
+        }
+        if self.cur.kps.len() < self.cfg.min_features {
+            // a frame with too few features cannot start the next pair: keep the earlier one
+            if let FrameOutcome::First { index } = outcome {
+                return Ok(FrameOutcome::NoEstimate {
+                    prev_index: None,
+                    cur_index: index,
+                    reason: NoEstimate::TooFewFeatures,
+                    usable: false,
+                });
+            }
+        }
+        self.commit(index);
+        Ok(outcome)
+    }
+
+    /// Stage 1: preprocessing, gray conversion and image checks into the current frame.
+    ///
+    /// # Errors
+    /// OpenCV failures.
+    pub fn load(&mut self, img: &Mat) -> Result<Result<(), NoEstimate>, FrontEndError> {
+        let c = &self.cfg.checks;
+        if img.empty() || img.cols() < c.min_size_px || img.rows() < c.min_size_px {
+            return Ok(Err(NoEstimate::TooSmall));
+        }
+        if img.depth() != cvcore::CV_8U {
+            return Err(FrontEndError::Setting {
+                key: "image",
+                msg: format!("8-bit images expected, got OpenCV depth {}", img.depth()),
+            });
+        }
+        if let Some(p) = self.custom.as_mut() {
+            p.apply(img, &mut self.pre)?;
+            to_gray(&self.pre, &mut self.cur.gray)?;
+        } else {
+            to_gray(img, &mut self.cur.gray)?;
+        }
+        let mut mean = Vector::<f64>::new();
+        let mut std = Vector::<f64>::new();
+        cvcore::mean_std_dev(&self.cur.gray, &mut mean, &mut std, &cvcore::no_array())?;
+        let (m, s) = (mean.get(0)?, std.get(0)?);
+        if m <= c.dark_mean_max {
+            return Ok(Err(NoEstimate::Dark));
+        }
+        if m >= c.saturated_mean_min {
+            return Ok(Err(NoEstimate::Saturated));
+        }
+        if s <= c.featureless_std_max {
+            return Ok(Err(NoEstimate::Featureless));
+        }
+        Ok(Ok(()))
+    }
+
+    /// Stage 2: detection (and descriptors when matching) on the current frame.
+    ///
+    /// # Errors
+    /// OpenCV failures.
+    pub fn detect_cur(&mut self) -> Result<(), FrontEndError> {
+        let s = self.cfg.detect_scale;
+        if s < 1.0 {
+            imgproc::resize(
+                &self.cur.gray,
+                &mut self.small,
+                Size::new(0, 0),
+                s,
+                s,
+                imgproc::INTER_AREA,
+            )?;
+        } else {
+            self.cur.gray.copy_to(&mut self.small)?;
+        }
+        // contrast normalisation for detection only: tracking keeps the raw gray levels, whose
+        // brightness constancy CLAHE's image-fixed tiles would break
+        apply_builtin(
+            self.cfg.preprocess,
+            &mut self.clahe,
+            &mut self.small,
+            &mut self.tmp,
+        )?;
+        let img = &self.small;
+        self.detector
+            .detect(img, &mut self.raw_kps, &cvcore::no_array())?;
+        self.bucketing.select(
+            &self.raw_kps,
+            &mut self.cur.kps,
+            img.cols() as f32,
+            img.rows() as f32,
+            self.cfg.grid_cols,
+            self.cfg.grid_rows,
+            self.cfg.max_features,
+        )?;
+        if let Some(d) = self.describer.as_mut() {
+            d.compute(img, &mut self.cur.kps, &mut self.cur.desc)?;
+        }
+        scale_keypoints(&mut self.cur.kps, (1.0 / s) as f32)?;
+        KeyPoint::convert(&self.cur.kps, &mut self.cur.pts, &Vector::new())?;
+        Ok(())
+    }
+
+    /// Stage 3: correspondences from the earlier frame to the current one, into `src`/`dst`.
+    ///
+    /// # Errors
+    /// OpenCV failures.
+    pub fn associate(&mut self) -> Result<Result<(), NoEstimate>, FrontEndError> {
+        self.src.clear();
+        self.dst.clear();
+        self.obs.features_prev = self.prev.kps.len();
+        if self.prev.kps.len() < self.cfg.min_features {
+            return Ok(Err(NoEstimate::TooFewFeatures));
+        }
+        match self.assoc {
+            Association::Klt | Association::Auto => self.track()?,
+            Association::Descriptor => self.match_descriptors()?,
+        }
+        self.obs.matches = self.src.len();
+        if self.src.len() < self.cfg.min_inliers.max(4) {
+            return Ok(Err(NoEstimate::TooFewMatches));
+        }
+        Ok(Ok(()))
+    }
+
+    fn track(&mut self) -> Result<(), FrontEndError> {
+        let w = Size::new(self.cfg.klt_window_px, self.cfg.klt_window_px);
+        let crit = TermCriteria::new(
+            cvcore::TermCriteria_COUNT + cvcore::TermCriteria_EPS,
+            30,
+            0.01,
+        )?;
+        self.back.clear();
+        video::calc_optical_flow_pyr_lk(
+            &self.prev.gray,
+            &self.cur.gray,
+            &self.prev.pts,
+            &mut self.back, // forward result lands here first
+            &mut self.status,
+            &mut self.err,
+            w,
+            self.cfg.klt_levels,
+            crit,
+            0,
+            1e-4,
+        )?;
+        std::mem::swap(&mut self.back, &mut self.dst_u);
+        let fb = self.cfg.klt_fb_max_px > 0.0;
+        if fb {
+            self.back.clear();
+            video::calc_optical_flow_pyr_lk(
+                &self.cur.gray,
+                &self.prev.gray,
+                &self.dst_u,
+                &mut self.back,
+                &mut self.status_back,
+                &mut self.err,
+                w,
+                self.cfg.klt_levels,
+                crit,
+                0,
+                1e-4,
+            )?;
+        }
+        let (wmax, hmax) = (self.cur.gray.cols() as f32, self.cur.gray.rows() as f32);
+        for i in 0..self.prev.pts.len() {
+            if self.status.get(i)? == 0 {
+                continue;
+            }
+            let p = self.prev.pts.get(i)?;
+            let q = self.dst_u.get(i)?;
+            if !(q.x >= 0.0 && q.y >= 0.0 && q.x < wmax && q.y < hmax) {
+                continue;
+            }
+            if fb {
+                if self.status_back.get(i)? == 0 {
+                    continue;
+                }
+                let b = self.back.get(i)?;
+                let e = ((b.x - p.x).powi(2) + (b.y - p.y).powi(2)).sqrt();
+                if e > self.cfg.klt_fb_max_px {
+                    continue;
+                }
+            }
+            self.src.push(p);
+            self.dst.push(q);
+        }
+        Ok(())
+    }
+
+    fn match_descriptors(&mut self) -> Result<(), FrontEndError> {
+        let Some(m) = self.matcher.as_mut() else {
+            return Ok(());
+        };
+        if self.prev.desc.empty() || self.cur.desc.empty() {
+            return Ok(());
+        }
+        if self.cfg.ratio_test > 0.0 {
+            m.knn_train_match(
+                &self.prev.desc,
+                &self.cur.desc,
+                &mut self.knn,
+                2,
+                &cvcore::no_array(),
+                false,
+            )?;
+            for pair in self.knn.iter() {
+                if pair.len() < 2 {
+                    continue;
+                }
+                let (a, b) = (pair.get(0)?, pair.get(1)?);
+                if a.distance < self.cfg.ratio_test * b.distance {
+                    self.src.push(self.prev.kps.get(a.query_idx as usize)?.pt());
+                    self.dst.push(self.cur.kps.get(a.train_idx as usize)?.pt());
+                }
+            }
+        } else {
+            m.train_match(
+                &self.prev.desc,
+                &self.cur.desc,
+                &mut self.matches,
+                &cvcore::no_array(),
+            )?;
+            for d in self.matches.iter() {
+                self.src.push(self.prev.kps.get(d.query_idx as usize)?.pt());
+                self.dst.push(self.cur.kps.get(d.train_idx as usize)?.pt());
+            }
+        }
+        Ok(())
+    }
+
+    /// Stage 4: undistortion, RANSAC homography, inlier set and its statistics.
+    ///
+    /// # Errors
+    /// OpenCV failures.
+    pub fn fit(&mut self) -> Result<Result<(), NoEstimate>, FrontEndError> {
+        self.obs.pairs.clear();
+        if self.src.len() < 4 {
+            return Ok(Err(NoEstimate::TooFewMatches));
+        }
+        let (src, dst) = if let Some((k, d)) = &self.undistort {
+            calib3d::undistort_points(&self.src, &mut self.src_u, k, d, &cvcore::no_array(), k)?;
+            calib3d::undistort_points(&self.dst, &mut self.dst_u, k, d, &cvcore::no_array(), k)?;
+            (&self.src_u, &self.dst_u)
+        } else {
+            (&self.src, &self.dst)
+        };
+        let h = calib3d::find_homography_ext(
+            src,
+            dst,
+            calib3d::RANSAC,
+            self.cfg.ransac_threshold_px,
+            &mut self.mask,
+            self.cfg.ransac_max_iters,
+            self.cfg.ransac_confidence,
+        )?;
+        if h.empty() || h.rows() != 3 || h.cols() != 3 {
+            return Ok(Err(NoEstimate::DegenerateHomography));
+        }
+        let mut hm = [[0.0f64; 3]; 3];
+        for (r, row) in hm.iter_mut().enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = *h.at_2d::<f64>(r as i32, c as i32)?;
+            }
+        }
+        let h22 = hm[2][2];
+        if !h22.is_finite() || h22.abs() < 1e-12 {
+            return Ok(Err(NoEstimate::DegenerateHomography));
+        }
+        for row in hm.iter_mut() {
+            for v in row.iter_mut() {
+                *v /= h22;
+            }
+        }
+        let det = hm[0][0] * hm[1][1] - hm[0][1] * hm[1][0];
+        if !hm.iter().flatten().all(|v| v.is_finite()) || !(0.2..=5.0).contains(&det) {
+            return Ok(Err(NoEstimate::DegenerateHomography));
+        }
+        let (mut ru, mut rv) = (0.0, 0.0);
+        for i in 0..src.len() {
+            if *self.mask.at::<u8>(i as i32)? == 0 {
+                continue;
+            }
+            let p = src.get(i)?;
+            let q = dst.get(i)?;
+            let (x, y) = (f64::from(p.x), f64::from(p.y));
+            let w = hm[2][0] * x + hm[2][1] * y + hm[2][2];
+            let hx = (hm[0][0] * x + hm[0][1] * y + hm[0][2]) / w;
+            let hy = (hm[1][0] * x + hm[1][1] * y + hm[1][2]) / w;
+            ru += (f64::from(q.x) - hx).powi(2);
+            rv += (f64::from(q.y) - hy).powi(2);
+            self.obs.pairs.push(KeypointPair {
+                prev_px: [x, y],
+                cur_px: [f64::from(q.x), f64::from(q.y)],
+            });
+        }
+        let n = self.obs.pairs.len();
+        self.obs.homography = hm;
+        if n < self.cfg.min_inliers.max(4) {
+            return Ok(Err(NoEstimate::TooFewInliers));
+        }
+        // 8 homography parameters fitted to 2n coordinates: 4 degrees of freedom lost per axis
+        let dof = (n as f64 - 4.0).max(1.0);
+        self.obs.residual_sigma_px = [(ru / dof).sqrt(), (rv / dof).sqrt()];
+        self.obs.update_disparity_stats();
+        Ok(Ok(()))
+    }
+
+    /// Stage 5: the current frame becomes the earlier frame of the next pair.
+    pub fn commit(&mut self, index: u64) {
+        std::mem::swap(&mut self.prev, &mut self.cur);
+        self.has_prev = true;
+        self.prev_index = index;
+    }
+}

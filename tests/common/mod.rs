@@ -1,0 +1,112 @@
+//! Shared helpers for integration tests: a rendered camera over a texture, and the pair pipeline.
+#![allow(dead_code)]
+
+use nalgebra::{Matrix3, Vector2, Vector3};
+use opencv::core::Mat;
+use std::path::PathBuf;
+use vouch::core::{
+    Attitude, Estimator, EstimatorConfig, FrameInput, Intrinsics, ModelKind, ModelStep, Mount,
+    UncertaintyModel,
+};
+use vouch::frontend::{DetectorKind, FrameOutcome, FrontEnd, FrontEndConfig};
+use vouch_sim::{CameraModel, GroundTexture, Renderer};
+
+/// `../shared/data/...` relative to the project root; fails with a clear message when missing.
+pub fn shared_data(rel: &str) -> PathBuf {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data")
+        .join(rel);
+    assert!(
+        p.exists(),
+        "test data {} is missing: this test needs ../shared/data beside the project",
+        p.display()
+    );
+    p
+}
+
+pub struct Scene {
+    pub renderer: Renderer,
+    pub cam: CameraModel,
+    pub intr: Intrinsics,
+}
+
+impl Scene {
+    pub fn new(tex: &GroundTexture, width: i32, height: i32, focal_px: f64) -> Self {
+        let intr = Intrinsics::centred(focal_px, width as u32, height as u32);
+        let cam = CameraModel {
+            focal_px,
+            cx_px: intr.cx_px,
+            cy_px: intr.cy_px,
+            width_px: width,
+            height_px: height,
+            r_cam_to_body: Mount::downward().r_cam_to_body,
+        };
+        Self {
+            renderer: Renderer::new(tex).expect("renderer"),
+            cam,
+            intr,
+        }
+    }
+    pub fn render(&self, pos: Vector3<f64>, att: Attitude) -> Mat {
+        let mut out = Mat::default();
+        self.renderer
+            .render(&pos, &att.r_body_to_ned(), &self.cam, &mut out)
+            .expect("render");
+        out
+    }
+}
+
+pub fn caliterra(m_per_px: f64) -> GroundTexture {
+    GroundTexture::from_file(&shared_data("textures/caliterra_IMG_9400.jpg"), m_per_px)
+        .expect("caliterra texture")
+}
+
+pub fn estimator_config(model: ModelKind, intr: Intrinsics) -> EstimatorConfig {
+    EstimatorConfig {
+        model,
+        intrinsics: intr,
+        mount: Mount::downward(),
+        uncertainty: UncertaintyModel::default(),
+    }
+}
+
+/// Front end + model on two images; the model step or the reason for none.
+pub fn measure_pair(
+    fe_cfg: FrontEndConfig,
+    est: &EstimatorConfig,
+    a: &Mat,
+    b: &Mat,
+    fa: FrameInput,
+    fb: FrameInput,
+) -> Result<(ModelStep, usize), String> {
+    let mut fe = FrontEnd::new(fe_cfg, None).map_err(|e| e.to_string())?;
+    match fe.push_frame(a).map_err(|e| e.to_string())? {
+        FrameOutcome::First { .. } => {}
+        o => return Err(format!("first frame: {o:?}")),
+    }
+    match fe.push_frame(b).map_err(|e| e.to_string())? {
+        FrameOutcome::Pair { .. } => {}
+        FrameOutcome::NoEstimate { reason, .. } => return Err(reason.to_string()),
+        o => return Err(format!("second frame: {o:?}")),
+    }
+    let e = Estimator::new(*est);
+    let s = e
+        .evaluate(&fa, &fb, fe.observation())
+        .map_err(|r| r.to_string())?;
+    Ok((s, fe.observation().inliers()))
+}
+
+pub fn detector_config(d: DetectorKind) -> FrontEndConfig {
+    FrontEndConfig {
+        detector: d,
+        ..FrontEndConfig::default()
+    }
+}
+
+pub fn ne(v: &Vector3<f64>) -> Vector2<f64> {
+    Vector2::new(v.x, v.y)
+}
+
+pub fn identity() -> Matrix3<f64> {
+    Matrix3::identity()
+}
