@@ -1,1 +1,467 @@
+//! Typed configuration, loaded from TOML. Every key carries its unit in its name; degrees in the
+//! file, radians inside. Unknown or ill-typed keys are errors that name the file, the key and what
+//! was expected.
 
+use crate::core::{
+    Attitude, DepthSource, DisparityStatistic, EpochCorrelation, EstimatorConfig, Intrinsics,
+    ModelKind, Mount, PixelAveraging, PixelSigma, SourceSigmas, UncertaintyModel,
+};
+use crate::frontend::pipeline::Undistort;
+use crate::frontend::FrontEndConfig;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Configuration error with the place it came from.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("config {path}: key `{key}`: {msg}")]
+    Key {
+        path: PathBuf,
+        key: String,
+        msg: String,
+    },
+}
+
+/// Whole configuration file.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Measurement model: "attitude" (eq 2.10–2.16, default) or "nadir" (eq 2.1–2.6).
+    pub model: ModelChoice,
+    pub camera: CameraConfig,
+    pub frontend: FrontEndConfig,
+    pub uncertainty: UncertaintyConfig,
+}
+
+/// Wrapper so the model has a default.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct ModelChoice(pub ModelKind);
+
+impl Default for ModelChoice {
+    fn default() -> Self {
+        ModelChoice(ModelKind::Attitude)
+    }
+}
+
+/// Which way the camera looks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum MountKind {
+    /// Optical axis along body +z; image-up = forward.
+    #[default]
+    Down,
+    /// Optical axis along body +x; image-down = body +z.
+    Forward,
+}
+
+/// Camera intrinsics and mounting.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraConfig {
+    /// Image size, px; 0 = take it from the images.
+    pub width_px: u32,
+    pub height_px: u32,
+    /// Focal length c in px. Give this, or `focal_mm` with `pixel_um`.
+    pub focal_px: Option<f64>,
+    /// Focal length f, mm (with `pixel_um`).
+    pub focal_mm: Option<f64>,
+    /// Pixel pitch μ, µm.
+    pub pixel_um: Option<f64>,
+    /// Principal point (ε_o, η_o), px from the top-left corner; default the image centre.
+    pub cx_px: Option<f64>,
+    pub cy_px: Option<f64>,
+    /// OpenCV distortion coefficients k1, k2, p1, p2[, k3]; empty = none. Keypoints are
+    /// undistorted before the models see them.
+    pub distortion: Vec<f64>,
+    pub mount: MountKind,
+    /// Small mounting rotation relative to the nominal mount, degrees.
+    pub mount_roll_deg: f64,
+    pub mount_pitch_deg: f64,
+    pub mount_yaw_deg: f64,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self {
+            width_px: 0,
+            height_px: 0,
+            focal_px: None,
+            focal_mm: None,
+            pixel_um: None,
+            cx_px: None,
+            cy_px: None,
+            distortion: Vec::new(),
+            mount: MountKind::Down,
+            mount_roll_deg: 0.0,
+            mount_pitch_deg: 0.0,
+            mount_yaw_deg: 0.0,
+        }
+    }
+}
+
+/// How u_ε, u_η are obtained.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum PixelSigmaKind {
+    /// Type A per frame pair from the RANSAC residuals (default).
+    #[default]
+    Measured,
+    /// Thesis Table 2.4 for the configured detector (error where the table has no value).
+    Table,
+    /// `u_pixel_px`.
+    Fixed,
+}
+
+/// Uncertainty sources (units in the key names) and modelling choices.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct UncertaintyConfig {
+    /// Coverage factor k: U = k·σ (2 ≈ 95 %, 3 ≈ 99.7 % for a Gaussian).
+    pub coverage_k: f64,
+    pub u_roll_deg: f64,
+    pub u_pitch_deg: f64,
+    pub u_yaw_deg: f64,
+    /// Altimeter / depth, m.
+    pub u_depth_m: f64,
+    /// Focal length, fraction of c (0.01 = 1 %).
+    pub u_focal_rel: f64,
+    /// Principal point, px.
+    pub u_principal_px: f64,
+    /// Initial position, m.
+    pub u_x0_m: f64,
+    pub u_y0_m: f64,
+    pub pixel_sigma: PixelSigmaKind,
+    /// With `pixel_sigma = "fixed"`: u_ε = u_η, px.
+    pub u_pixel_px: f64,
+    /// With `pixel_sigma = "measured"`: lower bound, px.
+    pub pixel_floor_px: f64,
+    /// "independent" (u/√N for the mean of N keypoints, default) or "correlated" (no reduction).
+    pub pixel_averaging: PixelAveraging,
+    /// "altimeter" (one depth, shared) or "per_keypoint" (LiDAR / RGB-D).
+    pub depth_source: DepthSource,
+    /// "tracked" (exact propagation of shared frame and calibration errors, default) or
+    /// "independent" (the thesis's eq 2.16 recursion).
+    pub epochs: EpochCorrelation,
+    /// Nadir model: "standard_error" (s/√N, default) or "spread" (s, thesis 2.2.5).
+    pub disparity: DisparityStatistic,
+    /// Unobserved horizontal motion while no estimate is possible, m/s (1σ).
+    pub unobserved_speed_sigma_m_s: f64,
+}
+
+impl Default for UncertaintyConfig {
+    fn default() -> Self {
+        let s = SourceSigmas::default();
+        let m = UncertaintyModel::default();
+        let floor = match m.pixel_sigma {
+            PixelSigma::Measured { floor_px } => floor_px,
+            PixelSigma::Fixed { .. } => 0.0,
+        };
+        Self {
+            coverage_k: m.coverage_k,
+            u_roll_deg: s.u_roll_rad.to_degrees(),
+            u_pitch_deg: s.u_pitch_rad.to_degrees(),
+            u_yaw_deg: s.u_yaw_rad.to_degrees(),
+            u_depth_m: s.u_depth_m,
+            u_focal_rel: s.u_focal_rel,
+            u_principal_px: s.u_principal_px,
+            u_x0_m: s.u_x0_m,
+            u_y0_m: s.u_y0_m,
+            pixel_sigma: PixelSigmaKind::Measured,
+            u_pixel_px: 2.0,
+            pixel_floor_px: floor,
+            pixel_averaging: m.pixel_averaging,
+            depth_source: m.depth_source,
+            epochs: m.epochs,
+            disparity: m.disparity,
+            unobserved_speed_sigma_m_s: m.unobserved_speed_sigma_m_s,
+        }
+    }
+}
+
+fn key_err(path: &Path, key: &str, msg: impl Into<String>) -> ConfigError {
+    ConfigError::Key {
+        path: path.to_path_buf(),
+        key: key.to_string(),
+        msg: msg.into(),
+    }
+}
+
+impl Config {
+    /// Loads and validates a TOML file.
+    ///
+    /// # Errors
+    /// Unreadable file, TOML syntax, unknown key, wrong type, out-of-range value.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses TOML text; `path` names it in errors.
+    ///
+    /// # Errors
+    /// As [`Config::load`].
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let de = toml::de::Deserializer::parse(text)
+            .map_err(|e| key_err(path, "(syntax)", e.to_string()))?;
+        let cfg: Config = serde_path_to_error::deserialize(de).map_err(|e| {
+            let key = e.path().to_string();
+            let inner = e.into_inner().to_string();
+            key_err(path, &key, inner.trim().replace('\n', " "))
+        })?;
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    fn validate(&self, path: &Path) -> Result<(), ConfigError> {
+        let c = &self.camera;
+        let pos = |v: Option<f64>| v.map(|x| x.is_finite() && x > 0.0).unwrap_or(true);
+        if !pos(c.focal_px) {
+            return Err(key_err(
+                path,
+                "camera.focal_px",
+                "must be a positive number of pixels",
+            ));
+        }
+        if !pos(c.focal_mm) || !pos(c.pixel_um) {
+            return Err(key_err(
+                path,
+                "camera.focal_mm",
+                "focal_mm and pixel_um must be positive",
+            ));
+        }
+        if c.focal_mm.is_some() != c.pixel_um.is_some() {
+            return Err(key_err(
+                path,
+                "camera.pixel_um",
+                "focal_mm and pixel_um go together",
+            ));
+        }
+        if c.focal_px.is_some() && c.focal_mm.is_some() {
+            return Err(key_err(
+                path,
+                "camera.focal_px",
+                "give focal_px or focal_mm + pixel_um, not both",
+            ));
+        }
+        let u = &self.uncertainty;
+        if !(u.coverage_k.is_finite() && u.coverage_k > 0.0) {
+            return Err(key_err(path, "uncertainty.coverage_k", "must be positive"));
+        }
+        for (k, v) in [
+            ("u_roll_deg", u.u_roll_deg),
+            ("u_pitch_deg", u.u_pitch_deg),
+            ("u_yaw_deg", u.u_yaw_deg),
+            ("u_depth_m", u.u_depth_m),
+            ("u_focal_rel", u.u_focal_rel),
+            ("u_principal_px", u.u_principal_px),
+            ("u_x0_m", u.u_x0_m),
+            ("u_y0_m", u.u_y0_m),
+            ("u_pixel_px", u.u_pixel_px),
+            ("pixel_floor_px", u.pixel_floor_px),
+            ("unobserved_speed_sigma_m_s", u.unobserved_speed_sigma_m_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(key_err(
+                    path,
+                    &format!("uncertainty.{k}"),
+                    format!("must be ≥ 0, got {v}"),
+                ));
+            }
+        }
+        if self.uncertainty.pixel_sigma == PixelSigmaKind::Table
+            && crate::core::sources::table_2_4_px(self.frontend.detector.as_str()).is_none()
+        {
+            return Err(key_err(
+                path,
+                "uncertainty.pixel_sigma",
+                format!(
+                    "thesis Table 2.4 has no value for detector '{}' (it lists ORB, SIFT, SURF, Harris, MEF; FAST n.a.); \
+                     use \"measured\" or \"fixed\"",
+                    self.frontend.detector.as_str()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Focal length in px, if configured.
+    pub fn focal_px(&self) -> Option<f64> {
+        let c = &self.camera;
+        c.focal_px
+            .or_else(|| Some(Intrinsics::focal_px_from_mm(c.focal_mm?, c.pixel_um?)))
+    }
+
+    /// Intrinsics for images of `width × height`.
+    ///
+    /// # Errors
+    /// No focal length, or a configured size that differs from the images.
+    pub fn intrinsics(&self, width: u32, height: u32) -> Result<Intrinsics, String> {
+        let c = &self.camera;
+        if (c.width_px != 0 && c.width_px != width) || (c.height_px != 0 && c.height_px != height) {
+            return Err(format!(
+                "camera.width_px × height_px is {}×{} but the images are {width}×{height}",
+                c.width_px, c.height_px
+            ));
+        }
+        let focal_px = self.focal_px().ok_or(
+            "focal length unknown: set camera.focal_px (or focal_mm + pixel_um) or pass --focal-px",
+        )?;
+        Ok(Intrinsics {
+            focal_px,
+            cx_px: c.cx_px.unwrap_or(f64::from(width) / 2.0),
+            cy_px: c.cy_px.unwrap_or(f64::from(height) / 2.0),
+            width_px: width,
+            height_px: height,
+        })
+    }
+
+    pub fn mount(&self) -> Mount {
+        let c = &self.camera;
+        let off = Attitude::from_deg(c.mount_roll_deg, c.mount_pitch_deg, c.mount_yaw_deg);
+        let base = match c.mount {
+            MountKind::Down => Mount::downward(),
+            MountKind::Forward => Mount::forward(),
+        };
+        Mount {
+            r_cam_to_body: off.r_body_to_ned() * base.r_cam_to_body,
+        }
+    }
+
+    /// The uncertainty model in SI units.
+    pub fn uncertainty_model(&self) -> UncertaintyModel {
+        let u = &self.uncertainty;
+        let pixel_sigma = match u.pixel_sigma {
+            PixelSigmaKind::Measured => PixelSigma::Measured {
+                floor_px: u.pixel_floor_px,
+            },
+            PixelSigmaKind::Fixed => PixelSigma::Fixed {
+                u_eps_px: u.u_pixel_px,
+                u_eta_px: u.u_pixel_px,
+            },
+            PixelSigmaKind::Table => {
+                let v = crate::core::sources::table_2_4_px(self.frontend.detector.as_str())
+                    .unwrap_or(u.u_pixel_px);
+                PixelSigma::Fixed {
+                    u_eps_px: v,
+                    u_eta_px: v,
+                }
+            }
+        };
+        UncertaintyModel {
+            sigmas: SourceSigmas {
+                u_roll_rad: u.u_roll_deg.to_radians(),
+                u_pitch_rad: u.u_pitch_deg.to_radians(),
+                u_yaw_rad: u.u_yaw_deg.to_radians(),
+                u_depth_m: u.u_depth_m,
+                u_focal_rel: u.u_focal_rel,
+                u_principal_px: u.u_principal_px,
+                u_x0_m: u.u_x0_m,
+                u_y0_m: u.u_y0_m,
+            },
+            pixel_sigma,
+            pixel_averaging: u.pixel_averaging,
+            depth_source: u.depth_source,
+            epochs: u.epochs,
+            disparity: u.disparity,
+            coverage_k: u.coverage_k,
+            unobserved_speed_sigma_m_s: u.unobserved_speed_sigma_m_s,
+        }
+    }
+
+    /// Estimator configuration for images of `width × height`.
+    ///
+    /// # Errors
+    /// As [`Config::intrinsics`].
+    pub fn estimator(&self, width: u32, height: u32) -> Result<EstimatorConfig, String> {
+        Ok(EstimatorConfig {
+            model: self.model.0,
+            intrinsics: self.intrinsics(width, height)?,
+            mount: self.mount(),
+            uncertainty: self.uncertainty_model(),
+        })
+    }
+
+    /// Keypoint undistortion, when distortion coefficients are configured.
+    pub fn undistort(&self, intr: &Intrinsics) -> Option<Undistort> {
+        if self.camera.distortion.iter().all(|d| *d == 0.0) {
+            return None;
+        }
+        Some(Undistort {
+            k: [
+                [intr.focal_px, 0.0, intr.cx_px],
+                [0.0, intr.focal_px, intr.cy_px],
+                [0.0, 0.0, 1.0],
+            ],
+            dist: self.camera.distortion.clone(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(s: &str) -> Result<Config, ConfigError> {
+        Config::parse(s, Path::new("test.toml"))
+    }
+
+    #[test]
+    fn defaults_and_units() {
+        let c = parse("[camera]\nfocal_mm = 24.0\npixel_um = 21.8\n").expect("valid");
+        assert!((c.focal_px().expect("focal") - 1100.917).abs() < 1e-3);
+        let m = c.uncertainty_model();
+        assert!((m.sigmas.u_yaw_rad - 0.15f64.to_radians()).abs() < 1e-15);
+        assert_eq!(c.model.0, ModelKind::Attitude);
+    }
+
+    #[test]
+    fn unknown_key_names_file_and_key() {
+        let e = parse("[camera]\nfocal_pix = 3.0\n")
+            .expect_err("unknown key")
+            .to_string();
+        assert!(e.contains("test.toml") && e.contains("focal_pix"), "{e}");
+        let e = parse("[uncertainty]\nu_depth_m = \"x\"\n")
+            .expect_err("wrong type")
+            .to_string();
+        assert!(
+            e.contains("uncertainty.u_depth_m") && e.contains("expected"),
+            "{e}"
+        );
+        let e = parse("[frontend]\ndetector = \"surf\"\n")
+            .expect_err("unknown detector")
+            .to_string();
+        assert!(e.contains("frontend.detector"), "{e}");
+        let e = parse("[uncertainty]\nu_roll_deg = -1.0\n")
+            .expect_err("negative")
+            .to_string();
+        assert!(e.contains("uncertainty.u_roll_deg"), "{e}");
+        let e = parse("[camera]\nfocal_mm = 24.0\n")
+            .expect_err("half a pair")
+            .to_string();
+        assert!(e.contains("pixel_um"), "{e}");
+    }
+
+    #[test]
+    fn shipped_configs_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+        let mut n = 0;
+        for entry in std::fs::read_dir(dir.join("cameras")).expect("configs/cameras") {
+            let p = entry.expect("entry").path();
+            if p.extension().is_some_and(|e| e == "toml") {
+                Config::load(&p).unwrap_or_else(|e| panic!("{e}"));
+                n += 1;
+            }
+        }
+        assert!(n >= 2);
+        Config::load(&dir.join("default.toml")).unwrap_or_else(|e| panic!("{e}"));
+    }
+}

@@ -1,3 +1,7 @@
+#![cfg_attr(
+    not(test),
+    deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)
+)]
 //! vouch: monocular visual odometry with a recursively stated position uncertainty.
 //!
 //! - [`core`]: the estimator core (models of thesis ch. 2 and their uncertainty), no I/O.

@@ -1,3 +1,7 @@
+#![cfg_attr(
+    not(test),
+    deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)
+)]
 //! vouch-sim: the software-in-the-loop world. Ground textures (image files or procedural,
 //! seeded), a pinhole renderer for a camera over flat ground at any attitude, and helpers to
 //! project ground points for synthetic tests.

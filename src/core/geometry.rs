@@ -101,6 +101,49 @@ impl Mount {
     }
 }
 
+/// The image motion that the attitude change alone causes: the infinite homography
+/// H = K·R_cur⊤·R_prev·K⁻¹ (R = camera → NED), mapping earlier-frame pixels to later-frame
+/// pixels for points at infinity. A prior for tracking; translation is what remains.
+pub fn rotation_homography(
+    intr: &Intrinsics,
+    mount: &Mount,
+    prev: &Attitude,
+    cur: &Attitude,
+) -> [[f64; 3]; 3] {
+    let k = Matrix3::new(
+        intr.focal_px,
+        0.0,
+        intr.cx_px,
+        0.0,
+        intr.focal_px,
+        intr.cy_px,
+        0.0,
+        0.0,
+        1.0,
+    );
+    let kinv = Matrix3::new(
+        1.0 / intr.focal_px,
+        0.0,
+        -intr.cx_px / intr.focal_px,
+        0.0,
+        1.0 / intr.focal_px,
+        -intr.cy_px / intr.focal_px,
+        0.0,
+        0.0,
+        1.0,
+    );
+    let rp = prev.r_body_to_ned() * mount.r_cam_to_body;
+    let rc = cur.r_body_to_ned() * mount.r_cam_to_body;
+    let h = k * rc.transpose() * rp * kinv;
+    let mut out = [[0.0; 3]; 3];
+    for (r, row) in out.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = h[(r, c)] / h[(2, 2)];
+        }
+    }
+    out
+}
+
 /// Direction in the camera frame of the ray through pixel (u, v), with z = 1.
 pub fn pixel_ray<T: Scalar>(u: T, v: T, cx: T, cy: T, focal: T) -> [T; 3] {
     [(u - cx) / focal, (v - cy) / focal, T::cst(1.0)]

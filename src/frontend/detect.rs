@@ -79,6 +79,10 @@ impl DetectorKind {
             .collect::<Vec<_>>()
             .join(", ")
     }
+    /// True for the GFTT family (Harris, minimum eigenvalue).
+    pub fn is_gftt(&self) -> bool {
+        matches!(self, DetectorKind::Harris | DetectorKind::Mef)
+    }
     /// True for detectors with their own descriptor.
     pub fn has_descriptor(&self) -> bool {
         !matches!(
@@ -183,42 +187,45 @@ pub fn create_describer(kind: DetectorKind, p: &DetectorParams) -> opencv::Resul
     }
 }
 
+/// A detection candidate: position (px at detection scale) and detector response.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Candidate {
+    pub x: f32,
+    pub y: f32,
+    pub response: f32,
+}
+
 /// Reusable buffers for bucketing.
 #[derive(Default)]
 pub struct Bucketing {
     scratch: Vec<(f32, usize, usize)>,
     per_cell: Vec<usize>,
     taken: Vec<bool>,
+    /// Indices of the selected candidates, strongest first within each pass.
+    pub selected: Vec<usize>,
 }
 
 impl Bucketing {
-    /// Keeps at most `max` keypoints spread over a `cols × rows` grid: the strongest in each
-    /// cell first (equal share per cell), then the strongest of the rest.
-    ///
-    /// # Errors
-    /// OpenCV vector access errors.
-    #[allow(clippy::too_many_arguments)]
+    /// Selects at most `max` candidates spread over a `cols × rows` grid of a `width × height`
+    /// image: the strongest in each cell first (an equal share per cell), then the strongest of
+    /// the rest. The result is in `self.selected`. Ties are broken by index, so it is
+    /// deterministic.
     pub fn select(
         &mut self,
-        input: &Vector<KeyPoint>,
-        out: &mut Vector<KeyPoint>,
+        cands: &[Candidate],
         width: f32,
         height: f32,
         cols: usize,
         rows: usize,
         max: usize,
-    ) -> opencv::Result<()> {
-        out.clear();
+    ) {
         let cells = (cols * rows).max(1);
         self.scratch.clear();
-        for (i, kp) in input.iter().enumerate() {
-            let pt = kp.pt();
-            let cx = ((pt.x / width.max(1.0)) * cols as f32).clamp(0.0, cols as f32 - 1.0) as usize;
-            let cy =
-                ((pt.y / height.max(1.0)) * rows as f32).clamp(0.0, rows as f32 - 1.0) as usize;
-            self.scratch.push((kp.response(), cy * cols + cx, i));
+        for (i, c) in cands.iter().enumerate() {
+            let cx = ((c.x / width.max(1.0)) * cols as f32).clamp(0.0, cols as f32 - 1.0) as usize;
+            let cy = ((c.y / height.max(1.0)) * rows as f32).clamp(0.0, rows as f32 - 1.0) as usize;
+            self.scratch.push((c.response, cy * cols + cx, i));
         }
-        // strongest first; stable ties by index keep the result deterministic
         self.scratch
             .sort_by(|a, b| b.0.total_cmp(&a.0).then(a.2.cmp(&b.2)));
         let share = max.div_ceil(cells);
@@ -226,28 +233,56 @@ impl Bucketing {
         self.per_cell.resize(cells, 0);
         self.taken.clear();
         self.taken.resize(self.scratch.len(), false);
-        let mut count = 0;
+        self.selected.clear();
         for (j, &(_, cell, i)) in self.scratch.iter().enumerate() {
-            if count >= max {
+            if self.selected.len() >= max {
                 break;
             }
             if self.per_cell[cell] < share {
                 self.per_cell[cell] += 1;
                 self.taken[j] = true;
-                out.push(input.get(i)?);
-                count += 1;
+                self.selected.push(i);
             }
         }
         for (j, &(_, _, i)) in self.scratch.iter().enumerate() {
-            if count >= max {
+            if self.selected.len() >= max {
                 break;
             }
             if !self.taken[j] {
-                out.push(input.get(i)?);
-                count += 1;
+                self.selected.push(i);
             }
         }
-        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bucketing_spreads_features_over_cells() {
+        // 100 strong candidates in the top-left cell, 4 weak ones elsewhere
+        let mut c: Vec<Candidate> = (0..100)
+            .map(|i| Candidate {
+                x: 1.0 + i as f32 * 0.01,
+                y: 1.0,
+                response: 10.0 + i as f32,
+            })
+            .collect();
+        for (x, y) in [(60.0, 1.0), (1.0, 60.0), (60.0, 60.0), (61.0, 61.0)] {
+            c.push(Candidate {
+                x,
+                y,
+                response: 1.0,
+            });
+        }
+        let mut b = Bucketing::default();
+        b.select(&c, 100.0, 100.0, 2, 2, 8);
+        assert_eq!(b.selected.len(), 8);
+        // share = 2 per cell: 2 strongest of the crowded cell, every weak one, then the rest
+        let weak = b.selected.iter().filter(|&&i| i >= 100).count();
+        assert_eq!(weak, 4, "{:?}", b.selected);
+        assert_eq!(b.selected[0], 99);
     }
 }
 

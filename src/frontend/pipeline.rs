@@ -3,7 +3,8 @@
 //! them in order.
 
 use super::detect::{
-    create_describer, create_detector, scale_keypoints, Bucketing, DetectorKind, DetectorParams,
+    create_describer, create_detector, scale_keypoints, Bucketing, Candidate, DetectorKind,
+    DetectorParams,
 };
 use super::preprocess::{apply_builtin, to_gray, Preprocess, PreprocessKind};
 use crate::core::{KeypointPair, NoEstimate, PairObservation};
@@ -66,8 +67,11 @@ pub struct FrontEndConfig {
     pub grid_cols: usize,
     pub grid_rows: usize,
     /// Detection runs on the image scaled by this factor (0 < s ≤ 1); tracking and descriptor
-    /// positions are mapped back to full resolution.
+    /// positions are mapped back to full resolution. 0 = automatic: the largest scale ≤ 1 that
+    /// makes the longer image side at most `auto_detect_px`.
     pub detect_scale: f64,
+    /// Target longer side of the detection image with `detect_scale = 0`, px.
+    pub auto_detect_px: i32,
     /// Minimum corner spacing for Harris/MEF, px at detection scale.
     pub min_distance_px: f64,
     /// Brute-force cross-check (ignored when the ratio test is on).
@@ -101,19 +105,20 @@ impl Default for FrontEndConfig {
             max_features: 300,
             grid_cols: 8,
             grid_rows: 6,
-            detect_scale: 0.5,
+            detect_scale: 0.0,
+            auto_detect_px: 640,
             min_distance_px: 8.0,
             cross_check: true,
             ratio_test: 0.0,
-            klt_window_px: 21,
-            klt_levels: 4,
+            klt_window_px: 11,
+            klt_levels: 3,
             klt_fb_max_px: 0.5,
             ransac_threshold_px: 2.0,
             ransac_max_iters: 100,
             ransac_confidence: 0.995,
             min_features: 20,
             min_inliers: 12,
-            preprocess: PreprocessKind::Clahe,
+            preprocess: PreprocessKind::Auto,
             checks: ImageChecks::default(),
         }
     }
@@ -159,6 +164,8 @@ pub enum FrameOutcome {
 #[derive(Default)]
 struct FrameBuf {
     gray: Mat,
+    /// KLT pyramid of `gray` (with derivatives), built once per frame.
+    pyr: Vector<Mat>,
     kps: Vector<KeyPoint>,
     pts: Vector<Point2f>,
     desc: Mat,
@@ -189,6 +196,9 @@ pub struct FrontEnd {
     next_index: u64,
     prev_index: u64,
     raw_kps: Vector<KeyPoint>,
+    raw_pts: Vector<Point2f>,
+    quality: Mat,
+    cands: Vec<Candidate>,
     matches: Vector<DMatch>,
     knn: Vector<Vector<DMatch>>,
     src: Vector<Point2f>,
@@ -204,6 +214,7 @@ pub struct FrontEnd {
     tmp: Mat,
     small: Mat,
     clahe: Option<Ptr<imgproc::CLAHE>>,
+    prior: Option<[[f64; 3]; 3]>,
     obs: PairObservation,
 }
 
@@ -211,10 +222,15 @@ impl FrontEnd {
     /// # Errors
     /// Invalid settings or OpenCV construction errors.
     pub fn new(cfg: FrontEndConfig, undistort: Option<Undistort>) -> Result<Self, FrontEndError> {
-        if !(cfg.detect_scale > 0.0 && cfg.detect_scale <= 1.0) {
+        if !(cfg.detect_scale >= 0.0 && cfg.detect_scale <= 1.0)
+            || (cfg.detect_scale == 0.0 && cfg.auto_detect_px < 32)
+        {
             return Err(FrontEndError::Setting {
                 key: "frontend.detect_scale",
-                msg: format!("must be in (0, 1], got {}", cfg.detect_scale),
+                msg: format!(
+                    "must be in (0, 1], or 0 (auto) with auto_detect_px ≥ 32; got {} / {}",
+                    cfg.detect_scale, cfg.auto_detect_px
+                ),
             });
         }
         if cfg.max_features < 4 || cfg.grid_cols == 0 || cfg.grid_rows == 0 {
@@ -267,6 +283,9 @@ impl FrontEnd {
             next_index: 0,
             prev_index: 0,
             raw_kps: Vector::new(),
+            raw_pts: Vector::new(),
+            quality: Mat::default(),
+            cands: Vec::new(),
             matches: Vector::new(),
             knn: Vector::new(),
             src: Vector::with_capacity(cap),
@@ -282,6 +301,7 @@ impl FrontEnd {
             tmp: Mat::default(),
             small: Mat::default(),
             clahe: None,
+            prior: None,
             obs: PairObservation::with_capacity(cap),
             cfg,
         })
@@ -297,6 +317,14 @@ impl FrontEnd {
     pub fn set_preprocess(&mut self, p: Box<dyn Preprocess>) {
         self.custom = Some(p);
     }
+    /// A homography (earlier px → later px) predicting the next pair's image motion, e.g. the
+    /// IMU's rotation homography ([`crate::core::geometry::rotation_homography`]). KLT starts
+    /// from it, so large attitude changes stay within reach of a small window. Used for the next
+    /// pushed frame only.
+    pub fn set_motion_prior(&mut self, h: Option<[[f64; 3]; 3]>) {
+        self.prior = h;
+    }
+
     /// The last measured pair.
     pub fn observation(&self) -> &PairObservation {
         &self.obs
@@ -307,7 +335,7 @@ impl FrontEnd {
     }
     /// Features of the most recent usable frame.
     pub fn features_in_last_frame(&self) -> usize {
-        self.prev.kps.len()
+        self.prev.pts.len()
     }
 
     /// Runs the whole pipeline on the next frame.
@@ -361,7 +389,7 @@ impl FrontEnd {
         if !descriptor && prev_index.is_some() {
             self.detect_cur()?;
         }
-        if self.cur.kps.len() < self.cfg.min_features {
+        if self.cur.pts.len() < self.cfg.min_features {
             // a frame with too few features cannot start the next pair: keep the earlier one
             if let FrameOutcome::First { index } = outcome {
                 return Ok(FrameOutcome::NoEstimate {
@@ -397,9 +425,22 @@ impl FrontEnd {
         } else {
             to_gray(img, &mut self.cur.gray)?;
         }
+        let scale = self.scale_for(&self.cur.gray);
+        if scale < 1.0 {
+            imgproc::resize(
+                &self.cur.gray,
+                &mut self.small,
+                Size::new(0, 0),
+                scale,
+                scale,
+                imgproc::INTER_AREA,
+            )?;
+        } else {
+            self.cur.gray.copy_to(&mut self.small)?;
+        }
         let mut mean = Vector::<f64>::new();
         let mut std = Vector::<f64>::new();
-        cvcore::mean_std_dev(&self.cur.gray, &mut mean, &mut std, &cvcore::no_array())?;
+        cvcore::mean_std_dev(&self.small, &mut mean, &mut std, &cvcore::no_array())?;
         let (m, s) = (mean.get(0)?, std.get(0)?);
         if m <= c.dark_mean_max {
             return Ok(Err(NoEstimate::Dark));
@@ -410,7 +451,29 @@ impl FrontEnd {
         if s <= c.featureless_std_max {
             return Ok(Err(NoEstimate::Featureless));
         }
+        if self.assoc == Association::Klt {
+            let w = Size::new(self.cfg.klt_window_px, self.cfg.klt_window_px);
+            video::build_optical_flow_pyramid(
+                &self.cur.gray,
+                &mut self.cur.pyr,
+                w,
+                self.cfg.klt_levels,
+                true,
+                cvcore::BORDER_REFLECT_101,
+                cvcore::BORDER_CONSTANT,
+                true,
+            )?;
+        }
         Ok(Ok(()))
+    }
+
+    /// Detection scale for an image.
+    fn scale_for(&self, img: &Mat) -> f64 {
+        if self.cfg.detect_scale > 0.0 {
+            return self.cfg.detect_scale;
+        }
+        let long = img.cols().max(img.rows()).max(1);
+        (f64::from(self.cfg.auto_detect_px) / f64::from(long)).min(1.0)
     }
 
     /// Stage 2: detection (and descriptors when matching) on the current frame.
@@ -418,43 +481,89 @@ impl FrontEnd {
     /// # Errors
     /// OpenCV failures.
     pub fn detect_cur(&mut self) -> Result<(), FrontEndError> {
-        let s = self.cfg.detect_scale;
-        if s < 1.0 {
-            imgproc::resize(
-                &self.cur.gray,
-                &mut self.small,
-                Size::new(0, 0),
-                s,
-                s,
-                imgproc::INTER_AREA,
-            )?;
-        } else {
-            self.cur.gray.copy_to(&mut self.small)?;
-        }
+        // `small` holds the detection-scale image made by `load`
+        let s = self.scale_for(&self.cur.gray);
         // contrast normalisation for detection only: tracking keeps the raw gray levels, whose
         // brightness constancy CLAHE's image-fixed tiles would break
-        apply_builtin(
-            self.cfg.preprocess,
-            &mut self.clahe,
-            &mut self.small,
-            &mut self.tmp,
-        )?;
+        let pre = match self.cfg.preprocess {
+            PreprocessKind::Auto if self.cfg.detector.is_gftt() => PreprocessKind::None,
+            PreprocessKind::Auto => PreprocessKind::Clahe,
+            p => p,
+        };
+        apply_builtin(pre, &mut self.clahe, &mut self.small, &mut self.tmp)?;
         let img = &self.small;
+        let (w, h) = (img.cols() as f32, img.rows() as f32);
+        let inv = (1.0 / s) as f32;
+        self.cands.clear();
+        if self.describer.is_none() && self.cfg.detector.is_gftt() {
+            // corners for tracking only: plain points, no KeyPoint objects
+            imgproc::good_features_to_track_with_quality(
+                img,
+                &mut self.raw_pts,
+                (self.cfg.max_features * 4) as i32,
+                0.01,
+                self.cfg.min_distance_px,
+                &cvcore::no_array(),
+                &mut self.quality,
+                3,
+                3,
+                self.cfg.detector == DetectorKind::Harris,
+                0.04,
+            )?;
+            for (i, p) in self.raw_pts.iter().enumerate() {
+                let q = if (i as i32) < self.quality.rows() {
+                    *self.quality.at::<f32>(i as i32)?
+                } else {
+                    0.0
+                };
+                self.cands.push(Candidate {
+                    x: p.x,
+                    y: p.y,
+                    response: q,
+                });
+            }
+            self.bucketing.select(
+                &self.cands,
+                w,
+                h,
+                self.cfg.grid_cols,
+                self.cfg.grid_rows,
+                self.cfg.max_features,
+            );
+            self.cur.kps.clear();
+            self.cur.pts.clear();
+            for &i in &self.bucketing.selected {
+                let c = self.cands[i];
+                self.cur.pts.push(Point2f::new(c.x * inv, c.y * inv));
+            }
+            return Ok(());
+        }
         self.detector
             .detect(img, &mut self.raw_kps, &cvcore::no_array())?;
+        for kp in self.raw_kps.iter() {
+            let p = kp.pt();
+            self.cands.push(Candidate {
+                x: p.x,
+                y: p.y,
+                response: kp.response(),
+            });
+        }
         self.bucketing.select(
-            &self.raw_kps,
-            &mut self.cur.kps,
-            img.cols() as f32,
-            img.rows() as f32,
+            &self.cands,
+            w,
+            h,
             self.cfg.grid_cols,
             self.cfg.grid_rows,
             self.cfg.max_features,
-        )?;
+        );
+        self.cur.kps.clear();
+        for &i in &self.bucketing.selected {
+            self.cur.kps.push(self.raw_kps.get(i)?);
+        }
         if let Some(d) = self.describer.as_mut() {
             d.compute(img, &mut self.cur.kps, &mut self.cur.desc)?;
         }
-        scale_keypoints(&mut self.cur.kps, (1.0 / s) as f32)?;
+        scale_keypoints(&mut self.cur.kps, inv)?;
         KeyPoint::convert(&self.cur.kps, &mut self.cur.pts, &Vector::new())?;
         Ok(())
     }
@@ -466,8 +575,8 @@ impl FrontEnd {
     pub fn associate(&mut self) -> Result<Result<(), NoEstimate>, FrontEndError> {
         self.src.clear();
         self.dst.clear();
-        self.obs.features_prev = self.prev.kps.len();
-        if self.prev.kps.len() < self.cfg.min_features {
+        self.obs.features_prev = self.prev.pts.len();
+        if self.prev.pts.len() < self.cfg.min_features {
             return Ok(Err(NoEstimate::TooFewFeatures));
         }
         match self.assoc {
@@ -489,9 +598,26 @@ impl FrontEnd {
             0.01,
         )?;
         self.back.clear();
+        let mut flags = 0;
+        if let Some(h) = self.prior.take() {
+            for p in self.prev.pts.iter() {
+                let (x, y) = (f64::from(p.x), f64::from(p.y));
+                let w = h[2][0] * x + h[2][1] * y + h[2][2];
+                let q = if w.abs() > 1e-9 {
+                    Point2f::new(
+                        ((h[0][0] * x + h[0][1] * y + h[0][2]) / w) as f32,
+                        ((h[1][0] * x + h[1][1] * y + h[1][2]) / w) as f32,
+                    )
+                } else {
+                    p
+                };
+                self.back.push(q);
+            }
+            flags = video::OPTFLOW_USE_INITIAL_FLOW;
+        }
         video::calc_optical_flow_pyr_lk(
-            &self.prev.gray,
-            &self.cur.gray,
+            &self.prev.pyr,
+            &self.cur.pyr,
             &self.prev.pts,
             &mut self.back, // forward result lands here first
             &mut self.status,
@@ -499,16 +625,20 @@ impl FrontEnd {
             w,
             self.cfg.klt_levels,
             crit,
-            0,
+            flags,
             1e-4,
         )?;
         std::mem::swap(&mut self.back, &mut self.dst_u);
         let fb = self.cfg.klt_fb_max_px > 0.0;
         if fb {
+            // the backward track should land on the original point: start it there
             self.back.clear();
+            for p in self.prev.pts.iter() {
+                self.back.push(p);
+            }
             video::calc_optical_flow_pyr_lk(
-                &self.cur.gray,
-                &self.prev.gray,
+                &self.cur.pyr,
+                &self.prev.pyr,
                 &self.dst_u,
                 &mut self.back,
                 &mut self.status_back,
@@ -516,7 +646,7 @@ impl FrontEnd {
                 w,
                 self.cfg.klt_levels,
                 crit,
-                0,
+                video::OPTFLOW_USE_INITIAL_FLOW,
                 1e-4,
             )?;
         }

@@ -9,8 +9,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum PreprocessKind {
-    /// Gray conversion only.
+    /// CLAHE for detectors with absolute thresholds (ORB, SIFT, AKAZE, KAZE, BRISK, FAST); none
+    /// for Harris/MEF, whose quality threshold is relative to the strongest corner of the image.
     #[default]
+    Auto,
+    /// Gray conversion only.
     None,
     /// Global histogram equalisation of the gray image.
     Equalize,
@@ -54,7 +57,7 @@ pub fn apply_builtin(
     tmp: &mut Mat,
 ) -> opencv::Result<()> {
     match kind {
-        PreprocessKind::None => Ok(()),
+        PreprocessKind::None | PreprocessKind::Auto => Ok(()),
         PreprocessKind::Clahe => {
             if clahe.is_none() {
                 *clahe = Some(imgproc::create_clahe(2.0, opencv::core::Size::new(8, 8))?);

@@ -84,6 +84,12 @@ pub fn measure_pair(
         FrameOutcome::First { .. } => {}
         o => return Err(format!("first frame: {o:?}")),
     }
+    fe.set_motion_prior(Some(vouch::core::geometry::rotation_homography(
+        &est.intrinsics,
+        &est.mount,
+        &fa.attitude,
+        &fb.attitude,
+    )));
     match fe.push_frame(b).map_err(|e| e.to_string())? {
         FrameOutcome::Pair { .. } => {}
         FrameOutcome::NoEstimate { reason, .. } => return Err(reason.to_string()),

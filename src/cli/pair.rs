@@ -1,0 +1,215 @@
+//! `vouch pair`: the camera's displacement between two images, with its uncertainty.
+
+use super::CliError;
+use crate::config::{Config, ModelChoice};
+use crate::core::{Attitude, Estimator, FrameInput, ModelKind};
+use crate::frontend::{DetectorKind, FrameOutcome, FrontEnd};
+use clap::Args;
+use opencv::core::Mat;
+use opencv::imgcodecs;
+use opencv::prelude::*;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Args, Debug)]
+pub struct PairArgs {
+    /// Earlier image.
+    #[arg(long)]
+    pub a: PathBuf,
+    /// Later image.
+    #[arg(long)]
+    pub b: PathBuf,
+    /// Height of the camera above the ground at image A, m (and at B unless --altitude-b-m).
+    #[arg(long)]
+    pub altitude_m: f64,
+    /// Height above the ground at image B, m.
+    #[arg(long)]
+    pub altitude_b_m: Option<f64>,
+    /// TOML configuration (camera, front end, uncertainty); see configs/default.toml.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Roll at A[,B], degrees.
+    #[arg(long, value_delimiter = ',', num_args = 1..=2, default_value = "0")]
+    pub roll_deg: Vec<f64>,
+    /// Pitch at A[,B], degrees.
+    #[arg(long, value_delimiter = ',', num_args = 1..=2, default_value = "0")]
+    pub pitch_deg: Vec<f64>,
+    /// Yaw (heading) at A[,B], degrees; at yaw 0 image-up is north.
+    #[arg(long, value_delimiter = ',', num_args = 1..=2, default_value = "0")]
+    pub yaw_deg: Vec<f64>,
+    /// Measurement model (overrides the config).
+    #[arg(long, value_parser = ["nadir", "attitude"])]
+    pub model: Option<String>,
+    /// Detector (overrides the config): orb, sift, akaze, kaze, brisk, fast, harris, mef.
+    #[arg(long)]
+    pub detector: Option<String>,
+    /// Focal length c, px (overrides the config).
+    #[arg(long)]
+    pub focal_px: Option<f64>,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn pick(v: &[f64], i: usize) -> f64 {
+    v.get(i).or(v.first()).copied().unwrap_or(0.0)
+}
+
+/// Reads an image, with a clear error for missing or undecodable files.
+///
+/// # Errors
+/// Missing file, unreadable or undecodable image.
+pub fn read_image(p: &Path) -> Result<Mat, CliError> {
+    if !p.exists() {
+        return Err(CliError::failed(format!(
+            "image {}: no such file",
+            p.display()
+        )));
+    }
+    let m = imgcodecs::imread(p.as_os_str(), imgcodecs::IMREAD_COLOR)
+        .map_err(|e| CliError::failed(format!("image {}: {e}", p.display())))?;
+    if m.empty() {
+        return Err(CliError::failed(format!(
+            "image {}: not a decodable image",
+            p.display()
+        )));
+    }
+    Ok(m)
+}
+
+/// # Errors
+/// Bad arguments, config or images; a "no estimate" prints its reason and exits with code 3.
+pub fn run(a: &PairArgs) -> Result<(), CliError> {
+    let mut cfg = match &a.config {
+        Some(p) => Config::load(p).map_err(|e| CliError::usage(e.to_string()))?,
+        None => Config::default(),
+    };
+    if let Some(d) = &a.detector {
+        cfg.frontend.detector = DetectorKind::parse(d).map_err(CliError::usage)?;
+    }
+    if let Some(m) = &a.model {
+        cfg.model = ModelChoice(if m == "nadir" {
+            ModelKind::Nadir
+        } else {
+            ModelKind::Attitude
+        });
+    }
+    if let Some(f) = a.focal_px {
+        if !(f.is_finite() && f > 0.0) {
+            return Err(CliError::usage(format!(
+                "--focal-px must be positive, got {f}"
+            )));
+        }
+        cfg.camera.focal_px = Some(f);
+        cfg.camera.focal_mm = None;
+        cfg.camera.pixel_um = None;
+    }
+    let alt_b = a.altitude_b_m.unwrap_or(a.altitude_m);
+    for v in [a.altitude_m, alt_b] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(CliError::usage(format!(
+                "altitude must be positive, got {v}"
+            )));
+        }
+    }
+    let img_a = read_image(&a.a)?;
+    let img_b = read_image(&a.b)?;
+    let est_cfg = cfg
+        .estimator(img_a.cols() as u32, img_a.rows() as u32)
+        .map_err(CliError::usage)?;
+    let undistort = cfg.undistort(&est_cfg.intrinsics);
+    let mut fe = FrontEnd::new(cfg.frontend.clone(), undistort)
+        .map_err(|e| CliError::usage(e.to_string()))?;
+    let fa = FrameInput {
+        attitude: Attitude::from_deg(
+            pick(&a.roll_deg, 0),
+            pick(&a.pitch_deg, 0),
+            pick(&a.yaw_deg, 0),
+        ),
+        depth_m: a.altitude_m,
+    };
+    let fb = FrameInput {
+        attitude: Attitude::from_deg(
+            pick(&a.roll_deg, 1),
+            pick(&a.pitch_deg, 1),
+            pick(&a.yaw_deg, 1),
+        ),
+        depth_m: alt_b,
+    };
+    let t0 = Instant::now();
+    let first = fe
+        .push_frame(&img_a)
+        .map_err(|e| CliError::failed(e.to_string()))?;
+    fe.set_motion_prior(Some(crate::core::geometry::rotation_homography(
+        &est_cfg.intrinsics,
+        &est_cfg.mount,
+        &fa.attitude,
+        &fb.attitude,
+    )));
+    let outcome = match first {
+        FrameOutcome::First { .. } => fe
+            .push_frame(&img_b)
+            .map_err(|e| CliError::failed(e.to_string()))?,
+        other => other,
+    };
+    let est = Estimator::new(est_cfg);
+    let result = match outcome {
+        FrameOutcome::Pair { .. } => est.evaluate(&fa, &fb, fe.observation()),
+        FrameOutcome::NoEstimate { reason, .. } => Err(reason),
+        FrameOutcome::First { .. } => Err(crate::core::NoEstimate::TooFewFeatures),
+    };
+    let ms = t0.elapsed().as_secs_f64() * 1e3;
+    let obs = fe.observation();
+    let k = est_cfg.uncertainty.coverage_k;
+    match result {
+        Ok(step) => {
+            let cov = step.terms.displacement_cov();
+            let d = step.displacement_ne_m;
+            if a.json {
+                let j = json!({
+                    "dn_m": d.x, "de_m": d.y,
+                    "sigma_n_m": cov.sigma_n_m(), "sigma_e_m": cov.sigma_e_m(), "cov_ne_m2": cov.cov_ne_m2(),
+                    "k": k, "U_n_m": k * cov.sigma_n_m(), "U_e_m": k * cov.sigma_e_m(),
+                    "inliers": obs.inliers(), "matches": obs.matches, "features": obs.features_prev,
+                    "residual_sigma_px": obs.residual_sigma_px,
+                    "model": est_cfg.model.as_str(), "detector": cfg.frontend.detector.as_str(),
+                    "ms": ms,
+                });
+                println!("{j}");
+            } else {
+                println!(
+                    "displacement north {:+.3} m, east {:+.3} m  (σ {:.3} / {:.3} m, U(k={k}) {:.3} / {:.3} m)",
+                    d.x,
+                    d.y,
+                    cov.sigma_n_m(),
+                    cov.sigma_e_m(),
+                    k * cov.sigma_n_m(),
+                    k * cov.sigma_e_m()
+                );
+                println!(
+                    "{} model, {} detector: {} inliers of {} matches, {ms:.1} ms",
+                    est_cfg.model.as_str(),
+                    cfg.frontend.detector.as_str(),
+                    obs.inliers(),
+                    obs.matches
+                );
+            }
+            Ok(())
+        }
+        Err(reason) => {
+            if a.json {
+                println!(
+                    "{}",
+                    json!({"error": reason.as_str(), "inliers": obs.inliers(), "matches": obs.matches, "ms": ms})
+                );
+            } else {
+                eprintln!("no estimate: {reason}");
+            }
+            Err(CliError {
+                msg: String::new(),
+                code: 3,
+            })
+        }
+    }
+}
