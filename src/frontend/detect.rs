@@ -255,6 +255,36 @@ impl Bucketing {
     }
 }
 
+/// Scales keypoint coordinates (and sizes) by `f`, in place.
+///
+/// # Errors
+/// OpenCV vector access errors.
+pub fn scale_keypoints(kps: &mut Vector<KeyPoint>, f: f32) -> opencv::Result<()> {
+    if (f - 1.0).abs() < f32::EPSILON {
+        return Ok(());
+    }
+    for i in 0..kps.len() {
+        let mut kp = kps.get(i)?;
+        let p = kp.pt();
+        kp.set_pt(opencv::core::Point2f::new(p.x * f, p.y * f));
+        kp.set_size(kp.size() * f);
+        kps.set(i, kp)?;
+    }
+    Ok(())
+}
+
+/// Detects on `img` (optionally with descriptors) into `kps` / `desc`.
+///
+/// # Errors
+/// OpenCV errors.
+pub fn detect(
+    det: &mut Ptr<Feature2D>,
+    img: &Mat,
+    kps: &mut Vector<KeyPoint>,
+) -> opencv::Result<()> {
+    det.detect(img, kps, &opencv::core::no_array())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -284,34 +314,4 @@ mod tests {
         assert_eq!(weak, 4, "{:?}", b.selected);
         assert_eq!(b.selected[0], 99);
     }
-}
-
-/// Scales keypoint coordinates (and sizes) by `f`, in place.
-///
-/// # Errors
-/// OpenCV vector access errors.
-pub fn scale_keypoints(kps: &mut Vector<KeyPoint>, f: f32) -> opencv::Result<()> {
-    if (f - 1.0).abs() < f32::EPSILON {
-        return Ok(());
-    }
-    for i in 0..kps.len() {
-        let mut kp = kps.get(i)?;
-        let p = kp.pt();
-        kp.set_pt(opencv::core::Point2f::new(p.x * f, p.y * f));
-        kp.set_size(kp.size() * f);
-        kps.set(i, kp)?;
-    }
-    Ok(())
-}
-
-/// Detects on `img` (optionally with descriptors) into `kps` / `desc`.
-///
-/// # Errors
-/// OpenCV errors.
-pub fn detect(
-    det: &mut Ptr<Feature2D>,
-    img: &Mat,
-    kps: &mut Vector<KeyPoint>,
-) -> opencv::Result<()> {
-    det.detect(img, kps, &opencv::core::no_array())
 }
