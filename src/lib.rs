@@ -13,3 +13,5 @@ pub mod cli;
 pub mod config;
 pub mod core;
 pub mod frontend;
+pub mod plot;
+pub mod sitl;

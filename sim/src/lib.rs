@@ -3,15 +3,24 @@
     deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)
 )]
 //! vouch-sim: the software-in-the-loop world. Ground textures (image files or procedural,
-//! seeded), a pinhole renderer for a camera over flat ground at any attitude, and helpers to
-//! project ground points for synthetic tests.
+//! seeded), a pinhole renderer for a camera over flat ground at any attitude, image conditions
+//! (lighting, noise, blur), missions, a kinematic multirotor, sensor models, and ArduPilot's
+//! external-navigation ingest rules.
 
+pub mod conditions;
+pub mod ekf_ingest;
+pub mod mission;
 pub mod render;
 pub mod rng;
+pub mod sensors;
 pub mod texture;
+pub mod vehicle;
 
+pub use conditions::{ImageConditions, Lighting};
+pub use mission::{Mission, Waypoint};
 pub use render::{project_ground_point, CameraModel, Renderer};
 pub use texture::GroundTexture;
+pub use vehicle::{TruthState, Vehicle, VehicleParams, YawMode};
 
 /// Errors of the simulated world.
 #[derive(Debug, thiserror::Error)]

@@ -2,6 +2,7 @@
 
 pub mod model;
 pub mod pair;
+pub mod sim;
 
 use clap::{Parser, Subcommand};
 
@@ -20,6 +21,8 @@ pub enum Command {
     Pair(pair::PairArgs),
     /// Closed-form uncertainty models (thesis eq 2.4–2.6).
     Model(model::ModelArgs),
+    /// Fly a simulated vehicle (software in the loop) and run vouch against it.
+    Sim(sim::SimArgs),
 }
 
 /// Error of a command: a message for people and an exit code for scripts.
@@ -52,5 +55,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Pair(a) => pair::run(&a),
         Command::Model(a) => model::run(&a),
+        Command::Sim(a) => sim::run(&a),
     }
 }

@@ -89,6 +89,13 @@ impl Estimator {
         }
     }
 
+    /// Starts at `pos_ne_m` (e.g. the last known fix) with the initial uncertainty.
+    pub fn new_at(cfg: EstimatorConfig, pos_ne_m: Vector2<f64>) -> Self {
+        let mut e = Self::new(cfg);
+        e.pos_ne_m = pos_ne_m;
+        e
+    }
+
     pub fn config(&self) -> &EstimatorConfig {
         &self.cfg
     }

@@ -1,0 +1,168 @@
+//! What the real-time front end costs in accuracy: seeded random 1920×1080 pairs (thesis camera
+//! c = 1109 px, 50 m, 1.25 m moves = 5 m/s at 4 fps, roll/pitch within ±5°, ±2° change per
+//! frame) on the Caliterra photograph and a procedural texture, attitude model with the true
+//! attitude. Prints one row per configuration.
+//!
+//! `cargo run --release --example frontend_accuracy [PAIRS]`
+
+use nalgebra::{Vector2, Vector3};
+use opencv::core::Mat;
+use std::time::Instant;
+use vouch::core::geometry::rotation_homography;
+use vouch::core::{
+    Attitude, Estimator, EstimatorConfig, FrameInput, Intrinsics, ModelKind, Mount,
+    UncertaintyModel,
+};
+use vouch::frontend::{Association, DetectorKind, FrameOutcome, FrontEnd, FrontEndConfig};
+use vouch_sim::rng::SplitMix64;
+use vouch_sim::{CameraModel, GroundTexture, Renderer};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    opencv::core::set_num_threads(1)?;
+    let pairs: usize = std::env::args()
+        .nth(1)
+        .map(|s| s.parse())
+        .transpose()?
+        .unwrap_or(40);
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/textures/caliterra_IMG_9400.jpg");
+    let textures = [
+        ("caliterra", GroundTexture::from_file(&data, 0.045)?),
+        ("procedural", GroundTexture::procedural(5, 4096, 0.045)?),
+    ];
+    let (w, h, f) = (1920, 1080, 1109.0);
+    let intr = Intrinsics::centred(f, w as u32, h as u32);
+    let cam = CameraModel {
+        focal_px: f,
+        cx_px: 960.0,
+        cy_px: 540.0,
+        width_px: w,
+        height_px: h,
+        r_cam_to_body: Mount::downward().r_cam_to_body,
+    };
+    let d = FrontEndConfig::default();
+    let configs: Vec<(&str, FrontEndConfig)> = vec![
+        ("default (mef, klt 11px/3, detect@640)", d.clone()),
+        (
+            "mef, klt 21px/4, detect@full",
+            FrontEndConfig {
+                detect_scale: 1.0,
+                klt_window_px: 21,
+                klt_levels: 4,
+                ..d.clone()
+            },
+        ),
+        (
+            "mef, klt 11px/3, no fb check",
+            FrontEndConfig {
+                klt_fb_max_px: 0.0,
+                ..d.clone()
+            },
+        ),
+        (
+            "orb descriptors, detect@full",
+            FrontEndConfig {
+                detector: DetectorKind::Orb,
+                detect_scale: 1.0,
+                ..d.clone()
+            },
+        ),
+        (
+            "orb + klt, detect@640",
+            FrontEndConfig {
+                detector: DetectorKind::Orb,
+                association: Association::Klt,
+                ..d.clone()
+            },
+        ),
+        (
+            "akaze descriptors, detect@640",
+            FrontEndConfig {
+                detector: DetectorKind::Akaze,
+                ..d.clone()
+            },
+        ),
+    ];
+    let est = Estimator::new(EstimatorConfig {
+        model: ModelKind::Attitude,
+        intrinsics: intr,
+        mount: Mount::downward(),
+        uncertainty: UncertaintyModel::default(),
+    });
+    println!("{pairs} pairs per texture, 1920x1080, one OpenCV thread");
+    println!(
+        "{:40} {:>10} {:>10} {:>10} {:>8} {:>8} {:>9}",
+        "configuration", "rms_err_m", "rms_err_%", "max_err_m", "failed", "inliers", "ms_pair"
+    );
+    for (name, cfg) in configs {
+        let (mut se, mut se_rel, mut max, mut failed, mut inl, mut n) =
+            (0.0, 0.0, 0.0f64, 0, 0usize, 0);
+        let mut times = Vec::new();
+        for (_, tex) in &textures {
+            let r = Renderer::new(tex)?;
+            let mut rng = SplitMix64::new(42);
+            let mut fe = FrontEnd::new(cfg.clone(), None)?;
+            let (mut a, mut b) = (Mat::default(), Mat::default());
+            for _ in 0..pairs {
+                let p0 = Vector3::new(rng.range(-30.0, 30.0), rng.range(-30.0, 30.0), -50.0);
+                let dir = rng.range(0.0, std::f64::consts::TAU);
+                let step = Vector3::new(1.25 * dir.cos(), 1.25 * dir.sin(), rng.range(-0.05, 0.05));
+                let yaw = rng.range(-180.0, 180.0);
+                let a0 = Attitude::from_deg(rng.range(-5.0, 5.0), rng.range(-5.0, 5.0), yaw);
+                let a1 = Attitude::from_deg(
+                    a0.roll_rad.to_degrees() + rng.range(-2.0, 2.0),
+                    a0.pitch_rad.to_degrees() + rng.range(-2.0, 2.0),
+                    yaw + rng.range(-2.0, 2.0),
+                );
+                r.render(&p0, &a0.r_body_to_ned(), &cam, &mut a)?;
+                r.render(&(p0 + step), &a1.r_body_to_ned(), &cam, &mut b)?;
+                fe.reset();
+                fe.push_frame(&a)?;
+                fe.set_motion_prior(Some(rotation_homography(
+                    &intr,
+                    &Mount::downward(),
+                    &a0,
+                    &a1,
+                )));
+                let t = Instant::now();
+                let o = fe.push_frame(&b)?;
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+                let fa = FrameInput {
+                    attitude: a0,
+                    depth_m: -p0.z,
+                };
+                let fb = FrameInput {
+                    attitude: a1,
+                    depth_m: -(p0.z + step.z),
+                };
+                let res = match o {
+                    FrameOutcome::Pair { .. } => est.evaluate(&fa, &fb, fe.observation()).ok(),
+                    _ => None,
+                };
+                match res {
+                    Some(s) => {
+                        let e = (s.displacement_ne_m - Vector2::new(step.x, step.y)).norm();
+                        se += e * e;
+                        se_rel += (e / 1.25).powi(2);
+                        max = max.max(e);
+                        inl += fe.observation().inliers();
+                        n += 1;
+                    }
+                    None => failed += 1,
+                }
+            }
+        }
+        times.sort_by(f64::total_cmp);
+        let nn = n.max(1) as f64;
+        println!(
+            "{name:40} {:>10.4} {:>10.3} {:>10.4} {:>8} {:>8.0} {:>9.1}",
+            (se / nn).sqrt(),
+            100.0 * (se_rel / nn).sqrt(),
+            max,
+            failed,
+            inl as f64 / nn,
+            times[times.len() / 2]
+        );
+    }
+    Ok(())
+}

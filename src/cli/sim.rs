@@ -1,0 +1,218 @@
+//! `vouch sim`: fly a simulated vehicle and run vouch against it.
+
+use super::CliError;
+use crate::config::{Config, ModelChoice};
+use crate::core::ModelKind;
+use crate::frontend::DetectorKind;
+use crate::sitl::{self, SimSettings, TextureSpec};
+use clap::Args;
+use serde_json::json;
+use std::path::PathBuf;
+use vouch_sim::conditions::{ImageConditions, Lighting};
+use vouch_sim::sensors::{AltimeterModel, ImuModel};
+use vouch_sim::{Mission, VehicleParams};
+
+#[derive(Args, Debug)]
+pub struct SimArgs {
+    /// `delivery` (50 m, 60 m north at 5 m/s), `square` (40 m loop at 50 m), or a mission file
+    /// (.toml, or a QGroundControl .plan).
+    #[arg(long, default_value = "delivery")]
+    pub mission: String,
+    /// Ground texture image (default: a procedural texture seeded by --seed).
+    #[arg(long)]
+    pub texture: Option<PathBuf>,
+    /// Ground size of one texture pixel, m.
+    #[arg(long, default_value_t = 0.05)]
+    pub texture_m_per_px: f64,
+    /// Detector (overrides the config): orb, sift, akaze, kaze, brisk, fast, harris, mef.
+    #[arg(long)]
+    pub detector: Option<String>,
+    /// Measurement model (overrides the config).
+    #[arg(long, value_parser = ["nadir", "attitude"])]
+    pub model: Option<String>,
+    /// Lighting preset: noon, sunrise, sunset, morning, pre_sunset.
+    #[arg(long, default_value = "noon")]
+    pub lighting: String,
+    /// Additive Gaussian noise, SNR in dB (thesis range 5–40); none by default.
+    #[arg(long)]
+    pub snr_db: Option<f64>,
+    /// Gaussian blur σ, px (thesis range 1–4); 0 = none.
+    #[arg(long, default_value_t = 0.0)]
+    pub blur_px: f64,
+    /// Seed of everything random (texture, gusts, sensor noise, calibration error).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output folder for trajectory.csv, summary.json, trajectory.png.
+    #[arg(long, default_value = "out/sim")]
+    pub out: PathBuf,
+    /// TOML configuration (camera, front end, uncertainty); default: thesis camera (b),
+    /// c = 1109 px, 1920×1080.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Camera frame rate, Hz.
+    #[arg(long, default_value_t = 4.0)]
+    pub fps: f64,
+    /// Wind gusts, standard deviation of the gust acceleration, m/s² (0 = calm).
+    #[arg(long, default_value_t = 0.3)]
+    pub gust_m_s2: f64,
+    /// Use the configured intrinsics as the true ones (by default the simulated camera's focal
+    /// length and principal point are drawn from the configured u_c and u_pp).
+    #[arg(long)]
+    pub exact_calibration: bool,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Builds the settings from the arguments.
+///
+/// # Errors
+/// Bad arguments or config.
+pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
+    let mut cfg = match &a.config {
+        Some(p) => Config::load(p).map_err(|e| CliError::usage(e.to_string()))?,
+        None => Config::default(),
+    };
+    if cfg.focal_px().is_none() {
+        cfg.camera.focal_px = Some(1109.0);
+    }
+    if cfg.camera.width_px == 0 || cfg.camera.height_px == 0 {
+        cfg.camera.width_px = 1920;
+        cfg.camera.height_px = 1080;
+    }
+    if let Some(d) = &a.detector {
+        cfg.frontend.detector = DetectorKind::parse(d).map_err(CliError::usage)?;
+    }
+    if let Some(m) = &a.model {
+        cfg.model = ModelChoice(if m == "nadir" {
+            ModelKind::Nadir
+        } else {
+            ModelKind::Attitude
+        });
+    }
+    let mission = Mission::from_arg(&a.mission).map_err(|e| CliError::usage(e.to_string()))?;
+    let lighting = Lighting::parse(&a.lighting).map_err(CliError::usage)?;
+    if !(a.texture_m_per_px > 0.0 && a.texture_m_per_px.is_finite()) {
+        return Err(CliError::usage("--texture-m-per-px must be positive"));
+    }
+    if a.blur_px < 0.0 || !a.blur_px.is_finite() {
+        return Err(CliError::usage("--blur-px must be ≥ 0"));
+    }
+    let texture = match &a.texture {
+        Some(p) => TextureSpec::File {
+            path: p.clone(),
+            m_per_px: a.texture_m_per_px,
+        },
+        None => TextureSpec::Procedural {
+            seed: a.seed,
+            size_px: 4096,
+            m_per_px: a.texture_m_per_px,
+        },
+    };
+    let u = cfg.uncertainty_model();
+    Ok(SimSettings {
+        mission,
+        texture,
+        conditions: ImageConditions {
+            lighting,
+            snr_db: a.snr_db,
+            blur_px: a.blur_px,
+        },
+        seed: a.seed,
+        fps: a.fps,
+        vehicle: VehicleParams {
+            gust_sigma_m_s2: a.gust_m_s2.max(0.0),
+            ..VehicleParams::default()
+        },
+        // the simulated sensors carry the noise the model states
+        imu: ImuModel {
+            u_roll_deg: u.sigmas.u_roll_rad.to_degrees(),
+            u_pitch_deg: u.sigmas.u_pitch_rad.to_degrees(),
+            u_yaw_deg: u.sigmas.u_yaw_rad.to_degrees(),
+            ..ImuModel::default()
+        },
+        altimeter: AltimeterModel {
+            u_m: u.sigmas.u_depth_m,
+            ..AltimeterModel::default()
+        },
+        draw_calibration_error: !a.exact_calibration,
+        config: cfg,
+    })
+}
+
+/// # Errors
+/// Bad arguments, or the flight could not be simulated or written.
+pub fn run(a: &SimArgs) -> Result<(), CliError> {
+    let s = settings(a)?;
+    std::fs::create_dir_all(&a.out)
+        .map_err(|e| CliError::failed(format!("cannot create {}: {e}", a.out.display())))?;
+    let mut last_pct = usize::MAX;
+    let mut progress = |done: usize, total: usize| {
+        let pct = (done * 100).checked_div(total).unwrap_or(100);
+        if pct / 10 != last_pct / 10 && !a.json {
+            eprintln!("sim: {} frame {done}/{total} ({pct}%)", s.mission.name);
+            last_pct = pct;
+        }
+    };
+    let out = sitl::run(&s, &mut progress).map_err(|e| CliError::failed(e.to_string()))?;
+    let sum = sitl::summarize(&out);
+    let k = s.config.uncertainty.coverage_k;
+    let csv = a.out.join("trajectory.csv");
+    std::fs::write(&csv, sitl::trajectory_csv(&out))
+        .map_err(|e| CliError::failed(format!("{}: {e}", csv.display())))?;
+    let title = format!(
+        "vouch sim: {} | {} model | {} | seed {} | {}",
+        s.mission.name,
+        s.config.model.0.as_str(),
+        s.config.frontend.detector.as_str(),
+        s.seed,
+        s.conditions.lighting.as_str()
+    );
+    let png = a.out.join("trajectory.png");
+    crate::plot::trajectory_png(&png, &out.epochs, k, &title)
+        .map_err(|e| CliError::failed(format!("{}: {e}", png.display())))?;
+    let mut j = serde_json::to_value(&sum).map_err(|e| CliError::failed(e.to_string()))?;
+    if let Some(m) = j.as_object_mut() {
+        m.insert(
+            "run".into(),
+            json!({
+                "mission": s.mission.name, "model": s.config.model.0.as_str(),
+                "detector": s.config.frontend.detector.as_str(), "seed": s.seed,
+                "lighting": s.conditions.lighting.as_str(), "snr_db": s.conditions.snr_db, "blur_px": s.conditions.blur_px,
+                "fps": s.fps, "coverage_factor_k": k,
+                "configured_focal_px": out.configured_focal_px, "true_focal_px": out.true_camera.focal_px,
+                "true_principal_px": [out.true_camera.cx_px, out.true_camera.cy_px],
+                "epochs": s.config.uncertainty.epochs,
+            }),
+        );
+    }
+    let text = serde_json::to_string_pretty(&j).map_err(|e| CliError::failed(e.to_string()))?;
+    let sj = a.out.join("summary.json");
+    std::fs::write(&sj, &text).map_err(|e| CliError::failed(format!("{}: {e}", sj.display())))?;
+    if a.json {
+        println!("{text}");
+    } else {
+        println!(
+            "{}: {} frames over {:.1} m; RMSE {:.3} m, max {:.3} m, final {:.3} m, length error {:+.2} %",
+            s.mission.name, sum.frames, sum.distance_m, sum.rmse_m, sum.max_error_m, sum.final_error_m, sum.length_error_pct
+        );
+        println!(
+            "stated uncertainty: final σ {:.3} / {:.3} m; coverage k1 {:.3} k2 {:.3} k3 {:.3} (honest 0.683/0.954/0.997); NEES {:.2} (honest 2)",
+            sum.final_sigma_n_m, sum.final_sigma_e_m, sum.coverage_k1, sum.coverage_k2, sum.coverage_k3, sum.nees_mean
+        );
+        println!(
+            "{:.1} ms per frame median, {:.1} p99; EKF3 ingest accepted {:.0} %; failed pairs {}",
+            sum.ms_per_frame_median,
+            sum.ms_per_frame_p99,
+            100.0 * sum.accepted_by_ekf,
+            sum.failed_pairs
+        );
+        println!(
+            "wrote {}, {}, {}",
+            csv.display(),
+            sj.display(),
+            png.display()
+        );
+    }
+    Ok(())
+}

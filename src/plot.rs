@@ -1,0 +1,306 @@
+//! PNG plots drawn with OpenCV (no font files needed): the top-down track with k·σ ellipses, and
+//! the north and east errors against time inside their ±k·σ bands (thesis Figures 2.11, 2.15).
+
+use crate::sitl::Epoch;
+use opencv::core::{Mat, Point, Scalar, Size, Vector, CV_8UC3};
+use opencv::imgcodecs;
+use opencv::imgproc::{self, LINE_AA};
+
+const BLACK: (f64, f64, f64) = (0.0, 0.0, 0.0);
+const BLUE: (f64, f64, f64) = (200.0, 80.0, 20.0);
+const LIGHT: (f64, f64, f64) = (245.0, 215.0, 190.0);
+const GREY: (f64, f64, f64) = (200.0, 200.0, 200.0);
+const RED: (f64, f64, f64) = (40.0, 40.0, 210.0);
+
+fn c(v: (f64, f64, f64)) -> Scalar {
+    Scalar::new(v.0, v.1, v.2, 0.0)
+}
+
+/// A plotting rectangle with data limits.
+struct Axes {
+    x0: i32,
+    y0: i32,
+    w: i32,
+    h: i32,
+    xmin: f64,
+    xmax: f64,
+    ymin: f64,
+    ymax: f64,
+}
+
+fn nice_step(range: f64) -> f64 {
+    let raw = range / 5.0;
+    let mag = 10f64.powf(raw.abs().max(1e-12).log10().floor());
+    let n = raw / mag;
+    mag * if n < 1.5 {
+        1.0
+    } else if n < 3.5 {
+        2.0
+    } else if n < 7.5 {
+        5.0
+    } else {
+        10.0
+    }
+}
+
+impl Axes {
+    fn map(&self, x: f64, y: f64) -> Point {
+        let px = f64::from(self.x0) + (x - self.xmin) / (self.xmax - self.xmin) * f64::from(self.w);
+        let py = f64::from(self.y0 + self.h)
+            - (y - self.ymin) / (self.ymax - self.ymin) * f64::from(self.h);
+        Point::new(px.round() as i32, py.round() as i32)
+    }
+    fn frame(&self, img: &mut Mat, title: &str, xlabel: &str, ylabel: &str) -> opencv::Result<()> {
+        let font = imgproc::FONT_HERSHEY_SIMPLEX;
+        for (lo, hi, vertical) in [(self.xmin, self.xmax, true), (self.ymin, self.ymax, false)] {
+            let step = nice_step(hi - lo);
+            let mut v = (lo / step).ceil() * step;
+            while v <= hi + 1e-9 {
+                let (a, b, label_at) = if vertical {
+                    let p = self.map(v, self.ymin);
+                    (
+                        Point::new(p.x, self.y0),
+                        Point::new(p.x, self.y0 + self.h),
+                        Point::new(p.x - 12, self.y0 + self.h + 16),
+                    )
+                } else {
+                    let p = self.map(self.xmin, v);
+                    (
+                        Point::new(self.x0, p.y),
+                        Point::new(self.x0 + self.w, p.y),
+                        Point::new(self.x0 - 52, p.y + 4),
+                    )
+                };
+                imgproc::line(img, a, b, c(GREY), 1, LINE_AA, 0)?;
+                let txt = if step < 1.0 {
+                    format!("{v:.2}")
+                } else {
+                    format!("{v:.0}")
+                };
+                imgproc::put_text(img, &txt, label_at, font, 0.38, c(BLACK), 1, LINE_AA, false)?;
+                v += step;
+            }
+        }
+        imgproc::rectangle(
+            img,
+            opencv::core::Rect::new(self.x0, self.y0, self.w, self.h),
+            c(BLACK),
+            1,
+            imgproc::LINE_8,
+            0,
+        )?;
+        imgproc::put_text(
+            img,
+            title,
+            Point::new(self.x0, self.y0 - 8),
+            font,
+            0.5,
+            c(BLACK),
+            1,
+            LINE_AA,
+            false,
+        )?;
+        imgproc::put_text(
+            img,
+            xlabel,
+            Point::new(self.x0 + self.w / 2 - 30, self.y0 + self.h + 34),
+            font,
+            0.42,
+            c(BLACK),
+            1,
+            LINE_AA,
+            false,
+        )?;
+        // vertical label: write it rotated by drawing letters down the left margin
+        for (i, ch) in ylabel.chars().enumerate() {
+            imgproc::put_text(
+                img,
+                &ch.to_string(),
+                Point::new(self.x0 - 72, self.y0 + 14 + 13 * i as i32),
+                font,
+                0.4,
+                c(BLACK),
+                1,
+                LINE_AA,
+                false,
+            )?;
+        }
+        Ok(())
+    }
+    fn polyline(
+        &self,
+        img: &mut Mat,
+        pts: &[(f64, f64)],
+        col: (f64, f64, f64),
+        thick: i32,
+    ) -> opencv::Result<()> {
+        let v: Vector<Point> = pts.iter().map(|(x, y)| self.map(*x, *y)).collect();
+        let mut all = Vector::<Vector<Point>>::new();
+        all.push(v);
+        imgproc::polylines(img, &all, false, c(col), thick, LINE_AA, 0)
+    }
+    fn band(&self, img: &mut Mat, t: &[f64], lo: &[f64], hi: &[f64]) -> opencv::Result<()> {
+        let mut poly: Vector<Point> = t.iter().zip(hi).map(|(x, y)| self.map(*x, *y)).collect();
+        for (x, y) in t.iter().zip(lo).rev() {
+            poly.push(self.map(*x, *y));
+        }
+        let mut all = Vector::<Vector<Point>>::new();
+        all.push(poly);
+        imgproc::fill_poly(img, &all, c(LIGHT), LINE_AA, 0, Point::new(0, 0))
+    }
+}
+
+fn limits(v: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for x in v.filter(|x| x.is_finite()) {
+        lo = lo.min(x);
+        hi = hi.max(x);
+    }
+    if !lo.is_finite() {
+        return (-1.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.08).max(0.5);
+    (lo - pad, hi + pad)
+}
+
+/// Writes the trajectory figure to `path`.
+///
+/// # Errors
+/// OpenCV drawing or writing errors.
+pub fn trajectory_png(
+    path: &std::path::Path,
+    epochs: &[Epoch],
+    k: f64,
+    title: &str,
+) -> opencv::Result<()> {
+    let mut img = Mat::new_size_with_default(Size::new(1400, 760), CV_8UC3, Scalar::all(255.0))?;
+    let font = imgproc::FONT_HERSHEY_SIMPLEX;
+    imgproc::put_text(
+        &mut img,
+        title,
+        Point::new(20, 28),
+        font,
+        0.6,
+        c(BLACK),
+        1,
+        LINE_AA,
+        false,
+    )?;
+    if epochs.is_empty() {
+        imgproc::put_text(
+            &mut img,
+            "no visual-odometry epochs",
+            Point::new(40, 120),
+            font,
+            0.8,
+            c(RED),
+            2,
+            LINE_AA,
+            false,
+        )?;
+        return imgcodecs::imwrite(path.as_os_str(), &img, &Vector::new()).map(|_| ());
+    }
+    // track: east to the right, north up, equal scale
+    let (en, ee) = (
+        limits(
+            epochs
+                .iter()
+                .flat_map(|e| [e.truth_ned_m[0], e.est_ned_m[0]]),
+        ),
+        limits(
+            epochs
+                .iter()
+                .flat_map(|e| [e.truth_ned_m[1], e.est_ned_m[1]]),
+        ),
+    );
+    let span = (en.1 - en.0).max(ee.1 - ee.0);
+    let (mn, me) = ((en.0 + en.1) / 2.0, (ee.0 + ee.1) / 2.0);
+    let track = Axes {
+        x0: 90,
+        y0: 70,
+        w: 600,
+        h: 600,
+        xmin: me - span / 2.0,
+        xmax: me + span / 2.0,
+        ymin: mn - span / 2.0,
+        ymax: mn + span / 2.0,
+    };
+    track.frame(
+        &mut img,
+        &format!("track (north up), truth black, estimate blue, {k}-sigma ellipses"),
+        "east [m]",
+        "north[m]",
+    )?;
+    let every = (epochs.len() / 12).max(1);
+    for e in epochs.iter().step_by(every) {
+        let (a, b, cc) = (e.sigma_n_m.powi(2), e.cov_ne_m2, e.sigma_e_m.powi(2));
+        // eigen-decomposition of [[a, b], [b, cc]] (north, east)
+        let tr = a + cc;
+        let disc = ((a - cc).powi(2) / 4.0 + b * b).sqrt();
+        let (l1, l2) = (tr / 2.0 + disc, (tr / 2.0 - disc).max(0.0));
+        let ang = 0.5 * (2.0 * b).atan2(a - cc); // angle of the major axis from north towards east
+        let n_pts = 48;
+        let pts: Vec<(f64, f64)> = (0..=n_pts)
+            .map(|i| {
+                let t = std::f64::consts::TAU * f64::from(i) / f64::from(n_pts);
+                let (u, v) = (k * l1.sqrt() * t.cos(), k * l2.sqrt() * t.sin());
+                let dn = u * ang.cos() - v * ang.sin();
+                let de = u * ang.sin() + v * ang.cos();
+                (e.est_ned_m[1] + de, e.est_ned_m[0] + dn)
+            })
+            .collect();
+        track.polyline(&mut img, &pts, LIGHT, 1)?;
+    }
+    let truth: Vec<(f64, f64)> = epochs
+        .iter()
+        .map(|e| (e.truth_ned_m[1], e.truth_ned_m[0]))
+        .collect();
+    let est: Vec<(f64, f64)> = epochs
+        .iter()
+        .map(|e| (e.est_ned_m[1], e.est_ned_m[0]))
+        .collect();
+    track.polyline(&mut img, &truth, BLACK, 2)?;
+    track.polyline(&mut img, &est, BLUE, 2)?;
+    // errors against time with bands
+    let t0 = epochs[0].t_us as f64 * 1e-6;
+    let t: Vec<f64> = epochs.iter().map(|e| e.t_us as f64 * 1e-6 - t0).collect();
+    for (row, (name, axis)) in [("north", 0usize), ("east", 1usize)].iter().enumerate() {
+        let err: Vec<f64> = epochs
+            .iter()
+            .map(|e| e.est_ned_m[*axis] - e.truth_ned_m[*axis])
+            .collect();
+        let sig: Vec<f64> = epochs
+            .iter()
+            .map(|e| if *axis == 0 { e.sigma_n_m } else { e.sigma_e_m })
+            .collect();
+        let hi: Vec<f64> = sig.iter().map(|s| k * s).collect();
+        let lo: Vec<f64> = sig.iter().map(|s| -k * s).collect();
+        let (ymin, ymax) = limits(
+            err.iter()
+                .copied()
+                .chain(hi.iter().copied())
+                .chain(lo.iter().copied()),
+        );
+        let ax = Axes {
+            x0: 830,
+            y0: 70 + row as i32 * 345,
+            w: 540,
+            h: 260,
+            xmin: 0.0,
+            xmax: t.last().copied().unwrap_or(1.0).max(1.0),
+            ymin,
+            ymax,
+        };
+        ax.band(&mut img, &t, &lo, &hi)?;
+        ax.frame(
+            &mut img,
+            &format!("{name} error [m] and +/-{k} sigma"),
+            "time since VO start [s]",
+            "err[m]",
+        )?;
+        let pts: Vec<(f64, f64)> = t.iter().copied().zip(err.iter().copied()).collect();
+        ax.polyline(&mut img, &pts, BLUE, 2)?;
+        ax.polyline(&mut img, &[(0.0, 0.0), (ax.xmax, 0.0)], BLACK, 1)?;
+    }
+    imgcodecs::imwrite(path.as_os_str(), &img, &Vector::new()).map(|_| ())
+}

@@ -1,0 +1,491 @@
+//! Software-in-the-loop flight: the simulated vehicle, its IMU and altimeter, the rendered
+//! downward camera and vouch's front end and estimator, stepped in lock-step on a simulated
+//! clock (no sleeps, no wall clock in the loop: the same seed gives the same trajectory).
+//!
+//! The simulated world realises every uncertainty source the model states: the camera's true
+//! focal length and principal point differ from the configured ones by draws of u_c and u_pp,
+//! the IMU and altimeter carry their stated noise, and the estimate starts from the true position
+//! plus a draw of u_x0, u_y0. Coverage over seeds then tests the propagation, not a tautology.
+
+use crate::config::Config;
+use crate::core::geometry::rotation_homography;
+use crate::core::{Attitude, Estimator, FrameInput, FrameSample, StepInput, StepStatus};
+use crate::frontend::{FrameOutcome, FrontEnd};
+use nalgebra::Vector2;
+use opencv::core::Mat;
+use serde::Serialize;
+use std::time::Instant;
+use vouch_sim::conditions::{apply as apply_conditions, ImageConditions};
+use vouch_sim::ekf_ingest::{Ingest, MAV_FRAME_BODY_FRD, MAV_FRAME_LOCAL_FRD};
+use vouch_sim::sensors::{latest_sample, normals, AltimeterModel, ImuModel};
+use vouch_sim::{
+    CameraModel, GroundTexture, Mission, Renderer, SimError, TruthState, Vehicle, VehicleParams,
+};
+
+/// Simulation step of the vehicle, µs (200 Hz).
+pub const DT_US: u64 = 5_000;
+const SENSOR_IMU: u64 = 1;
+const SENSOR_ALT: u64 = 2;
+const SENSOR_CALIB: u64 = 3;
+const SENSOR_START: u64 = 4;
+
+/// Ground texture of the world.
+#[derive(Clone, Debug, PartialEq)]
+pub enum TextureSpec {
+    File {
+        path: std::path::PathBuf,
+        m_per_px: f64,
+    },
+    Procedural {
+        seed: u64,
+        size_px: i32,
+        m_per_px: f64,
+    },
+}
+
+/// Everything a simulated flight needs.
+#[derive(Clone, Debug)]
+pub struct SimSettings {
+    pub mission: Mission,
+    pub texture: TextureSpec,
+    pub conditions: ImageConditions,
+    pub seed: u64,
+    /// Camera frame rate, Hz.
+    pub fps: f64,
+    pub vehicle: VehicleParams,
+    pub imu: ImuModel,
+    pub altimeter: AltimeterModel,
+    /// Draw the camera's true intrinsics from the configured u_c and u_pp.
+    pub draw_calibration_error: bool,
+    /// Camera, front end, uncertainty and model (the camera size must be set).
+    pub config: Config,
+}
+
+/// One camera epoch during visual odometry.
+#[derive(Clone, Debug, Serialize)]
+pub struct Epoch {
+    pub t_us: u64,
+    pub truth_ned_m: [f64; 3],
+    pub est_ned_m: [f64; 3],
+    pub sigma_n_m: f64,
+    pub sigma_e_m: f64,
+    pub cov_ne_m2: f64,
+    pub inliers: usize,
+    pub status: &'static str,
+    /// Wall-clock time of the front end and estimator for this frame, ms (not in the CSV).
+    #[serde(skip)]
+    pub ms: f64,
+}
+
+/// A finished flight.
+#[derive(Clone, Debug)]
+pub struct SimOutput {
+    pub epochs: Vec<Epoch>,
+    pub accepted_by_ekf: f64,
+    pub failed_pairs: usize,
+    /// True focal length and principal point of the simulated camera.
+    pub true_camera: CameraModel,
+    pub configured_focal_px: f64,
+}
+
+fn truth_at(hist: &[TruthState], t_us: u64) -> Option<&TruthState> {
+    hist.get((t_us / DT_US) as usize)
+}
+
+/// The 21-float upper triangle (row-major) of a 6×6 pose covariance from the horizontal 2×2 and
+/// vertical / angular variances: the one conversion to MAVLink's layout.
+pub fn pose_cov21(var_n: f64, var_e: f64, cov_ne: f64, var_d: f64, var_ang: [f64; 3]) -> [f32; 21] {
+    let mut m = [[0.0f64; 6]; 6];
+    m[0][0] = var_n;
+    m[1][1] = var_e;
+    m[0][1] = cov_ne;
+    m[1][0] = cov_ne;
+    m[2][2] = var_d;
+    for i in 0..3 {
+        m[3 + i][3 + i] = var_ang[i];
+    }
+    let mut out = [0.0f32; 21];
+    let mut k = 0;
+    for (r, row) in m.iter().enumerate() {
+        for v in row.iter().skip(r) {
+            out[k] = *v as f32;
+            k += 1;
+        }
+    }
+    out
+}
+
+/// Flies the mission. `progress(done, total)` is called once per camera frame.
+///
+/// # Errors
+/// Texture, configuration or OpenCV errors.
+pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<SimOutput, SimError> {
+    let cfg = &s.config;
+    let (w, h) = (cfg.camera.width_px, cfg.camera.height_px);
+    if w == 0 || h == 0 {
+        return Err(SimError::Invalid(
+            "camera.width_px and height_px must be set for a simulated camera".into(),
+        ));
+    }
+    if !(s.fps > 0.0 && s.fps.is_finite()) {
+        return Err(SimError::Invalid(format!(
+            "fps must be positive, got {}",
+            s.fps
+        )));
+    }
+    let est_cfg = cfg.estimator(w, h).map_err(SimError::Invalid)?;
+    let intr = est_cfg.intrinsics;
+    let unc = est_cfg.uncertainty;
+    let calib = if s.draw_calibration_error {
+        normals::<3>(s.seed, SENSOR_CALIB, 0)
+    } else {
+        [0.0; 3]
+    };
+    let true_cam = CameraModel {
+        focal_px: intr.focal_px * (1.0 + unc.sigmas.u_focal_rel * calib[0]),
+        cx_px: intr.cx_px + unc.sigmas.u_principal_px * calib[1],
+        cy_px: intr.cy_px + unc.sigmas.u_principal_px * calib[2],
+        width_px: w as i32,
+        height_px: h as i32,
+        r_cam_to_body: est_cfg.mount.r_cam_to_body,
+    };
+    let tex = match &s.texture {
+        TextureSpec::File { path, m_per_px } => GroundTexture::from_file(path, *m_per_px)?,
+        TextureSpec::Procedural {
+            seed,
+            size_px,
+            m_per_px,
+        } => GroundTexture::procedural(*seed, *size_px, *m_per_px)?,
+    };
+    let renderer = Renderer::new(&tex)?;
+    let mut fe = FrontEnd::new(cfg.frontend.clone(), cfg.undistort(&intr))
+        .map_err(|e| SimError::Invalid(e.to_string()))?;
+
+    // fly the whole mission first (cheap), keeping the truth history for the sensors
+    let mut vehicle = Vehicle::new(&s.mission, s.vehicle, s.seed);
+    let mut hist = vec![*vehicle.state()];
+    let limit_us = 3_600_000_000u64;
+    while !vehicle.done() && vehicle.state().t_us < limit_us {
+        vehicle.step(DT_US);
+        hist.push(*vehicle.state());
+    }
+    let period_us = (1e6 / s.fps).round() as u64;
+    let frame_times: Vec<u64> = (0..)
+        .map(|k| k * period_us)
+        .take_while(|t| *t <= vehicle.state().t_us)
+        .filter(|t| truth_at(&hist, *t).is_some_and(|st| st.vo))
+        .collect();
+    let total = frame_times.len();
+
+    let imu = |t_us: u64| -> Option<Attitude> {
+        let (k, ts) = latest_sample(t_us, s.imu.rate_hz, s.imu.latency_us)?;
+        let st = truth_at(&hist, ts)?;
+        let n = normals::<3>(s.seed, SENSOR_IMU, k);
+        Some(Attitude {
+            roll_rad: st.roll_rad + s.imu.u_roll_deg.to_radians() * n[0],
+            pitch_rad: st.pitch_rad + s.imu.u_pitch_deg.to_radians() * n[1],
+            yaw_rad: st.yaw_rad + s.imu.u_yaw_deg.to_radians() * n[2],
+        })
+    };
+    let altimeter = |t_us: u64| -> Option<f64> {
+        let (k, ts) = latest_sample(t_us, s.altimeter.rate_hz, s.altimeter.latency_us)?;
+        let st = truth_at(&hist, ts)?;
+        Some(-st.pos_ned_m.z + s.altimeter.u_m * normals::<1>(s.seed, SENSOR_ALT, k)[0])
+    };
+
+    let mut est: Option<Estimator> = None;
+    let mut epochs = Vec::with_capacity(total);
+    let mut ingest = Ingest::default();
+    let mut failed = 0;
+    let mut img = Mat::default();
+    let mut scratch = Mat::default();
+    let mut samples: Vec<(u64, FrameSample)> = Vec::with_capacity(16);
+    let mut last_t: Option<u64> = None;
+    for (i, &t) in frame_times.iter().enumerate() {
+        progress(i, total);
+        let Some(truth) = truth_at(&hist, t).copied() else {
+            continue;
+        };
+        let contiguous = last_t.is_some_and(|l| t - l == period_us);
+        last_t = Some(t);
+        if !contiguous {
+            // a new VO segment starts from the true position plus the initial uncertainty
+            let n0 = normals::<2>(s.seed, SENSOR_START, t);
+            let p0 = Vector2::new(
+                truth.pos_ned_m.x + unc.sigmas.u_x0_m * n0[0],
+                truth.pos_ned_m.y + unc.sigmas.u_y0_m * n0[1],
+            );
+            match est.as_mut() {
+                Some(e) => e.reset(p0),
+                None => est = Some(Estimator::new_at(est_cfg, p0)),
+            }
+            fe.reset();
+            samples.clear();
+        }
+        let Some(e) = est.as_mut() else { continue };
+        let (Some(att), Some(depth)) = (imu(t), altimeter(t)) else {
+            continue;
+        };
+        renderer.render(
+            &truth.pos_ned_m,
+            &truth.r_body_to_ned(),
+            &true_cam,
+            &mut img,
+        )?;
+        apply_conditions(
+            &s.conditions,
+            &mut img,
+            s.seed ^ t.wrapping_mul(0x2545_F491_4F6C_DD1D),
+            &mut scratch,
+        )?;
+        let sample = FrameSample {
+            frame_id: i as u64,
+            t_us: t,
+            sensors: FrameInput {
+                attitude: att,
+                depth_m: depth,
+            },
+        };
+        let started = Instant::now();
+        if let Some((_, prev)) = samples.last() {
+            fe.set_motion_prior(Some(rotation_homography(
+                &intr,
+                &est_cfg.mount,
+                &prev.sensors.attitude,
+                &att,
+            )));
+        }
+        let outcome = fe
+            .push_frame(&img)
+            .map_err(|er| SimError::Invalid(er.to_string()))?;
+        let find = |samples: &[(u64, FrameSample)], idx: u64| {
+            samples.iter().find(|(k, _)| *k == idx).map(|(_, f)| *f)
+        };
+        let out = match outcome {
+            FrameOutcome::First { index } => {
+                samples.push((index, sample));
+                None
+            }
+            FrameOutcome::Pair {
+                prev_index,
+                cur_index,
+            } => {
+                let prev = find(&samples, prev_index);
+                samples.push((cur_index, sample));
+                prev.map(|prev| {
+                    e.step(
+                        t,
+                        &StepInput {
+                            prev,
+                            cur: sample,
+                            observation: Ok(fe.observation()),
+                        },
+                    )
+                })
+            }
+            FrameOutcome::NoEstimate {
+                prev_index,
+                cur_index,
+                reason,
+                usable,
+            } => {
+                let prev = prev_index.and_then(|p| find(&samples, p)).unwrap_or(sample);
+                if usable {
+                    samples.push((cur_index, sample));
+                }
+                Some(e.step(
+                    t,
+                    &StepInput {
+                        prev,
+                        cur: sample,
+                        observation: Err(reason),
+                    },
+                ))
+            }
+        };
+        if samples.len() > 8 {
+            samples.remove(0);
+        }
+        let ms = started.elapsed().as_secs_f64() * 1e3;
+        let (pos, cov, status, inliers) = match out {
+            Some(o) => {
+                let st = match o.status {
+                    StepStatus::Updated => "ok",
+                    StepStatus::NoEstimate(r) => {
+                        failed += 1;
+                        r.as_str()
+                    }
+                };
+                (o.pos_ne_m, o.cov, st, o.inliers)
+            }
+            None => (e.position_ne_m(), e.covariance(), "start", 0),
+        };
+        if status == "ok" || status == "start" {
+            let c21 = pose_cov21(
+                cov.var_n_m2(),
+                cov.var_e_m2(),
+                cov.cov_ne_m2(),
+                s.altimeter.u_m.powi(2),
+                [
+                    unc.sigmas.u_roll_rad.powi(2),
+                    unc.sigmas.u_pitch_rad.powi(2),
+                    unc.sigmas.u_yaw_rad.powi(2),
+                ],
+            );
+            ingest.offer(t, MAV_FRAME_LOCAL_FRD, MAV_FRAME_BODY_FRD, &c21, 0);
+        }
+        epochs.push(Epoch {
+            t_us: t,
+            truth_ned_m: [truth.pos_ned_m.x, truth.pos_ned_m.y, truth.pos_ned_m.z],
+            est_ned_m: [pos.x, pos.y, -depth],
+            sigma_n_m: cov.sigma_n_m(),
+            sigma_e_m: cov.sigma_e_m(),
+            cov_ne_m2: cov.cov_ne_m2(),
+            inliers,
+            status,
+            ms,
+        });
+    }
+    progress(total, total);
+    Ok(SimOutput {
+        epochs,
+        accepted_by_ekf: ingest.accepted_fraction(),
+        failed_pairs: failed,
+        true_camera: true_cam,
+        configured_focal_px: intr.focal_px,
+    })
+}
+
+/// Figures of merit of a flight (DESIGN.md definitions).
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    pub frames: usize,
+    pub failed_pairs: usize,
+    /// Truth path length over the VO epochs, m.
+    pub distance_m: f64,
+    pub rmse_m: f64,
+    pub max_error_m: f64,
+    pub final_error_m: f64,
+    /// (estimated path length − true path length) / true path length, %.
+    pub length_error_pct: f64,
+    /// Fraction of (epoch, axis) samples, axes north and east, with |error| ≤ N·σ_axis.
+    pub coverage_k1: f64,
+    pub coverage_k2: f64,
+    pub coverage_k3: f64,
+    /// Mean of eᵀΣ⁻¹e for the horizontal error (χ², 2 dof: honest → 2).
+    pub nees_mean: f64,
+    pub ms_per_frame_median: f64,
+    pub ms_per_frame_p99: f64,
+    /// Fraction of estimates ArduPilot 4.7's EKF3 ingest rules accept (frame ids, covariance,
+    /// rate, time order; not its innovation gate).
+    pub accepted_by_ekf: f64,
+    /// Final stated σ north / east, m.
+    pub final_sigma_n_m: f64,
+    pub final_sigma_e_m: f64,
+}
+
+/// Computes the summary.
+pub fn summarize(o: &SimOutput) -> Summary {
+    let ep = &o.epochs;
+    let mut sq = 0.0;
+    let mut max = 0.0f64;
+    let (mut c1, mut c2, mut c3, mut naxis) = (0usize, 0usize, 0usize, 0usize);
+    let mut nees = 0.0;
+    let mut n_nees = 0usize;
+    let (mut lt, mut le) = (0.0, 0.0);
+    for (i, e) in ep.iter().enumerate() {
+        let dn = e.est_ned_m[0] - e.truth_ned_m[0];
+        let de = e.est_ned_m[1] - e.truth_ned_m[1];
+        let err = dn.hypot(de);
+        sq += err * err;
+        max = max.max(err);
+        for (d, s) in [(dn, e.sigma_n_m), (de, e.sigma_e_m)] {
+            naxis += 1;
+            let r = d.abs() / s.max(1e-12);
+            c1 += usize::from(r <= 1.0);
+            c2 += usize::from(r <= 2.0);
+            c3 += usize::from(r <= 3.0);
+        }
+        let (a, b, c) = (e.sigma_n_m.powi(2), e.cov_ne_m2, e.sigma_e_m.powi(2));
+        let det = a * c - b * b;
+        if det > 0.0 {
+            nees += (c * dn * dn - 2.0 * b * dn * de + a * de * de) / det;
+            n_nees += 1;
+        }
+        if i > 0 {
+            let p = &ep[i - 1];
+            lt += (e.truth_ned_m[0] - p.truth_ned_m[0]).hypot(e.truth_ned_m[1] - p.truth_ned_m[1]);
+            le += (e.est_ned_m[0] - p.est_ned_m[0]).hypot(e.est_ned_m[1] - p.est_ned_m[1]);
+        }
+    }
+    let n = ep.len().max(1) as f64;
+    let mut ms: Vec<f64> = ep.iter().map(|e| e.ms).collect();
+    ms.sort_by(f64::total_cmp);
+    let q = |f: f64| {
+        if ms.is_empty() {
+            f64::NAN
+        } else {
+            ms[((ms.len() - 1) as f64 * f).round() as usize]
+        }
+    };
+    let last = ep.last();
+    let frac = |c: usize| {
+        if naxis == 0 {
+            f64::NAN
+        } else {
+            c as f64 / naxis as f64
+        }
+    };
+    Summary {
+        frames: ep.len(),
+        failed_pairs: o.failed_pairs,
+        distance_m: lt,
+        rmse_m: (sq / n).sqrt(),
+        max_error_m: max,
+        final_error_m: last.map_or(f64::NAN, |e| {
+            (e.est_ned_m[0] - e.truth_ned_m[0]).hypot(e.est_ned_m[1] - e.truth_ned_m[1])
+        }),
+        length_error_pct: if lt > 0.0 {
+            100.0 * (le - lt) / lt
+        } else {
+            f64::NAN
+        },
+        coverage_k1: frac(c1),
+        coverage_k2: frac(c2),
+        coverage_k3: frac(c3),
+        nees_mean: if n_nees == 0 {
+            f64::NAN
+        } else {
+            nees / n_nees as f64
+        },
+        ms_per_frame_median: q(0.5),
+        ms_per_frame_p99: q(0.99),
+        accepted_by_ekf: o.accepted_by_ekf,
+        final_sigma_n_m: last.map_or(f64::NAN, |e| e.sigma_n_m),
+        final_sigma_e_m: last.map_or(f64::NAN, |e| e.sigma_e_m),
+    }
+}
+
+/// The trajectory as CSV (t_us, truth n/e/d, estimate n/e/d, σn, σe, cov_ne, inliers, status).
+/// Deterministic: the same seed and config give the same bytes.
+pub fn trajectory_csv(o: &SimOutput) -> String {
+    let mut s = String::from("t_us,truth_n_m,truth_e_m,truth_d_m,est_n_m,est_e_m,est_d_m,sigma_n_m,sigma_e_m,cov_ne_m2,inliers,status\n");
+    for e in &o.epochs {
+        s.push_str(&format!(
+            "{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.8},{},{}\n",
+            e.t_us,
+            e.truth_ned_m[0],
+            e.truth_ned_m[1],
+            e.truth_ned_m[2],
+            e.est_ned_m[0],
+            e.est_ned_m[1],
+            e.est_ned_m[2],
+            e.sigma_n_m,
+            e.sigma_e_m,
+            e.cov_ne_m2,
+            e.inliers,
+            e.status
+        ));
+    }
+    s
+}

@@ -1,0 +1,112 @@
+//! Lock-step software-in-the-loop flights (simulated clock, no sleeps): determinism, the thesis
+//! anchors, and whether the stated uncertainty is honest over seeds.
+
+use vouch::cli::sim::{settings, SimArgs};
+use vouch::sitl::{run, summarize, trajectory_csv, SimSettings, Summary};
+
+fn args(mission: &str, seed: u64) -> SimArgs {
+    SimArgs {
+        mission: mission.into(),
+        texture: None,
+        texture_m_per_px: 0.05,
+        detector: None,
+        model: None,
+        lighting: "noon".into(),
+        snr_db: None,
+        blur_px: 0.0,
+        seed,
+        out: std::env::temp_dir(),
+        config: None,
+        fps: 4.0,
+        gust_m_s2: 0.3,
+        exact_calibration: false,
+        json: true,
+    }
+}
+
+fn fly(s: &SimSettings) -> (Summary, String) {
+    let out = run(s, &mut |_, _| {}).expect("flight");
+    (summarize(&out), trajectory_csv(&out))
+}
+
+#[test]
+fn same_seed_gives_byte_identical_csv() {
+    let s = settings(&args("delivery", 3)).expect("settings");
+    let (a, csv_a) = fly(&s);
+    let (_, csv_b) = fly(&s);
+    assert_eq!(csv_a, csv_b);
+    assert!(
+        a.frames > 40,
+        "delivery should give ~48 VO frames, got {}",
+        a.frames
+    );
+    let other = settings(&args("delivery", 4)).expect("settings");
+    assert_ne!(fly(&other).1, csv_a, "another seed must differ");
+}
+
+#[test]
+fn delivery_length_error_within_1_percent() {
+    // protocol: the camera's calibration is exact (no drawn focal error: a 1 % focal error is a
+    // 1 % scale error whatever the VO does); IMU, altimeter, gusts and start error as stated.
+    let mut a = args("delivery", 1);
+    a.exact_calibration = true;
+    let (s, _) = fly(&settings(&a).expect("settings"));
+    println!("delivery: {s:?}");
+    assert!(
+        (s.distance_m - 60.0).abs() < 2.0,
+        "distance {}",
+        s.distance_m
+    );
+    assert!(
+        s.length_error_pct.abs() <= 1.0,
+        "length error {:.3} %",
+        s.length_error_pct
+    );
+    assert_eq!(s.failed_pairs, 0);
+    assert_eq!(s.accepted_by_ekf, 1.0);
+}
+
+#[test]
+fn square_max_error_within_half_a_metre() {
+    let mut a = args("square", 1);
+    a.exact_calibration = true;
+    let (s, _) = fly(&settings(&a).expect("settings"));
+    println!("square: {s:?}");
+    assert!(s.distance_m > 150.0, "distance {}", s.distance_m);
+    assert!(s.max_error_m <= 0.5, "max error {:.3} m", s.max_error_m);
+}
+
+#[test]
+fn k2_coverage_over_20_seeds_between_090_and_099() {
+    let (mut c1, mut c2, mut c3, mut nees) = (0.0, 0.0, 0.0, 0.0);
+    let n = 20;
+    for seed in 0..n {
+        let (s, _) = fly(&settings(&args("delivery", 100 + seed)).expect("settings"));
+        println!(
+            "seed {:3}: final err {:.3} m, σ {:.3}/{:.3}, k2 {:.3}, NEES {:.2}",
+            100 + seed,
+            s.final_error_m,
+            s.final_sigma_n_m,
+            s.final_sigma_e_m,
+            s.coverage_k2,
+            s.nees_mean
+        );
+        c1 += s.coverage_k1;
+        c2 += s.coverage_k2;
+        c3 += s.coverage_k3;
+        nees += s.nees_mean;
+    }
+    let nf = n as f64;
+    println!(
+        "over {n} seeds: coverage k1 {:.3} k2 {:.3} k3 {:.3}, NEES {:.2}",
+        c1 / nf,
+        c2 / nf,
+        c3 / nf,
+        nees / nf
+    );
+    assert!(
+        (0.90..=0.99).contains(&(c2 / nf)),
+        "k = 2 coverage {:.3}",
+        c2 / nf
+    );
+}
