@@ -47,6 +47,28 @@ impl CliError {
     }
 }
 
+/// Applies the command-line overrides shared by the commands to a configuration.
+///
+/// # Errors
+/// An unknown or unavailable detector.
+pub fn apply_overrides(
+    cfg: &mut crate::config::Config,
+    detector: Option<&str>,
+    model: Option<&str>,
+) -> Result<(), CliError> {
+    if let Some(d) = detector {
+        cfg.frontend.detector = crate::frontend::DetectorKind::parse(d).map_err(CliError::usage)?;
+    }
+    if let Some(m) = model {
+        cfg.model = crate::config::ModelChoice(if m == "nadir" {
+            crate::core::ModelKind::Nadir
+        } else {
+            crate::core::ModelKind::Attitude
+        });
+    }
+    Ok(())
+}
+
 /// Runs a parsed command line.
 ///
 /// # Errors

@@ -1,9 +1,9 @@
 //! `vouch pair`: the camera's displacement between two images, with its uncertainty.
 
 use super::CliError;
-use crate::config::{Config, ModelChoice};
-use crate::core::{Attitude, Estimator, FrameInput, ModelKind};
-use crate::frontend::{DetectorKind, FrameOutcome, FrontEnd};
+use crate::config::Config;
+use crate::core::{Attitude, Estimator, FrameInput};
+use crate::frontend::{FrameOutcome, FrontEnd};
 use clap::Args;
 use opencv::core::Mat;
 use opencv::imgcodecs;
@@ -85,16 +85,7 @@ pub fn run(a: &PairArgs) -> Result<(), CliError> {
         Some(p) => Config::load(p).map_err(|e| CliError::usage(e.to_string()))?,
         None => Config::default(),
     };
-    if let Some(d) = &a.detector {
-        cfg.frontend.detector = DetectorKind::parse(d).map_err(CliError::usage)?;
-    }
-    if let Some(m) = &a.model {
-        cfg.model = ModelChoice(if m == "nadir" {
-            ModelKind::Nadir
-        } else {
-            ModelKind::Attitude
-        });
-    }
+    super::apply_overrides(&mut cfg, a.detector.as_deref(), a.model.as_deref())?;
     if let Some(f) = a.focal_px {
         if !(f.is_finite() && f > 0.0) {
             return Err(CliError::usage(format!(

@@ -1,9 +1,7 @@
 //! `vouch sim`: fly a simulated vehicle and run vouch against it.
 
 use super::CliError;
-use crate::config::{Config, ModelChoice};
-use crate::core::ModelKind;
-use crate::frontend::DetectorKind;
+use crate::config::Config;
 use crate::sitl::{self, SimSettings, TextureSpec};
 use clap::Args;
 use serde_json::json;
@@ -80,16 +78,7 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
         cfg.camera.width_px = 1920;
         cfg.camera.height_px = 1080;
     }
-    if let Some(d) = &a.detector {
-        cfg.frontend.detector = DetectorKind::parse(d).map_err(CliError::usage)?;
-    }
-    if let Some(m) = &a.model {
-        cfg.model = ModelChoice(if m == "nadir" {
-            ModelKind::Nadir
-        } else {
-            ModelKind::Attitude
-        });
-    }
+    super::apply_overrides(&mut cfg, a.detector.as_deref(), a.model.as_deref())?;
     let mission = Mission::from_arg(&a.mission).map_err(|e| CliError::usage(e.to_string()))?;
     let lighting = Lighting::parse(&a.lighting).map_err(CliError::usage)?;
     if !(a.texture_m_per_px > 0.0 && a.texture_m_per_px.is_finite()) {

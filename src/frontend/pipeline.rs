@@ -522,14 +522,7 @@ impl FrontEnd {
                     response: q,
                 });
             }
-            self.bucketing.select(
-                &self.cands,
-                w,
-                h,
-                self.cfg.grid_cols,
-                self.cfg.grid_rows,
-                self.cfg.max_features,
-            );
+            select_candidates(&mut self.bucketing, &self.cands, &self.cfg, w, h);
             self.cur.kps.clear();
             self.cur.pts.clear();
             for &i in &self.bucketing.selected {
@@ -548,14 +541,7 @@ impl FrontEnd {
                 response: kp.response(),
             });
         }
-        self.bucketing.select(
-            &self.cands,
-            w,
-            h,
-            self.cfg.grid_cols,
-            self.cfg.grid_rows,
-            self.cfg.max_features,
-        );
+        select_candidates(&mut self.bucketing, &self.cands, &self.cfg, w, h);
         self.cur.kps.clear();
         for &i in &self.bucketing.selected {
             self.cur.kps.push(self.raw_kps.get(i)?);
@@ -800,4 +786,9 @@ impl FrontEnd {
         self.has_prev = true;
         self.prev_index = index;
     }
+}
+
+/// Bucketing of `cands` over the configured grid of a `w × h` detection image.
+fn select_candidates(b: &mut Bucketing, cands: &[Candidate], c: &FrontEndConfig, w: f32, h: f32) {
+    b.select(cands, w, h, c.grid_cols, c.grid_rows, c.max_features);
 }
