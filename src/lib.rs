@@ -9,6 +9,7 @@
 //! - [`config`]: typed TOML configuration.
 //! - [`cli`]: the command line.
 
+pub mod bridge;
 pub mod cli;
 pub mod config;
 pub mod core;

@@ -7,6 +7,7 @@
 //! the IMU and altimeter carry their stated noise, and the estimate starts from the true position
 //! plus a draw of u_x0, u_y0. Coverage over seeds then tests the propagation, not a tautology.
 
+use crate::bridge::{pose_cov21, Bridge};
 use crate::config::Config;
 use crate::core::geometry::rotation_homography;
 use crate::core::{Attitude, Estimator, FrameInput, FrameSample, StepInput, StepStatus};
@@ -15,6 +16,8 @@ use nalgebra::Vector2;
 use opencv::core::Mat;
 use serde::Serialize;
 use std::time::Instant;
+use vouch_hal::mavio::pipe;
+use vouch_sim::autopilot::SimAutopilot;
 use vouch_sim::conditions::{apply as apply_conditions, ImageConditions};
 use vouch_sim::ekf_ingest::{Ingest, MAV_FRAME_BODY_FRD, MAV_FRAME_LOCAL_FRD};
 use vouch_sim::sensors::{latest_sample, normals, AltimeterModel, ImuModel};
@@ -59,6 +62,20 @@ pub struct SimSettings {
     pub draw_calibration_error: bool,
     /// Camera, front end, uncertainty and model (the camera size must be set).
     pub config: Config,
+    /// How attitude and height reach the estimator and the pose reaches the autopilot.
+    pub link: SensorPath,
+}
+
+/// The path between the simulated autopilot and vouch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SensorPath {
+    /// Real MAVLink 2 bytes through an in-process pipe: the simulated autopilot streams
+    /// ATTITUDE and DISTANCE_SENSOR once asked, vouch's bridge decodes them, interpolates to the
+    /// frame time and sends ODOMETRY back, which the autopilot takes through EKF3's rules.
+    Mavlink,
+    /// The sensor models sampled directly at frame time (no wire format).
+    Direct,
 }
 
 /// One camera epoch during visual odometry.
@@ -90,29 +107,6 @@ pub struct SimOutput {
 
 fn truth_at(hist: &[TruthState], t_us: u64) -> Option<&TruthState> {
     hist.get((t_us / DT_US) as usize)
-}
-
-/// The 21-float upper triangle (row-major) of a 6×6 pose covariance from the horizontal 2×2 and
-/// vertical / angular variances: the one conversion to MAVLink's layout.
-pub fn pose_cov21(var_n: f64, var_e: f64, cov_ne: f64, var_d: f64, var_ang: [f64; 3]) -> [f32; 21] {
-    let mut m = [[0.0f64; 6]; 6];
-    m[0][0] = var_n;
-    m[1][1] = var_e;
-    m[0][1] = cov_ne;
-    m[1][0] = cov_ne;
-    m[2][2] = var_d;
-    for i in 0..3 {
-        m[3 + i][3 + i] = var_ang[i];
-    }
-    let mut out = [0.0f32; 21];
-    let mut k = 0;
-    for (r, row) in m.iter().enumerate() {
-        for v in row.iter().skip(r) {
-            out[k] = *v as f32;
-            k += 1;
-        }
-    }
-    out
 }
 
 /// Flies the mission. `progress(done, total)` is called once per camera frame.
@@ -170,12 +164,12 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
         hist.push(*vehicle.state());
     }
     let period_us = (1e6 / s.fps).round() as u64;
-    let frame_times: Vec<u64> = (0..)
-        .map(|k| k * period_us)
-        .take_while(|t| *t <= vehicle.state().t_us)
-        .filter(|t| truth_at(&hist, *t).is_some_and(|st| st.vo))
-        .collect();
-    let total = frame_times.len();
+    let is_frame = |t: u64, st: &TruthState| t.is_multiple_of(period_us) && st.vo;
+    let total = hist
+        .iter()
+        .enumerate()
+        .filter(|(j, st)| is_frame(*j as u64 * DT_US, st))
+        .count();
 
     let imu = |t_us: u64| -> Option<Attitude> {
         let (k, ts) = latest_sample(t_us, s.imu.rate_hz, s.imu.latency_us)?;
@@ -193,6 +187,10 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
         Some(-st.pos_ned_m.z + s.altimeter.u_m * normals::<1>(s.seed, SENSOR_ALT, k)[0])
     };
 
+    let (ap_end, br_end) = pipe();
+    let mut autopilot = SimAutopilot::new(ap_end.rx, ap_end.tx, s.seed, s.imu, s.altimeter);
+    let mut bridge = Bridge::new(br_end.rx, br_end.tx);
+    let mavlink = s.link == SensorPath::Mavlink;
     let mut est: Option<Estimator> = None;
     let mut epochs = Vec::with_capacity(total);
     let mut ingest = Ingest::default();
@@ -201,11 +199,21 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
     let mut scratch = Mat::default();
     let mut samples: Vec<(u64, FrameSample)> = Vec::with_capacity(16);
     let mut last_t: Option<u64> = None;
-    for (i, &t) in frame_times.iter().enumerate() {
-        progress(i, total);
-        let Some(truth) = truth_at(&hist, t).copied() else {
+    let mut i = 0usize;
+    for (j, truth) in hist.iter().enumerate() {
+        let t = j as u64 * DT_US;
+        if mavlink {
+            autopilot.step(t, truth);
+            bridge.receive(t);
+            bridge.poll_out(t);
+            autopilot.receive(t);
+        }
+        if !is_frame(t, truth) {
             continue;
-        };
+        }
+        progress(i, total);
+        i += 1;
+        let truth = *truth;
         let contiguous = last_t.is_some_and(|l| t - l == period_us);
         last_t = Some(t);
         if !contiguous {
@@ -223,7 +231,33 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
             samples.clear();
         }
         let Some(e) = est.as_mut() else { continue };
-        let (Some(att), Some(depth)) = (imu(t), altimeter(t)) else {
+        let sensors = if mavlink {
+            bridge
+                .attitude_at(t)
+                .and_then(|a| bridge.height_at(t).map(|h| (a, h)))
+                .ok()
+        } else {
+            imu(t).zip(altimeter(t))
+        };
+        let truth_ned = [truth.pos_ned_m.x, truth.pos_ned_m.y, truth.pos_ned_m.z];
+        let Some((att, depth)) = sensors else {
+            // stale or missing attitude/height: no pose, the chain restarts when they return
+            failed += 1;
+            let c = e.covariance();
+            let p = e.position_ne_m();
+            epochs.push(Epoch {
+                t_us: t,
+                truth_ned_m: truth_ned,
+                est_ned_m: [p.x, p.y, f64::NAN],
+                sigma_n_m: c.sigma_n_m(),
+                sigma_e_m: c.sigma_e_m(),
+                cov_ne_m2: c.cov_ne_m2(),
+                inliers: 0,
+                status: "stale_sensor",
+                ms: 0.0,
+            });
+            fe.reset();
+            samples.clear();
             continue;
         };
         renderer.render(
@@ -306,8 +340,7 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
         if samples.len() > 8 {
             samples.remove(0);
         }
-        let ms = started.elapsed().as_secs_f64() * 1e3;
-        let (pos, cov, status, inliers) = match out {
+        let (pos, cov, status, inliers, resets) = match out {
             Some(o) => {
                 let st = match o.status {
                     StepStatus::Updated => "ok",
@@ -316,15 +349,13 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
                         r.as_str()
                     }
                 };
-                (o.pos_ne_m, o.cov, st, o.inliers)
+                (o.pos_ne_m, o.cov, st, o.inliers, o.reset_counter)
             }
-            None => (e.position_ne_m(), e.covariance(), "start", 0),
+            None => (e.position_ne_m(), e.covariance(), "start", 0, 0),
         };
         if status == "ok" || status == "start" {
             let c21 = pose_cov21(
-                cov.var_n_m2(),
-                cov.var_e_m2(),
-                cov.cov_ne_m2(),
+                &cov,
                 s.altimeter.u_m.powi(2),
                 [
                     unc.sigmas.u_roll_rad.powi(2),
@@ -332,11 +363,25 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
                     unc.sigmas.u_yaw_rad.powi(2),
                 ],
             );
-            ingest.offer(t, MAV_FRAME_LOCAL_FRD, MAV_FRAME_BODY_FRD, &c21, 0);
+            // quality 0–100: the inlier count, saturating at 100
+            let quality = inliers.min(100) as i8;
+            if mavlink {
+                bridge.send_odometry(t, [pos.x, pos.y, -depth], &c21, &att, resets as u8, quality);
+                autopilot.receive(t);
+            } else {
+                ingest.offer(
+                    t,
+                    MAV_FRAME_LOCAL_FRD,
+                    MAV_FRAME_BODY_FRD,
+                    &c21,
+                    resets as u8,
+                );
+            }
         }
+        let ms = started.elapsed().as_secs_f64() * 1e3;
         epochs.push(Epoch {
             t_us: t,
-            truth_ned_m: [truth.pos_ned_m.x, truth.pos_ned_m.y, truth.pos_ned_m.z],
+            truth_ned_m: truth_ned,
             est_ned_m: [pos.x, pos.y, -depth],
             sigma_n_m: cov.sigma_n_m(),
             sigma_e_m: cov.sigma_e_m(),
@@ -349,7 +394,11 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
     progress(total, total);
     Ok(SimOutput {
         epochs,
-        accepted_by_ekf: ingest.accepted_fraction(),
+        accepted_by_ekf: if mavlink {
+            autopilot.ingest.accepted_fraction()
+        } else {
+            ingest.accepted_fraction()
+        },
         failed_pairs: failed,
         true_camera: true_cam,
         configured_focal_px: intr.focal_px,

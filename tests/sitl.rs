@@ -20,6 +20,7 @@ fn args(mission: &str, seed: u64) -> SimArgs {
         fps: 4.0,
         gust_m_s2: 0.3,
         exact_calibration: false,
+        direct: false,
         json: true,
     }
 }

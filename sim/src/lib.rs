@@ -7,6 +7,7 @@
 //! (lighting, noise, blur), missions, a kinematic multirotor, sensor models, and ArduPilot's
 //! external-navigation ingest rules.
 
+pub mod autopilot;
 pub mod conditions;
 pub mod ekf_ingest;
 pub mod mission;

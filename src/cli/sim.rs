@@ -57,6 +57,10 @@ pub struct SimArgs {
     /// length and principal point are drawn from the configured u_c and u_pp).
     #[arg(long)]
     pub exact_calibration: bool,
+    /// Sample the sensor models directly instead of going through MAVLink bytes (the default
+    /// runs the simulated autopilot and vouch's bridge over an in-process byte pipe).
+    #[arg(long)]
+    pub direct: bool,
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
@@ -126,6 +130,11 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
         },
         draw_calibration_error: !a.exact_calibration,
         config: cfg,
+        link: if a.direct {
+            sitl::SensorPath::Direct
+        } else {
+            sitl::SensorPath::Mavlink
+        },
     })
 }
 
@@ -172,6 +181,7 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
                 "configured_focal_px": out.configured_focal_px, "true_focal_px": out.true_camera.focal_px,
                 "true_principal_px": [out.true_camera.cx_px, out.true_camera.cy_px],
                 "epochs": s.config.uncertainty.epochs,
+                "link": s.link,
             }),
         );
     }

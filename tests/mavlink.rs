@@ -1,0 +1,266 @@
+//! The simulated autopilot and vouch's bridge over real MAVLink bytes: round trips byte for byte,
+//! ArduCopter's stream behaviour, staleness, reboot, corrupt bytes, and UDP loopback.
+
+use mavlink::dialects::ardupilotmega::*;
+use nalgebra::Vector3;
+use std::io::Write;
+use vouch::bridge::{pose_cov21, Bridge, Unavailable, COMPONENT_ID};
+use vouch::core::{Attitude, Cov2};
+use vouch_hal::mavio::{pipe, ByteQueue, MavDecoder, MavEncoder, PipeEnd, UdpLink};
+use vouch_sim::autopilot::SimAutopilot;
+use vouch_sim::sensors::{AltimeterModel, ImuModel};
+use vouch_sim::TruthState;
+
+fn truth(t_us: u64) -> TruthState {
+    TruthState {
+        t_us,
+        pos_ned_m: Vector3::new(3.0, -2.0, -42.0),
+        vel_ned_m_s: Vector3::new(5.0, 0.0, 0.0),
+        roll_rad: 0.05,
+        pitch_rad: -0.08,
+        yaw_rad: 1.2,
+        vo: true,
+    }
+}
+
+fn noiseless() -> (ImuModel, AltimeterModel) {
+    (
+        ImuModel {
+            u_roll_deg: 0.0,
+            u_pitch_deg: 0.0,
+            u_yaw_deg: 0.0,
+            ..ImuModel::default()
+        },
+        AltimeterModel {
+            u_m: 0.0,
+            ..AltimeterModel::default()
+        },
+    )
+}
+
+type Ap = SimAutopilot<ByteQueue, ByteQueue>;
+type Br = Bridge<ByteQueue, ByteQueue>;
+
+fn pair() -> (Ap, Br) {
+    let (a, b): (PipeEnd, PipeEnd) = pipe();
+    let (imu, alt) = noiseless();
+    (
+        SimAutopilot::new(a.rx, a.tx, 1, imu, alt),
+        Bridge::new(b.rx, b.tx),
+    )
+}
+
+fn run(ap: &mut Ap, br: &mut Br, from_us: u64, to_us: u64) {
+    let mut t = from_us;
+    while t <= to_us {
+        ap.step(t, &truth(t));
+        br.receive(t);
+        br.poll_out(t);
+        ap.receive(t);
+        t += 5_000;
+    }
+}
+
+#[test]
+fn autopilot_streams_nothing_until_asked_then_the_bridge_decodes_its_values() {
+    let (mut ap, mut br) = pair();
+    // before the bridge asks: heartbeats only
+    ap.step(0, &truth(0));
+    ap.step(100_000, &truth(100_000));
+    br.receive(100_000);
+    assert_eq!(br.stats.attitude, 0);
+    assert_eq!(br.target(), Some((1, 1)));
+    assert_eq!(br.attitude_at(100_000), Err(Unavailable::NoData));
+    run(&mut ap, &mut br, 105_000, 2_000_000);
+    assert_eq!(ap.interval_us(30), Some(20_000));
+    assert_eq!(ap.interval_us(132), Some(50_000));
+    assert!(ap.companion_heartbeats >= 2);
+    // ~50 Hz attitude over ~1.9 s
+    assert!(
+        (90..=100).contains(&br.stats.attitude),
+        "attitude messages {}",
+        br.stats.attitude
+    );
+    let a = br.attitude_at(2_000_000).expect("attitude");
+    assert!(
+        (a.roll_rad - 0.05).abs() < 1e-6
+            && (a.pitch_rad + 0.08).abs() < 1e-6
+            && (a.yaw_rad - 1.2).abs() < 1e-6
+    );
+    // the range is the slant along body z, converted back to the vertical 42 m (cm resolution)
+    let h = br.height_at(2_000_000).expect("height");
+    assert!((h - 42.0).abs() < 0.006, "height {h}");
+    // stale after 500 ms without messages
+    assert_eq!(br.attitude_at(2_600_000), Err(Unavailable::Stale));
+}
+
+#[test]
+fn odometry_round_trip_is_byte_for_byte() {
+    let (mut ap, mut br) = pair();
+    run(&mut ap, &mut br, 0, 500_000);
+    let mut cov = Cov2::from_sigmas(0.3, 0.2);
+    cov.add_outer(&nalgebra::Vector2::new(0.05, -0.02), 1.0);
+    let c21 = pose_cov21(&cov, 0.03f64.powi(2), [1e-7, 1e-7, 7e-6]);
+    let att = Attitude::from_deg(2.0, -3.0, 45.0);
+    // capture the bridge's bytes on their way
+    let (tap_a, tap_b) = pipe();
+    let mut tap_bridge = Bridge::new(tap_a.rx.clone(), tap_a.tx.clone());
+    tap_bridge.send_odometry(1_234_567, [10.5, -3.25, -42.0], &c21, &att, 3, 77);
+    let mut raw = Vec::new();
+    let mut q = tap_b.rx.clone();
+    std::io::Read::read_to_end(&mut q, &mut raw).ok();
+    // the autopilot's parser
+    let mut dec = MavDecoder::new(&raw[..]);
+    let (h, m) = dec.poll().expect("decoded");
+    assert_eq!(h.component_id, COMPONENT_ID);
+    let MavMessage::ODOMETRY(o) = &m else {
+        panic!("expected ODOMETRY, got {m:?}")
+    };
+    assert_eq!(o.time_usec, 1_234_567);
+    assert_eq!((o.x, o.y, o.z), (10.5, -3.25, -42.0));
+    assert_eq!(o.pose_covariance, c21);
+    assert_eq!(o.frame_id, MavFrame::MAV_FRAME_LOCAL_FRD);
+    assert_eq!(o.child_frame_id, MavFrame::MAV_FRAME_BODY_FRD);
+    assert_eq!((o.reset_counter, o.quality), (3, 77));
+    // re-encoding what was parsed gives the same bytes
+    let mut enc = MavEncoder::new(h.system_id as u8, h.component_id);
+    let mut again = Vec::new();
+    enc.encode(&m, &mut again).expect("encode");
+    assert_eq!(again, raw, "re-encoded ODOMETRY differs");
+    // and through the live pipe the autopilot accepts it under EKF3's rules
+    br.send_odometry(600_000, [1.0, 2.0, -42.0], &c21, &att, 0, 90);
+    ap.receive(600_000);
+    let r = ap.received.last().expect("received");
+    assert!(r.verdict.accepted, "{:?}", r.verdict);
+    assert!((r.verdict.pos_err_m - (cov.var_n_m2() + cov.var_e_m2() + 0.0009).sqrt()).abs() < 1e-6);
+}
+
+#[test]
+fn autopilot_messages_round_trip_through_the_bridge_decoder() {
+    // every message type the autopilot sends parses and re-encodes to the same bytes
+    let (a, b) = pipe();
+    let (imu, alt) = noiseless();
+    let mut ap = SimAutopilot::new(a.rx, a.tx, 1, imu, alt);
+    // ask for all streams directly
+    let mut enc = MavEncoder::new(1, COMPONENT_ID);
+    let mut w = b.tx.clone();
+    for id in [30u32, 132, 33, 2] {
+        let cmd = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: id as f32,
+            param2: 100_000.0,
+            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        });
+        enc.encode(&cmd, &mut w).expect("encode");
+    }
+    ap.receive(0);
+    ap.step(0, &truth(0));
+    let mut raw = Vec::new();
+    std::io::Read::read_to_end(&mut b.rx.clone(), &mut raw).ok();
+    let mut dec = MavDecoder::new(&raw[..]);
+    let mut off = 0;
+    let mut kinds = Vec::new();
+    while let Some((h, m)) = dec.poll() {
+        let mut again = Vec::new();
+        MavEncoder::new(h.system_id as u8, h.component_id)
+            .encode(&m, &mut again)
+            .ok();
+        // sequence numbers differ between encoders: compare with it patched in
+        again[4] = h.sequence;
+        let crc_free = |v: &[u8]| v[..v.len() - 2].to_vec();
+        assert_eq!(
+            crc_free(&again),
+            crc_free(&raw[off..off + again.len()]),
+            "{m:?}"
+        );
+        off += again.len();
+        kinds.push(format!("{m:?}").split('(').next().unwrap_or("").to_string());
+    }
+    for k in [
+        "HEARTBEAT",
+        "COMMAND_ACK",
+        "ATTITUDE",
+        "DISTANCE_SENSOR",
+        "GLOBAL_POSITION_INT",
+        "SYSTEM_TIME",
+    ] {
+        assert!(kinds.iter().any(|x| x == k), "{k} missing from {kinds:?}");
+    }
+    assert_eq!(dec.bad_frames, 0);
+}
+
+#[test]
+fn reboot_and_corrupt_bytes_are_survived() {
+    let (a, b) = pipe();
+    let (imu, alt) = noiseless();
+    let mut noisy_tx = a.tx.clone();
+    let mut ap = SimAutopilot::new(a.rx, a.tx, 1, imu, alt);
+    let mut br = Bridge::new(b.rx, b.tx);
+    run(&mut ap, &mut br, 0, 3_000_000);
+    // garbage on the wire: a truncated frame and random bytes
+    noisy_tx
+        .write_all(&[0xFD, 0x1C, 0x00, 0x00, 0x07, 0x01, 0x01, 0x1E])
+        .expect("w");
+    noisy_tx
+        .write_all(
+            &(0..300u32)
+                .map(|i| (i * 97 % 251) as u8)
+                .collect::<Vec<_>>(),
+        )
+        .expect("w");
+    run(&mut ap, &mut br, 3_005_000, 4_000_000);
+    assert!(
+        br.attitude_at(4_000_000).is_ok(),
+        "attitude resumes after garbage"
+    );
+    // reboot: time_boot_ms restarts; streams stop until asked again
+    let before = br.stats.autopilot_reboots;
+    ap.reboot(4_000_000);
+    run(&mut ap, &mut br, 4_005_000, 8_000_000);
+    assert!(
+        ap.interval_us(30).is_some(),
+        "the bridge asked for the streams again"
+    );
+    let a = br.attitude_at(8_000_000).expect("attitude after reboot");
+    assert!((a.yaw_rad - 1.2).abs() < 1e-6);
+    assert_eq!(
+        br.stats.autopilot_reboots,
+        before + 1,
+        "reboot detected from time_boot_ms"
+    );
+}
+
+#[test]
+fn udp_loopback_link() {
+    let any: std::net::SocketAddr = "127.0.0.1:0".parse().expect("addr");
+    let ap_link = UdpLink::new(any, any).expect("bind");
+    let br_link = UdpLink::new(any, ap_link.local_addr().expect("addr")).expect("bind");
+    ap_link
+        .connect(br_link.local_addr().expect("addr"))
+        .expect("connect");
+    let (imu, alt) = noiseless();
+    let mut ap = SimAutopilot::new(ap_link.try_clone().expect("clone"), ap_link, 1, imu, alt);
+    let mut br = Bridge::new(br_link.try_clone().expect("clone"), br_link);
+    // lock-step over real sockets: each step waits (bounded) until the datagrams have arrived,
+    // so nothing depends on scheduling luck
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    let mut t = 0u64;
+    while br.stats.attitude < 20 && std::time::Instant::now() < deadline {
+        ap.step(t, &truth(t));
+        br.receive(t);
+        br.poll_out(t);
+        ap.receive(t);
+        std::thread::sleep(std::time::Duration::from_micros(200));
+        t += 5_000;
+    }
+    assert_eq!(br.target(), Some((1, 1)), "heartbeat over UDP loopback");
+    assert!(
+        br.stats.attitude >= 20,
+        "ATTITUDE stream over UDP: {} messages",
+        br.stats.attitude
+    );
+    let a = br.attitude_at(t).expect("attitude");
+    assert!((a.roll_rad - 0.05).abs() < 1e-6);
+}
