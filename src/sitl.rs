@@ -99,6 +99,10 @@ pub struct Epoch {
 pub struct SimOutput {
     pub epochs: Vec<Epoch>,
     pub accepted_by_ekf: f64,
+    /// The autopilot's ingest record (offered, accepted, rejections by reason, timeouts, resets).
+    pub ekf: Ingest,
+    /// What crossed the MAVLink link (empty in direct mode).
+    pub bridge: Option<crate::bridge::BridgeStats>,
     pub failed_pairs: usize,
     /// True focal length and principal point of the simulated camera.
     pub true_camera: CameraModel,
@@ -196,14 +200,15 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
     let mut ingest = Ingest::default();
     let mut failed = 0;
     let mut img = Mat::default();
-    let mut scratch = Mat::default();
+    let mut scratch = vouch_sim::conditions::ConditionBuffers::default();
     let mut samples: Vec<(u64, FrameSample)> = Vec::with_capacity(16);
     let mut last_t: Option<u64> = None;
     let mut i = 0usize;
     for (j, truth) in hist.iter().enumerate() {
         let t = j as u64 * DT_US;
         if mavlink {
-            autopilot.step(t, truth);
+            let lag = (s.imu.latency_us / DT_US) as usize;
+            autopilot.step(t, &hist[j.saturating_sub(lag)]);
             bridge.receive(t);
             bridge.poll_out(t);
             autopilot.receive(t);
@@ -399,6 +404,12 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
         } else {
             ingest.accepted_fraction()
         },
+        ekf: if mavlink {
+            autopilot.ingest.clone()
+        } else {
+            ingest
+        },
+        bridge: mavlink.then(|| bridge.stats.clone()),
         failed_pairs: failed,
         true_camera: true_cam,
         configured_focal_px: intr.focal_px,

@@ -20,6 +20,9 @@ fn args(mission: &str, seed: u64) -> SimArgs {
         fps: 4.0,
         gust_m_s2: 0.3,
         exact_calibration: false,
+        imu_rate_hz: 100.0,
+        alt_rate_hz: 20.0,
+        sensor_latency_ms: 0.0,
         direct: false,
         json: true,
     }

@@ -29,6 +29,8 @@ pub struct ReceivedPose {
     pub verdict: Verdict,
     /// ODOMETRY (true) or VISION_POSITION_ESTIMATE.
     pub odometry: bool,
+    /// The true position when the autopilot received it, NED m.
+    pub truth_ned_m: [f64; 3],
 }
 
 /// The simulated autopilot.
@@ -48,6 +50,7 @@ pub struct SimAutopilot<R: Read, W: Write> {
     /// Companion heartbeats seen (component id, type).
     pub companion_heartbeats: u64,
     pub sent: u64,
+    last_truth: [f64; 3],
 }
 
 impl<R: Read, W: Write> SimAutopilot<R, W> {
@@ -67,6 +70,7 @@ impl<R: Read, W: Write> SimAutopilot<R, W> {
             received: Vec::new(),
             companion_heartbeats: 0,
             sent: 0,
+            last_truth: [f64::NAN; 3],
         }
     }
 
@@ -143,6 +147,7 @@ impl<R: Read, W: Write> SimAutopilot<R, W> {
                         cov21: o.pose_covariance,
                         verdict: v,
                         odometry: true,
+                        truth_ned_m: self.last_truth,
                     });
                 }
                 MavMessage::VISION_POSITION_ESTIMATE(o) => {
@@ -156,6 +161,7 @@ impl<R: Read, W: Write> SimAutopilot<R, W> {
                         cov21: o.covariance,
                         verdict: v,
                         odometry: false,
+                        truth_ned_m: self.last_truth,
                     });
                 }
                 _ => {}
@@ -165,6 +171,7 @@ impl<R: Read, W: Write> SimAutopilot<R, W> {
 
     /// Sends what is due at `now_us` given the truth then.
     pub fn step(&mut self, now_us: u64, truth: &TruthState) {
+        self.last_truth = [truth.pos_ned_m.x, truth.pos_ned_m.y, truth.pos_ned_m.z];
         if now_us >= self.next_heartbeat_us {
             self.next_heartbeat_us = now_us + 1_000_000;
             self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {

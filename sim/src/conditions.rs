@@ -90,6 +90,17 @@ impl Default for ImageConditions {
     }
 }
 
+/// Reusable buffers for [`apply`]: the float image and the shading map (built once per image size
+/// and lighting).
+#[derive(Default)]
+pub struct ConditionBuffers {
+    float: Mat,
+    grad: Mat,
+    grad_key: Option<(i32, i32, Lighting)>,
+    tmp: Mat,
+    noise: Mat,
+}
+
 /// Applies the conditions to `img` (8-bit gray) in place; `seed` draws the noise.
 ///
 /// # Errors
@@ -98,18 +109,20 @@ pub fn apply(
     c: &ImageConditions,
     img: &mut Mat,
     seed: u64,
-    scratch: &mut Mat,
+    buf: &mut ConditionBuffers,
 ) -> Result<(), SimError> {
+    if c.lighting == Lighting::Noon && c.snr_db.is_none() && c.blur_px <= 0.0 {
+        return Ok(());
+    }
+    let scratch = &mut buf.float;
     let (alt_deg, az_deg) = c.lighting.sun_deg();
     let alt = alt_deg.to_radians();
     // direct sun scales with sin(altitude); sky light keeps a floor; low sun lowers contrast
     let gain = 0.35 + 0.65 * alt.sin();
     let contrast = 0.6 + 0.4 * alt.sin();
     let mean = cvcore::mean(img, &cvcore::no_array())?[0];
-    let mut f = Mat::default();
-    img.convert_to(&mut f, CV_32F, 1.0, 0.0)?;
     // I' = gain·(mean + contrast·(I − mean))
-    f.convert_to(
+    img.convert_to(
         scratch,
         CV_32F,
         gain * contrast,
@@ -119,34 +132,36 @@ pub fn apply(
     let shade = 0.25 * alt.cos();
     if shade > 1e-6 {
         let (w, h) = (scratch.cols(), scratch.rows());
-        let az = az_deg.to_radians();
-        // image-up = north, image-right = east
-        let (dx, dy) = (az.sin(), -az.cos());
-        let mut grad = Mat::new_rows_cols_with_default(h, w, CV_32F, Scalar::all(0.0))?;
-        let (cx, cy) = (f64::from(w) / 2.0, f64::from(h) / 2.0);
-        let norm = cx.hypot(cy);
-        for r in 0..h {
-            let row = grad.at_row_mut::<f32>(r)?;
-            for (col, v) in row.iter_mut().enumerate() {
-                let t = ((col as f64 - cx) * dx + (f64::from(r) - cy) * dy) / norm;
-                *v = (1.0 + shade * t) as f32;
+        if buf.grad_key != Some((w, h, c.lighting)) {
+            let az = az_deg.to_radians();
+            // image-up = north, image-right = east
+            let (dx, dy) = (az.sin(), -az.cos());
+            let mut grad = Mat::new_rows_cols_with_default(h, w, CV_32F, Scalar::all(0.0))?;
+            let (cx, cy) = (f64::from(w) / 2.0, f64::from(h) / 2.0);
+            let norm = cx.hypot(cy);
+            for r in 0..h {
+                let row = grad.at_row_mut::<f32>(r)?;
+                for (col, v) in row.iter_mut().enumerate() {
+                    let t = ((col as f64 - cx) * dx + (f64::from(r) - cy) * dy) / norm;
+                    *v = (1.0 + shade * t) as f32;
+                }
             }
+            buf.grad = grad;
+            buf.grad_key = Some((w, h, c.lighting));
         }
-        let mut out = Mat::default();
-        cvcore::multiply(scratch, &grad, &mut out, 1.0, -1)?;
-        *scratch = out;
+        cvcore::multiply(scratch, &buf.grad, &mut buf.tmp, 1.0, -1)?;
+        std::mem::swap(scratch, &mut buf.tmp);
     }
     if c.blur_px > 0.0 {
-        let mut out = Mat::default();
         imgproc::gaussian_blur(
             scratch,
-            &mut out,
+            &mut buf.tmp,
             Size::new(0, 0),
             c.blur_px,
             c.blur_px,
             cvcore::BORDER_REFLECT_101,
         )?;
-        *scratch = out;
+        std::mem::swap(scratch, &mut buf.tmp);
     }
     if let Some(snr) = c.snr_db {
         if !snr.is_finite() {
@@ -154,28 +169,126 @@ pub fn apply(
                 "snr_db must be finite, got {snr}"
             )));
         }
-        let mut sq = Mat::default();
-        cvcore::multiply(scratch, scratch, &mut sq, 1.0, -1)?;
-        let power = cvcore::mean(&sq, &cvcore::no_array())?[0];
+        // signal power mean(I²) = mean² + variance
+        let mut m = opencv::core::Vector::<f64>::new();
+        let mut sd = opencv::core::Vector::<f64>::new();
+        cvcore::mean_std_dev(scratch, &mut m, &mut sd, &cvcore::no_array())?;
+        let power = m.get(0)?.powi(2) + sd.get(0)?.powi(2);
         let sigma = (power / 10f64.powf(snr / 10.0)).sqrt();
-        let mut noise = Mat::new_rows_cols_with_default(
-            scratch.rows(),
-            scratch.cols(),
-            CV_32F,
-            Scalar::all(0.0),
-        )?;
+        if buf.noise.size()? != scratch.size()? {
+            buf.noise = Mat::new_rows_cols_with_default(
+                scratch.rows(),
+                scratch.cols(),
+                CV_32F,
+                Scalar::all(0.0),
+            )?;
+        }
         let mut rng = cvcore::RNG::new(seed | 1)?;
         rng.fill(
-            &mut noise,
+            &mut buf.noise,
             cvcore::RNG_NORMAL,
             &Scalar::all(0.0),
             &Scalar::all(sigma),
             false,
         )?;
-        let mut out = Mat::default();
-        cvcore::add(scratch, &noise, &mut out, &cvcore::no_array(), -1)?;
-        *scratch = out;
+        cvcore::add(scratch, &buf.noise, &mut buf.tmp, &cvcore::no_array(), -1)?;
+        std::mem::swap(scratch, &mut buf.tmp);
     }
     scratch.convert_to(img, CV_8U, 1.0, 0.0)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn flat(v: f64) -> Mat {
+        let mut m = Mat::new_rows_cols_with_default(200, 300, CV_8U, Scalar::all(v)).expect("mat");
+        // a pattern so contrast is defined
+        for r in 0..200 {
+            for c in 0..300 {
+                *m.at_2d_mut::<u8>(r, c).expect("px") =
+                    (v + 40.0 * (((r / 10 + c / 10) % 2) as f64 - 0.5)) as u8;
+            }
+        }
+        m
+    }
+
+    fn mean_std(m: &Mat) -> (f64, f64) {
+        let mut mean = opencv::core::Vector::<f64>::new();
+        let mut std = opencv::core::Vector::<f64>::new();
+        cvcore::mean_std_dev(m, &mut mean, &mut std, &cvcore::no_array()).expect("stats");
+        (mean.get(0).expect("m"), std.get(0).expect("s"))
+    }
+
+    #[test]
+    fn low_sun_is_darker_and_flatter_than_noon() {
+        let mut scratch = ConditionBuffers::default();
+        let mut out = Vec::new();
+        for l in ALL_LIGHTING {
+            let mut img = flat(128.0);
+            apply(
+                &ImageConditions {
+                    lighting: l,
+                    snr_db: None,
+                    blur_px: 0.0,
+                },
+                &mut img,
+                1,
+                &mut scratch,
+            )
+            .expect("apply");
+            out.push((l, mean_std(&img)));
+        }
+        let noon = out[0].1;
+        for (l, (m, s)) in &out[1..] {
+            assert!(
+                *m < noon.0 && *s < noon.1,
+                "{l:?}: mean {m} std {s} vs noon {noon:?}"
+            );
+        }
+        assert!(Lighting::parse("pre-sunset").is_ok() && Lighting::parse("dusk").is_err());
+    }
+
+    #[test]
+    fn delivered_snr_matches_the_request() {
+        let mut scratch = ConditionBuffers::default();
+        for snr in [5.0, 10.0, 20.0, 40.0] {
+            let clean = flat(128.0);
+            let mut noisy = clean.clone();
+            apply(
+                &ImageConditions {
+                    lighting: Lighting::Noon,
+                    snr_db: Some(snr),
+                    blur_px: 0.0,
+                },
+                &mut noisy,
+                9,
+                &mut scratch,
+            )
+            .expect("apply");
+            let (mut a, mut b) = (Mat::default(), Mat::default());
+            clean.convert_to(&mut a, CV_32F, 1.0, 0.0).expect("f");
+            noisy.convert_to(&mut b, CV_32F, 1.0, 0.0).expect("f");
+            let mut d = Mat::default();
+            cvcore::subtract(&b, &a, &mut d, &cvcore::no_array(), -1).expect("sub");
+            let (_, sn) = mean_std(&d);
+            let mut sq = Mat::default();
+            cvcore::multiply(&a, &a, &mut sq, 1.0, -1).expect("sq");
+            let p = cvcore::mean(&sq, &cvcore::no_array()).expect("mean")[0];
+            let got = 10.0 * (p / (sn * sn)).log10();
+            if snr < 10.0 {
+                // at 5 dB the noise σ is ~0.56× the RMS signal: 8-bit clipping at 0 and 255 cuts
+                // the tails, so the delivered SNR can only be higher than asked (measured 5.7 dB)
+                assert!(
+                    got >= snr && got - snr < 1.0,
+                    "asked {snr} dB, got {got:.2} dB"
+                );
+            } else {
+                // 8-bit rounding adds ~0.29 gray levels of noise: it matters only near 40 dB
+                let tol = if snr >= 40.0 { 2.5 } else { 0.5 };
+                assert!((got - snr).abs() < tol, "asked {snr} dB, got {got:.2} dB");
+            }
+        }
+    }
 }

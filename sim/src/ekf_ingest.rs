@@ -40,7 +40,7 @@ pub struct Verdict {
 }
 
 /// Stateful checker.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct Ingest {
     last_accepted_us: Option<u64>,
     last_t_us: Option<u64>,
@@ -48,6 +48,13 @@ pub struct Ingest {
     pub offered: u64,
     pub accepted: u64,
     pub timeouts: u64,
+    /// Rejections by reason.
+    pub rejected_wrong_frame: u64,
+    pub rejected_bad_covariance: u64,
+    pub rejected_too_frequent: u64,
+    pub rejected_time_not_increasing: u64,
+    /// reset_counter changes seen on accepted samples.
+    pub resets: u64,
 }
 
 impl Ingest {
@@ -91,6 +98,16 @@ impl Ingest {
         };
         self.last_t_us = Some(self.last_t_us.map_or(t_us, |l| l.max(t_us)));
         let accepted = rejection.is_none();
+        match rejection {
+            Some(Rejection::WrongFrame) => self.rejected_wrong_frame += 1,
+            Some(Rejection::BadCovariance) => self.rejected_bad_covariance += 1,
+            Some(Rejection::TooFrequent) => self.rejected_too_frequent += 1,
+            Some(Rejection::TimeNotIncreasing) => self.rejected_time_not_increasing += 1,
+            None => {}
+        }
+        if accepted && reset {
+            self.resets += 1;
+        }
         if accepted {
             self.accepted += 1;
             self.last_accepted_us = Some(t_us);

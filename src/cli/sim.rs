@@ -57,6 +57,16 @@ pub struct SimArgs {
     /// length and principal point are drawn from the configured u_c and u_pp).
     #[arg(long)]
     pub exact_calibration: bool,
+    /// Attitude (AHRS) rate in direct mode, Hz (over MAVLink the bridge asks for ATTITUDE at 50 Hz).
+    #[arg(long, default_value_t = 100.0)]
+    pub imu_rate_hz: f64,
+    /// Altimeter rate in direct mode, Hz (over MAVLink DISTANCE_SENSOR is asked at 20 Hz).
+    #[arg(long, default_value_t = 20.0)]
+    pub alt_rate_hz: f64,
+    /// Age of the attitude (and, over MAVLink, of everything the autopilot sends) when it is
+    /// stamped, ms.
+    #[arg(long, default_value_t = 0.0)]
+    pub sensor_latency_ms: f64,
     /// Sample the sensor models directly instead of going through MAVLink bytes (the default
     /// runs the simulated autopilot and vouch's bridge over an in-process byte pipe).
     #[arg(long)]
@@ -87,6 +97,11 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
     let lighting = Lighting::parse(&a.lighting).map_err(CliError::usage)?;
     if !(a.texture_m_per_px > 0.0 && a.texture_m_per_px.is_finite()) {
         return Err(CliError::usage("--texture-m-per-px must be positive"));
+    }
+    if !(a.imu_rate_hz > 0.0 && a.alt_rate_hz > 0.0 && a.sensor_latency_ms.is_finite()) {
+        return Err(CliError::usage(
+            "--imu-rate-hz and --alt-rate-hz must be positive, --sensor-latency-ms finite",
+        ));
     }
     if a.blur_px < 0.0 || !a.blur_px.is_finite() {
         return Err(CliError::usage("--blur-px must be ≥ 0"));
@@ -122,11 +137,13 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
             u_roll_deg: u.sigmas.u_roll_rad.to_degrees(),
             u_pitch_deg: u.sigmas.u_pitch_rad.to_degrees(),
             u_yaw_deg: u.sigmas.u_yaw_rad.to_degrees(),
-            ..ImuModel::default()
+            rate_hz: a.imu_rate_hz,
+            latency_us: (a.sensor_latency_ms.max(0.0) * 1000.0) as u64,
         },
         altimeter: AltimeterModel {
             u_m: u.sigmas.u_depth_m,
-            ..AltimeterModel::default()
+            rate_hz: a.alt_rate_hz,
+            latency_us: (a.sensor_latency_ms.max(0.0) * 1000.0) as u64,
         },
         draw_calibration_error: !a.exact_calibration,
         config: cfg,
@@ -182,6 +199,21 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
                 "true_principal_px": [out.true_camera.cx_px, out.true_camera.cy_px],
                 "epochs": s.config.uncertainty.epochs,
                 "link": s.link,
+                "sensor_latency_ms": a.sensor_latency_ms,
+            }),
+        );
+        m.insert(
+            "ekf_ingest".into(),
+            serde_json::to_value(&out.ekf).unwrap_or_default(),
+        );
+        m.insert(
+            "mavlink".into(),
+            serde_json::to_value(&out.bridge).unwrap_or_default(),
+        );
+        m.insert(
+            "note".into(),
+            json!({
+                "accepted_by_ekf": "ArduPilot 4.7 EKF3 ingest rules (frame ids 20/12, covariance, <= 50 Hz, time order); the innovation gate is not modelled",
             }),
         );
     }
