@@ -17,15 +17,15 @@ fn c(v: (f64, f64, f64)) -> Scalar {
 }
 
 /// A plotting rectangle with data limits.
-struct Axes {
-    x0: i32,
-    y0: i32,
-    w: i32,
-    h: i32,
-    xmin: f64,
-    xmax: f64,
-    ymin: f64,
-    ymax: f64,
+pub(crate) struct Axes {
+    pub(crate) x0: i32,
+    pub(crate) y0: i32,
+    pub(crate) w: i32,
+    pub(crate) h: i32,
+    pub(crate) xmin: f64,
+    pub(crate) xmax: f64,
+    pub(crate) ymin: f64,
+    pub(crate) ymax: f64,
 }
 
 fn nice_step(range: f64) -> f64 {
@@ -301,6 +301,161 @@ pub fn trajectory_png(
         let pts: Vec<(f64, f64)> = t.iter().copied().zip(err.iter().copied()).collect();
         ax.polyline(&mut img, &pts, BLUE, 2)?;
         ax.polyline(&mut img, &[(0.0, 0.0), (ax.xmax, 0.0)], BLACK, 1)?;
+    }
+    imgcodecs::imwrite(path.as_os_str(), &img, &Vector::new()).map(|_| ())
+}
+
+const PALETTE: [(f64, f64, f64); 8] = [
+    (200.0, 80.0, 20.0),
+    (40.0, 40.0, 210.0),
+    (40.0, 160.0, 40.0),
+    (160.0, 40.0, 160.0),
+    (0.0, 140.0, 200.0),
+    (120.0, 120.0, 0.0),
+    (90.0, 90.0, 90.0),
+    (200.0, 0.0, 120.0),
+];
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let pos = q * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+/// Box plots (median, quartiles, whiskers at 1.5 IQR, outliers as dots), one per group, like
+/// thesis Figure 2.9.
+///
+/// # Errors
+/// OpenCV drawing or writing errors.
+pub fn box_plot_png(
+    path: &std::path::Path,
+    groups: &[(String, Vec<f64>)],
+    title: &str,
+    ylabel: &str,
+) -> opencv::Result<()> {
+    let w = (160 + 110 * groups.len() as i32).max(600);
+    let mut img = Mat::new_size_with_default(Size::new(w, 560), CV_8UC3, Scalar::all(255.0))?;
+    let (ymin, ymax) = limits(groups.iter().flat_map(|(_, v)| v.iter().copied()));
+    let ax = Axes {
+        x0: 100,
+        y0: 60,
+        w: w - 140,
+        h: 400,
+        xmin: 0.0,
+        xmax: groups.len() as f64,
+        ymin,
+        ymax,
+    };
+    ax.frame(&mut img, title, "", ylabel)?;
+    let font = imgproc::FONT_HERSHEY_SIMPLEX;
+    for (i, (name, vals)) in groups.iter().enumerate() {
+        let mut v: Vec<f64> = vals.iter().copied().filter(|x| x.is_finite()).collect();
+        v.sort_by(f64::total_cmp);
+        let x = i as f64 + 0.5;
+        let col = PALETTE[i % PALETTE.len()];
+        if !v.is_empty() {
+            let (q1, med, q3) = (quantile(&v, 0.25), quantile(&v, 0.5), quantile(&v, 0.75));
+            let iqr = q3 - q1;
+            let lo = v
+                .iter()
+                .copied()
+                .find(|a| *a >= q1 - 1.5 * iqr)
+                .unwrap_or(q1);
+            let hi = v
+                .iter()
+                .rev()
+                .copied()
+                .find(|a| *a <= q3 + 1.5 * iqr)
+                .unwrap_or(q3);
+            let (a, b) = (ax.map(x - 0.3, q3), ax.map(x + 0.3, q1));
+            imgproc::rectangle(
+                &mut img,
+                opencv::core::Rect::new(a.x, a.y, b.x - a.x, (b.y - a.y).max(1)),
+                c(col),
+                2,
+                imgproc::LINE_8,
+                0,
+            )?;
+            ax.polyline(&mut img, &[(x - 0.3, med), (x + 0.3, med)], col, 3)?;
+            ax.polyline(&mut img, &[(x, q3), (x, hi)], col, 1)?;
+            ax.polyline(&mut img, &[(x, q1), (x, lo)], col, 1)?;
+            ax.polyline(&mut img, &[(x - 0.15, hi), (x + 0.15, hi)], col, 1)?;
+            ax.polyline(&mut img, &[(x - 0.15, lo), (x + 0.15, lo)], col, 1)?;
+            for o in v.iter().filter(|a| **a < lo || **a > hi) {
+                imgproc::circle(&mut img, ax.map(x, *o), 3, c(col), 1, LINE_AA, 0)?;
+            }
+        }
+        let p = ax.map(x, ymin);
+        imgproc::put_text(
+            &mut img,
+            name,
+            Point::new(p.x - 45, p.y + 36),
+            font,
+            0.4,
+            c(BLACK),
+            1,
+            LINE_AA,
+            false,
+        )?;
+        imgproc::put_text(
+            &mut img,
+            &format!("n={}", v.len()),
+            Point::new(p.x - 20, p.y + 52),
+            font,
+            0.35,
+            c(BLACK),
+            1,
+            LINE_AA,
+            false,
+        )?;
+    }
+    imgcodecs::imwrite(path.as_os_str(), &img, &Vector::new()).map(|_| ())
+}
+
+/// Curves y(x), one colour per named series (e.g. expanded uncertainty against distance, thesis
+/// Figure 2.17).
+///
+/// # Errors
+/// OpenCV drawing or writing errors.
+pub fn curves_png(
+    path: &std::path::Path,
+    series: &[(String, Vec<(f64, f64)>)],
+    title: &str,
+    xlabel: &str,
+    ylabel: &str,
+) -> opencv::Result<()> {
+    let mut img = Mat::new_size_with_default(Size::new(900, 560), CV_8UC3, Scalar::all(255.0))?;
+    let (xmin, xmax) = limits(series.iter().flat_map(|(_, v)| v.iter().map(|p| p.0)));
+    let (_, ymax) = limits(series.iter().flat_map(|(_, v)| v.iter().map(|p| p.1)));
+    let ax = Axes {
+        x0: 100,
+        y0: 60,
+        w: 640,
+        h: 420,
+        xmin: xmin.max(0.0),
+        xmax,
+        ymin: 0.0,
+        ymax,
+    };
+    ax.frame(&mut img, title, xlabel, ylabel)?;
+    let font = imgproc::FONT_HERSHEY_SIMPLEX;
+    for (i, (name, pts)) in series.iter().enumerate() {
+        let col = PALETTE[i % PALETTE.len()];
+        ax.polyline(&mut img, pts, col, 2)?;
+        imgproc::put_text(
+            &mut img,
+            name,
+            Point::new(760, 80 + 20 * i as i32),
+            font,
+            0.45,
+            c(col),
+            1,
+            LINE_AA,
+            false,
+        )?;
     }
     imgcodecs::imwrite(path.as_os_str(), &img, &Vector::new()).map(|_| ())
 }

@@ -1,6 +1,7 @@
 //! The command line: argument types and the commands.
 
 pub mod model;
+pub mod montecarlo;
 pub mod pair;
 pub mod sim;
 
@@ -23,6 +24,8 @@ pub enum Command {
     Model(model::ModelArgs),
     /// Fly a simulated vehicle (software in the loop) and run vouch against it.
     Sim(sim::SimArgs),
+    /// Many seeded simulated flights: drift, coverage and NEES per detector and lighting.
+    Montecarlo(montecarlo::MonteCarloArgs),
 }
 
 /// Error of a command: a message for people and an exit code for scripts.
@@ -78,5 +81,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Pair(a) => pair::run(&a),
         Command::Model(a) => model::run(&a),
         Command::Sim(a) => sim::run(&a),
+        Command::Montecarlo(a) => montecarlo::run(&a),
     }
 }

@@ -1,0 +1,463 @@
+//! `vouch montecarlo`: seeded simulated flights in parallel, per detector and lighting; drift,
+//! errors, coverage of the k = 1, 2, 3 bounds (per axis) and NEES with its χ² interval; box plots
+//! and uncertainty-growth curves. Resumable: finished flights (one JSON each under
+//! `DIR/flights/`) are not flown again.
+
+use super::sim::{settings, SimArgs};
+use super::CliError;
+use crate::sitl::{run as fly, summarize};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+
+#[derive(Args, Debug)]
+pub struct MonteCarloArgs {
+    /// Flights per (detector, lighting) group.
+    #[arg(long, default_value_t = 20)]
+    pub flights: u64,
+    /// Comma-separated detectors; the first is the baseline drift is compared with.
+    #[arg(long, default_value = "mef")]
+    pub detectors: String,
+    /// Comma-separated lighting presets.
+    #[arg(long, default_value = "noon")]
+    pub lighting: String,
+    /// Mission (delivery, square, or a file).
+    #[arg(long, default_value = "delivery")]
+    pub mission: String,
+    /// Parallel flights (default: all cores).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Output folder.
+    #[arg(long, default_value = "out/montecarlo")]
+    pub out: PathBuf,
+    /// First seed; flight i of every group uses seed + i (the same worlds for every detector).
+    #[arg(long, default_value_t = 1000)]
+    pub seed: u64,
+    /// Additive noise, SNR dB.
+    #[arg(long)]
+    pub snr_db: Option<f64>,
+    /// Gaussian blur σ, px.
+    #[arg(long, default_value_t = 0.0)]
+    pub blur_px: f64,
+    /// TOML configuration (camera, front end, uncertainty).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Use the configured intrinsics as the true ones.
+    #[arg(long)]
+    pub exact_calibration: bool,
+    /// Sample the sensor models directly instead of over MAVLink bytes.
+    #[arg(long)]
+    pub direct: bool,
+}
+
+/// What is kept of one flight.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct FlightRecord {
+    pub detector: String,
+    pub lighting: String,
+    pub seed: u64,
+    pub frames: usize,
+    pub failed_pairs: usize,
+    pub distance_m: f64,
+    pub rmse_m: f64,
+    pub max_error_m: f64,
+    pub final_error_m: f64,
+    /// Final error as a percentage of the distance flown.
+    pub drift_pct: f64,
+    pub coverage_k1: f64,
+    pub coverage_k2: f64,
+    pub coverage_k3: f64,
+    pub nees_mean: f64,
+    /// NEES of the last epoch (one independent χ²(2) sample per flight if honest).
+    pub nees_final: f64,
+    pub accepted_by_ekf: f64,
+    pub ms_per_frame_median: f64,
+    /// (distance flown, expanded horizontal uncertainty k·√(σn² + σe²)) every few epochs.
+    pub growth: Vec<(f64, f64)>,
+}
+
+/// χ² quantile by the Wilson–Hilferty approximation (good to < 1 % for k ≥ 10).
+pub fn chi2_quantile(k: f64, z: f64) -> f64 {
+    let a = 2.0 / (9.0 * k);
+    k * (1.0 - a + z * a.sqrt()).powi(3)
+}
+
+fn flight_path(out: &Path, d: &str, l: &str, seed: u64) -> PathBuf {
+    out.join("flights").join(format!("{d}_{l}_{seed}.json"))
+}
+
+fn fly_one(a: &MonteCarloArgs, det: &str, light: &str, seed: u64) -> Result<FlightRecord, String> {
+    let sa = SimArgs {
+        mission: a.mission.clone(),
+        texture: None,
+        texture_m_per_px: 0.05,
+        detector: Some(det.to_string()),
+        model: None,
+        lighting: light.to_string(),
+        snr_db: a.snr_db,
+        blur_px: a.blur_px,
+        seed,
+        out: a.out.clone(),
+        config: a.config.clone(),
+        fps: 4.0,
+        gust_m_s2: 0.3,
+        exact_calibration: a.exact_calibration,
+        imu_rate_hz: 100.0,
+        alt_rate_hz: 20.0,
+        sensor_latency_ms: 0.0,
+        direct: a.direct,
+        json: true,
+    };
+    let s = settings(&sa).map_err(|e| e.msg)?;
+    let k = s.config.uncertainty.coverage_k;
+    let out = fly(&s, &mut |_, _| {}).map_err(|e| e.to_string())?;
+    let sum = summarize(&out);
+    let mut growth = Vec::new();
+    let mut dist = 0.0;
+    for (i, e) in out.epochs.iter().enumerate() {
+        if i > 0 {
+            let p = &out.epochs[i - 1];
+            dist +=
+                (e.truth_ned_m[0] - p.truth_ned_m[0]).hypot(e.truth_ned_m[1] - p.truth_ned_m[1]);
+        }
+        if i % 4 == 0 || i + 1 == out.epochs.len() {
+            growth.push((dist, k * e.sigma_n_m.hypot(e.sigma_e_m)));
+        }
+    }
+    let nees_final = out.epochs.last().map_or(f64::NAN, |e| {
+        let (dn, de) = (
+            e.est_ned_m[0] - e.truth_ned_m[0],
+            e.est_ned_m[1] - e.truth_ned_m[1],
+        );
+        let (p, q, r) = (e.sigma_n_m.powi(2), e.cov_ne_m2, e.sigma_e_m.powi(2));
+        let det = p * r - q * q;
+        if det > 0.0 {
+            (r * dn * dn - 2.0 * q * dn * de + p * de * de) / det
+        } else {
+            f64::NAN
+        }
+    });
+    Ok(FlightRecord {
+        detector: det.into(),
+        lighting: light.into(),
+        seed,
+        frames: sum.frames,
+        failed_pairs: sum.failed_pairs,
+        distance_m: sum.distance_m,
+        rmse_m: sum.rmse_m,
+        max_error_m: sum.max_error_m,
+        final_error_m: sum.final_error_m,
+        drift_pct: 100.0 * sum.final_error_m / sum.distance_m.max(1e-9),
+        coverage_k1: sum.coverage_k1,
+        coverage_k2: sum.coverage_k2,
+        coverage_k3: sum.coverage_k3,
+        nees_mean: sum.nees_mean,
+        nees_final,
+        accepted_by_ekf: sum.accepted_by_ekf,
+        ms_per_frame_median: sum.ms_per_frame_median,
+        growth,
+    })
+}
+
+fn mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (mut s, mut n) = (0.0, 0usize);
+    for x in v.filter(|x| x.is_finite()) {
+        s += x;
+        n += 1;
+    }
+    if n == 0 {
+        f64::NAN
+    } else {
+        s / n as f64
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.retain(|x| x.is_finite());
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v[v.len() / 2]
+    }
+}
+
+/// Statistics of one group of flights.
+pub fn group_stats(recs: &[&FlightRecord]) -> serde_json::Value {
+    let n = recs.len() as f64;
+    let nees_final = mean(recs.iter().map(|r| r.nees_final));
+    // mean of n independent χ²(2) values is χ²(2n)/n
+    let (lo, hi) = (
+        chi2_quantile(2.0 * n, -1.959_964) / n,
+        chi2_quantile(2.0 * n, 1.959_964) / n,
+    );
+    json!({
+        "flights": recs.len(),
+        "failed_pairs": recs.iter().map(|r| r.failed_pairs).sum::<usize>(),
+        "drift_pct_median": median(recs.iter().map(|r| r.drift_pct).collect()),
+        "drift_pct_mean": mean(recs.iter().map(|r| r.drift_pct)),
+        "final_error_m_mean": mean(recs.iter().map(|r| r.final_error_m)),
+        "max_error_m_mean": mean(recs.iter().map(|r| r.max_error_m)),
+        "rmse_m_mean": mean(recs.iter().map(|r| r.rmse_m)),
+        "coverage_k1": mean(recs.iter().map(|r| r.coverage_k1)),
+        "coverage_k2": mean(recs.iter().map(|r| r.coverage_k2)),
+        "coverage_k3": mean(recs.iter().map(|r| r.coverage_k3)),
+        "nees_mean": mean(recs.iter().map(|r| r.nees_mean)),
+        "nees_final_mean": nees_final,
+        "nees_final_interval_95": [lo, hi],
+        "nees_final_inside_interval": nees_final >= lo && nees_final <= hi,
+        "accepted_by_ekf": mean(recs.iter().map(|r| r.accepted_by_ekf)),
+        "ms_per_frame_median": median(recs.iter().map(|r| r.ms_per_frame_median).collect()),
+    })
+}
+
+/// # Errors
+/// Bad arguments; a flight that cannot be flown; output that cannot be written.
+pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
+    let dets: Vec<String> = a
+        .detectors
+        .split(',')
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .collect();
+    let lights: Vec<String> = a
+        .lighting
+        .split(',')
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .collect();
+    if dets.is_empty() || lights.is_empty() || a.flights == 0 {
+        return Err(CliError::usage(
+            "need at least one detector, one lighting preset and one flight",
+        ));
+    }
+    for d in &dets {
+        crate::frontend::DetectorKind::parse(d).map_err(CliError::usage)?;
+    }
+    for l in &lights {
+        vouch_sim::Lighting::parse(l).map_err(CliError::usage)?;
+    }
+    std::fs::create_dir_all(a.out.join("flights"))
+        .map_err(|e| CliError::failed(format!("{}: {e}", a.out.display())))?;
+    let mut jobs: Vec<(String, String, u64)> = Vec::new();
+    for d in &dets {
+        for l in &lights {
+            for i in 0..a.flights {
+                jobs.push((d.clone(), l.clone(), a.seed + i));
+            }
+        }
+    }
+    let todo: Vec<_> = jobs
+        .iter()
+        .filter(|(d, l, s)| !flight_path(&a.out, d, l, *s).exists())
+        .cloned()
+        .collect();
+    eprintln!(
+        "montecarlo: {} flights ({} already done, {} to fly) of {}",
+        jobs.len(),
+        jobs.len() - todo.len(),
+        todo.len(),
+        a.mission
+    );
+    let threads = a
+        .jobs
+        .unwrap_or_else(|| {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
+        })
+        .max(1);
+    // one OpenCV thread per flight: the flights are the parallelism
+    opencv::core::set_num_threads(1).map_err(|e| CliError::failed(e.to_string()))?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| CliError::failed(e.to_string()))?;
+    let bar = ProgressBar::new(todo.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} flights, {elapsed} elapsed, ETA {eta} {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let started = std::time::Instant::now();
+    let errors: Vec<String> = pool.install(|| {
+        todo.par_iter()
+            .filter_map(|(d, l, s)| {
+                let r = fly_one(a, d, l, *s).and_then(|rec| {
+                    let text = serde_json::to_string(&rec).map_err(|e| e.to_string())?;
+                    std::fs::write(flight_path(&a.out, d, l, *s), text).map_err(|e| e.to_string())
+                });
+                bar.inc(1);
+                r.err().map(|e| format!("{d}/{l}/seed {s}: {e}"))
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    let wall_s = started.elapsed().as_secs_f64();
+    if !errors.is_empty() {
+        return Err(CliError::failed(format!(
+            "{} flights failed: {}",
+            errors.len(),
+            errors.join("; ")
+        )));
+    }
+    // gather
+    let mut recs: Vec<FlightRecord> = Vec::new();
+    for (d, l, s) in &jobs {
+        let p = flight_path(&a.out, d, l, *s);
+        let text = std::fs::read_to_string(&p)
+            .map_err(|e| CliError::failed(format!("{}: {e}", p.display())))?;
+        let r: FlightRecord = serde_json::from_str(&text).map_err(|e| {
+            CliError::failed(format!("{}: {e} (delete it to fly again)", p.display()))
+        })?;
+        recs.push(r);
+    }
+    let mut groups = serde_json::Map::new();
+    let mut boxes = Vec::new();
+    let mut curves = Vec::new();
+    let base_drift: Vec<f64> = lights
+        .iter()
+        .map(|l| {
+            median(
+                recs.iter()
+                    .filter(|r| r.detector == dets[0] && &r.lighting == l)
+                    .map(|r| r.drift_pct)
+                    .collect(),
+            )
+        })
+        .collect();
+    println!(
+        "{:8} {:11} {:>7} {:>10} {:>9} {:>9} {:>7} {:>7} {:>7} {:>7} {:>16} {:>9}",
+        "detector",
+        "lighting",
+        "flights",
+        "drift_%med",
+        "final_m",
+        "max_m",
+        "cov_k1",
+        "cov_k2",
+        "cov_k3",
+        "NEES",
+        "NEES_final[95%]",
+        "vs_base_%"
+    );
+    for d in &dets {
+        for (li, l) in lights.iter().enumerate() {
+            let g: Vec<&FlightRecord> = recs
+                .iter()
+                .filter(|r| &r.detector == d && &r.lighting == l)
+                .collect();
+            let mut st = group_stats(&g);
+            let drift = st["drift_pct_median"].as_f64().unwrap_or(f64::NAN);
+            let vs = 100.0 * (1.0 - drift / base_drift[li]);
+            if let Some(o) = st.as_object_mut() {
+                o.insert("drift_reduction_vs_baseline_pct".into(), json!(vs));
+            }
+            let iv = &st["nees_final_interval_95"];
+            println!(
+                "{:8} {:11} {:>7} {:>10.3} {:>9.3} {:>9.3} {:>7.3} {:>7.3} {:>7.3} {:>7.2} {:>5.2} [{:.2},{:.2}] {:>9.1}",
+                d,
+                l,
+                g.len(),
+                drift,
+                st["final_error_m_mean"].as_f64().unwrap_or(f64::NAN),
+                st["max_error_m_mean"].as_f64().unwrap_or(f64::NAN),
+                st["coverage_k1"].as_f64().unwrap_or(f64::NAN),
+                st["coverage_k2"].as_f64().unwrap_or(f64::NAN),
+                st["coverage_k3"].as_f64().unwrap_or(f64::NAN),
+                st["nees_mean"].as_f64().unwrap_or(f64::NAN),
+                st["nees_final_mean"].as_f64().unwrap_or(f64::NAN),
+                iv[0].as_f64().unwrap_or(f64::NAN),
+                iv[1].as_f64().unwrap_or(f64::NAN),
+                vs
+            );
+            boxes.push((
+                format!("{d}/{l}"),
+                g.iter().map(|r| r.drift_pct).collect::<Vec<_>>(),
+            ));
+            // median growth curve over the group's flights, epoch by epoch
+            let len = g.iter().map(|r| r.growth.len()).min().unwrap_or(0);
+            let curve: Vec<(f64, f64)> = (0..len)
+                .map(|i| {
+                    (
+                        median(g.iter().map(|r| r.growth[i].0).collect()),
+                        median(g.iter().map(|r| r.growth[i].1).collect()),
+                    )
+                })
+                .collect();
+            curves.push((format!("{d}/{l}"), curve));
+            groups.insert(format!("{d}/{l}"), st);
+        }
+    }
+    let first = format!("{}/{}", dets[0], lights[0]);
+    let head = groups.get(&first).cloned().unwrap_or(json!({}));
+    let all: Vec<&FlightRecord> = recs.iter().collect();
+    let summary = json!({
+        "configuration": first,
+        "coverage_k2": head["coverage_k2"],
+        "nees_mean": head["nees_mean"],
+        "coverage_k1": head["coverage_k1"],
+        "coverage_k3": head["coverage_k3"],
+        "nees_final_mean": head["nees_final_mean"],
+        "nees_final_interval_95": head["nees_final_interval_95"],
+        "baseline_detector": dets[0],
+        "mission": a.mission,
+        "flights_total": recs.len(),
+        "flown_this_run": todo.len(),
+        "wall_s_this_run": wall_s,
+        "jobs": threads,
+        "all_flights": group_stats(&all),
+        "groups": groups,
+        "definitions": {
+            "coverage_kN": "fraction of (epoch, axis) samples, north and east, with |error| <= N*sigma_axis; honest Gaussian: 0.683/0.954/0.997",
+            "nees_mean": "mean over flights of the per-flight mean of e^T Sigma^-1 e (2-D); honest: 2",
+            "nees_final_interval_95": "95 % interval of the mean of per-flight final-epoch NEES, chi2(2n)/n",
+            "drift_pct": "final horizontal error / distance flown * 100",
+        },
+    });
+    let sp = a.out.join("summary.json");
+    std::fs::write(
+        &sp,
+        serde_json::to_string_pretty(&summary).unwrap_or_default(),
+    )
+    .map_err(|e| CliError::failed(format!("{}: {e}", sp.display())))?;
+    crate::plot::box_plot_png(
+        &a.out.join("drift_boxplot.png"),
+        &boxes,
+        "drift: final error / distance [%]",
+        "drift[%]",
+    )
+    .map_err(|e| CliError::failed(e.to_string()))?;
+    crate::plot::curves_png(
+        &a.out.join("uncertainty_growth.png"),
+        &curves,
+        "expanded horizontal uncertainty k*sqrt(sn^2+se^2), median over flights",
+        "distance flown [m]",
+        "U[m]",
+    )
+    .map_err(|e| CliError::failed(e.to_string()))?;
+    eprintln!(
+        "montecarlo: {} flights in {:.0} s with {} jobs; wrote {}, drift_boxplot.png, uncertainty_growth.png",
+        todo.len(),
+        wall_s,
+        threads,
+        sp.display()
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::chi2_quantile;
+
+    #[test]
+    fn chi2_quantiles() {
+        // χ²(40): 2.5 % = 24.43, 97.5 % = 59.34
+        assert!((chi2_quantile(40.0, -1.959_964) - 24.43).abs() < 0.2);
+        assert!((chi2_quantile(40.0, 1.959_964) - 59.34).abs() < 0.2);
+    }
+}
