@@ -152,6 +152,9 @@ pub struct UncertaintyConfig {
     pub disparity: DisparityStatistic,
     /// Unobserved horizontal motion while no estimate is possible, m/s (1σ).
     pub unobserved_speed_sigma_m_s: f64,
+    /// Factor on u_ε, u_η (and the nadir disparity uncertainty); 1 = as measured. For what-if
+    /// analysis (`vouch sensitivity`).
+    pub pixel_scale: f64,
 }
 
 impl Default for UncertaintyConfig {
@@ -180,6 +183,7 @@ impl Default for UncertaintyConfig {
             epochs: m.epochs,
             disparity: m.disparity,
             unobserved_speed_sigma_m_s: m.unobserved_speed_sigma_m_s,
+            pixel_scale: m.pixel_scale,
         }
     }
 }
@@ -268,6 +272,7 @@ impl Config {
             ("u_pixel_px", u.u_pixel_px),
             ("pixel_floor_px", u.pixel_floor_px),
             ("unobserved_speed_sigma_m_s", u.unobserved_speed_sigma_m_s),
+            ("pixel_scale", u.pixel_scale),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(key_err(
@@ -374,6 +379,7 @@ impl Config {
             disparity: u.disparity,
             coverage_k: u.coverage_k,
             unobserved_speed_sigma_m_s: u.unobserved_speed_sigma_m_s,
+            pixel_scale: u.pixel_scale,
         }
     }
 

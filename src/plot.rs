@@ -459,3 +459,66 @@ pub fn curves_png(
     }
     imgcodecs::imwrite(path.as_os_str(), &img, &Vector::new()).map(|_| ())
 }
+
+/// Stacked areas of cumulative per-source variance against time (each layer one source).
+///
+/// # Errors
+/// OpenCV drawing or writing errors.
+pub fn stacked_png(
+    path: &std::path::Path,
+    t_s: &[f64],
+    names: &[&str],
+    layers: &[Vec<f64>],
+    title: &str,
+    ylabel: &str,
+) -> opencv::Result<()> {
+    let mut img = Mat::new_size_with_default(Size::new(1000, 560), CV_8UC3, Scalar::all(255.0))?;
+    let n = t_s.len();
+    let mut top = vec![0.0f64; n];
+    let total_max = (0..n)
+        .map(|i| {
+            layers
+                .iter()
+                .map(|l| l.get(i).copied().unwrap_or(0.0))
+                .sum::<f64>()
+        })
+        .fold(0.0, f64::max);
+    let ax = Axes {
+        x0: 100,
+        y0: 60,
+        w: 640,
+        h: 420,
+        xmin: 0.0,
+        xmax: t_s.last().copied().unwrap_or(1.0).max(1e-3),
+        ymin: 0.0,
+        ymax: (total_max * 1.05).max(1e-9),
+    };
+    let font = imgproc::FONT_HERSHEY_SIMPLEX;
+    for (k, layer) in layers.iter().enumerate() {
+        let lo = top.clone();
+        for (i, v) in top.iter_mut().enumerate() {
+            *v += layer.get(i).copied().unwrap_or(0.0);
+        }
+        let col = PALETTE[k % PALETTE.len()];
+        let mut poly: Vector<Point> = t_s.iter().zip(&top).map(|(x, y)| ax.map(*x, *y)).collect();
+        for (x, y) in t_s.iter().zip(&lo).rev() {
+            poly.push(ax.map(*x, *y));
+        }
+        let mut all = Vector::<Vector<Point>>::new();
+        all.push(poly);
+        imgproc::fill_poly(&mut img, &all, c(col), LINE_AA, 0, Point::new(0, 0))?;
+        imgproc::put_text(
+            &mut img,
+            names.get(k).copied().unwrap_or("?"),
+            Point::new(760, 80 + 18 * k as i32),
+            font,
+            0.42,
+            c(col),
+            1,
+            LINE_AA,
+            false,
+        )?;
+    }
+    ax.frame(&mut img, title, "time since VO start [s]", ylabel)?;
+    imgcodecs::imwrite(path.as_os_str(), &img, &Vector::new()).map(|_| ())
+}

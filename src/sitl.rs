@@ -107,6 +107,11 @@ pub struct SimOutput {
     /// True focal length and principal point of the simulated camera.
     pub true_camera: CameraModel,
     pub configured_focal_px: f64,
+    /// Per-source variance contributions c_k²·u_k² of every updated step, each source alone and
+    /// summed over the flight (the thesis's eq 2.16 view): (name, [var_n, var_e, cov_ne]) m².
+    pub contributions: Vec<(&'static str, [f64; 3])>,
+    /// The same, cumulated, at each epoch (in `epochs` order; zeros before the first update).
+    pub contributions_by_epoch: Vec<Vec<f64>>,
 }
 
 fn truth_at(hist: &[TruthState], t_us: u64) -> Option<&TruthState> {
@@ -204,6 +209,8 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
     let mut samples: Vec<(u64, FrameSample)> = Vec::with_capacity(16);
     let mut last_t: Option<u64> = None;
     let mut i = 0usize;
+    let mut contributions: Vec<(&'static str, [f64; 3])> = Vec::new();
+    let mut contributions_by_epoch: Vec<Vec<f64>> = Vec::new();
     for (j, truth) in hist.iter().enumerate() {
         let t = j as u64 * DT_US;
         if mavlink {
@@ -261,6 +268,7 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
                 status: "stale_sensor",
                 ms: 0.0,
             });
+            contributions_by_epoch.push(contributions.iter().map(|(_, c)| c[0] + c[1]).collect());
             fe.reset();
             samples.clear();
             continue;
@@ -345,6 +353,21 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
         if samples.len() > 8 {
             samples.remove(0);
         }
+        if let (Some(o), Some(ms)) = (out.as_ref(), e.last_model_step()) {
+            if o.status == StepStatus::Updated {
+                for (name, c) in ms.contributions.iter() {
+                    match contributions.iter_mut().find(|(n, _)| n == name) {
+                        Some((_, acc)) => {
+                            for k in 0..3 {
+                                acc[k] += c[k];
+                            }
+                        }
+                        None => contributions.push((*name, *c)),
+                    }
+                }
+            }
+        }
+        contributions_by_epoch.push(contributions.iter().map(|(_, c)| c[0] + c[1]).collect());
         let (pos, cov, status, inliers, resets) = match out {
             Some(o) => {
                 let st = match o.status {
@@ -413,6 +436,8 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
         failed_pairs: failed,
         true_camera: true_cam,
         configured_focal_px: intr.focal_px,
+        contributions,
+        contributions_by_epoch,
     })
 }
 

@@ -3,6 +3,7 @@
 pub mod model;
 pub mod montecarlo;
 pub mod pair;
+pub mod sensitivity;
 pub mod sim;
 
 use clap::{Parser, Subcommand};
@@ -26,6 +27,8 @@ pub enum Command {
     Sim(sim::SimArgs),
     /// Many seeded simulated flights: drift, coverage and NEES per detector and lighting.
     Montecarlo(montecarlo::MonteCarloArgs),
+    /// Each uncertainty source's contribution over a flight, and what halving it buys.
+    Sensitivity(sensitivity::SensitivityArgs),
 }
 
 /// Error of a command: a message for people and an exit code for scripts.
@@ -82,5 +85,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Model(a) => model::run(&a),
         Command::Sim(a) => sim::run(&a),
         Command::Montecarlo(a) => montecarlo::run(&a),
+        Command::Sensitivity(a) => sensitivity::run(&a),
     }
 }

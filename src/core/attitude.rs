@@ -210,7 +210,7 @@ pub fn step(
     let disp = sum / n;
     let mean_jac = sum_jac / n;
     let s = &model.sigmas;
-    let [u_eps, u_eta] = pixel_sigmas(obs, &model.pixel_sigma);
+    let [u_eps, u_eta] = pixel_sigmas(obs, &model.pixel_sigma).map(|u| u * model.pixel_scale);
     let mut var = [0.0; N_INPUTS];
     var[EPS_CUR] = u_eps * u_eps;
     var[EPS_PREV] = u_eps * u_eps;

@@ -68,7 +68,8 @@ pub fn step(
     let sigma_dp = match model.disparity {
         DisparityStatistic::Spread => spread,
         DisparityStatistic::StandardError => spread.scaled(1.0 / n as f64),
-    };
+    }
+    .scaled(model.pixel_scale * model.pixel_scale);
     let mut independent = Cov2::zero();
     independent.add_jsj(&j, &sigma_dp);
 

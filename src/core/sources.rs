@@ -102,6 +102,9 @@ pub struct UncertaintyModel {
     pub coverage_k: f64,
     /// Standard deviation of unobserved horizontal motion while no estimate is possible, m/s.
     pub unobserved_speed_sigma_m_s: f64,
+    /// Factor on the keypoint/disparity uncertainty (1 = as measured or configured); for
+    /// what-if analysis.
+    pub pixel_scale: f64,
 }
 
 impl Default for UncertaintyModel {
@@ -115,6 +118,7 @@ impl Default for UncertaintyModel {
             disparity: DisparityStatistic::StandardError,
             coverage_k: 2.0,
             unobserved_speed_sigma_m_s: 2.0,
+            pixel_scale: 1.0,
         }
     }
 }
