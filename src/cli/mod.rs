@@ -1,5 +1,6 @@
 //! The command line: argument types and the commands.
 
+pub mod characterize;
 pub mod model;
 pub mod montecarlo;
 pub mod pair;
@@ -27,6 +28,8 @@ pub enum Command {
     Sim(sim::SimArgs),
     /// Many seeded simulated flights: drift, coverage and NEES per detector and lighting.
     Montecarlo(montecarlo::MonteCarloArgs),
+    /// Type A keypoint uncertainty per detector (thesis Table 2.4 procedure).
+    Characterize(characterize::CharacterizeArgs),
     /// Each uncertainty source's contribution over a flight, and what halving it buys.
     Sensitivity(sensitivity::SensitivityArgs),
 }
@@ -86,5 +89,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Sim(a) => sim::run(&a),
         Command::Montecarlo(a) => montecarlo::run(&a),
         Command::Sensitivity(a) => sensitivity::run(&a),
+        Command::Characterize(a) => characterize::run(&a),
     }
 }
