@@ -94,6 +94,24 @@ pub struct Epoch {
     pub ms: f64,
 }
 
+impl Epoch {
+    /// Normalised estimation error squared of the horizontal position, eᵀΣ⁻¹e (χ², 2 dof when
+    /// the stated covariance is honest); `None` for a singular covariance.
+    pub fn nees(&self) -> Option<f64> {
+        let (dn, de) = (
+            self.est_ned_m[0] - self.truth_ned_m[0],
+            self.est_ned_m[1] - self.truth_ned_m[1],
+        );
+        let (a, b, c) = (
+            self.sigma_n_m.powi(2),
+            self.cov_ne_m2,
+            self.sigma_e_m.powi(2),
+        );
+        let det = a * c - b * b;
+        (det > 0.0).then(|| (c * dn * dn - 2.0 * b * dn * de + a * de * de) / det)
+    }
+}
+
 /// A finished flight.
 #[derive(Clone, Debug)]
 pub struct SimOutput {
@@ -491,10 +509,8 @@ pub fn summarize(o: &SimOutput) -> Summary {
             c2 += usize::from(r <= 2.0);
             c3 += usize::from(r <= 3.0);
         }
-        let (a, b, c) = (e.sigma_n_m.powi(2), e.cov_ne_m2, e.sigma_e_m.powi(2));
-        let det = a * c - b * b;
-        if det > 0.0 {
-            nees += (c * dn * dn - 2.0 * b * dn * de + a * de * de) / det;
+        if let Some(v) = e.nees() {
+            nees += v;
             n_nees += 1;
         }
         if i > 0 {

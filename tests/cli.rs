@@ -206,3 +206,15 @@ fn bad_input_is_a_clear_error() {
         .expect("run");
     assert!(String::from_utf8_lossy(&out.stderr).contains("xfeatures2d"));
 }
+
+#[test]
+fn sim_defaults_in_code_match_the_command_line() {
+    use clap::Parser;
+    let cli = vouch::cli::Cli::parse_from(["vouch", "sim", "--json"]);
+    let vouch::cli::Command::Sim(parsed) = cli.command else {
+        panic!("not sim")
+    };
+    let code =
+        vouch::cli::sim::SimArgs::with_defaults("delivery", 1, std::path::PathBuf::from("out/sim"));
+    assert_eq!(format!("{parsed:?}"), format!("{code:?}"));
+}

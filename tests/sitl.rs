@@ -5,27 +5,7 @@ use vouch::cli::sim::{settings, SimArgs};
 use vouch::sitl::{run, summarize, trajectory_csv, SimSettings, Summary};
 
 fn args(mission: &str, seed: u64) -> SimArgs {
-    SimArgs {
-        mission: mission.into(),
-        texture: None,
-        texture_m_per_px: 0.05,
-        detector: None,
-        model: None,
-        lighting: "noon".into(),
-        snr_db: None,
-        blur_px: 0.0,
-        seed,
-        out: std::env::temp_dir(),
-        config: None,
-        fps: 4.0,
-        gust_m_s2: 0.3,
-        exact_calibration: false,
-        imu_rate_hz: 100.0,
-        alt_rate_hz: 20.0,
-        sensor_latency_ms: 0.0,
-        direct: false,
-        json: true,
-    }
+    SimArgs::with_defaults(mission, seed, std::env::temp_dir())
 }
 
 fn fly(s: &SimSettings) -> (Summary, String) {

@@ -91,25 +91,14 @@ fn flight_path(out: &Path, d: &str, l: &str, seed: u64) -> PathBuf {
 
 fn fly_one(a: &MonteCarloArgs, det: &str, light: &str, seed: u64) -> Result<FlightRecord, String> {
     let sa = SimArgs {
-        mission: a.mission.clone(),
-        texture: None,
-        texture_m_per_px: 0.05,
         detector: Some(det.to_string()),
-        model: None,
         lighting: light.to_string(),
         snr_db: a.snr_db,
         blur_px: a.blur_px,
-        seed,
-        out: a.out.clone(),
         config: a.config.clone(),
-        fps: 4.0,
-        gust_m_s2: 0.3,
         exact_calibration: a.exact_calibration,
-        imu_rate_hz: 100.0,
-        alt_rate_hz: 20.0,
-        sensor_latency_ms: 0.0,
         direct: a.direct,
-        json: true,
+        ..SimArgs::with_defaults(&a.mission, seed, a.out.clone())
     };
     let s = settings(&sa).map_err(|e| e.msg)?;
     let k = s.config.uncertainty.coverage_k;
@@ -127,19 +116,7 @@ fn fly_one(a: &MonteCarloArgs, det: &str, light: &str, seed: u64) -> Result<Flig
             growth.push((dist, k * e.sigma_n_m.hypot(e.sigma_e_m)));
         }
     }
-    let nees_final = out.epochs.last().map_or(f64::NAN, |e| {
-        let (dn, de) = (
-            e.est_ned_m[0] - e.truth_ned_m[0],
-            e.est_ned_m[1] - e.truth_ned_m[1],
-        );
-        let (p, q, r) = (e.sigma_n_m.powi(2), e.cov_ne_m2, e.sigma_e_m.powi(2));
-        let det = p * r - q * q;
-        if det > 0.0 {
-            (r * dn * dn - 2.0 * q * dn * de + p * de * de) / det
-        } else {
-            f64::NAN
-        }
-    });
+    let nees_final = out.epochs.last().and_then(|e| e.nees()).unwrap_or(f64::NAN);
     Ok(FlightRecord {
         detector: det.into(),
         lighting: light.into(),

@@ -34,25 +34,11 @@ pub struct SensitivityArgs {
 
 fn sim_args(a: &SensitivityArgs, config: Option<PathBuf>) -> SimArgs {
     SimArgs {
-        mission: a.mission.clone(),
-        texture: None,
-        texture_m_per_px: 0.05,
         detector: a.detector.clone(),
         model: a.model.clone(),
-        lighting: "noon".into(),
-        snr_db: None,
-        blur_px: 0.0,
-        seed: a.seed,
-        out: a.out.clone(),
         config,
-        fps: 4.0,
-        gust_m_s2: 0.3,
         exact_calibration: a.exact_calibration,
-        imu_rate_hz: 100.0,
-        alt_rate_hz: 20.0,
-        sensor_latency_ms: 0.0,
-        direct: false,
-        json: true,
+        ..SimArgs::with_defaults(&a.mission, a.seed, a.out.clone())
     }
 }
 

@@ -76,6 +76,34 @@ pub struct SimArgs {
     pub json: bool,
 }
 
+impl SimArgs {
+    /// The command line's defaults for `mission` and `seed`, writing to `out` (for programs and
+    /// tests that fly many flights).
+    pub fn with_defaults(mission: &str, seed: u64, out: PathBuf) -> Self {
+        Self {
+            mission: mission.into(),
+            texture: None,
+            texture_m_per_px: 0.05,
+            detector: None,
+            model: None,
+            lighting: "noon".into(),
+            snr_db: None,
+            blur_px: 0.0,
+            seed,
+            out,
+            config: None,
+            fps: 4.0,
+            gust_m_s2: 0.3,
+            exact_calibration: false,
+            imu_rate_hz: 100.0,
+            alt_rate_hz: 20.0,
+            sensor_latency_ms: 0.0,
+            direct: false,
+            json: true,
+        }
+    }
+}
+
 /// Builds the settings from the arguments.
 ///
 /// # Errors
