@@ -16,3 +16,4 @@ pub mod core;
 pub mod frontend;
 pub mod plot;
 pub mod sitl;
+pub mod underwater;

@@ -1,6 +1,7 @@
 //! The command line: argument types and the commands.
 
 pub mod characterize;
+pub mod eval;
 pub mod model;
 pub mod montecarlo;
 pub mod pair;
@@ -28,6 +29,8 @@ pub enum Command {
     Sim(sim::SimArgs),
     /// Many seeded simulated flights: drift, coverage and NEES per detector and lighting.
     Montecarlo(montecarlo::MonteCarloArgs),
+    /// Forward/underwater VO (essential matrix) on a dataset against ground truth.
+    Eval(eval::EvalArgs),
     /// Type A keypoint uncertainty per detector (thesis Table 2.4 procedure).
     Characterize(characterize::CharacterizeArgs),
     /// Each uncertainty source's contribution over a flight, and what halving it buys.
@@ -90,5 +93,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Montecarlo(a) => montecarlo::run(&a),
         Command::Sensitivity(a) => sensitivity::run(&a),
         Command::Characterize(a) => characterize::run(&a),
+        Command::Eval(a) => eval::run(&a),
     }
 }

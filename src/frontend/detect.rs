@@ -222,6 +222,10 @@ impl Bucketing {
         let cells = (cols * rows).max(1);
         self.scratch.clear();
         for (i, c) in cands.iter().enumerate() {
+            // a masked candidate (response −∞) is never selected
+            if c.response == f32::NEG_INFINITY {
+                continue;
+            }
             let cx = ((c.x / width.max(1.0)) * cols as f32).clamp(0.0, cols as f32 - 1.0) as usize;
             let cy = ((c.y / height.max(1.0)) * rows as f32).clamp(0.0, rows as f32 - 1.0) as usize;
             self.scratch.push((c.response, cy * cols + cx, i));

@@ -94,6 +94,9 @@ pub struct FrontEndConfig {
     pub min_inliers: usize,
     /// Contrast step applied to the detection image (not to the tracked image).
     pub preprocess: PreprocessKind,
+    /// No features inside this rectangle, as fractions of the image [x0, y0, x1, y1] (e.g. a
+    /// burned-in timestamp).
+    pub mask_rect: Option<[f64; 4]>,
     pub checks: ImageChecks,
 }
 
@@ -119,6 +122,7 @@ impl Default for FrontEndConfig {
             min_features: 20,
             min_inliers: 12,
             preprocess: PreprocessKind::Auto,
+            mask_rect: None,
             checks: ImageChecks::default(),
         }
     }
@@ -325,6 +329,12 @@ impl FrontEnd {
         self.prior = h;
     }
 
+    /// The tentative correspondences of the last pair (earlier px, later px), before RANSAC and
+    /// before undistortion: for other geometric models (essential matrix).
+    pub fn correspondences(&self) -> (&Vector<Point2f>, &Vector<Point2f>) {
+        (&self.src, &self.dst)
+    }
+
     /// The last measured pair.
     pub fn observation(&self) -> &PairObservation {
         &self.obs
@@ -522,7 +532,7 @@ impl FrontEnd {
                     response: q,
                 });
             }
-            select_candidates(&mut self.bucketing, &self.cands, &self.cfg, w, h);
+            select_candidates(&mut self.bucketing, &mut self.cands, &self.cfg, w, h);
             self.cur.kps.clear();
             self.cur.pts.clear();
             for &i in &self.bucketing.selected {
@@ -541,7 +551,7 @@ impl FrontEnd {
                 response: kp.response(),
             });
         }
-        select_candidates(&mut self.bucketing, &self.cands, &self.cfg, w, h);
+        select_candidates(&mut self.bucketing, &mut self.cands, &self.cfg, w, h);
         self.cur.kps.clear();
         for &i in &self.bucketing.selected {
             self.cur.kps.push(self.raw_kps.get(i)?);
@@ -789,6 +799,22 @@ impl FrontEnd {
 }
 
 /// Bucketing of `cands` over the configured grid of a `w × h` detection image.
-fn select_candidates(b: &mut Bucketing, cands: &[Candidate], c: &FrontEndConfig, w: f32, h: f32) {
+fn select_candidates(
+    b: &mut Bucketing,
+    cands: &mut [Candidate],
+    c: &FrontEndConfig,
+    w: f32,
+    h: f32,
+) {
+    if let Some([x0, y0, x1, y1]) = c.mask_rect {
+        let inside = |k: &Candidate| {
+            let (fx, fy) = (f64::from(k.x / w), f64::from(k.y / h));
+            fx >= x0 && fx <= x1 && fy >= y0 && fy <= y1
+        };
+        // masked candidates keep their index (the KeyPoint path indexes raw_kps) but never win
+        for k in cands.iter_mut().filter(|k| inside(k)) {
+            k.response = f32::NEG_INFINITY;
+        }
+    }
     b.select(cands, w, h, c.grid_cols, c.grid_rows, c.max_features);
 }

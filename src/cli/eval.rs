@@ -1,0 +1,344 @@
+//! `vouch eval`: forward/underwater VO on a dataset (SUBVO layout) with the essential-matrix
+//! pipeline of thesis section 2.3.3, against ground truth.
+
+use super::CliError;
+use crate::frontend::{Association, DetectorKind, FrontEnd, FrontEndConfig, PreprocessKind};
+use crate::underwater::{
+    align_2d, compose, error_stats, essential_step, nominal_k, Dataset, GtFormat,
+    UnderwaterPreprocess,
+};
+use clap::Args;
+use nalgebra::{Matrix4, Vector2};
+use serde_json::json;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// Dataset folder: images/, gt*.csv, camera_calibration.yaml.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Detector (default akaze, the thesis's best underwater).
+    #[arg(long, default_value = "akaze")]
+    pub detector: String,
+    /// Evaluate orb, sift, brisk, kaze, akaze and print a Table 2.5-style table.
+    #[arg(long)]
+    pub all_detectors: bool,
+    /// Essential-matrix RANSAC threshold τ, px.
+    #[arg(long, default_value_t = 1.0)]
+    pub ransac_threshold: f64,
+    /// Scale of each step: "gt" (the ground truth's step length — evaluation only, labelled so)
+    /// or a constant in metres per frame.
+    #[arg(long, default_value = "gt")]
+    pub scale: String,
+    /// Horizontal field of view for the nominal camera used when the calibration fails validation, degrees.
+    #[arg(long, default_value_t = 80.0)]
+    pub hfov_deg: f64,
+    /// Use every Nth frame (a wider baseline between the frames of a pair).
+    #[arg(long, default_value_t = 1)]
+    pub stride: usize,
+    /// Robust estimator for E: "usac" (OpenCV's USAC_DEFAULT, default: same accuracy on SUBVO
+    /// at a sixth of the time) or "ransac" (the thesis's; OpenCV 4.6 runs all 1000 iterations of
+    /// the 5-point solver at low inlier ratios, ≈ 1.8 s per 640×360 frame here).
+    #[arg(long, default_value = "usac", value_parser = ["ransac", "usac"])]
+    pub estimator: String,
+    /// Sign prior on the translation direction of each step: "smooth" (flip t when it points
+    /// against the previous step's — the cheirality test is unreliable at small parallax),
+    /// "forward" (t along +z, the optical axis), or "none".
+    #[arg(long, default_value = "smooth", value_parser = ["smooth", "forward", "none"])]
+    pub sign_prior: String,
+    /// Skip the underwater preprocessing (eq 2.17).
+    #[arg(long)]
+    pub no_preprocess: bool,
+    /// Processing width (frames are downscaled to it), px; 0 = full size.
+    #[arg(long, default_value_t = 640)]
+    pub width_px: i32,
+    #[arg(long, default_value = "out/eval")]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+}
+
+struct Run {
+    detector: String,
+    est: Vec<Vector2<f64>>,
+    failed: usize,
+    /// Front end (load, detect, match) and essential-matrix step, ms per frame.
+    ms: Vec<f64>,
+    ms_e: Vec<f64>,
+    /// Steps whose translation sign the prior flipped.
+    flips: usize,
+}
+
+fn eval_one(
+    a: &EvalArgs,
+    ds: &Dataset,
+    det: DetectorKind,
+    k: &[[f64; 3]; 3],
+    scale_px: f64,
+) -> Result<Run, CliError> {
+    let cfg = FrontEndConfig {
+        detector: det,
+        association: Association::Descriptor,
+        detect_scale: 1.0,
+        max_features: 1000,
+        ratio_test: 0.8,
+        min_inliers: 8,
+        preprocess: PreprocessKind::None,
+        // SUBVO burns a timestamp into the top-left corner
+        mask_rect: Some([0.0, 0.0, 0.45, 0.12]),
+        ..FrontEndConfig::default()
+    };
+    let mut fe = FrontEnd::new(cfg, None).map_err(|e| CliError::usage(e.to_string()))?;
+    if !a.no_preprocess {
+        fe.set_preprocess(Box::new(UnderwaterPreprocess::default()));
+    }
+    let fixed = a.scale.parse::<f64>().ok();
+    let mut p = Matrix4::identity();
+    let mut est = Vec::new();
+    let mut pos3 = vec![nalgebra::Vector3::zeros()];
+    let (mut failed, mut ms, mut ms_e) = (0, Vec::new(), Vec::new());
+    let mut prev_t: Option<nalgebra::Vector3<f64>> = None;
+    let mut flips = 0usize;
+    for (i, path) in ds.images.iter().enumerate() {
+        let raw = super::pair::read_image(path)?;
+        let mut img = opencv::core::Mat::default();
+        if scale_px < 1.0 {
+            opencv::imgproc::resize(
+                &raw,
+                &mut img,
+                opencv::core::Size::new(0, 0),
+                scale_px,
+                scale_px,
+                opencv::imgproc::INTER_AREA,
+            )
+            .map_err(|e| CliError::failed(e.to_string()))?;
+        } else {
+            img = raw;
+        }
+        let t0 = Instant::now();
+        fe.push_frame(&img)
+            .map_err(|e| CliError::failed(e.to_string()))?;
+        if i == 0 {
+            continue;
+        }
+        ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        let t1 = Instant::now();
+        let (src, dst) = fe.correspondences();
+        let method = if a.estimator == "usac" {
+            opencv::calib3d::USAC_DEFAULT
+        } else {
+            opencv::calib3d::RANSAC
+        };
+        let step = essential_step(src, dst, k, a.ransac_threshold, 40.0, method)
+            .map_err(|e| CliError::failed(e.to_string()))?;
+        let s_m = fixed.unwrap_or_else(|| {
+            let (g0, g1) = (ds.gt_m[i - 1], ds.gt_m[i]);
+            (g1[0] - g0[0]).hypot(g1[1] - g0[1])
+        });
+        match step {
+            Some(mut st) => {
+                let flip = match a.sign_prior.as_str() {
+                    "forward" => st.t_unit.z < 0.0,
+                    "smooth" => {
+                        prev_t.is_some_and(|pt: nalgebra::Vector3<f64>| st.t_unit.dot(&pt) < 0.0)
+                    }
+                    _ => false,
+                };
+                if flip {
+                    st.t_unit = -st.t_unit;
+                    flips += 1;
+                }
+                prev_t = Some(st.t_unit);
+                p = compose(&p, &st, s_m)
+            }
+            None => failed += 1,
+        }
+        ms_e.push(t1.elapsed().as_secs_f64() * 1e3);
+        pos3.push(nalgebra::Vector3::new(p[(0, 3)], p[(1, 3)], p[(2, 3)]));
+    }
+    // the vehicle moves in a plane that the (tilted) camera sees obliquely: project the camera
+    // positions onto their own best-fit plane (the two principal directions), not onto the
+    // camera's x–z plane — no ground truth involved
+    let n = pos3.len().max(1) as f64;
+    let mean = pos3.iter().sum::<nalgebra::Vector3<f64>>() / n;
+    let mut cov = nalgebra::Matrix3::zeros();
+    for q in &pos3 {
+        cov += (q - mean) * (q - mean).transpose();
+    }
+    let eig = cov.symmetric_eigen();
+    let mut idx = [0usize, 1, 2];
+    idx.sort_by(|&i, &j| eig.eigenvalues[j].total_cmp(&eig.eigenvalues[i]));
+    let (e1, e2) = (
+        eig.eigenvectors.column(idx[0]).into_owned(),
+        eig.eigenvectors.column(idx[1]).into_owned(),
+    );
+    est.extend(
+        pos3.iter()
+            .map(|q| Vector2::new((q - mean).dot(&e1), (q - mean).dot(&e2))),
+    );
+    Ok(Run {
+        detector: det.as_str().into(),
+        est,
+        failed,
+        ms,
+        ms_e,
+        flips,
+    })
+}
+
+/// # Errors
+/// Unreadable dataset or images, bad arguments.
+pub fn run(a: &EvalArgs) -> Result<(), CliError> {
+    let mut ds = Dataset::load(&a.dataset, &GtFormat::default())
+        .map_err(|e| CliError::failed(e.to_string()))?;
+    if a.stride == 0 {
+        return Err(CliError::usage("--stride must be ≥ 1"));
+    }
+    ds.images = ds.images.iter().step_by(a.stride).cloned().collect();
+    ds.gt_m = ds.gt_m.iter().step_by(a.stride).copied().collect();
+    let first = super::pair::read_image(&ds.images[0])?;
+    use opencv::prelude::MatTraitConst;
+    let (w0, h0) = (first.cols() as u32, first.rows() as u32);
+    let scale_px = if a.width_px > 0 {
+        (f64::from(a.width_px) / f64::from(w0)).min(1.0)
+    } else {
+        1.0
+    };
+    let (w, h) = (
+        (f64::from(w0) * scale_px).round() as u32,
+        (f64::from(h0) * scale_px).round() as u32,
+    );
+    let mut calib_note = Vec::new();
+    let k = match &ds.calibration {
+        Some(c) => {
+            let warn = c.validate(w0, h0);
+            if warn.is_empty() {
+                let mut k = c.k;
+                for row in k.iter_mut().take(2) {
+                    for v in row.iter_mut() {
+                        *v *= scale_px;
+                    }
+                }
+                calib_note.push("calibration used".to_string());
+                k
+            } else {
+                for m in &warn {
+                    eprintln!("eval: calibration rejected: {m}");
+                }
+                calib_note.extend(warn);
+                calib_note.push(format!("using a nominal camera: HFOV {}°, principal point at the centre, no distortion", a.hfov_deg));
+                nominal_k(w, h, a.hfov_deg)
+            }
+        }
+        None => {
+            calib_note.push(format!("no calibration: nominal HFOV {}°", a.hfov_deg));
+            nominal_k(w, h, a.hfov_deg)
+        }
+    };
+    let dets: Vec<DetectorKind> = if a.all_detectors {
+        vec![
+            DetectorKind::Orb,
+            DetectorKind::Sift,
+            DetectorKind::Brisk,
+            DetectorKind::Kaze,
+            DetectorKind::Akaze,
+        ]
+    } else {
+        vec![DetectorKind::parse(&a.detector).map_err(CliError::usage)?]
+    };
+    std::fs::create_dir_all(&a.out)
+        .map_err(|e| CliError::failed(format!("{}: {e}", a.out.display())))?;
+    let gt: Vec<Vector2<f64>> = ds.gt_m.iter().map(|g| Vector2::new(g[0], g[1])).collect();
+    let scale_label = if a.scale.parse::<f64>().is_ok() {
+        format!("constant {} m per frame", a.scale)
+    } else {
+        "ground-truth step length (evaluation only)".to_string()
+    };
+    let mut rows = Vec::new();
+    if !a.json {
+        println!(
+            "{} frames, scale: {scale_label}, τ = {} px, {}×{}",
+            ds.images.len(),
+            a.ransac_threshold,
+            w,
+            h
+        );
+        println!(
+            "{:7} {:>8} {:>8} {:>8} {:>10} {:>10} {:>7} {:>9}",
+            "detector",
+            "rmse_m",
+            "mean_m",
+            "std_m",
+            "ate_se2_m",
+            "ate_sim2_m",
+            "failed",
+            "ms/frame"
+        );
+    }
+    for det in dets {
+        let r = eval_one(a, &ds, det, &k, scale_px)?;
+        // eq 2.18 on the trajectory in the ground truth's frame: the estimate is expressed in the
+        // first camera's frame, so it is rotated into the ground truth's (SE(2), no scale) first;
+        // the camera's mirror image is tried too (the ground truth's handedness is not stated)
+        let mirrored: Vec<Vector2<f64>> = r.est.iter().map(|v| Vector2::new(-v.x, v.y)).collect();
+        let (se2a, _) = align_2d(&r.est, &gt, false);
+        let (se2b, _) = align_2d(&mirrored, &gt, false);
+        let (ea, eb) = (error_stats(&se2a, &gt), error_stats(&se2b, &gt));
+        let (est, se2, stats, mirror) = if ea.0 <= eb.0 {
+            (&r.est, se2a, ea, false)
+        } else {
+            (&mirrored, se2b, eb, true)
+        };
+        let (sim2, s) = align_2d(est, &gt, true);
+        let ate_sim2 = error_stats(&sim2, &gt).0;
+        let med = |v: &[f64]| {
+            let mut m = v.to_vec();
+            m.sort_by(f64::total_cmp);
+            m.get(m.len() / 2).copied().unwrap_or(f64::NAN)
+        };
+        let ms_med = med(&r.ms) + med(&r.ms_e);
+        eprintln!(
+            "eval: {}: front end {:.1} ms, essential matrix {:.1} ms per frame (median); {} of {} translation signs flipped by the prior",
+            r.detector,
+            med(&r.ms),
+            med(&r.ms_e),
+            r.flips,
+            r.est.len().saturating_sub(1)
+        );
+        if !a.json {
+            println!(
+                "{:7} {:>8.3} {:>8.3} {:>8.3} {:>10.3} {:>10.3} {:>7} {:>9.1}",
+                r.detector, stats.0, stats.1, stats.2, stats.0, ate_sim2, r.failed, ms_med
+            );
+        }
+        let mut csv = String::from("frame,gt_x_m,gt_z_m,est_x_m,est_z_m\n");
+        for (i, (g, e)) in gt.iter().zip(&se2).enumerate() {
+            csv.push_str(&format!(
+                "{i},{:.6},{:.6},{:.6},{:.6}\n",
+                g.x, g.y, e.x, e.y
+            ));
+        }
+        std::fs::write(a.out.join(format!("trajectory_{}.csv", r.detector)), csv)
+            .map_err(|e| CliError::failed(e.to_string()))?;
+        rows.push(json!({
+            "detector": r.detector, "frames": ds.images.len(), "failed_pairs": r.failed,
+            "rmse_m": stats.0, "mean_m": stats.1, "std_m": stats.2, "ate_se2_m": stats.0, "ate_sim2_m": ate_sim2, "sim2_scale": s,
+            "ms_per_frame": ms_med, "mirrored_axes": mirror, "coverage_k2": null, "sign_flips": r.flips,
+        }));
+    }
+    let j = json!({
+        "dataset": a.dataset.display().to_string(), "scale": scale_label, "ransac_threshold_px": a.ransac_threshold,
+        "preprocess": !a.no_preprocess, "processing_size": [w, h], "calibration": calib_note,
+        "protocol": "eq 2.18 RMSE after SE(2) alignment of the first-camera frame onto the ground truth (no scale); ate_sim2 also fits one global scale",
+        "results": rows,
+        "not_yet": "no covariance for this mode yet (coverage_k2 null)",
+    });
+    let text = serde_json::to_string_pretty(&j).unwrap_or_default();
+    std::fs::write(a.out.join("summary.json"), &text)
+        .map_err(|e| CliError::failed(e.to_string()))?;
+    if a.json {
+        println!("{text}");
+    }
+    Ok(())
+}

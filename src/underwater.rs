@@ -1,0 +1,427 @@
+//! Forward / underwater visual odometry (thesis section 2.3.3, eq 2.17–2.23) and dataset
+//! evaluation: the SUBVO layout (image folder, ground-truth CSV, OpenCV FileStorage calibration),
+//! calibration validation, the underwater preprocessing, essential-matrix VO, and trajectory
+//! metrics (eq 2.18 RMSE; ATE after SE(2) and Sim(2) alignment).
+
+use crate::frontend::Preprocess;
+use nalgebra::{Matrix2, Matrix3, Matrix4, Vector2, Vector3};
+use opencv::core::{self as cvcore, Mat, Point2f, Vector};
+use opencv::prelude::*;
+use opencv::{calib3d, imgproc};
+use std::path::{Path, PathBuf};
+
+/// Dataset problems.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    #[error("dataset {path}: {msg}")]
+    Bad { path: PathBuf, msg: String },
+    #[error("OpenCV: {0}")]
+    OpenCv(#[from] opencv::Error),
+}
+
+fn bad(path: &Path, msg: impl Into<String>) -> DatasetError {
+    DatasetError::Bad {
+        path: path.to_path_buf(),
+        msg: msg.into(),
+    }
+}
+
+/// Camera calibration as read.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Calibration {
+    /// Row-major camera matrix.
+    pub k: [[f64; 3]; 3],
+    pub dist: Vec<f64>,
+}
+
+impl Calibration {
+    /// Reads `camera_matrix` and `dist_coeff` from an OpenCV FileStorage YAML/XML file.
+    ///
+    /// # Errors
+    /// Missing file or nodes, wrong shapes.
+    pub fn load(path: &Path) -> Result<Self, DatasetError> {
+        if !path.exists() {
+            return Err(bad(path, "no such file"));
+        }
+        let fs =
+            cvcore::FileStorage::new(path.as_os_str(), cvcore::FileStorage_Mode::READ as i32, "")?;
+        let km = fs.get("camera_matrix")?.mat()?;
+        if km.rows() != 3 || km.cols() != 3 {
+            return Err(bad(
+                path,
+                format!("camera_matrix is {}×{}, expected 3×3", km.rows(), km.cols()),
+            ));
+        }
+        let mut k = [[0.0; 3]; 3];
+        for (r, row) in k.iter_mut().enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = *km.at_2d::<f64>(r as i32, c as i32)?;
+            }
+        }
+        let dm = fs.get("dist_coeff")?.mat()?;
+        let mut dist = Vec::new();
+        for i in 0..dm.total() as i32 {
+            dist.push(*dm.at::<f64>(i)?);
+        }
+        Ok(Self { k, dist })
+    }
+
+    /// Plausibility checks for an image of `w × h`: field of view, aspect of the focal lengths,
+    /// principal point inside (and near the middle of) the image, distortion magnitude. Returns the
+    /// warnings (with the numbers); empty when the calibration looks usable.
+    pub fn validate(&self, w: u32, h: u32) -> Vec<String> {
+        let (fx, fy, cx, cy) = (self.k[0][0], self.k[1][1], self.k[0][2], self.k[1][2]);
+        let (wf, hf) = (f64::from(w), f64::from(h));
+        let mut out = Vec::new();
+        let hfov = 2.0 * (wf / (2.0 * fx)).atan().to_degrees();
+        if !(15.0..=170.0).contains(&hfov) {
+            out.push(format!("horizontal field of view {hfov:.1}° (fx = {fx:.1} px for {w} px wide) is implausible for a VO camera"));
+        }
+        if fy <= 0.0 || (fx / fy - 1.0).abs() > 0.05 {
+            out.push(format!(
+                "fx/fy = {:.3} (fx {fx:.1}, fy {fy:.1}): pixels far from square",
+                fx / fy
+            ));
+        }
+        if !(0.0..wf).contains(&cx) || !(0.0..hf).contains(&cy) {
+            out.push(format!(
+                "principal point ({cx:.1}, {cy:.1}) outside the {w}×{h} image"
+            ));
+        } else if (cx - wf / 2.0).abs() > 0.2 * wf || (cy - hf / 2.0).abs() > 0.2 * hf {
+            out.push(format!(
+                "principal point ({cx:.1}, {cy:.1}) far from the centre ({:.0}, {:.0})",
+                wf / 2.0,
+                hf / 2.0
+            ));
+        }
+        if self.dist.iter().take(2).any(|d| d.abs() > 2.0) {
+            out.push(format!(
+                "radial distortion k1 = {:.3}, k2 = {:.3}: far beyond a real lens",
+                self.dist.first().copied().unwrap_or(0.0),
+                self.dist.get(1).copied().unwrap_or(0.0)
+            ));
+        }
+        out
+    }
+}
+
+/// Nominal pinhole camera matrix from a horizontal field of view, principal point at the centre.
+pub fn nominal_k(w: u32, h: u32, hfov_deg: f64) -> [[f64; 3]; 3] {
+    let f = f64::from(w) / 2.0 / (hfov_deg.to_radians() / 2.0).tan();
+    [
+        [f, 0.0, f64::from(w) / 2.0],
+        [0.0, f, f64::from(h) / 2.0],
+        [0.0, 0.0, 1.0],
+    ]
+}
+
+/// Ground-truth CSV layout.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GtFormat {
+    /// Column of the lateral coordinate and of the forward coordinate (0-based).
+    pub x_col: usize,
+    pub z_col: usize,
+    /// Metres per unit of the file (SUBVO: cm → 0.01).
+    pub m_per_unit: f64,
+    pub header_lines: usize,
+}
+
+impl Default for GtFormat {
+    fn default() -> Self {
+        Self {
+            x_col: 0,
+            z_col: 1,
+            m_per_unit: 0.01,
+            header_lines: 1,
+        }
+    }
+}
+
+/// A dataset: sorted frames and the ground truth per frame (x lateral, z forward, m).
+#[derive(Clone, Debug)]
+pub struct Dataset {
+    pub root: PathBuf,
+    pub images: Vec<PathBuf>,
+    pub gt_m: Vec<[f64; 2]>,
+    pub calibration: Option<Calibration>,
+}
+
+impl Dataset {
+    /// Reads `DIR/images/*` (sorted by name), `DIR/gt*.csv` and `DIR/camera_calibration.yaml`.
+    ///
+    /// # Errors
+    /// Missing folder or files, unparsable rows, a frame/ground-truth count mismatch.
+    pub fn load(dir: &Path, fmt: &GtFormat) -> Result<Self, DatasetError> {
+        let img_dir = dir.join("images");
+        let rd = std::fs::read_dir(&img_dir).map_err(|e| bad(&img_dir, e.to_string()))?;
+        let mut images: Vec<PathBuf> = rd
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                    matches!(
+                        e.to_ascii_lowercase().as_str(),
+                        "jpg" | "jpeg" | "png" | "bmp"
+                    )
+                })
+            })
+            .collect();
+        images.sort();
+        if images.len() < 2 {
+            return Err(bad(
+                &img_dir,
+                format!("{} images; need at least 2", images.len()),
+            ));
+        }
+        let gt_path = std::fs::read_dir(dir)
+            .map_err(|e| bad(dir, e.to_string()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .find(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("gt") && n.ends_with(".csv"))
+            })
+            .ok_or_else(|| bad(dir, "no gt*.csv ground truth"))?;
+        let text = std::fs::read_to_string(&gt_path).map_err(|e| bad(&gt_path, e.to_string()))?;
+        let mut gt_m = Vec::new();
+        for (ln, line) in text.lines().enumerate().skip(fmt.header_lines) {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let cols: Vec<&str> = line.split(',').collect();
+            let get = |c: usize| -> Result<f64, DatasetError> {
+                cols.get(c)
+                    .and_then(|v| v.trim().parse::<f64>().ok())
+                    .ok_or_else(|| {
+                        bad(
+                            &gt_path,
+                            format!("line {}: column {c} is not a number: {line:?}", ln + 1),
+                        )
+                    })
+            };
+            gt_m.push([
+                get(fmt.x_col)? * fmt.m_per_unit,
+                get(fmt.z_col)? * fmt.m_per_unit,
+            ]);
+        }
+        if gt_m.len() != images.len() {
+            return Err(bad(
+                &gt_path,
+                format!(
+                    "{} ground-truth rows for {} images",
+                    gt_m.len(),
+                    images.len()
+                ),
+            ));
+        }
+        let cal = dir.join("camera_calibration.yaml");
+        let calibration = if cal.exists() {
+            Some(Calibration::load(&cal)?)
+        } else {
+            None
+        };
+        Ok(Self {
+            root: dir.to_path_buf(),
+            images,
+            gt_m,
+            calibration,
+        })
+    }
+}
+
+/// Eq 2.17: RGB → LAB, histogram equalisation of L, back to RGB, red channel 0.75·I + 50.
+#[derive(Default)]
+pub struct UnderwaterPreprocess {
+    lab: Mat,
+    ch: Vector<Mat>,
+    eq: Mat,
+}
+
+impl Preprocess for UnderwaterPreprocess {
+    fn apply(&mut self, src: &Mat, dst: &mut Mat) -> opencv::Result<()> {
+        if src.channels() != 3 {
+            return src.copy_to(dst);
+        }
+        imgproc::cvt_color(src, &mut self.lab, imgproc::COLOR_BGR2Lab, 0)?;
+        cvcore::split(&self.lab, &mut self.ch)?;
+        let l = self.ch.get(0)?;
+        imgproc::equalize_hist(&l, &mut self.eq)?;
+        self.ch.set(0, self.eq.clone())?;
+        cvcore::merge(&self.ch, &mut self.lab)?;
+        imgproc::cvt_color(&self.lab, dst, imgproc::COLOR_Lab2BGR, 0)?;
+        // OpenCV's order is BGR: the red channel is index 2
+        cvcore::split(&*dst, &mut self.ch)?;
+        let r = self.ch.get(2)?;
+        let mut r2 = Mat::default();
+        r.convert_to(&mut r2, cvcore::CV_8U, 0.75, 50.0)?;
+        self.ch.set(2, r2)?;
+        cvcore::merge(&self.ch, dst)
+    }
+}
+
+/// One essential-matrix step.
+#[derive(Clone, Copy, Debug)]
+pub struct EssentialStep {
+    /// Rotation and unit translation of the later camera in the earlier camera's frame.
+    pub r: Matrix3<f64>,
+    pub t_unit: Vector3<f64>,
+    pub inliers: usize,
+    /// Rotation angles were clipped to ±`clip_deg` (eq 2.21).
+    pub clipped: bool,
+}
+
+/// Relative pose from correspondences by the essential matrix (RANSAC, threshold `tau_px`) and
+/// recoverPose, Euler angles clipped to ±`clip_deg`.
+///
+/// # Errors
+/// OpenCV errors; `Ok(None)` when there is no usable solution.
+pub fn essential_step(
+    src: &Vector<Point2f>,
+    dst: &Vector<Point2f>,
+    k: &[[f64; 3]; 3],
+    tau_px: f64,
+    clip_deg: f64,
+    method: i32,
+) -> opencv::Result<Option<EssentialStep>> {
+    if src.len() < 8 {
+        return Ok(None);
+    }
+    let km = Mat::from_slice_2d(k)?;
+    let mut mask = Mat::default();
+    let e = calib3d::find_essential_mat(src, dst, &km, method, 0.999, tau_px, 1000, &mut mask)?;
+    if e.rows() != 3 || e.cols() != 3 {
+        return Ok(None);
+    }
+    let (mut r, mut t) = (Mat::default(), Mat::default());
+    let inl = calib3d::recover_pose_estimated(&e, src, dst, &km, &mut r, &mut t, &mut mask)?;
+    if inl < 8 {
+        return Ok(None);
+    }
+    let mut rm = Matrix3::zeros();
+    for i in 0..3 {
+        for j in 0..3 {
+            rm[(i, j)] = *r.at_2d::<f64>(i as i32, j as i32)?;
+        }
+    }
+    let tv = Vector3::new(*t.at::<f64>(0)?, *t.at::<f64>(1)?, *t.at::<f64>(2)?);
+    // recoverPose gives x2 = R·x1 + t; the later camera in the earlier frame: Rᵀ, −Rᵀ·t
+    let r_c = rm.transpose();
+    let t_c = -(r_c * tv);
+    // eq 2.21: clip the Euler angles (ZYX) to ±clip
+    let lim = clip_deg.to_radians();
+    let pitch = (-r_c[(2, 0)]).clamp(-1.0, 1.0).asin();
+    let roll = r_c[(2, 1)].atan2(r_c[(2, 2)]);
+    let yaw = r_c[(1, 0)].atan2(r_c[(0, 0)]);
+    let clipped = roll.abs() > lim || pitch.abs() > lim || yaw.abs() > lim;
+    let r_c = if clipped {
+        let a = crate::core::Attitude {
+            roll_rad: roll.clamp(-lim, lim),
+            pitch_rad: pitch.clamp(-lim, lim),
+            yaw_rad: yaw.clamp(-lim, lim),
+        };
+        a.r_body_to_ned()
+    } else {
+        r_c
+    };
+    Ok(Some(EssentialStep {
+        r: r_c,
+        t_unit: t_c / t_c.norm().max(1e-12),
+        inliers: inl as usize,
+        clipped,
+    }))
+}
+
+/// P ← P·T with T = [R, s·t] (eq 2.22–2.23).
+pub fn compose(p: &Matrix4<f64>, s: &EssentialStep, scale_m: f64) -> Matrix4<f64> {
+    let mut t = Matrix4::identity();
+    t.fixed_view_mut::<3, 3>(0, 0).copy_from(&s.r);
+    t.fixed_view_mut::<3, 1>(0, 3)
+        .copy_from(&(s.t_unit * scale_m));
+    p * t
+}
+
+/// 2-D alignment of `est` onto `gt` (Umeyama): rotation, translation and, with `with_scale`,
+/// scale. Returns the aligned estimate and the scale.
+pub fn align_2d(
+    est: &[Vector2<f64>],
+    gt: &[Vector2<f64>],
+    with_scale: bool,
+) -> (Vec<Vector2<f64>>, f64) {
+    let n = est.len().min(gt.len()).max(1) as f64;
+    let me = est.iter().sum::<Vector2<f64>>() / n;
+    let mg = gt.iter().sum::<Vector2<f64>>() / n;
+    let mut cov = Matrix2::zeros();
+    let mut var_e = 0.0;
+    for (e, g) in est.iter().zip(gt) {
+        cov += (g - mg) * (e - me).transpose();
+        var_e += (e - me).norm_squared();
+    }
+    cov /= n;
+    var_e /= n;
+    let svd = cov.svd(true, true);
+    let (u, vt) = (
+        svd.u.unwrap_or_else(Matrix2::identity),
+        svd.v_t.unwrap_or_else(Matrix2::identity),
+    );
+    let mut d = Matrix2::identity();
+    if (u * vt).determinant() < 0.0 {
+        d[(1, 1)] = -1.0;
+    }
+    let r = u * d * vt;
+    let s = if with_scale && var_e > 1e-15 {
+        (svd.singular_values[0] * d[(0, 0)] + svd.singular_values[1] * d[(1, 1)]) / var_e
+    } else {
+        1.0
+    };
+    let t = mg - r * me * s;
+    (est.iter().map(|e| r * e * s + t).collect(), s)
+}
+
+/// Eq 2.18 RMSE and the mean and standard deviation of the per-frame error, m.
+pub fn error_stats(est: &[Vector2<f64>], gt: &[Vector2<f64>]) -> (f64, f64, f64) {
+    let errs: Vec<f64> = est.iter().zip(gt).map(|(e, g)| (e - g).norm()).collect();
+    let n = errs.len().max(1) as f64;
+    let rmse = (errs.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+    let mean = errs.iter().sum::<f64>() / n;
+    let std = (errs.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
+    (rmse, mean, std)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn alignment_recovers_a_similarity() {
+        let gt: Vec<Vector2<f64>> = (0..20)
+            .map(|i| Vector2::new(f64::from(i) * 0.1, (f64::from(i) * 0.3).sin()))
+            .collect();
+        let (c, s) = (0.7f64.cos(), 0.7f64.sin());
+        let est: Vec<Vector2<f64>> = gt
+            .iter()
+            .map(|g| Matrix2::new(c, -s, s, c) * g * 2.5 + Vector2::new(3.0, -1.0))
+            .collect();
+        let (al, scale) = align_2d(&est, &gt, true);
+        assert!((scale - 0.4).abs() < 1e-9, "{scale}");
+        assert!(error_stats(&al, &gt).0 < 1e-9);
+        let (al, _) = align_2d(&est, &gt, false);
+        assert!(error_stats(&al, &gt).0 > 0.1, "SE(2) cannot undo a scale");
+    }
+
+    #[test]
+    fn subvo_calibration_is_flagged() {
+        let c = Calibration {
+            k: [[12572.3, 0.0, 651.8], [0.0, 9841.8, 107.4], [0.0, 0.0, 1.0]],
+            dist: vec![-5.07, -255.9, 0.72, -0.06, -4.58],
+        };
+        let w = c.validate(1280, 720);
+        assert!(w.iter().any(|m| m.contains("field of view")), "{w:?}");
+        assert!(w.iter().any(|m| m.contains("fx/fy")), "{w:?}");
+        assert!(w.iter().any(|m| m.contains("principal point")), "{w:?}");
+        assert!(w.iter().any(|m| m.contains("distortion")), "{w:?}");
+        let ok = Calibration {
+            k: nominal_k(1280, 720, 80.0),
+            dist: vec![0.0; 5],
+        };
+        assert!(ok.validate(1280, 720).is_empty());
+    }
+}
