@@ -460,7 +460,7 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
 }
 
 /// Figures of merit of a flight (DESIGN.md definitions).
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Summary {
     pub frames: usize,
     pub failed_pairs: usize,

@@ -5,7 +5,7 @@
 
 use super::sim::{settings, SimArgs};
 use super::CliError;
-use crate::sitl::{run as fly, summarize};
+use crate::sitl::{run as fly, summarize, Summary};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
@@ -59,22 +59,13 @@ pub struct FlightRecord {
     pub detector: String,
     pub lighting: String,
     pub seed: u64,
-    pub frames: usize,
-    pub failed_pairs: usize,
-    pub distance_m: f64,
-    pub rmse_m: f64,
-    pub max_error_m: f64,
-    pub final_error_m: f64,
+    /// The flight's figures of merit (as `vouch sim` reports them).
+    #[serde(flatten)]
+    pub summary: Summary,
     /// Final error as a percentage of the distance flown.
     pub drift_pct: f64,
-    pub coverage_k1: f64,
-    pub coverage_k2: f64,
-    pub coverage_k3: f64,
-    pub nees_mean: f64,
     /// NEES of the last epoch (one independent χ²(2) sample per flight if honest).
     pub nees_final: f64,
-    pub accepted_by_ekf: f64,
-    pub ms_per_frame_median: f64,
     /// (distance flown, expanded horizontal uncertainty k·√(σn² + σe²)) every few epochs.
     pub growth: Vec<(f64, f64)>,
 }
@@ -121,21 +112,10 @@ fn fly_one(a: &MonteCarloArgs, det: &str, light: &str, seed: u64) -> Result<Flig
         detector: det.into(),
         lighting: light.into(),
         seed,
-        frames: sum.frames,
-        failed_pairs: sum.failed_pairs,
-        distance_m: sum.distance_m,
-        rmse_m: sum.rmse_m,
-        max_error_m: sum.max_error_m,
-        final_error_m: sum.final_error_m,
         drift_pct: 100.0 * sum.final_error_m / sum.distance_m.max(1e-9),
-        coverage_k1: sum.coverage_k1,
-        coverage_k2: sum.coverage_k2,
-        coverage_k3: sum.coverage_k3,
-        nees_mean: sum.nees_mean,
         nees_final,
-        accepted_by_ekf: sum.accepted_by_ekf,
-        ms_per_frame_median: sum.ms_per_frame_median,
         growth,
+        summary: sum,
     })
 }
 
@@ -173,21 +153,21 @@ pub fn group_stats(recs: &[&FlightRecord]) -> serde_json::Value {
     );
     json!({
         "flights": recs.len(),
-        "failed_pairs": recs.iter().map(|r| r.failed_pairs).sum::<usize>(),
+        "failed_pairs": recs.iter().map(|r| r.summary.failed_pairs).sum::<usize>(),
         "drift_pct_median": median(recs.iter().map(|r| r.drift_pct).collect()),
         "drift_pct_mean": mean(recs.iter().map(|r| r.drift_pct)),
-        "final_error_m_mean": mean(recs.iter().map(|r| r.final_error_m)),
-        "max_error_m_mean": mean(recs.iter().map(|r| r.max_error_m)),
-        "rmse_m_mean": mean(recs.iter().map(|r| r.rmse_m)),
-        "coverage_k1": mean(recs.iter().map(|r| r.coverage_k1)),
-        "coverage_k2": mean(recs.iter().map(|r| r.coverage_k2)),
-        "coverage_k3": mean(recs.iter().map(|r| r.coverage_k3)),
-        "nees_mean": mean(recs.iter().map(|r| r.nees_mean)),
+        "final_error_m_mean": mean(recs.iter().map(|r| r.summary.final_error_m)),
+        "max_error_m_mean": mean(recs.iter().map(|r| r.summary.max_error_m)),
+        "rmse_m_mean": mean(recs.iter().map(|r| r.summary.rmse_m)),
+        "coverage_k1": mean(recs.iter().map(|r| r.summary.coverage_k1)),
+        "coverage_k2": mean(recs.iter().map(|r| r.summary.coverage_k2)),
+        "coverage_k3": mean(recs.iter().map(|r| r.summary.coverage_k3)),
+        "nees_mean": mean(recs.iter().map(|r| r.summary.nees_mean)),
         "nees_final_mean": nees_final,
         "nees_final_interval_95": [lo, hi],
         "nees_final_inside_interval": nees_final >= lo && nees_final <= hi,
-        "accepted_by_ekf": mean(recs.iter().map(|r| r.accepted_by_ekf)),
-        "ms_per_frame_median": median(recs.iter().map(|r| r.ms_per_frame_median).collect()),
+        "accepted_by_ekf": mean(recs.iter().map(|r| r.summary.accepted_by_ekf)),
+        "ms_per_frame_median": median(recs.iter().map(|r| r.summary.ms_per_frame_median).collect()),
     })
 }
 
