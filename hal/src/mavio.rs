@@ -270,3 +270,151 @@ impl Write for UdpLink {
         Ok(())
     }
 }
+
+/// One tlog record: the 8-byte big-endian µs time stamp QGroundControl/MAVProxy write, and the
+/// MAVLink frame after it.
+#[derive(Clone, Debug)]
+pub struct TlogRecord {
+    pub t_us: u64,
+    pub header: MavHeader,
+    pub message: MavMessage,
+}
+
+/// Counters of a tlog read.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct TlogStats {
+    pub records: u64,
+    /// Frames whose bytes were framed but did not decode (bad CRC, unknown id, truncated).
+    pub bad_frames: u64,
+    /// Bytes skipped while resynchronising on a record start.
+    pub skipped_bytes: u64,
+}
+
+/// Reads a whole tlog. Each record is an 8-byte big-endian time stamp and one MAVLink v1 or v2
+/// frame; a record that does not parse is counted, and the reader resynchronises on the next
+/// byte that starts a plausible record (time stamp within a day of the previous one, then a
+/// MAVLink start byte). Never panics on corrupt input.
+pub fn read_tlog(bytes: &[u8]) -> (Vec<TlogRecord>, TlogStats) {
+    const DAY_US: u64 = 86_400_000_000;
+    let mut out = Vec::new();
+    let mut st = TlogStats::default();
+    let mut i = 0usize;
+    let mut last_t: Option<u64> = None;
+    let frame_len = |b: &[u8]| -> Option<usize> {
+        match *b.first()? {
+            0xFD => {
+                let len = usize::from(*b.get(1)?);
+                let signed = b.get(2)? & 0x01 != 0;
+                Some(12 + len + if signed { 13 } else { 0 })
+            }
+            0xFE => Some(8 + usize::from(*b.get(1)?)),
+            _ => None,
+        }
+    };
+    let plausible = |i: usize, last: Option<u64>| -> bool {
+        if i + 9 > bytes.len() {
+            return false;
+        }
+        let mut ts = [0u8; 8];
+        ts.copy_from_slice(&bytes[i..i + 8]);
+        let t = u64::from_be_bytes(ts);
+        matches!(bytes[i + 8], 0xFD | 0xFE) && last.is_none_or(|l| t.abs_diff(l) < DAY_US)
+    };
+    while i + 9 <= bytes.len() {
+        if !plausible(i, last_t) {
+            i += 1;
+            st.skipped_bytes += 1;
+            continue;
+        }
+        let mut ts = [0u8; 8];
+        ts.copy_from_slice(&bytes[i..i + 8]);
+        let t_us = u64::from_be_bytes(ts);
+        let f = &bytes[i + 8..];
+        let Some(n) = frame_len(f).filter(|n| *n <= f.len()) else {
+            st.bad_frames += 1;
+            break;
+        };
+        let mut dec = MavDecoder::new(&f[..n]);
+        match dec.poll() {
+            Some((header, message)) => {
+                st.records += 1;
+                last_t = Some(t_us);
+                out.push(TlogRecord {
+                    t_us,
+                    header,
+                    message,
+                });
+                i += 8 + n;
+            }
+            None => {
+                // not a valid frame here: count it and look for the next record start
+                st.bad_frames += 1;
+                i += 1;
+            }
+        }
+    }
+    st.skipped_bytes += (bytes.len() - i) as u64;
+    (out, st)
+}
+
+#[cfg(test)]
+mod tlog_tests {
+    use super::*;
+    use mavlink::dialects::ardupilotmega::ATTITUDE_DATA;
+
+    fn record(t: u64, roll: f32, seq: u8) -> Vec<u8> {
+        let mut v = t.to_be_bytes().to_vec();
+        let mut e = MavEncoder::new(1, 1);
+        for _ in 0..seq {
+            e.encode(
+                &MavMessage::ATTITUDE(ATTITUDE_DATA::default()),
+                &mut Vec::new(),
+            )
+            .ok();
+        }
+        e.encode(
+            &MavMessage::ATTITUDE(ATTITUDE_DATA {
+                roll,
+                ..Default::default()
+            }),
+            &mut v,
+        )
+        .expect("encode");
+        v
+    }
+
+    #[test]
+    fn corrupt_and_truncated_records_are_counted_and_skipped() {
+        let mut log = record(1_000_000, 0.1, 0);
+        let mut bad = record(1_020_000, 0.2, 1);
+        let k = bad.len() - 5;
+        bad[k] ^= 0xFF; // CRC no longer matches
+        log.extend(bad);
+        log.extend([0x13, 0x37, 0x00]); // stray bytes
+        log.extend(record(1_040_000, 0.3, 2));
+        let mut cut = record(1_060_000, 0.4, 3);
+        cut.truncate(cut.len() - 4);
+        log.extend(cut);
+        let (recs, st) = read_tlog(&log);
+        let rolls: Vec<f32> = recs
+            .iter()
+            .filter_map(|r| {
+                if let MavMessage::ATTITUDE(a) = &r.message {
+                    Some(a.roll)
+                } else {
+                    None
+                }
+            })
+            .collect();
+        assert_eq!(rolls, vec![0.1, 0.3]);
+        assert_eq!(recs[1].t_us, 1_040_000);
+        assert!(st.bad_frames >= 2, "{st:?}");
+        assert!(st.skipped_bytes > 0);
+        // pure garbage: no panic, nothing decoded
+        let junk: Vec<u8> = (0..5000u32)
+            .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+            .collect();
+        let (r, _) = read_tlog(&junk);
+        assert!(r.len() <= 1);
+    }
+}

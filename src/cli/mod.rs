@@ -5,6 +5,7 @@ pub mod eval;
 pub mod model;
 pub mod montecarlo;
 pub mod pair;
+pub mod replay;
 pub mod sensitivity;
 pub mod sim;
 
@@ -31,6 +32,8 @@ pub enum Command {
     Montecarlo(montecarlo::MonteCarloArgs),
     /// Forward/underwater VO (essential matrix) on a dataset against ground truth.
     Eval(eval::EvalArgs),
+    /// Read a telemetry log (tlog), count its messages and corrupt frames, feed the bridge.
+    Replay(replay::ReplayArgs),
     /// Type A keypoint uncertainty per detector (thesis Table 2.4 procedure).
     Characterize(characterize::CharacterizeArgs),
     /// Each uncertainty source's contribution over a flight, and what halving it buys.
@@ -94,5 +97,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Sensitivity(a) => sensitivity::run(&a),
         Command::Characterize(a) => characterize::run(&a),
         Command::Eval(a) => eval::run(&a),
+        Command::Replay(a) => replay::run(&a),
     }
 }
