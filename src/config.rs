@@ -336,9 +336,7 @@ impl Config {
             MountKind::Down => Mount::downward(),
             MountKind::Forward => Mount::forward(),
         };
-        Mount {
-            r_cam_to_body: off.r_body_to_ned() * base.r_cam_to_body,
-        }
+        base.with_offset(off)
     }
 
     /// The uncertainty model in SI units.

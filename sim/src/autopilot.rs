@@ -134,39 +134,49 @@ impl<R: Read, W: Write> SimAutopilot<R, W> {
                     }));
                 }
                 MavMessage::ODOMETRY(o) => {
-                    let v = self.ingest.offer(
+                    let pos = [f64::from(o.x), f64::from(o.y), f64::from(o.z)];
+                    let (frame, child) = (o.frame_id as u8, o.child_frame_id as u8);
+                    self.ingest_pose(
                         o.time_usec,
-                        o.frame_id as u8,
-                        o.child_frame_id as u8,
-                        &o.pose_covariance,
+                        frame,
+                        child,
+                        pos,
+                        o.pose_covariance,
                         o.reset_counter,
+                        true,
                     );
-                    self.received.push(ReceivedPose {
-                        t_us: o.time_usec,
-                        pos_ned_m: [f64::from(o.x), f64::from(o.y), f64::from(o.z)],
-                        cov21: o.pose_covariance,
-                        verdict: v,
-                        odometry: true,
-                        truth_ned_m: self.last_truth,
-                    });
                 }
                 MavMessage::VISION_POSITION_ESTIMATE(o) => {
                     // VISION_POSITION_ESTIMATE has no frame ids: ArduPilot takes it as local NED
-                    let v = self
-                        .ingest
-                        .offer(o.usec, 20, 12, &o.covariance, o.reset_counter);
-                    self.received.push(ReceivedPose {
-                        t_us: o.usec,
-                        pos_ned_m: [f64::from(o.x), f64::from(o.y), f64::from(o.z)],
-                        cov21: o.covariance,
-                        verdict: v,
-                        odometry: false,
-                        truth_ned_m: self.last_truth,
-                    });
+                    let pos = [f64::from(o.x), f64::from(o.y), f64::from(o.z)];
+                    self.ingest_pose(o.usec, 20, 12, pos, o.covariance, o.reset_counter, false);
                 }
                 _ => {}
             }
         }
+    }
+
+    /// One received pose through the EKF3 ingest rules, recorded beside the truth.
+    #[allow(clippy::too_many_arguments)]
+    fn ingest_pose(
+        &mut self,
+        t_us: u64,
+        frame: u8,
+        child: u8,
+        pos_ned_m: [f64; 3],
+        cov21: [f32; 21],
+        reset: u8,
+        odometry: bool,
+    ) {
+        let verdict = self.ingest.offer(t_us, frame, child, &cov21, reset);
+        self.received.push(ReceivedPose {
+            t_us,
+            pos_ned_m,
+            cov21,
+            verdict,
+            odometry,
+            truth_ned_m: self.last_truth,
+        });
     }
 
     /// Sends what is due at `now_us` given the truth then.

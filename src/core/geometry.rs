@@ -4,7 +4,7 @@
 //! z along the optical axis. Angles in radians.
 
 use super::dual::Scalar;
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Matrix3;
 
 /// Vehicle attitude, body FRD relative to local NED (ZYX Euler: yaw, then pitch, then roll).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -89,8 +89,12 @@ impl Mount {
     /// The downward mount followed by a small mounting rotation (roll, pitch, yaw of the camera
     /// relative to its nominal downward orientation, applied in the body frame).
     pub fn downward_with_offset(offset: Attitude) -> Self {
+        Self::downward().with_offset(offset)
+    }
+    /// This mount followed by a small mounting rotation applied in the body frame.
+    pub fn with_offset(self, offset: Attitude) -> Self {
         Self {
-            r_cam_to_body: offset.r_body_to_ned() * Self::downward().r_cam_to_body,
+            r_cam_to_body: offset.r_body_to_ned() * self.r_cam_to_body,
         }
     }
     /// Forward-looking camera: optical axis along body +x, image right = body +y, image down = body +z.
@@ -180,14 +184,10 @@ pub fn matmul3<T: Scalar>(a: &[[T; 3]; 3], b: &[[T; 3]; 3]) -> [[T; 3]; 3] {
     out
 }
 
-/// Unit vector along `v`, for tests and simulation.
-pub fn unit(v: Vector3<f64>) -> Vector3<f64> {
-    v / v.norm()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector3;
 
     #[test]
     fn downward_mount_maps_image_axes_to_ned_at_yaw_zero() {

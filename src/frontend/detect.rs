@@ -1,10 +1,9 @@
 //! Feature detectors, descriptors and spatial bucketing.
 
-use opencv::core::{KeyPoint, Mat, Ptr, Vector, NORM_HAMMING, NORM_L2};
+use opencv::core::{KeyPoint, Ptr, Vector, NORM_HAMMING, NORM_L2};
 use opencv::features2d::{
     AKAZE_DescriptorType, FastFeatureDetector, FastFeatureDetector_DetectorType, Feature2D,
-    Feature2DTrait, GFTTDetector, KAZE_DiffusivityType, ORB_ScoreType, AKAZE, BRISK, KAZE, ORB,
-    SIFT,
+    GFTTDetector, KAZE_DiffusivityType, ORB_ScoreType, AKAZE, BRISK, KAZE, ORB, SIFT,
 };
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -275,18 +274,6 @@ pub fn scale_keypoints(kps: &mut Vector<KeyPoint>, f: f32) -> opencv::Result<()>
         kps.set(i, kp)?;
     }
     Ok(())
-}
-
-/// Detects on `img` (optionally with descriptors) into `kps` / `desc`.
-///
-/// # Errors
-/// OpenCV errors.
-pub fn detect(
-    det: &mut Ptr<Feature2D>,
-    img: &Mat,
-    kps: &mut Vector<KeyPoint>,
-) -> opencv::Result<()> {
-    det.detect(img, kps, &opencv::core::no_array())
 }
 
 #[cfg(test)]
