@@ -17,3 +17,4 @@ pub mod frontend;
 pub mod plot;
 pub mod sitl;
 pub mod underwater;
+pub mod vo;

@@ -9,9 +9,8 @@
 
 use crate::bridge::{pose_cov21, Bridge};
 use crate::config::Config;
-use crate::core::geometry::rotation_homography;
-use crate::core::{Attitude, Estimator, FrameInput, FrameSample, StepInput, StepStatus};
-use crate::frontend::{FrameOutcome, FrontEnd};
+use crate::core::{Attitude, FrameInput, StepStatus};
+use crate::vo::VoTracker;
 use nalgebra::Vector2;
 use opencv::core::Mat;
 use serde::Serialize;
@@ -179,8 +178,6 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
         } => GroundTexture::procedural(*seed, *size_px, *m_per_px)?,
     };
     let renderer = Renderer::new(&tex)?;
-    let mut fe = FrontEnd::new(cfg.frontend.clone(), cfg.undistort(&intr))
-        .map_err(|e| SimError::Invalid(e.to_string()))?;
 
     // fly the whole mission first (cheap), keeping the truth history for the sensors
     let mut vehicle = Vehicle::new(&s.mission, s.vehicle, s.seed);
@@ -218,13 +215,12 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
     let mut autopilot = SimAutopilot::new(ap_end.rx, ap_end.tx, s.seed, s.imu, s.altimeter);
     let mut bridge = Bridge::new(br_end.rx, br_end.tx);
     let mavlink = s.link == SensorPath::Mavlink;
-    let mut est: Option<Estimator> = None;
+    let mut vo: Option<VoTracker> = None;
     let mut epochs = Vec::with_capacity(total);
     let mut ingest = Ingest::default();
     let mut failed = 0;
     let mut img = Mat::default();
     let mut scratch = vouch_sim::conditions::ConditionBuffers::default();
-    let mut samples: Vec<(u64, FrameSample)> = Vec::with_capacity(16);
     let mut last_t: Option<u64> = None;
     let mut i = 0usize;
     let mut contributions: Vec<(&'static str, [f64; 3])> = Vec::new();
@@ -253,14 +249,18 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
                 truth.pos_ned_m.x + unc.sigmas.u_x0_m * n0[0],
                 truth.pos_ned_m.y + unc.sigmas.u_y0_m * n0[1],
             );
-            match est.as_mut() {
-                Some(e) => e.reset(p0),
-                None => est = Some(Estimator::new_at(est_cfg, p0)),
+            match vo.as_mut() {
+                Some(v) => v.restart(p0),
+                None => {
+                    vo = Some(
+                        VoTracker::new(est_cfg, cfg.frontend.clone(), cfg.undistort(&intr), p0)
+                            .map_err(|e| SimError::Invalid(e.to_string()))?,
+                    )
+                }
             }
-            fe.reset();
-            samples.clear();
         }
-        let Some(e) = est.as_mut() else { continue };
+        let Some(vo) = vo.as_mut() else { continue };
+        let e = vo.estimator();
         let sensors = if mavlink {
             bridge
                 .attitude_at(t)
@@ -287,8 +287,7 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
                 ms: 0.0,
             });
             contributions_by_epoch.push(contributions.iter().map(|(_, c)| c[0] + c[1]).collect());
-            fe.reset();
-            samples.clear();
+            vo.interrupt();
             continue;
         };
         renderer.render(
@@ -303,74 +302,19 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
             s.seed ^ t.wrapping_mul(0x2545_F491_4F6C_DD1D),
             &mut scratch,
         )?;
-        let sample = FrameSample {
-            frame_id: i as u64,
-            t_us: t,
-            sensors: FrameInput {
-                attitude: att,
-                depth_m: depth,
-            },
-        };
         let started = Instant::now();
-        if let Some((_, prev)) = samples.last() {
-            fe.set_motion_prior(Some(rotation_homography(
-                &intr,
-                &est_cfg.mount,
-                &prev.sensors.attitude,
-                &att,
-            )));
-        }
-        let outcome = fe
-            .push_frame(&img)
+        let out = vo
+            .process(
+                i as u64,
+                t,
+                &img,
+                FrameInput {
+                    attitude: att,
+                    depth_m: depth,
+                },
+            )
             .map_err(|er| SimError::Invalid(er.to_string()))?;
-        let find = |samples: &[(u64, FrameSample)], idx: u64| {
-            samples.iter().find(|(k, _)| *k == idx).map(|(_, f)| *f)
-        };
-        let out = match outcome {
-            FrameOutcome::First { index } => {
-                samples.push((index, sample));
-                None
-            }
-            FrameOutcome::Pair {
-                prev_index,
-                cur_index,
-            } => {
-                let prev = find(&samples, prev_index);
-                samples.push((cur_index, sample));
-                prev.map(|prev| {
-                    e.step(
-                        t,
-                        &StepInput {
-                            prev,
-                            cur: sample,
-                            observation: Ok(fe.observation()),
-                        },
-                    )
-                })
-            }
-            FrameOutcome::NoEstimate {
-                prev_index,
-                cur_index,
-                reason,
-                usable,
-            } => {
-                let prev = prev_index.and_then(|p| find(&samples, p)).unwrap_or(sample);
-                if usable {
-                    samples.push((cur_index, sample));
-                }
-                Some(e.step(
-                    t,
-                    &StepInput {
-                        prev,
-                        cur: sample,
-                        observation: Err(reason),
-                    },
-                ))
-            }
-        };
-        if samples.len() > 8 {
-            samples.remove(0);
-        }
+        let e = vo.estimator();
         if let (Some(o), Some(ms)) = (out.as_ref(), e.last_model_step()) {
             if o.status == StepStatus::Updated {
                 for (name, c) in ms.contributions.iter() {

@@ -1,0 +1,150 @@
+//! The downward-camera VO loop shared by the SITL flight and the estimator role of `vouch run`:
+//! front end + estimator + the few recent frame samples the front end may still pair with.
+//! One frame in (image, attitude and height at its capture time), at most one step out.
+
+use crate::core::geometry::rotation_homography;
+use crate::core::{
+    Estimator, EstimatorConfig, FrameInput, FrameSample, StepInput, StepOutput, StepStatus,
+};
+use crate::frontend::pipeline::Undistort;
+use crate::frontend::{FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError};
+use nalgebra::Vector2;
+use opencv::core::Mat;
+
+/// Frame samples kept for pairing (the front end pairs with its last usable frame).
+const KEPT: usize = 8;
+
+/// Front end, estimator and the recent frames.
+pub struct VoTracker {
+    fe: FrontEnd,
+    est: Estimator,
+    cfg: EstimatorConfig,
+    samples: heapless::Vec<(u64, FrameSample), KEPT>,
+}
+
+impl VoTracker {
+    /// A tracker whose estimate starts at `start_ne_m`.
+    ///
+    /// # Errors
+    /// A front-end configuration OpenCV rejects.
+    pub fn new(
+        cfg: EstimatorConfig,
+        frontend: FrontEndConfig,
+        undistort: Option<Undistort>,
+        start_ne_m: Vector2<f64>,
+    ) -> Result<Self, FrontEndError> {
+        Ok(Self {
+            fe: FrontEnd::new(frontend, undistort)?,
+            est: Estimator::new_at(cfg, start_ne_m),
+            cfg,
+            samples: heapless::Vec::new(),
+        })
+    }
+
+    pub fn estimator(&self) -> &Estimator {
+        &self.est
+    }
+
+    /// Re-initialises the estimate at `start_ne_m` (a new VO segment; reset_counter + 1).
+    pub fn restart(&mut self, start_ne_m: Vector2<f64>) {
+        self.est.reset(start_ne_m);
+        self.interrupt();
+    }
+
+    /// Forgets the frames (sensor gap, camera stall): the next frame starts a new pair chain;
+    /// the estimate and its covariance are kept.
+    pub fn interrupt(&mut self) {
+        self.fe.reset();
+        self.samples.clear();
+    }
+
+    fn find(&self, idx: u64) -> Option<FrameSample> {
+        self.samples
+            .iter()
+            .find(|(k, _)| *k == idx)
+            .map(|(_, f)| *f)
+    }
+
+    fn keep(&mut self, idx: u64, s: FrameSample) {
+        if self.samples.is_full() {
+            self.samples.remove(0);
+        }
+        let _ = self.samples.push((idx, s));
+    }
+
+    /// One frame captured at `t_us` with the attitude and height at that time. `None` for the
+    /// first frame of a chain; otherwise the estimator's step (updated or a reasoned no-estimate,
+    /// in which case the covariance still grows by the step's prior).
+    ///
+    /// # Errors
+    /// OpenCV failures (not bad images: those are no-estimates).
+    pub fn process(
+        &mut self,
+        frame_id: u64,
+        t_us: u64,
+        img: &Mat,
+        sensors: FrameInput,
+    ) -> Result<Option<StepOutput>, FrontEndError> {
+        let sample = FrameSample {
+            frame_id,
+            t_us,
+            sensors,
+        };
+        if let Some((_, prev)) = self.samples.last() {
+            self.fe.set_motion_prior(Some(rotation_homography(
+                &self.cfg.intrinsics,
+                &self.cfg.mount,
+                &prev.sensors.attitude,
+                &sensors.attitude,
+            )));
+        }
+        let out = match self.fe.push_frame(img)? {
+            FrameOutcome::First { index } => {
+                self.keep(index, sample);
+                None
+            }
+            FrameOutcome::Pair {
+                prev_index,
+                cur_index,
+            } => {
+                let prev = self.find(prev_index);
+                self.keep(cur_index, sample);
+                prev.map(|prev| {
+                    self.est.step(
+                        t_us,
+                        &StepInput {
+                            prev,
+                            cur: sample,
+                            observation: Ok(self.fe.observation()),
+                        },
+                    )
+                })
+            }
+            FrameOutcome::NoEstimate {
+                prev_index,
+                cur_index,
+                reason,
+                usable,
+            } => {
+                let prev = prev_index.and_then(|p| self.find(p)).unwrap_or(sample);
+                if usable {
+                    self.keep(cur_index, sample);
+                }
+                Some(self.est.step(
+                    t_us,
+                    &StepInput {
+                        prev,
+                        cur: sample,
+                        observation: Err(reason),
+                    },
+                ))
+            }
+        };
+        Ok(out)
+    }
+
+    /// True when the last output was an update.
+    pub fn updated(out: &Option<StepOutput>) -> bool {
+        out.as_ref().is_some_and(|o| o.status == StepStatus::Updated)
+    }
+}
