@@ -64,6 +64,18 @@ pub fn quaternion(a: &Attitude) -> [f32; 4] {
     ]
 }
 
+/// ZYX attitude of a quaternion (w, x, y, z).
+pub fn from_quaternion(q: [f32; 4]) -> Attitude {
+    let [w, x, y, z] = q.map(f64::from);
+    let n = (w * w + x * x + y * y + z * z).sqrt().max(1e-12);
+    let (w, x, y, z) = (w / n, x / n, y / n, z / n);
+    Attitude {
+        roll_rad: (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y)),
+        pitch_rad: (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin(),
+        yaw_rad: (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z)),
+    }
+}
+
 #[derive(Clone, Copy, Debug)]
 struct AttSample {
     t_us: u64,
@@ -77,182 +89,69 @@ struct RangeSample {
     range_m: f64,
 }
 
-/// Why no sensor value is available at a frame time.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Unavailable {
-    /// Nothing received yet.
-    NoData,
-    /// Newest sample older than [`STALE_US`].
-    Stale,
+/// A new sensor sample, time on the companion clock.
+#[derive(Clone, Copy, Debug)]
+pub enum Sample {
+    Attitude {
+        t_us: u64,
+        att: Attitude,
+    },
+    /// Range along body z, m.
+    Range {
+        t_us: u64,
+        range_m: f64,
+    },
 }
 
-/// Counters for health and replay summaries.
-#[derive(Clone, Debug, Default, serde::Serialize)]
-pub struct BridgeStats {
-    pub heartbeats: u64,
-    pub attitude: u64,
-    pub distance_sensor: u64,
-    pub distance_sensor_not_down: u64,
-    pub global_position_int: u64,
-    pub system_time: u64,
-    pub timesync: u64,
-    pub command_ack: u64,
-    pub other: u64,
-    pub autopilot_reboots: u64,
-    pub odometry_sent: u64,
-    pub bad_frames: u64,
-}
-
-/// The bridge over one byte link.
-pub struct Bridge<R: Read, W: Write> {
-    enc: MavEncoder,
-    dec: MavDecoder<R>,
-    out: W,
-    target: Option<(u8, u8)>,
-    next_request_us: u64,
-    next_heartbeat_us: u64,
+/// Attitude and range ring buffers (no heap), interpolated at frame times.
+#[derive(Clone, Debug, Default)]
+pub struct SensorRings {
     att: heapless::Deque<AttSample, ATT_CAPACITY>,
     range: heapless::Deque<RangeSample, RANGE_CAPACITY>,
-    /// companion µs − autopilot boot µs (smallest seen).
-    offset_us: Option<i64>,
-    last_boot_ms: Option<u32>,
-    pub stats: BridgeStats,
 }
 
-impl<R: Read, W: Write> Bridge<R, W> {
-    pub fn new(rx: R, tx: W) -> Self {
-        Self {
-            enc: MavEncoder::new(1, COMPONENT_ID),
-            dec: MavDecoder::new(rx),
-            out: tx,
-            target: None,
-            next_request_us: 0,
-            next_heartbeat_us: 0,
-            att: heapless::Deque::new(),
-            range: heapless::Deque::new(),
-            offset_us: None,
-            last_boot_ms: None,
-            stats: BridgeStats::default(),
-        }
-    }
-
-    /// The autopilot (system, component) once its heartbeat was heard.
-    pub fn target(&self) -> Option<(u8, u8)> {
-        self.target
-    }
-
-    fn send(&mut self, m: &MavMessage) {
-        let _ = self.enc.encode(m, &mut self.out);
-    }
-
-    fn boot_to_companion(&mut self, now_us: u64, boot_ms: u32) -> u64 {
-        if self.last_boot_ms.is_some_and(|l| boot_ms + 1000 < l) {
-            // time went back: the autopilot rebooted
-            self.stats.autopilot_reboots += 1;
-            self.offset_us = None;
-            self.att.clear();
-            self.range.clear();
-            self.next_request_us = now_us;
-        }
-        self.last_boot_ms = Some(boot_ms);
-        let obs = now_us as i64 - i64::from(boot_ms) * 1000;
-        let off = self.offset_us.map_or(obs, |o| o.min(obs));
-        self.offset_us = Some(off);
-        (i64::from(boot_ms) * 1000 + off).max(0) as u64
-    }
-
-    /// Reads and handles everything that has arrived, at companion time `now_us`.
-    pub fn receive(&mut self, now_us: u64) {
-        while let Some((h, m)) = self.dec.poll() {
-            self.handle(now_us, &h, m);
-        }
-        self.stats.bad_frames = self.dec.bad_frames;
-    }
-
-    fn handle(&mut self, now_us: u64, h: &MavHeader, m: MavMessage) {
-        match m {
-            MavMessage::HEARTBEAT(hb) => {
-                self.stats.heartbeats += 1;
-                if hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID && self.target.is_none() {
-                    self.target = Some((h.system_id as u8, h.component_id));
-                    self.enc.system_id = h.system_id as u8;
+impl SensorRings {
+    pub fn push(&mut self, s: Sample) {
+        match s {
+            Sample::Attitude { t_us, att } => {
+                if self.att.back().is_some_and(|b| b.t_us > t_us) {
+                    return; // out of order: keep the ring sorted
                 }
-            }
-            MavMessage::ATTITUDE(a) => {
-                self.stats.attitude += 1;
-                let t_us = self.boot_to_companion(now_us, a.time_boot_ms);
                 if self.att.is_full() {
                     let _ = self.att.pop_front();
                 }
-                let att = Attitude {
-                    roll_rad: f64::from(a.roll),
-                    pitch_rad: f64::from(a.pitch),
-                    yaw_rad: f64::from(a.yaw),
-                };
                 let _ = self.att.push_back(AttSample { t_us, att });
             }
-            MavMessage::DISTANCE_SENSOR(d) => {
-                self.stats.distance_sensor += 1;
-                if d.orientation != MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270 {
-                    self.stats.distance_sensor_not_down += 1;
-                    return;
-                }
-                let t_us = self.boot_to_companion(now_us, d.time_boot_ms);
-                if d.current_distance < d.min_distance || d.current_distance > d.max_distance {
+            Sample::Range { t_us, range_m } => {
+                if self.range.back().is_some_and(|b| b.t_us > t_us) {
                     return;
                 }
                 if self.range.is_full() {
                     let _ = self.range.pop_front();
                 }
-                let _ = self.range.push_back(RangeSample {
-                    t_us,
-                    range_m: f64::from(d.current_distance) / 100.0,
-                });
+                let _ = self.range.push_back(RangeSample { t_us, range_m });
             }
-            MavMessage::GLOBAL_POSITION_INT(_) => self.stats.global_position_int += 1,
-            MavMessage::SYSTEM_TIME(_) => self.stats.system_time += 1,
-            MavMessage::TIMESYNC(_) => self.stats.timesync += 1,
-            MavMessage::COMMAND_ACK(_) => self.stats.command_ack += 1,
-            _ => self.stats.other += 1,
         }
     }
 
-    /// Sends what is due: heartbeat, and stream requests until the streams arrive.
-    pub fn poll_out(&mut self, now_us: u64) {
-        if now_us >= self.next_heartbeat_us {
-            self.next_heartbeat_us = now_us + 1_000_000;
-            self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                custom_mode: 0,
-                mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-                base_mode: MavModeFlag::empty(),
-                system_status: MavState::MAV_STATE_ACTIVE,
-                mavlink_version: 3,
-            }));
-        }
-        let streaming = self
-            .att
+    fn has_attitude_at(&self, t_us: u64) -> bool {
+        self.att.iter().rev().take(4).any(|s| s.t_us == t_us)
+    }
+
+    pub fn clear(&mut self) {
+        self.att.clear();
+        self.range.clear();
+    }
+
+    /// True while both attitude and range arrive (newest younger than [`STALE_US`]).
+    pub fn streaming(&self, now_us: u64) -> bool {
+        self.att
             .back()
             .is_some_and(|s| now_us.saturating_sub(s.t_us) < STALE_US)
             && self
                 .range
                 .back()
-                .is_some_and(|s| now_us.saturating_sub(s.t_us) < STALE_US);
-        if let Some((sys, comp)) = self.target {
-            if !streaming && now_us >= self.next_request_us {
-                self.next_request_us = now_us + 2_000_000;
-                for (id, interval_us) in [(30u32, 20_000f32), (132, 50_000.0), (33, 200_000.0)] {
-                    self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                        param1: id as f32,
-                        param2: interval_us,
-                        command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-                        target_system: sys,
-                        target_component: comp,
-                        ..Default::default()
-                    }));
-                }
-            }
-        }
+                .is_some_and(|s| now_us.saturating_sub(s.t_us) < STALE_US)
     }
 
     /// Autopilot attitude at companion time `t_us`: interpolated between samples, held (up to
@@ -324,8 +223,289 @@ impl<R: Read, W: Write> Bridge<R, W> {
         let a = self.attitude_at(t_us)?;
         Ok(slant * a.roll_rad.cos() * a.pitch_rad.cos())
     }
+}
 
-    /// Sends one ODOMETRY (pose in LOCAL_FRD = the estimator's north/east/down frame here,
+/// Why no sensor value is available at a frame time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Unavailable {
+    /// Nothing received yet.
+    NoData,
+    /// Newest sample older than [`STALE_US`].
+    Stale,
+}
+
+/// Counters for health and replay summaries.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct BridgeStats {
+    pub heartbeats: u64,
+    pub attitude: u64,
+    pub distance_sensor: u64,
+    pub distance_sensor_not_down: u64,
+    pub global_position_int: u64,
+    pub system_time: u64,
+    pub timesync: u64,
+    pub command_ack: u64,
+    pub attitude_quaternion: u64,
+    pub rangefinder: u64,
+    pub timesync_rtt_us: u64,
+    pub other: u64,
+    pub autopilot_reboots: u64,
+    pub odometry_sent: u64,
+    pub bad_frames: u64,
+}
+
+/// The bridge over one byte link.
+pub struct Bridge<R: Read, W: Write> {
+    enc: MavEncoder,
+    dec: MavDecoder<R>,
+    out: W,
+    target: Option<(u8, u8)>,
+    next_request_us: u64,
+    next_heartbeat_us: u64,
+    rings: SensorRings,
+    outbox: heapless::Deque<Sample, 64>,
+    /// companion µs − autopilot boot µs (smallest seen).
+    offset_us: Option<i64>,
+    last_boot_ms: Option<u32>,
+    /// Offset from our own TIMESYNC round trips (companion µs − autopilot boot µs), with the
+    /// round-trip time it was measured with; preferred over the message-time bound.
+    timesync: Option<(i64, u64)>,
+    next_timesync_us: u64,
+    last_distance_sensor_us: Option<u64>,
+    /// What pose message is sent.
+    pub output: PoseOutput,
+    pub stats: BridgeStats,
+}
+
+/// The message the pose goes out as.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseOutput {
+    /// ODOMETRY (331), frames LOCAL_FRD/BODY_FRD, covariance, reset_counter, quality.
+    #[default]
+    Odometry,
+    /// VISION_POSITION_ESTIMATE (102) with covariance and reset_counter.
+    VisionPositionEstimate,
+}
+
+impl<R: Read, W: Write> Bridge<R, W> {
+    pub fn new(rx: R, tx: W) -> Self {
+        Self {
+            enc: MavEncoder::new(1, COMPONENT_ID),
+            dec: MavDecoder::new(rx),
+            out: tx,
+            target: None,
+            next_request_us: 0,
+            next_heartbeat_us: 0,
+            rings: SensorRings::default(),
+            outbox: heapless::Deque::new(),
+            offset_us: None,
+            last_boot_ms: None,
+            timesync: None,
+            next_timesync_us: 0,
+            last_distance_sensor_us: None,
+            output: PoseOutput::Odometry,
+            stats: BridgeStats::default(),
+        }
+    }
+
+    /// The autopilot (system, component) once its heartbeat was heard.
+    pub fn target(&self) -> Option<(u8, u8)> {
+        self.target
+    }
+
+    fn send(&mut self, m: &MavMessage) {
+        let _ = self.enc.encode(m, &mut self.out);
+    }
+
+    fn add(&mut self, x: Sample) {
+        self.rings.push(x);
+        if self.outbox.is_full() {
+            let _ = self.outbox.pop_front();
+        }
+        let _ = self.outbox.push_back(x);
+    }
+
+    /// companion µs − autopilot boot µs in use: the TIMESYNC estimate when there is one.
+    pub fn clock_offset_us(&self) -> Option<i64> {
+        self.timesync.map(|(o, _)| o).or(self.offset_us)
+    }
+
+    fn boot_to_companion(&mut self, now_us: u64, boot_ms: u32) -> u64 {
+        if self.last_boot_ms.is_some_and(|l| boot_ms + 1000 < l) {
+            // time went back: the autopilot rebooted
+            self.stats.autopilot_reboots += 1;
+            self.offset_us = None;
+            self.rings.clear();
+            self.timesync = None;
+            self.next_timesync_us = now_us;
+            self.next_request_us = now_us;
+        }
+        self.last_boot_ms = Some(boot_ms);
+        let obs = now_us as i64 - i64::from(boot_ms) * 1000;
+        let off = self.offset_us.map_or(obs, |o| o.min(obs));
+        self.offset_us = Some(off);
+        let off = self.timesync.map_or(off, |(o, _)| o);
+        (i64::from(boot_ms) * 1000 + off).max(0) as u64
+    }
+
+    /// Reads and handles everything that has arrived, at companion time `now_us`.
+    pub fn receive(&mut self, now_us: u64) {
+        while let Some((h, m)) = self.dec.poll() {
+            self.handle(now_us, &h, m);
+        }
+        self.stats.bad_frames = self.dec.bad_frames;
+    }
+
+    fn handle(&mut self, now_us: u64, h: &MavHeader, m: MavMessage) {
+        match m {
+            MavMessage::HEARTBEAT(hb) => {
+                self.stats.heartbeats += 1;
+                if hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID && self.target.is_none() {
+                    self.target = Some((h.system_id as u8, h.component_id));
+                    self.enc.system_id = h.system_id as u8;
+                }
+            }
+            MavMessage::ATTITUDE(a) => {
+                self.stats.attitude += 1;
+                let t_us = self.boot_to_companion(now_us, a.time_boot_ms);
+                let att = Attitude {
+                    roll_rad: f64::from(a.roll),
+                    pitch_rad: f64::from(a.pitch),
+                    yaw_rad: f64::from(a.yaw),
+                };
+                self.add(Sample::Attitude { t_us, att });
+            }
+            MavMessage::DISTANCE_SENSOR(d) => {
+                self.stats.distance_sensor += 1;
+                if d.orientation != MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270 {
+                    self.stats.distance_sensor_not_down += 1;
+                    return;
+                }
+                let t_us = self.boot_to_companion(now_us, d.time_boot_ms);
+                if d.current_distance < d.min_distance || d.current_distance > d.max_distance {
+                    return;
+                }
+                self.last_distance_sensor_us = Some(now_us);
+                self.add(Sample::Range {
+                    t_us,
+                    range_m: f64::from(d.current_distance) / 100.0,
+                });
+            }
+            MavMessage::ATTITUDE_QUATERNION(q) => {
+                self.stats.attitude_quaternion += 1;
+                let t_us = self.boot_to_companion(now_us, q.time_boot_ms);
+                let att = from_quaternion([q.q1, q.q2, q.q3, q.q4]);
+                // ATTITUDE and ATTITUDE_QUATERNION of one instant carry the same time: keep one
+                if !self.rings.has_attitude_at(t_us) {
+                    self.add(Sample::Attitude { t_us, att });
+                }
+            }
+            MavMessage::RANGEFINDER(r) => {
+                self.stats.rangefinder += 1;
+                // RANGEFINDER (173) has no time stamp and no orientation: the first rangefinder,
+                // taken as downward, stamped on arrival; ignored while DISTANCE_SENSOR arrives.
+                let ds_recent = self
+                    .last_distance_sensor_us
+                    .is_some_and(|t| now_us.saturating_sub(t) < 1_000_000);
+                if !ds_recent && r.distance.is_finite() && r.distance > 0.0 {
+                    self.add(Sample::Range {
+                        t_us: now_us,
+                        range_m: f64::from(r.distance),
+                    });
+                }
+            }
+            MavMessage::GLOBAL_POSITION_INT(_) => self.stats.global_position_int += 1,
+            MavMessage::SYSTEM_TIME(_) => self.stats.system_time += 1,
+            MavMessage::TIMESYNC(t) => {
+                self.stats.timesync += 1;
+                let now_ns = (now_us as i64).saturating_mul(1000);
+                if t.tc1 == 0 {
+                    // a request: answer with our time
+                    self.send(&MavMessage::TIMESYNC(TIMESYNC_DATA {
+                        tc1: now_ns,
+                        ts1: t.ts1,
+                        target_system: h.system_id as u8,
+                        target_component: h.component_id,
+                    }));
+                } else if t.ts1 > 0 && t.ts1 <= now_ns {
+                    // the answer to ours: offset at the midpoint of the round trip
+                    let rtt_us = ((now_ns - t.ts1) / 1000) as u64;
+                    if rtt_us < 100_000 && self.timesync.is_none_or(|(_, r)| rtt_us <= r + 500) {
+                        let mid_us = (t.ts1 / 1000 + now_us as i64) / 2;
+                        self.timesync = Some((mid_us - t.tc1 / 1000, rtt_us));
+                        self.stats.timesync_rtt_us = rtt_us;
+                    }
+                }
+            }
+            MavMessage::COMMAND_ACK(_) => self.stats.command_ack += 1,
+            _ => self.stats.other += 1,
+        }
+    }
+
+    /// Sends what is due: heartbeat, and stream requests until the streams arrive.
+    pub fn poll_out(&mut self, now_us: u64) {
+        if self.target.is_some() && now_us >= self.next_timesync_us {
+            self.next_timesync_us = now_us + 10_000_000;
+            self.send(&MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1: 0,
+                ts1: (now_us as i64).saturating_mul(1000).max(1),
+                ..Default::default()
+            }));
+        }
+        if now_us >= self.next_heartbeat_us {
+            self.next_heartbeat_us = now_us + 1_000_000;
+            self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: 0,
+                mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                base_mode: MavModeFlag::empty(),
+                system_status: MavState::MAV_STATE_ACTIVE,
+                mavlink_version: 3,
+            }));
+        }
+        let streaming = self.rings.streaming(now_us);
+        if let Some((sys, comp)) = self.target {
+            if !streaming && now_us >= self.next_request_us {
+                self.next_request_us = now_us + 2_000_000;
+                for (id, interval_us) in [(30u32, 20_000f32), (132, 50_000.0), (33, 200_000.0)] {
+                    self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                        param1: id as f32,
+                        param2: interval_us,
+                        command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                        target_system: sys,
+                        target_component: comp,
+                        ..Default::default()
+                    }));
+                }
+            }
+        }
+    }
+
+    /// Autopilot attitude at companion time `t_us` (see [`SensorRings::attitude_at`]).
+    ///
+    /// # Errors
+    /// No data, or stale.
+    pub fn attitude_at(&self, t_us: u64) -> Result<Attitude, Unavailable> {
+        self.rings.attitude_at(t_us)
+    }
+
+    /// Vertical height at `t_us` (see [`SensorRings::height_at`]).
+    ///
+    /// # Errors
+    /// No data, or stale.
+    pub fn height_at(&self, t_us: u64) -> Result<f64, Unavailable> {
+        self.rings.height_at(t_us)
+    }
+
+    /// Hands over the samples received since the last call (for publishing to other roles).
+    pub fn drain_samples(&mut self, mut f: impl FnMut(Sample)) {
+        while let Some(x) = self.outbox.pop_front() {
+            f(x);
+        }
+    }
+
+    /// Sends one pose as [`Self::output`] says: ODOMETRY (pose in LOCAL_FRD = the estimator's north/east/down frame here,
     /// child BODY_FRD), with the autopilot's own attitude echoed and velocity marked unknown.
     #[allow(clippy::too_many_arguments)]
     pub fn send_odometry(
@@ -337,6 +517,23 @@ impl<R: Read, W: Write> Bridge<R, W> {
         reset_counter: u8,
         quality: i8,
     ) {
+        if self.output == PoseOutput::VisionPositionEstimate {
+            self.send(&MavMessage::VISION_POSITION_ESTIMATE(
+                VISION_POSITION_ESTIMATE_DATA {
+                    usec: t_us,
+                    x: pos_ned_m[0] as f32,
+                    y: pos_ned_m[1] as f32,
+                    z: pos_ned_m[2] as f32,
+                    roll: att.roll_rad as f32,
+                    pitch: att.pitch_rad as f32,
+                    yaw: att.yaw_rad as f32,
+                    covariance: *cov21,
+                    reset_counter,
+                },
+            ));
+            self.stats.odometry_sent += 1;
+            return;
+        }
         let mut vel_cov = [0.0f32; 21];
         vel_cov[0] = f32::NAN;
         self.send(&MavMessage::ODOMETRY(ODOMETRY_DATA {

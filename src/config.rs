@@ -36,6 +36,72 @@ pub struct Config {
     pub camera: CameraConfig,
     pub frontend: FrontEndConfig,
     pub uncertainty: UncertaintyConfig,
+    /// `vouch run`: links, camera, services (ignored by the offline commands).
+    pub companion: CompanionConfig,
+}
+
+/// The companion runtime (`vouch run`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CompanionConfig {
+    /// Autopilot link: `serial:DEV:BAUD`, `udpin:HOST:PORT`, `udpout:HOST:PORT`,
+    /// `tcpout:HOST:PORT`, `tlog:FILE[@fast]`, or `sim` (the simulated autopilot, over UDP
+    /// loopback).
+    pub link: String,
+    /// Camera: `v4l2:/dev/video0[@WxH]`, `video:FILE[@FPS]`, `images:DIR[@FPS]`, `sim`.
+    pub camera: String,
+    /// "odometry" (ODOMETRY 331) or "vision_position_estimate" (102).
+    pub output: crate::bridge::PoseOutput,
+    /// iceoryx2 configuration file, relative to this file's folder (iceoryx2 does not look in
+    /// configs/ by itself); empty = iceoryx2's built-in defaults.
+    pub iceoryx2_config: String,
+    /// No frame for this long: the camera counts as stalled (health flag, VO chain restarts), ms.
+    pub camera_timeout_ms: u64,
+    /// Health sample period of every role, ms.
+    pub health_period_ms: u64,
+    /// The simulated world behind `camera = "sim"` / `link = "sim"`.
+    pub sim: CompanionSim,
+}
+
+impl Default for CompanionConfig {
+    fn default() -> Self {
+        Self {
+            link: "sim".into(),
+            camera: "sim".into(),
+            output: crate::bridge::PoseOutput::Odometry,
+            iceoryx2_config: String::new(),
+            camera_timeout_ms: 500,
+            health_period_ms: 1000,
+            sim: CompanionSim::default(),
+        }
+    }
+}
+
+/// Simulated world of `vouch run` (real time, unlike the lock-step `vouch sim`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CompanionSim {
+    /// `delivery`, `square` or a mission file.
+    pub mission: String,
+    pub seed: u64,
+    /// Camera rate, Hz.
+    pub fps: f64,
+    /// Ground texture image (empty = procedural from the seed).
+    pub texture: String,
+    /// Ground size of one texture pixel, m.
+    pub texture_m_per_px: f64,
+}
+
+impl Default for CompanionSim {
+    fn default() -> Self {
+        Self {
+            mission: "delivery".into(),
+            seed: 1,
+            fps: 10.0,
+            texture: String::new(),
+            texture_m_per_px: 0.05,
+        }
+    }
 }
 
 /// Wrapper so the model has a default.

@@ -15,6 +15,7 @@ pub mod config;
 pub mod core;
 pub mod frontend;
 pub mod plot;
+pub mod runtime;
 pub mod sitl;
 pub mod underwater;
 pub mod vo;

@@ -131,6 +131,43 @@ pub struct SimOutput {
     pub contributions_by_epoch: Vec<Vec<f64>>,
 }
 
+/// The simulated camera's true intrinsics: the configured ones plus draws of u_c and u_pp
+/// (unless `draw_calibration_error` is off).
+pub fn true_camera(s: &SimSettings, est_cfg: &crate::core::EstimatorConfig) -> CameraModel {
+    let intr = est_cfg.intrinsics;
+    let unc = est_cfg.uncertainty;
+    let calib = if s.draw_calibration_error {
+        normals::<3>(s.seed, SENSOR_CALIB, 0)
+    } else {
+        [0.0; 3]
+    };
+    CameraModel {
+        focal_px: intr.focal_px * (1.0 + unc.sigmas.u_focal_rel * calib[0]),
+        cx_px: intr.cx_px + unc.sigmas.u_principal_px * calib[1],
+        cy_px: intr.cy_px + unc.sigmas.u_principal_px * calib[2],
+        width_px: intr.width_px as i32,
+        height_px: intr.height_px as i32,
+        r_cam_to_body: est_cfg.mount.r_cam_to_body,
+    }
+}
+
+impl TextureSpec {
+    /// Loads or generates the texture.
+    ///
+    /// # Errors
+    /// Unreadable file, bad size.
+    pub fn load(&self) -> Result<GroundTexture, SimError> {
+        match self {
+            TextureSpec::File { path, m_per_px } => GroundTexture::from_file(path, *m_per_px),
+            TextureSpec::Procedural {
+                seed,
+                size_px,
+                m_per_px,
+            } => GroundTexture::procedural(*seed, *size_px, *m_per_px),
+        }
+    }
+}
+
 fn truth_at(hist: &[TruthState], t_us: u64) -> Option<&TruthState> {
     hist.get((t_us / DT_US) as usize)
 }
@@ -156,27 +193,8 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
     let est_cfg = cfg.estimator(w, h).map_err(SimError::Invalid)?;
     let intr = est_cfg.intrinsics;
     let unc = est_cfg.uncertainty;
-    let calib = if s.draw_calibration_error {
-        normals::<3>(s.seed, SENSOR_CALIB, 0)
-    } else {
-        [0.0; 3]
-    };
-    let true_cam = CameraModel {
-        focal_px: intr.focal_px * (1.0 + unc.sigmas.u_focal_rel * calib[0]),
-        cx_px: intr.cx_px + unc.sigmas.u_principal_px * calib[1],
-        cy_px: intr.cy_px + unc.sigmas.u_principal_px * calib[2],
-        width_px: w as i32,
-        height_px: h as i32,
-        r_cam_to_body: est_cfg.mount.r_cam_to_body,
-    };
-    let tex = match &s.texture {
-        TextureSpec::File { path, m_per_px } => GroundTexture::from_file(path, *m_per_px)?,
-        TextureSpec::Procedural {
-            seed,
-            size_px,
-            m_per_px,
-        } => GroundTexture::procedural(*seed, *size_px, *m_per_px)?,
-    };
+    let true_cam = true_camera(s, &est_cfg);
+    let tex = s.texture.load()?;
     let renderer = Renderer::new(&tex)?;
 
     // fly the whole mission first (cheap), keeping the truth history for the sensors

@@ -145,6 +145,7 @@ impl VoTracker {
 
     /// True when the last output was an update.
     pub fn updated(out: &Option<StepOutput>) -> bool {
-        out.as_ref().is_some_and(|o| o.status == StepStatus::Updated)
+        out.as_ref()
+            .is_some_and(|o| o.status == StepStatus::Updated)
     }
 }

@@ -6,6 +6,7 @@ pub mod model;
 pub mod montecarlo;
 pub mod pair;
 pub mod replay;
+pub mod run;
 pub mod sensitivity;
 pub mod sim;
 
@@ -30,6 +31,10 @@ pub enum Command {
     Sim(sim::SimArgs),
     /// Many seeded simulated flights: drift, coverage and NEES per detector and lighting.
     Montecarlo(montecarlo::MonteCarloArgs),
+    /// Run on the vehicle: camera, MAVLink bridge and estimator over iceoryx2.
+    Run(run::RunArgs),
+    /// Print the pose and health a running `vouch run` publishes.
+    Monitor(run::MonitorArgs),
     /// Forward/underwater VO (essential matrix) on a dataset against ground truth.
     Eval(eval::EvalArgs),
     /// Read a telemetry log (tlog), count its messages and corrupt frames, feed the bridge.
@@ -97,6 +102,8 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Sensitivity(a) => sensitivity::run(&a),
         Command::Characterize(a) => characterize::run(&a),
         Command::Eval(a) => eval::run(&a),
+        Command::Run(a) => run::run(&a),
+        Command::Monitor(a) => run::monitor(&a),
         Command::Replay(a) => replay::run(&a),
     }
 }

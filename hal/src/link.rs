@@ -1,0 +1,618 @@
+//! Byte links to the autopilot: link strings as MAVLink tooling writes them, the back ends
+//! (serial, UDP in/out, TCP out, tlog replay) and a reconnecting wrapper.
+//!
+//! Every back end reads without blocking: `read` returns `WouldBlock`/`TimedOut` when nothing
+//! is there (the MAVLink decoder keeps partial frames and resumes); the caller paces its loop.
+//! (A socket read timeout would not do: Linux rounds SO_RCVTIMEO up to a scheduler tick, 4 ms
+//! at HZ = 250, which made a 200 Hz loop run at 60 % of real time.)
+
+use crate::clock::monotonic_us;
+use crate::error::{ErrorKind, HalError, HalResult};
+use crate::mavio::read_tlog;
+use std::io::{self, Read, Write};
+use std::net::{SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// A byte link: anything `Read + Write` that can move to another thread.
+pub trait ByteLink: Read + Write + Send {}
+impl<T: Read + Write + Send> ByteLink for T {}
+
+/// A parsed link string.
+#[derive(Clone, Debug, PartialEq)]
+pub enum LinkSpec {
+    /// `serial:/dev/ttyAMA0:921600`.
+    Serial { device: String, baud: u32 },
+    /// `udpin:0.0.0.0:14550`: listen; reply to whoever spoke last.
+    UdpIn(SocketAddr),
+    /// `udpout:127.0.0.1:14550`: send to this address (ArduPilot SITL, mavproxy --out).
+    UdpOut(SocketAddr),
+    /// `tcpout:127.0.0.1:5760`: connect (ArduPilot SITL's first serial port).
+    TcpOut(SocketAddr),
+    /// `tlog:FILE[@fast]`: replay a telemetry log at its original pace (or as fast as read).
+    Tlog {
+        path: PathBuf,
+        as_fast_as_possible: bool,
+    },
+}
+
+const FORMS: &str =
+    "serial:DEV:BAUD, udpin:HOST:PORT, udpout:HOST:PORT, tcpout:HOST:PORT, tlog:FILE[@fast]";
+
+impl LinkSpec {
+    /// Parses a link string.
+    ///
+    /// # Errors
+    /// Unknown scheme, bad address or baud rate, with the accepted forms in the message.
+    pub fn parse(s: &str) -> HalResult<Self> {
+        let bad = |why: String| {
+            HalError::new(
+                ErrorKind::Config,
+                format!("link '{s}': {why} (forms: {FORMS})"),
+            )
+        };
+        let (scheme, rest) = s.split_once(':').ok_or_else(|| bad("no scheme".into()))?;
+        let addr = |r: &str| -> HalResult<SocketAddr> {
+            r.to_socket_addrs()
+                .map_err(|e| bad(format!("address '{r}': {e}")))?
+                .next()
+                .ok_or_else(|| bad(format!("address '{r}' resolves to nothing")))
+        };
+        match scheme {
+            "serial" => {
+                let (dev, baud) = rest
+                    .rsplit_once(':')
+                    .ok_or_else(|| bad("expected serial:DEV:BAUD".into()))?;
+                let baud: u32 = baud
+                    .parse()
+                    .ok()
+                    .filter(|b| *b > 0)
+                    .ok_or_else(|| bad(format!("baud '{baud}' is not a positive number")))?;
+                if dev.is_empty() {
+                    return Err(bad("empty device".into()));
+                }
+                Ok(Self::Serial {
+                    device: dev.into(),
+                    baud,
+                })
+            }
+            "udpin" => Ok(Self::UdpIn(addr(rest)?)),
+            "udpout" | "udp" => Ok(Self::UdpOut(addr(rest)?)),
+            "tcpout" | "tcp" => Ok(Self::TcpOut(addr(rest)?)),
+            "tlog" => {
+                let (p, fast) = match rest.strip_suffix("@fast") {
+                    Some(p) => (p, true),
+                    None => (rest, false),
+                };
+                if p.is_empty() {
+                    return Err(bad("empty path".into()));
+                }
+                Ok(Self::Tlog {
+                    path: p.into(),
+                    as_fast_as_possible: fast,
+                })
+            }
+            _ => Err(bad(format!("unknown scheme '{scheme}'"))),
+        }
+    }
+
+    /// Opens the link once.
+    ///
+    /// # Errors
+    /// Missing/busy device, bad permissions, refused connection, unreadable log.
+    pub fn open(&self) -> HalResult<Box<dyn ByteLink>> {
+        Ok(match self {
+            Self::Serial { device, baud } => Box::new(open_serial(device, *baud)?),
+            Self::UdpIn(a) => Box::new(UdpServer::bind(*a)?),
+            Self::UdpOut(a) => Box::new(UdpClient::connect(*a)?),
+            Self::TcpOut(a) => Box::new(TcpLink::connect(*a)?),
+            Self::Tlog {
+                path,
+                as_fast_as_possible,
+            } => Box::new(TlogLink::open(path, *as_fast_as_possible)?),
+        })
+    }
+}
+
+/// Opens a serial port, 8N1, no flow control, non-blocking reads.
+///
+/// # Errors
+/// Missing device, busy (another process), permission (dialout group).
+pub fn open_serial(device: &str, baud: u32) -> HalResult<serialport::TTYPort> {
+    serialport::new(device, baud)
+        .timeout(Duration::ZERO)
+        .open_native()
+        .map_err(|e| {
+            let kind = match e.kind() {
+                serialport::ErrorKind::NoDevice => ErrorKind::NotFound,
+                serialport::ErrorKind::Io(k) => HalError::io("", &io::Error::from(k)).kind(),
+                _ => ErrorKind::Io,
+            };
+            let busy = e.description.contains("busy") || e.description.contains("Busy");
+            HalError::new(
+                if busy { ErrorKind::Busy } else { kind },
+                format!("serial {device} at {baud} baud: {}", e.description),
+            )
+        })
+}
+
+/// UDP that listens and answers the last sender.
+pub struct UdpServer {
+    sock: UdpSocket,
+    peer: Option<SocketAddr>,
+    buf: Vec<u8>,
+    pos: usize,
+}
+
+impl UdpServer {
+    /// # Errors
+    /// Address in use or not local.
+    pub fn bind(a: SocketAddr) -> HalResult<Self> {
+        let sock = UdpSocket::bind(a).map_err(|e| HalError::io(&format!("udpin:{a}"), &e))?;
+        sock.set_nonblocking(true)
+            .map_err(|e| HalError::io("udp", &e))?;
+        Ok(Self {
+            sock,
+            peer: None,
+            buf: Vec::with_capacity(2048),
+            pos: 0,
+        })
+    }
+    pub fn local_addr(&self) -> Option<SocketAddr> {
+        self.sock.local_addr().ok()
+    }
+}
+
+fn read_datagrams(
+    buf: &mut Vec<u8>,
+    pos: &mut usize,
+    out: &mut [u8],
+    mut recv: impl FnMut(&mut [u8]) -> io::Result<usize>,
+) -> io::Result<usize> {
+    if *pos >= buf.len() {
+        let mut d = [0u8; 2048];
+        let n = match recv(&mut d) {
+            Ok(n) => n,
+            // an ICMP "port unreachable" from an earlier send: the peer is not up yet
+            Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => {
+                return Err(io::ErrorKind::WouldBlock.into())
+            }
+            Err(e) => return Err(e),
+        };
+        buf.clear();
+        buf.extend_from_slice(&d[..n]);
+        *pos = 0;
+    }
+    let n = out.len().min(buf.len() - *pos);
+    out[..n].copy_from_slice(&buf[*pos..*pos + n]);
+    *pos += n;
+    Ok(n)
+}
+
+impl Read for UdpServer {
+    fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
+        let (sock, peer) = (&self.sock, &mut self.peer);
+        read_datagrams(&mut self.buf, &mut self.pos, out, |d| {
+            let (n, from) = sock.recv_from(d)?;
+            *peer = Some(from);
+            Ok(n)
+        })
+    }
+}
+
+impl Write for UdpServer {
+    fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+        match self.peer {
+            Some(p) => self.sock.send_to(b, p),
+            None => Ok(b.len()), // nobody has spoken yet: nothing to answer
+        }
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        Ok(())
+    }
+}
+
+/// UDP that sends to a fixed address (and reads what comes back).
+pub struct UdpClient {
+    sock: UdpSocket,
+    buf: Vec<u8>,
+    pos: usize,
+}
+
+impl UdpClient {
+    /// # Errors
+    /// No local socket, or an address that cannot be connected.
+    pub fn connect(a: SocketAddr) -> HalResult<Self> {
+        let any: SocketAddr = if a.is_ipv4() {
+            ([0, 0, 0, 0], 0).into()
+        } else {
+            (std::net::Ipv6Addr::UNSPECIFIED, 0).into()
+        };
+        let what = format!("udpout:{a}");
+        let sock = UdpSocket::bind(any).map_err(|e| HalError::io(&what, &e))?;
+        sock.connect(a).map_err(|e| HalError::io(&what, &e))?;
+        sock.set_nonblocking(true)
+            .map_err(|e| HalError::io(&what, &e))?;
+        Ok(Self {
+            sock,
+            buf: Vec::with_capacity(2048),
+            pos: 0,
+        })
+    }
+}
+
+impl Read for UdpClient {
+    fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
+        let sock = &self.sock;
+        read_datagrams(&mut self.buf, &mut self.pos, out, |d| sock.recv(d))
+    }
+}
+
+impl Write for UdpClient {
+    fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+        match self.sock.send(b) {
+            Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => Ok(b.len()),
+            r => r,
+        }
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        Ok(())
+    }
+}
+
+/// A TCP client; end of stream reads as a disconnect.
+pub struct TcpLink {
+    s: TcpStream,
+}
+
+impl TcpLink {
+    /// # Errors
+    /// Refused or timed-out connection (2 s).
+    pub fn connect(a: SocketAddr) -> HalResult<Self> {
+        let what = format!("tcpout:{a}");
+        let s = TcpStream::connect_timeout(&a, Duration::from_secs(2))
+            .map_err(|e| HalError::io(&what, &e))?;
+        s.set_nodelay(true).map_err(|e| HalError::io(&what, &e))?;
+        s.set_nonblocking(true)
+            .map_err(|e| HalError::io(&what, &e))?;
+        Ok(Self { s })
+    }
+}
+
+impl Read for TcpLink {
+    fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
+        match self.s.read(out) {
+            Ok(0) if !out.is_empty() => Err(io::Error::new(
+                io::ErrorKind::ConnectionReset,
+                "peer closed the connection",
+            )),
+            r => r,
+        }
+    }
+}
+
+impl Write for TcpLink {
+    fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+        self.s.write(b)
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        self.s.flush()
+    }
+}
+
+/// A tlog as a link: records are released at their original pace on the monotonic clock
+/// (or all at once); what is written to it is counted and dropped.
+pub struct TlogLink {
+    bytes: Vec<u8>,
+    /// (offset, length, log time µs) per record.
+    records: Vec<(usize, usize, u64)>,
+    next: usize,
+    pos_in_record: usize,
+    start: Option<(u64, u64)>,
+    fast: bool,
+    pub written_bytes: u64,
+    /// Frames of the log that did not decode (counted by the reader, not replayed).
+    pub bad_frames: u64,
+}
+
+impl TlogLink {
+    /// # Errors
+    /// Missing or unreadable file; a file with no MAVLink record at all.
+    pub fn open(path: &std::path::Path, as_fast_as_possible: bool) -> HalResult<Self> {
+        let what = path.display().to_string();
+        let raw = std::fs::read(path).map_err(|e| HalError::io(&what, &e))?;
+        let (recs, stats) = read_tlog(&raw);
+        if recs.is_empty() {
+            return Err(HalError::new(
+                ErrorKind::InvalidData,
+                format!("{what}: no MAVLink records (is it a tlog?)"),
+            ));
+        }
+        let mut bytes = Vec::new();
+        let mut records = Vec::with_capacity(recs.len());
+        for r in &recs {
+            let at = bytes.len();
+            // re-framed as MAVLink 2 with the logged header (system, component, sequence)
+            mavlink::write_v2_msg(&mut bytes, r.header, &r.message)
+                .map_err(|e| HalError::new(ErrorKind::InvalidData, format!("{what}: {e}")))?;
+            records.push((at, bytes.len() - at, r.t_us));
+        }
+        Ok(Self {
+            bytes,
+            records,
+            next: 0,
+            pos_in_record: 0,
+            start: None,
+            fast: as_fast_as_possible,
+            written_bytes: 0,
+            bad_frames: stats.bad_frames,
+        })
+    }
+}
+
+impl Read for TlogLink {
+    fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
+        let Some(&(off, len, t)) = self.records.get(self.next) else {
+            return Err(io::Error::new(io::ErrorKind::UnexpectedEof, "end of log"));
+        };
+        let now = monotonic_us();
+        let (t0_log, t0_wall) = *self.start.get_or_insert((t, now));
+        if !self.fast && t.saturating_sub(t0_log) > now - t0_wall {
+            return Err(io::ErrorKind::WouldBlock.into());
+        }
+        let rest = &self.bytes[off + self.pos_in_record..off + len];
+        let n = out.len().min(rest.len());
+        out[..n].copy_from_slice(&rest[..n]);
+        self.pos_in_record += n;
+        if self.pos_in_record == len {
+            self.next += 1;
+            self.pos_in_record = 0;
+        }
+        Ok(n)
+    }
+}
+
+impl Write for TlogLink {
+    fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+        self.written_bytes += b.len() as u64;
+        Ok(b.len())
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        Ok(())
+    }
+}
+
+/// One half of a link shared between a reader and a writer (`split`).
+pub struct Half<T>(Arc<Mutex<T>>);
+
+/// Splits a link into a read half and a write half over one lock.
+pub fn split<T: Read + Write>(t: T) -> (Half<T>, Half<T>) {
+    let a = Arc::new(Mutex::new(t));
+    (Half(a.clone()), Half(a))
+}
+
+impl<T: Read> Read for Half<T> {
+    fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
+        match self.0.lock() {
+            Ok(mut t) => t.read(out),
+            Err(_) => Err(io::Error::other("link lock poisoned")),
+        }
+    }
+}
+
+impl<T: Write> Write for Half<T> {
+    fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+        match self.0.lock() {
+            Ok(mut t) => t.write(b),
+            Err(_) => Err(io::Error::other("link lock poisoned")),
+        }
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        Ok(())
+    }
+}
+
+/// Link health, shared by the read and write halves.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct LinkStats {
+    pub connected: bool,
+    pub reconnects: u64,
+    pub failed_attempts: u64,
+    /// Bytes that could not be written because the link was down (counted, not silent).
+    pub dropped_tx_bytes: u64,
+    pub last_error: Option<String>,
+}
+
+struct Shared {
+    spec: LinkSpec,
+    link: Option<Box<dyn ByteLink>>,
+    next_attempt_us: u64,
+    backoff_us: u64,
+    stats: LinkStats,
+}
+
+/// Backoff between reconnect attempts: 100 ms doubling to 5 s.
+const BACKOFF_MIN_US: u64 = 100_000;
+const BACKOFF_MAX_US: u64 = 5_000_000;
+
+impl Shared {
+    fn fail(&mut self, e: &io::Error) {
+        self.link = None;
+        self.stats.connected = false;
+        self.stats.last_error = Some(e.to_string());
+        self.next_attempt_us = monotonic_us() + self.backoff_us;
+    }
+    fn ensure(&mut self) -> bool {
+        if self.link.is_some() {
+            return true;
+        }
+        let now = monotonic_us();
+        if now < self.next_attempt_us {
+            return false;
+        }
+        match self.spec.open() {
+            Ok(l) => {
+                self.link = Some(l);
+                self.stats.connected = true;
+                self.stats.reconnects += 1;
+                self.backoff_us = BACKOFF_MIN_US;
+                true
+            }
+            Err(e) => {
+                self.stats.failed_attempts += 1;
+                self.stats.last_error = Some(e.to_string());
+                self.next_attempt_us = now + self.backoff_us;
+                self.backoff_us = (self.backoff_us * 2).min(BACKOFF_MAX_US);
+                false
+            }
+        }
+    }
+}
+
+fn is_disconnect(e: &io::Error) -> bool {
+    use io::ErrorKind as K;
+    matches!(
+        e.kind(),
+        K::ConnectionReset | K::ConnectionAborted | K::BrokenPipe | K::NotConnected
+    ) || e.raw_os_error() == Some(libc::EIO)
+        || e.raw_os_error() == Some(libc::ENXIO)
+        || e.raw_os_error() == Some(libc::ENODEV)
+}
+
+/// A link that reopens itself with backoff when the peer or device goes away (unplugged
+/// cable, restarted SITL, closed TCP). Split into a read and a write half for the bridge.
+#[derive(Clone)]
+pub struct ReconnectingLink(Arc<Mutex<Shared>>);
+
+impl ReconnectingLink {
+    /// Opens `spec` now; a failure here is returned (a link that never worked is a
+    /// configuration problem), later failures reconnect.
+    ///
+    /// # Errors
+    /// The first open failed.
+    pub fn open(spec: LinkSpec) -> HalResult<Self> {
+        let link = spec.open()?;
+        Ok(Self(Arc::new(Mutex::new(Shared {
+            spec,
+            link: Some(link),
+            next_attempt_us: 0,
+            backoff_us: BACKOFF_MIN_US,
+            stats: LinkStats {
+                connected: true,
+                ..LinkStats::default()
+            },
+        }))))
+    }
+
+    pub fn stats(&self) -> LinkStats {
+        self.0.lock().map(|s| s.stats.clone()).unwrap_or_default()
+    }
+}
+
+impl Read for ReconnectingLink {
+    fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
+        let Ok(mut s) = self.0.lock() else {
+            return Err(io::Error::other("link lock poisoned"));
+        };
+        if !s.ensure() {
+            return Err(io::ErrorKind::WouldBlock.into());
+        }
+        let r = s.link.as_mut().map(|l| l.read(out));
+        match r {
+            Some(Err(e)) if is_disconnect(&e) => {
+                s.fail(&e);
+                Err(io::ErrorKind::WouldBlock.into())
+            }
+            Some(r) => r,
+            None => Err(io::ErrorKind::WouldBlock.into()),
+        }
+    }
+}
+
+impl Write for ReconnectingLink {
+    fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+        let Ok(mut s) = self.0.lock() else {
+            return Err(io::Error::other("link lock poisoned"));
+        };
+        if !s.ensure() {
+            s.stats.dropped_tx_bytes += b.len() as u64;
+            return Ok(b.len());
+        }
+        let r = s.link.as_mut().map(|l| l.write(b));
+        match r {
+            Some(Err(e)) if is_disconnect(&e) => {
+                s.fail(&e);
+                s.stats.dropped_tx_bytes += b.len() as u64;
+                Ok(b.len())
+            }
+            Some(r) => r,
+            None => Ok(b.len()),
+        }
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn link_strings() {
+        assert_eq!(
+            LinkSpec::parse("serial:/dev/ttyAMA0:921600").unwrap(),
+            LinkSpec::Serial {
+                device: "/dev/ttyAMA0".into(),
+                baud: 921_600
+            }
+        );
+        assert_eq!(
+            LinkSpec::parse("udpin:0.0.0.0:14550").unwrap(),
+            LinkSpec::UdpIn(([0, 0, 0, 0], 14550).into())
+        );
+        assert_eq!(
+            LinkSpec::parse("udpout:127.0.0.1:14551").unwrap(),
+            LinkSpec::UdpOut(([127, 0, 0, 1], 14551).into())
+        );
+        assert_eq!(
+            LinkSpec::parse("tcpout:127.0.0.1:5760").unwrap(),
+            LinkSpec::TcpOut(([127, 0, 0, 1], 5760).into())
+        );
+        assert_eq!(
+            LinkSpec::parse("tlog:a.tlog@fast").unwrap(),
+            LinkSpec::Tlog {
+                path: "a.tlog".into(),
+                as_fast_as_possible: true
+            }
+        );
+        for bad in [
+            "",
+            "ttyAMA0",
+            "serial:/dev/ttyS0",
+            "serial:/dev/ttyS0:fast",
+            "serial::57600",
+            "udpin:nohost",
+            "bogus:1.2.3.4:5",
+            "tlog:",
+        ] {
+            assert_eq!(
+                LinkSpec::parse(bad).unwrap_err().kind(),
+                ErrorKind::Config,
+                "{bad}"
+            );
+        }
+    }
+
+    #[test]
+    fn missing_serial_device_is_not_found() {
+        let e = LinkSpec::parse("serial:/dev/does-not-exist:57600")
+            .unwrap()
+            .open()
+            .err()
+            .unwrap();
+        assert_eq!(e.kind(), ErrorKind::NotFound, "{e}");
+        assert!(e.to_string().contains("/dev/does-not-exist"));
+    }
+}

@@ -1,0 +1,393 @@
+//! `vouch run` — the companion runtime — and `vouch monitor`.
+
+use super::CliError;
+use crate::config::Config;
+use crate::runtime::{self, bridge, camera, estimator, ipc::IpcSettings, world::World, Stop};
+use clap::{Args, ValueEnum};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+use vouch_hal::camera::{CameraSpec, FrameSource};
+use vouch_hal::link::LinkSpec;
+use vouch_hal::{ErrorKind, HalError};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Camera, bridge and estimator as threads of this process.
+    All,
+    /// Frames → iceoryx2.
+    Camera,
+    /// MAVLink ↔ iceoryx2.
+    Bridge,
+    /// iceoryx2 frames + attitude + altitude → pose.
+    Estimator,
+}
+
+/// Run vouch on the vehicle: camera, MAVLink bridge and estimator, connected by iceoryx2.
+///
+/// Examples:
+///   vouch run --config configs/companion/ardupilot-serial.toml
+///   vouch run --link udpout:127.0.0.1:14550 --camera images:DIR@4
+///   vouch run --config configs/companion/sim.toml --duration-s 30 --json
+#[derive(Args, Debug, Clone)]
+pub struct RunArgs {
+    /// Configuration file (camera, front end, uncertainty, [companion] links). Without one: the
+    /// simulated world and autopilot (link = camera = "sim").
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Autopilot link, overriding the config: serial:DEV:BAUD, udpin:HOST:PORT,
+    /// udpout:HOST:PORT, tcpout:HOST:PORT, tlog:FILE[@fast], sim.
+    #[arg(long)]
+    pub link: Option<String>,
+    /// Camera, overriding the config: v4l2:/dev/video0[@WxH], video:FILE[@FPS],
+    /// images:DIR[@FPS], sim.
+    #[arg(long)]
+    pub camera: Option<String>,
+    /// Which role this process runs (the others run in their own `vouch run --role …`).
+    #[arg(long, value_enum, default_value = "all")]
+    pub role: Role,
+    /// Stop after this many seconds (default: until Ctrl-C / SIGTERM, or the end of a finite
+    /// camera source or simulated mission).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// iceoryx2 file prefix: runs with different prefixes do not see each other.
+    #[arg(long)]
+    pub ipc_prefix: Option<String>,
+    /// Print the summary as JSON on stdout at the end.
+    #[arg(long)]
+    pub json: bool,
+    /// Also write the summary to DIR/summary.json.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// The end-of-run summary.
+#[derive(Debug, Default, Serialize)]
+pub struct RunSummary {
+    pub role: Option<Role>,
+    pub link: String,
+    pub camera: String,
+    pub iceoryx2_config: String,
+    pub wall_s: f64,
+    pub camera_role: Option<camera::CameraReport>,
+    pub bridge_role: Option<bridge::BridgeReport>,
+    pub estimator_role: Option<estimator::EstimatorReport>,
+    pub world: Option<runtime::world::WorldReport>,
+    pub errors: Vec<String>,
+}
+
+/// Loads the config of a run (defaults for the simulated camera when needed) and the
+/// iceoryx2 settings.
+///
+/// # Errors
+/// Bad config or iceoryx2 file.
+pub fn load(
+    config: Option<&Path>,
+    prefix: Option<&str>,
+) -> Result<(Config, IpcSettings), CliError> {
+    let cfg = match config {
+        Some(p) => Config::load(p).map_err(|e| CliError::usage(e.to_string()))?,
+        None => Config::default(),
+    };
+    let ice = if cfg.companion.iceoryx2_config.is_empty() {
+        // without a config file: the repository's, when run from its root
+        let local = Path::new("configs/iceoryx2.toml");
+        (config.is_none() && local.is_file()).then(|| local.to_path_buf())
+    } else {
+        let base = config.and_then(Path::parent).unwrap_or(Path::new("."));
+        Some(base.join(&cfg.companion.iceoryx2_config))
+    };
+    let ipc = IpcSettings::load(ice.as_deref(), prefix).map_err(CliError::usage)?;
+    Ok((cfg, ipc))
+}
+
+fn sim_settings(cfg: &Config) -> Result<crate::sitl::SimSettings, CliError> {
+    let c = &cfg.companion.sim;
+    let mut a = super::sim::SimArgs::with_defaults(&c.mission, c.seed, PathBuf::new());
+    a.fps = c.fps;
+    a.texture = (!c.texture.is_empty()).then(|| PathBuf::from(&c.texture));
+    a.texture_m_per_px = c.texture_m_per_px;
+    let mut s = super::sim::settings(&a)?;
+    s.config = cfg.clone();
+    Ok(s)
+}
+
+/// # Errors
+/// Bad arguments/config, a device or port that cannot be opened, a role that failed.
+pub fn run(a: &RunArgs) -> Result<(), CliError> {
+    let started = Instant::now();
+    let (mut cfg, ipc) = load(a.config.as_deref(), a.ipc_prefix.as_deref())?;
+    if let Some(l) = &a.link {
+        cfg.companion.link = l.clone();
+    }
+    if let Some(c) = &a.camera {
+        cfg.companion.camera = c.clone();
+    }
+    let link_is_sim = cfg.companion.link == "sim";
+    let cam_spec =
+        CameraSpec::parse(&cfg.companion.camera).map_err(|e| CliError::usage(e.to_string()))?;
+    let cam_is_sim = cam_spec == CameraSpec::Sim;
+    let link_spec = if link_is_sim {
+        None
+    } else {
+        Some(LinkSpec::parse(&cfg.companion.link).map_err(|e| CliError::usage(e.to_string()))?)
+    };
+    if (link_is_sim || cam_is_sim) && a.role != Role::All {
+        return Err(CliError::usage(
+            "the simulated world (link or camera \"sim\") lives in one process: use --role all",
+        ));
+    }
+    if cam_is_sim {
+        if cfg.camera.width_px == 0 || cfg.camera.height_px == 0 {
+            cfg.camera.width_px = 640;
+            cfg.camera.height_px = 480;
+        }
+        if cfg.focal_px().is_none() {
+            cfg.camera.focal_px = Some(554.0); // 60° horizontal field of view at 640 px
+        }
+    }
+    if a.role != Role::Camera && a.role != Role::Bridge && cfg.focal_px().is_none() {
+        return Err(CliError::usage(format!(
+            "{}: camera.focal_px (or focal_mm and pixel_um) must be set for the estimator",
+            a.config
+                .as_ref()
+                .map_or("configuration".into(), |p| p.display().to_string())
+        )));
+    }
+    runtime::install_signal_handlers();
+    let cleaned = runtime::ipc::cleanup_dead_nodes(&ipc);
+    if cleaned > 0 {
+        tracing::info!("removed the shared memory of {cleaned} dead vouch process(es)");
+    }
+    let world = if link_is_sim || cam_is_sim {
+        Some(World::start(&sim_settings(&cfg)?).map_err(CliError::failed)?)
+    } else {
+        None
+    };
+    let link_spec = match (&world, link_spec) {
+        (Some(w), None) => LinkSpec::UdpOut(w.autopilot_addr),
+        (_, Some(l)) => l,
+        (None, None) => return Err(CliError::usage("link \"sim\" needs the simulated world")),
+    };
+    let mut sim_cam = match (&world, cam_is_sim) {
+        (Some(w), true) => Some(w.camera().map_err(CliError::failed)?),
+        _ => None,
+    };
+    let stop = Stop::default();
+    let period = cfg.companion.health_period_ms;
+    let mut summary = RunSummary {
+        role: Some(a.role),
+        link: cfg.companion.link.clone(),
+        camera: cfg.companion.camera.clone(),
+        iceoryx2_config: ipc.source.clone(),
+        ..RunSummary::default()
+    };
+    let open_cam = move || -> Result<Box<dyn FrameSource>, HalError> {
+        match sim_cam.take() {
+            Some(c) => Ok(Box::new(c) as Box<dyn FrameSource>),
+            None if cam_is_sim => Err(HalError::new(
+                ErrorKind::Unsupported,
+                "simulated camera cannot reopen",
+            )),
+            None => vouch_hal::camera::open(&cam_spec),
+        }
+    };
+    let deadline = a
+        .duration_s
+        .map(|s| started + Duration::from_secs_f64(s.max(0.0)));
+    std::thread::scope(|sc| {
+        let est = matches!(a.role, Role::All | Role::Estimator).then(|| {
+            let (ipc, cfg, stop) = (ipc.clone(), cfg.clone(), stop.clone());
+            sc.spawn(move || estimator::run(&ipc, &cfg, &stop))
+        });
+        let br = matches!(a.role, Role::All | Role::Bridge).then(|| {
+            let (ipc, stop, spec, out) = (
+                ipc.clone(),
+                stop.clone(),
+                link_spec.clone(),
+                cfg.companion.output,
+            );
+            sc.spawn(move || bridge::run(&ipc, period, &spec, out, &stop))
+        });
+        let cam = matches!(a.role, Role::All | Role::Camera).then(|| {
+            let (ipc, stop) = (ipc.clone(), stop.clone());
+            sc.spawn(move || camera::run(&ipc, period, &stop, open_cam))
+        });
+        let mut ended_at: Option<Instant> = None;
+        loop {
+            std::thread::sleep(Duration::from_millis(50));
+            let now = Instant::now();
+            let finished = [
+                est.as_ref().is_some_and(|h| h.is_finished()),
+                br.as_ref().is_some_and(|h| h.is_finished()),
+                cam.as_ref().is_some_and(|h| h.is_finished()),
+            ];
+            if finished.iter().any(|f| *f) && ended_at.is_none() {
+                // a role ended (finite camera source, failure): let the others drain for 1 s
+                ended_at = Some(now);
+            }
+            if stop.is_set()
+                || deadline.is_some_and(|d| now >= d)
+                || ended_at.is_some_and(|t| now - t > Duration::from_secs(1))
+                || world.as_ref().is_some_and(|w| w.is_done())
+            {
+                break;
+            }
+        }
+        stop.stop();
+        let mut errs = Vec::new();
+        summary.camera_role = take(&mut errs, "camera", cam.map(|h| h.join()));
+        summary.bridge_role = take(&mut errs, "bridge", br.map(|h| h.join()));
+        summary.estimator_role = take(&mut errs, "estimator", est.map(|h| h.join()));
+        summary.errors = errs;
+    });
+    summary.world = world.map(World::finish);
+    summary.wall_s = started.elapsed().as_secs_f64();
+    let json =
+        serde_json::to_string_pretty(&summary).map_err(|e| CliError::failed(e.to_string()))?;
+    if let Some(dir) = &a.out {
+        std::fs::create_dir_all(dir)
+            .and_then(|_| std::fs::write(dir.join("summary.json"), &json))
+            .map_err(|e| CliError::failed(format!("{}: {e}", dir.display())))?;
+    }
+    if a.json {
+        println!("{json}");
+    } else {
+        print_summary(&summary);
+    }
+    if summary.errors.is_empty() {
+        Ok(())
+    } else {
+        Err(CliError::failed(summary.errors.join("; ")))
+    }
+}
+
+type Joined<T> = Option<std::thread::Result<Result<T, String>>>;
+
+fn take<T>(errs: &mut Vec<String>, name: &str, r: Joined<T>) -> Option<T> {
+    match r {
+        Some(Ok(Ok(v))) => Some(v),
+        Some(Ok(Err(e))) => {
+            errs.push(format!("{name}: {e}"));
+            None
+        }
+        Some(Err(_)) => {
+            errs.push(format!("{name}: thread panicked"));
+            None
+        }
+        None => None,
+    }
+}
+
+fn print_summary(s: &RunSummary) {
+    eprintln!(
+        "vouch run: {:.1} s, link {}, camera {}",
+        s.wall_s, s.link, s.camera
+    );
+    if let Some(c) = &s.camera_role {
+        eprintln!(
+            "  camera: {} frames ({}×{}), {} bad, {} timeouts",
+            c.frames, c.width_px, c.height_px, c.bad_frames, c.timeouts
+        );
+    }
+    if let Some(e) = &s.estimator_role {
+        eprintln!(
+            "  estimator: {} frames, {} poses, {} no-estimate, {} stale attitude, {} stale altitude, step p50 {:.1} ms p99 {:.1} ms",
+            e.frames, e.poses, e.no_estimate, e.stale_attitude, e.stale_altitude, e.step_ms_p50, e.step_ms_p99
+        );
+    }
+    if let Some(b) = &s.bridge_role {
+        eprintln!(
+            "  bridge: {} poses sent, capture→MAVLink p50 {:.1} ms p99 {:.1} ms, {} bad MAVLink frames, {} reconnects",
+            b.poses_sent, b.e2e_latency_ms_p50, b.e2e_latency_ms_p99, b.stats.bad_frames, b.link_stats.reconnects
+        );
+    }
+    if let Some(w) = &s.world {
+        eprintln!(
+            "  simulated autopilot: {} poses, {} accepted by EKF rules, RMSE {:.2} m, final {:.2} m, k2 coverage {:.3}, NEES {:.2}",
+            w.poses_received, w.poses_accepted_by_ekf, w.rmse_m, w.final_error_m, w.coverage_k2, w.nees_mean
+        );
+    }
+}
+
+/// Print the pose and health that a running `vouch run` publishes (any process may subscribe).
+#[derive(Args, Debug, Clone)]
+pub struct MonitorArgs {
+    /// The configuration the run uses (for its iceoryx2 settings).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// iceoryx2 file prefix of the run.
+    #[arg(long)]
+    pub ipc_prefix: Option<String>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// One JSON object per line instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// # Errors
+/// Bad config, iceoryx2 failures.
+pub fn monitor(a: &MonitorArgs) -> Result<(), CliError> {
+    use vouch_hal::payload::{flags, role_name};
+    let (_, ipc) = load(a.config.as_deref(), a.ipc_prefix.as_deref())?;
+    runtime::install_signal_handlers();
+    let node = ipc.node("vouch-monitor").map_err(CliError::failed)?;
+    let pose = runtime::ipc::pose(&node)
+        .and_then(|s| {
+            s.subscriber_builder()
+                .create()
+                .map_err(|e| format!("{e:?}"))
+        })
+        .map_err(CliError::failed)?;
+    let health = runtime::ipc::health(&node)
+        .and_then(|s| {
+            s.subscriber_builder()
+                .create()
+                .map_err(|e| format!("{e:?}"))
+        })
+        .map_err(CliError::failed)?;
+    let started = Instant::now();
+    let stop = Stop::default();
+    while !stop.is_set()
+        && a.duration_s
+            .is_none_or(|d| started.elapsed().as_secs_f64() < d)
+    {
+        while let Ok(Some(p)) = pose.receive() {
+            let p = *p.payload();
+            let (sn, se) = (
+                f64::from(p.pose_covariance[0]).sqrt(),
+                f64::from(p.pose_covariance[6]).sqrt(),
+            );
+            if a.json {
+                println!(
+                    "{{\"type\":\"pose\",\"capture_time_us\":{},\"n_m\":{:.3},\"e_m\":{:.3},\"d_m\":{:.3},\"sigma_n_m\":{sn:.3},\"sigma_e_m\":{se:.3},\"reset_counter\":{},\"quality\":{}}}",
+                    p.capture_time_us, p.position_ned_m[0], p.position_ned_m[1], p.position_ned_m[2], p.reset_counter, p.quality
+                );
+            } else {
+                println!(
+                    "pose  t={:.3} s  n={:8.2} e={:8.2} d={:7.2} m  σn={:.2} σe={:.2} m  q={} reset={}",
+                    p.capture_time_us as f64 / 1e6, p.position_ned_m[0], p.position_ned_m[1], p.position_ned_m[2], sn, se, p.quality, p.reset_counter
+                );
+            }
+        }
+        while let Ok(Some(h)) = health.receive() {
+            let h = *h.payload();
+            if a.json {
+                println!(
+                    "{{\"type\":\"health\",\"role\":\"{}\",\"flags\":{},\"status\":\"{}\",\"frames\":{},\"poses\":{},\"no_estimate\":{},\"stale_attitude\":{},\"stale_altitude\":{},\"camera_timeouts\":{},\"link_reconnects\":{}}}",
+                    role_name(h.role), h.flags, flags::describe(h.flags), h.frames, h.poses, h.no_estimate, h.stale_attitude, h.stale_altitude, h.camera_timeouts, h.link_reconnects
+                );
+            } else {
+                println!(
+                    "health {:9} {}  frames={} poses={} no_estimate={} stale att/alt={}/{} camera timeouts={} reconnects={}",
+                    role_name(h.role), flags::describe(h.flags), h.frames, h.poses, h.no_estimate, h.stale_attitude, h.stale_altitude, h.camera_timeouts, h.link_reconnects
+                );
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Ok(())
+}

@@ -1,0 +1,163 @@
+//! Bridge role: the MAVLink link to the autopilot. Publishes attitude and range (time mapped to
+//! the companion clock) to the estimator, and sends the estimator's poses as ODOMETRY (or
+//! VISION_POSITION_ESTIMATE). The link reconnects by itself with backoff.
+
+use super::ipc::{self, IpcSettings};
+use super::{percentile, Stop};
+use crate::bridge::{Bridge, PoseOutput, Sample};
+use crate::core::Attitude;
+use serde::Serialize;
+use std::time::Duration;
+use vouch_hal::clock::monotonic_us;
+use vouch_hal::link::{LinkSpec, LinkStats, ReconnectingLink};
+use vouch_hal::payload::{flags, AltitudeSample, AttitudeSample, Health, ROLE_BRIDGE};
+
+/// Capacity of the latency record (the last this many poses).
+const LATENCY_KEEP: usize = 1 << 16;
+
+/// What the bridge role did.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct BridgeReport {
+    pub link: String,
+    pub stats: crate::bridge::BridgeStats,
+    pub link_stats: LinkStats,
+    pub poses_sent: u64,
+    /// Frame capture → pose bytes written to the link, ms.
+    pub e2e_latency_ms_p50: f64,
+    pub e2e_latency_ms_p99: f64,
+    pub e2e_latency_ms_max: f64,
+    pub clock_offset_us: Option<i64>,
+}
+
+/// Runs the bridge role until `stop`.
+///
+/// # Errors
+/// The link could not be opened the first time (missing device, busy port, bad address), or
+/// iceoryx2 failed.
+pub fn run(
+    ipc_settings: &IpcSettings,
+    health_period_ms: u64,
+    spec: &LinkSpec,
+    output: PoseOutput,
+    stop: &Stop,
+) -> Result<BridgeReport, String> {
+    let link = ReconnectingLink::open(spec.clone()).map_err(|e| e.to_string())?;
+    let mut bridge = Bridge::new(link.clone(), link.clone());
+    bridge.output = output;
+    let node = ipc_settings.node("vouch-bridge")?;
+    let att_pub = ipc::attitude(&node)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| format!("iceoryx2 attitude publisher: {e:?}"))?;
+    let alt_pub = ipc::altitude(&node)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| format!("iceoryx2 altitude publisher: {e:?}"))?;
+    let pose_sub = ipc::pose(&node)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| format!("iceoryx2 pose subscriber: {e:?}"))?;
+    let mut health = ipc::HealthPublisher::new(&node, health_period_ms)?;
+    let mut st = Health {
+        role: ROLE_BRIDGE,
+        ..Health::default()
+    };
+    let mut lat_us: Vec<u32> = Vec::with_capacity(LATENCY_KEEP);
+    let mut lat_next = 0usize;
+    let mut last_hb = (0u64, 0u64); // (count, time it changed)
+    tracing::info!("bridge: link {spec:?}");
+    while !stop.is_set() {
+        let now = monotonic_us();
+        bridge.receive(now);
+        bridge.drain_samples(|s| match s {
+            Sample::Attitude { t_us, att } => {
+                let _ = att_pub.send_copy(AttitudeSample {
+                    time_us: t_us,
+                    roll_rad: att.roll_rad,
+                    pitch_rad: att.pitch_rad,
+                    yaw_rad: att.yaw_rad,
+                });
+            }
+            Sample::Range { t_us, range_m } => {
+                let _ = alt_pub.send_copy(AltitudeSample {
+                    time_us: t_us,
+                    range_m,
+                    source: 1,
+                    _pad: 0,
+                });
+            }
+        });
+        let mut idle = true;
+        while let Ok(Some(p)) = pose_sub.receive() {
+            idle = false;
+            let p = *p.payload();
+            let att = Attitude {
+                roll_rad: p.attitude_rad[0],
+                pitch_rad: p.attitude_rad[1],
+                yaw_rad: p.attitude_rad[2],
+            };
+            bridge.send_odometry(
+                p.capture_time_us,
+                p.position_ned_m,
+                &p.pose_covariance,
+                &att,
+                p.reset_counter as u8,
+                p.quality.min(100) as i8,
+            );
+            st.poses += 1;
+            tracing::debug!(
+                "pose: capture {} published +{} µs sent +{} µs",
+                p.capture_time_us,
+                p.published_us.saturating_sub(p.capture_time_us),
+                monotonic_us().saturating_sub(p.capture_time_us)
+            );
+            let l = monotonic_us()
+                .saturating_sub(p.capture_time_us)
+                .min(u64::from(u32::MAX)) as u32;
+            if lat_us.len() < LATENCY_KEEP {
+                lat_us.push(l);
+            } else {
+                lat_us[lat_next] = l;
+                lat_next = (lat_next + 1) % LATENCY_KEEP;
+            }
+        }
+        bridge.poll_out(now);
+        // health
+        if bridge.stats.heartbeats != last_hb.0 {
+            last_hb = (bridge.stats.heartbeats, now);
+        }
+        let ls = link.stats();
+        st.flags = 0;
+        if !ls.connected {
+            st.flags |= flags::LINK_DOWN;
+        }
+        if now.saturating_sub(last_hb.1) > 3_000_000 {
+            st.flags |= flags::NO_AUTOPILOT;
+        }
+        if bridge.attitude_at(now).is_err() {
+            st.flags |= flags::ATTITUDE_STALE;
+        }
+        if bridge.height_at(now).is_err() {
+            st.flags |= flags::ALTITUDE_STALE;
+        }
+        st.link_reconnects = ls.reconnects;
+        st.bad_input = bridge.stats.bad_frames;
+        health.tick(now, &st);
+        if idle {
+            // links read without blocking: pace the loop (≤ 0.5 ms added to a pose's latency)
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+    let mut l: Vec<f64> = lat_us.iter().map(|v| f64::from(*v) / 1000.0).collect();
+    l.sort_by(f64::total_cmp);
+    Ok(BridgeReport {
+        link: format!("{spec:?}"),
+        poses_sent: st.poses,
+        stats: bridge.stats.clone(),
+        link_stats: link.stats(),
+        e2e_latency_ms_p50: percentile(&l, 0.5),
+        e2e_latency_ms_p99: percentile(&l, 0.99),
+        e2e_latency_ms_max: l.last().copied().unwrap_or(f64::NAN),
+        clock_offset_us: bridge.clock_offset_us(),
+    })
+}

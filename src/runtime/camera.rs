@@ -1,0 +1,133 @@
+//! Camera role: frames from a [`FrameSource`] written straight into loaned iceoryx2 shared
+//! memory, published with their capture time, and the estimator woken by an event.
+
+use super::ipc::{self, IpcSettings};
+use super::Stop;
+use iceoryx2::prelude::*;
+use serde::Serialize;
+use std::time::Duration;
+use vouch_hal::camera::FrameSource;
+use vouch_hal::clock::monotonic_us;
+use vouch_hal::payload::{flags, service, FrameHeader, Health, ROLE_CAMERA};
+use vouch_hal::{ErrorKind, HalResult};
+
+/// What the camera role did.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct CameraReport {
+    pub frames: u64,
+    pub bad_frames: u64,
+    pub timeouts: u64,
+    pub reopened: u64,
+    pub ended: bool,
+    pub width_px: u32,
+    pub height_px: u32,
+}
+
+/// Runs the camera role until `stop` (or the end of a finite source). `open` (re)opens the
+/// source; a device that fails is reopened with backoff.
+///
+/// # Errors
+/// The first open failed, iceoryx2 failed, or a reopened device changed its frame size.
+pub fn run(
+    ipc_settings: &IpcSettings,
+    health_period_ms: u64,
+    stop: &Stop,
+    mut open: impl FnMut() -> HalResult<Box<dyn FrameSource>>,
+) -> Result<CameraReport, String> {
+    let mut src = open().map_err(|e| e.to_string())?;
+    let (w, h) = src.size();
+    let n = (w as usize) * (h as usize);
+    if n == 0 {
+        return Err("camera reports a 0×0 frame size".into());
+    }
+    let node = ipc_settings.node("vouch-camera")?;
+    let publisher = ipc::frames(&node)?
+        .publisher_builder()
+        .initial_max_slice_len(n)
+        .allocation_strategy(AllocationStrategy::Static)
+        .max_loaned_samples(2)
+        .create()
+        .map_err(|e| format!("iceoryx2 frame publisher: {e:?}"))?;
+    let notifier = ipc::notifier(&node, service::FRAMES_EVENT)?;
+    let mut health = ipc::HealthPublisher::new(&node, health_period_ms)?;
+    let mut st = Health {
+        role: ROLE_CAMERA,
+        ..Health::default()
+    };
+    let mut rep = CameraReport {
+        width_px: w,
+        height_px: h,
+        ..CameraReport::default()
+    };
+    let mut backoff_ms = 100u64;
+    tracing::info!("camera: {w}×{h} px, publishing on {}", service::FRAMES);
+    while !stop.is_set() {
+        let mut sample = publisher
+            .loan_slice_uninit(n)
+            .map_err(|e| format!("iceoryx2 loan: {e:?}"))?;
+        match src.next_into(sample.payload_mut()) {
+            Ok(meta) => {
+                *sample.user_header_mut() = FrameHeader {
+                    capture_time_us: meta.capture_time_us,
+                    published_us: monotonic_us(),
+                    seq: meta.seq,
+                    width_px: w,
+                    height_px: h,
+                };
+                // SAFETY: next_into returned Ok, so it wrote all n bytes of the payload.
+                let sample = unsafe { sample.assume_init() };
+                sample.send().map_err(|e| format!("iceoryx2 send: {e:?}"))?;
+                let _ = notifier.notify();
+                rep.frames += 1;
+                st.frames += 1;
+                st.flags &= !flags::CAMERA_STALLED;
+                backoff_ms = 100;
+            }
+            Err(e) => match e.kind() {
+                ErrorKind::EndOfStream => {
+                    tracing::info!("camera: {e}");
+                    rep.ended = true;
+                    st.flags |= flags::ENDED;
+                    health.tick(monotonic_us(), &st);
+                    break;
+                }
+                ErrorKind::InvalidData => {
+                    rep.bad_frames += 1;
+                    st.bad_input += 1;
+                    tracing::warn!("camera: frame skipped: {e}");
+                }
+                ErrorKind::Timeout => {
+                    rep.timeouts += 1;
+                    st.camera_timeouts += 1;
+                    st.flags |= flags::CAMERA_STALLED;
+                }
+                _ => {
+                    rep.timeouts += 1;
+                    st.camera_timeouts += 1;
+                    st.flags |= flags::CAMERA_STALLED;
+                    tracing::warn!("camera: {e}; reopening in {backoff_ms} ms");
+                    drop(sample);
+                    health.tick(monotonic_us(), &st);
+                    std::thread::sleep(Duration::from_millis(backoff_ms));
+                    backoff_ms = (backoff_ms * 2).min(5000);
+                    match open() {
+                        Ok(s) if s.size() == (w, h) => {
+                            src = s;
+                            rep.reopened += 1;
+                        }
+                        Ok(s) => {
+                            return Err(format!(
+                                "camera reopened with {}×{} px, the run started with {w}×{h}",
+                                s.size().0,
+                                s.size().1
+                            ))
+                        }
+                        Err(e) => tracing::warn!("camera: reopen failed: {e}"),
+                    }
+                }
+            },
+        }
+        health.tick(monotonic_us(), &st);
+    }
+    Ok(rep)
+}
