@@ -16,6 +16,7 @@
 pub mod camera;
 pub mod can;
 pub mod clock;
+pub mod conformance;
 pub mod error;
 pub mod link;
 pub mod mavio;

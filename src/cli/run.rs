@@ -8,7 +8,7 @@ use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use vouch_hal::camera::{CameraSpec, FrameSource};
-use vouch_hal::link::LinkSpec;
+use vouch_hal::link::{LinkSpec, ReconnectingLink};
 use vouch_hal::{ErrorKind, HalError};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
@@ -193,6 +193,29 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
             None => vouch_hal::camera::open(&cam_spec),
         }
     };
+    // devices and ports first: a missing camera or busy port is one clear error, before anything
+    // else starts
+    let where_ = a
+        .config
+        .as_ref()
+        .map_or("command line / defaults".into(), |p| {
+            p.display().to_string()
+        });
+    let mut open_cam = open_cam;
+    let cam_src = if matches!(a.role, Role::All | Role::Camera) {
+        Some(open_cam().map_err(|e| {
+            CliError::failed(format!("camera '{}' ({where_}): {e}", cfg.companion.camera))
+        })?)
+    } else {
+        None
+    };
+    let link = if matches!(a.role, Role::All | Role::Bridge) {
+        Some(ReconnectingLink::open(link_spec.clone()).map_err(|e| {
+            CliError::failed(format!("link '{}' ({where_}): {e}", cfg.companion.link))
+        })?)
+    } else {
+        None
+    };
     let deadline = a
         .duration_s
         .map(|s| started + Duration::from_secs_f64(s.max(0.0)));
@@ -201,18 +224,18 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
             let (ipc, cfg, stop) = (ipc.clone(), cfg.clone(), stop.clone());
             sc.spawn(move || estimator::run(&ipc, &cfg, &stop))
         });
-        let br = matches!(a.role, Role::All | Role::Bridge).then(|| {
+        let br = link.map(|link| {
             let (ipc, stop, spec, out) = (
                 ipc.clone(),
                 stop.clone(),
                 link_spec.clone(),
                 cfg.companion.output,
             );
-            sc.spawn(move || bridge::run(&ipc, period, &spec, out, &stop))
+            sc.spawn(move || bridge::run(&ipc, period, link, &spec, out, &stop))
         });
-        let cam = matches!(a.role, Role::All | Role::Camera).then(|| {
+        let cam = cam_src.map(|src| {
             let (ipc, stop) = (ipc.clone(), stop.clone());
-            sc.spawn(move || camera::run(&ipc, period, &stop, open_cam))
+            sc.spawn(move || camera::run(&ipc, period, &stop, src, open_cam))
         });
         let mut ended_at: Option<Instant> = None;
         loop {

@@ -29,19 +29,18 @@ pub struct BridgeReport {
     pub clock_offset_us: Option<i64>,
 }
 
-/// Runs the bridge role until `stop`.
+/// Runs the bridge role on an opened link until `stop`.
 ///
 /// # Errors
-/// The link could not be opened the first time (missing device, busy port, bad address), or
 /// iceoryx2 failed.
 pub fn run(
     ipc_settings: &IpcSettings,
     health_period_ms: u64,
+    link: ReconnectingLink,
     spec: &LinkSpec,
     output: PoseOutput,
     stop: &Stop,
 ) -> Result<BridgeReport, String> {
-    let link = ReconnectingLink::open(spec.clone()).map_err(|e| e.to_string())?;
     let mut bridge = Bridge::new(link.clone(), link.clone());
     bridge.output = output;
     let node = ipc_settings.node("vouch-bridge")?;

@@ -23,18 +23,18 @@ pub struct CameraReport {
     pub height_px: u32,
 }
 
-/// Runs the camera role until `stop` (or the end of a finite source). `open` (re)opens the
-/// source; a device that fails is reopened with backoff.
+/// Runs the camera role on an opened source until `stop` (or the end of a finite source);
+/// a device that fails is reopened by `open` with backoff.
 ///
 /// # Errors
-/// The first open failed, iceoryx2 failed, or a reopened device changed its frame size.
+/// iceoryx2 failed, or a reopened device changed its frame size.
 pub fn run(
     ipc_settings: &IpcSettings,
     health_period_ms: u64,
     stop: &Stop,
+    mut src: Box<dyn FrameSource>,
     mut open: impl FnMut() -> HalResult<Box<dyn FrameSource>>,
 ) -> Result<CameraReport, String> {
-    let mut src = open().map_err(|e| e.to_string())?;
     let (w, h) = src.size();
     let n = (w as usize) * (h as usize);
     if n == 0 {
