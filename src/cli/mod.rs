@@ -1,5 +1,6 @@
 //! The command line: argument types and the commands.
 
+pub mod bench;
 pub mod characterize;
 pub mod eval;
 pub mod model;
@@ -35,6 +36,8 @@ pub enum Command {
     Run(run::RunArgs),
     /// Print the pose and health a running `vouch run` publishes.
     Monitor(run::MonitorArgs),
+    /// Benchmarks that need the runtime: `vouch bench transport`.
+    Bench(bench::BenchArgs),
     /// Forward/underwater VO (essential matrix) on a dataset against ground truth.
     Eval(eval::EvalArgs),
     /// Read a telemetry log (tlog), count its messages and corrupt frames, feed the bridge.
@@ -104,6 +107,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Eval(a) => eval::run(&a),
         Command::Run(a) => run::run(&a),
         Command::Monitor(a) => run::monitor(&a),
+        Command::Bench(a) => bench::run(&a),
         Command::Replay(a) => replay::run(&a),
     }
 }

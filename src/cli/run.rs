@@ -74,7 +74,19 @@ pub struct RunSummary {
     pub bridge_role: Option<bridge::BridgeReport>,
     pub estimator_role: Option<estimator::EstimatorReport>,
     pub world: Option<runtime::world::WorldReport>,
+    /// Resident memory of this process: 20 s into the run (after warm-up), at the end, and the
+    /// largest seen (sampled once a second), KiB.
+    pub rss_after_warmup_kib: Option<u64>,
+    pub rss_end_kib: Option<u64>,
+    pub rss_max_kib: Option<u64>,
     pub errors: Vec<String>,
+}
+
+/// VmRSS of this process, KiB.
+pub fn rss_kib() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let l = s.lines().find(|l| l.starts_with("VmRSS:"))?;
+    l.split_whitespace().nth(1)?.parse().ok()
 }
 
 /// Loads the config of a run (defaults for the simulated camera when needed) and the
@@ -133,10 +145,14 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
     } else {
         Some(LinkSpec::parse(&cfg.companion.link).map_err(|e| CliError::usage(e.to_string()))?)
     };
-    if (link_is_sim || cam_is_sim) && a.role != Role::All {
-        return Err(CliError::usage(
-            "the simulated world (link or camera \"sim\") lives in one process: use --role all",
-        ));
+    let runs_camera = matches!(a.role, Role::All | Role::Camera);
+    let runs_bridge = matches!(a.role, Role::All | Role::Bridge);
+    let needs_world = (runs_camera && cam_is_sim) || (runs_bridge && link_is_sim);
+    if needs_world && a.role != Role::All {
+        return Err(CliError::usage(format!(
+            "--role {:?}: the simulated world (link or camera \"sim\") lives in one process; give --link/--camera of real devices, or use --role all",
+            a.role
+        ).to_lowercase()));
     }
     if cam_is_sim {
         if cfg.camera.width_px == 0 || cfg.camera.height_px == 0 {
@@ -160,17 +176,16 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
     if cleaned > 0 {
         tracing::info!("removed the shared memory of {cleaned} dead vouch process(es)");
     }
-    let world = if link_is_sim || cam_is_sim {
+    let world = if needs_world {
         Some(World::start(&sim_settings(&cfg)?).map_err(CliError::failed)?)
     } else {
         None
     };
     let link_spec = match (&world, link_spec) {
-        (Some(w), None) => LinkSpec::UdpOut(w.autopilot_addr),
-        (_, Some(l)) => l,
-        (None, None) => return Err(CliError::usage("link \"sim\" needs the simulated world")),
+        (Some(w), None) => Some(LinkSpec::UdpOut(w.autopilot_addr)),
+        (_, l) => l,
     };
-    let mut sim_cam = match (&world, cam_is_sim) {
+    let mut sim_cam = match (&world, cam_is_sim && runs_camera) {
         (Some(w), true) => Some(w.camera().map_err(CliError::failed)?),
         _ => None,
     };
@@ -202,19 +217,21 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
             p.display().to_string()
         });
     let mut open_cam = open_cam;
-    let cam_src = if matches!(a.role, Role::All | Role::Camera) {
+    let cam_src = if runs_camera {
         Some(open_cam().map_err(|e| {
             CliError::failed(format!("camera '{}' ({where_}): {e}", cfg.companion.camera))
         })?)
     } else {
         None
     };
-    let link = if matches!(a.role, Role::All | Role::Bridge) {
-        Some(ReconnectingLink::open(link_spec.clone()).map_err(|e| {
-            CliError::failed(format!("link '{}' ({where_}): {e}", cfg.companion.link))
-        })?)
-    } else {
-        None
+    let link = match (&link_spec, runs_bridge) {
+        (Some(spec), true) => Some((
+            ReconnectingLink::open(spec.clone()).map_err(|e| {
+                CliError::failed(format!("link '{}' ({where_}): {e}", cfg.companion.link))
+            })?,
+            spec.clone(),
+        )),
+        _ => None,
     };
     let deadline = a
         .duration_s
@@ -224,13 +241,8 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
             let (ipc, cfg, stop) = (ipc.clone(), cfg.clone(), stop.clone());
             sc.spawn(move || estimator::run(&ipc, &cfg, &stop))
         });
-        let br = link.map(|link| {
-            let (ipc, stop, spec, out) = (
-                ipc.clone(),
-                stop.clone(),
-                link_spec.clone(),
-                cfg.companion.output,
-            );
+        let br = link.map(|(link, spec)| {
+            let (ipc, stop, out) = (ipc.clone(), stop.clone(), cfg.companion.output);
             sc.spawn(move || bridge::run(&ipc, period, link, &spec, out, &stop))
         });
         let cam = cam_src.map(|src| {
@@ -238,9 +250,20 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
             sc.spawn(move || camera::run(&ipc, period, &stop, src, open_cam))
         });
         let mut ended_at: Option<Instant> = None;
+        let mut next_rss = started;
         loop {
             std::thread::sleep(Duration::from_millis(50));
             let now = Instant::now();
+            if now >= next_rss {
+                next_rss = now + Duration::from_secs(1);
+                let r = rss_kib();
+                summary.rss_max_kib = summary.rss_max_kib.max(r);
+                if summary.rss_after_warmup_kib.is_none()
+                    && now - started >= Duration::from_secs(20)
+                {
+                    summary.rss_after_warmup_kib = r;
+                }
+            }
             let finished = [
                 est.as_ref().is_some_and(|h| h.is_finished()),
                 br.as_ref().is_some_and(|h| h.is_finished()),
@@ -265,6 +288,7 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
         summary.estimator_role = take(&mut errs, "estimator", est.map(|h| h.join()));
         summary.errors = errs;
     });
+    summary.rss_end_kib = rss_kib();
     summary.world = world.map(World::finish);
     summary.wall_s = started.elapsed().as_secs_f64();
     let json =
