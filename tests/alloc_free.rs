@@ -1,16 +1,31 @@
-//! After warm-up, the model and uncertainty code allocate nothing on the Rust heap per frame pair.
-//! A counting global allocator observes every allocation of this test binary.
+//! After warm-up, the per-frame code allocates nothing on the Rust heap: the model and
+//! uncertainty code per frame pair, and the runtime's per-frame path (MAVLink bridge in and
+//! out, sensor interpolation, VO tracker). A counting global allocator observes every
+//! allocation, per thread (tests run in parallel).
+
+mod common;
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::cell::Cell;
 
 struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+thread_local! {
+    static ALLOCS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn allocs() -> usize {
+    ALLOCS.with(Cell::get)
+}
+
+fn count() {
+    ALLOCS.with(|n| n.set(n.get() + 1));
+}
 
 // SAFETY: delegates to the system allocator and only counts.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        count();
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(l) }
     }
@@ -19,7 +34,7 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        count();
         // SAFETY: same contract as the caller's.
         unsafe { System.realloc(p, l, n) }
     }
@@ -78,11 +93,11 @@ fn model_and_uncertainty_allocate_nothing_after_warm_up() {
         for i in 0..3 {
             run(&mut est, &mut obs, i);
         }
-        let before = ALLOCS.load(Ordering::SeqCst);
+        let before = allocs();
         for i in 3..50 {
             run(&mut est, &mut obs, i);
         }
-        let after = ALLOCS.load(Ordering::SeqCst);
+        let after = allocs();
         assert_eq!(
             after - before,
             0,
@@ -90,4 +105,137 @@ fn model_and_uncertainty_allocate_nothing_after_warm_up() {
             after - before
         );
     }
+}
+
+#[test]
+fn bridge_and_vo_tracker_allocate_nothing_per_frame_after_warm_up() {
+    use mavlink::dialects::ardupilotmega::*;
+    use std::io::Read;
+    use vouch::bridge::{pose_cov21, Bridge};
+    use vouch::vo::VoTracker;
+    use vouch_hal::mavio::{pipe, MavEncoder};
+
+    let scene = common::Scene::new(
+        &vouch_sim::GroundTexture::procedural(5, 2048, 0.05).unwrap(),
+        640,
+        480,
+        554.0,
+    );
+    let cfg = EstimatorConfig {
+        model: ModelKind::Attitude,
+        intrinsics: scene.intr,
+        mount: Mount::downward(),
+        uncertainty: UncertaintyModel::default(),
+    };
+    let att = Attitude::from_deg(1.0, -1.0, 20.0);
+    // frames rendered and autopilot bytes encoded up front: only vouch's per-frame path is counted
+    let frames: Vec<opencv::core::Mat> = (0..40)
+        .map(|i| scene.render(nalgebra::Vector3::new(0.4 * f64::from(i), 0.0, -40.0), att))
+        .collect();
+    let mut enc = MavEncoder::new(1, 1);
+    let mut feed: Vec<Vec<u8>> = Vec::new();
+    for i in 0..40u32 {
+        let mut b = Vec::new();
+        if i % 5 == 0 {
+            enc.encode(
+                &MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                    autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    ..Default::default()
+                }),
+                &mut b,
+            )
+            .unwrap();
+        }
+        for k in 0..5 {
+            let ms = i * 100 + k * 20;
+            enc.encode(
+                &MavMessage::ATTITUDE(ATTITUDE_DATA {
+                    time_boot_ms: ms,
+                    roll: att.roll_rad as f32,
+                    pitch: att.pitch_rad as f32,
+                    yaw: att.yaw_rad as f32,
+                    ..Default::default()
+                }),
+                &mut b,
+            )
+            .unwrap();
+        }
+        enc.encode(
+            &MavMessage::DISTANCE_SENSOR(DISTANCE_SENSOR_DATA {
+                time_boot_ms: i * 100,
+                min_distance: 20,
+                max_distance: 10000,
+                current_distance: 4000,
+                orientation: MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270,
+                ..Default::default()
+            }),
+            &mut b,
+        )
+        .unwrap();
+        feed.push(b);
+    }
+    let (mut ap, br) = pipe();
+    let mut bridge = Bridge::new(br.rx, br.tx);
+    let mut vo = VoTracker::new(
+        cfg,
+        vouch::frontend::FrontEndConfig::default(),
+        None,
+        nalgebra::Vector2::zeros(),
+    )
+    .unwrap();
+    let c21 = pose_cov21(&vouch::core::Cov2::from_sigmas(0.1, 0.1), 1e-3, [1e-6; 3]);
+    let mut sink = [0u8; 4096];
+    // the in-process pipe stands in for the UDP/serial link: grow its buffer once (a real link
+    // keeps no Rust-side buffer), so only the bridge itself is counted
+    std::io::Write::write_all(&mut ap.rx, &[0u8; 8192]).unwrap();
+    while ap.rx.read(&mut sink).is_ok_and(|n| n > 0) {}
+    let mut counted = 0;
+    let mut poses = 0;
+    for (i, (img, bytes)) in frames.iter().zip(feed.iter()).enumerate() {
+        std::io::Write::write_all(&mut ap.tx, bytes).unwrap();
+        let t = 1_000_000 + i as u64 * 100_000;
+        let before = allocs();
+        bridge.receive(t + 1);
+        let b1 = allocs();
+        bridge.drain_samples(|_| {});
+        bridge.poll_out(t + 1);
+        let a = bridge.attitude_at(t).unwrap();
+        let h = bridge.height_at(t).unwrap();
+        let b2 = allocs();
+        let out = vo
+            .process(
+                i as u64,
+                t,
+                img,
+                FrameInput {
+                    attitude: a,
+                    depth_m: h,
+                },
+            )
+            .unwrap();
+        let b3 = allocs();
+        if VoTracker::updated(&out) {
+            bridge.send_odometry(t, [0.0, 0.0, -h], &c21, &a, 0, 50);
+            poses += 1;
+        }
+        let after = allocs();
+        if i >= 10 && after > before {
+            eprintln!(
+                "frame {i}: bridge in {}, poll/interpolation {}, VO {}, pose out {}",
+                b1 - before,
+                b2 - b1,
+                b3 - b2,
+                after - b3
+            );
+        }
+        while ap.rx.read(&mut sink).is_ok_and(|n| n > 0) {}
+        if i >= 10 {
+            counted += after - before;
+        }
+    }
+    assert!(poses >= 30, "{poses} poses");
+    assert_eq!(
+        counted, 0,
+        "{counted} Rust heap allocations in 30 frames of bridge + VO"
+    );
 }

@@ -229,8 +229,10 @@ impl Bucketing {
             let cy = ((c.y / height.max(1.0)) * rows as f32).clamp(0.0, rows as f32 - 1.0) as usize;
             self.scratch.push((c.response, cy * cols + cx, i));
         }
+        // unstable sort: no scratch allocation per frame (the stable one allocates), and the
+        // index tie-break makes the order total, so the result is the same
         self.scratch
-            .sort_by(|a, b| b.0.total_cmp(&a.0).then(a.2.cmp(&b.2)));
+            .sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.2.cmp(&b.2)));
         let share = max.div_ceil(cells);
         self.per_cell.clear();
         self.per_cell.resize(cells, 0);
