@@ -532,6 +532,25 @@ mod tests {
             }
         }
         assert!(n >= 2);
-        Config::load(&dir.join("default.toml")).unwrap_or_else(|e| panic!("{e}"));
+        // default.toml states the defaults: it must load to exactly Config::default()
+        let d = Config::load(&dir.join("default.toml")).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(d.companion, CompanionConfig::default());
+        for entry in std::fs::read_dir(dir.join("companion")).expect("configs/companion") {
+            let p = entry.expect("entry").path();
+            let c = Config::load(&p).unwrap_or_else(|e| panic!("{e}"));
+            assert!(!c.companion.link.is_empty(), "{}", p.display());
+        }
+    }
+
+    #[test]
+    fn companion_key_errors_name_the_key() {
+        let e = Config::parse("[companion]\nlinks = \"udp\"\n", Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("x.toml") && e.contains("links"), "{e}");
+        let e = Config::parse("[companion]\noutput = \"mavros\"\n", Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("companion.output"), "{e}");
     }
 }

@@ -9,6 +9,7 @@ use crate::underwater::{
 };
 use clap::Args;
 use nalgebra::{Matrix4, Vector2};
+use opencv::core::{Point2f, Vector};
 use serde_json::json;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -70,13 +71,35 @@ struct Run {
     flips: usize,
 }
 
-fn eval_one(
-    a: &EvalArgs,
+/// The matched keypoints of every consecutive pair (independent of τ: computed once, reused by
+/// every τ the tuner tries), with the front end's time per frame.
+pub struct PairMatches {
+    pub pairs: Vec<(Vector<Point2f>, Vector<Point2f>)>,
+    pub ms: Vec<f64>,
+}
+
+/// How steps are turned into a trajectory.
+#[derive(Clone, Debug)]
+pub struct Solve {
+    pub tau_px: f64,
+    /// OpenCV method (USAC_DEFAULT or RANSAC).
+    pub method: i32,
+    /// "smooth", "forward" or "none".
+    pub sign_prior: String,
+    /// Metres per step; `None` = the ground truth's step length (evaluation only).
+    pub fixed_scale_m: Option<f64>,
+}
+
+/// Detects and matches every consecutive pair of the dataset.
+///
+/// # Errors
+/// Unreadable images, OpenCV errors.
+pub fn match_pairs(
     ds: &Dataset,
     det: DetectorKind,
-    k: &[[f64; 3]; 3],
+    preprocess: bool,
     scale_px: f64,
-) -> Result<Run, CliError> {
+) -> Result<PairMatches, CliError> {
     let cfg = FrontEndConfig {
         detector: det,
         association: Association::Descriptor,
@@ -90,16 +113,13 @@ fn eval_one(
         ..FrontEndConfig::default()
     };
     let mut fe = FrontEnd::new(cfg, None).map_err(|e| CliError::usage(e.to_string()))?;
-    if !a.no_preprocess {
+    if preprocess {
         fe.set_preprocess(Box::new(UnderwaterPreprocess::default()));
     }
-    let fixed = a.scale.parse::<f64>().ok();
-    let mut p = Matrix4::identity();
-    let mut est = Vec::new();
-    let mut pos3 = vec![nalgebra::Vector3::zeros()];
-    let (mut failed, mut ms, mut ms_e) = (0, Vec::new(), Vec::new());
-    let mut prev_t: Option<nalgebra::Vector3<f64>> = None;
-    let mut flips = 0usize;
+    let mut out = PairMatches {
+        pairs: Vec::with_capacity(ds.images.len()),
+        ms: Vec::with_capacity(ds.images.len()),
+    };
     for (i, path) in ds.images.iter().enumerate() {
         let raw = super::pair::read_image(path)?;
         let mut img = opencv::core::Mat::default();
@@ -122,23 +142,42 @@ fn eval_one(
         if i == 0 {
             continue;
         }
-        ms.push(t0.elapsed().as_secs_f64() * 1e3);
-        let t1 = Instant::now();
+        out.ms.push(t0.elapsed().as_secs_f64() * 1e3);
         let (src, dst) = fe.correspondences();
-        let method = if a.estimator == "usac" {
-            opencv::calib3d::USAC_DEFAULT
-        } else {
-            opencv::calib3d::RANSAC
-        };
-        let step = essential_step(src, dst, k, a.ransac_threshold, 40.0, method)
+        out.pairs.push((src.clone(), dst.clone()));
+    }
+    Ok(out)
+}
+
+/// The trajectory of pairs `range` (positions in the first camera's frame projected onto their
+/// own best-fit plane), for one τ.
+///
+/// # Errors
+/// OpenCV errors.
+pub fn solve_trajectory(
+    m: &PairMatches,
+    ds: &Dataset,
+    k: &[[f64; 3]; 3],
+    sv: &Solve,
+    range: std::ops::Range<usize>,
+) -> Result<(Vec<Vector2<f64>>, usize, usize, Vec<f64>), CliError> {
+    let mut p = Matrix4::identity();
+    let mut pos3 = vec![nalgebra::Vector3::zeros()];
+    let (mut failed, mut ms_e) = (0, Vec::new());
+    let mut prev_t: Option<nalgebra::Vector3<f64>> = None;
+    let mut flips = 0usize;
+    for i in range {
+        let (src, dst) = &m.pairs[i];
+        let t1 = Instant::now();
+        let step = essential_step(src, dst, k, sv.tau_px, 40.0, sv.method)
             .map_err(|e| CliError::failed(e.to_string()))?;
-        let s_m = fixed.unwrap_or_else(|| {
-            let (g0, g1) = (ds.gt_m[i - 1], ds.gt_m[i]);
+        let s_m = sv.fixed_scale_m.unwrap_or_else(|| {
+            let (g0, g1) = (ds.gt_m[i], ds.gt_m[i + 1]);
             (g1[0] - g0[0]).hypot(g1[1] - g0[1])
         });
         match step {
             Some(mut st) => {
-                let flip = match a.sign_prior.as_str() {
+                let flip = match sv.sign_prior.as_str() {
                     "forward" => st.t_unit.z < 0.0,
                     "smooth" => {
                         prev_t.is_some_and(|pt: nalgebra::Vector3<f64>| st.t_unit.dot(&pt) < 0.0)
@@ -157,13 +196,17 @@ fn eval_one(
         ms_e.push(t1.elapsed().as_secs_f64() * 1e3);
         pos3.push(nalgebra::Vector3::new(p[(0, 3)], p[(1, 3)], p[(2, 3)]));
     }
-    // the vehicle moves in a plane that the (tilted) camera sees obliquely: project the camera
-    // positions onto their own best-fit plane (the two principal directions), not onto the
-    // camera's x–z plane — no ground truth involved
+    Ok((plane_projection(&pos3), failed, flips, ms_e))
+}
+
+/// The vehicle moves in a plane that the (tilted) camera sees obliquely: camera positions
+/// projected onto their own best-fit plane (the two principal directions), not onto the
+/// camera's x–z plane — no ground truth involved.
+pub fn plane_projection(pos3: &[nalgebra::Vector3<f64>]) -> Vec<Vector2<f64>> {
     let n = pos3.len().max(1) as f64;
     let mean = pos3.iter().sum::<nalgebra::Vector3<f64>>() / n;
     let mut cov = nalgebra::Matrix3::zeros();
-    for q in &pos3 {
+    for q in pos3 {
         cov += (q - mean) * (q - mean).transpose();
     }
     let eig = cov.symmetric_eigen();
@@ -173,15 +216,57 @@ fn eval_one(
         eig.eigenvectors.column(idx[0]).into_owned(),
         eig.eigenvectors.column(idx[1]).into_owned(),
     );
-    est.extend(
-        pos3.iter()
-            .map(|q| Vector2::new((q - mean).dot(&e1), (q - mean).dot(&e2))),
-    );
+    pos3.iter()
+        .map(|q| Vector2::new((q - mean).dot(&e1), (q - mean).dot(&e2)))
+        .collect()
+}
+
+/// RMSE (eq 2.18) after SE(2) alignment onto the ground truth, trying the mirrored axes too:
+/// (rmse, mean, std, aligned estimate, mirrored).
+pub fn se2_score(
+    est: &[Vector2<f64>],
+    gt: &[Vector2<f64>],
+) -> ((f64, f64, f64), Vec<Vector2<f64>>, bool) {
+    let mirrored: Vec<Vector2<f64>> = est.iter().map(|v| Vector2::new(-v.x, v.y)).collect();
+    let (se2a, _) = align_2d(est, gt, false);
+    let (se2b, _) = align_2d(&mirrored, gt, false);
+    let (ea, eb) = (error_stats(&se2a, gt), error_stats(&se2b, gt));
+    if ea.0 <= eb.0 {
+        (ea, se2a, false)
+    } else {
+        (eb, se2b, true)
+    }
+}
+
+/// The OpenCV method of `--estimator`.
+pub fn method_of(name: &str) -> i32 {
+    if name == "usac" {
+        opencv::calib3d::USAC_DEFAULT
+    } else {
+        opencv::calib3d::RANSAC
+    }
+}
+
+fn eval_one(
+    a: &EvalArgs,
+    ds: &Dataset,
+    det: DetectorKind,
+    k: &[[f64; 3]; 3],
+    scale_px: f64,
+) -> Result<Run, CliError> {
+    let m = match_pairs(ds, det, !a.no_preprocess, scale_px)?;
+    let sv = Solve {
+        tau_px: a.ransac_threshold,
+        method: method_of(&a.estimator),
+        sign_prior: a.sign_prior.clone(),
+        fixed_scale_m: a.scale.parse::<f64>().ok(),
+    };
+    let (est, failed, flips, ms_e) = solve_trajectory(&m, ds, k, &sv, 0..m.pairs.len())?;
     Ok(Run {
         detector: det.as_str().into(),
         est,
         failed,
-        ms,
+        ms: m.ms,
         ms_e,
         flips,
     })
@@ -281,16 +366,13 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         // eq 2.18 on the trajectory in the ground truth's frame: the estimate is expressed in the
         // first camera's frame, so it is rotated into the ground truth's (SE(2), no scale) first;
         // the camera's mirror image is tried too (the ground truth's handedness is not stated)
-        let mirrored: Vec<Vector2<f64>> = r.est.iter().map(|v| Vector2::new(-v.x, v.y)).collect();
-        let (se2a, _) = align_2d(&r.est, &gt, false);
-        let (se2b, _) = align_2d(&mirrored, &gt, false);
-        let (ea, eb) = (error_stats(&se2a, &gt), error_stats(&se2b, &gt));
-        let (est, se2, stats, mirror) = if ea.0 <= eb.0 {
-            (&r.est, se2a, ea, false)
+        let (stats, se2, mirror) = se2_score(&r.est, &gt);
+        let est: Vec<Vector2<f64>> = if mirror {
+            r.est.iter().map(|v| Vector2::new(-v.x, v.y)).collect()
         } else {
-            (&mirrored, se2b, eb, true)
+            r.est.clone()
         };
-        let (sim2, s) = align_2d(est, &gt, true);
+        let (sim2, s) = align_2d(&est, &gt, true);
         let ate_sim2 = error_stats(&sim2, &gt).0;
         let med = |v: &[f64]| {
             let mut m = v.to_vec();

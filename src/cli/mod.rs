@@ -10,6 +10,7 @@ pub mod replay;
 pub mod run;
 pub mod sensitivity;
 pub mod sim;
+pub mod tune;
 
 use clap::{Parser, Subcommand};
 
@@ -40,6 +41,8 @@ pub enum Command {
     Bench(bench::BenchArgs),
     /// Forward/underwater VO (essential matrix) on a dataset against ground truth.
     Eval(eval::EvalArgs),
+    /// Genetic search for the essential-matrix RANSAC threshold τ (thesis section 2.3.3).
+    Tune(tune::TuneArgs),
     /// Read a telemetry log (tlog), count its messages and corrupt frames, feed the bridge.
     Replay(replay::ReplayArgs),
     /// Type A keypoint uncertainty per detector (thesis Table 2.4 procedure).
@@ -105,6 +108,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Sensitivity(a) => sensitivity::run(&a),
         Command::Characterize(a) => characterize::run(&a),
         Command::Eval(a) => eval::run(&a),
+        Command::Tune(a) => tune::run(&a),
         Command::Run(a) => run::run(&a),
         Command::Monitor(a) => run::monitor(&a),
         Command::Bench(a) => bench::run(&a),

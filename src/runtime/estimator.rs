@@ -299,7 +299,6 @@ pub fn run(
             return Err(format!("iceoryx2 wait: {e:?}"));
         }
     }
-    drop(on_event);
     if let Some(f) = failure.into_inner() {
         return Err(f);
     }
