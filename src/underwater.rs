@@ -425,3 +425,249 @@ mod tests {
         assert!(ok.validate(1280, 720).is_empty());
     }
 }
+
+/// The 5 degrees of freedom of one essential-matrix step: a rotation perturbation ω (R' =
+/// exp(ω)·R) and two tangent components of the translation direction.
+pub type StepCov = nalgebra::SMatrix<f64, 5, 5>;
+
+/// recoverPose's convention of a step (x₂ = R·x₁ + t) from the later-camera-in-earlier-frame
+/// form stored in [`EssentialStep`].
+fn epipolar_rt(st: &EssentialStep) -> (Matrix3<f64>, Vector3<f64>) {
+    let r = st.r.transpose();
+    (r, -(r * st.t_unit))
+}
+
+fn tangent_basis(t: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let a = if t.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let b1 = t.cross(&a).normalize();
+    (b1, t.cross(&b1).normalize())
+}
+
+/// (R, t) perturbed by θ = (ω, a, b).
+fn perturbed(
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    th: &nalgebra::SVector<f64, 5>,
+) -> (Matrix3<f64>, Vector3<f64>) {
+    let (b1, b2) = tangent_basis(t);
+    let rr = nalgebra::Rotation3::new(Vector3::new(th[0], th[1], th[2])).into_inner() * r;
+    (rr, (t + b1 * th[3] + b2 * th[4]).normalize())
+}
+
+/// Sampson distances (px) of the correspondences under the step (R, t) and camera K.
+fn sampson_px(
+    src: &[Point2f],
+    dst: &[Point2f],
+    kinv: &Matrix3<f64>,
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    out: &mut Vec<f64>,
+) {
+    let tx = Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0);
+    let f = kinv.transpose() * tx * r * kinv;
+    out.clear();
+    for (p, q) in src.iter().zip(dst) {
+        let x1 = Vector3::new(f64::from(p.x), f64::from(p.y), 1.0);
+        let x2 = Vector3::new(f64::from(q.x), f64::from(q.y), 1.0);
+        let fx1 = f * x1;
+        let ftx2 = f.transpose() * x2;
+        let d = (fx1.x * fx1.x + fx1.y * fx1.y + ftx2.x * ftx2.x + ftx2.y * ftx2.y).sqrt();
+        out.push(if d > 1e-15 { x2.dot(&fx1) / d } else { 0.0 });
+    }
+}
+
+/// Covariance of a step's 5 dof from the data: the inliers' Sampson residuals (px) give the
+/// pixel noise σ² = Σr²/(N − 5), and the Gauss–Newton normal matrix of those residuals at the
+/// solution carries it to the pose: Σθ = σ²·(JᵀJ)⁻¹ (J by central differences). Returns
+/// (Σθ, ∂θ/∂(relative focal length), σ px, inliers), `None` when fewer than 8 inliers or a
+/// singular normal matrix. The focal sensitivity comes from the implicit function theorem at the
+/// solution: ∂θ/∂f = −(JᵀJ)⁻¹·Jᵀ·∂r/∂f.
+pub fn step_covariance(
+    src: &Vector<Point2f>,
+    dst: &Vector<Point2f>,
+    k: &[[f64; 3]; 3],
+    st: &EssentialStep,
+    tau_px: f64,
+) -> Option<(StepCov, nalgebra::SVector<f64, 5>, f64, usize)> {
+    let km = Matrix3::from_fn(|i, j| k[i][j]);
+    let kinv = km.try_inverse()?;
+    let (r, t) = epipolar_rt(st);
+    let (s, d): (Vec<Point2f>, Vec<Point2f>) = (src.to_vec(), dst.to_vec());
+    let mut res = Vec::with_capacity(s.len());
+    sampson_px(&s, &d, &kinv, &r, &t, &mut res);
+    let keep: Vec<usize> = (0..res.len())
+        .filter(|&i| res[i].abs() <= tau_px.max(0.5) * 2.0)
+        .collect();
+    let n = keep.len();
+    if n < 8 {
+        return None;
+    }
+    let (s, d): (Vec<Point2f>, Vec<Point2f>) = (
+        keep.iter().map(|&i| s[i]).collect(),
+        keep.iter().map(|&i| d[i]).collect(),
+    );
+    sampson_px(&s, &d, &kinv, &r, &t, &mut res);
+    let sigma2 = res.iter().map(|v| v * v).sum::<f64>() / (n as f64 - 5.0);
+    let mut j = nalgebra::DMatrix::<f64>::zeros(n, 5);
+    let h = 1e-6;
+    let (mut rp, mut rm) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for c in 0..5 {
+        let mut th = nalgebra::SVector::<f64, 5>::zeros();
+        th[c] = h;
+        let (r1, t1) = perturbed(&r, &t, &th);
+        sampson_px(&s, &d, &kinv, &r1, &t1, &mut rp);
+        th[c] = -h;
+        let (r2, t2) = perturbed(&r, &t, &th);
+        sampson_px(&s, &d, &kinv, &r2, &t2, &mut rm);
+        for i in 0..n {
+            j[(i, c)] = (rp[i] - rm[i]) / (2.0 * h);
+        }
+    }
+    let jtj: StepCov = (j.transpose() * &j).fixed_view::<5, 5>(0, 0).into_owned();
+    let inv = jtj.try_inverse()?;
+    // residuals' sensitivity to a relative change of the focal length (fx, fy together)
+    let kf = |e: f64| {
+        let mut m = km;
+        m[(0, 0)] *= 1.0 + e;
+        m[(1, 1)] *= 1.0 + e;
+        m.try_inverse()
+    };
+    let (kp, kn) = (kf(h)?, kf(-h)?);
+    sampson_px(&s, &d, &kp, &r, &t, &mut rp);
+    sampson_px(&s, &d, &kn, &r, &t, &mut rm);
+    let rf = nalgebra::DVector::from_iterator(n, (0..n).map(|i| (rp[i] - rm[i]) / (2.0 * h)));
+    let jtr: nalgebra::SVector<f64, 5> = (j.transpose() * rf).fixed_view::<5, 1>(0, 0).into_owned();
+    let dtheta_df = -(inv * jtr);
+    Some((inv * sigma2, dtheta_df, sigma2.sqrt(), n))
+}
+
+/// Position and orientation covariance of the composed camera pose (δp, δφ: world-frame
+/// position error and left rotation perturbation), propagated step by step by first-order
+/// propagation: the previous pose's error moves the new position through the step, and the
+/// step's own Σθ enters through the numeric Jacobian of the composition.
+///
+/// The focal length is one value for the whole run: its effect is carried as a sensitivity
+/// vector that accumulates through the steps (a systematic error adds linearly), and enters
+/// the covariance once, as u_f²·s·sᵀ.
+#[derive(Clone, Debug)]
+pub struct PoseCovariance {
+    /// From the per-step (independent) noise.
+    pub sigma: nalgebra::SMatrix<f64, 6, 6>,
+    /// ∂(δp, δφ)/∂(relative focal length).
+    pub focal_sensitivity: nalgebra::SVector<f64, 6>,
+    /// Relative standard uncertainty of the focal length.
+    pub u_focal_rel: f64,
+}
+
+impl PoseCovariance {
+    pub fn new(u_focal_rel: f64) -> Self {
+        Self {
+            sigma: nalgebra::SMatrix::zeros(),
+            focal_sensitivity: nalgebra::SVector::zeros(),
+            u_focal_rel,
+        }
+    }
+}
+
+impl PoseCovariance {
+    /// Adds a step taken from pose `p` (before composing) with scale `scale_m` and step
+    /// covariance `cov` (`None`: a step without a covariance adds none — counted by the caller).
+    pub fn step(
+        &mut self,
+        p: &Matrix4<f64>,
+        st: &EssentialStep,
+        scale_m: f64,
+        cov: Option<(&StepCov, &nalgebra::SVector<f64, 5>)>,
+    ) {
+        let rw: Matrix3<f64> = p.fixed_view::<3, 3>(0, 0).into_owned();
+        let dp = rw * st.t_unit * scale_m;
+        let mut f = nalgebra::SMatrix::<f64, 6, 6>::identity();
+        // p_k = p + exp(δφ)·Rw·(s t_c): ∂p_k/∂δφ = −[dp]×
+        let skew = Matrix3::new(0.0, -dp.z, dp.y, dp.z, 0.0, -dp.x, -dp.y, dp.x, 0.0);
+        f.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-skew));
+        let mut sig = f * self.sigma * f.transpose();
+        self.focal_sensitivity = f * self.focal_sensitivity;
+        if let Some((c, df)) = cov {
+            let (r, t) = epipolar_rt(st);
+            let rk = rw * st.r;
+            let mut g = nalgebra::SMatrix::<f64, 6, 5>::zeros();
+            let h = 1e-6;
+            for k in 0..5 {
+                let mut out = [nalgebra::SVector::<f64, 6>::zeros(); 2];
+                for (o, sgn) in out.iter_mut().zip([1.0, -1.0]) {
+                    let mut th = nalgebra::SVector::<f64, 5>::zeros();
+                    th[k] = sgn * h;
+                    let (r1, t1) = perturbed(&r, &t, &th);
+                    let rc = r1.transpose();
+                    let tc = -(rc * t1);
+                    let pk = rw * tc * scale_m;
+                    let rot = nalgebra::Rotation3::from_matrix_unchecked(rw * rc * rk.transpose())
+                        .scaled_axis();
+                    o.fixed_view_mut::<3, 1>(0, 0).copy_from(&pk);
+                    o.fixed_view_mut::<3, 1>(3, 0).copy_from(&rot);
+                }
+                g.set_column(k, &((out[0] - out[1]) / (2.0 * h)));
+            }
+            sig += g * c * g.transpose();
+            self.focal_sensitivity += g * df;
+        }
+        self.sigma = (sig + sig.transpose()) * 0.5;
+    }
+
+    /// Position covariance: independent part plus the focal length's.
+    pub fn position(&self) -> Matrix3<f64> {
+        let s = self.focal_sensitivity.fixed_view::<3, 1>(0, 0).into_owned();
+        self.sigma.fixed_view::<3, 3>(0, 0).into_owned()
+            + s * s.transpose() * self.u_focal_rel.powi(2)
+    }
+}
+
+/// Rotation about the first point that best maps `est` onto `gt` (least squares; the first
+/// camera's heading in the ground truth's frame is the one unknown): for measuring coverage
+/// with the start anchored, where the stated covariance is zero.
+pub fn rotation_about_first(est: &[Vector2<f64>], gt: &[Vector2<f64>]) -> Matrix2<f64> {
+    let (e0, g0) = (
+        est.first().copied().unwrap_or_default(),
+        gt.first().copied().unwrap_or_default(),
+    );
+    let (mut dot, mut cross) = (0.0, 0.0);
+    for (e, g) in est.iter().zip(gt) {
+        let (a, b) = (e - e0, g - g0);
+        dot += a.dot(&b);
+        cross += a.x * b.y - a.y * b.x;
+    }
+    let th = cross.atan2(dot);
+    let (sn, cs) = th.sin_cos();
+    Matrix2::new(cs, -sn, sn, cs)
+}
+
+/// Coverage of the stated 2-D covariances: per-axis fraction with |error| ≤ 2σ, and the mean
+/// NEES (eᵀΣ⁻¹e, 2 dof: honest → 2), over epochs with a non-singular covariance.
+pub fn coverage_2d(
+    est: &[Vector2<f64>],
+    gt: &[Vector2<f64>],
+    cov: &[Matrix2<f64>],
+) -> (f64, f64, usize) {
+    let (mut inside, mut axes, mut nees, mut n) = (0usize, 0usize, 0.0, 0usize);
+    for ((e, g), c) in est.iter().zip(gt).zip(cov) {
+        let Some(inv) = c.try_inverse() else { continue };
+        if c.determinant() <= 1e-18 {
+            continue;
+        }
+        let d = e - g;
+        for k in 0..2 {
+            axes += 1;
+            inside += usize::from(d[k].abs() <= 2.0 * c[(k, k)].max(0.0).sqrt());
+        }
+        nees += (d.transpose() * inv * d)[(0, 0)];
+        n += 1;
+    }
+    if n == 0 {
+        return (f64::NAN, f64::NAN, 0);
+    }
+    (inside as f64 / axes as f64, nees / n as f64, n)
+}

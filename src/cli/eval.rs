@@ -4,8 +4,8 @@
 use super::CliError;
 use crate::frontend::{Association, DetectorKind, FrontEnd, FrontEndConfig, PreprocessKind};
 use crate::underwater::{
-    align_2d, compose, error_stats, essential_step, nominal_k, Dataset, GtFormat,
-    UnderwaterPreprocess,
+    align_2d, compose, coverage_2d, error_stats, essential_step, nominal_k, rotation_about_first,
+    step_covariance, Dataset, GtFormat, PoseCovariance, UnderwaterPreprocess,
 };
 use clap::Args;
 use nalgebra::{Matrix4, Vector2};
@@ -35,6 +35,10 @@ pub struct EvalArgs {
     /// Horizontal field of view for the nominal camera used when the calibration fails validation, degrees.
     #[arg(long, default_value_t = 80.0)]
     pub hfov_deg: f64,
+    /// Relative standard uncertainty of the focal length used (a rejected calibration means a
+    /// nominal camera: 0.15 ≈ ±12° on an 80° field of view), for the stated covariance.
+    #[arg(long, default_value_t = 0.15)]
+    pub u_focal_rel: f64,
     /// Use every Nth frame (a wider baseline between the frames of a pair).
     #[arg(long, default_value_t = 1)]
     pub stride: usize,
@@ -69,6 +73,9 @@ struct Run {
     ms_e: Vec<f64>,
     /// Steps whose translation sign the prior flipped.
     flips: usize,
+    cov2: Vec<nalgebra::Matrix2<f64>>,
+    no_cov: usize,
+    sigma_px: f64,
 }
 
 /// The matched keypoints of every consecutive pair (independent of τ: computed once, reused by
@@ -88,6 +95,8 @@ pub struct Solve {
     pub sign_prior: String,
     /// Metres per step; `None` = the ground truth's step length (evaluation only).
     pub fixed_scale_m: Option<f64>,
+    /// Relative standard uncertainty of the focal length in use.
+    pub u_focal_rel: f64,
 }
 
 /// Detects and matches every consecutive pair of the dataset.
@@ -160,9 +169,12 @@ pub fn solve_trajectory(
     k: &[[f64; 3]; 3],
     sv: &Solve,
     range: std::ops::Range<usize>,
-) -> Result<(Vec<Vector2<f64>>, usize, usize, Vec<f64>), CliError> {
+) -> Result<Trajectory, CliError> {
     let mut p = Matrix4::identity();
     let mut pos3 = vec![nalgebra::Vector3::zeros()];
+    let mut pc = PoseCovariance::new(sv.u_focal_rel);
+    let mut cov3 = vec![nalgebra::Matrix3::zeros()];
+    let (mut no_cov, mut sigma_px) = (0usize, Vec::new());
     let (mut failed, mut ms_e) = (0, Vec::new());
     let mut prev_t: Option<nalgebra::Vector3<f64>> = None;
     let mut flips = 0usize;
@@ -189,20 +201,58 @@ pub fn solve_trajectory(
                     flips += 1;
                 }
                 prev_t = Some(st.t_unit);
+                let c = step_covariance(src, dst, k, &st, sv.tau_px);
+                if let Some((_, _, s_px, _)) = c {
+                    sigma_px.push(s_px);
+                } else {
+                    no_cov += 1;
+                }
+                pc.step(&p, &st, s_m, c.as_ref().map(|c| (&c.0, &c.1)));
                 p = compose(&p, &st, s_m)
             }
             None => failed += 1,
         }
         ms_e.push(t1.elapsed().as_secs_f64() * 1e3);
         pos3.push(nalgebra::Vector3::new(p[(0, 3)], p[(1, 3)], p[(2, 3)]));
+        cov3.push(pc.position());
     }
-    Ok((plane_projection(&pos3), failed, flips, ms_e))
+    let (est, basis) = plane_projection(&pos3);
+    let cov2 = cov3.iter().map(|c| basis * c * basis.transpose()).collect();
+    sigma_px.sort_by(f64::total_cmp);
+    Ok(Trajectory {
+        est,
+        cov2,
+        failed,
+        flips,
+        ms_e,
+        steps_without_covariance: no_cov,
+        sigma_px_median: sigma_px
+            .get(sigma_px.len() / 2)
+            .copied()
+            .unwrap_or(f64::NAN),
+    })
+}
+
+/// A solved trajectory with its stated covariance.
+pub struct Trajectory {
+    /// Positions on the motion plane (first camera at the origin), m.
+    pub est: Vec<Vector2<f64>>,
+    /// Their covariance on the same plane axes, m².
+    pub cov2: Vec<nalgebra::Matrix2<f64>>,
+    pub failed: usize,
+    pub flips: usize,
+    pub ms_e: Vec<f64>,
+    pub steps_without_covariance: usize,
+    /// Median Sampson residual σ of the steps, px.
+    pub sigma_px_median: f64,
 }
 
 /// The vehicle moves in a plane that the (tilted) camera sees obliquely: camera positions
 /// projected onto their own best-fit plane (the two principal directions), not onto the
 /// camera's x–z plane — no ground truth involved.
-pub fn plane_projection(pos3: &[nalgebra::Vector3<f64>]) -> Vec<Vector2<f64>> {
+pub fn plane_projection(
+    pos3: &[nalgebra::Vector3<f64>],
+) -> (Vec<Vector2<f64>>, nalgebra::Matrix2x3<f64>) {
     let n = pos3.len().max(1) as f64;
     let mean = pos3.iter().sum::<nalgebra::Vector3<f64>>() / n;
     let mut cov = nalgebra::Matrix3::zeros();
@@ -216,9 +266,13 @@ pub fn plane_projection(pos3: &[nalgebra::Vector3<f64>]) -> Vec<Vector2<f64>> {
         eig.eigenvectors.column(idx[0]).into_owned(),
         eig.eigenvectors.column(idx[1]).into_owned(),
     );
-    pos3.iter()
-        .map(|q| Vector2::new((q - mean).dot(&e1), (q - mean).dot(&e2)))
-        .collect()
+    let basis = nalgebra::Matrix2x3::from_rows(&[e1.transpose(), e2.transpose()]);
+    (
+        pos3.iter()
+            .map(|q| Vector2::new((q - mean).dot(&e1), (q - mean).dot(&e2)))
+            .collect(),
+        basis,
+    )
 }
 
 /// RMSE (eq 2.18) after SE(2) alignment onto the ground truth, trying the mirrored axes too:
@@ -260,15 +314,19 @@ fn eval_one(
         method: method_of(&a.estimator),
         sign_prior: a.sign_prior.clone(),
         fixed_scale_m: a.scale.parse::<f64>().ok(),
+        u_focal_rel: a.u_focal_rel,
     };
-    let (est, failed, flips, ms_e) = solve_trajectory(&m, ds, k, &sv, 0..m.pairs.len())?;
+    let tr = solve_trajectory(&m, ds, k, &sv, 0..m.pairs.len())?;
     Ok(Run {
         detector: det.as_str().into(),
-        est,
-        failed,
+        est: tr.est,
+        cov2: tr.cov2,
+        failed: tr.failed,
         ms: m.ms,
-        ms_e,
-        flips,
+        ms_e: tr.ms_e,
+        flips: tr.flips,
+        no_cov: tr.steps_without_covariance,
+        sigma_px: tr.sigma_px_median,
     })
 }
 
@@ -373,6 +431,22 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             r.est.clone()
         };
         let (sim2, s) = align_2d(&est, &gt, true);
+        // coverage of the stated covariance with the start anchored (the covariance is zero
+        // there) and the first camera's heading fitted: rotation about the first point
+        let m = if mirror {
+            nalgebra::Matrix2::new(-1.0, 0.0, 0.0, 1.0)
+        } else {
+            nalgebra::Matrix2::identity()
+        };
+        let rot = rotation_about_first(&est, &gt);
+        let anchored: Vec<Vector2<f64>> = est.iter().map(|e| rot * (e - est[0]) + gt[0]).collect();
+        let cov_al: Vec<nalgebra::Matrix2<f64>> = r
+            .cov2
+            .iter()
+            .map(|c| rot * m * c * m.transpose() * rot.transpose())
+            .collect();
+        let (cov_k2, nees, n_cov) = coverage_2d(&anchored, &gt, &cov_al);
+        let final_sigma = cov_al.last().map_or(f64::NAN, |c| c.trace().sqrt());
         let ate_sim2 = error_stats(&sim2, &gt).0;
         let med = |v: &[f64]| {
             let mut m = v.to_vec();
@@ -406,7 +480,9 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         rows.push(json!({
             "detector": r.detector, "frames": ds.images.len(), "failed_pairs": r.failed,
             "rmse_m": stats.0, "mean_m": stats.1, "std_m": stats.2, "ate_se2_m": stats.0, "ate_sim2_m": ate_sim2, "sim2_scale": s,
-            "ms_per_frame": ms_med, "mirrored_axes": mirror, "coverage_k2": null, "sign_flips": r.flips,
+            "ms_per_frame": ms_med, "mirrored_axes": mirror, "coverage_k2": cov_k2, "nees_mean": nees,
+            "coverage_epochs": n_cov, "final_sigma_m": final_sigma, "steps_without_covariance": r.no_cov,
+            "sampson_sigma_px_median": r.sigma_px, "sign_flips": r.flips,
         }));
     }
     let j = json!({
@@ -414,7 +490,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         "preprocess": !a.no_preprocess, "processing_size": [w, h], "calibration": calib_note,
         "protocol": "eq 2.18 RMSE after SE(2) alignment of the first-camera frame onto the ground truth (no scale); ate_sim2 also fits one global scale",
         "results": rows,
-        "not_yet": "no covariance for this mode yet (coverage_k2 null)",
+        "covariance": "per step from the inliers' Sampson residuals through the pose solution (Gauss-Newton, 5 dof), propagated through the composition to first order; no scale uncertainty (the scale is the ground truth's step length here). coverage_k2 / nees_mean: start anchored, first camera heading fitted (rotation about the first point)",
     });
     let text = serde_json::to_string_pretty(&j).unwrap_or_default();
     std::fs::write(a.out.join("summary.json"), &text)

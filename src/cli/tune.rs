@@ -125,10 +125,11 @@ pub fn run(a: &TuneArgs) -> Result<(), CliError> {
             method: method_of(&a.estimator),
             sign_prior: a.sign_prior.clone(),
             fixed_scale_m: None,
+            u_focal_rel: 0.0,
         };
-        let (est, _, _, _) = solve_trajectory(&m, &ds, &k, &sv, range.clone())?;
+        let tr = solve_trajectory(&m, &ds, &k, &sv, range.clone())?;
         let g = &gt[range.start..=range.end];
-        Ok(se2_score(&est, g).0 .0)
+        Ok(se2_score(&tr.est, g).0 .0)
     };
     let cache = std::cell::RefCell::new(BTreeMap::<i64, f64>::new());
     let fitness = |tau: f64| -> Result<f64, CliError> {
