@@ -428,12 +428,25 @@ impl<R: Read, W: Write> Bridge<R, W> {
                         target_system: h.system_id as u8,
                         target_component: h.component_id,
                     }));
-                } else if t.ts1 > 0 && t.ts1 <= now_ns {
-                    // the answer to ours: offset at the midpoint of the round trip
+                } else if t.ts1 > 0
+                    && t.ts1 <= now_ns
+                    && self.target == Some((h.system_id as u8, h.component_id))
+                {
+                    // the autopilot's answer to ours (not a ground station's on a shared link):
+                    // offset at the midpoint of the round trip
                     let rtt_us = ((now_ns - t.ts1) / 1000) as u64;
-                    if rtt_us < 100_000 && self.timesync.is_none_or(|(_, r)| rtt_us <= r + 500) {
-                        let mid_us = (t.ts1 / 1000 + now_us as i64) / 2;
-                        self.timesync = Some((mid_us - t.tc1 / 1000, rtt_us));
+                    let mid_us = (t.ts1 / 1000 + now_us as i64) / 2;
+                    let off = mid_us - t.tc1 / 1000;
+                    // every message's (arrival − boot time) bounds the offset from above: an
+                    // answer that contradicts it is from another clock
+                    let plausible = self
+                        .offset_us
+                        .is_none_or(|bound| off <= bound + 1_000 && off >= bound - 200_000);
+                    if rtt_us < 100_000
+                        && plausible
+                        && self.timesync.is_none_or(|(_, r)| rtt_us <= r + 500)
+                    {
+                        self.timesync = Some((off, rtt_us));
                         self.stats.timesync_rtt_us = rtt_us;
                     }
                 }

@@ -41,6 +41,32 @@ fn subvo_eval_rejects_the_calibration_and_tracks_the_crawler() {
     // regression back to random translation signs fails this
     assert!(rmse < 0.4, "RMSE {rmse} m");
     assert!(out.join("trajectory_orb.csv").exists());
+    // the stated covariance of this mode and its measured coverage are reported
+    assert!(
+        r["coverage_k2"]
+            .as_f64()
+            .is_some_and(|c| (0.0..=1.0).contains(&c)),
+        "{r}"
+    );
+    assert!(r["final_sigma_m"].as_f64().is_some_and(|s| s > 0.0), "{r}");
+    // our ATE against evo's (an independent implementation, PyPI) on the same trajectory file
+    let peer = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/evo_ate.py");
+    let e = Command::new("python3")
+        .arg(peer)
+        .arg(out.join("trajectory_orb.csv"))
+        .output()
+        .expect("python3");
+    assert!(
+        e.status.success(),
+        "evo failed (pip install evo): {}",
+        String::from_utf8_lossy(&e.stderr)
+    );
+    let ev: serde_json::Value = serde_json::from_slice(&e.stdout).expect("evo json");
+    for (ours, theirs) in [("ate_se2_m", "ate_se3_m"), ("ate_sim2_m", "ate_sim3_m")] {
+        let (a, b) = (r[ours].as_f64().unwrap(), ev[theirs].as_f64().unwrap());
+        // the CSV carries 6 decimals: agreement to 1e-5 m
+        assert!((a - b).abs() < 1e-5, "{ours} {a} vs evo {theirs} {b}");
+    }
     // a count mismatch is a clear error
     let bad = std::env::temp_dir().join(format!("vouch-eval-bad-{}", std::process::id()));
     std::fs::create_dir_all(bad.join("images")).expect("dir");

@@ -223,6 +223,11 @@ fn reboot_and_corrupt_bytes_are_survived() {
         ap.interval_us(30).is_some(),
         "the bridge asked for the streams again"
     );
+    // the clock offset (companion − autopilot boot) follows the reboot: 4 s, from our TIMESYNC
+    // round trips (one 5 ms simulation step each way at most)
+    let off = br.clock_offset_us().expect("offset");
+    assert!((off - 4_000_000).abs() <= 5_000, "offset {off} µs");
+    assert!(br.stats.timesync > 0);
     let a = br.attitude_at(8_000_000).expect("attitude after reboot");
     assert!((a.yaw_rad - 1.2).abs() < 1e-6);
     assert_eq!(

@@ -125,7 +125,9 @@ impl<R: Read, W: Write> SimAutopilot<R, W> {
                     }));
                 }
                 MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
-                    let now_ns = (now_us as i64).saturating_mul(1000);
+                    // ArduPilot answers with its own clock: µs since boot × 1000
+                    let now_ns =
+                        (now_us.saturating_sub(self.boot_offset_us) as i64).saturating_mul(1000);
                     self.send(&MavMessage::TIMESYNC(TIMESYNC_DATA {
                         tc1: now_ns,
                         ts1: t.ts1,
