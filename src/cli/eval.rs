@@ -330,21 +330,39 @@ fn eval_one(
     })
 }
 
+/// A dataset ready for the essential-matrix pipeline: every `stride`-th frame, the processing
+/// scale for `width_px`, and the camera matrix (the dataset's calibration if it passes
+/// validation, else a nominal camera of `hfov_deg`, with the reasons in `calib_note`).
+pub struct Prepared {
+    pub ds: Dataset,
+    pub scale_px: f64,
+    pub w: u32,
+    pub h: u32,
+    pub k: [[f64; 3]; 3],
+    pub calib_note: Vec<String>,
+}
+
 /// # Errors
-/// Unreadable dataset or images, bad arguments.
-pub fn run(a: &EvalArgs) -> Result<(), CliError> {
-    let mut ds = Dataset::load(&a.dataset, &GtFormat::default())
-        .map_err(|e| CliError::failed(e.to_string()))?;
-    if a.stride == 0 {
+/// Unreadable dataset, stride 0.
+pub fn prepare(
+    dir: &std::path::Path,
+    stride: usize,
+    width_px: i32,
+    hfov_deg: f64,
+    cmd: &str,
+) -> Result<Prepared, CliError> {
+    let mut ds =
+        Dataset::load(dir, &GtFormat::default()).map_err(|e| CliError::failed(e.to_string()))?;
+    if stride == 0 {
         return Err(CliError::usage("--stride must be ≥ 1"));
     }
-    ds.images = ds.images.iter().step_by(a.stride).cloned().collect();
-    ds.gt_m = ds.gt_m.iter().step_by(a.stride).copied().collect();
+    ds.images = ds.images.iter().step_by(stride).cloned().collect();
+    ds.gt_m = ds.gt_m.iter().step_by(stride).copied().collect();
     let first = super::pair::read_image(&ds.images[0])?;
     use opencv::prelude::MatTraitConst;
     let (w0, h0) = (first.cols() as u32, first.rows() as u32);
-    let scale_px = if a.width_px > 0 {
-        (f64::from(a.width_px) / f64::from(w0)).min(1.0)
+    let scale_px = if width_px > 0 {
+        (f64::from(width_px) / f64::from(w0)).min(1.0)
     } else {
         1.0
     };
@@ -367,18 +385,39 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
                 k
             } else {
                 for m in &warn {
-                    eprintln!("eval: calibration rejected: {m}");
+                    eprintln!("{cmd}: calibration rejected: {m}");
                 }
                 calib_note.extend(warn);
-                calib_note.push(format!("using a nominal camera: HFOV {}°, principal point at the centre, no distortion", a.hfov_deg));
-                nominal_k(w, h, a.hfov_deg)
+                calib_note.push(format!("using a nominal camera: HFOV {hfov_deg}°, principal point at the centre, no distortion"));
+                nominal_k(w, h, hfov_deg)
             }
         }
         None => {
-            calib_note.push(format!("no calibration: nominal HFOV {}°", a.hfov_deg));
-            nominal_k(w, h, a.hfov_deg)
+            calib_note.push(format!("no calibration: nominal HFOV {hfov_deg}°"));
+            nominal_k(w, h, hfov_deg)
         }
     };
+    Ok(Prepared {
+        ds,
+        scale_px,
+        w,
+        h,
+        k,
+        calib_note,
+    })
+}
+
+/// # Errors
+/// Unreadable dataset or images, bad arguments.
+pub fn run(a: &EvalArgs) -> Result<(), CliError> {
+    let Prepared {
+        ds,
+        scale_px,
+        w,
+        h,
+        k,
+        calib_note,
+    } = prepare(&a.dataset, a.stride, a.width_px, a.hfov_deg, "eval")?;
     let dets: Vec<DetectorKind> = if a.all_detectors {
         vec![
             DetectorKind::Orb,

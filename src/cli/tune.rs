@@ -3,10 +3,9 @@
 //! mutation (σ = 0.1 px, probability 0.2), 10 generations of 20, objective the eq 2.18 RMSE —
 //! seeded, and scored on frames the search did not see (`--train-fraction`).
 
-use super::eval::{match_pairs, method_of, se2_score, solve_trajectory, Solve};
+use super::eval::{match_pairs, method_of, prepare, se2_score, solve_trajectory, Prepared, Solve};
 use super::CliError;
 use crate::frontend::DetectorKind;
-use crate::underwater::{nominal_k, Dataset, GtFormat};
 use clap::Args;
 use nalgebra::Vector2;
 use serde_json::json;
@@ -67,41 +66,13 @@ pub fn run(a: &TuneArgs) -> Result<(), CliError> {
     if !(a.tau_min > 0.0 && a.tau_max > a.tau_min) {
         return Err(CliError::usage("need 0 < --tau-min < --tau-max"));
     }
-    if a.population < 2 || a.generations == 0 || a.stride == 0 {
-        return Err(CliError::usage(
-            "--population ≥ 2, --generations ≥ 1, --stride ≥ 1",
-        ));
+    if a.population < 2 || a.generations == 0 {
+        return Err(CliError::usage("--population ≥ 2, --generations ≥ 1"));
     }
     let det = DetectorKind::parse(&a.detector).map_err(CliError::usage)?;
-    let mut ds = Dataset::load(&a.dataset, &GtFormat::default())
-        .map_err(|e| CliError::failed(e.to_string()))?;
-    ds.images = ds.images.iter().step_by(a.stride).cloned().collect();
-    ds.gt_m = ds.gt_m.iter().step_by(a.stride).copied().collect();
-    let first = super::pair::read_image(&ds.images[0])?;
-    use opencv::prelude::MatTraitConst;
-    let (w0, h0) = (first.cols() as u32, first.rows() as u32);
-    let scale_px = if a.width_px > 0 {
-        (f64::from(a.width_px) / f64::from(w0)).min(1.0)
-    } else {
-        1.0
-    };
-    let (w, h) = (
-        (f64::from(w0) * scale_px).round() as u32,
-        (f64::from(h0) * scale_px).round() as u32,
-    );
-    // the SUBVO calibration fails validation (see `vouch eval`): the nominal camera
-    let k = match &ds.calibration {
-        Some(c) if c.validate(w0, h0).is_empty() => {
-            let mut k = c.k;
-            for row in k.iter_mut().take(2) {
-                for v in row.iter_mut() {
-                    *v *= scale_px;
-                }
-            }
-            k
-        }
-        _ => nominal_k(w, h, a.hfov_deg),
-    };
+    let Prepared {
+        ds, scale_px, k, ..
+    } = prepare(&a.dataset, a.stride, a.width_px, a.hfov_deg, "tune")?;
     eprintln!(
         "tune: matching {} frames with {} once…",
         ds.images.len(),
