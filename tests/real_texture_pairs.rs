@@ -7,7 +7,7 @@ mod common;
 use common::*;
 use nalgebra::Vector3;
 use vouch::core::{Attitude, FrameInput, ModelKind};
-use vouch::frontend::ALL_DETECTORS;
+use vouch::frontend::{DetectorKind, FrontEnd, ALL_DETECTORS};
 use vouch_sim::GroundTexture;
 
 const ALT_M: f64 = 50.0;
@@ -222,4 +222,34 @@ fn tilted_camera_attitude_model_within_1_percent_nadir_biased_as_predicted() {
         }
     }
     assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// A stream of frames through a descriptor detector: each pair's correspondences come from that
+/// pair only (OpenCV's matchers append to their output; a regression once let every frame's
+/// matches pile onto the next pair's, and indices of old frames ran out of range).
+#[test]
+fn descriptor_matches_do_not_pile_up_over_a_stream() {
+    let tex = common::caliterra(0.05);
+    let scene = common::Scene::new(&tex, 640, 480, 554.0);
+    for d in [DetectorKind::Orb, DetectorKind::Akaze] {
+        let mut fe = FrontEnd::new(common::detector_config(d), None).expect("front end");
+        let mut sizes = Vec::new();
+        for i in 0..6 {
+            let img = scene.render(
+                nalgebra::Vector3::new(0.5 * f64::from(i), 0.0, -40.0),
+                Attitude::from_deg(0.0, 0.0, 0.0),
+            );
+            fe.push_frame(&img).expect("push");
+            if i > 0 {
+                let n = fe.correspondences().0.len();
+                assert!(
+                    n <= fe.features_in_last_frame(),
+                    "{d:?} frame {i}: {n} correspondences from {} features",
+                    fe.features_in_last_frame()
+                );
+                sizes.push(n);
+            }
+        }
+        assert!(sizes.iter().all(|n| *n > 20), "{d:?}: {sizes:?}");
+    }
 }

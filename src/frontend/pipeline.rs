@@ -679,6 +679,10 @@ impl FrontEnd {
         if self.prev.desc.empty() || self.cur.desc.empty() {
             return Ok(());
         }
+        // OpenCV's matchers append to the output vectors (4.6: knnMatch and match do not clear
+        // them): without clearing, every frame's matches were added to the last frame's
+        self.knn.clear();
+        self.matches.clear();
         if self.cfg.ratio_test > 0.0 {
             m.knn_train_match(
                 &self.prev.desc,
