@@ -231,8 +231,17 @@ fn tilted_camera_attitude_model_within_1_percent_nadir_biased_as_predicted() {
 fn descriptor_matches_do_not_pile_up_over_a_stream() {
     let tex = common::caliterra(0.05);
     let scene = common::Scene::new(&tex, 640, 480, 554.0);
-    for d in [DetectorKind::Orb, DetectorKind::Akaze] {
-        let mut fe = FrontEnd::new(common::detector_config(d), None).expect("front end");
+    for (d, ratio) in [
+        (DetectorKind::Orb, 0.0),
+        (DetectorKind::Orb, 0.8),
+        (DetectorKind::Akaze, 0.8),
+    ] {
+        // both matcher paths: cross-checked best match, and k-NN with the ratio test
+        let cfg = vouch::frontend::FrontEndConfig {
+            ratio_test: ratio,
+            ..common::detector_config(d)
+        };
+        let mut fe = FrontEnd::new(cfg, None).expect("front end");
         let mut sizes = Vec::new();
         for i in 0..6 {
             let img = scene.render(
