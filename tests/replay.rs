@@ -80,3 +80,33 @@ fn real_ardusub_tlog_and_damaged_copies() {
     );
     let _ = (std::fs::remove_file(&cut), std::fs::remove_file(&corrupt));
 }
+
+/// Frames rendered along the real log's track and attitude (LOCAL_POSITION_NED, ATTITUDE via
+/// the bridge), VO on them, the estimate against the log's own track.
+#[test]
+fn real_tlog_replayed_with_rendered_frames_and_vo() {
+    let log = common::shared_data("tlogs/ardusub_small.tlog");
+    let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args([
+            "replay",
+            "--as-fast-as-possible",
+            "--render",
+            "--fps",
+            "2",
+            "--json",
+            "--tlog",
+        ])
+        .arg(&log)
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(j["bad_frames"], 4);
+    let vo = &j["vo"];
+    // 263 s at 2 fps
+    assert!(vo["frames"].as_u64().unwrap() > 500, "{vo}");
+    assert!(vo["poses"].as_u64().unwrap() > 480, "{vo}");
+    // the log's track is a 1.6 m × 0.6 m jitter; measured RMSE 2.3 cm at 5 fps
+    assert!(vo["rmse_m"].as_f64().unwrap() < 0.1, "{vo}");
+    assert!(vo["coverage_k2"].as_f64().unwrap() > 0.9, "{vo}");
+}

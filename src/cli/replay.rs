@@ -22,6 +22,66 @@ pub struct ReplayArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Render the frames of a downward camera along the logged track (LOCAL_POSITION_NED) and
+    /// attitude over a flat textured floor, and run VO on them: the estimate against the log's
+    /// own track.
+    #[arg(long, conflicts_with = "frames")]
+    pub render: bool,
+    /// Frames of the log's camera (a folder of images, in name order, `--fps` apart from the
+    /// log's start): VO on them, against the logged track.
+    #[arg(long)]
+    pub frames: Option<PathBuf>,
+    /// Frame rate of rendered or given frames, Hz.
+    #[arg(long, default_value_t = 5.0)]
+    pub fps: f64,
+    /// Camera height above the floor, m. The log has no rangefinder: this is both the rendered
+    /// height and the one the estimator is told (so the scale is not tested by the replay).
+    #[arg(long, default_value_t = 3.0)]
+    pub height_m: f64,
+    /// Configuration (camera, front end, uncertainty); default: 640×480, 60° field of view.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Floor texture image (default: procedural).
+    #[arg(long)]
+    pub texture: Option<PathBuf>,
+    #[arg(long, default_value_t = 0.005)]
+    pub texture_m_per_px: f64,
+}
+
+/// A logged LOCAL_POSITION_NED sample on the log's clock.
+#[derive(Clone, Copy)]
+struct TrackSample {
+    t_us: u64,
+    ned: [f64; 3],
+}
+
+fn track_at(track: &[TrackSample], t: u64) -> Option<[f64; 3]> {
+    let i = track.partition_point(|s| s.t_us <= t);
+    if i == 0 || i >= track.len() {
+        return None;
+    }
+    let (a, b) = (track[i - 1], track[i]);
+    let f = (t - a.t_us) as f64 / (b.t_us - a.t_us).max(1) as f64;
+    Some([0, 1, 2].map(|k| a.ned[k] + f * (b.ned[k] - a.ned[k])))
+}
+
+/// VO over the replayed log.
+struct ReplayVo {
+    tracker: crate::vo::VoTracker,
+    renderer: Option<(vouch_sim::Renderer, vouch_sim::CameraModel)>,
+    files: Vec<PathBuf>,
+    period_us: u64,
+    next_us: u64,
+    seq: u64,
+    start_ne: Option<[f64; 2]>,
+    img: opencv::core::Mat,
+    height_m: f64,
+    errs: Vec<f64>,
+    in2: usize,
+    axes: usize,
+    nees: Vec<f64>,
+    no_estimate: usize,
+    stale: usize,
 }
 
 /// # Errors
@@ -34,11 +94,28 @@ pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
     for r in &recs {
         *counts.entry(r.message.message_name()).or_default() += 1;
     }
+    let track: Vec<TrackSample> = recs
+        .iter()
+        .filter_map(|r| match &r.message {
+            mavlink::dialects::ardupilotmega::MavMessage::LOCAL_POSITION_NED(p) => {
+                Some(TrackSample {
+                    t_us: r.t_us,
+                    ned: [f64::from(p.x), f64::from(p.y), f64::from(p.z)],
+                })
+            }
+            _ => None,
+        })
+        .collect();
+    let t0 = recs.first().map_or(0, |r| r.t_us);
+    let mut vo = if a.render || a.frames.is_some() {
+        Some(replay_vo(a, &track, t0)?)
+    } else {
+        None
+    };
     // feed everything through the bridge on the log's own clock
     let (rx, tx) = (ByteQueue::default(), ByteQueue::default());
     let mut feed = rx.clone();
     let mut bridge = Bridge::new(rx, tx);
-    let t0 = recs.first().map_or(0, |r| r.t_us);
     let started = std::time::Instant::now();
     let mut attitude_ok = 0u64;
     for r in &recs {
@@ -55,7 +132,14 @@ pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
         if bridge.attitude_at(t).is_ok() {
             attitude_ok += 1;
         }
+        if let Some(v) = vo.as_mut() {
+            // a frame is processed once the log is 200 ms past it (attitude on both sides)
+            while v.next_us + 200_000 <= t {
+                v.frame(&bridge, &track, t0)?;
+            }
+        }
     }
+    let vo_json = vo.map(|v| v.summary());
     let duration_s = recs
         .last()
         .map_or(0.0, |r| (r.t_us.saturating_sub(t0)) as f64 * 1e-6);
@@ -69,8 +153,7 @@ pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
         "counts": counts,
         "bridge": bridge.stats,
         "attitude_available_fraction": if recs.is_empty() { f64::NAN } else { attitude_ok as f64 / recs.len() as f64 },
-        "vo": null,
-        "note": "frames (--frames DIR / --render) are not replayed yet: no VO result",
+        "vo": vo_json,
     });
     if a.json {
         println!("{}", serde_json::to_string_pretty(&j).unwrap_or_default());
@@ -87,4 +170,172 @@ pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
         }
     }
     Ok(())
+}
+
+fn replay_vo(a: &ReplayArgs, track: &[TrackSample], t0: u64) -> Result<ReplayVo, CliError> {
+    if track.len() < 2 {
+        return Err(CliError::failed(
+            "the log has no LOCAL_POSITION_NED track to replay frames along",
+        ));
+    }
+    if !(a.fps > 0.0 && a.height_m > 0.0) {
+        return Err(CliError::usage("--fps and --height-m must be positive"));
+    }
+    let mut cfg = match &a.config {
+        Some(p) => crate::config::Config::load(p).map_err(|e| CliError::usage(e.to_string()))?,
+        None => crate::config::Config::default(),
+    };
+    if cfg.camera.width_px == 0 || cfg.camera.height_px == 0 {
+        cfg.camera.width_px = 640;
+        cfg.camera.height_px = 480;
+    }
+    if cfg.focal_px().is_none() {
+        cfg.camera.focal_px = Some(554.0);
+    }
+    let files = match &a.frames {
+        Some(d) => vouch_hal::camera::list_images(d).map_err(|e| CliError::usage(e.to_string()))?,
+        None => Vec::new(),
+    };
+    let (w, h) = if let Some(f) = files.first() {
+        use opencv::prelude::MatTraitConst;
+        let m = super::pair::read_image(f)?;
+        (m.cols() as u32, m.rows() as u32)
+    } else {
+        (cfg.camera.width_px, cfg.camera.height_px)
+    };
+    let ec = cfg.estimator(w, h).map_err(CliError::usage)?;
+    let renderer = if a.render {
+        let tex = match &a.texture {
+            Some(p) => vouch_sim::GroundTexture::from_file(p, a.texture_m_per_px),
+            None => vouch_sim::GroundTexture::procedural(1, 4096, a.texture_m_per_px),
+        }
+        .map_err(|e| CliError::failed(e.to_string()))?;
+        let cam = vouch_sim::CameraModel {
+            focal_px: ec.intrinsics.focal_px,
+            cx_px: ec.intrinsics.cx_px,
+            cy_px: ec.intrinsics.cy_px,
+            width_px: w as i32,
+            height_px: h as i32,
+            r_cam_to_body: ec.mount.r_cam_to_body,
+        };
+        Some((
+            vouch_sim::Renderer::new(&tex).map_err(|e| CliError::failed(e.to_string()))?,
+            cam,
+        ))
+    } else {
+        None
+    };
+    let tracker = crate::vo::VoTracker::new(
+        ec,
+        cfg.frontend.clone(),
+        cfg.undistort(&ec.intrinsics),
+        nalgebra::Vector2::zeros(),
+    )
+    .map_err(|e| CliError::usage(e.to_string()))?;
+    let period_us = (1e6 / a.fps).round() as u64;
+    Ok(ReplayVo {
+        tracker,
+        renderer,
+        files,
+        period_us,
+        // the first frame once the track has begun
+        next_us: track[0].t_us.saturating_sub(t0) + period_us,
+        seq: 0,
+        start_ne: None,
+        img: opencv::core::Mat::default(),
+        height_m: a.height_m,
+        errs: Vec::new(),
+        in2: 0,
+        axes: 0,
+        nees: Vec::new(),
+        no_estimate: 0,
+        stale: 0,
+    })
+}
+
+impl ReplayVo {
+    /// Renders or reads the frame due at `self.next_us` (log time since its start) and steps VO.
+    fn frame(
+        &mut self,
+        bridge: &Bridge<ByteQueue, ByteQueue>,
+        track: &[TrackSample],
+        t0: u64,
+    ) -> Result<(), CliError> {
+        let t = self.next_us;
+        self.next_us += self.period_us;
+        let seq = self.seq;
+        self.seq += 1;
+        let Some(p) = track_at(track, t + t0) else {
+            return Ok(());
+        };
+        let Ok(att) = bridge.attitude_at(t) else {
+            self.stale += 1;
+            self.tracker.interrupt();
+            return Ok(());
+        };
+        // the vertical distance to the floor: the configured height (the log has no range)
+        let depth = self.height_m;
+        if let Some((r, cam)) = &self.renderer {
+            // the floor is 'height' below the camera: the rendered scene is the logged track at
+            // that height above a plane
+            let pos = nalgebra::Vector3::new(p[0], p[1], -depth);
+            r.render(&pos, &att.r_body_to_ned(), cam, &mut self.img)
+                .map_err(|e| CliError::failed(e.to_string()))?;
+        } else {
+            let Some(f) = self.files.get(seq as usize) else {
+                return Ok(());
+            };
+            self.img = super::pair::read_image(f)?;
+        }
+        let start = *self.start_ne.get_or_insert([p[0], p[1]]);
+        let out = self
+            .tracker
+            .process(
+                seq,
+                t,
+                &self.img,
+                crate::core::FrameInput {
+                    attitude: att,
+                    depth_m: depth,
+                },
+            )
+            .map_err(|e| CliError::failed(e.to_string()))?;
+        let Some(o) = out else { return Ok(()) };
+        if o.status != crate::core::StepStatus::Updated {
+            self.no_estimate += 1;
+            return Ok(());
+        }
+        let (dn, de) = (
+            o.pos_ne_m.x - (p[0] - start[0]),
+            o.pos_ne_m.y - (p[1] - start[1]),
+        );
+        self.errs.push(dn.hypot(de));
+        for (d, s) in [(dn, o.cov.sigma_n_m()), (de, o.cov.sigma_e_m())] {
+            self.axes += 1;
+            self.in2 += usize::from(d.abs() <= 2.0 * s);
+        }
+        let (va, vb, vc) = (o.cov.var_n_m2(), o.cov.cov_ne_m2(), o.cov.var_e_m2());
+        let det = va * vc - vb * vb;
+        if det > 0.0 {
+            self.nees
+                .push((vc * dn * dn - 2.0 * vb * dn * de + va * de * de) / det);
+        }
+        Ok(())
+    }
+
+    fn summary(&self) -> serde_json::Value {
+        let n = self.errs.len();
+        let rmse = (self.errs.iter().map(|e| e * e).sum::<f64>() / n.max(1) as f64).sqrt();
+        json!({
+            "frames": self.seq,
+            "poses": n,
+            "no_estimate": self.no_estimate,
+            "stale_attitude": self.stale,
+            "rmse_m": if n > 0 { rmse } else { f64::NAN },
+            "final_error_m": self.errs.last().copied().unwrap_or(f64::NAN),
+            "coverage_k2": if self.axes > 0 { self.in2 as f64 / self.axes as f64 } else { f64::NAN },
+            "nees_mean": if self.nees.is_empty() { f64::NAN } else { self.nees.iter().sum::<f64>() / self.nees.len() as f64 },
+            "truth": "the log's LOCAL_POSITION_NED (the autopilot's own estimate), relative to its value at the first frame",
+        })
+    }
 }
