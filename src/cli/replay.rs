@@ -38,7 +38,8 @@ pub struct ReplayArgs {
     /// height and the one the estimator is told (so the scale is not tested by the replay).
     #[arg(long, default_value_t = 3.0)]
     pub height_m: f64,
-    /// Configuration (camera, front end, uncertainty); default: 640×480, 60° field of view.
+    /// Configuration (camera, front end, uncertainty); default: 640×480 (or the frames' size),
+    /// 60° field of view.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Floor texture image (default: procedural).
@@ -185,24 +186,25 @@ fn replay_vo(a: &ReplayArgs, track: &[TrackSample], t0: u64) -> Result<ReplayVo,
         Some(p) => crate::config::Config::load(p).map_err(|e| CliError::usage(e.to_string()))?,
         None => crate::config::Config::default(),
     };
-    if cfg.camera.width_px == 0 || cfg.camera.height_px == 0 {
-        cfg.camera.width_px = 640;
-        cfg.camera.height_px = 480;
-    }
-    if cfg.focal_px().is_none() {
-        cfg.camera.focal_px = Some(554.0);
-    }
     let files = match &a.frames {
         Some(d) => vouch_hal::camera::list_images(d).map_err(|e| CliError::usage(e.to_string()))?,
         None => Vec::new(),
     };
-    let (w, h) = if let Some(f) = files.first() {
-        use opencv::prelude::MatTraitConst;
-        let m = super::pair::read_image(f)?;
-        (m.cols() as u32, m.rows() as u32)
-    } else {
-        (cfg.camera.width_px, cfg.camera.height_px)
-    };
+    if cfg.camera.width_px == 0 || cfg.camera.height_px == 0 {
+        (cfg.camera.width_px, cfg.camera.height_px) = match files.first() {
+            Some(f) => {
+                use opencv::prelude::MatTraitConst;
+                let m = super::pair::read_image(f)?;
+                (m.cols() as u32, m.rows() as u32)
+            }
+            None => (640, 480),
+        };
+    }
+    if cfg.focal_px().is_none() {
+        // a 60° horizontal field of view
+        cfg.camera.focal_px = Some(f64::from(cfg.camera.width_px) / 2.0 / 30f64.to_radians().tan());
+    }
+    let (w, h) = (cfg.camera.width_px, cfg.camera.height_px);
     let ec = cfg.estimator(w, h).map_err(CliError::usage)?;
     let renderer = if a.render {
         let tex = match &a.texture {
