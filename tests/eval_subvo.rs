@@ -37,9 +37,9 @@ fn subvo_eval_rejects_the_calibration_and_tracks_the_crawler() {
     assert_eq!(r["frames"], 55);
     assert_eq!(r["failed_pairs"], 0);
     let rmse = r["rmse_m"].as_f64().expect("rmse");
-    // measured 0.28 m at stride 2 (0.24 m at stride 1); without the sign prior 0.6 m — a
-    // regression back to random translation signs fails this
-    assert!(rmse < 0.4, "RMSE {rmse} m");
+    // measured 0.17 m at stride 2 (0.11 m at stride 1); with the matcher's output piling up
+    // over the sequence (a fixed bug) 0.6 m — that regression fails this
+    assert!(rmse < 0.25, "RMSE {rmse} m");
     assert!(out.join("trajectory_orb.csv").exists());
     // the stated covariance of this mode and its measured coverage are reported
     assert!(

@@ -47,10 +47,10 @@ pub struct EvalArgs {
     /// the 5-point solver at low inlier ratios, ≈ 1.8 s per 640×360 frame here).
     #[arg(long, default_value = "usac", value_parser = ["ransac", "usac"])]
     pub estimator: String,
-    /// Sign prior on the translation direction of each step: "smooth" (flip t when it points
-    /// against the previous step's — the cheirality test is unreliable at small parallax),
-    /// "forward" (t along +z, the optical axis), or "none".
-    #[arg(long, default_value = "smooth", value_parser = ["smooth", "forward", "none"])]
+    /// Sign prior on the translation direction of each step: "none" (recoverPose's cheirality
+    /// decides, the thesis's pipeline), "smooth" (flip t when it points against the previous
+    /// step's), or "forward" (t along +z, the optical axis).
+    #[arg(long, default_value = "none", value_parser = ["smooth", "forward", "none"])]
     pub sign_prior: String,
     /// Skip the underwater preprocessing (eq 2.17).
     #[arg(long)]

@@ -37,7 +37,7 @@ pub struct TuneArgs {
     /// "usac" or "ransac" (see `vouch eval --help`).
     #[arg(long, default_value = "usac", value_parser = ["ransac", "usac"])]
     pub estimator: String,
-    #[arg(long, default_value = "smooth", value_parser = ["smooth", "forward", "none"])]
+    #[arg(long, default_value = "none", value_parser = ["smooth", "forward", "none"])]
     pub sign_prior: String,
     #[arg(long, default_value_t = 1)]
     pub stride: usize,
