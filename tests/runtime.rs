@@ -343,3 +343,77 @@ fn roles_as_processes_survive_restarts_stale_sensors_and_camera_stalls() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_simulated_camera_passes_the_hal_conformance_suite() {
+    let mut cfg = vouch::config::Config::default();
+    cfg.camera.width_px = 320;
+    cfg.camera.height_px = 240;
+    cfg.camera.focal_px = Some(277.0);
+    let mut a = vouch::cli::sim::SimArgs::with_defaults("delivery", 4, PathBuf::new());
+    a.fps = 20.0;
+    let mut s = vouch::cli::sim::settings(&a).unwrap();
+    s.config = cfg;
+    let world = vouch::runtime::world::World::start(&s).unwrap();
+    let mut cam = world.camera().unwrap();
+    let n = vouch_hal::conformance::frame_source(&mut cam, 10).unwrap();
+    assert_eq!(n, 10);
+    world.finish();
+}
+
+#[test]
+fn a_missing_camera_is_one_clear_error() {
+    let o = Command::new(bin())
+        .args([
+            "run",
+            "--config",
+            "configs/companion/ardupilot-udp.toml",
+            "--camera",
+            "v4l2:/dev/video-none",
+            "--link",
+            "udpout:127.0.0.1:9",
+            "--duration-s",
+            "1",
+            "--ipc-prefix",
+            &prefix("c"),
+        ])
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("/dev/video-none") && err.contains("ardupilot-udp.toml"),
+        "{err}"
+    );
+    let o = Command::new(bin())
+        .args([
+            "run",
+            "--config",
+            "configs/companion/ardupilot-serial.toml",
+            "--link",
+            "serial:/dev/ttyNONE0:57600",
+            "--camera",
+            "images:/nonexistent@2",
+        ])
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("/nonexistent"), "{err}");
+    // and without a focal length the estimator cannot run: a usage error naming the key
+    let o = Command::new(bin())
+        .args([
+            "run",
+            "--link",
+            "udpout:127.0.0.1:9",
+            "--camera",
+            "images:/tmp@2",
+        ])
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("camera.focal_px"));
+}
