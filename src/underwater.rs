@@ -671,3 +671,47 @@ pub fn coverage_2d(
     }
     (inside as f64 / axes as f64, nees / n as f64, n)
 }
+
+/// Metric scale of a step from the floor: with the camera a known `height_m` above a flat floor,
+/// the floor's homography between the two frames, H ∝ K·(R + t·nᵀ/d)·K⁻¹, decomposed
+/// (`decomposeHomographyMat`) gives t/d and the floor normal n; the solution whose normal is
+/// nearest the expected one (`normal_cam`, unit, camera frame) is taken, and the step length
+/// is |t/d|·`height_m` (d is the camera's distance to the floor). `None` without a floor
+/// homography or a plausible solution. Returns (step length m, unit normal found).
+pub fn plane_scale(
+    src: &Vector<Point2f>,
+    dst: &Vector<Point2f>,
+    k: &[[f64; 3]; 3],
+    normal_cam: &Vector3<f64>,
+    height_m: f64,
+) -> opencv::Result<Option<(f64, Vector3<f64>)>> {
+    if src.len() < 8 || height_m <= 0.0 {
+        return Ok(None);
+    }
+    let mut mask = Mat::default();
+    let h = calib3d::find_homography(src, dst, &mut mask, calib3d::RANSAC, 2.0)?;
+    if h.rows() != 3 || h.cols() != 3 {
+        return Ok(None);
+    }
+    let inliers = cvcore::count_non_zero(&mask)?;
+    if inliers < 8 {
+        return Ok(None);
+    }
+    let km = Mat::from_slice_2d(k)?;
+    let mut rs = Vector::<Mat>::new();
+    let mut ts = Vector::<Mat>::new();
+    let mut ns = Vector::<Mat>::new();
+    let n = calib3d::decompose_homography_mat(&h, &km, &mut rs, &mut ts, &mut ns)?;
+    let mut best: Option<(f64, f64, Vector3<f64>)> = None;
+    for i in 0..n.max(0) as usize {
+        let (t, nn) = (ts.get(i)?, ns.get(i)?);
+        let tv = Vector3::new(*t.at::<f64>(0)?, *t.at::<f64>(1)?, *t.at::<f64>(2)?);
+        let nv = Vector3::new(*nn.at::<f64>(0)?, *nn.at::<f64>(1)?, *nn.at::<f64>(2)?);
+        let fit = nv.normalize().dot(normal_cam).abs();
+        if best.is_none_or(|(f, _, _)| fit > f) {
+            best = Some((fit, tv.norm() * height_m, nv.normalize()));
+        }
+    }
+    // the floor must be recognisably the floor: within ~25° of the expected normal
+    Ok(best.filter(|(f, _, _)| *f > 0.9).map(|(_, s, n)| (s, n)))
+}

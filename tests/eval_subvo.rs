@@ -88,3 +88,47 @@ fn subvo_eval_rejects_the_calibration_and_tracks_the_crawler() {
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(&bad);
 }
+
+/// Metric scale from the floor homography and a known camera height, on rendered frames of a
+/// tilted camera over a flat floor: the step length is recovered without ground truth (measured
+/// 0.1 / 0.2 / 0.9 % with SIFT at full resolution; ORB's coarser keypoints gave 0.6–3.3 %).
+#[test]
+fn floor_homography_gives_the_metric_step() {
+    use vouch::core::{Attitude, Mount};
+    use vouch::frontend::{DetectorKind, FrontEnd, FrontEndConfig};
+    let tex = vouch_sim::GroundTexture::procedural(3, 4096, 0.002).expect("texture");
+    let scene = common::Scene::new(&tex, 640, 480, 554.0);
+    let k = [[554.0, 0.0, 320.0], [0.0, 554.0, 240.0], [0.0, 0.0, 1.0]];
+    for (pitch_deg, step_m, height_m) in [(0.0, 0.10, 3.0), (-20.0, 0.08, 1.5), (25.0, 0.15, 2.0)] {
+        let att = Attitude::from_deg(3.0, pitch_deg, 40.0);
+        let mut fe = FrontEnd::new(
+            FrontEndConfig {
+                detector: DetectorKind::Sift,
+                ratio_test: 0.8,
+                max_features: 1000,
+                detect_scale: 1.0,
+                ..FrontEndConfig::default()
+            },
+            None,
+        )
+        .expect("front end");
+        let yaw = 40f64.to_radians();
+        for i in 0..2 {
+            let d = step_m * f64::from(i);
+            let pos = nalgebra::Vector3::new(d * yaw.cos(), d * yaw.sin(), -height_m);
+            fe.push_frame(&scene.render(pos, att)).expect("push");
+        }
+        let (src, dst) = fe.correspondences();
+        // the floor's normal (NED down) in the camera frame
+        let r_cam_to_ned = att.r_body_to_ned() * Mount::downward().r_cam_to_body;
+        let n_cam = r_cam_to_ned.transpose() * nalgebra::Vector3::new(0.0, 0.0, 1.0);
+        // the perpendicular distance from the camera to the floor is the height
+        let (s, _) = vouch::underwater::plane_scale(src, dst, &k, &n_cam, height_m)
+            .expect("opencv")
+            .expect("a floor solution");
+        assert!(
+            (s - step_m).abs() / step_m < 0.03,
+            "pitch {pitch_deg}°: step {s:.4} m, true {step_m} m"
+        );
+    }
+}

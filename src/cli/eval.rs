@@ -28,10 +28,14 @@ pub struct EvalArgs {
     /// Essential-matrix RANSAC threshold τ, px.
     #[arg(long, default_value_t = 1.0)]
     pub ransac_threshold: f64,
-    /// Scale of each step: "gt" (the ground truth's step length — evaluation only, labelled so)
-    /// or a constant in metres per frame.
+    /// Scale of each step: "gt" (the ground truth's step length — evaluation only, labelled so),
+    /// a constant in metres per frame, or "floor:H" (the floor's homography with the camera H m
+    /// above a flat floor — a metric scale without ground truth).
     #[arg(long, default_value = "gt")]
     pub scale: String,
+    /// With --scale floor:H: the optical axis's angle below the horizontal, degrees.
+    #[arg(long, default_value_t = 30.0)]
+    pub camera_tilt_deg: f64,
     /// Horizontal field of view for the nominal camera used when the calibration fails validation, degrees.
     #[arg(long, default_value_t = 80.0)]
     pub hfov_deg: f64,
@@ -75,6 +79,7 @@ struct Run {
     flips: usize,
     cov2: Vec<nalgebra::Matrix2<f64>>,
     no_cov: usize,
+    no_floor: usize,
     sigma_px: f64,
 }
 
@@ -95,6 +100,9 @@ pub struct Solve {
     pub sign_prior: String,
     /// Metres per step; `None` = the ground truth's step length (evaluation only).
     pub fixed_scale_m: Option<f64>,
+    /// Scale from the floor homography: (camera height above the floor m, expected floor
+    /// normal in the camera frame). Takes precedence over `fixed_scale_m`.
+    pub floor: Option<(f64, nalgebra::Vector3<f64>)>,
     /// Relative standard uncertainty of the focal length in use.
     pub u_focal_rel: f64,
 }
@@ -175,6 +183,7 @@ pub fn solve_trajectory(
     let mut pc = PoseCovariance::new(sv.u_focal_rel);
     let mut cov3 = vec![nalgebra::Matrix3::zeros()];
     let (mut no_cov, mut sigma_px) = (0usize, Vec::new());
+    let (mut no_floor, mut last_floor_m) = (0usize, 0.0f64);
     let (mut failed, mut ms_e) = (0, Vec::new());
     let mut prev_t: Option<nalgebra::Vector3<f64>> = None;
     let mut flips = 0usize;
@@ -183,10 +192,24 @@ pub fn solve_trajectory(
         let t1 = Instant::now();
         let step = essential_step(src, dst, k, sv.tau_px, 40.0, sv.method)
             .map_err(|e| CliError::failed(e.to_string()))?;
-        let s_m = sv.fixed_scale_m.unwrap_or_else(|| {
-            let (g0, g1) = (ds.gt_m[i], ds.gt_m[i + 1]);
-            (g1[0] - g0[0]).hypot(g1[1] - g0[1])
-        });
+        let s_m = match sv.floor {
+            Some((h, n)) => {
+                let s = crate::underwater::plane_scale(src, dst, k, &n, h)
+                    .map_err(|e| CliError::failed(e.to_string()))?
+                    .map(|(s, _)| s);
+                if s.is_none() {
+                    no_floor += 1;
+                }
+                // no floor found in this pair: the last metric step length is kept
+                let s = s.unwrap_or(last_floor_m);
+                last_floor_m = s;
+                s
+            }
+            None => sv.fixed_scale_m.unwrap_or_else(|| {
+                let (g0, g1) = (ds.gt_m[i], ds.gt_m[i + 1]);
+                (g1[0] - g0[0]).hypot(g1[1] - g0[1])
+            }),
+        };
         match step {
             Some(mut st) => {
                 let flip = match sv.sign_prior.as_str() {
@@ -226,6 +249,7 @@ pub fn solve_trajectory(
         flips,
         ms_e,
         steps_without_covariance: no_cov,
+        steps_without_floor: no_floor,
         sigma_px_median: sigma_px
             .get(sigma_px.len() / 2)
             .copied()
@@ -243,6 +267,8 @@ pub struct Trajectory {
     pub flips: usize,
     pub ms_e: Vec<f64>,
     pub steps_without_covariance: usize,
+    /// Steps whose floor homography gave no scale (the previous step length was used).
+    pub steps_without_floor: usize,
     /// Median Sampson residual σ of the steps, px.
     pub sigma_px_median: f64,
 }
@@ -301,6 +327,27 @@ pub fn method_of(name: &str) -> i32 {
     }
 }
 
+/// `--scale floor:H`: the camera H m above a flat floor, its optical axis `--camera-tilt-deg`
+/// below the horizontal (camera x right, y down, z forward: the floor normal is then
+/// (0, cos tilt, sin tilt)).
+fn floor_of(a: &EvalArgs) -> Result<Option<(f64, nalgebra::Vector3<f64>)>, CliError> {
+    let Some(h) = a.scale.strip_prefix("floor:") else {
+        if a.scale != "gt" && a.scale.parse::<f64>().is_err() {
+            return Err(CliError::usage(format!(
+                "--scale '{}': expected gt, a number of metres per frame, or floor:HEIGHT_M",
+                a.scale
+            )));
+        }
+        return Ok(None);
+    };
+    let h: f64 =
+        h.parse().ok().filter(|v: &f64| *v > 0.0).ok_or_else(|| {
+            CliError::usage(format!("--scale floor:{h}: height must be positive, m"))
+        })?;
+    let t = a.camera_tilt_deg.to_radians();
+    Ok(Some((h, nalgebra::Vector3::new(0.0, t.cos(), t.sin()))))
+}
+
 fn eval_one(
     a: &EvalArgs,
     ds: &Dataset,
@@ -314,6 +361,7 @@ fn eval_one(
         method: method_of(&a.estimator),
         sign_prior: a.sign_prior.clone(),
         fixed_scale_m: a.scale.parse::<f64>().ok(),
+        floor: floor_of(a)?,
         u_focal_rel: a.u_focal_rel,
     };
     let tr = solve_trajectory(&m, ds, k, &sv, 0..m.pairs.len())?;
@@ -326,6 +374,7 @@ fn eval_one(
         ms_e: tr.ms_e,
         flips: tr.flips,
         no_cov: tr.steps_without_covariance,
+        no_floor: tr.steps_without_floor,
         sigma_px: tr.sigma_px_median,
     })
 }
@@ -434,6 +483,11 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
     let gt: Vec<Vector2<f64>> = ds.gt_m.iter().map(|g| Vector2::new(g[0], g[1])).collect();
     let scale_label = if a.scale.parse::<f64>().is_ok() {
         format!("constant {} m per frame", a.scale)
+    } else if let Some(h) = a.scale.strip_prefix("floor:") {
+        format!(
+            "floor homography, camera {h} m above a flat floor, tilted {}° down (metric, no ground truth)",
+            a.camera_tilt_deg
+        )
     } else {
         "ground-truth step length (evaluation only)".to_string()
     };
@@ -520,7 +574,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             "detector": r.detector, "frames": ds.images.len(), "failed_pairs": r.failed,
             "rmse_m": stats.0, "mean_m": stats.1, "std_m": stats.2, "ate_se2_m": stats.0, "ate_sim2_m": ate_sim2, "sim2_scale": s,
             "ms_per_frame": ms_med, "mirrored_axes": mirror, "coverage_k2": cov_k2, "nees_mean": nees,
-            "coverage_epochs": n_cov, "final_sigma_m": final_sigma, "steps_without_covariance": r.no_cov,
+            "coverage_epochs": n_cov, "final_sigma_m": final_sigma, "steps_without_covariance": r.no_cov, "steps_without_floor": r.no_floor,
             "sampson_sigma_px_median": r.sigma_px, "sign_flips": r.flips,
         }));
     }

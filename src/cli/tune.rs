@@ -96,6 +96,7 @@ pub fn run(a: &TuneArgs) -> Result<(), CliError> {
             method: method_of(&a.estimator),
             sign_prior: a.sign_prior.clone(),
             fixed_scale_m: None,
+            floor: None,
             u_focal_rel: 0.0,
         };
         let tr = solve_trajectory(&m, &ds, &k, &sv, range.clone())?;
