@@ -59,6 +59,9 @@ pub struct CompanionConfig {
     pub camera_timeout_ms: u64,
     /// Health sample period of every role, ms.
     pub health_period_ms: u64,
+    /// Downward rangefinder read by vouch itself instead of the autopilot's DISTANCE_SENSOR:
+    /// "" (none) or "can:IFACE" (DroneCAN range_sensor.Measurement over SocketCAN).
+    pub rangefinder: String,
     /// The simulated world behind `camera = "sim"` / `link = "sim"`.
     pub sim: CompanionSim,
 }
@@ -72,6 +75,7 @@ impl Default for CompanionConfig {
             iceoryx2_config: String::new(),
             camera_timeout_ms: 500,
             health_period_ms: 1000,
+            rangefinder: String::new(),
             sim: CompanionSim::default(),
         }
     }

@@ -402,6 +402,33 @@ fn a_missing_camera_is_one_clear_error() {
     assert_eq!(o.status.code(), Some(1));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("/nonexistent"), "{err}");
+    // a DroneCAN rangefinder on an interface that does not exist
+    let cfg = std::env::temp_dir().join(format!("vouch-can-{}.toml", std::process::id()));
+    std::fs::write(
+        &cfg,
+        "[camera]\nfocal_px = 500.0\n[companion]\nrangefinder = \"can:vcannone9\"\n",
+    )
+    .unwrap();
+    let o = Command::new(bin())
+        .args(["run", "--config"])
+        .arg(&cfg)
+        .args([
+            "--link",
+            "udpout:127.0.0.1:9",
+            "--duration-s",
+            "1",
+            "--camera",
+        ])
+        .arg(format!(
+            "images:{}@2",
+            root().join("../shared/data/subvo-part1/images").display()
+        ))
+        .current_dir(root())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("rangefinder 'can:vcannone9'"), "{err}");
     // and without a focal length the estimator cannot run: a usage error naming the key
     let o = Command::new(bin())
         .args([

@@ -233,6 +233,23 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
         )),
         _ => None,
     };
+    let can_range: Option<Box<dyn vouch_hal::can::RangeSource>> =
+        match cfg.companion.rangefinder.as_str() {
+            "" => None,
+            r if runs_bridge => {
+                let Some(iface) = r.strip_prefix("can:") else {
+                    return Err(CliError::usage(format!(
+                        "companion.rangefinder = '{r}' ({where_}): expected \"\" or \"can:IFACE\""
+                    )));
+                };
+                Some(Box::new(
+                    vouch_hal::can::SocketCanRange::open(iface).map_err(|e| {
+                        CliError::failed(format!("rangefinder '{r}' ({where_}): {e}"))
+                    })?,
+                ))
+            }
+            _ => None,
+        };
     let deadline = a
         .duration_s
         .map(|s| started + Duration::from_secs_f64(s.max(0.0)));
@@ -243,7 +260,7 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
         });
         let br = link.map(|(link, spec)| {
             let (ipc, stop, out) = (ipc.clone(), stop.clone(), cfg.companion.output);
-            sc.spawn(move || bridge::run(&ipc, period, link, &spec, out, &stop))
+            sc.spawn(move || bridge::run(&ipc, period, link, &spec, out, can_range, &stop))
         });
         let cam = cam_src.map(|src| {
             let (ipc, stop) = (ipc.clone(), stop.clone());

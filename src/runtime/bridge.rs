@@ -8,6 +8,7 @@ use crate::bridge::{Bridge, PoseOutput, Sample};
 use crate::core::Attitude;
 use serde::Serialize;
 use std::time::Duration;
+use vouch_hal::can::RangeSource;
 use vouch_hal::clock::monotonic_us;
 use vouch_hal::link::{LinkSpec, LinkStats, ReconnectingLink};
 use vouch_hal::payload::{flags, AltitudeSample, AttitudeSample, Health, ROLE_BRIDGE};
@@ -27,6 +28,11 @@ pub struct BridgeReport {
     pub e2e_latency_ms_p99: f64,
     pub e2e_latency_ms_max: f64,
     pub clock_offset_us: Option<i64>,
+    /// DroneCAN rangefinder: valid readings published, readings not valid (too close/far),
+    /// read errors.
+    pub can_range_readings: u64,
+    pub can_range_invalid: u64,
+    pub can_range_errors: u64,
 }
 
 /// Runs the bridge role on an opened link until `stop`.
@@ -39,6 +45,7 @@ pub fn run(
     link: ReconnectingLink,
     spec: &LinkSpec,
     output: PoseOutput,
+    mut can_range: Option<Box<dyn RangeSource>>,
     stop: &Stop,
 ) -> Result<BridgeReport, String> {
     let mut bridge = Bridge::new(link.clone(), link.clone());
@@ -64,6 +71,8 @@ pub fn run(
     let mut lat_us: Vec<u32> = Vec::with_capacity(LATENCY_KEEP);
     let mut lat_next = 0usize;
     let mut last_hb = (0u64, 0u64); // (count, time it changed)
+    let has_can = can_range.is_some();
+    let (mut can_readings, mut can_invalid, mut can_errors) = (0u64, 0u64, 0u64);
     tracing::info!("bridge: link {spec:?}");
     while !stop.is_set() {
         let now = monotonic_us();
@@ -77,7 +86,8 @@ pub fn run(
                     yaw_rad: att.yaw_rad,
                 });
             }
-            Sample::Range { t_us, range_m } => {
+            // with a rangefinder of our own, the autopilot's range is not used (one source)
+            Sample::Range { t_us, range_m } if !has_can => {
                 let _ = alt_pub.send_copy(AltitudeSample {
                     time_us: t_us,
                     range_m,
@@ -85,7 +95,32 @@ pub fn run(
                     _pad: 0,
                 });
             }
+            Sample::Range { .. } => {}
         });
+        if let Some(r) = can_range.as_mut() {
+            loop {
+                match r.poll() {
+                    Ok(Some(m)) if m.is_valid() => {
+                        can_readings += 1;
+                        let _ = alt_pub.send_copy(AltitudeSample {
+                            time_us: m.received_us,
+                            range_m: f64::from(m.range_m),
+                            source: 3,
+                            _pad: 0,
+                        });
+                    }
+                    Ok(Some(_)) => can_invalid += 1,
+                    Ok(None) => break,
+                    Err(e) => {
+                        can_errors += 1;
+                        if can_errors == 1 {
+                            tracing::warn!("bridge: rangefinder: {e}");
+                        }
+                        break;
+                    }
+                }
+            }
+        }
         let mut idle = true;
         while let Ok(Some(p)) = pose_sub.receive() {
             idle = false;
@@ -158,5 +193,8 @@ pub fn run(
         e2e_latency_ms_p99: percentile(&l, 0.99),
         e2e_latency_ms_max: l.last().copied().unwrap_or(f64::NAN),
         clock_offset_us: bridge.clock_offset_us(),
+        can_range_readings: can_readings,
+        can_range_invalid: can_invalid,
+        can_range_errors: can_errors,
     })
 }
