@@ -13,8 +13,8 @@ pub trait Clock: Send + Sync {
 #[derive(Clone, Copy, Debug, Default)]
 pub struct MonotonicClock;
 
-/// CLOCK_MONOTONIC now, µs.
-pub fn monotonic_us() -> u64 {
+/// CLOCK_MONOTONIC now, ns.
+pub fn monotonic_ns() -> u64 {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
@@ -22,7 +22,12 @@ pub fn monotonic_us() -> u64 {
     // SAFETY: clock_gettime writes the timespec it is given; CLOCK_MONOTONIC always exists on
     // Linux, so the call cannot fail with a valid pointer.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000 + ts.tv_nsec as u64 / 1000
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// CLOCK_MONOTONIC now, µs.
+pub fn monotonic_us() -> u64 {
+    monotonic_ns() / 1000
 }
 
 impl Clock for MonotonicClock {

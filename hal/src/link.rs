@@ -508,6 +508,14 @@ impl ReconnectingLink {
     pub fn stats(&self) -> LinkStats {
         self.0.lock().map(|s| s.stats.clone()).unwrap_or_default()
     }
+
+    /// (connected, reconnects) without copying the error text: for a loop that checks often.
+    pub fn state(&self) -> (bool, u64) {
+        self.0
+            .lock()
+            .map(|s| (s.stats.connected, s.stats.reconnects))
+            .unwrap_or((false, 0))
+    }
 }
 
 impl Read for ReconnectingLink {

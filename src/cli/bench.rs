@@ -10,6 +10,7 @@ use iceoryx2::prelude::*;
 use serde::Serialize;
 use std::io::{Read, Write};
 use std::time::Duration;
+use vouch_hal::clock::monotonic_ns as now_ns;
 
 #[derive(Args, Debug, Clone)]
 pub struct BenchArgs {
@@ -55,16 +56,6 @@ pub struct TransportRow {
     pub iceoryx2_us_p99: f64,
     pub socket_us_p50: f64,
     pub socket_us_p99: f64,
-}
-
-fn now_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes the timespec it is given.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 fn err(what: &str, x: impl std::fmt::Debug) -> String {

@@ -198,7 +198,7 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
         iceoryx2_config: ipc.source.clone(),
         ..RunSummary::default()
     };
-    let open_cam = move || -> Result<Box<dyn FrameSource>, HalError> {
+    let mut open_cam = move || -> Result<Box<dyn FrameSource>, HalError> {
         match sim_cam.take() {
             Some(c) => Ok(Box::new(c) as Box<dyn FrameSource>),
             None if cam_is_sim => Err(HalError::new(
@@ -216,7 +216,6 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
         .map_or("command line / defaults".into(), |p| {
             p.display().to_string()
         });
-    let mut open_cam = open_cam;
     let cam_src = if runs_camera {
         Some(open_cam().map_err(|e| {
             CliError::failed(format!("camera '{}' ({where_}): {e}", cfg.companion.camera))

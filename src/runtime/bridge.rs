@@ -160,9 +160,9 @@ pub fn run(
         if bridge.stats.heartbeats != last_hb.0 {
             last_hb = (bridge.stats.heartbeats, now);
         }
-        let ls = link.stats();
+        let (connected, reconnects) = link.state();
         st.flags = 0;
-        if !ls.connected {
+        if !connected {
             st.flags |= flags::LINK_DOWN;
         }
         if now.saturating_sub(last_hb.1) > 3_000_000 {
@@ -174,7 +174,7 @@ pub fn run(
         if bridge.height_at(now).is_err() {
             st.flags |= flags::ALTITUDE_STALE;
         }
-        st.link_reconnects = ls.reconnects;
+        st.link_reconnects = reconnects;
         st.bad_input = bridge.stats.bad_frames;
         health.tick(now, &st);
         if idle {

@@ -74,7 +74,7 @@ pub fn run(
     let frame_guard = waitset
         .attach_deadline(&frame_listener, deadline)
         .map_err(|e| format!("iceoryx2 waitset attach: {e:?}"))?;
-    let tick = waitset
+    let _health_interval = waitset
         .attach_interval(Duration::from_millis(
             cfg.companion.health_period_ms.max(10),
         ))
@@ -286,9 +286,7 @@ pub fn run(
                 }
             }
         }
-        if id.has_event_from(&tick) {
-            // only for the health tick below
-        }
+        // every wake-up (frame, deadline or the health interval) ticks the health publisher
         health.tick(now, &st);
         CallbackProgression::Continue
     };
