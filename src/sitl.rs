@@ -101,13 +101,13 @@ impl Epoch {
             self.est_ned_m[0] - self.truth_ned_m[0],
             self.est_ned_m[1] - self.truth_ned_m[1],
         );
-        let (a, b, c) = (
+        crate::core::nees_2d(
+            dn,
+            de,
             self.sigma_n_m.powi(2),
             self.cov_ne_m2,
             self.sigma_e_m.powi(2),
-        );
-        let det = a * c - b * b;
-        (det > 0.0).then(|| (c * dn * dn - 2.0 * b * dn * de + a * de * de) / det)
+        )
     }
 }
 
@@ -454,9 +454,7 @@ pub fn summarize(o: &SimOutput) -> Summary {
     let ep = &o.epochs;
     let mut sq = 0.0;
     let mut max = 0.0f64;
-    let (mut c1, mut c2, mut c3, mut naxis) = (0usize, 0usize, 0usize, 0usize);
-    let mut nees = 0.0;
-    let mut n_nees = 0usize;
+    let mut cons = crate::core::Consistency::default();
     let (mut lt, mut le) = (0.0, 0.0);
     for (i, e) in ep.iter().enumerate() {
         let dn = e.est_ned_m[0] - e.truth_ned_m[0];
@@ -464,17 +462,7 @@ pub fn summarize(o: &SimOutput) -> Summary {
         let err = dn.hypot(de);
         sq += err * err;
         max = max.max(err);
-        for (d, s) in [(dn, e.sigma_n_m), (de, e.sigma_e_m)] {
-            naxis += 1;
-            let r = d.abs() / s.max(1e-12);
-            c1 += usize::from(r <= 1.0);
-            c2 += usize::from(r <= 2.0);
-            c3 += usize::from(r <= 3.0);
-        }
-        if let Some(v) = e.nees() {
-            nees += v;
-            n_nees += 1;
-        }
+        cons.add(dn, de, e.sigma_n_m, e.sigma_e_m, e.cov_ne_m2);
         if i > 0 {
             let p = &ep[i - 1];
             lt += (e.truth_ned_m[0] - p.truth_ned_m[0]).hypot(e.truth_ned_m[1] - p.truth_ned_m[1]);
@@ -484,21 +472,8 @@ pub fn summarize(o: &SimOutput) -> Summary {
     let n = ep.len().max(1) as f64;
     let mut ms: Vec<f64> = ep.iter().map(|e| e.ms).collect();
     ms.sort_by(f64::total_cmp);
-    let q = |f: f64| {
-        if ms.is_empty() {
-            f64::NAN
-        } else {
-            ms[((ms.len() - 1) as f64 * f).round() as usize]
-        }
-    };
+    let q = |f: f64| crate::runtime::percentile(&ms, f);
     let last = ep.last();
-    let frac = |c: usize| {
-        if naxis == 0 {
-            f64::NAN
-        } else {
-            c as f64 / naxis as f64
-        }
-    };
     Summary {
         frames: ep.len(),
         failed_pairs: o.failed_pairs,
@@ -513,14 +488,10 @@ pub fn summarize(o: &SimOutput) -> Summary {
         } else {
             f64::NAN
         },
-        coverage_k1: frac(c1),
-        coverage_k2: frac(c2),
-        coverage_k3: frac(c3),
-        nees_mean: if n_nees == 0 {
-            f64::NAN
-        } else {
-            nees / n_nees as f64
-        },
+        coverage_k1: cons.coverage(1),
+        coverage_k2: cons.coverage(2),
+        coverage_k3: cons.coverage(3),
+        nees_mean: cons.nees_mean(),
         ms_per_frame_median: q(0.5),
         ms_per_frame_p99: q(0.99),
         accepted_by_ekf: o.accepted_by_ekf,

@@ -646,30 +646,22 @@ pub fn rotation_about_first(est: &[Vector2<f64>], gt: &[Vector2<f64>]) -> Matrix
 }
 
 /// Coverage of the stated 2-D covariances: per-axis fraction with |error| ≤ 2σ, and the mean
-/// NEES (eᵀΣ⁻¹e, 2 dof: honest → 2), over epochs with a non-singular covariance.
+/// NEES (eᵀΣ⁻¹e, 2 dof: honest → 2), over epochs with a non-singular covariance (the anchored
+/// start, whose covariance is zero, is left out).
 pub fn coverage_2d(
     est: &[Vector2<f64>],
     gt: &[Vector2<f64>],
     cov: &[Matrix2<f64>],
 ) -> (f64, f64, usize) {
-    let (mut inside, mut axes, mut nees, mut n) = (0usize, 0usize, 0.0, 0usize);
-    for ((e, g), c) in est.iter().zip(gt).zip(cov) {
-        let Some(inv) = c.try_inverse() else { continue };
-        if c.determinant() <= 1e-18 {
+    let mut c = crate::core::Consistency::default();
+    for ((e, g), m) in est.iter().zip(gt).zip(cov) {
+        if m.determinant() <= 1e-18 {
             continue;
         }
         let d = e - g;
-        for k in 0..2 {
-            axes += 1;
-            inside += usize::from(d[k].abs() <= 2.0 * c[(k, k)].max(0.0).sqrt());
-        }
-        nees += (d.transpose() * inv * d)[(0, 0)];
-        n += 1;
+        c.add_var(d.x, d.y, m[(0, 0)], m[(0, 1)], m[(1, 1)]);
     }
-    if n == 0 {
-        return (f64::NAN, f64::NAN, 0);
-    }
-    (inside as f64 / axes as f64, nees / n as f64, n)
+    (c.coverage(2), c.nees_mean(), c.nees_count())
 }
 
 /// Metric scale of a step from the floor: with the camera a known `height_m` above a flat floor,

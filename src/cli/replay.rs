@@ -78,9 +78,7 @@ struct ReplayVo {
     img: opencv::core::Mat,
     height_m: f64,
     errs: Vec<f64>,
-    in2: usize,
-    axes: usize,
-    nees: Vec<f64>,
+    consistency: crate::core::Consistency,
     no_estimate: usize,
     stale: usize,
 }
@@ -247,9 +245,7 @@ fn replay_vo(a: &ReplayArgs, track: &[TrackSample], t0: u64) -> Result<ReplayVo,
         img: opencv::core::Mat::default(),
         height_m: a.height_m,
         errs: Vec::new(),
-        in2: 0,
-        axes: 0,
-        nees: Vec::new(),
+        consistency: crate::core::Consistency::default(),
         no_estimate: 0,
         stale: 0,
     })
@@ -312,16 +308,13 @@ impl ReplayVo {
             o.pos_ne_m.y - (p[1] - start[1]),
         );
         self.errs.push(dn.hypot(de));
-        for (d, s) in [(dn, o.cov.sigma_n_m()), (de, o.cov.sigma_e_m())] {
-            self.axes += 1;
-            self.in2 += usize::from(d.abs() <= 2.0 * s);
-        }
-        let (va, vb, vc) = (o.cov.var_n_m2(), o.cov.cov_ne_m2(), o.cov.var_e_m2());
-        let det = va * vc - vb * vb;
-        if det > 0.0 {
-            self.nees
-                .push((vc * dn * dn - 2.0 * vb * dn * de + va * de * de) / det);
-        }
+        self.consistency.add(
+            dn,
+            de,
+            o.cov.sigma_n_m(),
+            o.cov.sigma_e_m(),
+            o.cov.cov_ne_m2(),
+        );
         Ok(())
     }
 
@@ -335,8 +328,8 @@ impl ReplayVo {
             "stale_attitude": self.stale,
             "rmse_m": if n > 0 { rmse } else { f64::NAN },
             "final_error_m": self.errs.last().copied().unwrap_or(f64::NAN),
-            "coverage_k2": if self.axes > 0 { self.in2 as f64 / self.axes as f64 } else { f64::NAN },
-            "nees_mean": if self.nees.is_empty() { f64::NAN } else { self.nees.iter().sum::<f64>() / self.nees.len() as f64 },
+            "coverage_k2": self.consistency.coverage(2),
+            "nees_mean": self.consistency.nees_mean(),
             "truth": "the log's LOCAL_POSITION_NED (the autopilot's own estimate), relative to its value at the first frame",
         })
     }

@@ -12,7 +12,9 @@ pub mod observation;
 pub mod recursive;
 pub mod sources;
 
-pub use covariance::{Cov2, EpochCorrelation, PositionUncertainty, StepTerms};
+pub use covariance::{
+    nees_2d, Consistency, Cov2, EpochCorrelation, PositionUncertainty, StepTerms,
+};
 pub use estimator::{Estimator, EstimatorConfig, FrameSample, StepInput, StepOutput, StepStatus};
 pub use geometry::{Attitude, Intrinsics, Mount};
 pub use model::{FrameInput, ModelKind, ModelStep};

@@ -152,8 +152,8 @@ fn fly<R: std::io::Read, W: std::io::Write>(
     let mut vehicle = Vehicle::new(&s.mission, s.vehicle, s.seed);
     let lag_steps = (s.imu.latency_us / DT_US) as usize;
     let mut rep = WorldReport::default();
-    let (mut sq, mut n, mut naxis, mut in2, mut nees, mut n_nees) =
-        (0.0, 0u64, 0u64, 0u64, 0.0, 0u64);
+    let (mut sq, mut n) = (0.0, 0u64);
+    let mut cons = crate::core::Consistency::default();
     let mut k: u64 = 0;
     loop {
         if sh.stop.load(Ordering::SeqCst) {
@@ -198,20 +198,14 @@ fn fly<R: std::io::Read, W: std::io::Write>(
             n += 1;
             rep.max_error_m = rep.max_error_m.max(err);
             rep.final_error_m = err;
-            let (a, b, c) = (
+            // the covariance as the autopilot received it (MAVLink's upper triangle)
+            cons.add_var(
+                dn,
+                de,
                 f64::from(p.cov21[0]),
                 f64::from(p.cov21[1]),
                 f64::from(p.cov21[6]),
             );
-            for (d, v) in [(dn, a), (de, c)] {
-                naxis += 1;
-                in2 += u64::from(d.abs() <= 2.0 * v.max(0.0).sqrt());
-            }
-            let det = a * c - b * b;
-            if det > 0.0 {
-                nees += (c * dn * dn - 2.0 * b * dn * de + a * de * de) / det;
-                n_nees += 1;
-            }
         }
         if vehicle.done() {
             rep.mission_done = true;
@@ -226,16 +220,8 @@ fn fly<R: std::io::Read, W: std::io::Write>(
     } else {
         f64::NAN
     };
-    rep.coverage_k2 = if naxis > 0 {
-        in2 as f64 / naxis as f64
-    } else {
-        f64::NAN
-    };
-    rep.nees_mean = if n_nees > 0 {
-        nees / n_nees as f64
-    } else {
-        f64::NAN
-    };
+    rep.coverage_k2 = cons.coverage(2);
+    rep.nees_mean = cons.nees_mean();
     rep
 }
 
