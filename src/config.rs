@@ -36,6 +36,8 @@ pub struct Config {
     pub camera: CameraConfig,
     pub frontend: FrontEndConfig,
     pub uncertainty: UncertaintyConfig,
+    /// The forward-camera pipeline (`model = "essential"`).
+    pub essential: EssentialConfig,
     /// `vouch run`: links, camera, services (ignored by the offline commands).
     pub companion: CompanionConfig,
 }
@@ -108,14 +110,115 @@ impl Default for CompanionSim {
     }
 }
 
-/// Wrapper so the model has a default.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(transparent)]
-pub struct ModelChoice(pub ModelKind);
+/// The measurement model of a configuration: one of the two ground models (downward or
+/// oblique camera over a flat ground, [`ModelKind`]) or the essential-matrix pipeline of a
+/// forward/oblique camera (thesis 2.3.3).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelChoice {
+    /// Eq 2.1–2.6.
+    Nadir,
+    /// Eq 2.10–2.16 (default).
+    #[default]
+    Attitude,
+    /// Eq 2.17–2.23: essential matrix between consecutive frames, step length from the floor
+    /// or a configured speed (`[essential]`). `vouch run` only (datasets: `vouch eval`).
+    Essential,
+}
 
-impl Default for ModelChoice {
+impl ModelChoice {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ModelChoice::Nadir => "nadir",
+            ModelChoice::Attitude => "attitude",
+            ModelChoice::Essential => "essential",
+        }
+    }
+
+    /// The ground model, or why there is none.
+    ///
+    /// # Errors
+    /// `essential`, which is not a ground model.
+    pub fn ground(self) -> Result<ModelKind, String> {
+        match self {
+            ModelChoice::Nadir => Ok(ModelKind::Nadir),
+            ModelChoice::Attitude => Ok(ModelKind::Attitude),
+            ModelChoice::Essential => Err(
+                "model = \"essential\" is the forward-camera pipeline of `vouch run` (datasets: \
+                 `vouch eval`); this command runs the ground models: set model = \"attitude\" or \"nadir\""
+                    .into(),
+            ),
+        }
+    }
+}
+
+/// How the essential-matrix pipeline gets the length of a step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum StepScale {
+    /// The altitude (rangefinder / DVL / altimeter height above a flat floor) through the
+    /// floor's homography between the two frames (default).
+    #[default]
+    Floor,
+    /// `speed_m_s` × the time between the frames.
+    Speed,
+}
+
+/// Robust estimator for the essential matrix.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum RobustKind {
+    /// OpenCV's USAC_DEFAULT (default).
+    #[default]
+    Usac,
+    /// Plain RANSAC (the thesis's).
+    Ransac,
+}
+
+/// `model = "essential"`: the forward/oblique camera pipeline of `vouch run`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EssentialConfig {
+    /// Detector (AKAZE: the thesis's best underwater).
+    pub detector: crate::frontend::DetectorKind,
+    /// Features are detected on the frame downscaled to this width (keypoints are mapped back);
+    /// 0 = full size. 320 keeps AKAZE real time on one core.
+    pub detect_width_px: u32,
+    pub max_features: usize,
+    /// Lowe ratio test of the brute-force matching.
+    pub ratio_test: f32,
+    /// RANSAC threshold τ for E, px at the detection resolution.
+    pub ransac_threshold_px: f64,
+    pub robust: RobustKind,
+    /// Eq 2.17 on colour frames (gray frames: histogram equalisation only).
+    pub preprocess: bool,
+    /// No features in this rectangle, fractions of the image [x0, y0, x1, y1] (a burned-in overlay).
+    pub mask_rect: Option<[f64; 4]>,
+    /// Eq 2.21: rotation angles clipped to ± this, degrees.
+    pub clip_deg: f64,
+    /// "floor" (altitude + floor homography) or "speed".
+    pub scale: StepScale,
+    /// With scale = "speed": the vehicle's speed and its standard uncertainty, m/s.
+    pub speed_m_s: f64,
+    pub u_speed_m_s: f64,
+}
+
+impl Default for EssentialConfig {
     fn default() -> Self {
-        ModelChoice(ModelKind::Attitude)
+        Self {
+            detector: crate::frontend::DetectorKind::Akaze,
+            detect_width_px: 320,
+            max_features: 1000,
+            ratio_test: 0.8,
+            ransac_threshold_px: 1.0,
+            robust: RobustKind::Usac,
+            preprocess: true,
+            mask_rect: None,
+            clip_deg: 40.0,
+            scale: StepScale::Floor,
+            speed_m_s: 0.0,
+            u_speed_m_s: 0.0,
+        }
     }
 }
 
@@ -352,6 +455,37 @@ impl Config {
                 ));
             }
         }
+        let e = &self.essential;
+        for (k, v) in [
+            ("ransac_threshold_px", e.ransac_threshold_px),
+            ("speed_m_s", e.speed_m_s),
+            ("u_speed_m_s", e.u_speed_m_s),
+            ("clip_deg", e.clip_deg),
+            ("ratio_test", f64::from(e.ratio_test)),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(key_err(
+                    path,
+                    &format!("essential.{k}"),
+                    format!("must be ≥ 0, got {v}"),
+                ));
+            }
+        }
+        if e.ransac_threshold_px <= 0.0 {
+            return Err(key_err(
+                path,
+                "essential.ransac_threshold_px",
+                "must be positive, px",
+            ));
+        }
+        if self.model == ModelChoice::Essential && e.scale == StepScale::Speed && e.speed_m_s <= 0.0
+        {
+            return Err(key_err(
+                path,
+                "essential.speed_m_s",
+                "scale = \"speed\" needs the vehicle's speed, m/s (> 0)",
+            ));
+        }
         if self.uncertainty.pixel_sigma == PixelSigmaKind::Table
             && crate::core::sources::table_2_4_px(self.frontend.detector.as_str()).is_none()
         {
@@ -456,8 +590,22 @@ impl Config {
     /// # Errors
     /// As [`Config::intrinsics`].
     pub fn estimator(&self, width: u32, height: u32) -> Result<EstimatorConfig, String> {
+        self.estimator_for(self.model.ground()?, width, height)
+    }
+
+    /// As [`Config::estimator`] with the ground model `model` (the camera geometry and
+    /// uncertainty of this configuration whatever its model).
+    ///
+    /// # Errors
+    /// As [`Config::intrinsics`].
+    pub fn estimator_for(
+        &self,
+        model: ModelKind,
+        width: u32,
+        height: u32,
+    ) -> Result<EstimatorConfig, String> {
         Ok(EstimatorConfig {
-            model: self.model.0,
+            model,
             intrinsics: self.intrinsics(width, height)?,
             mount: self.mount(),
             uncertainty: self.uncertainty_model(),
@@ -494,7 +642,7 @@ mod tests {
         assert!((c.focal_px().expect("focal") - 1100.917).abs() < 1e-3);
         let m = c.uncertainty_model();
         assert!((m.sigmas.u_yaw_rad - 0.15f64.to_radians()).abs() < 1e-15);
-        assert_eq!(c.model.0, ModelKind::Attitude);
+        assert_eq!(c.model, ModelChoice::Attitude);
     }
 
     #[test]

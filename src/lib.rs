@@ -13,6 +13,7 @@ pub mod bridge;
 pub mod cli;
 pub mod config;
 pub mod core;
+pub mod forward;
 pub mod frontend;
 pub mod plot;
 pub mod runtime;

@@ -9,8 +9,8 @@
 
 use crate::bridge::{pose_cov21, Bridge};
 use crate::config::Config;
-use crate::core::{Attitude, FrameInput, StepStatus};
-use crate::vo::VoTracker;
+use crate::core::{Attitude, FrameInput, ModelKind, StepStatus};
+use crate::vo::Tracker;
 use nalgebra::Vector2;
 use opencv::core::Mat;
 use serde::Serialize;
@@ -190,7 +190,10 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
             s.fps
         )));
     }
-    let est_cfg = cfg.estimator(w, h).map_err(SimError::Invalid)?;
+    // the camera's geometry and calibration uncertainty (any model); the tracker is the model's
+    let est_cfg = cfg
+        .estimator_for(cfg.model.ground().unwrap_or(ModelKind::Attitude), w, h)
+        .map_err(SimError::Invalid)?;
     let intr = est_cfg.intrinsics;
     let unc = est_cfg.uncertainty;
     let true_cam = true_camera(s, &est_cfg);
@@ -233,7 +236,7 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
     let mut autopilot = SimAutopilot::new(ap_end.rx, ap_end.tx, s.seed, s.imu, s.altimeter);
     let mut bridge = Bridge::new(br_end.rx, br_end.tx);
     let mavlink = s.link == SensorPath::Mavlink;
-    let mut vo: Option<VoTracker> = None;
+    let mut vo: Option<Tracker> = None;
     let mut epochs = Vec::with_capacity(total);
     let mut ingest = Ingest::default();
     let mut failed = 0;
@@ -269,16 +272,10 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
             );
             match vo.as_mut() {
                 Some(v) => v.restart(p0),
-                None => {
-                    vo = Some(
-                        VoTracker::new(est_cfg, cfg.frontend.clone(), cfg.undistort(&intr), p0)
-                            .map_err(|e| SimError::Invalid(e.to_string()))?,
-                    )
-                }
+                None => vo = Some(Tracker::new(cfg, w, h, p0).map_err(SimError::Invalid)?),
             }
         }
         let Some(vo) = vo.as_mut() else { continue };
-        let e = vo.estimator();
         let sensors = if mavlink {
             bridge
                 .attitude_at(t)
@@ -291,8 +288,8 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
         let Some((att, depth)) = sensors else {
             // stale or missing attitude/height: no pose, the chain restarts when they return
             failed += 1;
-            let c = e.covariance();
-            let p = e.position_ne_m();
+            let c = vo.covariance();
+            let p = vo.position_ne_m();
             epochs.push(Epoch {
                 t_us: t,
                 truth_ned_m: truth_ned,
@@ -332,8 +329,8 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
                 },
             )
             .map_err(|er| SimError::Invalid(er.to_string()))?;
-        let e = vo.estimator();
-        if let (Some(o), Some(ms)) = (out.as_ref(), e.last_model_step()) {
+        let last = vo.ground().and_then(|g| g.estimator().last_model_step());
+        if let (Some(o), Some(ms)) = (out.as_ref(), last) {
             if o.status == StepStatus::Updated {
                 for (name, c) in ms.contributions.iter() {
                     match contributions.iter_mut().find(|(n, _)| n == name) {
@@ -359,7 +356,7 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
                 };
                 (o.pos_ne_m, o.cov, st, o.inliers, o.reset_counter)
             }
-            None => (e.position_ne_m(), e.covariance(), "start", 0, 0),
+            None => (vo.position_ne_m(), vo.covariance(), "start", 0, 0),
         };
         if status == "ok" || status == "start" {
             let c21 = pose_cov21(

@@ -238,6 +238,10 @@ pub struct UnderwaterPreprocess {
 
 impl Preprocess for UnderwaterPreprocess {
     fn apply(&mut self, src: &Mat, dst: &mut Mat) -> opencv::Result<()> {
+        if src.channels() == 1 {
+            // a gray camera: the L part of eq 2.17 (there is no red channel to lift)
+            return imgproc::equalize_hist(src, dst);
+        }
         if src.channels() != 3 {
             return src.copy_to(dst);
         }
@@ -545,6 +549,47 @@ pub fn step_covariance(
     Some((inv * sigma2, dtheta_df, sigma2.sqrt(), n))
 }
 
+/// ∂t_c/∂θ: how the later camera's unit translation in the earlier camera's frame (the
+/// [`EssentialStep`] form) moves with the step's 5 dof θ = (ω, a, b) of [`step_covariance`]
+/// (central differences through the same perturbation). With Σθ, Σ_t = J·Σθ·Jᵀ.
+pub fn direction_jacobian(st: &EssentialStep) -> nalgebra::SMatrix<f64, 3, 5> {
+    let (r, t) = epipolar_rt(st);
+    let mut j = nalgebra::SMatrix::<f64, 3, 5>::zeros();
+    let h = 1e-6;
+    for k in 0..5 {
+        let mut th = nalgebra::SVector::<f64, 5>::zeros();
+        th[k] = h;
+        let (r1, t1) = perturbed(&r, &t, &th);
+        th[k] = -h;
+        let (r2, t2) = perturbed(&r, &t, &th);
+        let (c1, c2) = (-(r1.transpose() * t1), -(r2.transpose() * t2));
+        j.set_column(k, &((c1 - c2) / (2.0 * h)));
+    }
+    j
+}
+
+/// The front end of the essential-matrix pipeline: descriptors matched brute force with a
+/// ratio test, no ground-plane preprocessing (eq 2.17 is a separate step), optional mask.
+pub fn essential_frontend(
+    det: crate::frontend::DetectorKind,
+    max_features: usize,
+    ratio_test: f32,
+    detect_scale: f64,
+    mask_rect: Option<[f64; 4]>,
+) -> crate::frontend::FrontEndConfig {
+    crate::frontend::FrontEndConfig {
+        detector: det,
+        association: crate::frontend::Association::Descriptor,
+        detect_scale,
+        max_features,
+        ratio_test,
+        min_inliers: 8,
+        preprocess: crate::frontend::PreprocessKind::None,
+        mask_rect,
+        ..crate::frontend::FrontEndConfig::default()
+    }
+}
+
 /// Position and orientation covariance of the composed camera pose (δp, δφ: world-frame
 /// position error and left rotation perturbation), propagated step by step by first-order
 /// propagation: the previous pose's error moves the new position through the step, and the
@@ -664,19 +709,136 @@ pub fn coverage_2d(
     (c.coverage(2), c.nees_mean(), c.nees_count())
 }
 
-/// Metric scale of a step from the floor: with the camera a known `height_m` above a flat floor,
-/// the floor's homography between the two frames, H ∝ K·(R + t·nᵀ/d)·K⁻¹, decomposed
-/// (`decomposeHomographyMat`) gives t/d and the floor normal n; the solution whose normal is
-/// nearest the expected one (`normal_cam`, unit, camera frame) is taken, and the step length
-/// is |t/d|·`height_m` (d is the camera's distance to the floor). `None` without a floor
-/// homography or a plausible solution. Returns (step length m, unit normal found).
-pub fn plane_scale(
+/// A step measured on the floor's homography: with the camera `height_m` above a flat
+/// floor, H ∝ K·(R + τ·nᵀ)·K⁻¹ (τ = t/d, x₂ = R·x₁ + t) fixes the whole metric step.
+#[derive(Clone, Copy, Debug)]
+pub struct PlaneStep {
+    /// The later camera's centre in the earlier camera's frame, m.
+    pub c_m: Vector3<f64>,
+    /// Rotation of the later camera in the earlier camera's frame.
+    pub r: Matrix3<f64>,
+    /// The floor's unit normal used, earlier camera frame.
+    pub normal: Vector3<f64>,
+    pub inliers: usize,
+    /// Covariance of `c_m` from the inliers' transfer residuals (Σθ = σ²(JᵀJ)⁻¹ over the
+    /// solved parameters), without the height's uncertainty; `None` if singular.
+    pub cov_c_m2: Option<Matrix3<f64>>,
+    /// Residual standard deviation, px.
+    pub sigma_px: f64,
+    /// ∂c_m/∂(relative focal length, principal point x px, y px): the camera's calibration,
+    /// one value for a whole run (systematic), by the implicit function theorem at the solution.
+    pub calib_sens: Matrix3<f64>,
+    /// With a known normal: ∂c_m/∂(the normal's two tangent components, rad).
+    pub normal_sens: nalgebra::SMatrix<f64, 3, 2>,
+}
+
+/// A floor solution (R, τ, n).
+type Floor = (Matrix3<f64>, Vector3<f64>, Vector3<f64>);
+
+/// The floor's parameters θ = (ω, τ, n tangent) applied to (R, τ, n).
+fn plane_params(
+    r: &Matrix3<f64>,
+    tau: &Vector3<f64>,
+    n: &Vector3<f64>,
+    th: &nalgebra::SVector<f64, 8>,
+) -> (Matrix3<f64>, Vector3<f64>, Vector3<f64>) {
+    let (b1, b2) = tangent_basis(n);
+    let rr = nalgebra::Rotation3::new(Vector3::new(th[0], th[1], th[2])).into_inner() * r;
+    let tt = tau + Vector3::new(th[3], th[4], th[5]);
+    (rr, tt, (n + b1 * th[6] + b2 * th[7]).normalize())
+}
+
+/// Forward transfer residuals (x, y per point, px) of the plane-induced homography.
+fn transfer_px(
+    s: &[Point2f],
+    d: &[Point2f],
+    km: &Matrix3<f64>,
+    kinv: &Matrix3<f64>,
+    (r, tau, n): (Matrix3<f64>, Vector3<f64>, Vector3<f64>),
+    out: &mut Vec<f64>,
+) {
+    let h = km * (r + tau * n.transpose()) * kinv;
+    out.clear();
+    for (p, q) in s.iter().zip(d) {
+        let x = h * Vector3::new(f64::from(p.x), f64::from(p.y), 1.0);
+        let w = if x.z.abs() > 1e-12 { x.z } else { 1e-12 };
+        out.push(x.x / w - f64::from(q.x));
+        out.push(x.y / w - f64::from(q.y));
+    }
+}
+
+/// Least-squares problem of the floor step over the inliers.
+struct PlaneFit<'a> {
+    s: &'a [Point2f],
+    d: &'a [Point2f],
+    km: Matrix3<f64>,
+    kinv: Matrix3<f64>,
+    /// Parameters solved: 8 (ω, τ, n) or 6 (ω, τ; the normal known).
+    np: usize,
+}
+
+impl PlaneFit<'_> {
+    const EPS: f64 = 1e-6;
+    /// Residuals and their Jacobian (central differences) at (r, tau, n).
+    fn jacobian(
+        &self,
+        base: (Matrix3<f64>, Vector3<f64>, Vector3<f64>),
+        k: (&Matrix3<f64>, &Matrix3<f64>),
+        res: &mut Vec<f64>,
+        scratch: &mut (Vec<f64>, Vec<f64>),
+    ) -> nalgebra::DMatrix<f64> {
+        let (r, tau, n) = base;
+        transfer_px(self.s, self.d, k.0, k.1, base, res);
+        let mut j = nalgebra::DMatrix::<f64>::zeros(res.len(), self.np);
+        for c in 0..self.np {
+            let mut th = nalgebra::SVector::<f64, 8>::zeros();
+            th[c] = Self::EPS;
+            transfer_px(
+                self.s,
+                self.d,
+                k.0,
+                k.1,
+                plane_params(&r, &tau, &n, &th),
+                &mut scratch.0,
+            );
+            th[c] = -Self::EPS;
+            transfer_px(
+                self.s,
+                self.d,
+                k.0,
+                k.1,
+                plane_params(&r, &tau, &n, &th),
+                &mut scratch.1,
+            );
+            for i in 0..res.len() {
+                j[(i, c)] = (scratch.0[i] - scratch.1[i]) / (2.0 * Self::EPS);
+            }
+        }
+        j
+    }
+}
+
+/// The floor's step between two frames.
+///
+/// The floor's homography (RANSAC, 2 px) selects the inliers. With `known`, the floor normal
+/// `normal_cam` (unit, earlier camera frame, pointing at the floor) is taken as known (e.g.
+/// from the autopilot's attitude) and only the rotation and τ are solved, by Gauss–Newton on
+/// the transfer residuals from the decomposition's solution nearest that normal or, when there
+/// is none (a hovering camera makes the normal unobservable), from the rotation `known`
+/// (x₂ = R·x₁) and τ = 0. Without `known`, the decomposition's solution whose normal is nearest
+/// `normal_cam` is taken as it is (normal within ~25° of the expected one, else `None`). The
+/// perpendicular distance to the floor is `height_m`.
+///
+/// # Errors
+/// OpenCV errors.
+pub fn plane_step(
     src: &Vector<Point2f>,
     dst: &Vector<Point2f>,
     k: &[[f64; 3]; 3],
     normal_cam: &Vector3<f64>,
     height_m: f64,
-) -> opencv::Result<Option<(f64, Vector3<f64>)>> {
+    known: Option<&Matrix3<f64>>,
+) -> opencv::Result<Option<PlaneStep>> {
     if src.len() < 8 || height_m <= 0.0 {
         return Ok(None);
     }
@@ -694,16 +856,164 @@ pub fn plane_scale(
     let mut ts = Vector::<Mat>::new();
     let mut ns = Vector::<Mat>::new();
     let n = calib3d::decompose_homography_mat(&h, &km, &mut rs, &mut ts, &mut ns)?;
-    let mut best: Option<(f64, f64, Vector3<f64>)> = None;
+    let mut best: Option<(f64, Floor)> = None;
     for i in 0..n.max(0) as usize {
-        let (t, nn) = (ts.get(i)?, ns.get(i)?);
+        let (r, t, nn) = (rs.get(i)?, ts.get(i)?, ns.get(i)?);
         let tv = Vector3::new(*t.at::<f64>(0)?, *t.at::<f64>(1)?, *t.at::<f64>(2)?);
-        let nv = Vector3::new(*nn.at::<f64>(0)?, *nn.at::<f64>(1)?, *nn.at::<f64>(2)?);
-        let fit = nv.normalize().dot(normal_cam).abs();
-        if best.is_none_or(|(f, _, _)| fit > f) {
-            best = Some((fit, tv.norm() * height_m, nv.normalize()));
+        let nv = Vector3::new(*nn.at::<f64>(0)?, *nn.at::<f64>(1)?, *nn.at::<f64>(2)?).normalize();
+        let mut rm = Matrix3::zeros();
+        for a in 0..3 {
+            for b in 0..3 {
+                rm[(a, b)] = *r.at_2d::<f64>(a as i32, b as i32)?;
+            }
+        }
+        let fit = nv.dot(normal_cam);
+        if best.as_ref().is_none_or(|b| fit > b.0) {
+            best = Some((fit, (rm, tv, nv)));
         }
     }
-    // the floor must be recognisably the floor: within ~25° of the expected normal
-    Ok(best.filter(|(f, _, _)| *f > 0.9).map(|(_, s, n)| (s, n)))
+    // the floor must be recognisably the floor, on the expected side
+    let plausible = best.filter(|b| b.0 > 0.9);
+    let (mut r, mut tau, nv) = match (plausible, known) {
+        (Some((_, (r, t, _))), Some(_)) => (r, t, *normal_cam),
+        (None, Some(r0)) => (*r0, Vector3::zeros(), *normal_cam),
+        (Some((_, (r, t, nv))), None) => (r, t, nv),
+        (None, None) => return Ok(None),
+    };
+    let centre = |r: &Matrix3<f64>, tau: &Vector3<f64>| -(r.transpose() * tau) * height_m;
+    let kmat = Matrix3::from_fn(|i, j| k[i][j]);
+    let Some(kinv) = kmat.try_inverse() else {
+        return Ok(None);
+    };
+    let (mut s_in, mut d_in) = (Vec::with_capacity(inliers as usize), Vec::new());
+    for i in 0..src.len() {
+        if *mask.at::<u8>(i as i32)? != 0 {
+            s_in.push(src.get(i)?);
+            d_in.push(dst.get(i)?);
+        }
+    }
+    let m = s_in.len();
+    let fit = PlaneFit {
+        s: &s_in,
+        d: &d_in,
+        km: kmat,
+        kinv,
+        np: if known.is_some() { 6 } else { 8 },
+    };
+    let mut res = Vec::with_capacity(2 * m);
+    let mut scratch = (Vec::with_capacity(2 * m), Vec::with_capacity(2 * m));
+    let kk = (&fit.km, &fit.kinv);
+    if known.is_some() {
+        // Gauss–Newton on (ω, τ) with the normal fixed
+        for _ in 0..10 {
+            let j = fit.jacobian((r, tau, nv), kk, &mut res, &mut scratch);
+            let rv = nalgebra::DVector::from_column_slice(&res);
+            let Some(step) = (j.transpose() * &j)
+                .try_inverse()
+                .map(|inv| -(inv * (j.transpose() * rv)))
+            else {
+                return Ok(None);
+            };
+            let mut th = nalgebra::SVector::<f64, 8>::zeros();
+            th.fixed_view_mut::<6, 1>(0, 0)
+                .copy_from(&step.fixed_view::<6, 1>(0, 0));
+            (r, tau, _) = plane_params(&r, &tau, &nv, &th);
+            if step.norm() < 1e-10 {
+                break;
+            }
+        }
+    }
+    // covariance from the inliers' transfer residuals at the solution
+    let np = fit.np;
+    let j = fit.jacobian((r, tau, nv), kk, &mut res, &mut scratch);
+    let sigma2 = res.iter().map(|v| v * v).sum::<f64>() / ((2 * m) as f64 - np as f64).max(1.0);
+    let sigma_px = sigma2.sqrt();
+    let eps = PlaneFit::EPS;
+    // ∂c/∂θ over all 8 (the normal's columns for its sensitivity when it is known)
+    let mut jc = nalgebra::SMatrix::<f64, 3, 8>::zeros();
+    for c in 0..8 {
+        let mut th = nalgebra::SVector::<f64, 8>::zeros();
+        th[c] = eps;
+        let p = plane_params(&r, &tau, &nv, &th);
+        th[c] = -eps;
+        let q = plane_params(&r, &tau, &nv, &th);
+        jc.set_column(
+            c,
+            &((centre(&p.0, &p.1) - centre(&q.0, &q.1)) / (2.0 * eps)),
+        );
+    }
+    let jcs = jc.columns(0, np).into_owned();
+    let (mut cov, mut calib_sens) = (None, Matrix3::zeros());
+    let mut normal_sens = nalgebra::SMatrix::<f64, 3, 2>::zeros();
+    if let Some(inv) = (j.transpose() * &j).try_inverse() {
+        cov = Some(&jcs * (&inv * sigma2) * jcs.transpose());
+        // the solution follows a change of p: ∂θ/∂p = −(JᵀJ)⁻¹Jᵀ∂r/∂p, and c moves directly too
+        let mut dr = |kp: &Matrix3<f64>,
+                      kn: &Matrix3<f64>,
+                      base: [(Matrix3<f64>, Vector3<f64>, Vector3<f64>); 2]| {
+            let (Some(ip), Some(inn)) = (kp.try_inverse(), kn.try_inverse()) else {
+                return Vector3::zeros();
+            };
+            transfer_px(&s_in, &d_in, kp, &ip, base[0], &mut scratch.0);
+            transfer_px(&s_in, &d_in, kn, &inn, base[1], &mut scratch.1);
+            let rp = nalgebra::DVector::from_iterator(
+                2 * m,
+                (0..2 * m).map(|i| (scratch.0[i] - scratch.1[i]) / (2.0 * eps)),
+            );
+            let dth = -(&inv * (j.transpose() * rp));
+            &jcs * dth
+        };
+        for (col, (a, b, rel)) in [(0, 0, true), (0, 2, false), (1, 2, false)]
+            .into_iter()
+            .enumerate()
+        {
+            let kp = |e: f64| {
+                let mut mm = kmat;
+                if rel {
+                    mm[(0, 0)] *= 1.0 + e;
+                    mm[(1, 1)] *= 1.0 + e;
+                } else {
+                    mm[(a, b)] += e;
+                }
+                mm
+            };
+            let v = dr(&kp(eps), &kp(-eps), [(r, tau, nv); 2]);
+            calib_sens.set_column(col, &v);
+        }
+        if np == 6 {
+            for c in 0..2 {
+                let mut th = nalgebra::SVector::<f64, 8>::zeros();
+                th[6 + c] = eps;
+                let p = plane_params(&r, &tau, &nv, &th);
+                th[6 + c] = -eps;
+                let q = plane_params(&r, &tau, &nv, &th);
+                let v = dr(&kmat, &kmat, [p, q]) + jc.column(6 + c);
+                normal_sens.set_column(c, &v);
+            }
+        }
+    }
+    Ok(Some(PlaneStep {
+        c_m: centre(&r, &tau),
+        r: r.transpose(),
+        normal: nv,
+        inliers: m,
+        cov_c_m2: cov,
+        sigma_px,
+        calib_sens,
+        normal_sens,
+    }))
+}
+
+/// The step length of [`plane_step`] and the floor normal found.
+///
+/// # Errors
+/// OpenCV errors.
+pub fn plane_scale(
+    src: &Vector<Point2f>,
+    dst: &Vector<Point2f>,
+    k: &[[f64; 3]; 3],
+    normal_cam: &Vector3<f64>,
+    height_m: f64,
+) -> opencv::Result<Option<(f64, Vector3<f64>)>> {
+    Ok(plane_step(src, dst, k, normal_cam, height_m, None)?.map(|p| (p.c_m.norm(), p.normal)))
 }

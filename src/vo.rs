@@ -149,3 +149,94 @@ impl VoTracker {
             .is_some_and(|o| o.status == StepStatus::Updated)
     }
 }
+
+/// The VO of the configured model: the ground models' tracker or the forward camera's
+/// essential-matrix / floor pipeline.
+pub enum Tracker {
+    Ground(Box<VoTracker>),
+    Forward(Box<crate::forward::EssentialTracker>),
+}
+
+impl Tracker {
+    /// The tracker of `cfg.model` for frames of `w × h`, starting at `start_ne_m`.
+    ///
+    /// # Errors
+    /// No focal length, front-end settings OpenCV rejects.
+    pub fn new(
+        cfg: &crate::config::Config,
+        w: u32,
+        h: u32,
+        start_ne_m: Vector2<f64>,
+    ) -> Result<Self, String> {
+        if cfg.model == crate::config::ModelChoice::Essential {
+            let intr = cfg.intrinsics(w, h)?;
+            return Ok(Tracker::Forward(Box::new(
+                crate::forward::EssentialTracker::new(cfg, &intr, start_ne_m)?,
+            )));
+        }
+        let ec = cfg.estimator(w, h)?;
+        VoTracker::new(
+            ec,
+            cfg.frontend.clone(),
+            cfg.undistort(&ec.intrinsics),
+            start_ne_m,
+        )
+        .map(|v| Tracker::Ground(Box::new(v)))
+        .map_err(|e| e.to_string())
+    }
+
+    /// The ground tracker, if this is one.
+    pub fn ground(&self) -> Option<&VoTracker> {
+        match self {
+            Tracker::Ground(v) => Some(v),
+            Tracker::Forward(_) => None,
+        }
+    }
+
+    pub fn position_ne_m(&self) -> Vector2<f64> {
+        match self {
+            Tracker::Ground(v) => v.estimator().position_ne_m(),
+            Tracker::Forward(f) => f.position_ne_m(),
+        }
+    }
+
+    pub fn covariance(&self) -> crate::core::Cov2 {
+        match self {
+            Tracker::Ground(v) => v.estimator().covariance(),
+            Tracker::Forward(f) => f.covariance(),
+        }
+    }
+
+    /// A new VO segment at `start_ne_m`.
+    pub fn restart(&mut self, start_ne_m: Vector2<f64>) {
+        match self {
+            Tracker::Ground(v) => v.restart(start_ne_m),
+            Tracker::Forward(f) => f.restart(start_ne_m),
+        }
+    }
+
+    /// Forgets the frames; the estimate is kept.
+    pub fn interrupt(&mut self) {
+        match self {
+            Tracker::Ground(v) => v.interrupt(),
+            Tracker::Forward(f) => f.interrupt(),
+        }
+    }
+
+    /// One frame (see [`VoTracker::process`]).
+    ///
+    /// # Errors
+    /// OpenCV failures.
+    pub fn process(
+        &mut self,
+        frame_id: u64,
+        t_us: u64,
+        img: &Mat,
+        sensors: FrameInput,
+    ) -> Result<Option<StepOutput>, FrontEndError> {
+        match self {
+            Tracker::Ground(v) => v.process(frame_id, t_us, img, sensors),
+            Tracker::Forward(f) => f.process(t_us, img, sensors),
+        }
+    }
+}

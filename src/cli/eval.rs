@@ -2,7 +2,7 @@
 //! pipeline of thesis section 2.3.3, against ground truth.
 
 use super::CliError;
-use crate::frontend::{Association, DetectorKind, FrontEnd, FrontEndConfig, PreprocessKind};
+use crate::frontend::{DetectorKind, FrontEnd};
 use crate::underwater::{
     align_2d, compose, coverage_2d, error_stats, essential_step, nominal_k, rotation_about_first,
     step_covariance, Dataset, GtFormat, PoseCovariance, UnderwaterPreprocess,
@@ -117,18 +117,9 @@ pub fn match_pairs(
     preprocess: bool,
     scale_px: f64,
 ) -> Result<PairMatches, CliError> {
-    let cfg = FrontEndConfig {
-        detector: det,
-        association: Association::Descriptor,
-        detect_scale: 1.0,
-        max_features: 1000,
-        ratio_test: 0.8,
-        min_inliers: 8,
-        preprocess: PreprocessKind::None,
-        // SUBVO burns a timestamp into the top-left corner
-        mask_rect: Some([0.0, 0.0, 0.45, 0.12]),
-        ..FrontEndConfig::default()
-    };
+    // SUBVO burns a timestamp into the top-left corner
+    let cfg =
+        crate::underwater::essential_frontend(det, 1000, 0.8, 1.0, Some([0.0, 0.0, 0.45, 0.12]));
     let mut fe = FrontEnd::new(cfg, None).map_err(|e| CliError::usage(e.to_string()))?;
     if preprocess {
         fe.set_preprocess(Box::new(UnderwaterPreprocess::default()));

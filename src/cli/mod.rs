@@ -83,14 +83,20 @@ pub fn apply_overrides(
     model: Option<&str>,
 ) -> Result<(), CliError> {
     if let Some(d) = detector {
-        cfg.frontend.detector = crate::frontend::DetectorKind::parse(d).map_err(CliError::usage)?;
+        let d = crate::frontend::DetectorKind::parse(d).map_err(CliError::usage)?;
+        // the detector of the configured pipeline
+        if cfg.model == crate::config::ModelChoice::Essential {
+            cfg.essential.detector = d;
+        } else {
+            cfg.frontend.detector = d;
+        }
     }
     if let Some(m) = model {
-        cfg.model = crate::config::ModelChoice(if m == "nadir" {
-            crate::core::ModelKind::Nadir
+        cfg.model = if m == "nadir" {
+            crate::config::ModelChoice::Nadir
         } else {
-            crate::core::ModelKind::Attitude
-        });
+            crate::config::ModelChoice::Attitude
+        };
     }
     Ok(())
 }

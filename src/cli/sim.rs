@@ -206,7 +206,7 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
     let title = format!(
         "vouch sim: {} | {} model | {} | seed {} | {}",
         s.mission.name,
-        s.config.model.0.as_str(),
+        s.config.model.as_str(),
         s.config.frontend.detector.as_str(),
         s.seed,
         s.conditions.lighting.as_str()
@@ -219,7 +219,7 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
         m.insert(
             "run".into(),
             json!({
-                "mission": s.mission.name, "model": s.config.model.0.as_str(),
+                "mission": s.mission.name, "model": s.config.model.as_str(),
                 "detector": s.config.frontend.detector.as_str(), "seed": s.seed,
                 "lighting": s.conditions.lighting.as_str(), "snr_db": s.conditions.snr_db, "blur_px": s.conditions.blur_px,
                 "fps": s.fps, "coverage_factor_k": k,

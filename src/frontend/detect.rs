@@ -260,7 +260,8 @@ impl Bucketing {
     }
 }
 
-/// Scales keypoint coordinates (and sizes) by `f`, in place.
+/// Maps keypoints detected on an image resized by 1/`f` back to the original's pixels
+/// (coordinates, with the pixel-centre offset, and sizes), in place.
 ///
 /// # Errors
 /// OpenCV vector access errors.
@@ -268,10 +269,12 @@ pub fn scale_keypoints(kps: &mut Vector<KeyPoint>, f: f32) -> opencv::Result<()>
     if (f - 1.0).abs() < f32::EPSILON {
         return Ok(());
     }
+    // pixel centres: pixel i of the scaled image covers [i·f, (i+1)·f) of the original
+    let off = 0.5 * (f - 1.0);
     for i in 0..kps.len() {
         let mut kp = kps.get(i)?;
         let p = kp.pt();
-        kp.set_pt(opencv::core::Point2f::new(p.x * f, p.y * f));
+        kp.set_pt(opencv::core::Point2f::new(p.x * f + off, p.y * f + off));
         kp.set_size(kp.size() * f);
         kps.set(i, kp)?;
     }

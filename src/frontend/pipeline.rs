@@ -537,7 +537,11 @@ impl FrontEnd {
             self.cur.pts.clear();
             for &i in &self.bucketing.selected {
                 let c = self.cands[i];
-                self.cur.pts.push(Point2f::new(c.x * inv, c.y * inv));
+                // pixel centres: small pixel i covers full pixels [i/s, (i+1)/s)
+                let off = 0.5 * (inv - 1.0);
+                self.cur
+                    .pts
+                    .push(Point2f::new(c.x * inv + off, c.y * inv + off));
             }
             return Ok(());
         }

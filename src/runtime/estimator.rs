@@ -7,7 +7,7 @@ use super::{percentile, Stop};
 use crate::bridge::{pose_cov21, Sample, SensorRings, Unavailable};
 use crate::config::Config;
 use crate::core::{FrameInput, StepStatus};
-use crate::vo::VoTracker;
+use crate::vo::Tracker;
 use iceoryx2::prelude::*;
 use nalgebra::Vector2;
 use opencv::core::Mat;
@@ -33,6 +33,9 @@ pub struct EstimatorReport {
     pub step_ms_p99: f64,
     pub final_sigma_n_m: f64,
     pub final_sigma_e_m: f64,
+    /// With `model = "essential"`: what the forward pipeline did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub forward: Option<crate::forward::ForwardStats>,
 }
 
 const STEP_KEEP: usize = 1 << 16;
@@ -88,7 +91,7 @@ pub fn run(
         u.sigmas.u_yaw_rad.powi(2),
     ];
     let mut rings = SensorRings::default();
-    let mut vo: Option<VoTracker> = None;
+    let mut vo: Option<Tracker> = None;
     let mut st = Health {
         role: ROLE_ESTIMATOR,
         ..Health::default()
@@ -184,18 +187,7 @@ pub fn run(
                         st.flags &= !(flags::ATTITUDE_STALE | flags::ALTITUDE_STALE);
                         let (w, h) = (hd.width_px, hd.height_px);
                         if vo.is_none() {
-                            match cfg
-                                .estimator(w, h)
-                                .map_err(|e| e.to_string())
-                                .and_then(|ec| {
-                                    VoTracker::new(
-                                        ec,
-                                        cfg.frontend.clone(),
-                                        cfg.undistort(&ec.intrinsics),
-                                        Vector2::zeros(),
-                                    )
-                                    .map_err(|e| e.to_string())
-                                }) {
+                            match Tracker::new(cfg, w, h, Vector2::zeros()) {
                                 Ok(v) => vo = Some(v),
                                 Err(e) => {
                                     *failure.borrow_mut() =
@@ -304,5 +296,8 @@ pub fn run(
     s.sort_by(f64::total_cmp);
     rep.step_ms_p50 = percentile(&s, 0.5);
     rep.step_ms_p99 = percentile(&s, 0.99);
+    if let Some(Tracker::Forward(f)) = &vo {
+        rep.forward = Some(f.stats());
+    }
     Ok(rep)
 }

@@ -115,7 +115,9 @@ impl World {
     /// # Errors
     /// Texture or configuration errors.
     pub fn camera(&self) -> Result<SimCamera, String> {
-        let ec = self.settings.config.estimator(
+        // the camera's geometry and calibration uncertainty, whatever model estimates from it
+        let ec = self.settings.config.estimator_for(
+            crate::core::ModelKind::Attitude,
             self.settings.config.camera.width_px,
             self.settings.config.camera.height_px,
         )?;

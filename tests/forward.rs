@@ -1,0 +1,299 @@
+//! The forward/oblique camera pipeline (`model = "essential"`): rendered frames of a camera
+//! looking forward and 45° down over a flat ground, the lock-step SITL flight, its stated
+//! covariance over seeds, and `vouch run` end to end.
+
+mod common;
+
+use nalgebra::{Vector2, Vector3};
+use std::path::Path;
+use std::process::Command;
+use vouch::config::{Config, ModelChoice, MountKind};
+use vouch::core::{Attitude, FrameInput, StepStatus};
+use vouch::forward::EssentialTracker;
+
+fn forward_config(tilt_deg: f64) -> Config {
+    let mut c = Config {
+        model: ModelChoice::Essential,
+        ..Config::default()
+    };
+    c.camera.width_px = 640;
+    c.camera.height_px = 480;
+    c.camera.focal_px = Some(554.0);
+    c.camera.mount = MountKind::Forward;
+    c.camera.mount_pitch_deg = -tilt_deg;
+    c
+}
+
+struct Rig {
+    scene: common::Scene,
+    tracker: EssentialTracker,
+}
+
+fn rig(cfg: &Config) -> Rig {
+    let tex = vouch_sim::GroundTexture::procedural(3, 4096, 0.05).expect("texture");
+    let mut scene = common::Scene::new(&tex, 640, 480, 554.0);
+    scene.cam.r_cam_to_body = cfg.mount().r_cam_to_body;
+    let intr = cfg.intrinsics(640, 480).expect("intrinsics");
+    let tracker = EssentialTracker::new(cfg, &intr, Vector2::zeros()).expect("tracker");
+    Rig { scene, tracker }
+}
+
+/// 1 m per frame at 30 m, heading 30°: the floor step (rangefinder height + the floor's
+/// homography, normal from the attitude) follows the track to 0.3 % of the distance (measured
+/// 0.057 m after 19 m), inside its stated 3σ.
+#[test]
+fn floor_steps_follow_an_oblique_flight() {
+    let cfg = forward_config(45.0);
+    let mut r = rig(&cfg);
+    let yaw = 30f64.to_radians();
+    let att = Attitude::from_deg(1.0, -3.0, 30.0);
+    let h = 30.0;
+    let mut last = None;
+    for i in 0..20u32 {
+        let d = f64::from(i);
+        let pos = Vector3::new(d * yaw.cos(), d * yaw.sin(), -h);
+        let img = r.scene.render(pos, att);
+        let out = r
+            .tracker
+            .process(
+                u64::from(i) * 100_000,
+                &img,
+                FrameInput {
+                    attitude: att,
+                    depth_m: h,
+                },
+            )
+            .expect("process");
+        if let Some(o) = out {
+            assert_eq!(o.status, StepStatus::Updated, "frame {i}");
+            last = Some((o, pos));
+        }
+    }
+    let (o, truth) = last.expect("steps");
+    let err = (o.pos_ne_m - Vector2::new(truth.x, truth.y)).norm();
+    println!(
+        "error {err:.3} m after 19 m; σ {:.3}/{:.3} m",
+        o.cov.sigma_n_m(),
+        o.cov.sigma_e_m()
+    );
+    assert!(err < 0.19, "error {err:.3} m after 19 m (1 % = 0.19 m)");
+    assert!(err < 3.0 * o.cov.sigma_n_m().max(o.cov.sigma_e_m()));
+    assert_eq!(r.tracker.stats().no_floor, 0);
+}
+
+/// A hovering camera (no translation, the attitude wobbling): the floor normal is not
+/// observable from the homography then; with the attitude's normal the step is solved anyway
+/// and is zero (before the normal was taken from the attitude, every hover pair failed).
+#[test]
+fn a_hovering_camera_gives_zero_steps() {
+    let cfg = forward_config(45.0);
+    let mut r = rig(&cfg);
+    let pos = Vector3::new(5.0, -3.0, -20.0);
+    let mut updated = 0;
+    let mut last = Vector2::zeros();
+    for i in 0..10u32 {
+        let w = f64::from(i).sin();
+        let att = Attitude::from_deg(0.5 * w, -2.0 + 0.5 * w, 10.0 + w);
+        let img = r.scene.render(pos, att);
+        if let Some(o) = r
+            .tracker
+            .process(
+                u64::from(i) * 100_000,
+                &img,
+                FrameInput {
+                    attitude: att,
+                    depth_m: 20.0,
+                },
+            )
+            .expect("process")
+        {
+            updated += usize::from(o.status == StepStatus::Updated);
+            last = o.pos_ne_m;
+        }
+    }
+    assert_eq!(updated, 9, "every hover pair gives a step");
+    assert!(last.norm() < 0.05, "hover drift {:.3} m", last.norm());
+}
+
+/// The essential matrix on the same oblique floor flight: the reason the floor step is used
+/// over a floor. E's translation direction, compared with the truth's, is printed per step;
+/// the floor step must be the better of the two.
+#[test]
+fn over_a_floor_the_homography_beats_the_essential_matrix() {
+    let cfg = forward_config(45.0);
+    let r = rig(&cfg);
+    let mut fe = vouch::frontend::FrontEnd::new(
+        vouch::underwater::essential_frontend(
+            vouch::frontend::DetectorKind::Akaze,
+            1000,
+            0.8,
+            0.5,
+            None,
+        ),
+        None,
+    )
+    .expect("front end");
+    let k = [[554.0, 0.0, 320.0], [0.0, 554.0, 240.0], [0.0, 0.0, 1.0]];
+    let att = Attitude::from_deg(1.0, -3.0, 30.0);
+    let r_nc = att.r_body_to_ned() * cfg.mount().r_cam_to_body;
+    let yaw = 30f64.to_radians();
+    let truth_dir = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
+    let (mut e_bad, mut f_bad, mut steps) = (0, 0, 0);
+    for i in 0..20u32 {
+        let d = f64::from(i);
+        let img = r
+            .scene
+            .render(Vector3::new(d * yaw.cos(), d * yaw.sin(), -30.0), att);
+        fe.push_frame(&img).expect("push");
+        if i == 0 {
+            continue;
+        }
+        let (src, dst) = fe.correspondences();
+        let (src, dst) = (src.clone(), dst.clone());
+        steps += 1;
+        let e = vouch::underwater::essential_step(
+            &src,
+            &dst,
+            &k,
+            2.0,
+            40.0,
+            opencv::calib3d::USAC_DEFAULT,
+        )
+        .expect("opencv");
+        let e_deg = e.map_or(180.0, |s| {
+            (r_nc * s.t_unit)
+                .dot(&truth_dir)
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees()
+        });
+        let n_cam = r_nc.transpose() * Vector3::z();
+        let f = vouch::underwater::plane_step(
+            &src,
+            &dst,
+            &k,
+            &n_cam,
+            30.0,
+            Some(&nalgebra::Matrix3::identity()),
+        )
+        .expect("opencv");
+        let f_deg = f.map_or(180.0, |p| {
+            (r_nc * p.c_m.normalize())
+                .dot(&truth_dir)
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees()
+        });
+        println!("step {i}: direction error E {e_deg:6.1}°, floor {f_deg:5.2}°");
+        e_bad += usize::from(e_deg > 10.0);
+        f_bad += usize::from(f_deg > 10.0);
+    }
+    println!("steps off by more than 10°: E {e_bad} of {steps}, floor {f_bad} of {steps}");
+    assert_eq!(f_bad, 0);
+    assert!(e_bad > f_bad);
+}
+
+#[test]
+fn speed_scale_needs_a_speed() {
+    let text = "model = \"essential\"\n[essential]\nscale = \"speed\"\n";
+    let e = Config::parse(text, Path::new("f.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("essential.speed_m_s"), "{e}");
+    let e = Config::parse("[essential]\ndetecter = \"orb\"\n", Path::new("f.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("detecter"), "{e}");
+}
+
+fn sim_settings(seed: u64) -> vouch::sitl::SimSettings {
+    let mut a = vouch::cli::sim::SimArgs::with_defaults("delivery", seed, std::env::temp_dir());
+    a.config =
+        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/companion/sim-forward.toml"));
+    a.fps = 10.0;
+    vouch::cli::sim::settings(&a).expect("settings")
+}
+
+/// The lock-step SITL delivery flight with the forward camera: measured RMSE 0.205 m over 60 m,
+/// length error +0.33 %, no failed pair (hover at both ends included).
+#[test]
+fn sitl_delivery_with_the_forward_camera() {
+    let o = vouch::sitl::run(&sim_settings(1), &mut |_, _| {}).expect("flight");
+    let s = vouch::sitl::summarize(&o);
+    println!("{s:?}");
+    assert_eq!(s.failed_pairs, 0);
+    assert!(s.rmse_m < 0.5, "RMSE {:.3} m", s.rmse_m);
+    assert!(
+        s.length_error_pct.abs() < 1.0,
+        "{:.2} %",
+        s.length_error_pct
+    );
+    assert_eq!(s.accepted_by_ekf, 1.0);
+}
+
+/// The stated covariance of the forward pipeline over 10 seeded flights (each with its own
+/// calibration error, sensor noise and texture): measured k2 0.967, NEES 1.89 over 20 flights
+/// (`vouch montecarlo --config configs/companion/sim-forward.toml --detectors akaze`).
+#[test]
+fn forward_k2_coverage_over_10_seeds_between_090_and_099() {
+    let (mut c2, mut nees) = (0.0, 0.0);
+    let n = 10;
+    for seed in 0..n {
+        let o = vouch::sitl::run(&sim_settings(500 + seed), &mut |_, _| {}).expect("flight");
+        let s = vouch::sitl::summarize(&o);
+        println!(
+            "seed {}: final err {:.3} m, σ {:.3}/{:.3}, k2 {:.3}, NEES {:.2}",
+            500 + seed,
+            s.final_error_m,
+            s.final_sigma_n_m,
+            s.final_sigma_e_m,
+            s.coverage_k2,
+            s.nees_mean
+        );
+        c2 += s.coverage_k2;
+        nees += s.nees_mean;
+    }
+    let nf = n as f64;
+    println!("over {n} seeds: k2 {:.3}, NEES {:.2}", c2 / nf, nees / nf);
+    assert!((0.90..=0.99).contains(&(c2 / nf)), "k2 {:.3}", c2 / nf);
+}
+
+/// `vouch run` with `model = "essential"` over iceoryx2 and MAVLink to the simulated autopilot.
+#[test]
+fn vouch_run_with_the_forward_camera() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let p = format!("vf{}_", std::process::id());
+    let out = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args([
+            "run",
+            "--config",
+            "configs/companion/sim-forward.toml",
+            "--duration-s",
+            "12",
+            "--ipc-prefix",
+            &p,
+            "--json",
+        ])
+        .current_dir(root)
+        .output()
+        .expect("vouch run");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(s["errors"].as_array().map(Vec::len), Some(0), "{s}");
+    let w = &s["world"];
+    let received = w["poses_received"].as_u64().unwrap_or(0);
+    assert!(received >= 30, "only {received} poses in 12 s: {s}");
+    assert_eq!(w["poses_accepted_by_ekf"].as_u64(), Some(received), "{s}");
+    assert!(w["rmse_m"].as_f64().unwrap_or(f64::NAN) < 1.0, "{s}");
+    assert!(
+        s["estimator_role"]["forward"]["steps"]
+            .as_u64()
+            .unwrap_or(0)
+            >= 30,
+        "{s}"
+    );
+}
