@@ -163,7 +163,8 @@ fn limits(v: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-/// Writes the trajectory figure to `path`.
+/// Writes the trajectory figure to `path`; the error panels' x axis is the epochs' time in
+/// seconds, labelled `time_label`.
 ///
 /// # Errors
 /// OpenCV drawing or writing errors.
@@ -172,6 +173,7 @@ pub fn trajectory_png(
     epochs: &[Epoch],
     k: f64,
     title: &str,
+    time_label: &str,
 ) -> opencv::Result<()> {
     let mut img = Mat::new_size_with_default(Size::new(1400, 760), CV_8UC3, Scalar::all(255.0))?;
     let font = imgproc::FONT_HERSHEY_SIMPLEX;
@@ -295,7 +297,7 @@ pub fn trajectory_png(
         ax.frame(
             &mut img,
             &format!("{name} error [m] and +/-{k} sigma"),
-            "time since VO start [s]",
+            time_label,
             "err[m]",
         )?;
         let pts: Vec<(f64, f64)> = t.iter().copied().zip(err.iter().copied()).collect();

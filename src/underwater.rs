@@ -394,6 +394,59 @@ pub fn error_stats(est: &[Vector2<f64>], gt: &[Vector2<f64>]) -> (f64, f64, f64)
 mod tests {
     use super::*;
 
+    /// Identical steps have no spread; steps whose translation direction alternates ±a about
+    /// a constant one give 2a² (half the mean square of their 2a differences: for white noise
+    /// of variance σ² the estimate is σ², an alternating jitter is its worst case), and the
+    /// rotation's stays zero.
+    #[test]
+    fn step_spread_measures_the_jitter_of_consecutive_steps() {
+        let mut sp = StepSpread::default();
+        let base = EssentialStep {
+            r: Matrix3::identity(),
+            t_unit: Vector3::z(),
+            inliers: 100,
+            clipped: false,
+        };
+        let mut last = None;
+        for _ in 0..10 {
+            last = sp.update(&base);
+        }
+        assert!(last.expect("spread").norm() < 1e-15);
+        let a = 0.01;
+        let mut sp = StepSpread::default();
+        for i in 0..20 {
+            let s = if i % 2 == 0 { a } else { -a };
+            let st = EssentialStep {
+                t_unit: Vector3::new(s, 0.0, 1.0).normalize(),
+                ..base
+            };
+            last = sp.update(&st);
+        }
+        let v = last.expect("spread");
+        let tangent = v[3] + v[4];
+        assert!((tangent / (a * a) - 2.0).abs() < 0.05, "spread {v:?}");
+        assert!(v[0] + v[1] + v[2] < 1e-15);
+    }
+
+    /// Candidates near one normal and scattered others: the one most agree on wins, averaged.
+    #[test]
+    fn consensus_normal_picks_the_shared_floor() {
+        let floor = Vector3::new(0.0, 0.5f64.cos(), 0.5f64.sin());
+        let mut c = vec![
+            Vector3::new(0.3, 0.9, 0.1).normalize(),
+            Vector3::new(-0.5, 0.6, 0.4).normalize(),
+            Vector3::new(0.1, 0.2, 0.9).normalize(),
+        ];
+        for i in 0..5 {
+            let d = 0.01 * (f64::from(i) - 2.0);
+            c.push((floor + Vector3::new(d, 0.0, -d)).normalize());
+        }
+        let (n, agree) = consensus_normal(&c, 5.0).expect("normal");
+        assert_eq!(agree, 5);
+        assert!(n.dot(&floor) > 0.9999, "{n:?}");
+        assert!(consensus_normal(&[], 5.0).is_none());
+    }
+
     #[test]
     fn alignment_recovers_a_similarity() {
         let gt: Vec<Vector2<f64>> = (0..20)
@@ -547,6 +600,66 @@ pub fn step_covariance(
     let jtr: nalgebra::SVector<f64, 5> = (j.transpose() * rf).fixed_view::<5, 1>(0, 0).into_owned();
     let dtheta_df = -(inv * jtr);
     Some((inv * sigma2, dtheta_df, sigma2.sqrt(), n))
+}
+
+/// Type A spread of the steps' 5 dof along the sequence (causal): for a vehicle whose motion
+/// changes little from one frame to the next, half the mean squared difference of consecutive
+/// steps' parameters (rotation vector; translation direction in the current step's tangent
+/// basis) estimates each parameter's per-step noise, whatever its cause (calibration, rolling
+/// shutter, bad matches) — and counts true changes of the motion too (conservative).
+#[derive(Clone, Debug, Default)]
+pub struct StepSpread {
+    prev: Option<(Vector3<f64>, Vector3<f64>)>,
+    diffs: std::collections::VecDeque<nalgebra::SVector<f64, 5>>,
+}
+
+impl StepSpread {
+    /// Differences kept.
+    pub const WINDOW: usize = 16;
+    /// Differences needed before a spread is stated.
+    pub const MIN: usize = 4;
+
+    /// Adds a step; returns the per-parameter variances once `MIN` differences are seen.
+    pub fn update(&mut self, st: &EssentialStep) -> Option<nalgebra::SVector<f64, 5>> {
+        let (r, t) = epipolar_rt(st);
+        let w = nalgebra::Rotation3::from_matrix_unchecked(r).scaled_axis();
+        if let Some((pw, pt)) = self.prev {
+            let (b1, b2) = tangent_basis(&t);
+            let dt = t - pt;
+            let d = nalgebra::SVector::<f64, 5>::from_column_slice(&[
+                w.x - pw.x,
+                w.y - pw.y,
+                w.z - pw.z,
+                b1.dot(&dt),
+                b2.dot(&dt),
+            ]);
+            if self.diffs.len() == Self::WINDOW {
+                self.diffs.pop_front();
+            }
+            self.diffs.push_back(d);
+        }
+        self.prev = Some((w, t));
+        if self.diffs.len() < Self::MIN {
+            return None;
+        }
+        let n = self.diffs.len() as f64;
+        Some(
+            self.diffs
+                .iter()
+                .map(|d| d.component_mul(d))
+                .sum::<nalgebra::SVector<f64, 5>>()
+                / (2.0 * n),
+        )
+    }
+}
+
+/// A step covariance raised, parameter by parameter, to at least the sequence's spread.
+pub fn with_spread(c: &StepCov, spread: &nalgebra::SVector<f64, 5>) -> StepCov {
+    let mut out = *c;
+    for i in 0..5 {
+        out[(i, i)] += (spread[i] - c[(i, i)]).max(0.0);
+    }
+    out
 }
 
 /// ∂t_c/∂θ: how the later camera's unit translation in the earlier camera's frame (the
@@ -792,24 +905,17 @@ impl PlaneFit<'_> {
         let mut j = nalgebra::DMatrix::<f64>::zeros(res.len(), self.np);
         for c in 0..self.np {
             let mut th = nalgebra::SVector::<f64, 8>::zeros();
-            th[c] = Self::EPS;
-            transfer_px(
-                self.s,
-                self.d,
-                k.0,
-                k.1,
-                plane_params(&r, &tau, &n, &th),
-                &mut scratch.0,
-            );
-            th[c] = -Self::EPS;
-            transfer_px(
-                self.s,
-                self.d,
-                k.0,
-                k.1,
-                plane_params(&r, &tau, &n, &th),
-                &mut scratch.1,
-            );
+            for (sign, out) in [(1.0, &mut scratch.0), (-1.0, &mut scratch.1)] {
+                th[c] = sign * Self::EPS;
+                transfer_px(
+                    self.s,
+                    self.d,
+                    k.0,
+                    k.1,
+                    plane_params(&r, &tau, &n, &th),
+                    out,
+                );
+            }
             for i in 0..res.len() {
                 j[(i, c)] = (scratch.0[i] - scratch.1[i]) / (2.0 * Self::EPS);
             }
@@ -1002,6 +1108,58 @@ pub fn plane_step(
         calib_sens,
         normal_sens,
     }))
+}
+
+/// The floor normals (unit, camera frame) the decomposition of this pair's homography allows
+/// with the floor below the camera (y down: n_y > 0) and in front of it (n_z ≥ 0); pairs
+/// with too little translation (|t/d| < `min_tau`) tell nothing about the normal.
+///
+/// # Errors
+/// OpenCV errors.
+pub fn floor_normal_candidates(
+    src: &Vector<Point2f>,
+    dst: &Vector<Point2f>,
+    k: &[[f64; 3]; 3],
+    min_tau: f64,
+) -> opencv::Result<Vec<Vector3<f64>>> {
+    let mut out = Vec::new();
+    if src.len() < 8 {
+        return Ok(out);
+    }
+    let mut mask = Mat::default();
+    let h = calib3d::find_homography(src, dst, &mut mask, calib3d::RANSAC, 2.0)?;
+    if h.rows() != 3 || h.cols() != 3 || cvcore::count_non_zero(&mask)? < 8 {
+        return Ok(out);
+    }
+    let km = Mat::from_slice_2d(k)?;
+    let (mut rs, mut ts, mut ns) = (
+        Vector::<Mat>::new(),
+        Vector::<Mat>::new(),
+        Vector::<Mat>::new(),
+    );
+    let n = calib3d::decompose_homography_mat(&h, &km, &mut rs, &mut ts, &mut ns)?;
+    for i in 0..n.max(0) as usize {
+        let (t, nn) = (ts.get(i)?, ns.get(i)?);
+        let tv = Vector3::new(*t.at::<f64>(0)?, *t.at::<f64>(1)?, *t.at::<f64>(2)?);
+        let nv = Vector3::new(*nn.at::<f64>(0)?, *nn.at::<f64>(1)?, *nn.at::<f64>(2)?).normalize();
+        if tv.norm() >= min_tau && nv.y > 0.0 && nv.z >= 0.0 {
+            out.push(nv);
+        }
+    }
+    Ok(out)
+}
+
+/// The normal most candidates agree on (within `tol_deg`), averaged over those that agree,
+/// with how many did. The floor's true normal is the same in every pair; a decomposition's
+/// spurious one moves with the motion.
+pub fn consensus_normal(cands: &[Vector3<f64>], tol_deg: f64) -> Option<(Vector3<f64>, usize)> {
+    let c = tol_deg.to_radians().cos();
+    let best = cands
+        .iter()
+        .map(|a| (a, cands.iter().filter(|b| a.dot(b) >= c).count()))
+        .max_by_key(|(_, n)| *n)?;
+    let sum: Vector3<f64> = cands.iter().filter(|b| best.0.dot(b) >= c).sum();
+    Some((sum.normalize(), best.1))
 }
 
 /// The step length of [`plane_step`] and the floor normal found.

@@ -41,6 +41,7 @@ fn subvo_eval_rejects_the_calibration_and_tracks_the_crawler() {
     // over the sequence (a fixed bug) 0.6 m — that regression fails this
     assert!(rmse < 0.25, "RMSE {rmse} m");
     assert!(out.join("trajectory_orb.csv").exists());
+    assert!(out.join("trajectory_orb.png").exists());
     // the stated covariance of this mode and its measured coverage are reported
     assert!(
         r["coverage_k2"]
@@ -87,6 +88,46 @@ fn subvo_eval_rejects_the_calibration_and_tracks_the_crawler() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("2 ground-truth rows for 3 images"));
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(&bad);
+}
+
+fn eval_json(args: &[&str]) -> (serde_json::Value, String) {
+    let ds = common::shared_data("subvo-part1");
+    let out = std::env::temp_dir().join(format!(
+        "vouch-eval-{}-{}",
+        std::process::id(),
+        args.join("").replace(['-', ':'], "")
+    ));
+    let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .arg("eval")
+        .args(args)
+        .args(["--json", "--dataset"])
+        .arg(&ds)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run");
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "{err}");
+    let _ = std::fs::remove_dir_all(&out);
+    (serde_json::from_slice(&o.stdout).expect("json"), err)
+}
+
+/// The crawler looks obliquely at a flat pool floor: the floor's homography with the normal
+/// the sequence agrees on (no ground truth, no tilt given) gives each step's rotation and
+/// direction better than E (ORB: measured 0.053 m against 0.110 m, GT step length as scale in
+/// both).
+#[test]
+fn subvo_floor_motion_beats_the_essential_matrix() {
+    let (e, _) = eval_json(&["--detector", "orb"]);
+    let (f, err) = eval_json(&["--detector", "orb", "--motion", "floor"]);
+    assert!(err.contains("floor normal from the sequence"), "{err}");
+    let (re, rf) = (
+        e["results"][0]["rmse_m"].as_f64().expect("rmse"),
+        f["results"][0]["rmse_m"].as_f64().expect("rmse"),
+    );
+    println!("ORB RMSE: E {re:.3} m, floor {rf:.3} m");
+    assert!(rf < re, "floor {rf:.3} m vs E {re:.3} m");
+    assert_eq!(f["results"][0]["failed_pairs"], 0);
 }
 
 /// Metric scale from the floor homography and a known camera height, on rendered frames of a

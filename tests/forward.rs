@@ -5,6 +5,7 @@
 mod common;
 
 use nalgebra::{Vector2, Vector3};
+use opencv::prelude::*;
 use std::path::Path;
 use std::process::Command;
 use vouch::config::{Config, ModelChoice, MountKind};
@@ -191,6 +192,46 @@ fn over_a_floor_the_homography_beats_the_essential_matrix() {
     println!("steps off by more than 10°: E {e_bad} of {steps}, floor {f_bad} of {steps}");
     assert_eq!(f_bad, 0);
     assert!(e_bad > f_bad);
+}
+
+/// A black frame in the middle is a counted no-estimate, not an error, and the next frame
+/// pairs with the last good one.
+#[test]
+fn a_dark_frame_is_a_no_estimate_and_tracking_resumes() {
+    let cfg = forward_config(45.0);
+    let mut r = rig(&cfg);
+    let att = Attitude::from_deg(0.0, 0.0, 0.0);
+    let mut statuses = Vec::new();
+    for i in 0..4u32 {
+        let pos = Vector3::new(0.5 * f64::from(i), 0.0, -20.0);
+        let mut img = r.scene.render(pos, att);
+        if i == 2 {
+            img.set_to(&opencv::core::Scalar::all(0.0), &opencv::core::no_array())
+                .expect("black");
+        }
+        let out = r
+            .tracker
+            .process(
+                u64::from(i) * 100_000,
+                &img,
+                FrameInput {
+                    attitude: att,
+                    depth_m: 20.0,
+                },
+            )
+            .expect("no error for a dark frame");
+        statuses.push(out.map(|o| o.status));
+    }
+    assert_eq!(statuses[0], None);
+    assert_eq!(statuses[1], Some(StepStatus::Updated));
+    assert!(
+        matches!(statuses[2], Some(StepStatus::NoEstimate(n)) if n.as_str() == "dark"),
+        "{statuses:?}"
+    );
+    assert_eq!(statuses[3], Some(StepStatus::Updated));
+    // frame 3 paired with frame 1: 1 m north in one step
+    let p = r.tracker.position_ne_m();
+    assert!((p.x - 1.5).abs() < 0.05 && p.y.abs() < 0.05, "{p:?}");
 }
 
 #[test]

@@ -33,9 +33,11 @@ pub struct EvalArgs {
     /// above a flat floor — a metric scale without ground truth).
     #[arg(long, default_value = "gt")]
     pub scale: String,
-    /// With --scale floor:H: the optical axis's angle below the horizontal, degrees.
-    #[arg(long, default_value_t = 30.0)]
-    pub camera_tilt_deg: f64,
+    /// With --scale floor:H or --motion floor: the optical axis's angle below the horizontal,
+    /// degrees. Not given: the floor's normal is estimated from the sequence (the normal most
+    /// pairs' homography decompositions agree on).
+    #[arg(long)]
+    pub camera_tilt_deg: Option<f64>,
     /// Horizontal field of view for the nominal camera used when the calibration fails validation, degrees.
     #[arg(long, default_value_t = 80.0)]
     pub hfov_deg: f64,
@@ -56,6 +58,16 @@ pub struct EvalArgs {
     /// step's), or "forward" (t along +z, the optical axis).
     #[arg(long, default_value = "none", value_parser = ["smooth", "forward", "none"])]
     pub sign_prior: String,
+    /// Per-step noise of the stated covariance: "residuals" (the inliers' Sampson residuals
+    /// through the pose solution) or "sequence" (at least the Type A spread of consecutive steps'
+    /// parameters along the sequence, causal, no ground truth).
+    #[arg(long, default_value = "residuals", value_parser = ["residuals", "sequence"])]
+    pub step_noise: String,
+    /// Motion of each step: "essential" (E, recoverPose: the thesis's) or "floor" (the
+    /// floor's homography with the normal of --camera-tilt-deg, rotation and t/d by
+    /// Gauss–Newton: for a camera over a planar floor, where E is ambiguous).
+    #[arg(long, default_value = "essential", value_parser = ["essential", "floor"])]
+    pub motion: String,
     /// Skip the underwater preprocessing (eq 2.17).
     #[arg(long)]
     pub no_preprocess: bool,
@@ -105,6 +117,11 @@ pub struct Solve {
     pub floor: Option<(f64, nalgebra::Vector3<f64>)>,
     /// Relative standard uncertainty of the focal length in use.
     pub u_focal_rel: f64,
+    /// Raise each step's covariance to the sequence's Type A spread ([`StepSpread`]).
+    pub sequence_spread: bool,
+    /// Rotation and direction of each step from the floor's homography with this normal
+    /// (camera frame) instead of from E.
+    pub floor_motion: Option<nalgebra::Vector3<f64>>,
 }
 
 /// Detects and matches every consecutive pair of the dataset.
@@ -178,13 +195,39 @@ pub fn solve_trajectory(
     let (mut failed, mut ms_e) = (0, Vec::new());
     let mut prev_t: Option<nalgebra::Vector3<f64>> = None;
     let mut flips = 0usize;
+    let mut spread = crate::underwater::StepSpread::default();
     for i in range {
         let (src, dst) = &m.pairs[i];
         let t1 = Instant::now();
-        let step = essential_step(src, dst, k, sv.tau_px, 40.0, sv.method)
+        let mut step = essential_step(src, dst, k, sv.tau_px, 40.0, sv.method)
             .map_err(|e| CliError::failed(e.to_string()))?;
+        if let Some(n) = sv.floor_motion {
+            // the floor's step with the configured normal: rotation and direction from the
+            // plane (E of a planar scene is ambiguous; a turn on the spot leaves E undefined)
+            let fl = crate::underwater::plane_step(
+                src,
+                dst,
+                k,
+                &n,
+                1.0,
+                Some(&nalgebra::Matrix3::identity()),
+            )
+            .map_err(|e| CliError::failed(e.to_string()))?;
+            if let Some(f) = fl {
+                let t = f.c_m.norm();
+                step = Some(crate::underwater::EssentialStep {
+                    r: f.r,
+                    t_unit: if t > 1e-12 { f.c_m / t } else { f.c_m },
+                    inliers: f.inliers,
+                    clipped: false,
+                });
+            }
+        }
         let s_m = match sv.floor {
             Some((h, n)) => {
+                // the length from the pair's own floor solution (its normal free; the fixed
+                // sequence normal of --motion floor gave worse lengths: Sim(2) ATE 0.17–0.33 m
+                // against 0.075–0.11 m on SUBVO)
                 let s = crate::underwater::plane_scale(src, dst, k, &n, h)
                     .map_err(|e| CliError::failed(e.to_string()))?
                     .map(|(s, _)| s);
@@ -215,7 +258,11 @@ pub fn solve_trajectory(
                     flips += 1;
                 }
                 prev_t = Some(st.t_unit);
-                let c = step_covariance(src, dst, k, &st, sv.tau_px);
+                let spread_var = spread.update(&st);
+                let mut c = step_covariance(src, dst, k, &st, sv.tau_px);
+                if let (true, Some(v), Some(c)) = (sv.sequence_spread, spread_var, c.as_mut()) {
+                    c.0 = crate::underwater::with_spread(&c.0, &v);
+                }
                 if let Some((_, _, s_px, _)) = c {
                     sigma_px.push(s_px);
                 } else {
@@ -318,10 +365,8 @@ pub fn method_of(name: &str) -> i32 {
     }
 }
 
-/// `--scale floor:H`: the camera H m above a flat floor, its optical axis `--camera-tilt-deg`
-/// below the horizontal (camera x right, y down, z forward: the floor normal is then
-/// (0, cos tilt, sin tilt)).
-fn floor_of(a: &EvalArgs) -> Result<Option<(f64, nalgebra::Vector3<f64>)>, CliError> {
+/// `--scale floor:H`: the camera H m above a flat floor.
+fn floor_of(a: &EvalArgs) -> Result<Option<f64>, CliError> {
     let Some(h) = a.scale.strip_prefix("floor:") else {
         if a.scale != "gt" && a.scale.parse::<f64>().is_err() {
             return Err(CliError::usage(format!(
@@ -335,8 +380,44 @@ fn floor_of(a: &EvalArgs) -> Result<Option<(f64, nalgebra::Vector3<f64>)>, CliEr
         h.parse().ok().filter(|v: &f64| *v > 0.0).ok_or_else(|| {
             CliError::usage(format!("--scale floor:{h}: height must be positive, m"))
         })?;
-    let t = a.camera_tilt_deg.to_radians();
-    Ok(Some((h, nalgebra::Vector3::new(0.0, t.cos(), t.sin()))))
+    Ok(Some(h))
+}
+
+/// The floor's normal (camera frame) the sequence's pairs agree on: the decompositions of
+/// their homographies that put the floor below and in front of the camera, the normal most of
+/// them share within 5° (a spurious solution moves with the motion, the floor does not).
+fn sequence_normal(
+    m: &PairMatches,
+    k: &[[f64; 3]; 3],
+    det: DetectorKind,
+) -> Result<nalgebra::Vector3<f64>, CliError> {
+    let mut cands = Vec::new();
+    for (src, dst) in &m.pairs {
+        cands.extend(
+            crate::underwater::floor_normal_candidates(src, dst, k, 0.02)
+                .map_err(|e| CliError::failed(e.to_string()))?,
+        );
+    }
+    let (n, agree) = crate::underwater::consensus_normal(&cands, 5.0).ok_or_else(|| {
+        CliError::failed(
+            "no pair's homography gives a floor normal: give --camera-tilt-deg".to_string(),
+        )
+    })?;
+    eprintln!(
+        "eval: {}: floor normal from the sequence ({agree} of {} candidates agree within 5°): optical axis {:.1}° below the floor's plane, roll {:.1}°",
+        det.as_str(),
+        cands.len(),
+        n.z.atan2(n.y).to_degrees(),
+        n.x.atan2(n.y).to_degrees()
+    );
+    Ok(n)
+}
+
+/// The floor's normal in the camera frame (x right, y down, z forward) for an optical axis
+/// `tilt_deg` below the horizontal.
+fn tilt_normal(tilt_deg: f64) -> nalgebra::Vector3<f64> {
+    let t = tilt_deg.to_radians();
+    nalgebra::Vector3::new(0.0, t.cos(), t.sin())
 }
 
 fn eval_one(
@@ -347,13 +428,24 @@ fn eval_one(
     scale_px: f64,
 ) -> Result<Run, CliError> {
     let m = match_pairs(ds, det, !a.no_preprocess, scale_px)?;
+    let floor_h = floor_of(a)?;
+    let normal = if floor_h.is_some() || a.motion == "floor" {
+        Some(match a.camera_tilt_deg {
+            Some(t) => tilt_normal(t),
+            None => sequence_normal(&m, k, det)?,
+        })
+    } else {
+        None
+    };
     let sv = Solve {
         tau_px: a.ransac_threshold,
         method: method_of(&a.estimator),
         sign_prior: a.sign_prior.clone(),
         fixed_scale_m: a.scale.parse::<f64>().ok(),
-        floor: floor_of(a)?,
+        floor: floor_h.zip(normal),
         u_focal_rel: a.u_focal_rel,
+        sequence_spread: a.step_noise == "sequence",
+        floor_motion: if a.motion == "floor" { normal } else { None },
     };
     let tr = solve_trajectory(&m, ds, k, &sv, 0..m.pairs.len())?;
     Ok(Run {
@@ -476,8 +568,11 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         format!("constant {} m per frame", a.scale)
     } else if let Some(h) = a.scale.strip_prefix("floor:") {
         format!(
-            "floor homography, camera {h} m above a flat floor, tilted {}° down (metric, no ground truth)",
+            "floor homography, camera {h} m above a flat floor, {} (metric, no ground truth)",
             a.camera_tilt_deg
+                .map_or("floor normal from the sequence".to_string(), |t| format!(
+                    "tilted {t}° down"
+                ))
         )
     } else {
         "ground-truth step length (evaluation only)".to_string()
@@ -561,6 +656,44 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         }
         std::fs::write(a.out.join(format!("trajectory_{}.csv", r.detector)), csv)
             .map_err(|e| CliError::failed(e.to_string()))?;
+        // the figure shows what the coverage is computed on: start anchored, heading fitted;
+        // the dataset's Z is drawn as north (up), X as east (right); the time axis is frames
+        let epochs: Vec<crate::sitl::Epoch> = anchored
+            .iter()
+            .zip(&gt)
+            .enumerate()
+            .map(|(i, (e, g))| {
+                let c = cov_al
+                    .get(i)
+                    .copied()
+                    .unwrap_or_else(nalgebra::Matrix2::zeros);
+                crate::sitl::Epoch {
+                    t_us: i as u64 * 1_000_000,
+                    truth_ned_m: [g.y, g.x, 0.0],
+                    est_ned_m: [e.y, e.x, 0.0],
+                    sigma_n_m: c[(1, 1)].max(0.0).sqrt(),
+                    sigma_e_m: c[(0, 0)].max(0.0).sqrt(),
+                    cov_ne_m2: c[(0, 1)],
+                    inliers: 0,
+                    status: "ok",
+                    ms: 0.0,
+                }
+            })
+            .collect();
+        let png = a.out.join(format!("trajectory_{}.png", r.detector));
+        crate::plot::trajectory_png(
+            &png,
+            &epochs,
+            2.0,
+            &format!(
+                "{} on {}: RMSE {:.3} m (SE(2)); drawn with the start anchored and the heading fitted; Z up, X right",
+                r.detector,
+                a.dataset.display(),
+                stats.0
+            ),
+            "frame",
+        )
+        .map_err(|e| CliError::failed(format!("{}: {e}", png.display())))?;
         rows.push(json!({
             "detector": r.detector, "frames": ds.images.len(), "failed_pairs": r.failed,
             "rmse_m": stats.0, "mean_m": stats.1, "std_m": stats.2, "ate_se2_m": stats.0, "ate_sim2_m": ate_sim2, "sim2_scale": s,
@@ -575,6 +708,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         "protocol": "eq 2.18 RMSE after SE(2) alignment of the first-camera frame onto the ground truth (no scale); ate_sim2 also fits one global scale",
         "results": rows,
         "covariance": "per step from the inliers' Sampson residuals through the pose solution (Gauss-Newton, 5 dof), propagated through the composition to first order; no scale uncertainty (the scale is the ground truth's step length here). coverage_k2 / nees_mean: start anchored, first camera heading fitted (rotation about the first point)",
+        "step_noise": if a.step_noise == "sequence" { "residuals, raised per parameter to the Type A spread of consecutive steps (window 16, causal)" } else { "residuals" },
     });
     let text = serde_json::to_string_pretty(&j).unwrap_or_default();
     std::fs::write(a.out.join("summary.json"), &text)

@@ -212,7 +212,7 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
         s.conditions.lighting.as_str()
     );
     let png = a.out.join("trajectory.png");
-    crate::plot::trajectory_png(&png, &out.epochs, k, &title)
+    crate::plot::trajectory_png(&png, &out.epochs, k, &title, "time since VO start [s]")
         .map_err(|e| CliError::failed(format!("{}: {e}", png.display())))?;
     let mut j = serde_json::to_value(&sum).map_err(|e| CliError::failed(e.to_string()))?;
     if let Some(m) = j.as_object_mut() {

@@ -98,6 +98,8 @@ pub fn run(a: &TuneArgs) -> Result<(), CliError> {
             fixed_scale_m: None,
             floor: None,
             u_focal_rel: 0.0,
+            sequence_spread: false,
+            floor_motion: None,
         };
         let tr = solve_trajectory(&m, &ds, &k, &sv, range.clone())?;
         let g = &gt[range.start..=range.end];
