@@ -50,6 +50,15 @@ fn subvo_eval_rejects_the_calibration_and_tracks_the_crawler() {
         "{r}"
     );
     assert!(r["final_sigma_m"].as_f64().is_some_and(|s| s > 0.0), "{r}");
+    // relative error per travelled distance (the crawler drives ≈ 3 m in part 1)
+    let path = r["path_m"].as_f64().expect("path");
+    assert!((2.0..4.0).contains(&path), "{r}");
+    assert!(
+        r["final_error_pct_of_path"]
+            .as_f64()
+            .is_some_and(f64::is_finite),
+        "{r}"
+    );
     // our ATE against evo's (an independent implementation, PyPI) on the same trajectory file
     let peer = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/evo_ate.py");
     let e = Command::new("python3")

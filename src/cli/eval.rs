@@ -627,6 +627,12 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         let (cov_k2, nees, n_cov) = coverage_2d(&anchored, &gt, &cov_al);
         let final_sigma = cov_al.last().map_or(f64::NAN, |c| c.trace().sqrt());
         let ate_sim2 = error_stats(&sim2, &gt).0;
+        // relative error per travelled distance: the final error over the true path length
+        let path_m: f64 = gt.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+        let final_err = match (se2.last(), gt.last()) {
+            (Some(e), Some(g)) => (e - g).norm(),
+            _ => f64::NAN,
+        };
         let med = |v: &[f64]| {
             let mut m = v.to_vec();
             m.sort_by(f64::total_cmp);
@@ -698,7 +704,8 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             "detector": r.detector, "frames": ds.images.len(), "failed_pairs": r.failed,
             "rmse_m": stats.0, "mean_m": stats.1, "std_m": stats.2, "ate_se2_m": stats.0, "ate_sim2_m": ate_sim2, "sim2_scale": s,
             "ms_per_frame": ms_med, "mirrored_axes": mirror, "coverage_k2": cov_k2, "nees_mean": nees,
-            "coverage_epochs": n_cov, "final_sigma_m": final_sigma, "steps_without_covariance": r.no_cov, "steps_without_floor": r.no_floor,
+            "coverage_epochs": n_cov, "path_m": path_m, "final_error_m": final_err,
+            "final_error_pct_of_path": 100.0 * final_err / path_m, "final_sigma_m": final_sigma, "steps_without_covariance": r.no_cov, "steps_without_floor": r.no_floor,
             "sampson_sigma_px_median": r.sigma_px, "sign_flips": r.flips,
         }));
     }
