@@ -30,6 +30,28 @@ struct Rig {
     tracker: EssentialTracker,
 }
 
+impl Rig {
+    /// Frame `i` (10 fps) with the attitude and height it was taken at.
+    fn feed(
+        &mut self,
+        i: u32,
+        img: &opencv::core::Mat,
+        att: Attitude,
+        h: f64,
+    ) -> Option<vouch::core::StepOutput> {
+        self.tracker
+            .process(
+                u64::from(i) * 100_000,
+                img,
+                FrameInput {
+                    attitude: att,
+                    depth_m: h,
+                },
+            )
+            .expect("process")
+    }
+}
+
 fn rig(cfg: &Config) -> Rig {
     let tex = vouch_sim::GroundTexture::procedural(3, 4096, 0.05).expect("texture");
     let mut scene = common::Scene::new(&tex, 640, 480, 554.0);
@@ -54,17 +76,7 @@ fn floor_steps_follow_an_oblique_flight() {
         let d = f64::from(i);
         let pos = Vector3::new(d * yaw.cos(), d * yaw.sin(), -h);
         let img = r.scene.render(pos, att);
-        let out = r
-            .tracker
-            .process(
-                u64::from(i) * 100_000,
-                &img,
-                FrameInput {
-                    attitude: att,
-                    depth_m: h,
-                },
-            )
-            .expect("process");
+        let out = r.feed(i, &img, att, h);
         if let Some(o) = out {
             assert_eq!(o.status, StepStatus::Updated, "frame {i}");
             last = Some((o, pos));
@@ -96,18 +108,7 @@ fn a_hovering_camera_gives_zero_steps() {
         let w = f64::from(i).sin();
         let att = Attitude::from_deg(0.5 * w, -2.0 + 0.5 * w, 10.0 + w);
         let img = r.scene.render(pos, att);
-        if let Some(o) = r
-            .tracker
-            .process(
-                u64::from(i) * 100_000,
-                &img,
-                FrameInput {
-                    attitude: att,
-                    depth_m: 20.0,
-                },
-            )
-            .expect("process")
-        {
+        if let Some(o) = r.feed(i, &img, att, 20.0) {
             updated += usize::from(o.status == StepStatus::Updated);
             last = o.pos_ne_m;
         }
@@ -209,17 +210,7 @@ fn a_dark_frame_is_a_no_estimate_and_tracking_resumes() {
             img.set_to(&opencv::core::Scalar::all(0.0), &opencv::core::no_array())
                 .expect("black");
         }
-        let out = r
-            .tracker
-            .process(
-                u64::from(i) * 100_000,
-                &img,
-                FrameInput {
-                    attitude: att,
-                    depth_m: 20.0,
-                },
-            )
-            .expect("no error for a dark frame");
+        let out = r.feed(i, &img, att, 20.0);
         statuses.push(out.map(|o| o.status));
     }
     assert_eq!(statuses[0], None);
