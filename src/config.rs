@@ -144,8 +144,9 @@ impl ModelChoice {
             ModelChoice::Nadir => Ok(ModelKind::Nadir),
             ModelChoice::Attitude => Ok(ModelKind::Attitude),
             ModelChoice::Essential => Err(
-                "model = \"essential\" is the forward-camera pipeline of `vouch run` (datasets: \
-                 `vouch eval`); this command runs the ground models: set model = \"attitude\" or \"nadir\""
+                "model = \"essential\" is the forward-camera pipeline of `vouch run`, `vouch sim` and \
+                 `vouch montecarlo` (datasets: `vouch eval`); this command runs the ground models: \
+                 set model = \"attitude\" or \"nadir\""
                     .into(),
             ),
         }

@@ -218,3 +218,27 @@ fn sim_defaults_in_code_match_the_command_line() {
         vouch::cli::sim::SimArgs::with_defaults("delivery", 1, std::path::PathBuf::from("out/sim"));
     assert_eq!(format!("{parsed:?}"), format!("{code:?}"));
 }
+
+/// A ground-model command given the forward pipeline's configuration says which commands run
+/// it, with a usage exit code.
+#[test]
+fn a_ground_command_with_the_essential_model_is_a_usage_error() {
+    let img = common::shared_data("subvo-part1/images/frame_00_00_21.000.jpg");
+    let cfg = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/companion/sim-forward.toml"
+    );
+    let out = vouch()
+        .args(["pair", "--config", cfg, "--altitude-m", "1", "--a"])
+        .arg(&img)
+        .arg("--b")
+        .arg(&img)
+        .output()
+        .expect("run vouch");
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("forward-camera pipeline of `vouch run`"),
+        "{err}"
+    );
+}
