@@ -359,6 +359,12 @@ fn print_summary(s: &RunSummary) {
             "  estimator: {} frames, {} poses, {} no-estimate, {} stale attitude, {} stale altitude, step p50 {:.1} ms p99 {:.1} ms",
             e.frames, e.poses, e.no_estimate, e.stale_attitude, e.stale_altitude, e.step_ms_p50, e.step_ms_p99
         );
+        if let Some(f) = &e.forward {
+            eprintln!(
+                "  forward pipeline: {} steps, {} pairs without a floor step, {} without an essential matrix",
+                f.steps, f.no_floor, f.no_essential
+            );
+        }
     }
     if let Some(b) = &s.bridge_role {
         eprintln!(
