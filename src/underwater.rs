@@ -262,6 +262,26 @@ impl Preprocess for UnderwaterPreprocess {
     }
 }
 
+/// A 3×3 `CV_64F` matrix as nalgebra's.
+fn mat3(m: &Mat) -> opencv::Result<Matrix3<f64>> {
+    let mut out = Matrix3::zeros();
+    for i in 0..3 {
+        for j in 0..3 {
+            out[(i, j)] = *m.at_2d::<f64>(i as i32, j as i32)?;
+        }
+    }
+    Ok(out)
+}
+
+/// A 3-element `CV_64F` vector as nalgebra's.
+fn vec3(m: &Mat) -> opencv::Result<Vector3<f64>> {
+    Ok(Vector3::new(
+        *m.at::<f64>(0)?,
+        *m.at::<f64>(1)?,
+        *m.at::<f64>(2)?,
+    ))
+}
+
 /// One essential-matrix step.
 #[derive(Clone, Copy, Debug)]
 pub struct EssentialStep {
@@ -300,13 +320,7 @@ pub fn essential_step(
     if inl < 8 {
         return Ok(None);
     }
-    let mut rm = Matrix3::zeros();
-    for i in 0..3 {
-        for j in 0..3 {
-            rm[(i, j)] = *r.at_2d::<f64>(i as i32, j as i32)?;
-        }
-    }
-    let tv = Vector3::new(*t.at::<f64>(0)?, *t.at::<f64>(1)?, *t.at::<f64>(2)?);
+    let (rm, tv) = (mat3(&r)?, vec3(&t)?);
     // recoverPose gives x2 = R·x1 + t; the later camera in the earlier frame: Rᵀ, −Rᵀ·t
     let r_c = rm.transpose();
     let t_c = -(r_c * tv);
@@ -524,8 +538,7 @@ fn sampson_px(
     t: &Vector3<f64>,
     out: &mut Vec<f64>,
 ) {
-    let tx = Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0);
-    let f = kinv.transpose() * tx * r * kinv;
+    let f = kinv.transpose() * t.cross_matrix() * r * kinv;
     out.clear();
     for (p, q) in src.iter().zip(dst) {
         let x1 = Vector3::new(f64::from(p.x), f64::from(p.y), 1.0);
@@ -745,8 +758,8 @@ impl PoseCovariance {
         let dp = rw * st.t_unit * scale_m;
         let mut f = nalgebra::SMatrix::<f64, 6, 6>::identity();
         // p_k = p + exp(δφ)·Rw·(s t_c): ∂p_k/∂δφ = −[dp]×
-        let skew = Matrix3::new(0.0, -dp.z, dp.y, dp.z, 0.0, -dp.x, -dp.y, dp.x, 0.0);
-        f.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-skew));
+        f.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&(-dp.cross_matrix()));
         let mut sig = f * self.sigma * f.transpose();
         self.focal_sensitivity = f * self.focal_sensitivity;
         if let Some((c, df)) = cov {
@@ -854,7 +867,7 @@ fn plane_params(
     tau: &Vector3<f64>,
     n: &Vector3<f64>,
     th: &nalgebra::SVector<f64, 8>,
-) -> (Matrix3<f64>, Vector3<f64>, Vector3<f64>) {
+) -> Floor {
     let (b1, b2) = tangent_basis(n);
     let rr = nalgebra::Rotation3::new(Vector3::new(th[0], th[1], th[2])).into_inner() * r;
     let tt = tau + Vector3::new(th[3], th[4], th[5]);
@@ -867,7 +880,7 @@ fn transfer_px(
     d: &[Point2f],
     km: &Matrix3<f64>,
     kinv: &Matrix3<f64>,
-    (r, tau, n): (Matrix3<f64>, Vector3<f64>, Vector3<f64>),
+    (r, tau, n): Floor,
     out: &mut Vec<f64>,
 ) {
     let h = km * (r + tau * n.transpose()) * kinv;
@@ -895,7 +908,7 @@ impl PlaneFit<'_> {
     /// Residuals and their Jacobian (central differences) at (r, tau, n).
     fn jacobian(
         &self,
-        base: (Matrix3<f64>, Vector3<f64>, Vector3<f64>),
+        base: Floor,
         k: (&Matrix3<f64>, &Matrix3<f64>),
         res: &mut Vec<f64>,
         scratch: &mut (Vec<f64>, Vec<f64>),
@@ -924,6 +937,42 @@ impl PlaneFit<'_> {
     }
 }
 
+/// The floor's homography between two frames (RANSAC, 2 px; at least 8 inliers) and the
+/// solutions (R, τ, n) of its decomposition (`decomposeHomographyMat`), with the inlier mask.
+///
+/// # Errors
+/// OpenCV errors.
+fn floor_homography(
+    src: &Vector<Point2f>,
+    dst: &Vector<Point2f>,
+    k: &[[f64; 3]; 3],
+) -> opencv::Result<Option<(Mat, Vec<Floor>)>> {
+    if src.len() < 8 {
+        return Ok(None);
+    }
+    let mut mask = Mat::default();
+    let h = calib3d::find_homography(src, dst, &mut mask, calib3d::RANSAC, 2.0)?;
+    if h.rows() != 3 || h.cols() != 3 || cvcore::count_non_zero(&mask)? < 8 {
+        return Ok(None);
+    }
+    let km = Mat::from_slice_2d(k)?;
+    let (mut rs, mut ts, mut ns) = (
+        Vector::<Mat>::new(),
+        Vector::<Mat>::new(),
+        Vector::<Mat>::new(),
+    );
+    let n = calib3d::decompose_homography_mat(&h, &km, &mut rs, &mut ts, &mut ns)?;
+    let mut out = Vec::with_capacity(n.max(0) as usize);
+    for i in 0..n.max(0) as usize {
+        out.push((
+            mat3(&rs.get(i)?)?,
+            vec3(&ts.get(i)?)?,
+            vec3(&ns.get(i)?)?.normalize(),
+        ));
+    }
+    Ok(Some((mask, out)))
+}
+
 /// The floor's step between two frames.
 ///
 /// The floor's homography (RANSAC, 2 px) selects the inliers. With `known`, the floor normal
@@ -945,39 +994,16 @@ pub fn plane_step(
     height_m: f64,
     known: Option<&Matrix3<f64>>,
 ) -> opencv::Result<Option<PlaneStep>> {
-    if src.len() < 8 || height_m <= 0.0 {
+    if height_m <= 0.0 {
         return Ok(None);
     }
-    let mut mask = Mat::default();
-    let h = calib3d::find_homography(src, dst, &mut mask, calib3d::RANSAC, 2.0)?;
-    if h.rows() != 3 || h.cols() != 3 {
+    let Some((mask, solutions)) = floor_homography(src, dst, k)? else {
         return Ok(None);
-    }
-    let inliers = cvcore::count_non_zero(&mask)?;
-    if inliers < 8 {
-        return Ok(None);
-    }
-    let km = Mat::from_slice_2d(k)?;
-    let mut rs = Vector::<Mat>::new();
-    let mut ts = Vector::<Mat>::new();
-    let mut ns = Vector::<Mat>::new();
-    let n = calib3d::decompose_homography_mat(&h, &km, &mut rs, &mut ts, &mut ns)?;
-    let mut best: Option<(f64, Floor)> = None;
-    for i in 0..n.max(0) as usize {
-        let (r, t, nn) = (rs.get(i)?, ts.get(i)?, ns.get(i)?);
-        let tv = Vector3::new(*t.at::<f64>(0)?, *t.at::<f64>(1)?, *t.at::<f64>(2)?);
-        let nv = Vector3::new(*nn.at::<f64>(0)?, *nn.at::<f64>(1)?, *nn.at::<f64>(2)?).normalize();
-        let mut rm = Matrix3::zeros();
-        for a in 0..3 {
-            for b in 0..3 {
-                rm[(a, b)] = *r.at_2d::<f64>(a as i32, b as i32)?;
-            }
-        }
-        let fit = nv.dot(normal_cam);
-        if best.as_ref().is_none_or(|b| fit > b.0) {
-            best = Some((fit, (rm, tv, nv)));
-        }
-    }
+    };
+    let best = solutions
+        .into_iter()
+        .map(|f| (f.2.dot(normal_cam), f))
+        .reduce(|a, b| if b.0 > a.0 { b } else { a });
     // the floor must be recognisably the floor, on the expected side
     let plausible = best.filter(|b| b.0 > 0.9);
     let (mut r, mut tau, nv) = match (plausible, known) {
@@ -991,7 +1017,7 @@ pub fn plane_step(
     let Some(kinv) = kmat.try_inverse() else {
         return Ok(None);
     };
-    let (mut s_in, mut d_in) = (Vec::with_capacity(inliers as usize), Vec::new());
+    let (mut s_in, mut d_in) = (Vec::with_capacity(src.len()), Vec::new());
     for i in 0..src.len() {
         if *mask.at::<u8>(i as i32)? != 0 {
             s_in.push(src.get(i)?);
@@ -1054,9 +1080,7 @@ pub fn plane_step(
     if let Some(inv) = (j.transpose() * &j).try_inverse() {
         cov = Some(&jcs * (&inv * sigma2) * jcs.transpose());
         // the solution follows a change of p: ∂θ/∂p = −(JᵀJ)⁻¹Jᵀ∂r/∂p, and c moves directly too
-        let mut dr = |kp: &Matrix3<f64>,
-                      kn: &Matrix3<f64>,
-                      base: [(Matrix3<f64>, Vector3<f64>, Vector3<f64>); 2]| {
+        let mut dr = |kp: &Matrix3<f64>, kn: &Matrix3<f64>, base: [Floor; 2]| {
             let (Some(ip), Some(inn)) = (kp.try_inverse(), kn.try_inverse()) else {
                 return Vector3::zeros();
             };
@@ -1122,31 +1146,14 @@ pub fn floor_normal_candidates(
     k: &[[f64; 3]; 3],
     min_tau: f64,
 ) -> opencv::Result<Vec<Vector3<f64>>> {
-    let mut out = Vec::new();
-    if src.len() < 8 {
-        return Ok(out);
-    }
-    let mut mask = Mat::default();
-    let h = calib3d::find_homography(src, dst, &mut mask, calib3d::RANSAC, 2.0)?;
-    if h.rows() != 3 || h.cols() != 3 || cvcore::count_non_zero(&mask)? < 8 {
-        return Ok(out);
-    }
-    let km = Mat::from_slice_2d(k)?;
-    let (mut rs, mut ts, mut ns) = (
-        Vector::<Mat>::new(),
-        Vector::<Mat>::new(),
-        Vector::<Mat>::new(),
-    );
-    let n = calib3d::decompose_homography_mat(&h, &km, &mut rs, &mut ts, &mut ns)?;
-    for i in 0..n.max(0) as usize {
-        let (t, nn) = (ts.get(i)?, ns.get(i)?);
-        let tv = Vector3::new(*t.at::<f64>(0)?, *t.at::<f64>(1)?, *t.at::<f64>(2)?);
-        let nv = Vector3::new(*nn.at::<f64>(0)?, *nn.at::<f64>(1)?, *nn.at::<f64>(2)?).normalize();
-        if tv.norm() >= min_tau && nv.y > 0.0 && nv.z >= 0.0 {
-            out.push(nv);
-        }
-    }
-    Ok(out)
+    let Some((_, solutions)) = floor_homography(src, dst, k)? else {
+        return Ok(Vec::new());
+    };
+    Ok(solutions
+        .into_iter()
+        .filter(|(_, t, n)| t.norm() >= min_tau && n.y > 0.0 && n.z >= 0.0)
+        .map(|(_, _, n)| n)
+        .collect())
 }
 
 /// The normal most candidates agree on (within `tol_deg`), averaged over those that agree,
