@@ -1,8 +1,9 @@
 //! The forward/oblique camera VO of `vouch run` (`model = "essential"`, thesis 2.3.3).
 //!
 //! Over a flat floor (`scale = "floor"`, default) the floor's homography between consecutive
-//! frames, decomposed with the floor normal the autopilot's attitude predicts and scaled by the
-//! rangefinder's height, gives the whole metric step ([`crate::underwater::plane_step`]). The
+//! frames, solved for rotation and t/d with the floor normal the autopilot's attitude predicts
+//! and scaled by the rangefinder's height, gives the whole metric step
+//! ([`crate::underwater::plane_step`]). The
 //! essential matrix is not used there: for a planar scene E is two-fold ambiguous, and on
 //! rendered oblique frames its translation direction was off by more than 10° in 11 of 19 steps
 //! (`tests/forward.rs`). E (RANSAC/USAC, recoverPose, rotation clipped per eq 2.21) gives the
@@ -11,7 +12,7 @@
 //! (camera frame) into north/east.
 //!
 //! Covariance of each step, first order, every term from the data or a configured datasheet
-//! value: the floor step's 8-dof Gauss–Newton covariance from the inliers' transfer residuals
+//! value: the floor step's 6-dof Gauss–Newton covariance from the inliers' transfer residuals
 //! (or E's 5-dof one from the Sampson residuals, [`crate::underwater::step_covariance`]); the
 //! height's u_d (the step scales with it); the step length's u for a configured speed, or the
 //! unobserved-motion σ when a floor step failed; roll, pitch and yaw turning the step; the
@@ -119,6 +120,7 @@ impl EssentialTracker {
             None => None,
         };
         let u = cfg.uncertainty_model();
+        let initial = Cov2::from_sigmas(u.sigmas.u_x0_m, u.sigmas.u_y0_m);
         Ok(Self {
             fe,
             tau_px: e.ransac_threshold_px / detect_scale,
@@ -141,8 +143,8 @@ impl EssentialTracker {
             unobserved_speed_sigma_m_s: u.unobserved_speed_sigma_m_s,
             prev: None,
             pos_ne_m: start_ne_m,
-            cov: Cov2::from_sigmas(u.sigmas.u_x0_m, u.sigmas.u_y0_m),
-            initial: Cov2::from_sigmas(u.sigmas.u_x0_m, u.sigmas.u_y0_m),
+            cov: initial,
+            initial,
             calib_sens: SMatrix::zeros(),
             reset_counter: 0,
             last_speed_m_s: None,
@@ -158,11 +160,6 @@ impl EssentialTracker {
 
     pub fn position_ne_m(&self) -> Vector2<f64> {
         self.pos_ne_m
-    }
-
-    /// The stated position covariance now.
-    pub fn covariance(&self) -> Cov2 {
-        self.position_cov()
     }
 
     /// Re-initialises at `start_ne_m` with the initial uncertainty (a new VO segment;
@@ -181,8 +178,8 @@ impl EssentialTracker {
         self.prev = None;
     }
 
-    /// The position covariance: independent part plus the calibration's.
-    fn position_cov(&self) -> Cov2 {
+    /// The stated position covariance now: independent part plus the calibration's.
+    pub fn covariance(&self) -> Cov2 {
         let mut c = self.cov;
         c.add_jdj(
             &self.calib_sens,
@@ -206,7 +203,7 @@ impl EssentialTracker {
         StepOutput {
             t_us,
             pos_ne_m: self.pos_ne_m,
-            cov: self.position_cov(),
+            cov: self.covariance(),
             displacement_ne_m: d,
             displacement_cov: dc,
             status,
@@ -291,15 +288,14 @@ impl EssentialTracker {
                 None => (s.clone(), d.clone()),
             }
         };
-        let r_nc: Matrix3<f64> = prev.sensors.attitude.r_body_to_ned() * self.mount.r_cam_to_body;
+        let r_nc = self.mount.r_cam_to_ned(&prev.sensors.attitude);
         // the step in the earlier camera's frame (m) and its covariance
         let mut step: Option<(Vector3<f64>, Matrix3<f64>, usize)> = None;
         if self.cfg.scale == StepScale::Floor {
             let h = prev.sensors.depth_m;
             let n_cam = r_nc.transpose() * Vector3::z();
             // the rotation between the frames the autopilot saw (x₂ = R·x₁)
-            let r_c =
-                (sensors.attitude.r_body_to_ned() * self.mount.r_cam_to_body).transpose() * r_nc;
+            let r_c = self.mount.r_cam_to_ned(&sensors.attitude).transpose() * r_nc;
             match plane_step(&src, &dst, &self.k, &n_cam, h, Some(&r_c))? {
                 Some(p) => {
                     let mut c = p.cov_c_m2.unwrap_or_else(|| {
@@ -374,7 +370,7 @@ impl EssentialTracker {
         let d = Vector2::new(d3.x, d3.y);
         let mut m = r_nc * cov_cam * r_nc.transpose();
         // attitude: a small rotation δφ (NED axes) turns the step, δd = −[d]×·δφ
-        let skew = Matrix3::new(0.0, -d3.z, d3.y, d3.z, 0.0, -d3.x, -d3.y, d3.x, 0.0);
+        let skew = d3.cross_matrix();
         m += skew * Matrix3::from_diagonal(&Vector3::from(self.var_att)) * skew.transpose();
         let dc = Cov2::from_sample(m.fixed_view::<2, 2>(0, 0).into_owned());
         self.cov.add(&dc);

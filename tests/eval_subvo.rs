@@ -170,7 +170,7 @@ fn floor_homography_gives_the_metric_step() {
         }
         let (src, dst) = fe.correspondences();
         // the floor's normal (NED down) in the camera frame
-        let r_cam_to_ned = att.r_body_to_ned() * Mount::downward().r_cam_to_body;
+        let r_cam_to_ned = Mount::downward().r_cam_to_ned(&att);
         let n_cam = r_cam_to_ned.transpose() * nalgebra::Vector3::new(0.0, 0.0, 1.0);
         // the perpendicular distance from the camera to the floor is the height
         let (s, _) = vouch::underwater::plane_scale(src, dst, &k, &n_cam, height_m)

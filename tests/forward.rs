@@ -137,7 +137,7 @@ fn over_a_floor_the_homography_beats_the_essential_matrix() {
     .expect("front end");
     let k = [[554.0, 0.0, 320.0], [0.0, 554.0, 240.0], [0.0, 0.0, 1.0]];
     let att = Attitude::from_deg(1.0, -3.0, 30.0);
-    let r_nc = att.r_body_to_ned() * cfg.mount().r_cam_to_body;
+    let r_nc = cfg.mount().r_cam_to_ned(&att);
     let yaw = 30f64.to_radians();
     let truth_dir = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
     let (mut e_bad, mut f_bad, mut steps) = (0, 0, 0);

@@ -97,6 +97,10 @@ impl Mount {
             r_cam_to_body: offset.r_body_to_ned() * self.r_cam_to_body,
         }
     }
+    /// Camera → NED rotation at attitude `att`.
+    pub fn r_cam_to_ned(&self, att: &Attitude) -> Matrix3<f64> {
+        att.r_body_to_ned() * self.r_cam_to_body
+    }
     /// Forward-looking camera: optical axis along body +x, image right = body +y, image down = body +z.
     pub fn forward() -> Self {
         Self {
@@ -136,8 +140,7 @@ pub fn rotation_homography(
         0.0,
         1.0,
     );
-    let rp = prev.r_body_to_ned() * mount.r_cam_to_body;
-    let rc = cur.r_body_to_ned() * mount.r_cam_to_body;
+    let (rp, rc) = (mount.r_cam_to_ned(prev), mount.r_cam_to_ned(cur));
     let h = k * rc.transpose() * rp * kinv;
     let mut out = [[0.0; 3]; 3];
     for (r, row) in out.iter_mut().enumerate() {
