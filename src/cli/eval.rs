@@ -64,8 +64,9 @@ pub struct EvalArgs {
     #[arg(long, default_value = "residuals", value_parser = ["residuals", "sequence"])]
     pub step_noise: String,
     /// Motion of each step: "essential" (E, recoverPose: the thesis's) or "floor" (the
-    /// floor's homography with the normal of --camera-tilt-deg, rotation and t/d by
-    /// Gauss–Newton: for a camera over a planar floor, where E is ambiguous).
+    /// floor's homography with a fixed normal — --camera-tilt-deg, or the sequence's —,
+    /// rotation and t/d by Gauss–Newton: for a camera over a planar floor, where E is
+    /// ambiguous; E where the floor gives no step).
     #[arg(long, default_value = "essential", value_parser = ["essential", "floor"])]
     pub motion: String,
     /// Skip the underwater preprocessing (eq 2.17).
@@ -199,8 +200,7 @@ pub fn solve_trajectory(
     for i in range {
         let (src, dst) = &m.pairs[i];
         let t1 = Instant::now();
-        let mut step = essential_step(src, dst, k, sv.tau_px, 40.0, sv.method)
-            .map_err(|e| CliError::failed(e.to_string()))?;
+        let mut step = None;
         if let Some(n) = sv.floor_motion {
             // the floor's step with the configured normal: rotation and direction from the
             // plane (E of a planar scene is ambiguous; a turn on the spot leaves E undefined)
@@ -222,6 +222,11 @@ pub fn solve_trajectory(
                     clipped: false,
                 });
             }
+        }
+        // E: the thesis's motion, and the fallback when the floor gives none
+        if step.is_none() {
+            step = essential_step(src, dst, k, sv.tau_px, 40.0, sv.method)
+                .map_err(|e| CliError::failed(e.to_string()))?;
         }
         let s_m = match sv.floor {
             Some((h, n)) => {

@@ -260,8 +260,15 @@ impl Bucketing {
     }
 }
 
+/// A point detected on an image resized by 1/`f`, in the original's pixels: pixel i of the
+/// resized image covers [i·f, (i+1)·f) of the original, so centres map with an offset.
+pub fn unscale_point(p: opencv::core::Point2f, f: f32) -> opencv::core::Point2f {
+    let off = 0.5 * (f - 1.0);
+    opencv::core::Point2f::new(p.x * f + off, p.y * f + off)
+}
+
 /// Maps keypoints detected on an image resized by 1/`f` back to the original's pixels
-/// (coordinates, with the pixel-centre offset, and sizes), in place.
+/// (coordinates by [`unscale_point`], and sizes), in place.
 ///
 /// # Errors
 /// OpenCV vector access errors.
@@ -269,12 +276,10 @@ pub fn scale_keypoints(kps: &mut Vector<KeyPoint>, f: f32) -> opencv::Result<()>
     if (f - 1.0).abs() < f32::EPSILON {
         return Ok(());
     }
-    // pixel centres: pixel i of the scaled image covers [i·f, (i+1)·f) of the original
-    let off = 0.5 * (f - 1.0);
     for i in 0..kps.len() {
         let mut kp = kps.get(i)?;
         let p = kp.pt();
-        kp.set_pt(opencv::core::Point2f::new(p.x * f + off, p.y * f + off));
+        kp.set_pt(unscale_point(p, f));
         kp.set_size(kp.size() * f);
         kps.set(i, kp)?;
     }

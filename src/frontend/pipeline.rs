@@ -3,8 +3,8 @@
 //! them in order.
 
 use super::detect::{
-    create_describer, create_detector, scale_keypoints, Bucketing, Candidate, DetectorKind,
-    DetectorParams,
+    create_describer, create_detector, scale_keypoints, unscale_point, Bucketing, Candidate,
+    DetectorKind, DetectorParams,
 };
 use super::preprocess::{apply_builtin, to_gray, Preprocess, PreprocessKind};
 use crate::core::{KeypointPair, NoEstimate, PairObservation};
@@ -537,11 +537,9 @@ impl FrontEnd {
             self.cur.pts.clear();
             for &i in &self.bucketing.selected {
                 let c = self.cands[i];
-                // pixel centres: small pixel i covers full pixels [i/s, (i+1)/s)
-                let off = 0.5 * (inv - 1.0);
                 self.cur
                     .pts
-                    .push(Point2f::new(c.x * inv + off, c.y * inv + off));
+                    .push(unscale_point(Point2f::new(c.x, c.y), inv));
             }
             return Ok(());
         }
