@@ -594,12 +594,21 @@ impl Config {
         self.estimator_for(self.model.ground()?, width, height)
     }
 
-    /// As [`Config::estimator`] with the ground model `model` (the camera geometry and
-    /// uncertainty of this configuration whatever its model).
+    /// The camera's geometry and uncertainty sources of this configuration whatever its model
+    /// (for a simulated camera): as [`Config::estimator`], with the attitude model standing in
+    /// for `essential`.
     ///
     /// # Errors
     /// As [`Config::intrinsics`].
-    pub fn estimator_for(
+    pub fn camera_geometry(&self, width: u32, height: u32) -> Result<EstimatorConfig, String> {
+        self.estimator_for(
+            self.model.ground().unwrap_or(ModelKind::Attitude),
+            width,
+            height,
+        )
+    }
+
+    fn estimator_for(
         &self,
         model: ModelKind,
         width: u32,

@@ -9,7 +9,7 @@
 
 use crate::bridge::{pose_cov21, Bridge};
 use crate::config::Config;
-use crate::core::{Attitude, FrameInput, ModelKind, StepStatus};
+use crate::core::{Attitude, FrameInput, StepStatus};
 use crate::vo::Tracker;
 use nalgebra::Vector2;
 use opencv::core::Mat;
@@ -191,9 +191,7 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
         )));
     }
     // the camera's geometry and calibration uncertainty (any model); the tracker is the model's
-    let est_cfg = cfg
-        .estimator_for(cfg.model.ground().unwrap_or(ModelKind::Attitude), w, h)
-        .map_err(SimError::Invalid)?;
+    let est_cfg = cfg.camera_geometry(w, h).map_err(SimError::Invalid)?;
     let intr = est_cfg.intrinsics;
     let unc = est_cfg.uncertainty;
     let true_cam = true_camera(s, &est_cfg);

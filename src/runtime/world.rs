@@ -115,9 +115,7 @@ impl World {
     /// # Errors
     /// Texture or configuration errors.
     pub fn camera(&self) -> Result<SimCamera, String> {
-        // the camera's geometry and calibration uncertainty, whatever model estimates from it
-        let ec = self.settings.config.estimator_for(
-            crate::core::ModelKind::Attitude,
+        let ec = self.settings.config.camera_geometry(
             self.settings.config.camera.width_px,
             self.settings.config.camera.height_px,
         )?;
