@@ -25,6 +25,20 @@ pub enum ConfigError {
         key: String,
         msg: String,
     },
+    /// A configuration that parsed but cannot run this command or these images.
+    #[error("{key}: {msg}")]
+    Unusable { key: &'static str, msg: String },
+}
+
+/// The message the pose goes out as.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseOutput {
+    /// ODOMETRY (331), frames LOCAL_FRD/BODY_FRD, covariance, reset_counter, quality.
+    #[default]
+    Odometry,
+    /// VISION_POSITION_ESTIMATE (102) with covariance and reset_counter.
+    VisionPositionEstimate,
 }
 
 /// Whole configuration file.
@@ -53,7 +67,7 @@ pub struct CompanionConfig {
     /// Camera: `v4l2:/dev/video0[@WxH]`, `video:FILE[@FPS]`, `images:DIR[@FPS]`, `sim`.
     pub camera: String,
     /// "odometry" (ODOMETRY 331) or "vision_position_estimate" (102).
-    pub output: crate::bridge::PoseOutput,
+    pub output: PoseOutput,
     /// iceoryx2 configuration file, relative to this file's folder (iceoryx2 does not look in
     /// configs/ by itself); empty = iceoryx2's built-in defaults.
     pub iceoryx2_config: String,
@@ -73,7 +87,7 @@ impl Default for CompanionConfig {
         Self {
             link: "sim".into(),
             camera: "sim".into(),
-            output: crate::bridge::PoseOutput::Odometry,
+            output: PoseOutput::Odometry,
             iceoryx2_config: String::new(),
             camera_timeout_ms: 500,
             health_period_ms: 1000,
@@ -139,16 +153,17 @@ impl ModelChoice {
     ///
     /// # Errors
     /// `essential`, which is not a ground model.
-    pub fn ground(self) -> Result<ModelKind, String> {
+    pub fn ground(self) -> Result<ModelKind, ConfigError> {
         match self {
             ModelChoice::Nadir => Ok(ModelKind::Nadir),
             ModelChoice::Attitude => Ok(ModelKind::Attitude),
-            ModelChoice::Essential => Err(
-                "model = \"essential\" is the forward-camera pipeline of `vouch run`, `vouch sim` and \
+            ModelChoice::Essential => Err(ConfigError::Unusable {
+                key: "model",
+                msg: "model = \"essential\" is the forward-camera pipeline of `vouch run`, `vouch sim` and \
                  `vouch montecarlo` (datasets: `vouch eval`); this command runs the ground models: \
                  set model = \"attitude\" or \"nadir\""
                     .into(),
-            ),
+            }),
         }
     }
 }
@@ -163,17 +178,47 @@ pub enum StepScale {
     Floor,
     /// `speed_m_s` × the time between the frames.
     Speed,
+    /// Given with each frame by the caller: evaluation against ground truth only (`vouch eval
+    /// --scale gt`); a vehicle has no such input.
+    Given,
 }
 
-/// Robust estimator for the essential matrix.
+/// Where the forward pipeline's heading comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
-pub enum RobustKind {
-    /// OpenCV's USAC_DEFAULT (default).
+pub enum RotationSource {
+    /// The autopilot's attitude at each frame (default on a vehicle: the AHRS's rotation is
+    /// better than a frame-to-frame one and needs no initial alignment).
     #[default]
-    Usac,
-    /// Plain RANSAC (the thesis's).
-    Ransac,
+    Attitude,
+    /// No attitude source (datasets, a crawler): the vehicle is taken as level on its mount and
+    /// its heading is integrated from each step's rotation; the heading's error carries forward.
+    Vo,
+}
+
+/// Which solver gives each step's direction.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum MotionModel {
+    /// "floor" with `scale = "floor"`, otherwise "essential" (default).
+    #[default]
+    Auto,
+    /// The floor's homography with the floor normal known (rotation and t/d by Gauss–Newton);
+    /// E where no floor is found.
+    Floor,
+    /// The essential matrix (thesis 2.3.3).
+    Essential,
+}
+
+/// The per-step noise of the essential-matrix step's covariance.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum StepNoise {
+    /// The inliers' Sampson residuals through the pose solution (default).
+    #[default]
+    Residuals,
+    /// At least the Type A spread of consecutive steps' parameters along the sequence (causal).
+    Sequence,
 }
 
 /// `model = "essential"`: the forward/oblique camera pipeline of `vouch run`.
@@ -190,15 +235,21 @@ pub struct EssentialConfig {
     pub ratio_test: f32,
     /// RANSAC threshold τ for E, px at the detection resolution.
     pub ransac_threshold_px: f64,
-    pub robust: RobustKind,
+    pub robust: crate::frontend::solvers::RobustKind,
     /// Eq 2.17 on colour frames (gray frames: histogram equalisation only).
     pub preprocess: bool,
     /// No features in this rectangle, fractions of the image [x0, y0, x1, y1] (a burned-in overlay).
     pub mask_rect: Option<[f64; 4]>,
     /// Eq 2.21: rotation angles clipped to ± this, degrees.
     pub clip_deg: f64,
-    /// "floor" (altitude + floor homography) or "speed".
+    /// "floor" (altitude + floor homography), "speed", or "given" (evaluation only).
     pub scale: StepScale,
+    /// "attitude" (the autopilot's) or "vo" (a level vehicle, heading integrated from VO).
+    pub rotation: RotationSource,
+    /// "auto", "floor" or "essential".
+    pub motion: MotionModel,
+    /// "residuals" or "sequence".
+    pub step_noise: StepNoise,
     /// With scale = "speed": the vehicle's speed and its standard uncertainty, m/s.
     pub speed_m_s: f64,
     pub u_speed_m_s: f64,
@@ -212,11 +263,14 @@ impl Default for EssentialConfig {
             max_features: 1000,
             ratio_test: 0.8,
             ransac_threshold_px: 1.0,
-            robust: RobustKind::Usac,
+            robust: crate::frontend::solvers::RobustKind::Usac,
             preprocess: true,
             mask_rect: None,
             clip_deg: 40.0,
             scale: StepScale::Floor,
+            rotation: RotationSource::Attitude,
+            motion: MotionModel::Auto,
+            step_noise: StepNoise::Residuals,
             speed_m_s: 0.0,
             u_speed_m_s: 0.0,
         }
@@ -514,17 +568,22 @@ impl Config {
     ///
     /// # Errors
     /// No focal length, or a configured size that differs from the images.
-    pub fn intrinsics(&self, width: u32, height: u32) -> Result<Intrinsics, String> {
+    pub fn intrinsics(&self, width: u32, height: u32) -> Result<Intrinsics, ConfigError> {
         let c = &self.camera;
         if (c.width_px != 0 && c.width_px != width) || (c.height_px != 0 && c.height_px != height) {
-            return Err(format!(
-                "camera.width_px × height_px is {}×{} but the images are {width}×{height}",
-                c.width_px, c.height_px
-            ));
+            return Err(ConfigError::Unusable {
+                key: "camera.width_px",
+                msg: format!(
+                    "camera.width_px × height_px is {}×{} but the images are {width}×{height}",
+                    c.width_px, c.height_px
+                ),
+            });
         }
-        let focal_px = self.focal_px().ok_or(
-            "focal length unknown: set camera.focal_px (or focal_mm + pixel_um) or pass --focal-px",
-        )?;
+        let focal_px = self.focal_px().ok_or(ConfigError::Unusable {
+            key: "camera.focal_px",
+            msg: "focal length unknown: set camera.focal_px (or focal_mm + pixel_um) or pass --focal-px"
+                .into(),
+        })?;
         Ok(Intrinsics {
             focal_px,
             cx_px: c.cx_px.unwrap_or(f64::from(width) / 2.0),
@@ -590,7 +649,7 @@ impl Config {
     ///
     /// # Errors
     /// As [`Config::intrinsics`].
-    pub fn estimator(&self, width: u32, height: u32) -> Result<EstimatorConfig, String> {
+    pub fn estimator(&self, width: u32, height: u32) -> Result<EstimatorConfig, ConfigError> {
         self.estimator_for(self.model.ground()?, width, height)
     }
 
@@ -600,7 +659,7 @@ impl Config {
     ///
     /// # Errors
     /// As [`Config::intrinsics`].
-    pub fn camera_geometry(&self, width: u32, height: u32) -> Result<EstimatorConfig, String> {
+    pub fn camera_geometry(&self, width: u32, height: u32) -> Result<EstimatorConfig, ConfigError> {
         self.estimator_for(
             self.model.ground().unwrap_or(ModelKind::Attitude),
             width,
@@ -613,7 +672,7 @@ impl Config {
         model: ModelKind,
         width: u32,
         height: u32,
-    ) -> Result<EstimatorConfig, String> {
+    ) -> Result<EstimatorConfig, ConfigError> {
         Ok(EstimatorConfig {
             model,
             intrinsics: self.intrinsics(width, height)?,
@@ -628,11 +687,7 @@ impl Config {
             return None;
         }
         Some(Undistort {
-            k: [
-                [intr.focal_px, 0.0, intr.cx_px],
-                [0.0, intr.focal_px, intr.cy_px],
-                [0.0, 0.0, 1.0],
-            ],
+            k: intr.k(),
             dist: self.camera.distortion.clone(),
         })
     }

@@ -4,19 +4,22 @@
 )]
 //! vouch: monocular visual odometry with a recursively stated position uncertainty.
 //!
-//! - [`core`]: the estimator core (models of thesis ch. 2 and their uncertainty), no I/O.
-//! - [`frontend`]: the OpenCV front end (detectors, matching/tracking, RANSAC).
-//! - [`config`]: typed TOML configuration.
+//! The modules follow the data flow, each importing only those before it:
+//! - [`core`]: the measurement models of thesis ch. 2 (nadir, attitude, forward) and their
+//!   uncertainty; no I/O, no OpenCV, no clock.
+//! - [`frontend`]: OpenCV — preprocessing, detectors, matching/tracking, the solvers.
+//! - [`config`]: typed TOML configuration of every layer.
+//! - [`tracker`]: the one per-frame step from frame to pose.
+//! - [`mavlink`], [`eval`]: the autopilot's side; evaluation against ground truth.
+//! - [`sitl`], [`runtime`]: the lock-step simulated flight; the iceoryx2 roles of `vouch run`.
 //! - [`cli`]: the command line.
 
-pub mod bridge;
 pub mod cli;
 pub mod config;
 pub mod core;
-pub mod forward;
+pub mod eval;
 pub mod frontend;
-pub mod plot;
+pub mod mavlink;
 pub mod runtime;
 pub mod sitl;
-pub mod underwater;
-pub mod vo;
+pub mod tracker;

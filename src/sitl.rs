@@ -1,16 +1,19 @@
 //! Software-in-the-loop flight: the simulated vehicle, its IMU and altimeter, the rendered
-//! downward camera and vouch's front end and estimator, stepped in lock-step on a simulated
-//! clock (no sleeps, no wall clock in the loop: the same seed gives the same trajectory).
+//! camera and vouch's per-frame step ([`FrameStep`], the one the vehicle runs), stepped in
+//! lock-step on a simulated clock (no sleeps, no wall clock in the loop: the same seed gives the
+//! same trajectory).
 //!
 //! The simulated world realises every uncertainty source the model states: the camera's true
 //! focal length and principal point differ from the configured ones by draws of u_c and u_pp,
 //! the IMU and altimeter carry their stated noise, and the estimate starts from the true position
 //! plus a draw of u_x0, u_y0. Coverage over seeds then tests the propagation, not a tautology.
 
-use crate::bridge::{pose_cov21, Bridge};
-use crate::config::Config;
-use crate::core::{Attitude, FrameInput, StepStatus};
-use crate::vo::Tracker;
+use crate::config::{Config, ConfigError};
+use crate::core::{Attitude, FrameInput};
+use crate::eval::record::{summarize_track, Epoch, TrackSummary};
+use crate::mavlink::{Bridge, BridgeStats};
+use crate::tracker::sensors::{Given, SensorSource, Unavailable};
+use crate::tracker::{FrameStatus, FrameStep, TrackerError};
 use nalgebra::Vector2;
 use opencv::core::Mat;
 use serde::Serialize;
@@ -20,29 +23,30 @@ use vouch_sim::autopilot::SimAutopilot;
 use vouch_sim::conditions::{apply as apply_conditions, ImageConditions};
 use vouch_sim::ekf_ingest::{Ingest, MAV_FRAME_BODY_FRD, MAV_FRAME_LOCAL_FRD};
 use vouch_sim::sensors::{latest_sample, normals, AltimeterModel, ImuModel};
+use vouch_sim::world::WorldSettings;
 use vouch_sim::{
-    CameraModel, GroundTexture, Mission, Renderer, SimError, TruthState, Vehicle, VehicleParams,
+    CameraModel, Mission, Renderer, SimError, TextureSpec, TruthState, Vehicle, VehicleParams,
+    DT_US,
 };
 
-/// Simulation step of the vehicle, µs (200 Hz).
-pub const DT_US: u64 = 5_000;
 const SENSOR_IMU: u64 = 1;
 const SENSOR_ALT: u64 = 2;
 const SENSOR_CALIB: u64 = 3;
 const SENSOR_START: u64 = 4;
+/// A mission is flown for at most this long of simulated time, µs (1 h).
+pub const MAX_MISSION_US: u64 = 3_600_000_000;
 
-/// Ground texture of the world.
-#[derive(Clone, Debug, PartialEq)]
-pub enum TextureSpec {
-    File {
-        path: std::path::PathBuf,
-        m_per_px: f64,
-    },
-    Procedural {
-        seed: u64,
-        size_px: i32,
-        m_per_px: f64,
-    },
+/// Why a simulated flight could not be flown.
+#[derive(Debug, thiserror::Error)]
+pub enum SitlError {
+    #[error(transparent)]
+    World(#[from] SimError),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Tracker(#[from] TrackerError),
+    #[error("{0}")]
+    Invalid(String),
 }
 
 /// Everything a simulated flight needs.
@@ -77,40 +81,6 @@ pub enum SensorPath {
     Direct,
 }
 
-/// One camera epoch during visual odometry.
-#[derive(Clone, Debug, Serialize)]
-pub struct Epoch {
-    pub t_us: u64,
-    pub truth_ned_m: [f64; 3],
-    pub est_ned_m: [f64; 3],
-    pub sigma_n_m: f64,
-    pub sigma_e_m: f64,
-    pub cov_ne_m2: f64,
-    pub inliers: usize,
-    pub status: &'static str,
-    /// Wall-clock time of the front end and estimator for this frame, ms (not in the CSV).
-    #[serde(skip)]
-    pub ms: f64,
-}
-
-impl Epoch {
-    /// Normalised estimation error squared of the horizontal position, eᵀΣ⁻¹e (χ², 2 dof when
-    /// the stated covariance is honest); `None` for a singular covariance.
-    pub fn nees(&self) -> Option<f64> {
-        let (dn, de) = (
-            self.est_ned_m[0] - self.truth_ned_m[0],
-            self.est_ned_m[1] - self.truth_ned_m[1],
-        );
-        crate::core::nees_2d(
-            dn,
-            de,
-            self.sigma_n_m.powi(2),
-            self.cov_ne_m2,
-            self.sigma_e_m.powi(2),
-        )
-    }
-}
-
 /// A finished flight.
 #[derive(Clone, Debug)]
 pub struct SimOutput {
@@ -119,7 +89,7 @@ pub struct SimOutput {
     /// The autopilot's ingest record (offered, accepted, rejections by reason, timeouts, resets).
     pub ekf: Ingest,
     /// What crossed the MAVLink link (empty in direct mode).
-    pub bridge: Option<crate::bridge::BridgeStats>,
+    pub bridge: Option<BridgeStats>,
     pub failed_pairs: usize,
     /// True focal length and principal point of the simulated camera.
     pub true_camera: CameraModel,
@@ -129,6 +99,8 @@ pub struct SimOutput {
     pub contributions: Vec<(&'static str, [f64; 3])>,
     /// The same, cumulated, at each epoch (in `epochs` order; zeros before the first update).
     pub contributions_by_epoch: Vec<Vec<f64>>,
+    /// With the forward pipeline: what it did.
+    pub forward: Option<crate::tracker::ForwardStats>,
 }
 
 /// The simulated camera's true intrinsics: the configured ones plus draws of u_c and u_pp
@@ -151,21 +123,24 @@ pub fn true_camera(s: &SimSettings, est_cfg: &crate::core::EstimatorConfig) -> C
     }
 }
 
-impl TextureSpec {
-    /// Loads or generates the texture.
-    ///
-    /// # Errors
-    /// Unreadable file, bad size.
-    pub fn load(&self) -> Result<GroundTexture, SimError> {
-        match self {
-            TextureSpec::File { path, m_per_px } => GroundTexture::from_file(path, *m_per_px),
-            TextureSpec::Procedural {
-                seed,
-                size_px,
-                m_per_px,
-            } => GroundTexture::procedural(*seed, *size_px, *m_per_px),
-        }
-    }
+/// The real-time world of `vouch run` for these settings: the same mission, vehicle, sensors,
+/// texture and true camera as the lock-step flight.
+///
+/// # Errors
+/// The camera size or focal length is not configured.
+pub fn world_settings(s: &SimSettings) -> Result<WorldSettings, SitlError> {
+    let c = &s.config.camera;
+    let ec = s.config.camera_geometry(c.width_px, c.height_px)?;
+    Ok(WorldSettings {
+        mission: s.mission.clone(),
+        vehicle: s.vehicle,
+        imu: s.imu,
+        altimeter: s.altimeter,
+        seed: s.seed,
+        fps: s.fps,
+        texture: s.texture.clone(),
+        camera: true_camera(s, &ec),
+    })
 }
 
 fn truth_at(hist: &[TruthState], t_us: u64) -> Option<&TruthState> {
@@ -176,22 +151,25 @@ fn truth_at(hist: &[TruthState], t_us: u64) -> Option<&TruthState> {
 ///
 /// # Errors
 /// Texture, configuration or OpenCV errors.
-pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<SimOutput, SimError> {
+pub fn run(
+    s: &SimSettings,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<SimOutput, SitlError> {
     let cfg = &s.config;
     let (w, h) = (cfg.camera.width_px, cfg.camera.height_px);
     if w == 0 || h == 0 {
-        return Err(SimError::Invalid(
+        return Err(SitlError::Invalid(
             "camera.width_px and height_px must be set for a simulated camera".into(),
         ));
     }
     if !(s.fps > 0.0 && s.fps.is_finite()) {
-        return Err(SimError::Invalid(format!(
+        return Err(SitlError::Invalid(format!(
             "fps must be positive, got {}",
             s.fps
         )));
     }
     // the camera's geometry and calibration uncertainty (any model); the tracker is the model's
-    let est_cfg = cfg.camera_geometry(w, h).map_err(SimError::Invalid)?;
+    let est_cfg = cfg.camera_geometry(w, h)?;
     let intr = est_cfg.intrinsics;
     let unc = est_cfg.uncertainty;
     let true_cam = true_camera(s, &est_cfg);
@@ -201,8 +179,7 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
     // fly the whole mission first (cheap), keeping the truth history for the sensors
     let mut vehicle = Vehicle::new(&s.mission, s.vehicle, s.seed);
     let mut hist = vec![*vehicle.state()];
-    let limit_us = 3_600_000_000u64;
-    while !vehicle.done() && vehicle.state().t_us < limit_us {
+    while !vehicle.done() && vehicle.state().t_us < MAX_MISSION_US {
         vehicle.step(DT_US);
         hist.push(*vehicle.state());
     }
@@ -234,7 +211,7 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
     let mut autopilot = SimAutopilot::new(ap_end.rx, ap_end.tx, s.seed, s.imu, s.altimeter);
     let mut bridge = Bridge::new(br_end.rx, br_end.tx);
     let mavlink = s.link == SensorPath::Mavlink;
-    let mut vo: Option<Tracker> = None;
+    let mut step = FrameStep::new(cfg);
     let mut epochs = Vec::with_capacity(total);
     let mut ingest = Ingest::default();
     let mut failed = 0;
@@ -264,45 +241,11 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
         if !contiguous {
             // a new VO segment starts from the true position plus the initial uncertainty
             let n0 = normals::<2>(s.seed, SENSOR_START, t);
-            let p0 = Vector2::new(
+            step.restart(Vector2::new(
                 truth.pos_ned_m.x + unc.sigmas.u_x0_m * n0[0],
                 truth.pos_ned_m.y + unc.sigmas.u_y0_m * n0[1],
-            );
-            match vo.as_mut() {
-                Some(v) => v.restart(p0),
-                None => vo = Some(Tracker::new(cfg, w, h, p0).map_err(SimError::Invalid)?),
-            }
+            ));
         }
-        let Some(vo) = vo.as_mut() else { continue };
-        let sensors = if mavlink {
-            bridge
-                .attitude_at(t)
-                .and_then(|a| bridge.height_at(t).map(|h| (a, h)))
-                .ok()
-        } else {
-            imu(t).zip(altimeter(t))
-        };
-        let truth_ned = [truth.pos_ned_m.x, truth.pos_ned_m.y, truth.pos_ned_m.z];
-        let Some((att, depth)) = sensors else {
-            // stale or missing attitude/height: no pose, the chain restarts when they return
-            failed += 1;
-            let c = vo.covariance();
-            let p = vo.position_ne_m();
-            epochs.push(Epoch {
-                t_us: t,
-                truth_ned_m: truth_ned,
-                est_ned_m: [p.x, p.y, f64::NAN],
-                sigma_n_m: c.sigma_n_m(),
-                sigma_e_m: c.sigma_e_m(),
-                cov_ne_m2: c.cov_ne_m2(),
-                inliers: 0,
-                status: "stale_sensor",
-                ms: 0.0,
-            });
-            contributions_by_epoch.push(contributions.iter().map(|(_, c)| c[0] + c[1]).collect());
-            vo.interrupt();
-            continue;
-        };
         renderer.render(
             &truth.pos_ned_m,
             &truth.r_body_to_ned(),
@@ -315,83 +258,67 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
             s.seed ^ t.wrapping_mul(0x2545_F491_4F6C_DD1D),
             &mut scratch,
         )?;
-        let started = Instant::now();
-        let out = vo
-            .process(
-                i as u64,
-                t,
-                &img,
-                FrameInput {
-                    attitude: att,
-                    depth_m: depth,
-                },
-            )
-            .map_err(|er| SimError::Invalid(er.to_string()))?;
-        let last = vo.ground().and_then(|g| g.estimator().last_model_step());
-        if let (Some(o), Some(ms)) = (out.as_ref(), last) {
-            if o.status == StepStatus::Updated {
-                for (name, c) in ms.contributions.iter() {
-                    match contributions.iter_mut().find(|(n, _)| n == name) {
-                        Some((_, acc)) => {
-                            for k in 0..3 {
-                                acc[k] += c[k];
-                            }
-                        }
-                        None => contributions.push((*name, *c)),
-                    }
-                }
-            }
-        }
-        contributions_by_epoch.push(contributions.iter().map(|(_, c)| c[0] + c[1]).collect());
-        let (pos, cov, status, inliers, resets) = match out {
-            Some(o) => {
-                let st = match o.status {
-                    StepStatus::Updated => "ok",
-                    StepStatus::NoEstimate(r) => {
-                        failed += 1;
-                        r.as_str()
-                    }
-                };
-                (o.pos_ne_m, o.cov, st, o.inliers, o.reset_counter)
-            }
-            None => (vo.position_ne_m(), vo.covariance(), "start", 0, 0),
-        };
-        if status == "ok" || status == "start" {
-            let c21 = pose_cov21(
-                &cov,
-                s.altimeter.u_m.powi(2),
-                [
-                    unc.sigmas.u_roll_rad.powi(2),
-                    unc.sigmas.u_pitch_rad.powi(2),
-                    unc.sigmas.u_yaw_rad.powi(2),
-                ],
+        let direct;
+        let sensors: &dyn SensorSource = if mavlink {
+            bridge.rings()
+        } else {
+            direct = Given(
+                imu(t)
+                    .zip(altimeter(t))
+                    .map(|(attitude, depth_m)| FrameInput { attitude, depth_m })
+                    .ok_or(Unavailable::NoData),
             );
-            // quality 0–100: the inlier count, saturating at 100
-            let quality = inliers.min(100) as i8;
+            &direct
+        };
+        let started = Instant::now();
+        let rep = step.on_frame(t, i as u64, t, &img, sensors)?;
+        if let Some(p) = rep.pose {
             if mavlink {
-                bridge.send_odometry(t, [pos.x, pos.y, -depth], &c21, &att, resets as u8, quality);
+                bridge.send_pose(&p);
                 autopilot.receive(t);
             } else {
                 ingest.offer(
                     t,
                     MAV_FRAME_LOCAL_FRD,
                     MAV_FRAME_BODY_FRD,
-                    &c21,
-                    resets as u8,
+                    &p.pose_covariance,
+                    p.reset_counter as u8,
                 );
             }
         }
         let ms = started.elapsed().as_secs_f64() * 1e3;
+        if rep.status == FrameStatus::Updated {
+            let last = step
+                .tracker()
+                .and_then(|tr| tr.ground())
+                .and_then(|g| g.estimator().last_model_step());
+            for (name, c) in last.iter().flat_map(|ms| ms.contributions.iter()) {
+                match contributions.iter_mut().find(|(n, _)| n == name) {
+                    Some((_, acc)) => {
+                        for k in 0..3 {
+                            acc[k] += c[k];
+                        }
+                    }
+                    None => contributions.push((*name, *c)),
+                }
+            }
+        }
+        contributions_by_epoch.push(contributions.iter().map(|(_, c)| c[0] + c[1]).collect());
+        let stale = matches!(rep.status, FrameStatus::Stale(..));
+        if stale || matches!(rep.status, FrameStatus::NoEstimate(_)) {
+            failed += 1;
+        }
+        let down = rep.sensors.map_or(f64::NAN, |f| -f.depth_m);
         epochs.push(Epoch {
             t_us: t,
-            truth_ned_m: truth_ned,
-            est_ned_m: [pos.x, pos.y, -depth],
-            sigma_n_m: cov.sigma_n_m(),
-            sigma_e_m: cov.sigma_e_m(),
-            cov_ne_m2: cov.cov_ne_m2(),
-            inliers,
-            status,
-            ms,
+            truth_ned_m: [truth.pos_ned_m.x, truth.pos_ned_m.y, truth.pos_ned_m.z],
+            est_ned_m: [rep.pos_ne_m.x, rep.pos_ne_m.y, down],
+            sigma_n_m: rep.cov.sigma_n_m(),
+            sigma_e_m: rep.cov.sigma_e_m(),
+            cov_ne_m2: rep.cov.cov_ne_m2(),
+            inliers: rep.inliers,
+            status: rep.status.label(),
+            ms: if stale { 0.0 } else { ms },
         });
     }
     progress(total, total);
@@ -413,108 +340,26 @@ pub fn run(s: &SimSettings, progress: &mut dyn FnMut(usize, usize)) -> Result<Si
         configured_focal_px: intr.focal_px,
         contributions,
         contributions_by_epoch,
+        forward: step.tracker().and_then(|t| t.forward()).map(|f| f.stats()),
     })
 }
 
 /// Figures of merit of a flight (DESIGN.md definitions).
 #[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Summary {
-    pub frames: usize,
+    #[serde(flatten)]
+    pub track: TrackSummary,
     pub failed_pairs: usize,
-    /// Truth path length over the VO epochs, m.
-    pub distance_m: f64,
-    pub rmse_m: f64,
-    pub max_error_m: f64,
-    pub final_error_m: f64,
-    /// (estimated path length − true path length) / true path length, %.
-    pub length_error_pct: f64,
-    /// Fraction of (epoch, axis) samples, axes north and east, with |error| ≤ N·σ_axis.
-    pub coverage_k1: f64,
-    pub coverage_k2: f64,
-    pub coverage_k3: f64,
-    /// Mean of eᵀΣ⁻¹e for the horizontal error (χ², 2 dof: honest → 2).
-    pub nees_mean: f64,
-    pub ms_per_frame_median: f64,
-    pub ms_per_frame_p99: f64,
     /// Fraction of estimates ArduPilot 4.7's EKF3 ingest rules accept (frame ids, covariance,
     /// rate, time order; not its innovation gate).
     pub accepted_by_ekf: f64,
-    /// Final stated σ north / east, m.
-    pub final_sigma_n_m: f64,
-    pub final_sigma_e_m: f64,
 }
 
 /// Computes the summary.
 pub fn summarize(o: &SimOutput) -> Summary {
-    let ep = &o.epochs;
-    let mut sq = 0.0;
-    let mut max = 0.0f64;
-    let mut cons = crate::core::Consistency::default();
-    let (mut lt, mut le) = (0.0, 0.0);
-    for (i, e) in ep.iter().enumerate() {
-        let dn = e.est_ned_m[0] - e.truth_ned_m[0];
-        let de = e.est_ned_m[1] - e.truth_ned_m[1];
-        let err = dn.hypot(de);
-        sq += err * err;
-        max = max.max(err);
-        cons.add(dn, de, e.sigma_n_m, e.sigma_e_m, e.cov_ne_m2);
-        if i > 0 {
-            let p = &ep[i - 1];
-            lt += (e.truth_ned_m[0] - p.truth_ned_m[0]).hypot(e.truth_ned_m[1] - p.truth_ned_m[1]);
-            le += (e.est_ned_m[0] - p.est_ned_m[0]).hypot(e.est_ned_m[1] - p.est_ned_m[1]);
-        }
-    }
-    let n = ep.len().max(1) as f64;
-    let mut ms: Vec<f64> = ep.iter().map(|e| e.ms).collect();
-    ms.sort_by(f64::total_cmp);
-    let q = |f: f64| crate::runtime::percentile(&ms, f);
-    let last = ep.last();
     Summary {
-        frames: ep.len(),
+        track: summarize_track(&o.epochs),
         failed_pairs: o.failed_pairs,
-        distance_m: lt,
-        rmse_m: (sq / n).sqrt(),
-        max_error_m: max,
-        final_error_m: last.map_or(f64::NAN, |e| {
-            (e.est_ned_m[0] - e.truth_ned_m[0]).hypot(e.est_ned_m[1] - e.truth_ned_m[1])
-        }),
-        length_error_pct: if lt > 0.0 {
-            100.0 * (le - lt) / lt
-        } else {
-            f64::NAN
-        },
-        coverage_k1: cons.coverage(1),
-        coverage_k2: cons.coverage(2),
-        coverage_k3: cons.coverage(3),
-        nees_mean: cons.nees_mean(),
-        ms_per_frame_median: q(0.5),
-        ms_per_frame_p99: q(0.99),
         accepted_by_ekf: o.accepted_by_ekf,
-        final_sigma_n_m: last.map_or(f64::NAN, |e| e.sigma_n_m),
-        final_sigma_e_m: last.map_or(f64::NAN, |e| e.sigma_e_m),
     }
-}
-
-/// The trajectory as CSV (t_us, truth n/e/d, estimate n/e/d, σn, σe, cov_ne, inliers, status).
-/// Deterministic: the same seed and config give the same bytes.
-pub fn trajectory_csv(o: &SimOutput) -> String {
-    let mut s = String::from("t_us,truth_n_m,truth_e_m,truth_d_m,est_n_m,est_e_m,est_d_m,sigma_n_m,sigma_e_m,cov_ne_m2,inliers,status\n");
-    for e in &o.epochs {
-        s.push_str(&format!(
-            "{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.8},{},{}\n",
-            e.t_us,
-            e.truth_ned_m[0],
-            e.truth_ned_m[1],
-            e.truth_ned_m[2],
-            e.est_ned_m[0],
-            e.est_ned_m[1],
-            e.est_ned_m[2],
-            e.sigma_n_m,
-            e.sigma_e_m,
-            e.cov_ne_m2,
-            e.inliers,
-            e.status
-        ));
-    }
-    s
 }

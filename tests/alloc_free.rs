@@ -80,14 +80,11 @@ fn model_and_uncertainty_allocate_nothing_after_warm_up() {
             }
             obs.residual_sigma_px = [0.3, 0.4];
             obs.update_disparity_stats();
-            let out = est.step(
-                0,
-                &StepInput {
-                    prev: frame(i),
-                    cur: frame(i + 1),
-                    observation: Ok(obs),
-                },
-            );
+            let out = est.step(&StepInput {
+                prev: frame(i),
+                cur: frame(i + 1),
+                observation: Ok(obs),
+            });
             assert_eq!(out.status, vouch::core::StepStatus::Updated);
         };
         for i in 0..3 {
@@ -111,8 +108,8 @@ fn model_and_uncertainty_allocate_nothing_after_warm_up() {
 fn bridge_and_vo_tracker_allocate_nothing_per_frame_after_warm_up() {
     use mavlink::dialects::ardupilotmega::*;
     use std::io::Read;
-    use vouch::bridge::{pose_cov21, Bridge};
-    use vouch::vo::VoTracker;
+    use vouch::mavlink::Bridge;
+    use vouch::tracker::FrameStep;
     use vouch_hal::mavio::{pipe, MavEncoder};
 
     let scene = common::Scene::new(
@@ -121,12 +118,10 @@ fn bridge_and_vo_tracker_allocate_nothing_per_frame_after_warm_up() {
         480,
         554.0,
     );
-    let cfg = EstimatorConfig {
-        model: ModelKind::Attitude,
-        intrinsics: scene.intr,
-        mount: Mount::downward(),
-        uncertainty: UncertaintyModel::default(),
-    };
+    let mut cfg = vouch::config::Config::default();
+    cfg.camera.width_px = scene.intr.width_px;
+    cfg.camera.height_px = scene.intr.height_px;
+    cfg.camera.focal_px = Some(scene.intr.focal_px);
     let att = Attitude::from_deg(1.0, -1.0, 20.0);
     // frames rendered and autopilot bytes encoded up front: only vouch's per-frame path is counted
     let frames: Vec<opencv::core::Mat> = (0..40)
@@ -176,14 +171,8 @@ fn bridge_and_vo_tracker_allocate_nothing_per_frame_after_warm_up() {
     }
     let (mut ap, br) = pipe();
     let mut bridge = Bridge::new(br.rx, br.tx);
-    let mut vo = VoTracker::new(
-        cfg,
-        vouch::frontend::FrontEndConfig::default(),
-        None,
-        nalgebra::Vector2::zeros(),
-    )
-    .unwrap();
-    let c21 = pose_cov21(&vouch::core::Cov2::from_sigmas(0.1, 0.1), 1e-3, [1e-6; 3]);
+    // the per-frame step the estimator role runs (sensor alignment, VO, pose packaging)
+    let mut step = FrameStep::new(&cfg);
     let mut sink = [0u8; 4096];
     // the in-process pipe stands in for the UDP/serial link: grow its buffer once (a real link
     // keeps no Rust-side buffer), so only the bridge itself is counted
@@ -199,23 +188,13 @@ fn bridge_and_vo_tracker_allocate_nothing_per_frame_after_warm_up() {
         let b1 = allocs();
         bridge.drain_samples(|_| {});
         bridge.poll_out(t + 1);
-        let a = bridge.attitude_at(t).unwrap();
-        let h = bridge.height_at(t).unwrap();
+        bridge.attitude_at(t).unwrap();
+        bridge.height_at(t).unwrap();
         let b2 = allocs();
-        let out = vo
-            .process(
-                i as u64,
-                t,
-                img,
-                FrameInput {
-                    attitude: a,
-                    depth_m: h,
-                },
-            )
-            .unwrap();
+        let rep = step.on_frame(t, i as u64, t, img, bridge.rings()).unwrap();
         let b3 = allocs();
-        if VoTracker::updated(&out) {
-            bridge.send_odometry(t, [0.0, 0.0, -h], &c21, &a, 0, 50);
+        if let Some(p) = rep.pose {
+            bridge.send_pose(&p);
             poses += 1;
         }
         let after = allocs();
@@ -236,6 +215,6 @@ fn bridge_and_vo_tracker_allocate_nothing_per_frame_after_warm_up() {
     assert!(poses >= 30, "{poses} poses");
     assert_eq!(
         counted, 0,
-        "{counted} Rust heap allocations in 30 frames of bridge + VO"
+        "{counted} Rust heap allocations in 30 frames of bridge + per-frame step"
     );
 }

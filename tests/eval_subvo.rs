@@ -148,7 +148,7 @@ fn floor_homography_gives_the_metric_step() {
     use vouch::frontend::{DetectorKind, FrontEnd, FrontEndConfig};
     let tex = vouch_sim::GroundTexture::procedural(3, 4096, 0.002).expect("texture");
     let scene = common::Scene::new(&tex, 640, 480, 554.0);
-    let k = [[554.0, 0.0, 320.0], [0.0, 554.0, 240.0], [0.0, 0.0, 1.0]];
+    let k = vouch::core::Intrinsics::centred(554.0, 640, 480).k();
     for (pitch_deg, step_m, height_m) in [(0.0, 0.10, 3.0), (-20.0, 0.08, 1.5), (25.0, 0.15, 2.0)] {
         let att = Attitude::from_deg(3.0, pitch_deg, 40.0);
         let mut fe = FrontEnd::new(
@@ -173,7 +173,7 @@ fn floor_homography_gives_the_metric_step() {
         let r_cam_to_ned = Mount::downward().r_cam_to_ned(&att);
         let n_cam = r_cam_to_ned.transpose() * nalgebra::Vector3::new(0.0, 0.0, 1.0);
         // the perpendicular distance from the camera to the floor is the height
-        let (s, _) = vouch::underwater::plane_scale(src, dst, &k, &n_cam, height_m)
+        let (s, _) = vouch::frontend::solvers::plane_scale(src, dst, &k, &n_cam, height_m)
             .expect("opencv")
             .expect("a floor solution");
         assert!(

@@ -10,7 +10,7 @@ use std::path::Path;
 use std::process::Command;
 use vouch::config::{Config, ModelChoice, MountKind};
 use vouch::core::{Attitude, FrameInput, StepStatus};
-use vouch::forward::EssentialTracker;
+use vouch::tracker::ForwardTracker as EssentialTracker;
 
 fn forward_config(tilt_deg: f64) -> Config {
     let mut c = Config {
@@ -125,7 +125,7 @@ fn over_a_floor_the_homography_beats_the_essential_matrix() {
     let cfg = forward_config(45.0);
     let r = rig(&cfg);
     let mut fe = vouch::frontend::FrontEnd::new(
-        vouch::underwater::essential_frontend(
+        vouch::frontend::FrontEndConfig::for_essential(
             vouch::frontend::DetectorKind::Akaze,
             1000,
             0.8,
@@ -135,7 +135,7 @@ fn over_a_floor_the_homography_beats_the_essential_matrix() {
         None,
     )
     .expect("front end");
-    let k = [[554.0, 0.0, 320.0], [0.0, 554.0, 240.0], [0.0, 0.0, 1.0]];
+    let k = vouch::core::Intrinsics::centred(554.0, 640, 480).k();
     let att = Attitude::from_deg(1.0, -3.0, 30.0);
     let r_nc = cfg.mount().r_cam_to_ned(&att);
     let yaw = 30f64.to_radians();
@@ -153,24 +153,24 @@ fn over_a_floor_the_homography_beats_the_essential_matrix() {
         let (src, dst) = fe.correspondences();
         let (src, dst) = (src.clone(), dst.clone());
         steps += 1;
-        let e = vouch::underwater::essential_step(
+        let e = vouch::frontend::solvers::essential_step(
             &src,
             &dst,
             &k,
             2.0,
             40.0,
-            opencv::calib3d::USAC_DEFAULT,
+            vouch::frontend::solvers::RobustKind::Usac,
         )
         .expect("opencv");
         let e_deg = e.map_or(180.0, |s| {
-            (r_nc * s.t_unit)
+            (r_nc * s.t_cam1_in_cam0_unit)
                 .dot(&truth_dir)
                 .clamp(-1.0, 1.0)
                 .acos()
                 .to_degrees()
         });
         let n_cam = r_nc.transpose() * Vector3::z();
-        let f = vouch::underwater::plane_step(
+        let f = vouch::frontend::solvers::plane_step(
             &src,
             &dst,
             &k,
@@ -180,7 +180,7 @@ fn over_a_floor_the_homography_beats_the_essential_matrix() {
         )
         .expect("opencv");
         let f_deg = f.map_or(180.0, |p| {
-            (r_nc * p.c_m.normalize())
+            (r_nc * p.t_cam1_in_cam0_m.normalize())
                 .dot(&truth_dir)
                 .clamp(-1.0, 1.0)
                 .acos()
@@ -254,11 +254,11 @@ fn sitl_delivery_with_the_forward_camera() {
     let s = vouch::sitl::summarize(&o);
     println!("{s:?}");
     assert_eq!(s.failed_pairs, 0);
-    assert!(s.rmse_m < 0.5, "RMSE {:.3} m", s.rmse_m);
+    assert!(s.track.rmse_m < 0.5, "RMSE {:.3} m", s.track.rmse_m);
     assert!(
-        s.length_error_pct.abs() < 1.0,
+        s.track.length_error_pct.abs() < 1.0,
         "{:.2} %",
-        s.length_error_pct
+        s.track.length_error_pct
     );
     assert_eq!(s.accepted_by_ekf, 1.0);
 }
@@ -276,14 +276,14 @@ fn forward_k2_coverage_over_10_seeds_between_090_and_099() {
         println!(
             "seed {}: final err {:.3} m, σ {:.3}/{:.3}, k2 {:.3}, NEES {:.2}",
             500 + seed,
-            s.final_error_m,
-            s.final_sigma_n_m,
-            s.final_sigma_e_m,
-            s.coverage_k2,
-            s.nees_mean
+            s.track.final_error_m,
+            s.track.final_sigma_n_m,
+            s.track.final_sigma_e_m,
+            s.track.coverage_k2,
+            s.track.nees_mean
         );
-        c2 += s.coverage_k2;
-        nees += s.nees_mean;
+        c2 += s.track.coverage_k2;
+        nees += s.track.nees_mean;
     }
     let nf = n as f64;
     println!("over {n} seeds: k2 {:.3}, NEES {:.2}", c2 / nf, nees / nf);

@@ -4,12 +4,35 @@
 use mavlink::dialects::ardupilotmega::*;
 use nalgebra::Vector3;
 use std::io::Write;
-use vouch::bridge::{pose_cov21, Bridge, Unavailable, COMPONENT_ID};
 use vouch::core::{Attitude, Cov2};
+use vouch::mavlink::{Bridge, COMPONENT_ID};
+use vouch::tracker::pose::pose_cov21;
+use vouch::tracker::sensors::Unavailable;
 use vouch_hal::mavio::{pipe, ByteQueue, MavDecoder, MavEncoder, PipeEnd, UdpLink};
 use vouch_sim::autopilot::SimAutopilot;
 use vouch_sim::sensors::{AltimeterModel, ImuModel};
 use vouch_sim::TruthState;
+
+/// The pose sample the estimator would publish.
+fn pose(
+    t_us: u64,
+    pos_ned_m: [f64; 3],
+    c21: &[f32; 21],
+    att: &Attitude,
+    reset_counter: u32,
+    quality: u32,
+) -> vouch_hal::payload::PoseSample {
+    vouch_hal::payload::PoseSample {
+        capture_time_us: t_us,
+        published_us: t_us,
+        position_ned_m: pos_ned_m,
+        attitude_rad: [att.roll_rad, att.pitch_rad, att.yaw_rad],
+        pose_covariance: *c21,
+        reset_counter,
+        quality,
+        _pad: 0,
+    }
+}
 
 fn truth(t_us: u64) -> TruthState {
     TruthState {
@@ -105,7 +128,7 @@ fn odometry_round_trip_is_byte_for_byte() {
     // capture the bridge's bytes on their way
     let (tap_a, tap_b) = pipe();
     let mut tap_bridge = Bridge::new(tap_a.rx.clone(), tap_a.tx.clone());
-    tap_bridge.send_odometry(1_234_567, [10.5, -3.25, -42.0], &c21, &att, 3, 77);
+    tap_bridge.send_pose(&pose(1_234_567, [10.5, -3.25, -42.0], &c21, &att, 3, 77));
     let mut raw = Vec::new();
     let mut q = tap_b.rx.clone();
     std::io::Read::read_to_end(&mut q, &mut raw).ok();
@@ -128,7 +151,7 @@ fn odometry_round_trip_is_byte_for_byte() {
     enc.encode(&m, &mut again).expect("encode");
     assert_eq!(again, raw, "re-encoded ODOMETRY differs");
     // and through the live pipe the autopilot accepts it under EKF3's rules
-    br.send_odometry(600_000, [1.0, 2.0, -42.0], &c21, &att, 0, 90);
+    br.send_pose(&pose(600_000, [1.0, 2.0, -42.0], &c21, &att, 0, 90));
     ap.receive(600_000);
     let r = ap.received.last().expect("received");
     assert!(r.verdict.accepted, "{:?}", r.verdict);

@@ -3,8 +3,10 @@
 
 use mavlink::dialects::ardupilotmega::*;
 use std::io::Read;
-use vouch::bridge::{pose_cov21, Bridge, PoseOutput};
+use vouch::config::PoseOutput;
 use vouch::core::{Attitude, Cov2};
+use vouch::mavlink::Bridge;
+use vouch::tracker::pose::pose_cov21;
 use vouch_hal::mavio::{pipe, MavEncoder};
 
 #[test]
@@ -41,9 +43,21 @@ fn pymavlink_decodes_everything_vouch_sends() {
     h.add_outer(&nalgebra::Vector2::new(0.2, -0.1), 1.0);
     let c21 = pose_cov21(&h, 0.0009, [1e-5, 2e-5, 3e-5]);
     let att = Attitude::from_deg(2.0, -3.0, 45.0);
-    bridge.send_odometry(4_900_000, [12.5, -3.25, -50.0], &c21, &att, 3, 87);
+    let pose = |t_us: u64, pos: [f64; 3], reset_counter: u32, quality: u32| {
+        vouch_hal::payload::PoseSample {
+            capture_time_us: t_us,
+            published_us: t_us,
+            position_ned_m: pos,
+            attitude_rad: [att.roll_rad, att.pitch_rad, att.yaw_rad],
+            pose_covariance: c21,
+            reset_counter,
+            quality,
+            _pad: 0,
+        }
+    };
+    bridge.send_pose(&pose(4_900_000, [12.5, -3.25, -50.0], 3, 87));
     bridge.output = PoseOutput::VisionPositionEstimate;
-    bridge.send_odometry(4_950_000, [12.75, -3.0, -50.0], &c21, &att, 4, 90);
+    bridge.send_pose(&pose(4_950_000, [12.75, -3.0, -50.0], 4, 90));
 
     let mut bytes = Vec::new();
     ap.rx.read_to_end(&mut bytes).ok();

@@ -62,14 +62,11 @@ fn nadir_recursion_matches_eq_2_6() {
         let obs = observation(u_dp, [0.0, -20.0]);
         assert!((obs.disparity_cov_px2[0][0].sqrt() - u_dp).abs() < 1e-9);
         for i in 1..=20u64 {
-            let out = est.step(
-                0,
-                &StepInput {
-                    prev: frame(i - 1, 50.0),
-                    cur: frame(i, 50.0),
-                    observation: Ok(&obs),
-                },
-            );
+            let out = est.step(&StepInput {
+                prev: frame(i - 1, 50.0),
+                cur: frame(i, 50.0),
+                observation: Ok(&obs),
+            });
             let want = closed_form(i as u32, u_dp, m, 0.1);
             assert!(
                 (out.cov.sigma_n_m() - want).abs() < 1e-9,
@@ -99,41 +96,32 @@ fn covariance_grows_each_step_and_while_lost() {
     let obs = observation(0.5, [5.0, 3.0]);
     let mut last = est.covariance().var_n_m2() + est.covariance().var_e_m2();
     for i in 1..=10u64 {
-        let out = est.step(
-            0,
-            &StepInput {
-                prev: frame(i - 1, 50.0),
-                cur: frame(i, 50.0),
-                observation: Ok(&obs),
-            },
-        );
+        let out = est.step(&StepInput {
+            prev: frame(i - 1, 50.0),
+            cur: frame(i, 50.0),
+            observation: Ok(&obs),
+        });
         let tr = out.cov.var_n_m2() + out.cov.var_e_m2();
         assert!(tr > last, "trace must grow without aiding");
         last = tr;
     }
     let p = est.position_ne_m();
-    let out = est.step(
-        0,
-        &StepInput {
-            prev: frame(10, 50.0),
-            cur: frame(11, 50.0),
-            observation: Err(NoEstimate::TooFewInliers),
-        },
-    );
+    let out = est.step(&StepInput {
+        prev: frame(10, 50.0),
+        cur: frame(11, 50.0),
+        observation: Err(NoEstimate::TooFewInliers),
+    });
     assert_eq!(out.pos_ne_m, p, "no update without an estimate");
     assert!(
         out.cov.var_n_m2() + out.cov.var_e_m2() > last,
         "covariance keeps growing while lost"
     );
     // invalid altitude is refused with a reason
-    let out = est.step(
-        0,
-        &StepInput {
-            prev: frame(11, f64::NAN),
-            cur: frame(12, 50.0),
-            observation: Ok(&obs),
-        },
-    );
+    let out = est.step(&StepInput {
+        prev: frame(11, f64::NAN),
+        cur: frame(12, 50.0),
+        observation: Ok(&obs),
+    });
     assert_eq!(
         out.status,
         vouch::core::StepStatus::NoEstimate(NoEstimate::InvalidSensorInput)

@@ -354,7 +354,8 @@ fn the_simulated_camera_passes_the_hal_conformance_suite() {
     a.fps = 20.0;
     let mut s = vouch::cli::sim::settings(&a).unwrap();
     s.config = cfg;
-    let world = vouch::runtime::world::World::start(&s).unwrap();
+    let ws = vouch::sitl::world_settings(&s).unwrap();
+    let world = vouch_sim::world::World::start(&ws).unwrap();
     let mut cam = world.camera().unwrap();
     let n = vouch_hal::conformance::frame_source(&mut cam, 10).unwrap();
     assert_eq!(n, 10);

@@ -2,7 +2,8 @@
 //! anchors, and whether the stated uncertainty is honest over seeds.
 
 use vouch::cli::sim::{settings, SimArgs};
-use vouch::sitl::{run, summarize, trajectory_csv, SimSettings, Summary};
+use vouch::eval::record::trajectory_csv;
+use vouch::sitl::{run, summarize, SimSettings, Summary};
 
 fn args(mission: &str, seed: u64) -> SimArgs {
     SimArgs::with_defaults(mission, seed, std::env::temp_dir())
@@ -10,7 +11,7 @@ fn args(mission: &str, seed: u64) -> SimArgs {
 
 fn fly(s: &SimSettings) -> (Summary, String) {
     let out = run(s, &mut |_, _| {}).expect("flight");
-    (summarize(&out), trajectory_csv(&out))
+    (summarize(&out), trajectory_csv(&out.epochs).expect("csv"))
 }
 
 #[test]
@@ -20,9 +21,9 @@ fn same_seed_gives_byte_identical_csv() {
     let (_, csv_b) = fly(&s);
     assert_eq!(csv_a, csv_b);
     assert!(
-        a.frames > 40,
+        a.track.frames > 40,
         "delivery should give ~48 VO frames, got {}",
-        a.frames
+        a.track.frames
     );
     let other = settings(&args("delivery", 4)).expect("settings");
     assert_ne!(fly(&other).1, csv_a, "another seed must differ");
@@ -37,14 +38,14 @@ fn delivery_length_error_within_1_percent() {
     let (s, _) = fly(&settings(&a).expect("settings"));
     println!("delivery: {s:?}");
     assert!(
-        (s.distance_m - 60.0).abs() < 2.0,
+        (s.track.distance_m - 60.0).abs() < 2.0,
         "distance {}",
-        s.distance_m
+        s.track.distance_m
     );
     assert!(
-        s.length_error_pct.abs() <= 1.0,
+        s.track.length_error_pct.abs() <= 1.0,
         "length error {:.3} %",
-        s.length_error_pct
+        s.track.length_error_pct
     );
     assert_eq!(s.failed_pairs, 0);
     assert_eq!(s.accepted_by_ekf, 1.0);
@@ -56,8 +57,16 @@ fn square_max_error_within_half_a_metre() {
     a.exact_calibration = true;
     let (s, _) = fly(&settings(&a).expect("settings"));
     println!("square: {s:?}");
-    assert!(s.distance_m > 150.0, "distance {}", s.distance_m);
-    assert!(s.max_error_m <= 0.5, "max error {:.3} m", s.max_error_m);
+    assert!(
+        s.track.distance_m > 150.0,
+        "distance {}",
+        s.track.distance_m
+    );
+    assert!(
+        s.track.max_error_m <= 0.5,
+        "max error {:.3} m",
+        s.track.max_error_m
+    );
 }
 
 #[test]
@@ -69,16 +78,16 @@ fn k2_coverage_over_20_seeds_between_090_and_099() {
         println!(
             "seed {:3}: final err {:.3} m, σ {:.3}/{:.3}, k2 {:.3}, NEES {:.2}",
             100 + seed,
-            s.final_error_m,
-            s.final_sigma_n_m,
-            s.final_sigma_e_m,
-            s.coverage_k2,
-            s.nees_mean
+            s.track.final_error_m,
+            s.track.final_sigma_n_m,
+            s.track.final_sigma_e_m,
+            s.track.coverage_k2,
+            s.track.nees_mean
         );
-        c1 += s.coverage_k1;
-        c2 += s.coverage_k2;
-        c3 += s.coverage_k3;
-        nees += s.nees_mean;
+        c1 += s.track.coverage_k1;
+        c2 += s.track.coverage_k2;
+        c3 += s.track.coverage_k3;
+        nees += s.track.nees_mean;
     }
     let nf = n as f64;
     println!(

@@ -68,38 +68,12 @@ pub fn transfer_crc(signature: u64, payload: &[u8]) -> u16 {
 
 /// IEEE 754 half → f32.
 pub fn f16_to_f32(h: u16) -> f32 {
-    let s = if h & 0x8000 != 0 { -1.0 } else { 1.0 };
-    let e = i32::from((h >> 10) & 0x1F);
-    let m = f32::from(h & 0x3FF);
-    match e {
-        0 => s * m * 2f32.powi(-24),
-        31 if m == 0.0 => s * f32::INFINITY,
-        31 => f32::NAN,
-        _ => s * (1.0 + m / 1024.0) * 2f32.powi(e - 15),
-    }
+    half::f16::from_bits(h).to_f32()
 }
 
-/// f32 → IEEE 754 half (round to nearest; for tests and the simulator).
+/// f32 → IEEE 754 half (round to nearest even; for tests and the simulator).
 pub fn f32_to_f16(v: f32) -> u16 {
-    if v.is_nan() {
-        return 0x7E00;
-    }
-    let s: u16 = if v.is_sign_negative() { 0x8000 } else { 0 };
-    let a = v.abs();
-    if a >= 65520.0 {
-        return s | 0x7C00;
-    }
-    if a < 6.104e-5 {
-        return s | (a / 2f32.powi(-24)).round() as u16;
-    }
-    let e = a.log2().floor() as i32;
-    let mut m = ((a / 2f32.powi(e) - 1.0) * 1024.0).round() as i32;
-    let mut e = e;
-    if m == 1024 {
-        m = 0;
-        e += 1;
-    }
-    s | (((e + 15) as u16) << 10) | m as u16
+    half::f16::from_f32(v).to_bits()
 }
 
 fn decode_payload(p: &[u8], source_node: u8, received_us: u64) -> Option<RangeMeasurement> {

@@ -4,6 +4,7 @@ use std::fmt;
 
 /// What kind of failure, for deciding what to do (retry, give up, report).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
 pub enum ErrorKind {
     /// A device, file or folder that does not exist.
     NotFound,
@@ -32,6 +33,7 @@ pub enum ErrorKind {
 pub struct HalError {
     kind: ErrorKind,
     msg: String,
+    source: Option<std::io::Error>,
 }
 
 impl HalError {
@@ -39,6 +41,7 @@ impl HalError {
         Self {
             kind,
             msg: msg.into(),
+            source: None,
         }
     }
 
@@ -65,7 +68,18 @@ impl HalError {
             _ if e.raw_os_error() == Some(16) => ErrorKind::Busy, // EBUSY
             _ => ErrorKind::Io,
         };
-        Self::new(kind, format!("{what}: {e}"))
+        Self {
+            kind,
+            msg: format!("{what}: {e}"),
+            source: Some(std::io::Error::new(e.kind(), e.to_string())),
+        }
+    }
+
+    /// An `std::io::Error` on `what`, classified, keeping the error itself as the source.
+    pub fn from_io(what: &str, e: std::io::Error) -> Self {
+        let mut h = Self::io(what, &e);
+        h.source = Some(e);
+        h
     }
 }
 
@@ -75,6 +89,31 @@ impl fmt::Display for HalError {
     }
 }
 
-impl std::error::Error for HalError {}
+impl std::error::Error for HalError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        self.source
+            .as_ref()
+            .map(|e| e as &(dyn std::error::Error + 'static))
+    }
+}
 
 pub type HalResult<T> = Result<T, HalError>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::error::Error;
+
+    #[test]
+    fn io_errors_keep_their_source() {
+        let e = HalError::from_io(
+            "/dev/ttyAMA0",
+            std::io::Error::new(std::io::ErrorKind::PermissionDenied, "denied"),
+        );
+        assert_eq!(e.kind(), ErrorKind::Permission);
+        let src = e.source().expect("source");
+        assert!(src.to_string().contains("denied"));
+        assert!(e.to_string().starts_with("/dev/ttyAMA0: "));
+        assert!(HalError::new(ErrorKind::Timeout, "x").source().is_none());
+    }
+}

@@ -52,9 +52,42 @@ pub struct AltitudeSample {
     pub time_us: u64,
     /// Along the body z axis (slant when tilted), m.
     pub range_m: f64,
-    /// 1 DISTANCE_SENSOR, 2 RANGEFINDER, 3 DroneCAN.
+    /// [`AltitudeSource`] as `u32` (`AltitudeSource::code`).
     pub source: u32,
     pub _pad: u32,
+}
+
+/// Where an altitude sample came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum AltitudeSource {
+    /// The autopilot's DISTANCE_SENSOR (orientation down).
+    DistanceSensor,
+    /// The autopilot's RANGEFINDER (no orientation: taken as downward).
+    Rangefinder,
+    /// vouch's own DroneCAN rangefinder.
+    DroneCan,
+}
+
+impl AltitudeSource {
+    /// The payload's code.
+    pub fn code(self) -> u32 {
+        match self {
+            AltitudeSource::DistanceSensor => 1,
+            AltitudeSource::Rangefinder => 2,
+            AltitudeSource::DroneCan => 3,
+        }
+    }
+
+    /// The source of a payload code; `None` for an unknown one.
+    pub fn from_code(c: u32) -> Option<Self> {
+        match c {
+            1 => Some(AltitudeSource::DistanceSensor),
+            2 => Some(AltitudeSource::Rangefinder),
+            3 => Some(AltitudeSource::DroneCan),
+            _ => None,
+        }
+    }
 }
 
 /// Position estimate with its stated uncertainty, ready for ODOMETRY.

@@ -16,12 +16,13 @@ pub mod rng;
 pub mod sensors;
 pub mod texture;
 pub mod vehicle;
+pub mod world;
 
 pub use conditions::{ImageConditions, Lighting};
 pub use mission::{Mission, Waypoint};
 pub use render::{project_ground_point, CameraModel, Renderer};
-pub use texture::GroundTexture;
-pub use vehicle::{TruthState, Vehicle, VehicleParams, YawMode};
+pub use texture::{GroundTexture, TextureSpec};
+pub use vehicle::{TruthState, Vehicle, VehicleParams, YawMode, DT_US};
 
 /// Errors of the simulated world.
 #[derive(Debug, thiserror::Error)]

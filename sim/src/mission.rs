@@ -35,6 +35,20 @@ pub struct Waypoint {
     pub vo: bool,
 }
 
+impl Waypoint {
+    /// A waypoint `n_m` north, `e_m` east, `alt_m` above the ground, reached at `speed_m_s`,
+    /// with VO on the leg to it when `vo`.
+    pub const fn new(n_m: f64, e_m: f64, alt_m: f64, speed_m_s: f64, vo: bool) -> Self {
+        Self {
+            n_m,
+            e_m,
+            alt_m,
+            speed_m_s,
+            vo,
+        }
+    }
+}
+
 /// A mission.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -51,27 +65,9 @@ impl Mission {
         Self {
             name: "delivery".into(),
             waypoints: vec![
-                Waypoint {
-                    n_m: 0.0,
-                    e_m: 0.0,
-                    alt_m: 50.0,
-                    speed_m_s: 2.5,
-                    vo: false,
-                },
-                Waypoint {
-                    n_m: 60.0,
-                    e_m: 0.0,
-                    alt_m: 50.0,
-                    speed_m_s: 5.0,
-                    vo: true,
-                },
-                Waypoint {
-                    n_m: 60.0,
-                    e_m: 0.0,
-                    alt_m: 0.0,
-                    speed_m_s: 2.0,
-                    vo: false,
-                },
+                Waypoint::new(0.0, 0.0, 50.0, 2.5, false),
+                Waypoint::new(60.0, 0.0, 50.0, 5.0, true),
+                Waypoint::new(60.0, 0.0, 0.0, 2.0, false),
             ],
         }
     }
@@ -80,23 +76,11 @@ impl Mission {
     /// sides.
     pub fn square() -> Self {
         let side = 40.0;
-        let corner = |n: f64, e: f64| Waypoint {
-            n_m: n,
-            e_m: e,
-            alt_m: 50.0,
-            speed_m_s: 5.0,
-            vo: true,
-        };
+        let corner = |n: f64, e: f64| Waypoint::new(n, e, 50.0, 5.0, true);
         Self {
             name: "square".into(),
             waypoints: vec![
-                Waypoint {
-                    n_m: 0.0,
-                    e_m: 0.0,
-                    alt_m: 50.0,
-                    speed_m_s: 2.5,
-                    vo: false,
-                },
+                Waypoint::new(0.0, 0.0, 50.0, 2.5, false),
                 corner(side, 0.0),
                 corner(side, side),
                 corner(0.0, side),

@@ -27,17 +27,8 @@ pub struct CameraModel {
 
 impl CameraModel {
     pub fn k(&self) -> Matrix3<f64> {
-        Matrix3::new(
-            self.focal_px,
-            0.0,
-            self.cx_px,
-            0.0,
-            self.focal_px,
-            self.cy_px,
-            0.0,
-            0.0,
-            1.0,
-        )
+        let (f, cx, cy) = (self.focal_px, self.cx_px, self.cy_px);
+        Matrix3::new(f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0)
     }
 }
 

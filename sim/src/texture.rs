@@ -118,3 +118,34 @@ impl GroundTexture {
         })
     }
 }
+
+/// Ground texture of the world.
+#[derive(Clone, Debug, PartialEq)]
+pub enum TextureSpec {
+    File {
+        path: std::path::PathBuf,
+        m_per_px: f64,
+    },
+    Procedural {
+        seed: u64,
+        size_px: i32,
+        m_per_px: f64,
+    },
+}
+
+impl TextureSpec {
+    /// Loads or generates the texture.
+    ///
+    /// # Errors
+    /// Unreadable file, bad size.
+    pub fn load(&self) -> Result<GroundTexture, crate::SimError> {
+        match self {
+            TextureSpec::File { path, m_per_px } => GroundTexture::from_file(path, *m_per_px),
+            TextureSpec::Procedural {
+                seed,
+                size_px,
+                m_per_px,
+            } => GroundTexture::procedural(*seed, *size_px, *m_per_px),
+        }
+    }
+}

@@ -7,6 +7,9 @@ use crate::mission::Mission;
 use crate::rng::SplitMix64;
 use nalgebra::{Matrix3, Vector3};
 
+/// Simulation step of the vehicle, µs (200 Hz).
+pub const DT_US: u64 = 5_000;
+
 /// Standard gravity, m/s².
 pub const G_M_S2: f64 = 9.806_65;
 

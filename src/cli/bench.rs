@@ -3,8 +3,8 @@
 //! the same run, at several frame sizes.
 
 use super::CliError;
-use crate::runtime::ipc::IpcSettings;
-use crate::runtime::percentile;
+use crate::eval::metrics::{percentile, sorted_finite};
+use crate::runtime::ipc::{err, IpcError, IpcSettings};
 use clap::{Args, Subcommand};
 use iceoryx2::prelude::*;
 use serde::Serialize;
@@ -58,16 +58,22 @@ pub struct TransportRow {
     pub socket_us_p99: f64,
 }
 
-fn err(what: &str, x: impl std::fmt::Debug) -> String {
-    format!("iceoryx2 {what}: {x:?}")
+/// Why a transport benchmark could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error("socket: {0}")]
+    Io(#[from] std::io::Error),
+    #[error("the {0} thread panicked")]
+    Thread(&'static str),
 }
 
-fn sorted_us(mut v: Vec<f64>) -> Vec<f64> {
-    v.sort_by(f64::total_cmp);
-    v
+fn sorted_us(v: Vec<f64>) -> Vec<f64> {
+    sorted_finite(v)
 }
 
-fn iceoryx2_latencies(n: usize, frames: usize, interval: Duration) -> Result<Vec<f64>, String> {
+fn iceoryx2_latencies(n: usize, frames: usize, interval: Duration) -> Result<Vec<f64>, BenchError> {
     let prefix = format!("vbench{}_", std::process::id());
     let ipc = IpcSettings::load(None, Some(&prefix))?;
     let name = format!("vouch/bench/{n}");
@@ -98,32 +104,35 @@ fn iceoryx2_latencies(n: usize, frames: usize, interval: Duration) -> Result<Vec
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<()>();
     let ipc2 = ipc.clone();
     let (name2, name_ev2) = (name.clone(), name_ev.clone());
-    let rx = std::thread::spawn(move || -> Result<Vec<f64>, String> {
+    let rx = std::thread::spawn(move || -> Result<Vec<f64>, BenchError> {
         let node = ipc2.node("vouch-bench-sub")?;
         let sub = node
-            .service_builder(&ServiceName::new(&name2).map_err(|x| format!("{x:?}"))?)
+            .service_builder(&ServiceName::new(&name2).map_err(|x| err("subscriber side", x))?)
             .publish_subscribe::<[u8]>()
             .user_header::<BenchHeader>()
             .subscriber_max_buffer_size(2)
             .enable_safe_overflow(true)
             .open_or_create()
-            .map_err(|x| format!("{x:?}"))?
+            .map_err(|x| err("subscriber side", x))?
             .subscriber_builder()
             .create()
-            .map_err(|x| format!("{x:?}"))?;
+            .map_err(|x| err("subscriber side", x))?;
         let listener = node
-            .service_builder(&ServiceName::new(&name_ev2).map_err(|x| format!("{x:?}"))?)
+            .service_builder(&ServiceName::new(&name_ev2).map_err(|x| err("subscriber side", x))?)
             .event()
             .open_or_create()
-            .map_err(|x| format!("{x:?}"))?
+            .map_err(|x| err("subscriber side", x))?
             .listener_builder()
             .create()
-            .map_err(|x| format!("{x:?}"))?;
+            .map_err(|x| err("subscriber side", x))?;
+        // the publisher only waits for this (with a timeout)
         let _ = ready_tx.send(());
         let mut out = Vec::with_capacity(frames);
         let mut checksum = 0u64;
         while out.len() < frames {
-            let _ = listener.timed_wait(|_| {}, Duration::from_secs(2));
+            listener
+                .timed_wait(|_| {}, Duration::from_secs(2))
+                .map_err(|x| err("listener", x))?;
             while let Ok(Some(s)) = sub.receive() {
                 let t = now_ns();
                 // touch the frame as a detector would start to (first and last row)
@@ -135,6 +144,7 @@ fn iceoryx2_latencies(n: usize, frames: usize, interval: Duration) -> Result<Vec
         std::hint::black_box(checksum);
         Ok(out)
     });
+    // a subscriber that is not ready after 5 s shows as missing frames, not as a hang
     let _ = ready_rx.recv_timeout(Duration::from_secs(5));
     std::thread::sleep(Duration::from_millis(50));
     for i in 0..frames {
@@ -147,20 +157,19 @@ fn iceoryx2_latencies(n: usize, frames: usize, interval: Duration) -> Result<Vec
         let mut s = unsafe { s.assume_init() };
         s.user_header_mut().sent_ns = now_ns();
         s.send().map_err(|x| err("send", x))?;
-        let _ = notifier.notify();
+        notifier.notify().map_err(|x| err("notify", x))?;
         std::thread::sleep(interval);
     }
-    rx.join()
-        .map_err(|_| "subscriber thread panicked".to_string())?
+    rx.join().map_err(|_| BenchError::Thread("subscriber"))?
 }
 
-fn socket_latencies(n: usize, frames: usize, interval: Duration) -> Result<Vec<f64>, String> {
-    let (mut a, mut b) = std::os::unix::net::UnixStream::pair().map_err(|e| e.to_string())?;
-    let rx = std::thread::spawn(move || -> Result<Vec<f64>, String> {
+fn socket_latencies(n: usize, frames: usize, interval: Duration) -> Result<Vec<f64>, BenchError> {
+    let (mut a, mut b) = std::os::unix::net::UnixStream::pair()?;
+    let rx = std::thread::spawn(move || -> Result<Vec<f64>, BenchError> {
         let mut buf = vec![0u8; n + 8];
         let mut out = Vec::with_capacity(frames);
         for _ in 0..frames {
-            b.read_exact(&mut buf).map_err(|e| e.to_string())?;
+            b.read_exact(&mut buf)?;
             let t = now_ns();
             let mut h = [0u8; 8];
             h.copy_from_slice(&buf[..8]);
@@ -174,11 +183,10 @@ fn socket_latencies(n: usize, frames: usize, interval: Duration) -> Result<Vec<f
             *b = (k + i) as u8;
         }
         frame[..8].copy_from_slice(&now_ns().to_le_bytes());
-        a.write_all(&frame).map_err(|e| e.to_string())?;
+        a.write_all(&frame)?;
         std::thread::sleep(interval);
     }
-    rx.join()
-        .map_err(|_| "socket reader panicked".to_string())?
+    rx.join().map_err(|_| BenchError::Thread("socket reader"))?
 }
 
 /// # Errors
@@ -200,8 +208,13 @@ pub fn run(a: &BenchArgs) -> Result<(), CliError> {
             n as f64 / 1e6,
             t.frames
         );
-        let ice = sorted_us(iceoryx2_latencies(n, t.frames, interval).map_err(CliError::failed)?);
-        let sock = sorted_us(socket_latencies(n, t.frames, interval).map_err(CliError::failed)?);
+        let ice = sorted_us(
+            iceoryx2_latencies(n, t.frames, interval)
+                .map_err(|e| CliError::failed(e.to_string()))?,
+        );
+        let sock = sorted_us(
+            socket_latencies(n, t.frames, interval).map_err(|e| CliError::failed(e.to_string()))?,
+        );
         rows.push(TransportRow {
             width_px: w,
             height_px: h,

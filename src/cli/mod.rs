@@ -73,18 +73,23 @@ impl CliError {
     }
 }
 
-/// Applies the command-line overrides shared by the commands to a configuration.
-///
-/// # Errors
-/// An unknown or unavailable detector.
+/// A ground model chosen on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum GroundModel {
+    /// Eq 2.1–2.6: mean disparity scaled by altitude; assumes a nadir camera.
+    Nadir,
+    /// Eq 2.10–2.16: per-keypoint rays with attitude, intersected with the ground.
+    Attitude,
+}
+
+/// Applies the command-line overrides shared by the commands to a configuration: the detector
+/// of the configured pipeline, and the ground model.
 pub fn apply_overrides(
     cfg: &mut crate::config::Config,
-    detector: Option<&str>,
-    model: Option<&str>,
-) -> Result<(), CliError> {
+    detector: Option<crate::frontend::DetectorKind>,
+    model: Option<GroundModel>,
+) {
     if let Some(d) = detector {
-        let d = crate::frontend::DetectorKind::parse(d).map_err(CliError::usage)?;
-        // the detector of the configured pipeline
         if cfg.model == crate::config::ModelChoice::Essential {
             cfg.essential.detector = d;
         } else {
@@ -92,13 +97,11 @@ pub fn apply_overrides(
         }
     }
     if let Some(m) = model {
-        cfg.model = if m == "nadir" {
-            crate::config::ModelChoice::Nadir
-        } else {
-            crate::config::ModelChoice::Attitude
+        cfg.model = match m {
+            GroundModel::Nadir => crate::config::ModelChoice::Nadir,
+            GroundModel::Attitude => crate::config::ModelChoice::Attitude,
         };
     }
-    Ok(())
 }
 
 /// Runs a parsed command line.

@@ -5,6 +5,7 @@
 
 use super::sim::{settings, SimArgs};
 use super::CliError;
+use crate::eval::metrics::{mean, mean_chi2_interval_95, median};
 use crate::sitl::{run as fly, summarize, Summary};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -70,20 +71,19 @@ pub struct FlightRecord {
     pub growth: Vec<(f64, f64)>,
 }
 
-/// χ² quantile by the Wilson–Hilferty approximation (good to < 1 % for k ≥ 10).
-pub fn chi2_quantile(k: f64, z: f64) -> f64 {
-    let a = 2.0 / (9.0 * k);
-    k * (1.0 - a + z * a.sqrt()).powi(3)
-}
-
 fn flight_path(out: &Path, d: &str, l: &str, seed: u64) -> PathBuf {
     out.join("flights").join(format!("{d}_{l}_{seed}.json"))
 }
 
-fn fly_one(a: &MonteCarloArgs, det: &str, light: &str, seed: u64) -> Result<FlightRecord, String> {
+fn fly_one(
+    a: &MonteCarloArgs,
+    det: &str,
+    light: &str,
+    seed: u64,
+) -> Result<FlightRecord, CliError> {
     let sa = SimArgs {
-        detector: Some(det.to_string()),
-        lighting: light.to_string(),
+        detector: Some(crate::frontend::DetectorKind::parse(det).map_err(CliError::usage)?),
+        lighting: vouch_sim::Lighting::parse(light).map_err(CliError::usage)?,
         snr_db: a.snr_db,
         blur_px: a.blur_px,
         config: a.config.clone(),
@@ -91,9 +91,9 @@ fn fly_one(a: &MonteCarloArgs, det: &str, light: &str, seed: u64) -> Result<Flig
         direct: a.direct,
         ..SimArgs::with_defaults(&a.mission, seed, a.out.clone())
     };
-    let s = settings(&sa).map_err(|e| e.msg)?;
+    let s = settings(&sa)?;
     let k = s.config.uncertainty.coverage_k;
-    let out = fly(&s, &mut |_, _| {}).map_err(|e| e.to_string())?;
+    let out = fly(&s, &mut |_, _| {}).map_err(|e| CliError::failed(e.to_string()))?;
     let sum = summarize(&out);
     let mut growth = Vec::new();
     let mut dist = 0.0;
@@ -112,62 +112,35 @@ fn fly_one(a: &MonteCarloArgs, det: &str, light: &str, seed: u64) -> Result<Flig
         detector: det.into(),
         lighting: light.into(),
         seed,
-        drift_pct: 100.0 * sum.final_error_m / sum.distance_m.max(1e-9),
+        drift_pct: 100.0 * sum.track.final_error_m / sum.track.distance_m.max(1e-9),
         nees_final,
         growth,
         summary: sum,
     })
 }
 
-fn mean(v: impl Iterator<Item = f64>) -> f64 {
-    let (mut s, mut n) = (0.0, 0usize);
-    for x in v.filter(|x| x.is_finite()) {
-        s += x;
-        n += 1;
-    }
-    if n == 0 {
-        f64::NAN
-    } else {
-        s / n as f64
-    }
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.retain(|x| x.is_finite());
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() {
-        f64::NAN
-    } else {
-        v[v.len() / 2]
-    }
-}
-
 /// Statistics of one group of flights.
 pub fn group_stats(recs: &[&FlightRecord]) -> serde_json::Value {
-    let n = recs.len() as f64;
     let nees_final = mean(recs.iter().map(|r| r.nees_final));
     // mean of n independent χ²(2) values is χ²(2n)/n
-    let (lo, hi) = (
-        chi2_quantile(2.0 * n, -1.959_964) / n,
-        chi2_quantile(2.0 * n, 1.959_964) / n,
-    );
+    let [lo, hi] = mean_chi2_interval_95(recs.len(), 2.0);
     json!({
         "flights": recs.len(),
         "failed_pairs": recs.iter().map(|r| r.summary.failed_pairs).sum::<usize>(),
-        "drift_pct_median": median(recs.iter().map(|r| r.drift_pct).collect()),
+        "drift_pct_median": median(recs.iter().map(|r| r.drift_pct)),
         "drift_pct_mean": mean(recs.iter().map(|r| r.drift_pct)),
-        "final_error_m_mean": mean(recs.iter().map(|r| r.summary.final_error_m)),
-        "max_error_m_mean": mean(recs.iter().map(|r| r.summary.max_error_m)),
-        "rmse_m_mean": mean(recs.iter().map(|r| r.summary.rmse_m)),
-        "coverage_k1": mean(recs.iter().map(|r| r.summary.coverage_k1)),
-        "coverage_k2": mean(recs.iter().map(|r| r.summary.coverage_k2)),
-        "coverage_k3": mean(recs.iter().map(|r| r.summary.coverage_k3)),
-        "nees_mean": mean(recs.iter().map(|r| r.summary.nees_mean)),
+        "final_error_m_mean": mean(recs.iter().map(|r| r.summary.track.final_error_m)),
+        "max_error_m_mean": mean(recs.iter().map(|r| r.summary.track.max_error_m)),
+        "rmse_m_mean": mean(recs.iter().map(|r| r.summary.track.rmse_m)),
+        "coverage_k1": mean(recs.iter().map(|r| r.summary.track.coverage_k1)),
+        "coverage_k2": mean(recs.iter().map(|r| r.summary.track.coverage_k2)),
+        "coverage_k3": mean(recs.iter().map(|r| r.summary.track.coverage_k3)),
+        "nees_mean": mean(recs.iter().map(|r| r.summary.track.nees_mean)),
         "nees_final_mean": nees_final,
         "nees_final_interval_95": [lo, hi],
         "nees_final_inside_interval": nees_final >= lo && nees_final <= hi,
         "accepted_by_ekf": mean(recs.iter().map(|r| r.summary.accepted_by_ekf)),
-        "ms_per_frame_median": median(recs.iter().map(|r| r.summary.ms_per_frame_median).collect()),
+        "ms_per_frame_median": median(recs.iter().map(|r| r.summary.track.ms_per_frame_median)),
     })
 }
 
@@ -245,11 +218,14 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
         todo.par_iter()
             .filter_map(|(d, l, s)| {
                 let r = fly_one(a, d, l, *s).and_then(|rec| {
-                    let text = serde_json::to_string(&rec).map_err(|e| e.to_string())?;
-                    std::fs::write(flight_path(&a.out, d, l, *s), text).map_err(|e| e.to_string())
+                    let text =
+                        serde_json::to_string(&rec).map_err(|e| CliError::failed(e.to_string()))?;
+                    let p = flight_path(&a.out, d, l, *s);
+                    std::fs::write(&p, text)
+                        .map_err(|e| CliError::failed(format!("{}: {e}", p.display())))
                 });
                 bar.inc(1);
-                r.err().map(|e| format!("{d}/{l}/seed {s}: {e}"))
+                r.err().map(|e| format!("{d}/{l}/seed {s}: {}", e.msg))
             })
             .collect()
     });
@@ -282,8 +258,7 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
             median(
                 recs.iter()
                     .filter(|r| r.detector == dets[0] && &r.lighting == l)
-                    .map(|r| r.drift_pct)
-                    .collect(),
+                    .map(|r| r.drift_pct),
             )
         })
         .collect();
@@ -341,8 +316,8 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
             let curve: Vec<(f64, f64)> = (0..len)
                 .map(|i| {
                     (
-                        median(g.iter().map(|r| r.growth[i].0).collect()),
-                        median(g.iter().map(|r| r.growth[i].1).collect()),
+                        median(g.iter().map(|r| r.growth[i].0)),
+                        median(g.iter().map(|r| r.growth[i].1)),
                     )
                 })
                 .collect();
@@ -382,14 +357,14 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
         serde_json::to_string_pretty(&summary).unwrap_or_default(),
     )
     .map_err(|e| CliError::failed(format!("{}: {e}", sp.display())))?;
-    crate::plot::box_plot_png(
+    crate::eval::plot::box_plot_png(
         &a.out.join("drift_boxplot.png"),
         &boxes,
         "drift: final error / distance [%]",
         "drift[%]",
     )
     .map_err(|e| CliError::failed(e.to_string()))?;
-    crate::plot::curves_png(
+    crate::eval::plot::curves_png(
         &a.out.join("uncertainty_growth.png"),
         &curves,
         "expanded horizontal uncertainty k*sqrt(sn^2+se^2), median over flights",
@@ -405,16 +380,4 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
         sp.display()
     );
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::chi2_quantile;
-
-    #[test]
-    fn chi2_quantiles() {
-        // χ²(40): 2.5 % = 24.43, 97.5 % = 59.34
-        assert!((chi2_quantile(40.0, -1.959_964) - 24.43).abs() < 0.2);
-        assert!((chi2_quantile(40.0, 1.959_964) - 59.34).abs() < 0.2);
-    }
 }

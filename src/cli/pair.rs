@@ -29,21 +29,21 @@ pub struct PairArgs {
     /// TOML configuration (camera, front end, uncertainty); see configs/default.toml.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Roll at A[,B], degrees.
-    #[arg(long, value_delimiter = ',', num_args = 1..=2, default_value = "0")]
+    /// Roll at A[,B], degrees (default 0).
+    #[arg(long, value_delimiter = ',', num_args = 1..=2, allow_negative_numbers = true)]
     pub roll_deg: Vec<f64>,
-    /// Pitch at A[,B], degrees.
-    #[arg(long, value_delimiter = ',', num_args = 1..=2, default_value = "0")]
+    /// Pitch at A[,B], degrees (default 0), e.g. --pitch-deg -2,-1.5.
+    #[arg(long, value_delimiter = ',', num_args = 1..=2, allow_negative_numbers = true)]
     pub pitch_deg: Vec<f64>,
-    /// Yaw (heading) at A[,B], degrees; at yaw 0 image-up is north.
-    #[arg(long, value_delimiter = ',', num_args = 1..=2, default_value = "0")]
+    /// Yaw (heading) at A[,B], degrees (default 0); at yaw 0 image-up is north.
+    #[arg(long, value_delimiter = ',', num_args = 1..=2, allow_negative_numbers = true)]
     pub yaw_deg: Vec<f64>,
     /// Measurement model (overrides the config).
-    #[arg(long, value_parser = ["nadir", "attitude"])]
-    pub model: Option<String>,
+    #[arg(long, value_enum)]
+    pub model: Option<super::GroundModel>,
     /// Detector (overrides the config): orb, sift, akaze, kaze, brisk, fast, harris, mef.
-    #[arg(long)]
-    pub detector: Option<String>,
+    #[arg(long, value_parser = crate::frontend::DetectorKind::parse)]
+    pub detector: Option<crate::frontend::DetectorKind>,
     /// Focal length c, px (overrides the config).
     #[arg(long)]
     pub focal_px: Option<f64>,
@@ -85,7 +85,7 @@ pub fn run(a: &PairArgs) -> Result<(), CliError> {
         Some(p) => Config::load(p).map_err(|e| CliError::usage(e.to_string()))?,
         None => Config::default(),
     };
-    super::apply_overrides(&mut cfg, a.detector.as_deref(), a.model.as_deref())?;
+    super::apply_overrides(&mut cfg, a.detector, a.model);
     if let Some(f) = a.focal_px {
         if !(f.is_finite() && f > 0.0) {
             return Err(CliError::usage(format!(
@@ -108,7 +108,7 @@ pub fn run(a: &PairArgs) -> Result<(), CliError> {
     let img_b = read_image(&a.b)?;
     let est_cfg = cfg
         .estimator(img_a.cols() as u32, img_a.rows() as u32)
-        .map_err(CliError::usage)?;
+        .map_err(|e| CliError::usage(e.to_string()))?;
     let undistort = cfg.undistort(&est_cfg.intrinsics);
     let mut fe = FrontEnd::new(cfg.frontend.clone(), undistort)
         .map_err(|e| CliError::usage(e.to_string()))?;

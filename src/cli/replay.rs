@@ -3,7 +3,10 @@
 //! bridge as if they had arrived live.
 
 use super::CliError;
-use crate::bridge::Bridge;
+use crate::eval::metrics::Consistency;
+use crate::mavlink::Bridge;
+use crate::tracker::sensors::WithHeight;
+use crate::tracker::{FrameStatus, FrameStep};
 use clap::Args;
 use mavlink::Message;
 use serde_json::json;
@@ -68,7 +71,7 @@ fn track_at(track: &[TrackSample], t: u64) -> Option<[f64; 3]> {
 
 /// VO over the replayed log.
 struct ReplayVo {
-    tracker: crate::vo::VoTracker,
+    step: FrameStep,
     renderer: Option<(vouch_sim::Renderer, vouch_sim::CameraModel)>,
     files: Vec<PathBuf>,
     period_us: u64,
@@ -78,9 +81,9 @@ struct ReplayVo {
     img: opencv::core::Mat,
     height_m: f64,
     errs: Vec<f64>,
-    consistency: crate::core::Consistency,
-    no_estimate: usize,
-    stale: usize,
+    consistency: Consistency,
+    /// Rendered frames skipped for want of a logged attitude to render them with.
+    stale_render: u64,
 }
 
 /// # Errors
@@ -117,6 +120,7 @@ pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
     let mut bridge = Bridge::new(rx, tx);
     let started = std::time::Instant::now();
     let mut attitude_ok = 0u64;
+    let mut reencode_errors = 0u64;
     for r in &recs {
         let t = r.t_us.saturating_sub(t0);
         if !a.as_fast_as_possible {
@@ -126,7 +130,13 @@ pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
             }
         }
         let mut enc = MavEncoder::new(r.header.system_id as u8, r.header.component_id);
-        let _ = enc.encode(&r.message, &mut feed);
+        if let Err(e) = enc.encode(&r.message, &mut feed) {
+            reencode_errors += 1;
+            tracing::warn!(
+                "replay: message {} not re-encoded: {e}",
+                r.message.message_name()
+            );
+        }
         bridge.receive(t);
         if bridge.attitude_at(t).is_ok() {
             attitude_ok += 1;
@@ -152,6 +162,7 @@ pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
         "counts": counts,
         "bridge": bridge.stats,
         "attitude_available_fraction": if recs.is_empty() { f64::NAN } else { attitude_ok as f64 / recs.len() as f64 },
+        "reencode_errors": reencode_errors,
         "vo": vo_json,
     });
     if a.json {
@@ -203,7 +214,9 @@ fn replay_vo(a: &ReplayArgs, track: &[TrackSample], t0: u64) -> Result<ReplayVo,
         cfg.camera.focal_px = Some(f64::from(cfg.camera.width_px) / 2.0 / 30f64.to_radians().tan());
     }
     let (w, h) = (cfg.camera.width_px, cfg.camera.height_px);
-    let ec = cfg.estimator(w, h).map_err(CliError::usage)?;
+    let ec = cfg
+        .estimator(w, h)
+        .map_err(|e| CliError::usage(e.to_string()))?;
     let renderer = if a.render {
         let tex = match &a.texture {
             Some(p) => vouch_sim::GroundTexture::from_file(p, a.texture_m_per_px),
@@ -225,16 +238,9 @@ fn replay_vo(a: &ReplayArgs, track: &[TrackSample], t0: u64) -> Result<ReplayVo,
     } else {
         None
     };
-    let tracker = crate::vo::VoTracker::new(
-        ec,
-        cfg.frontend.clone(),
-        cfg.undistort(&ec.intrinsics),
-        nalgebra::Vector2::zeros(),
-    )
-    .map_err(|e| CliError::usage(e.to_string()))?;
     let period_us = (1e6 / a.fps).round() as u64;
     Ok(ReplayVo {
-        tracker,
+        step: FrameStep::new(&cfg),
         renderer,
         files,
         period_us,
@@ -245,9 +251,8 @@ fn replay_vo(a: &ReplayArgs, track: &[TrackSample], t0: u64) -> Result<ReplayVo,
         img: opencv::core::Mat::default(),
         height_m: a.height_m,
         errs: Vec::new(),
-        consistency: crate::core::Consistency::default(),
-        no_estimate: 0,
-        stale: 0,
+        consistency: Consistency::default(),
+        stale_render: 0,
     })
 }
 
@@ -266,17 +271,20 @@ impl ReplayVo {
         let Some(p) = track_at(track, t + t0) else {
             return Ok(());
         };
-        let Ok(att) = bridge.attitude_at(t) else {
-            self.stale += 1;
-            self.tracker.interrupt();
-            return Ok(());
-        };
         // the vertical distance to the floor: the configured height (the log has no range)
-        let depth = self.height_m;
+        let sensors = WithHeight {
+            source: bridge.rings(),
+            height_m: self.height_m,
+        };
         if let Some((r, cam)) = &self.renderer {
             // the floor is 'height' below the camera: the rendered scene is the logged track at
-            // that height above a plane
-            let pos = nalgebra::Vector3::new(p[0], p[1], -depth);
+            // that height above a plane; the attitude the autopilot logged (none: no frame)
+            let Ok(att) = bridge.attitude_at(t) else {
+                self.step.interrupt();
+                self.stale_render += 1;
+                return Ok(());
+            };
+            let pos = nalgebra::Vector3::new(p[0], p[1], -self.height_m);
             r.render(&pos, &att.r_body_to_ned(), cam, &mut self.img)
                 .map_err(|e| CliError::failed(e.to_string()))?;
         } else {
@@ -286,34 +294,24 @@ impl ReplayVo {
             self.img = super::pair::read_image(f)?;
         }
         let start = *self.start_ne.get_or_insert([p[0], p[1]]);
-        let out = self
-            .tracker
-            .process(
-                seq,
-                t,
-                &self.img,
-                crate::core::FrameInput {
-                    attitude: att,
-                    depth_m: depth,
-                },
-            )
+        let rep = self
+            .step
+            .on_frame(t, seq, t, &self.img, &sensors)
             .map_err(|e| CliError::failed(e.to_string()))?;
-        let Some(o) = out else { return Ok(()) };
-        if o.status != crate::core::StepStatus::Updated {
-            self.no_estimate += 1;
+        if rep.status != FrameStatus::Updated {
             return Ok(());
         }
         let (dn, de) = (
-            o.pos_ne_m.x - (p[0] - start[0]),
-            o.pos_ne_m.y - (p[1] - start[1]),
+            rep.pos_ne_m.x - (p[0] - start[0]),
+            rep.pos_ne_m.y - (p[1] - start[1]),
         );
         self.errs.push(dn.hypot(de));
         self.consistency.add(
             dn,
             de,
-            o.cov.sigma_n_m(),
-            o.cov.sigma_e_m(),
-            o.cov.cov_ne_m2(),
+            rep.cov.sigma_n_m(),
+            rep.cov.sigma_e_m(),
+            rep.cov.cov_ne_m2(),
         );
         Ok(())
     }
@@ -324,8 +322,8 @@ impl ReplayVo {
         json!({
             "frames": self.seq,
             "poses": n,
-            "no_estimate": self.no_estimate,
-            "stale_attitude": self.stale,
+            "no_estimate": self.step.counts().no_estimate,
+            "stale_attitude": self.step.counts().stale_attitude + self.stale_render,
             "rmse_m": if n > 0 { rmse } else { f64::NAN },
             "final_error_m": self.errs.last().copied().unwrap_or(f64::NAN),
             "coverage_k2": self.consistency.coverage(2),

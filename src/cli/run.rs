@@ -2,14 +2,17 @@
 
 use super::CliError;
 use crate::config::Config;
-use crate::runtime::{self, bridge, camera, estimator, ipc::IpcSettings, world::World, Stop};
+use crate::eval::metrics::Consistency;
+use crate::runtime::{self, bridge, camera, estimator, ipc::IpcSettings, Stop};
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use vouch_hal::camera::{CameraSpec, FrameSource};
+use vouch_hal::clock::MonotonicClock;
 use vouch_hal::link::{LinkSpec, ReconnectingLink};
 use vouch_hal::{ErrorKind, HalError};
+use vouch_sim::world::{World, WorldReport};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -73,13 +76,57 @@ pub struct RunSummary {
     pub camera_role: Option<camera::CameraReport>,
     pub bridge_role: Option<bridge::BridgeReport>,
     pub estimator_role: Option<estimator::EstimatorReport>,
-    pub world: Option<runtime::world::WorldReport>,
+    pub world: Option<WorldSummary>,
     /// Resident memory of this process: 20 s into the run (after warm-up), at the end, and the
     /// largest seen (sampled once a second), KiB.
     pub rss_after_warmup_kib: Option<u64>,
     pub rss_end_kib: Option<u64>,
     pub rss_max_kib: Option<u64>,
     pub errors: Vec<String>,
+}
+
+/// What the simulated autopilot received, against the truth at each pose's capture time.
+#[derive(Debug, Default, Serialize)]
+pub struct WorldSummary {
+    #[serde(flatten)]
+    pub world: WorldReport,
+    /// Horizontal error of the received poses, m.
+    pub rmse_m: f64,
+    pub max_error_m: f64,
+    pub final_error_m: f64,
+    /// Per-axis coverage at k = 2 and mean NEES of the covariances as received.
+    pub coverage_k2: f64,
+    pub nees_mean: f64,
+}
+
+impl WorldSummary {
+    /// The figures of merit of the poses `w` received.
+    pub fn of(w: WorldReport) -> Self {
+        let mut cons = Consistency::default();
+        let errs: Vec<f64> = w
+            .poses
+            .iter()
+            .map(|p| {
+                let [dn, de] = p.error_ne_m;
+                let c = crate::tracker::pose::cov2_of_cov21(&p.cov21);
+                cons.add_var(dn, de, c.var_n_m2(), c.cov_ne_m2(), c.var_e_m2());
+                dn.hypot(de)
+            })
+            .collect();
+        let n = errs.len();
+        Self {
+            rmse_m: if n > 0 {
+                (errs.iter().map(|e| e * e).sum::<f64>() / n as f64).sqrt()
+            } else {
+                f64::NAN
+            },
+            max_error_m: errs.iter().copied().fold(0.0, f64::max),
+            final_error_m: errs.last().copied().unwrap_or(f64::NAN),
+            coverage_k2: cons.coverage(2),
+            nees_mean: cons.nees_mean(),
+            world: w,
+        }
+    }
 }
 
 /// VmRSS of this process, KiB.
@@ -110,7 +157,8 @@ pub fn load(
         let base = config.and_then(Path::parent).unwrap_or(Path::new("."));
         Some(base.join(&cfg.companion.iceoryx2_config))
     };
-    let ipc = IpcSettings::load(ice.as_deref(), prefix).map_err(CliError::usage)?;
+    let ipc =
+        IpcSettings::load(ice.as_deref(), prefix).map_err(|e| CliError::usage(e.to_string()))?;
     Ok((cfg, ipc))
 }
 
@@ -177,7 +225,9 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
         tracing::info!("removed the shared memory of {cleaned} dead vouch process(es)");
     }
     let world = if needs_world {
-        Some(World::start(&sim_settings(&cfg)?).map_err(CliError::failed)?)
+        let ws = crate::sitl::world_settings(&sim_settings(&cfg)?)
+            .map_err(|e| CliError::usage(e.to_string()))?;
+        Some(World::start(&ws).map_err(|e| CliError::failed(e.to_string()))?)
     } else {
         None
     };
@@ -186,7 +236,7 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
         (_, l) => l,
     };
     let mut sim_cam = match (&world, cam_is_sim && runs_camera) {
-        (Some(w), true) => Some(w.camera().map_err(CliError::failed)?),
+        (Some(w), true) => Some(w.camera().map_err(|e| CliError::failed(e.to_string()))?),
         _ => None,
     };
     let stop = Stop::default();
@@ -255,15 +305,29 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
     std::thread::scope(|sc| {
         let est = matches!(a.role, Role::All | Role::Estimator).then(|| {
             let (ipc, cfg, stop) = (ipc.clone(), cfg.clone(), stop.clone());
-            sc.spawn(move || estimator::run(&ipc, &cfg, &stop))
+            sc.spawn(move || {
+                estimator::run(&ipc, &cfg, &stop, &MonotonicClock).map_err(|e| e.to_string())
+            })
         });
         let br = link.map(|(link, spec)| {
             let (ipc, stop, out) = (ipc.clone(), stop.clone(), cfg.companion.output);
-            sc.spawn(move || bridge::run(&ipc, period, link, &spec, out, can_range, &stop))
+            let setup = bridge::BridgeSetup {
+                link,
+                spec,
+                output: out,
+                can_range,
+                health_period_ms: period,
+            };
+            sc.spawn(move || {
+                bridge::run(&ipc, setup, &stop, &MonotonicClock).map_err(|e| e.to_string())
+            })
         });
         let cam = cam_src.map(|src| {
             let (ipc, stop) = (ipc.clone(), stop.clone());
-            sc.spawn(move || camera::run(&ipc, period, &stop, src, open_cam))
+            sc.spawn(move || {
+                camera::run(&ipc, period, &stop, src, open_cam, &MonotonicClock)
+                    .map_err(|e| e.to_string())
+            })
         });
         let mut ended_at: Option<Instant> = None;
         let mut next_rss = started;
@@ -305,7 +369,7 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
         summary.errors = errs;
     });
     summary.rss_end_kib = rss_kib();
-    summary.world = world.map(World::finish);
+    summary.world = world.map(|w| WorldSummary::of(w.finish()));
     summary.wall_s = started.elapsed().as_secs_f64();
     let json =
         serde_json::to_string_pretty(&summary).map_err(|e| CliError::failed(e.to_string()))?;
@@ -357,7 +421,7 @@ fn print_summary(s: &RunSummary) {
     if let Some(e) = &s.estimator_role {
         eprintln!(
             "  estimator: {} frames, {} poses, {} no-estimate, {} stale attitude, {} stale altitude, step p50 {:.1} ms p99 {:.1} ms",
-            e.frames, e.poses, e.no_estimate, e.stale_attitude, e.stale_altitude, e.step_ms_p50, e.step_ms_p99
+            e.counts.frames, e.counts.poses, e.counts.no_estimate, e.counts.stale_attitude, e.counts.stale_altitude, e.step_ms_p50, e.step_ms_p99
         );
         if let Some(f) = &e.forward {
             eprintln!(
@@ -375,7 +439,7 @@ fn print_summary(s: &RunSummary) {
     if let Some(w) = &s.world {
         eprintln!(
             "  simulated autopilot: {} poses, {} accepted by EKF rules, RMSE {:.2} m, final {:.2} m, k2 coverage {:.3}, NEES {:.2}",
-            w.poses_received, w.poses_accepted_by_ekf, w.rmse_m, w.final_error_m, w.coverage_k2, w.nees_mean
+            w.world.poses_received, w.world.poses_accepted_by_ekf, w.rmse_m, w.final_error_m, w.coverage_k2, w.nees_mean
         );
     }
 }
@@ -403,21 +467,22 @@ pub fn monitor(a: &MonitorArgs) -> Result<(), CliError> {
     use vouch_hal::payload::{flags, role_name};
     let (_, ipc) = load(a.config.as_deref(), a.ipc_prefix.as_deref())?;
     runtime::install_signal_handlers();
-    let node = ipc.node("vouch-monitor").map_err(CliError::failed)?;
+    let ipc_failed = |e: runtime::ipc::IpcError| CliError::failed(e.to_string());
+    let node = ipc.node("vouch-monitor").map_err(ipc_failed)?;
     let pose = runtime::ipc::pose(&node)
         .and_then(|s| {
             s.subscriber_builder()
                 .create()
-                .map_err(|e| format!("{e:?}"))
+                .map_err(|e| runtime::ipc::err("pose subscriber", e))
         })
-        .map_err(CliError::failed)?;
+        .map_err(ipc_failed)?;
     let health = runtime::ipc::health(&node)
         .and_then(|s| {
             s.subscriber_builder()
                 .create()
-                .map_err(|e| format!("{e:?}"))
+                .map_err(|e| runtime::ipc::err("health subscriber", e))
         })
-        .map_err(CliError::failed)?;
+        .map_err(ipc_failed)?;
     let started = Instant::now();
     let stop = Stop::default();
     while !stop.is_set()
@@ -426,10 +491,8 @@ pub fn monitor(a: &MonitorArgs) -> Result<(), CliError> {
     {
         while let Ok(Some(p)) = pose.receive() {
             let p = *p.payload();
-            let (sn, se) = (
-                f64::from(p.pose_covariance[0]).sqrt(),
-                f64::from(p.pose_covariance[6]).sqrt(),
-            );
+            let c = crate::tracker::pose::cov2_of_cov21(&p.pose_covariance);
+            let (sn, se) = (c.sigma_n_m(), c.sigma_e_m());
             if a.json {
                 println!(
                     "{{\"type\":\"pose\",\"capture_time_us\":{},\"n_m\":{:.3},\"e_m\":{:.3},\"d_m\":{:.3},\"sigma_n_m\":{sn:.3},\"sigma_e_m\":{se:.3},\"reset_counter\":{},\"quality\":{}}}",

@@ -17,10 +17,12 @@ use std::path::PathBuf;
 pub struct SensitivityArgs {
     #[arg(long, default_value = "delivery")]
     pub mission: String,
-    #[arg(long)]
-    pub detector: Option<String>,
-    #[arg(long, value_parser = ["nadir", "attitude"])]
-    pub model: Option<String>,
+    /// Detector (overrides the config): orb, sift, akaze, kaze, brisk, fast, harris, mef.
+    #[arg(long, value_parser = crate::frontend::DetectorKind::parse)]
+    pub detector: Option<crate::frontend::DetectorKind>,
+    /// Measurement model (overrides the config).
+    #[arg(long, value_enum)]
+    pub model: Option<super::GroundModel>,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     #[arg(long)]
@@ -34,8 +36,8 @@ pub struct SensitivityArgs {
 
 fn sim_args(a: &SensitivityArgs, config: Option<PathBuf>) -> SimArgs {
     SimArgs {
-        detector: a.detector.clone(),
-        model: a.model.clone(),
+        detector: a.detector,
+        model: a.model,
         config,
         exact_calibration: a.exact_calibration,
         ..SimArgs::with_defaults(&a.mission, a.seed, a.out.clone())
@@ -157,7 +159,7 @@ pub fn run(a: &SensitivityArgs) -> Result<(), CliError> {
                 .collect()
         })
         .collect();
-    crate::plot::stacked_png(
+    crate::eval::plot::stacked_png(
         &a.out.join("sensitivity.png"),
         &t,
         &names,

@@ -2,12 +2,13 @@
 
 use super::CliError;
 use crate::config::Config;
-use crate::sitl::{self, SimSettings, TextureSpec};
+use crate::sitl::{self, SimSettings};
 use clap::Args;
 use serde_json::json;
 use std::path::PathBuf;
 use vouch_sim::conditions::{ImageConditions, Lighting};
 use vouch_sim::sensors::{AltimeterModel, ImuModel};
+use vouch_sim::TextureSpec;
 use vouch_sim::{Mission, VehicleParams};
 
 #[derive(Args, Debug)]
@@ -23,14 +24,14 @@ pub struct SimArgs {
     #[arg(long, default_value_t = 0.05)]
     pub texture_m_per_px: f64,
     /// Detector (overrides the config): orb, sift, akaze, kaze, brisk, fast, harris, mef.
-    #[arg(long)]
-    pub detector: Option<String>,
+    #[arg(long, value_parser = crate::frontend::DetectorKind::parse)]
+    pub detector: Option<crate::frontend::DetectorKind>,
     /// Measurement model (overrides the config).
-    #[arg(long, value_parser = ["nadir", "attitude"])]
-    pub model: Option<String>,
+    #[arg(long, value_enum)]
+    pub model: Option<super::GroundModel>,
     /// Lighting preset: noon, sunrise, sunset, morning, pre_sunset.
-    #[arg(long, default_value = "noon")]
-    pub lighting: String,
+    #[arg(long, value_parser = Lighting::parse, default_value = "noon")]
+    pub lighting: Lighting,
     /// Additive Gaussian noise, SNR in dB (thesis range 5–40); none by default.
     #[arg(long)]
     pub snr_db: Option<f64>,
@@ -86,7 +87,7 @@ impl SimArgs {
             texture_m_per_px: 0.05,
             detector: None,
             model: None,
-            lighting: "noon".into(),
+            lighting: Lighting::Noon,
             snr_db: None,
             blur_px: 0.0,
             seed,
@@ -120,9 +121,9 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
         cfg.camera.width_px = 1920;
         cfg.camera.height_px = 1080;
     }
-    super::apply_overrides(&mut cfg, a.detector.as_deref(), a.model.as_deref())?;
+    super::apply_overrides(&mut cfg, a.detector, a.model);
     let mission = Mission::from_arg(&a.mission).map_err(|e| CliError::usage(e.to_string()))?;
-    let lighting = Lighting::parse(&a.lighting).map_err(CliError::usage)?;
+    let lighting = a.lighting;
     if !(a.texture_m_per_px > 0.0 && a.texture_m_per_px.is_finite()) {
         return Err(CliError::usage("--texture-m-per-px must be positive"));
     }
@@ -201,8 +202,7 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
     let sum = sitl::summarize(&out);
     let k = s.config.uncertainty.coverage_k;
     let csv = a.out.join("trajectory.csv");
-    std::fs::write(&csv, sitl::trajectory_csv(&out))
-        .map_err(|e| CliError::failed(format!("{}: {e}", csv.display())))?;
+    crate::eval::record::write_trajectory_csv(&csv, &out.epochs).map_err(CliError::failed)?;
     let title = format!(
         "vouch sim: {} | {} model | {} | seed {} | {}",
         s.mission.name,
@@ -212,8 +212,9 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
         s.conditions.lighting.as_str()
     );
     let png = a.out.join("trajectory.png");
-    crate::plot::trajectory_png(&png, &out.epochs, k, &title, "time since VO start [s]")
+    crate::eval::plot::trajectory_png(&png, &out.epochs, k, &title, "time since VO start [s]")
         .map_err(|e| CliError::failed(format!("{}: {e}", png.display())))?;
+    let t = &sum.track;
     let mut j = serde_json::to_value(&sum).map_err(|e| CliError::failed(e.to_string()))?;
     if let Some(m) = j.as_object_mut() {
         m.insert(
@@ -253,16 +254,16 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
     } else {
         println!(
             "{}: {} frames over {:.1} m; RMSE {:.3} m, max {:.3} m, final {:.3} m, length error {:+.2} %",
-            s.mission.name, sum.frames, sum.distance_m, sum.rmse_m, sum.max_error_m, sum.final_error_m, sum.length_error_pct
+            s.mission.name, t.frames, t.distance_m, t.rmse_m, t.max_error_m, t.final_error_m, t.length_error_pct
         );
         println!(
             "stated uncertainty: final σ {:.3} / {:.3} m; coverage k1 {:.3} k2 {:.3} k3 {:.3} (honest 0.683/0.954/0.997); NEES {:.2} (honest 2)",
-            sum.final_sigma_n_m, sum.final_sigma_e_m, sum.coverage_k1, sum.coverage_k2, sum.coverage_k3, sum.nees_mean
+            t.final_sigma_n_m, t.final_sigma_e_m, t.coverage_k1, t.coverage_k2, t.coverage_k3, t.nees_mean
         );
         println!(
             "{:.1} ms per frame median, {:.1} p99; EKF3 ingest accepted {:.0} %; failed pairs {}",
-            sum.ms_per_frame_median,
-            sum.ms_per_frame_p99,
+            t.ms_per_frame_median,
+            t.ms_per_frame_p99,
             100.0 * sum.accepted_by_ekf,
             sum.failed_pairs
         );

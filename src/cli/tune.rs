@@ -3,8 +3,14 @@
 //! mutation (σ = 0.1 px, probability 0.2), 10 generations of 20, objective the eq 2.18 RMSE —
 //! seeded, and scored on frames the search did not see (`--train-fraction`).
 
-use super::eval::{match_pairs, method_of, prepare, se2_score, solve_trajectory, Prepared, Solve};
 use super::CliError;
+use crate::config::{MotionModel, StepNoise};
+use crate::eval::align::se2_score;
+use crate::eval::sequence::{
+    match_sequence, prepare, sequence_config, sequence_normal, solve_matches, EvalScale,
+    SequenceSettings,
+};
+use crate::frontend::solvers::RobustKind;
 use crate::frontend::DetectorKind;
 use clap::Args;
 use nalgebra::Vector2;
@@ -18,8 +24,8 @@ pub struct TuneArgs {
     /// Dataset folder (SUBVO layout: images/, gt*.csv).
     #[arg(long)]
     pub dataset: PathBuf,
-    #[arg(long, default_value = "akaze")]
-    pub detector: String,
+    #[arg(long, value_parser = DetectorKind::parse, default_value = "akaze")]
+    pub detector: DetectorKind,
     /// Fraction of the frame pairs the search sees (the first ones); the rest score the result.
     #[arg(long, default_value_t = 0.5)]
     pub train_fraction: f64,
@@ -34,15 +40,13 @@ pub struct TuneArgs {
     pub tau_min: f64,
     #[arg(long, default_value_t = 5.0)]
     pub tau_max: f64,
-    /// "usac" or "ransac" (see `vouch eval --help`).
-    #[arg(long, default_value = "usac", value_parser = ["ransac", "usac"])]
-    pub estimator: String,
-    #[arg(long, default_value = "none", value_parser = ["smooth", "forward", "none"])]
-    pub sign_prior: String,
+    /// usac or ransac (see `vouch eval --help`).
+    #[arg(long, value_enum, default_value = "usac")]
+    pub estimator: RobustKind,
     #[arg(long, default_value_t = 1)]
     pub stride: usize,
     #[arg(long, default_value_t = 640)]
-    pub width_px: i32,
+    pub width_px: u32,
     #[arg(long, default_value_t = 80.0)]
     pub hfov_deg: f64,
     #[arg(long, default_value = "out/tune")]
@@ -69,17 +73,32 @@ pub fn run(a: &TuneArgs) -> Result<(), CliError> {
     if a.population < 2 || a.generations == 0 {
         return Err(CliError::usage("--population ≥ 2, --generations ≥ 1"));
     }
-    let det = DetectorKind::parse(&a.detector).map_err(CliError::usage)?;
-    let Prepared {
-        ds, scale_px, k, ..
-    } = prepare(&a.dataset, a.stride, a.width_px, a.hfov_deg, "tune")?;
+    let det = a.detector;
+    let p = prepare(&a.dataset, a.stride, a.width_px, a.hfov_deg)
+        .map_err(|e| CliError::failed(e.to_string()))?;
     eprintln!(
         "tune: matching {} frames with {} once…",
-        ds.images.len(),
+        p.ds.images.len(),
         det.as_str()
     );
-    let m = match_pairs(&ds, det, true, scale_px)?;
-    let n = m.pairs.len();
+    let settings = |tau: f64| SequenceSettings {
+        detector: det,
+        ransac_threshold_px: tau,
+        robust: a.estimator,
+        motion: MotionModel::Essential,
+        scale: EvalScale::Truth,
+        camera_tilt_deg: None,
+        u_focal_rel: 0.0,
+        step_noise: StepNoise::Residuals,
+        preprocess: true,
+    };
+    // the camera's tilt (the tracker takes the vehicle as level on its mount)
+    let level = sequence_config(&p, &settings(1.0), None);
+    let (normal, _, _) = sequence_normal(&p, &level)
+        .map_err(|e| CliError::failed(e.to_string()))?
+        .ok_or_else(|| CliError::failed("no pair's homography gives a floor normal"))?;
+    let m = match_sequence(&p, &level).map_err(|e| CliError::failed(e.to_string()))?;
+    let n = m.len().saturating_sub(1);
     let n_train = ((n as f64) * a.train_fraction).round() as usize;
     if n_train < 5 || n - n_train < 5 {
         return Err(CliError::usage(format!(
@@ -87,23 +106,16 @@ pub fn run(a: &TuneArgs) -> Result<(), CliError> {
             a.train_fraction
         )));
     }
-    let gt: Vec<Vector2<f64>> = ds.gt_m.iter().map(|g| Vector2::new(g[0], g[1])).collect();
+    let gt: Vec<Vector2<f64>> = p.truth();
+    // pairs `range` (pair i joins frames i and i + 1)
     let score = |tau: f64, range: std::ops::Range<usize>| -> Result<f64, CliError> {
         // OpenCV's RANSAC draws from its global RNG: the same τ scores the same
-        let _ = opencv::core::set_rng_seed(a.seed as i32);
-        let sv = Solve {
-            tau_px: tau,
-            method: method_of(&a.estimator),
-            sign_prior: a.sign_prior.clone(),
-            fixed_scale_m: None,
-            floor: None,
-            u_focal_rel: 0.0,
-            sequence_spread: false,
-            floor_motion: None,
-        };
-        let tr = solve_trajectory(&m, &ds, &k, &sv, range.clone())?;
-        let g = &gt[range.start..=range.end];
-        Ok(se2_score(&tr.est, g).0 .0)
+        opencv::core::set_rng_seed(a.seed as i32).map_err(|e| CliError::failed(e.to_string()))?;
+        let frames = range.start..=range.end;
+        let cfg = sequence_config(&p, &settings(tau), Some(normal));
+        let est =
+            solve_matches(&p, &cfg, &m, frames).map_err(|e| CliError::failed(e.to_string()))?;
+        Ok(se2_score(&est, &gt[range.start..=range.end]).stats.rmse_m)
     };
     let cache = std::cell::RefCell::new(BTreeMap::<i64, f64>::new());
     let fitness = |tau: f64| -> Result<f64, CliError> {

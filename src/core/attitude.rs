@@ -13,10 +13,10 @@
 
 use super::covariance::{Cov2, StepTerms};
 use super::dual::{Dual, Scalar};
-use super::geometry::{matmul3, mul3, pixel_ray, rotation_zyx, rows_of, Intrinsics, Mount};
-use super::model::{Contributions, FrameInput, ModelStep};
+use super::geometry::{matmul3, mul3, pixel_ray, rotation_zyx, rows_of, Intrinsics};
+use super::model::{Contributions, FrameInput, ModelInput, ModelStep};
 use super::observation::{KeypointPair, NoEstimate, PairObservation};
-use super::sources::{DepthSource, PixelAveraging, PixelSigma, UncertaintyModel, SOURCE_NAMES};
+use super::sources::{DepthSource, PixelAveraging, PixelSigma, SOURCE_NAMES};
 use nalgebra::{Matrix2, SMatrix, Vector2};
 
 /// Number of inputs of eq 2.15 (the sources of eq 2.16, b1…b15).
@@ -170,17 +170,9 @@ pub fn pixel_sigmas(obs: &PairObservation, sigma: &PixelSigma) -> [f64; 2] {
 /// # Errors
 /// [`NoEstimate::TooFewInliers`] with no inliers, [`NoEstimate::RayMissesGround`] when no inlier
 /// ray reaches the ground, [`NoEstimate::InvalidSensorInput`] for non-finite inputs.
-pub fn step(
-    obs: &PairObservation,
-    prev: &FrameInput,
-    cur: &FrameInput,
-    intr: &Intrinsics,
-    mount: &Mount,
-    model: &UncertaintyModel,
-) -> Result<ModelStep, NoEstimate> {
-    if !prev.is_valid() || !cur.is_valid() {
-        return Err(NoEstimate::InvalidSensorInput);
-    }
+pub fn step(input: &ModelInput<'_>) -> Result<ModelStep, NoEstimate> {
+    let (obs, prev, cur) = input.valid()?;
+    let (intr, mount, model) = (input.intrinsics, input.mount, input.uncertainty);
     if obs.pairs.is_empty() {
         return Err(NoEstimate::TooFewInliers);
     }
@@ -288,7 +280,7 @@ pub fn step(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::core::geometry::Attitude;
+    use crate::core::geometry::{Attitude, Mount};
 
     fn finite_difference(x: &[f64; N_INPUTS], r: &[[f64; 3]; 3], k: usize) -> [f64; 2] {
         let h = 1e-6 * x[k].abs().max(1.0);

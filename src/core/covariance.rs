@@ -254,16 +254,22 @@ mod tests {
         assert!((c.cov_ne_m2() + 1.0).abs() < 1e-12);
     }
 
-    #[test]
-    fn tracked_frame_errors_telescope() {
-        // A frame error that enters one step with +g and the next with -g cancels exactly.
+    /// A unit frame error that enters a step with +g from its earlier frame and −g from its
+    /// later one.
+    fn telescoping_terms() -> StepTerms {
         let g = SMatrix::<f64, 2, 4>::from_column_slice(&[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
-        let t = StepTerms {
+        StepTerms {
             prev_frame: g,
             cur_frame: -g,
             frame_vars: [1.0, 0.0, 0.0, 0.0],
             ..Default::default()
-        };
+        }
+    }
+
+    #[test]
+    fn tracked_frame_errors_telescope() {
+        // A frame error that enters one step with +g and the next with -g cancels exactly.
+        let t = telescoping_terms();
         let mut tracked = PositionUncertainty::new(EpochCorrelation::Tracked, Cov2::zero());
         let mut indep = PositionUncertainty::new(EpochCorrelation::Independent, Cov2::zero());
         for i in 0..10 {
@@ -292,79 +298,10 @@ mod tests {
 
     #[test]
     fn broken_chain_settles_without_cancelling() {
-        let g = SMatrix::<f64, 2, 4>::from_column_slice(&[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
-        let t = StepTerms {
-            prev_frame: g,
-            cur_frame: -g,
-            frame_vars: [1.0, 0.0, 0.0, 0.0],
-            ..Default::default()
-        };
+        let t = telescoping_terms();
         let mut u = PositionUncertainty::new(EpochCorrelation::Tracked, Cov2::zero());
         u.propagate(0, 1, &t);
         u.propagate(5, 6, &t); // frame 1 is not frame 5: nothing cancels
         assert!((u.cov().var_n_m2() - 4.0).abs() < 1e-12);
-    }
-}
-
-/// Normalised estimation error squared eᵀΣ⁻¹e of a horizontal error (dn, de) under the stated
-/// covariance [[var_n, cov_ne], [cov_ne, var_e]] (χ², 2 dof when honest); `None` when singular.
-pub fn nees_2d(dn: f64, de: f64, var_n: f64, cov_ne: f64, var_e: f64) -> Option<f64> {
-    let det = var_n * var_e - cov_ne * cov_ne;
-    (det > 0.0).then(|| (var_e * dn * dn - 2.0 * cov_ne * dn * de + var_n * de * de) / det)
-}
-
-/// Whether stated uncertainties are honest, accumulated over errors (DESIGN.md definitions):
-/// per-axis coverage — the fraction of (sample, axis) pairs, axes north and east, with
-/// |error| ≤ k·σ_axis — and the mean NEES over samples with a non-singular covariance.
-#[derive(Clone, Debug, Default)]
-pub struct Consistency {
-    axes: usize,
-    /// Axis samples within 1σ, 2σ, 3σ.
-    within: [usize; 3],
-    nees_sum: f64,
-    nees_n: usize,
-}
-
-impl Consistency {
-    /// One horizontal error with its stated σ north/east and covariance.
-    pub fn add(&mut self, dn: f64, de: f64, sigma_n: f64, sigma_e: f64, cov_ne: f64) {
-        for (d, s) in [(dn, sigma_n), (de, sigma_e)] {
-            self.axes += 1;
-            let r = d.abs() / s.max(1e-12);
-            for (k, w) in self.within.iter_mut().enumerate() {
-                *w += usize::from(r <= (k + 1) as f64);
-            }
-        }
-        if let Some(v) = nees_2d(dn, de, sigma_n * sigma_n, cov_ne, sigma_e * sigma_e) {
-            self.nees_sum += v;
-            self.nees_n += 1;
-        }
-    }
-
-    /// The same from variances (negative ones count as zero).
-    pub fn add_var(&mut self, dn: f64, de: f64, var_n: f64, cov_ne: f64, var_e: f64) {
-        self.add(dn, de, var_n.max(0.0).sqrt(), var_e.max(0.0).sqrt(), cov_ne);
-    }
-
-    /// Coverage at k = 1, 2 or 3; NaN before any sample.
-    pub fn coverage(&self, k: usize) -> f64 {
-        match (self.axes, self.within.get(k.wrapping_sub(1))) {
-            (0, _) | (_, None) => f64::NAN,
-            (n, Some(w)) => *w as f64 / n as f64,
-        }
-    }
-
-    /// Mean NEES; NaN when no sample had a non-singular covariance.
-    pub fn nees_mean(&self) -> f64 {
-        if self.nees_n == 0 {
-            f64::NAN
-        } else {
-            self.nees_sum / self.nees_n as f64
-        }
-    }
-
-    /// Samples that entered the NEES.
-    pub fn nees_count(&self) -> usize {
-        self.nees_n
     }
 }

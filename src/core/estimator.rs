@@ -1,9 +1,9 @@
-//! The real-time estimator: a pure `step(now_us, input) -> output`. No I/O, no clock reads, no
+//! The real-time estimator: a pure `step(input) -> output`. No I/O, no clock reads, no
 //! heap allocation per step (the inlier set is borrowed from the caller).
 
 use super::covariance::{Cov2, PositionUncertainty};
 use super::geometry::{Intrinsics, Mount};
-use super::model::{FrameInput, ModelKind, ModelStep};
+use super::model::{FrameInput, ModelInput, ModelKind, ModelStep};
 use super::observation::{NoEstimate, PairObservation};
 use super::sources::UncertaintyModel;
 use super::{attitude, nadir};
@@ -132,20 +132,22 @@ impl Estimator {
         obs: &PairObservation,
     ) -> Result<ModelStep, NoEstimate> {
         let c = &self.cfg;
+        let input = ModelInput {
+            obs,
+            prev,
+            cur,
+            intrinsics: &c.intrinsics,
+            mount: &c.mount,
+            uncertainty: &c.uncertainty,
+        };
         match c.model {
-            ModelKind::Nadir => {
-                nadir::step(obs, prev, cur, &c.intrinsics, &c.mount, &c.uncertainty)
-            }
-            ModelKind::Attitude => {
-                attitude::step(obs, prev, cur, &c.intrinsics, &c.mount, &c.uncertainty)
-            }
+            ModelKind::Nadir => nadir::step(&input),
+            ModelKind::Attitude => attitude::step(&input),
         }
     }
 
-    /// One real-time step. `now_us` is the time the step runs (for staleness decisions by the
-    /// caller); the estimate is stamped with the later frame's capture time.
-    pub fn step(&mut self, now_us: u64, input: &StepInput<'_>) -> StepOutput {
-        let _ = now_us;
+    /// One step; the estimate is stamped with the later frame's capture time.
+    pub fn step(&mut self, input: &StepInput<'_>) -> StepOutput {
         let result = input.observation.and_then(|obs| {
             self.evaluate(&input.prev.sensors, &input.cur.sensors, obs)
                 .map(|s| (s, obs.inliers()))

@@ -6,6 +6,17 @@
 use super::dual::Scalar;
 use nalgebra::Matrix3;
 
+/// Wraps an angle difference to (−π, π].
+pub fn wrap_pi(a: f64) -> f64 {
+    let mut x = a % std::f64::consts::TAU;
+    if x > std::f64::consts::PI {
+        x -= std::f64::consts::TAU;
+    } else if x <= -std::f64::consts::PI {
+        x += std::f64::consts::TAU;
+    }
+    x
+}
+
 /// Vehicle attitude, body FRD relative to local NED (ZYX Euler: yaw, then pitch, then roll).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Attitude {
@@ -58,6 +69,21 @@ impl Intrinsics {
     /// Focal length in px from millimetres and the pixel pitch in micrometres (f/μ).
     pub fn focal_px_from_mm(focal_mm: f64, pixel_um: f64) -> f64 {
         focal_mm * 1e-3 / (pixel_um * 1e-6)
+    }
+    /// Camera matrix K (square pixels).
+    pub fn k(&self) -> Matrix3<f64> {
+        let (f, cx, cy) = (self.focal_px, self.cx_px, self.cy_px);
+        Matrix3::new(f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0)
+    }
+    /// K⁻¹ (the focal length is positive for every configuration that validates).
+    pub fn k_inv(&self) -> Matrix3<f64> {
+        let (g, cx, cy) = (1.0 / self.focal_px, self.cx_px, self.cy_px);
+        Matrix3::new(g, 0.0, -cx * g, 0.0, g, -cy * g, 0.0, 0.0, 1.0)
+    }
+    /// A nominal camera of horizontal field of view `hfov_deg`, principal point at the centre.
+    pub fn from_hfov(width_px: u32, height_px: u32, hfov_deg: f64) -> Self {
+        let f = f64::from(width_px) / 2.0 / (hfov_deg.to_radians() / 2.0).tan();
+        Self::centred(f, width_px, height_px)
     }
     /// Centred principal point, given focal and resolution.
     pub fn centred(focal_px: f64, width_px: u32, height_px: u32) -> Self {
@@ -118,28 +144,7 @@ pub fn rotation_homography(
     prev: &Attitude,
     cur: &Attitude,
 ) -> [[f64; 3]; 3] {
-    let k = Matrix3::new(
-        intr.focal_px,
-        0.0,
-        intr.cx_px,
-        0.0,
-        intr.focal_px,
-        intr.cy_px,
-        0.0,
-        0.0,
-        1.0,
-    );
-    let kinv = Matrix3::new(
-        1.0 / intr.focal_px,
-        0.0,
-        -intr.cx_px / intr.focal_px,
-        0.0,
-        1.0 / intr.focal_px,
-        -intr.cy_px / intr.focal_px,
-        0.0,
-        0.0,
-        1.0,
-    );
+    let (k, kinv) = (intr.k(), intr.k_inv());
     let (rp, rc) = (mount.r_cam_to_ned(prev), mount.r_cam_to_ned(cur));
     let h = k * rc.transpose() * rp * kinv;
     let mut out = [[0.0; 3]; 3];

@@ -5,6 +5,7 @@ pub mod attitude;
 pub mod covariance;
 pub mod dual;
 pub mod estimator;
+pub mod forward;
 pub mod geometry;
 pub mod model;
 pub mod nadir;
@@ -12,12 +13,10 @@ pub mod observation;
 pub mod recursive;
 pub mod sources;
 
-pub use covariance::{
-    nees_2d, Consistency, Cov2, EpochCorrelation, PositionUncertainty, StepTerms,
-};
+pub use covariance::{Cov2, EpochCorrelation, PositionUncertainty, StepTerms};
 pub use estimator::{Estimator, EstimatorConfig, FrameSample, StepInput, StepOutput, StepStatus};
 pub use geometry::{Attitude, Intrinsics, Mount};
-pub use model::{FrameInput, ModelKind, ModelStep};
+pub use model::{FrameInput, ModelInput, ModelKind, ModelStep};
 pub use observation::{KeypointPair, NoEstimate, PairObservation};
 pub use sources::{
     DepthSource, DisparityStatistic, PixelAveraging, PixelSigma, SourceSigmas, UncertaintyModel,

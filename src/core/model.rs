@@ -24,6 +24,41 @@ impl FrameInput {
     }
 }
 
+/// What a ground model's step reads: the pair the front end measured, the sensors at both
+/// frames, and the camera and its uncertainty sources.
+#[derive(Clone, Copy, Debug)]
+pub struct ModelInput<'a> {
+    pub obs: &'a super::observation::PairObservation,
+    pub prev: &'a FrameInput,
+    pub cur: &'a FrameInput,
+    pub intrinsics: &'a super::geometry::Intrinsics,
+    pub mount: &'a super::geometry::Mount,
+    pub uncertainty: &'a super::sources::UncertaintyModel,
+}
+
+impl<'a> ModelInput<'a> {
+    /// The pair and both frames' sensors, when the sensors are finite and the depth positive.
+    ///
+    /// # Errors
+    /// [`super::observation::NoEstimate::InvalidSensorInput`].
+    pub fn valid(
+        &self,
+    ) -> Result<
+        (
+            &'a super::observation::PairObservation,
+            &'a FrameInput,
+            &'a FrameInput,
+        ),
+        super::observation::NoEstimate,
+    > {
+        if self.prev.is_valid() && self.cur.is_valid() {
+            Ok((self.obs, self.prev, self.cur))
+        } else {
+            Err(super::observation::NoEstimate::InvalidSensorInput)
+        }
+    }
+}
+
 /// Which measurement model turns a frame pair into a displacement.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -10,22 +10,12 @@
 //! does not).
 
 use super::covariance::{Cov2, StepTerms};
+use super::geometry::wrap_pi;
 use super::geometry::{Intrinsics, Mount};
-use super::model::{Contributions, FrameInput, ModelStep};
-use super::observation::{NoEstimate, PairObservation};
-use super::sources::{DisparityStatistic, UncertaintyModel};
+use super::model::{Contributions, ModelInput, ModelStep};
+use super::observation::NoEstimate;
+use super::sources::DisparityStatistic;
 use nalgebra::{Matrix2, SMatrix, Vector2};
-
-/// Wraps an angle difference to (−π, π].
-pub fn wrap_pi(a: f64) -> f64 {
-    let mut x = a % std::f64::consts::TAU;
-    if x > std::f64::consts::PI {
-        x -= std::f64::consts::TAU;
-    } else if x <= -std::f64::consts::PI {
-        x += std::f64::consts::TAU;
-    }
-    x
-}
 
 /// J = ∂(n, e)/∂(u, v) of eq 2.1 for altitude `h_m`, heading `yaw_rad`.
 pub fn jacobian(h_m: f64, yaw_rad: f64, intr: &Intrinsics, mount: &Mount) -> Matrix2<f64> {
@@ -40,17 +30,9 @@ pub fn jacobian(h_m: f64, yaw_rad: f64, intr: &Intrinsics, mount: &Mount) -> Mat
 /// # Errors
 /// [`NoEstimate::TooFewInliers`] with fewer than two inliers (no spread to estimate),
 /// [`NoEstimate::InvalidSensorInput`] for a non-finite or non-positive altitude.
-pub fn step(
-    obs: &PairObservation,
-    prev: &FrameInput,
-    cur: &FrameInput,
-    intr: &Intrinsics,
-    mount: &Mount,
-    model: &UncertaintyModel,
-) -> Result<ModelStep, NoEstimate> {
-    if !prev.is_valid() || !cur.is_valid() {
-        return Err(NoEstimate::InvalidSensorInput);
-    }
+pub fn step(input: &ModelInput<'_>) -> Result<ModelStep, NoEstimate> {
+    let (obs, prev, cur) = input.valid()?;
+    let (intr, mount, model) = (input.intrinsics, input.mount, input.uncertainty);
     let n = obs.pairs.len();
     if n < 2 {
         return Err(NoEstimate::TooFewInliers);

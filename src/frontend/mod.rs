@@ -4,6 +4,7 @@
 pub mod detect;
 pub mod pipeline;
 pub mod preprocess;
+pub mod solvers;
 
 pub use detect::{DetectorKind, ALL_DETECTORS};
 pub use pipeline::{

@@ -129,6 +129,29 @@ impl Default for FrontEndConfig {
 }
 
 impl FrontEndConfig {
+    /// The front end of the essential-matrix pipeline: descriptors matched brute force with a
+    /// ratio test, no contrast step (eq 2.17 is a separate preprocessing), at least 8 inliers,
+    /// detection at `detect_scale`, an optional mask.
+    pub fn for_essential(
+        detector: DetectorKind,
+        max_features: usize,
+        ratio_test: f32,
+        detect_scale: f64,
+        mask_rect: Option<[f64; 4]>,
+    ) -> Self {
+        Self {
+            detector,
+            association: Association::Descriptor,
+            detect_scale,
+            max_features,
+            ratio_test,
+            min_inliers: 8,
+            preprocess: PreprocessKind::None,
+            mask_rect,
+            ..Self::default()
+        }
+    }
+
     /// The association actually used.
     pub fn effective_association(&self) -> Association {
         match self.association {
@@ -178,8 +201,8 @@ struct FrameBuf {
 /// Camera model for undistorting keypoints.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Undistort {
-    /// Row-major camera matrix K.
-    pub k: [[f64; 3]; 3],
+    /// Camera matrix K.
+    pub k: nalgebra::Matrix3<f64>,
     /// OpenCV distortion coefficients (k1, k2, p1, p2[, k3…]).
     pub dist: Vec<f64>,
 }
@@ -266,7 +289,7 @@ impl FrontEnd {
         };
         let undistort = match undistort {
             Some(u) if u.dist.iter().any(|d| *d != 0.0) => {
-                let k = Mat::from_slice_2d(&u.k)?;
+                let k = super::solvers::mat_of(&u.k)?;
                 let d = Mat::from_slice(&u.dist)?.try_clone()?;
                 Some((k, d))
             }
@@ -333,6 +356,16 @@ impl FrontEnd {
     /// before undistortion: for other geometric models (essential matrix).
     pub fn correspondences(&self) -> (&Vector<Point2f>, &Vector<Point2f>) {
         (&self.src, &self.dst)
+    }
+
+    /// The tentative correspondences of the last pair as the models see them: undistorted when
+    /// the front end has a distortion model (computed by the fit stage), else as detected.
+    pub fn undistorted_correspondences(&self) -> (&Vector<Point2f>, &Vector<Point2f>) {
+        if self.undistort.is_some() && self.src_u.len() == self.src.len() {
+            (&self.src_u, &self.dst_u)
+        } else {
+            (&self.src, &self.dst)
+        }
     }
 
     /// The last measured pair.
@@ -725,6 +758,8 @@ impl FrontEnd {
     /// OpenCV failures.
     pub fn fit(&mut self) -> Result<Result<(), NoEstimate>, FrontEndError> {
         self.obs.pairs.clear();
+        self.src_u.clear();
+        self.dst_u.clear();
         if self.src.len() < 4 {
             return Ok(Err(NoEstimate::TooFewMatches));
         }

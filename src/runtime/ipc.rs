@@ -34,8 +34,20 @@ pub struct IpcSettings {
     pub source: String,
 }
 
-fn err(what: &str, e: impl std::fmt::Debug) -> String {
-    format!("iceoryx2 {what}: {e:?}")
+/// An iceoryx2 failure: what was being made or used, and iceoryx2's own description.
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2 {what}: {detail}")]
+pub struct IpcError {
+    pub what: String,
+    pub detail: String,
+}
+
+/// An [`IpcError`] on `what` from iceoryx2's error `e`.
+pub fn err(what: &str, e: impl std::fmt::Debug) -> IpcError {
+    IpcError {
+        what: what.to_string(),
+        detail: format!("{e:?}"),
+    }
 }
 
 impl IpcSettings {
@@ -44,11 +56,14 @@ impl IpcSettings {
     ///
     /// # Errors
     /// Unreadable or invalid file, bad prefix.
-    pub fn load(file: Option<&Path>, prefix: Option<&str>) -> Result<Self, String> {
+    pub fn load(file: Option<&Path>, prefix: Option<&str>) -> Result<Self, IpcError> {
         let (mut config, source) = match file {
             Some(p) => {
                 if !p.is_file() {
-                    return Err(format!("iceoryx2 config {}: no such file", p.display()));
+                    return Err(IpcError {
+                        what: format!("config {}", p.display()),
+                        detail: "no such file".into(),
+                    });
                 }
                 let fp = FilePath::new(p.as_os_str().as_bytes())
                     .map_err(|e| err(&format!("config path {}", p.display()), e))?;
@@ -74,7 +89,7 @@ impl IpcSettings {
     ///
     /// # Errors
     /// Shared-memory or permission problems.
-    pub fn node(&self, name: &str) -> Result<Node<Svc>, String> {
+    pub fn node(&self, name: &str) -> Result<Node<Svc>, IpcError> {
         let n = NodeName::new(name).map_err(|e| err("node name", e))?;
         NodeBuilder::new()
             .name(&n)
@@ -85,7 +100,7 @@ impl IpcSettings {
     }
 }
 
-fn name(s: &str) -> Result<ServiceName, String> {
+fn name(s: &str) -> Result<ServiceName, IpcError> {
     ServiceName::new(s).map_err(|e| err("service name", e))
 }
 
@@ -97,7 +112,7 @@ pub fn frames(
     node: &Node<Svc>,
 ) -> Result<
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], FrameHeader>,
-    String,
+    IpcError,
 > {
     node.service_builder(&name(service::FRAMES)?)
         .publish_subscribe::<[u8]>()
@@ -122,7 +137,7 @@ macro_rules! typed_service {
             node: &Node<Svc>,
         ) -> Result<
             iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, $ty, ()>,
-            String,
+            IpcError,
         > {
             node.service_builder(&name($name)?)
                 .publish_subscribe::<$ty>()
@@ -149,7 +164,7 @@ typed_service!(health, Health, service::HEALTH, 16, 3, 4);
 pub fn event(
     node: &Node<Svc>,
     service_name: &str,
-) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, String> {
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, IpcError> {
     node.service_builder(&name(service_name)?)
         .event()
         .max_notifiers(2)
@@ -162,7 +177,7 @@ pub fn event(
 ///
 /// # Errors
 /// Shared memory.
-pub fn notifier(node: &Node<Svc>, service_name: &str) -> Result<Notifier<Svc>, String> {
+pub fn notifier(node: &Node<Svc>, service_name: &str) -> Result<Notifier<Svc>, IpcError> {
     event(node, service_name)?
         .notifier_builder()
         .create()
@@ -173,7 +188,7 @@ pub fn notifier(node: &Node<Svc>, service_name: &str) -> Result<Notifier<Svc>, S
 ///
 /// # Errors
 /// Shared memory.
-pub fn listener(node: &Node<Svc>, service_name: &str) -> Result<Listener<Svc>, String> {
+pub fn listener(node: &Node<Svc>, service_name: &str) -> Result<Listener<Svc>, IpcError> {
     event(node, service_name)?
         .listener_builder()
         .create()
@@ -186,12 +201,14 @@ pub struct HealthPublisher {
     period_us: u64,
     next_us: u64,
     last_flags: u32,
+    /// Health samples that could not be published.
+    pub send_errors: u64,
 }
 
 impl HealthPublisher {
     /// # Errors
     /// Shared memory.
-    pub fn new(node: &Node<Svc>, period_ms: u64) -> Result<Self, String> {
+    pub fn new(node: &Node<Svc>, period_ms: u64) -> Result<Self, IpcError> {
         Ok(Self {
             publisher: health(node)?
                 .publisher_builder()
@@ -200,17 +217,23 @@ impl HealthPublisher {
             period_us: period_ms.max(10) * 1000,
             next_us: 0,
             last_flags: u32::MAX,
+            send_errors: 0,
         })
     }
 
     /// Publishes when due or when the flags changed.
     pub fn tick(&mut self, now_us: u64, h: &Health) {
         if now_us >= self.next_us || h.flags != self.last_flags {
-            self.next_us = now_us + self.period_us;
+            self.next_us = now_us.saturating_add(self.period_us);
             self.last_flags = h.flags;
             let mut s = *h;
             s.time_us = now_us;
-            let _ = self.publisher.send_copy(s);
+            if let Err(e) = self.publisher.send_copy(s) {
+                self.send_errors += 1;
+                if self.send_errors == 1 {
+                    tracing::warn!("health: cannot publish: {e:?}");
+                }
+            }
         }
     }
 }

@@ -1,13 +1,14 @@
 //! The companion runtime (`vouch run`): three roles — camera, bridge, estimator — talking only
 //! through iceoryx2 services ([`ipc`]), each a thread of one process by default or its own
-//! process (`vouch run --role …`), and the real-time simulated world ([`world`]) behind
-//! `camera = "sim"` / `link = "sim"`.
+//! process (`vouch run --role …`), each driven by a `hal::Clock`. The roles are adapters: the
+//! estimator's work is [`crate::tracker::FrameStep`], the bridge's [`crate::mavlink::Bridge`].
+//! The real-time simulated world behind `camera = "sim"` / `link = "sim"` is
+//! `vouch_sim::world`.
 
 pub mod bridge;
 pub mod camera;
 pub mod estimator;
 pub mod ipc;
-pub mod world;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -44,12 +45,4 @@ pub fn install_signal_handlers() {
 
 pub fn signal_received() -> bool {
     SIGNALLED.load(Ordering::SeqCst)
-}
-
-/// Percentile of sorted values (nearest rank); NaN when empty.
-pub fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }

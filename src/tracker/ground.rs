@@ -1,6 +1,6 @@
-//! The downward-camera VO loop shared by the SITL flight and the estimator role of `vouch run`:
-//! front end + estimator + the few recent frame samples the front end may still pair with.
-//! One frame in (image, attitude and height at its capture time), at most one step out.
+//! The ground models' tracker (nadir, attitude-compensated): front end + estimator + the few
+//! recent frame samples the front end may still pair with. One frame in (image, attitude and
+//! height at its capture time), at most one step out.
 
 use crate::core::geometry::rotation_homography;
 use crate::core::{
@@ -10,6 +10,9 @@ use crate::frontend::pipeline::Undistort;
 use crate::frontend::{FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError};
 use nalgebra::Vector2;
 use opencv::core::Mat;
+
+/// A frame's step: `None` for the first frame of a chain; errors are OpenCV failures.
+pub type StepResult = Result<Option<StepOutput>, FrontEndError>;
 
 /// Frame samples kept for pairing (the front end pairs with its last usable frame).
 const KEPT: usize = 8;
@@ -78,13 +81,8 @@ impl VoTracker {
     ///
     /// # Errors
     /// OpenCV failures (not bad images: those are no-estimates).
-    pub fn process(
-        &mut self,
-        frame_id: u64,
-        t_us: u64,
-        img: &Mat,
-        sensors: FrameInput,
-    ) -> Result<Option<StepOutput>, FrontEndError> {
+    pub fn process(&mut self, frame_id: u64, t_us: u64, img: &Mat, s: FrameInput) -> StepResult {
+        let sensors = s;
         let sample = FrameSample {
             frame_id,
             t_us,
@@ -110,14 +108,11 @@ impl VoTracker {
                 let prev = self.find(prev_index);
                 self.keep(cur_index, sample);
                 prev.map(|prev| {
-                    self.est.step(
-                        t_us,
-                        &StepInput {
-                            prev,
-                            cur: sample,
-                            observation: Ok(self.fe.observation()),
-                        },
-                    )
+                    self.est.step(&StepInput {
+                        prev,
+                        cur: sample,
+                        observation: Ok(self.fe.observation()),
+                    })
                 })
             }
             FrameOutcome::NoEstimate {
@@ -130,14 +125,11 @@ impl VoTracker {
                 if usable {
                     self.keep(cur_index, sample);
                 }
-                Some(self.est.step(
-                    t_us,
-                    &StepInput {
-                        prev,
-                        cur: sample,
-                        observation: Err(reason),
-                    },
-                ))
+                Some(self.est.step(&StepInput {
+                    prev,
+                    cur: sample,
+                    observation: Err(reason),
+                }))
             }
         };
         Ok(out)
@@ -147,96 +139,5 @@ impl VoTracker {
     pub fn updated(out: &Option<StepOutput>) -> bool {
         out.as_ref()
             .is_some_and(|o| o.status == StepStatus::Updated)
-    }
-}
-
-/// The VO of the configured model: the ground models' tracker or the forward camera's
-/// essential-matrix / floor pipeline.
-pub enum Tracker {
-    Ground(Box<VoTracker>),
-    Forward(Box<crate::forward::EssentialTracker>),
-}
-
-impl Tracker {
-    /// The tracker of `cfg.model` for frames of `w × h`, starting at `start_ne_m`.
-    ///
-    /// # Errors
-    /// No focal length, front-end settings OpenCV rejects.
-    pub fn new(
-        cfg: &crate::config::Config,
-        w: u32,
-        h: u32,
-        start_ne_m: Vector2<f64>,
-    ) -> Result<Self, String> {
-        if cfg.model == crate::config::ModelChoice::Essential {
-            let intr = cfg.intrinsics(w, h)?;
-            return Ok(Tracker::Forward(Box::new(
-                crate::forward::EssentialTracker::new(cfg, &intr, start_ne_m)?,
-            )));
-        }
-        let ec = cfg.estimator(w, h)?;
-        VoTracker::new(
-            ec,
-            cfg.frontend.clone(),
-            cfg.undistort(&ec.intrinsics),
-            start_ne_m,
-        )
-        .map(|v| Tracker::Ground(Box::new(v)))
-        .map_err(|e| e.to_string())
-    }
-
-    /// The ground tracker, if this is one.
-    pub fn ground(&self) -> Option<&VoTracker> {
-        match self {
-            Tracker::Ground(v) => Some(v),
-            Tracker::Forward(_) => None,
-        }
-    }
-
-    pub fn position_ne_m(&self) -> Vector2<f64> {
-        match self {
-            Tracker::Ground(v) => v.estimator().position_ne_m(),
-            Tracker::Forward(f) => f.position_ne_m(),
-        }
-    }
-
-    pub fn covariance(&self) -> crate::core::Cov2 {
-        match self {
-            Tracker::Ground(v) => v.estimator().covariance(),
-            Tracker::Forward(f) => f.covariance(),
-        }
-    }
-
-    /// A new VO segment at `start_ne_m`.
-    pub fn restart(&mut self, start_ne_m: Vector2<f64>) {
-        match self {
-            Tracker::Ground(v) => v.restart(start_ne_m),
-            Tracker::Forward(f) => f.restart(start_ne_m),
-        }
-    }
-
-    /// Forgets the frames; the estimate is kept.
-    pub fn interrupt(&mut self) {
-        match self {
-            Tracker::Ground(v) => v.interrupt(),
-            Tracker::Forward(f) => f.interrupt(),
-        }
-    }
-
-    /// One frame (see [`VoTracker::process`]).
-    ///
-    /// # Errors
-    /// OpenCV failures.
-    pub fn process(
-        &mut self,
-        frame_id: u64,
-        t_us: u64,
-        img: &Mat,
-        sensors: FrameInput,
-    ) -> Result<Option<StepOutput>, FrontEndError> {
-        match self {
-            Tracker::Ground(v) => v.process(frame_id, t_us, img, sensors),
-            Tracker::Forward(f) => f.process(t_us, img, sensors),
-        }
     }
 }

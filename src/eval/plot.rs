@@ -1,7 +1,7 @@
 //! PNG plots drawn with OpenCV (no font files needed): the top-down track with k·σ ellipses, and
 //! the north and east errors against time inside their ±k·σ bands (thesis Figures 2.11, 2.15).
 
-use crate::sitl::Epoch;
+use super::record::Epoch;
 use opencv::core::{Mat, Point, Scalar, Size, Vector, CV_8UC3};
 use opencv::imgcodecs;
 use opencv::imgproc::{self, LINE_AA};
@@ -14,6 +14,21 @@ const RED: (f64, f64, f64) = (40.0, 40.0, 210.0);
 
 fn c(v: (f64, f64, f64)) -> Scalar {
     Scalar::new(v.0, v.1, v.2, 0.0)
+}
+
+/// One line of text in the plots' font (Hershey simplex, 1 px stroke).
+fn text(img: &mut Mat, s: &str, at: Point, scale: f64, colour: Scalar) -> opencv::Result<()> {
+    imgproc::put_text(
+        img,
+        s,
+        at,
+        imgproc::FONT_HERSHEY_SIMPLEX,
+        scale,
+        colour,
+        1,
+        LINE_AA,
+        false,
+    )
 }
 
 /// A plotting rectangle with data limits.
@@ -44,6 +59,19 @@ fn nice_step(range: f64) -> f64 {
 }
 
 impl Axes {
+    /// The 640×420 plot area at (100, 60) of the single-panel figures.
+    fn standard(xmin: f64, xmax: f64, ymin: f64, ymax: f64) -> Self {
+        Self {
+            x0: 100,
+            y0: 60,
+            w: 640,
+            h: 420,
+            xmin,
+            xmax,
+            ymin,
+            ymax,
+        }
+    }
     fn map(&self, x: f64, y: f64) -> Point {
         let px = f64::from(self.x0) + (x - self.xmin) / (self.xmax - self.xmin) * f64::from(self.w);
         let py = f64::from(self.y0 + self.h)
@@ -89,40 +117,22 @@ impl Axes {
             imgproc::LINE_8,
             0,
         )?;
-        imgproc::put_text(
-            img,
-            title,
-            Point::new(self.x0, self.y0 - 8),
-            font,
-            0.5,
-            c(BLACK),
-            1,
-            LINE_AA,
-            false,
-        )?;
-        imgproc::put_text(
+        text(img, title, Point::new(self.x0, self.y0 - 8), 0.5, c(BLACK))?;
+        text(
             img,
             xlabel,
             Point::new(self.x0 + self.w / 2 - 30, self.y0 + self.h + 34),
-            font,
             0.42,
             c(BLACK),
-            1,
-            LINE_AA,
-            false,
         )?;
         // vertical label: write it rotated by drawing letters down the left margin
         for (i, ch) in ylabel.chars().enumerate() {
-            imgproc::put_text(
+            text(
                 img,
                 &ch.to_string(),
                 Point::new(self.x0 - 72, self.y0 + 14 + 13 * i as i32),
-                font,
                 0.4,
                 c(BLACK),
-                1,
-                LINE_AA,
-                false,
             )?;
         }
         Ok(())
@@ -177,17 +187,7 @@ pub fn trajectory_png(
 ) -> opencv::Result<()> {
     let mut img = Mat::new_size_with_default(Size::new(1400, 760), CV_8UC3, Scalar::all(255.0))?;
     let font = imgproc::FONT_HERSHEY_SIMPLEX;
-    imgproc::put_text(
-        &mut img,
-        title,
-        Point::new(20, 28),
-        font,
-        0.6,
-        c(BLACK),
-        1,
-        LINE_AA,
-        false,
-    )?;
+    text(&mut img, title, Point::new(20, 28), 0.6, c(BLACK))?;
     if epochs.is_empty() {
         imgproc::put_text(
             &mut img,
@@ -352,7 +352,6 @@ pub fn box_plot_png(
         ymax,
     };
     ax.frame(&mut img, title, "", ylabel)?;
-    let font = imgproc::FONT_HERSHEY_SIMPLEX;
     for (i, (name, vals)) in groups.iter().enumerate() {
         let mut v: Vec<f64> = vals.iter().copied().filter(|x| x.is_finite()).collect();
         v.sort_by(f64::total_cmp);
@@ -391,27 +390,19 @@ pub fn box_plot_png(
             }
         }
         let p = ax.map(x, ymin);
-        imgproc::put_text(
+        text(
             &mut img,
             name,
             Point::new(p.x - 45, p.y + 36),
-            font,
             0.4,
             c(BLACK),
-            1,
-            LINE_AA,
-            false,
         )?;
-        imgproc::put_text(
+        text(
             &mut img,
             &format!("n={}", v.len()),
             Point::new(p.x - 20, p.y + 52),
-            font,
             0.35,
             c(BLACK),
-            1,
-            LINE_AA,
-            false,
         )?;
     }
     imgcodecs::imwrite(path.as_os_str(), &img, &Vector::new()).map(|_| ())
@@ -432,31 +423,17 @@ pub fn curves_png(
     let mut img = Mat::new_size_with_default(Size::new(900, 560), CV_8UC3, Scalar::all(255.0))?;
     let (xmin, xmax) = limits(series.iter().flat_map(|(_, v)| v.iter().map(|p| p.0)));
     let (_, ymax) = limits(series.iter().flat_map(|(_, v)| v.iter().map(|p| p.1)));
-    let ax = Axes {
-        x0: 100,
-        y0: 60,
-        w: 640,
-        h: 420,
-        xmin: xmin.max(0.0),
-        xmax,
-        ymin: 0.0,
-        ymax,
-    };
+    let ax = Axes::standard(xmin.max(0.0), xmax, 0.0, ymax);
     ax.frame(&mut img, title, xlabel, ylabel)?;
-    let font = imgproc::FONT_HERSHEY_SIMPLEX;
     for (i, (name, pts)) in series.iter().enumerate() {
         let col = PALETTE[i % PALETTE.len()];
         ax.polyline(&mut img, pts, col, 2)?;
-        imgproc::put_text(
+        text(
             &mut img,
             name,
             Point::new(760, 80 + 20 * i as i32),
-            font,
             0.45,
             c(col),
-            1,
-            LINE_AA,
-            false,
         )?;
     }
     imgcodecs::imwrite(path.as_os_str(), &img, &Vector::new()).map(|_| ())
@@ -485,17 +462,12 @@ pub fn stacked_png(
                 .sum::<f64>()
         })
         .fold(0.0, f64::max);
-    let ax = Axes {
-        x0: 100,
-        y0: 60,
-        w: 640,
-        h: 420,
-        xmin: 0.0,
-        xmax: t_s.last().copied().unwrap_or(1.0).max(1e-3),
-        ymin: 0.0,
-        ymax: (total_max * 1.05).max(1e-9),
-    };
-    let font = imgproc::FONT_HERSHEY_SIMPLEX;
+    let ax = Axes::standard(
+        0.0,
+        t_s.last().copied().unwrap_or(1.0).max(1e-3),
+        0.0,
+        (total_max * 1.05).max(1e-9),
+    );
     for (k, layer) in layers.iter().enumerate() {
         let lo = top.clone();
         for (i, v) in top.iter_mut().enumerate() {
@@ -509,16 +481,12 @@ pub fn stacked_png(
         let mut all = Vector::<Vector<Point>>::new();
         all.push(poly);
         imgproc::fill_poly(&mut img, &all, c(col), LINE_AA, 0, Point::new(0, 0))?;
-        imgproc::put_text(
+        text(
             &mut img,
             names.get(k).copied().unwrap_or("?"),
             Point::new(760, 80 + 18 * k as i32),
-            font,
             0.42,
             c(col),
-            1,
-            LINE_AA,
-            false,
         )?;
     }
     ax.frame(&mut img, title, "time since VO start [s]", ylabel)?;

@@ -1,10 +1,16 @@
 //! The simulated world of `vouch run` in real time: the vehicle flies its mission on the
-//! companion clock, the simulated ArduCopter speaks MAVLink over UDP loopback (the bridge
-//! connects to it as to ArduPilot SITL), and the simulated camera renders the ground at each
-//! capture time straight into the frame memory it is given. The autopilot's record of the
-//! poses it received is compared with the truth at their capture times.
+//! companion clock, the simulated ArduCopter speaks MAVLink over UDP loopback (vouch's bridge
+//! connects to it as to ArduPilot SITL), and the simulated camera ([`SimCamera`], a
+//! [`FrameSource`]) renders the ground at each capture time straight into the frame memory it
+//! is given. Every pose the autopilot received is kept with its error against the truth at its
+//! capture time.
 
-use crate::sitl::{SimSettings, DT_US};
+use crate::autopilot::SimAutopilot;
+use crate::mission::Mission;
+use crate::render::{CameraModel, Renderer};
+use crate::sensors::{AltimeterModel, ImuModel};
+use crate::texture::TextureSpec;
+use crate::vehicle::{TruthState, Vehicle, VehicleParams, DT_US};
 use serde::Serialize;
 use std::collections::VecDeque;
 use std::mem::MaybeUninit;
@@ -17,8 +23,32 @@ use vouch_hal::camera::{mat_over, FrameMeta, FrameSource};
 use vouch_hal::clock::monotonic_us;
 use vouch_hal::link::{split, UdpServer};
 use vouch_hal::{ErrorKind, HalError, HalResult};
-use vouch_sim::autopilot::SimAutopilot;
-use vouch_sim::{CameraModel, Renderer, TruthState, Vehicle};
+
+/// What the real-time world flies and how its camera and autopilot behave.
+#[derive(Clone, Debug)]
+pub struct WorldSettings {
+    pub mission: Mission,
+    pub vehicle: VehicleParams,
+    pub imu: ImuModel,
+    pub altimeter: AltimeterModel,
+    pub seed: u64,
+    /// Camera rate, Hz.
+    pub fps: f64,
+    pub texture: TextureSpec,
+    /// The simulated camera's true intrinsics and mount.
+    pub camera: CameraModel,
+}
+
+/// One pose the simulated autopilot received, against the truth at its capture time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PoseAgainstTruth {
+    pub capture_time_us: u64,
+    /// Horizontal error (north, east), m.
+    pub error_ne_m: [f64; 2],
+    /// The pose covariance as received (MAVLink's 21-float upper triangle).
+    pub cov21: [f32; 21],
+    pub accepted_by_ekf: bool,
+}
 
 /// Truth kept for lookups (capture times are at most this old when looked up), steps.
 const HISTORY_STEPS: usize = 2000; // 10 s at 200 Hz
@@ -44,23 +74,19 @@ impl Shared {
     }
 }
 
-/// What the simulated autopilot saw, against the truth.
+/// What the simulated autopilot saw.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct WorldReport {
     pub sim_s: f64,
     pub mission_done: bool,
     pub poses_received: u64,
     pub poses_accepted_by_ekf: u64,
-    pub ekf: vouch_sim::ekf_ingest::Ingest,
-    /// Horizontal error of the received poses against the truth at their capture times, m.
-    pub rmse_m: f64,
-    pub max_error_m: f64,
-    pub final_error_m: f64,
-    /// Per-axis coverage at k = 2 and mean NEES of the received covariances.
-    pub coverage_k2: f64,
-    pub nees_mean: f64,
+    pub ekf: crate::ekf_ingest::Ingest,
     /// How late the world thread ran behind the clock at worst, ms.
     pub max_lag_ms: f64,
+    /// Every received pose whose capture time the truth history still held.
+    #[serde(skip)]
+    pub poses: Vec<PoseAgainstTruth>,
 }
 
 /// A running world.
@@ -69,7 +95,7 @@ pub struct World {
     thread: Option<JoinHandle<WorldReport>>,
     /// Where the simulated autopilot listens (`udpout:` this).
     pub autopilot_addr: SocketAddr,
-    settings: SimSettings,
+    settings: WorldSettings,
 }
 
 impl World {
@@ -77,11 +103,11 @@ impl World {
     ///
     /// # Errors
     /// No loopback UDP port.
-    pub fn start(settings: &SimSettings) -> Result<Self, String> {
-        let server = UdpServer::bind(([127, 0, 0, 1], 0).into()).map_err(|e| e.to_string())?;
+    pub fn start(settings: &WorldSettings) -> HalResult<Self> {
+        let server = UdpServer::bind(([127, 0, 0, 1], 0).into())?;
         let addr = server
             .local_addr()
-            .ok_or("simulated autopilot: no local address")?;
+            .ok_or_else(|| HalError::new(ErrorKind::Io, "simulated autopilot: no local address"))?;
         let (rx, tx) = split(server);
         let s = settings.clone();
         let shared = Arc::new(Shared {
@@ -100,7 +126,7 @@ impl World {
                     SimAutopilot::new(rx, tx, s.seed, s.imu, s.altimeter),
                 )
             })
-            .map_err(|e| format!("world thread: {e}"))?;
+            .map_err(|e| HalError::from_io("world thread", e))?;
         Ok(Self {
             shared,
             thread: Some(thread),
@@ -109,21 +135,16 @@ impl World {
         })
     }
 
-    /// The simulated camera of this world: the configured intrinsics plus draws of u_c and
-    /// u_pp from the seed (as in `vouch sim`), so the stated uncertainty is tested, not assumed.
+    /// The simulated camera of this world (the settings' true camera).
     ///
     /// # Errors
-    /// Texture or configuration errors.
-    pub fn camera(&self) -> Result<SimCamera, String> {
-        let ec = self.settings.config.camera_geometry(
-            self.settings.config.camera.width_px,
-            self.settings.config.camera.height_px,
-        )?;
-        let tex = self.settings.texture.load().map_err(|e| e.to_string())?;
+    /// Texture errors.
+    pub fn camera(&self) -> Result<SimCamera, crate::SimError> {
+        let tex = self.settings.texture.load()?;
         Ok(SimCamera {
             shared: self.shared.clone(),
-            renderer: Renderer::new(&tex).map_err(|e| e.to_string())?,
-            cam: crate::sitl::true_camera(&self.settings, &ec),
+            renderer: Renderer::new(&tex)?,
+            cam: self.settings.camera,
             period_us: (1e6 / self.settings.fps).round().max(1.0) as u64,
             next_rel_us: 0,
             seq: 0,
@@ -145,15 +166,13 @@ impl World {
 }
 
 fn fly<R: std::io::Read, W: std::io::Write>(
-    s: &SimSettings,
+    s: &WorldSettings,
     sh: &Shared,
     mut ap: SimAutopilot<R, W>,
 ) -> WorldReport {
     let mut vehicle = Vehicle::new(&s.mission, s.vehicle, s.seed);
     let lag_steps = (s.imu.latency_us / DT_US) as usize;
     let mut rep = WorldReport::default();
-    let (mut sq, mut n) = (0.0, 0u64);
-    let mut cons = crate::core::Consistency::default();
     let mut k: u64 = 0;
     loop {
         if sh.stop.load(Ordering::SeqCst) {
@@ -189,23 +208,15 @@ fn fly<R: std::io::Read, W: std::io::Write>(
             let Some(tr) = sh.truth_at(p.t_us) else {
                 continue;
             };
-            let (dn, de) = (
-                p.pos_ned_m[0] - tr.pos_ned_m.x,
-                p.pos_ned_m[1] - tr.pos_ned_m.y,
-            );
-            let err = dn.hypot(de);
-            sq += err * err;
-            n += 1;
-            rep.max_error_m = rep.max_error_m.max(err);
-            rep.final_error_m = err;
-            // the covariance as the autopilot received it (MAVLink's upper triangle)
-            cons.add_var(
-                dn,
-                de,
-                f64::from(p.cov21[0]),
-                f64::from(p.cov21[1]),
-                f64::from(p.cov21[6]),
-            );
+            rep.poses.push(PoseAgainstTruth {
+                capture_time_us: p.t_us,
+                error_ne_m: [
+                    p.pos_ned_m[0] - tr.pos_ned_m.x,
+                    p.pos_ned_m[1] - tr.pos_ned_m.y,
+                ],
+                cov21: p.cov21,
+                accepted_by_ekf: p.verdict.accepted,
+            });
         }
         if vehicle.done() {
             rep.mission_done = true;
@@ -215,13 +226,6 @@ fn fly<R: std::io::Read, W: std::io::Write>(
     }
     rep.sim_s = (k * DT_US) as f64 / 1e6;
     rep.ekf = ap.ingest.clone();
-    rep.rmse_m = if n > 0 {
-        (sq / n as f64).sqrt()
-    } else {
-        f64::NAN
-    };
-    rep.coverage_k2 = cons.coverage(2);
-    rep.nees_mean = cons.nees_mean();
     rep
 }
 

@@ -1,0 +1,773 @@
+//! The forward/oblique camera's model (thesis section 2.3.3, and the floor's homography),
+//! OpenCV-free: the essential-matrix step and its covariance from the Sampson residuals, the
+//! floor step (rotation and t/d by Gauss–Newton on the plane-induced transfer residuals) and its
+//! covariance, and [`ForwardUncertainty`], the one owner of the forward pipeline's position
+//! covariance. The OpenCV solvers that find the inliers and the initial solutions live in
+//! `frontend::solvers`; everything here is plain data in, estimates out.
+//!
+//! Frames: camera 0 is the earlier frame, camera 1 the later one; camera axes x right, y down,
+//! z along the optical axis. A step is the later camera's pose in the earlier camera's frame,
+//! `r_cam1_to_cam0` and `t_cam1_in_cam0`. OpenCV's convention (x₁ = R·x₀ + t for a point's
+//! coordinates) is `r_cam0_to_cam1`, `t_cam0_to_cam1`.
+
+use super::covariance::Cov2;
+use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, Rotation3, SMatrix, SVector, Vector2, Vector3};
+
+/// A keypoint position, px (x right, y down, from the top-left pixel's centre).
+pub type ImagePoint = [f64; 2];
+
+/// The 5 degrees of freedom of one essential-matrix step: a rotation perturbation ω of
+/// `r_cam0_to_cam1` (R' = exp(ω)·R) and two tangent components of the translation direction.
+pub type StepCov = SMatrix<f64, 5, 5>;
+
+/// One essential-matrix step (up to scale).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EssentialStep {
+    pub r_cam1_to_cam0: Matrix3<f64>,
+    /// Unit direction of the later camera's centre in the earlier camera's frame.
+    pub t_cam1_in_cam0_unit: Vector3<f64>,
+    pub inliers: usize,
+    /// Rotation angles were clipped (eq 2.21).
+    pub clipped: bool,
+}
+
+impl EssentialStep {
+    /// The step from OpenCV's `recoverPose` convention (x₁ = R·x₀ + t), eq 2.21's Euler clip at
+    /// ±`clip_deg` applied to the rotation.
+    pub fn from_recover_pose(
+        r_cam0_to_cam1: &Matrix3<f64>,
+        t_cam0_to_cam1: &Vector3<f64>,
+        inliers: usize,
+        clip_deg: f64,
+    ) -> Self {
+        let r = r_cam0_to_cam1.transpose();
+        let t = -(r * t_cam0_to_cam1);
+        let (r, clipped) = clip_euler(&r, clip_deg);
+        Self {
+            r_cam1_to_cam0: r,
+            t_cam1_in_cam0_unit: t / t.norm().max(1e-12),
+            inliers,
+            clipped,
+        }
+    }
+
+    /// OpenCV's convention of this step: (r_cam0_to_cam1, unit t_cam0_to_cam1).
+    fn epipolar(&self) -> (Matrix3<f64>, Vector3<f64>) {
+        let r = self.r_cam1_to_cam0.transpose();
+        (r, -(r * self.t_cam1_in_cam0_unit))
+    }
+}
+
+/// Eq 2.21: the ZYX Euler angles of `r` clipped to ±`clip_deg`; whether any was.
+pub fn clip_euler(r: &Matrix3<f64>, clip_deg: f64) -> (Matrix3<f64>, bool) {
+    let lim = clip_deg.to_radians();
+    let (roll, pitch, yaw) = Rotation3::from_matrix_unchecked(*r).euler_angles();
+    let clipped = roll.abs() > lim || pitch.abs() > lim || yaw.abs() > lim;
+    if !clipped {
+        return (*r, false);
+    }
+    let c = Rotation3::from_euler_angles(
+        roll.clamp(-lim, lim),
+        pitch.clamp(-lim, lim),
+        yaw.clamp(-lim, lim),
+    );
+    (c.into_inner(), true)
+}
+
+/// An orthonormal basis of the plane perpendicular to the unit vector `t`.
+fn tangent_basis(t: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let a = if t.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let b1 = t.cross(&a).normalize();
+    (b1, t.cross(&b1).normalize())
+}
+
+/// (R, t) in OpenCV's convention perturbed by θ = (ω, a, b).
+fn perturbed(
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    th: &SVector<f64, 5>,
+) -> (Matrix3<f64>, Vector3<f64>) {
+    let (b1, b2) = tangent_basis(t);
+    let rr = Rotation3::new(Vector3::new(th[0], th[1], th[2])).into_inner() * r;
+    (rr, (t + b1 * th[3] + b2 * th[4]).normalize())
+}
+
+fn homogeneous(p: &ImagePoint) -> Vector3<f64> {
+    Vector3::new(p[0], p[1], 1.0)
+}
+
+/// Sampson distances (px) of the correspondences under (R, t) (OpenCV's convention) and K⁻¹.
+fn sampson_px(
+    src: &[ImagePoint],
+    dst: &[ImagePoint],
+    kinv: &Matrix3<f64>,
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    out: &mut Vec<f64>,
+) {
+    let f = kinv.transpose() * t.cross_matrix() * r * kinv;
+    out.clear();
+    for (p, q) in src.iter().zip(dst) {
+        let (x1, x2) = (homogeneous(p), homogeneous(q));
+        let fx1 = f * x1;
+        let ftx2 = f.transpose() * x2;
+        let d = (fx1.x * fx1.x + fx1.y * fx1.y + ftx2.x * ftx2.x + ftx2.y * ftx2.y).sqrt();
+        out.push(if d > 1e-15 { x2.dot(&fx1) / d } else { 0.0 });
+    }
+}
+
+/// Finite-difference step of the numeric Jacobians.
+const EPS: f64 = 1e-6;
+
+/// The covariance of an essential-matrix step from its data.
+#[derive(Clone, Copy, Debug)]
+pub struct EssentialCov {
+    /// Σθ of the step's 5 dof ([`StepCov`]).
+    pub sigma_theta: StepCov,
+    /// ∂θ/∂(relative focal length).
+    pub dtheta_dfocal_rel: SVector<f64, 5>,
+    /// Residual standard deviation, px.
+    pub sigma_px: f64,
+    pub inliers: usize,
+}
+
+/// Covariance of a step's 5 dof from the data: the inliers' Sampson residuals (px) give the
+/// pixel noise σ² = Σr²/(N − 5), and the Gauss–Newton normal matrix of those residuals at the
+/// solution carries it to the pose: Σθ = σ²·(JᵀJ)⁻¹ (J by central differences). `None` when
+/// fewer than 8 inliers or a singular normal matrix. The focal sensitivity comes from the
+/// implicit function theorem at the solution: ∂θ/∂f = −(JᵀJ)⁻¹·Jᵀ·∂r/∂f.
+pub fn essential_covariance(
+    src: &[ImagePoint],
+    dst: &[ImagePoint],
+    k: &Matrix3<f64>,
+    st: &EssentialStep,
+    tau_px: f64,
+) -> Option<EssentialCov> {
+    let kinv = k.try_inverse()?;
+    let (r, t) = st.epipolar();
+    let mut res = Vec::with_capacity(src.len());
+    sampson_px(src, dst, &kinv, &r, &t, &mut res);
+    let keep: Vec<usize> = (0..res.len())
+        .filter(|&i| res[i].abs() <= tau_px.max(0.5) * 2.0)
+        .collect();
+    let n = keep.len();
+    if n < 8 {
+        return None;
+    }
+    let s: Vec<ImagePoint> = keep.iter().map(|&i| src[i]).collect();
+    let d: Vec<ImagePoint> = keep.iter().map(|&i| dst[i]).collect();
+    sampson_px(&s, &d, &kinv, &r, &t, &mut res);
+    let sigma2 = res.iter().map(|v| v * v).sum::<f64>() / (n as f64 - 5.0);
+    let mut j = DMatrix::<f64>::zeros(n, 5);
+    let (mut rp, mut rm) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for c in 0..5 {
+        let mut th = SVector::<f64, 5>::zeros();
+        th[c] = EPS;
+        let (r1, t1) = perturbed(&r, &t, &th);
+        sampson_px(&s, &d, &kinv, &r1, &t1, &mut rp);
+        th[c] = -EPS;
+        let (r2, t2) = perturbed(&r, &t, &th);
+        sampson_px(&s, &d, &kinv, &r2, &t2, &mut rm);
+        for i in 0..n {
+            j[(i, c)] = (rp[i] - rm[i]) / (2.0 * EPS);
+        }
+    }
+    let jtj: StepCov = (j.transpose() * &j).fixed_view::<5, 5>(0, 0).into_owned();
+    let inv = jtj.try_inverse()?;
+    // the residuals' sensitivity to a relative change of the focal length (fx, fy together)
+    let kf = |e: f64| {
+        let mut m = *k;
+        m[(0, 0)] *= 1.0 + e;
+        m[(1, 1)] *= 1.0 + e;
+        m.try_inverse()
+    };
+    let (kp, kn) = (kf(EPS)?, kf(-EPS)?);
+    sampson_px(&s, &d, &kp, &r, &t, &mut rp);
+    sampson_px(&s, &d, &kn, &r, &t, &mut rm);
+    let rf = DVector::from_iterator(n, (0..n).map(|i| (rp[i] - rm[i]) / (2.0 * EPS)));
+    let jtr: SVector<f64, 5> = (j.transpose() * rf).fixed_view::<5, 1>(0, 0).into_owned();
+    Some(EssentialCov {
+        sigma_theta: inv * sigma2,
+        dtheta_dfocal_rel: -(inv * jtr),
+        sigma_px: sigma2.sqrt(),
+        inliers: n,
+    })
+}
+
+/// The rotation vector of `a·bᵀ` (the left perturbation taking `b` to `a`).
+fn rotation_between(a: &Matrix3<f64>, b: &Matrix3<f64>) -> Vector3<f64> {
+    Rotation3::from_matrix_unchecked(a * b.transpose()).scaled_axis()
+}
+
+/// ∂(t_cam1_in_cam0_unit, δφ)/∂θ of an essential step: how the later camera's unit
+/// translation and its rotation (a left perturbation of `r_cam1_to_cam0`, camera 0's axes)
+/// move with the step's 5 dof θ of [`essential_covariance`] (central differences).
+pub fn essential_jacobian(st: &EssentialStep) -> SMatrix<f64, 6, 5> {
+    let (r, t) = st.epipolar();
+    let mut j = SMatrix::<f64, 6, 5>::zeros();
+    for k in 0..5 {
+        let mut y = [SVector::<f64, 6>::zeros(); 2];
+        for (out, sign) in y.iter_mut().zip([1.0, -1.0]) {
+            let mut th = SVector::<f64, 5>::zeros();
+            th[k] = sign * EPS;
+            let (r1, t1) = perturbed(&r, &t, &th);
+            let rc = r1.transpose();
+            out.fixed_view_mut::<3, 1>(0, 0).copy_from(&(-(rc * t1)));
+            out.fixed_view_mut::<3, 1>(3, 0)
+                .copy_from(&rotation_between(&rc, &st.r_cam1_to_cam0));
+        }
+        j.set_column(k, &((y[0] - y[1]) / (2.0 * EPS)));
+    }
+    j
+}
+
+/// A solution of the floor's homography H ∝ K·(R + τ·nᵀ)·K⁻¹ in OpenCV's convention
+/// (x₁ = R·x₀ + t, τ = t/d, n the floor's unit normal in camera 0, d its distance).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FloorSolution {
+    pub r_cam0_to_cam1: Matrix3<f64>,
+    pub tau: Vector3<f64>,
+    pub normal_cam0: Vector3<f64>,
+}
+
+impl FloorSolution {
+    /// θ = (ω, δτ, normal tangent) applied.
+    fn perturbed(&self, th: &SVector<f64, 8>) -> Self {
+        let (b1, b2) = tangent_basis(&self.normal_cam0);
+        Self {
+            r_cam0_to_cam1: Rotation3::new(Vector3::new(th[0], th[1], th[2])).into_inner()
+                * self.r_cam0_to_cam1,
+            tau: self.tau + Vector3::new(th[3], th[4], th[5]),
+            normal_cam0: (self.normal_cam0 + b1 * th[6] + b2 * th[7]).normalize(),
+        }
+    }
+
+    /// The later camera's centre in the earlier camera's frame, m, for a floor `height_m`
+    /// away.
+    pub fn t_cam1_in_cam0_m(&self, height_m: f64) -> Vector3<f64> {
+        -(self.r_cam0_to_cam1.transpose() * self.tau) * height_m
+    }
+
+    /// (t_cam1_in_cam0_m, δφ of r_cam1_to_cam0 relative to `base`), the step's output.
+    fn output(&self, height_m: f64, base: &Matrix3<f64>) -> SVector<f64, 6> {
+        let mut y = SVector::<f64, 6>::zeros();
+        y.fixed_view_mut::<3, 1>(0, 0)
+            .copy_from(&self.t_cam1_in_cam0_m(height_m));
+        y.fixed_view_mut::<3, 1>(3, 0)
+            .copy_from(&rotation_between(&self.r_cam0_to_cam1.transpose(), base));
+        y
+    }
+}
+
+/// Forward transfer residuals (x, y per point, px) of the plane-induced homography.
+fn transfer_px(
+    s: &[ImagePoint],
+    d: &[ImagePoint],
+    km: &Matrix3<f64>,
+    kinv: &Matrix3<f64>,
+    f: &FloorSolution,
+    out: &mut Vec<f64>,
+) {
+    let h = km * (f.r_cam0_to_cam1 + f.tau * f.normal_cam0.transpose()) * kinv;
+    out.clear();
+    for (p, q) in s.iter().zip(d) {
+        let x = h * homogeneous(p);
+        let w = if x.z.abs() > 1e-12 { x.z } else { 1e-12 };
+        out.push(x.x / w - q[0]);
+        out.push(x.y / w - q[1]);
+    }
+}
+
+/// A step measured on the floor's homography: with the camera `height_m` above a flat
+/// floor, H ∝ K·(R + τ·nᵀ)·K⁻¹ fixes the whole metric step.
+#[derive(Clone, Copy, Debug)]
+pub struct PlaneStep {
+    pub t_cam1_in_cam0_m: Vector3<f64>,
+    pub r_cam1_to_cam0: Matrix3<f64>,
+    /// The floor's unit normal used, camera 0.
+    pub normal_cam0: Vector3<f64>,
+    pub inliers: usize,
+    /// Covariance of (t_cam1_in_cam0_m, δφ) — the step and a left rotation perturbation of
+    /// `r_cam1_to_cam0`, camera 0's axes — from the inliers' transfer residuals
+    /// (Σθ = σ²(JᵀJ)⁻¹ over the solved parameters), without the height's uncertainty; `None`
+    /// if singular.
+    pub cov_m2: Option<SMatrix<f64, 6, 6>>,
+    /// Residual standard deviation, px.
+    pub sigma_px: f64,
+    /// ∂(t, δφ)/∂(relative focal length, principal point x px, y px): the camera's
+    /// calibration, one value for a whole run (systematic), by the implicit function theorem at
+    /// the solution.
+    pub calib_sens: SMatrix<f64, 6, 3>,
+    /// With a known normal: ∂(t, δφ)/∂(the normal's two tangent components, rad).
+    pub normal_sens: SMatrix<f64, 6, 2>,
+}
+
+impl PlaneStep {
+    /// Covariance of the step's translation alone, m².
+    pub fn cov_t_m2(&self) -> Option<Matrix3<f64>> {
+        self.cov_m2.map(|c| c.fixed_view::<3, 3>(0, 0).into_owned())
+    }
+}
+
+/// Least-squares problem of the floor step over the inliers.
+struct PlaneFit<'a> {
+    s: &'a [ImagePoint],
+    d: &'a [ImagePoint],
+    km: Matrix3<f64>,
+    kinv: Matrix3<f64>,
+    /// Parameters solved: 8 (ω, τ, n) or 6 (ω, τ; the normal known).
+    np: usize,
+}
+
+impl PlaneFit<'_> {
+    /// Residuals at `base` into `res` and their Jacobian (central differences).
+    fn jacobian(
+        &self,
+        base: &FloorSolution,
+        res: &mut Vec<f64>,
+        scratch: &mut (Vec<f64>, Vec<f64>),
+    ) -> DMatrix<f64> {
+        transfer_px(self.s, self.d, &self.km, &self.kinv, base, res);
+        let mut j = DMatrix::<f64>::zeros(res.len(), self.np);
+        for c in 0..self.np {
+            let mut th = SVector::<f64, 8>::zeros();
+            for (sign, out) in [(1.0, &mut scratch.0), (-1.0, &mut scratch.1)] {
+                th[c] = sign * EPS;
+                transfer_px(
+                    self.s,
+                    self.d,
+                    &self.km,
+                    &self.kinv,
+                    &base.perturbed(&th),
+                    out,
+                );
+            }
+            for i in 0..res.len() {
+                j[(i, c)] = (scratch.0[i] - scratch.1[i]) / (2.0 * EPS);
+            }
+        }
+        j
+    }
+}
+
+/// The floor step from the floor homography's inliers and an initial solution `init`: with
+/// `normal_known`, the normal of `init` is kept and the rotation and τ are refined by
+/// Gauss–Newton (6 parameters); otherwise `init` is taken as it is (8 parameters in the
+/// covariance). The perpendicular distance to the floor is `height_m`. `None` when the
+/// problem is degenerate (K singular, a singular normal matrix during the iterations).
+pub fn refine_floor_step(
+    src: &[ImagePoint],
+    dst: &[ImagePoint],
+    k: &Matrix3<f64>,
+    init: FloorSolution,
+    normal_known: bool,
+    height_m: f64,
+) -> Option<PlaneStep> {
+    if !(height_m > 0.0 && height_m.is_finite()) {
+        return None;
+    }
+    let kinv = k.try_inverse()?;
+    let m = src.len().min(dst.len());
+    let fit = PlaneFit {
+        s: src,
+        d: dst,
+        km: *k,
+        kinv,
+        np: if normal_known { 6 } else { 8 },
+    };
+    let mut res = Vec::with_capacity(2 * m);
+    let mut scratch = (Vec::with_capacity(2 * m), Vec::with_capacity(2 * m));
+    let mut sol = init;
+    if normal_known {
+        // Gauss–Newton on (ω, τ) with the normal fixed
+        for _ in 0..10 {
+            let j = fit.jacobian(&sol, &mut res, &mut scratch);
+            let rv = DVector::from_column_slice(&res);
+            let step = (j.transpose() * &j)
+                .try_inverse()
+                .map(|inv| -(inv * (j.transpose() * rv)))?;
+            let mut th = SVector::<f64, 8>::zeros();
+            th.fixed_view_mut::<6, 1>(0, 0)
+                .copy_from(&step.fixed_view::<6, 1>(0, 0));
+            sol = sol.perturbed(&th);
+            if step.norm() < 1e-10 {
+                break;
+            }
+        }
+    }
+    // covariance from the inliers' transfer residuals at the solution
+    let np = fit.np;
+    let j = fit.jacobian(&sol, &mut res, &mut scratch);
+    let sigma2 = res.iter().map(|v| v * v).sum::<f64>() / ((2 * m) as f64 - np as f64).max(1.0);
+    let base_r = sol.r_cam0_to_cam1.transpose();
+    // ∂y/∂θ over all 8 (the normal's columns for its sensitivity when it is known)
+    let mut jy = SMatrix::<f64, 6, 8>::zeros();
+    for c in 0..8 {
+        let mut th = SVector::<f64, 8>::zeros();
+        th[c] = EPS;
+        let p = sol.perturbed(&th).output(height_m, &base_r);
+        th[c] = -EPS;
+        let q = sol.perturbed(&th).output(height_m, &base_r);
+        jy.set_column(c, &((p - q) / (2.0 * EPS)));
+    }
+    let jys = jy.columns(0, np).into_owned();
+    let mut cov = None;
+    let mut calib_sens = SMatrix::<f64, 6, 3>::zeros();
+    let mut normal_sens = SMatrix::<f64, 6, 2>::zeros();
+    if let Some(inv) = (j.transpose() * &j).try_inverse() {
+        cov = Some(
+            (&jys * (&inv * sigma2) * jys.transpose())
+                .fixed_view::<6, 6>(0, 0)
+                .into_owned(),
+        );
+        // the solution follows a change of p: ∂θ/∂p = −(JᵀJ)⁻¹Jᵀ∂r/∂p
+        let mut follow =
+            |kp: &Matrix3<f64>, kn: &Matrix3<f64>, a: &FloorSolution, b: &FloorSolution| {
+                let (Some(ip), Some(inn)) = (kp.try_inverse(), kn.try_inverse()) else {
+                    return SVector::<f64, 6>::zeros();
+                };
+                transfer_px(src, dst, kp, &ip, a, &mut scratch.0);
+                transfer_px(src, dst, kn, &inn, b, &mut scratch.1);
+                let rp = DVector::from_iterator(
+                    2 * m,
+                    (0..2 * m).map(|i| (scratch.0[i] - scratch.1[i]) / (2.0 * EPS)),
+                );
+                let dth = -(&inv * (j.transpose() * rp));
+                (&jys * dth).fixed_view::<6, 1>(0, 0).into_owned()
+            };
+        for (col, (a, b, rel)) in [(0, 0, true), (0, 2, false), (1, 2, false)]
+            .into_iter()
+            .enumerate()
+        {
+            let kp = |e: f64| {
+                let mut mm = *k;
+                if rel {
+                    mm[(0, 0)] *= 1.0 + e;
+                    mm[(1, 1)] *= 1.0 + e;
+                } else {
+                    mm[(a, b)] += e;
+                }
+                mm
+            };
+            let v = follow(&kp(EPS), &kp(-EPS), &sol, &sol);
+            calib_sens.set_column(col, &v);
+        }
+        if np == 6 {
+            for c in 0..2 {
+                let mut th = SVector::<f64, 8>::zeros();
+                th[6 + c] = EPS;
+                let p = sol.perturbed(&th);
+                th[6 + c] = -EPS;
+                let q = sol.perturbed(&th);
+                let v = follow(k, k, &p, &q) + jy.column(6 + c);
+                normal_sens.set_column(c, &v);
+            }
+        }
+    }
+    Some(PlaneStep {
+        t_cam1_in_cam0_m: sol.t_cam1_in_cam0_m(height_m),
+        r_cam1_to_cam0: base_r,
+        normal_cam0: sol.normal_cam0,
+        inliers: m,
+        cov_m2: cov,
+        sigma_px: sigma2.sqrt(),
+        calib_sens,
+        normal_sens,
+    })
+}
+
+/// The decomposition's solution whose normal is nearest `expected` (unit, camera 0), with the
+/// cosine between them.
+pub fn nearest_floor(
+    solutions: &[FloorSolution],
+    expected: &Vector3<f64>,
+) -> Option<(f64, FloorSolution)> {
+    solutions
+        .iter()
+        .map(|f| (f.normal_cam0.dot(expected), *f))
+        .reduce(|a, b| if b.0 > a.0 { b } else { a })
+}
+
+/// The floor normals (unit, camera frame) a decomposition allows with the floor below the
+/// camera (y down: n_y > 0) and in front of it (n_z ≥ 0); pairs with too little translation
+/// (|t/d| < `min_tau`) tell nothing about the normal.
+pub fn floor_normal_candidates(solutions: &[FloorSolution], min_tau: f64) -> Vec<Vector3<f64>> {
+    solutions
+        .iter()
+        .filter(|f| f.tau.norm() >= min_tau && f.normal_cam0.y > 0.0 && f.normal_cam0.z >= 0.0)
+        .map(|f| f.normal_cam0)
+        .collect()
+}
+
+/// The normal most candidates agree on (within `tol_deg`), averaged over those that agree,
+/// with how many did. The floor's true normal is the same in every pair; a decomposition's
+/// spurious one moves with the motion.
+pub fn consensus_normal(cands: &[Vector3<f64>], tol_deg: f64) -> Option<(Vector3<f64>, usize)> {
+    let c = tol_deg.to_radians().cos();
+    let best = cands
+        .iter()
+        .map(|a| (a, cands.iter().filter(|b| a.dot(b) >= c).count()))
+        .max_by_key(|(_, n)| *n)?;
+    let sum: Vector3<f64> = cands.iter().filter(|b| best.0.dot(b) >= c).sum();
+    Some((sum.normalize(), best.1))
+}
+
+/// Type A spread of the steps' 5 dof along the sequence (causal): for a vehicle whose motion
+/// changes little from one frame to the next, half the mean squared difference of consecutive
+/// steps' parameters (rotation vector; translation direction in the current step's tangent
+/// basis) estimates each parameter's per-step noise, whatever its cause (calibration, rolling
+/// shutter, bad matches) — and counts true changes of the motion too (conservative).
+#[derive(Clone, Debug, Default)]
+pub struct StepSpread {
+    prev: Option<(Vector3<f64>, Vector3<f64>)>,
+    diffs: std::collections::VecDeque<SVector<f64, 5>>,
+}
+
+impl StepSpread {
+    /// Differences kept.
+    pub const WINDOW: usize = 16;
+    /// Differences needed before a spread is stated.
+    pub const MIN: usize = 4;
+
+    /// Adds a step; returns the per-parameter variances once `MIN` differences are seen.
+    pub fn update(&mut self, st: &EssentialStep) -> Option<SVector<f64, 5>> {
+        let (r, t) = st.epipolar();
+        let w = Rotation3::from_matrix_unchecked(r).scaled_axis();
+        if let Some((pw, pt)) = self.prev {
+            let (b1, b2) = tangent_basis(&t);
+            let dt = t - pt;
+            let d = SVector::<f64, 5>::from_column_slice(&[
+                w.x - pw.x,
+                w.y - pw.y,
+                w.z - pw.z,
+                b1.dot(&dt),
+                b2.dot(&dt),
+            ]);
+            if self.diffs.len() == Self::WINDOW {
+                self.diffs.pop_front();
+            }
+            self.diffs.push_back(d);
+        }
+        self.prev = Some((w, t));
+        if self.diffs.len() < Self::MIN {
+            return None;
+        }
+        let n = self.diffs.len() as f64;
+        Some(
+            self.diffs
+                .iter()
+                .map(|d| d.component_mul(d))
+                .sum::<SVector<f64, 5>>()
+                / (2.0 * n),
+        )
+    }
+
+    /// Forgets the sequence (a new chain of frames).
+    pub fn clear(&mut self) {
+        self.prev = None;
+        self.diffs.clear();
+    }
+}
+
+/// A step covariance raised, parameter by parameter, to at least the sequence's spread.
+pub fn with_spread(c: &StepCov, spread: &SVector<f64, 5>) -> StepCov {
+    let mut out = *c;
+    for i in 0..5 {
+        out[(i, i)] += (spread[i] - c[(i, i)]).max(0.0);
+    }
+    out
+}
+
+/// The forward pipeline's position covariance and its one owner: the horizontal position
+/// (north, east) and the heading, (n, e, ψ).
+///
+/// - Each step's own covariance is added once (independent between steps).
+/// - With the heading measured by the autopilot, a step's heading error is part of that step
+///   (it does not carry over); with the heading integrated from VO, the heading error carries
+///   into every later step: Σ ← F·Σ·Fᵀ + Q with F = ∂(n, e, ψ)ₖ/∂(n, e, ψ)ₖ₋₁.
+/// - The camera's calibration (relative focal length, principal point x, y) is one value for
+///   the whole run: its sensitivities accumulate linearly and enter once, S·diag(u²)·Sᵀ.
+/// - While no step is measured the position grows by the unobserved motion.
+///
+/// It only grows by outer products and congruences of PSD matrices, so it stays symmetric PSD.
+#[derive(Clone, Copy, Debug)]
+pub struct ForwardUncertainty {
+    /// Independent part, (n, e, ψ), m² / m·rad / rad².
+    sigma: Matrix3<f64>,
+    /// ∂(n, e, ψ)/∂(relative focal length, principal point x px, y px).
+    calib_sens: SMatrix<f64, 3, 3>,
+    calib_vars: [f64; 3],
+    initial: Matrix3<f64>,
+}
+
+impl ForwardUncertainty {
+    /// Starts from the initial position uncertainty (`initial`, north/east) with the
+    /// calibration variances (relative focal length², principal point x px², y px²).
+    pub fn new(initial: Cov2, calib_vars: [f64; 3]) -> Self {
+        let mut i = Matrix3::zeros();
+        i.fixed_view_mut::<2, 2>(0, 0).copy_from(&initial.matrix());
+        Self {
+            sigma: i,
+            calib_sens: SMatrix::zeros(),
+            calib_vars,
+            initial: i,
+        }
+    }
+
+    /// Back to the initial uncertainty (a new VO segment).
+    pub fn reset(&mut self) {
+        self.sigma = self.initial;
+        self.calib_sens = SMatrix::zeros();
+    }
+
+    /// A step of the horizontal displacement with its covariance `step` (north/east, every
+    /// per-step source included, m²) and calibration sensitivity `calib_ne`, the heading
+    /// measured independently at every frame (the autopilot's).
+    pub fn add_measured_heading_step(&mut self, step: &Cov2, calib_ne: &SMatrix<f64, 2, 3>) {
+        let mut q = Matrix3::zeros();
+        q.fixed_view_mut::<2, 2>(0, 0).copy_from(&step.matrix());
+        self.sigma += q;
+        let mut s = self.calib_sens.fixed_view_mut::<2, 3>(0, 0);
+        s += calib_ne;
+    }
+
+    /// A step `d_ne_m` (north, east) whose heading change VO measured: the earlier heading's
+    /// error turns the step, `q` is the step's own covariance of (Δn, Δe, Δψ) and `calib` its
+    /// calibration sensitivity.
+    pub fn add_integrated_heading_step(
+        &mut self,
+        d_ne_m: &Vector2<f64>,
+        q: &Matrix3<f64>,
+        calib: &SMatrix<f64, 3, 3>,
+    ) {
+        // a heading error δψ turns the step: δd = (−d_e, d_n)·δψ
+        let f = Matrix3::new(1.0, 0.0, -d_ne_m.y, 0.0, 1.0, d_ne_m.x, 0.0, 0.0, 1.0);
+        let s = f * self.sigma * f.transpose() + q;
+        self.sigma = (s + s.transpose()) * 0.5;
+        self.calib_sens = f * self.calib_sens + calib;
+    }
+
+    /// No step measured over a time in which the vehicle may have moved `sigma_m` (1σ, per
+    /// horizontal axis).
+    pub fn add_unobserved(&mut self, sigma_m: f64) {
+        let v = sigma_m * sigma_m;
+        self.sigma[(0, 0)] += v;
+        self.sigma[(1, 1)] += v;
+    }
+
+    /// The stated horizontal covariance: the independent part plus the calibration's.
+    pub fn cov_ne(&self) -> Cov2 {
+        let s = self.calib_sens.fixed_view::<2, 3>(0, 0).into_owned();
+        let mut m: Matrix2<f64> = self.sigma.fixed_view::<2, 2>(0, 0).into_owned();
+        for (k, v) in self.calib_vars.iter().enumerate() {
+            let g = s.column(k);
+            m += g * g.transpose() * v.max(0.0);
+        }
+        Cov2::from_sample(m)
+    }
+
+    /// The heading's variance (integrated from VO), rad².
+    pub fn var_heading_rad2(&self) -> f64 {
+        let g = self.calib_sens.row(2);
+        self.sigma[(2, 2)]
+            + (0..3)
+                .map(|k| g[k] * g[k] * self.calib_vars[k].max(0.0))
+                .sum::<f64>()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Identical steps have no spread; steps whose translation direction alternates ±a about
+    /// a constant one give 2a² (half the mean square of their 2a differences: for white noise
+    /// of variance σ² the estimate is σ², an alternating jitter is its worst case), and the
+    /// rotation's stays zero.
+    #[test]
+    fn step_spread_measures_the_jitter_of_consecutive_steps() {
+        let mut sp = StepSpread::default();
+        let base = EssentialStep {
+            r_cam1_to_cam0: Matrix3::identity(),
+            t_cam1_in_cam0_unit: Vector3::z(),
+            inliers: 100,
+            clipped: false,
+        };
+        let mut last = None;
+        for _ in 0..10 {
+            last = sp.update(&base);
+        }
+        assert!(last.expect("spread").norm() < 1e-15);
+        let a = 0.01;
+        let mut sp = StepSpread::default();
+        for i in 0..20 {
+            let s = if i % 2 == 0 { a } else { -a };
+            let st = EssentialStep {
+                t_cam1_in_cam0_unit: Vector3::new(s, 0.0, 1.0).normalize(),
+                ..base
+            };
+            last = sp.update(&st);
+        }
+        let v = last.expect("spread");
+        let tangent = v[3] + v[4];
+        assert!((tangent / (a * a) - 2.0).abs() < 0.05, "spread {v:?}");
+        assert!(v[0] + v[1] + v[2] < 1e-15);
+    }
+
+    /// Candidates near one normal and scattered others: the one most agree on wins, averaged.
+    #[test]
+    fn consensus_normal_picks_the_shared_floor() {
+        let floor = Vector3::new(0.0, 0.5f64.cos(), 0.5f64.sin());
+        let mut c = vec![
+            Vector3::new(0.3, 0.9, 0.1).normalize(),
+            Vector3::new(-0.5, 0.6, 0.4).normalize(),
+            Vector3::new(0.1, 0.2, 0.9).normalize(),
+        ];
+        for i in 0..5 {
+            let d = 0.01 * (f64::from(i) - 2.0);
+            c.push((floor + Vector3::new(d, 0.0, -d)).normalize());
+        }
+        let (n, agree) = consensus_normal(&c, 5.0).expect("normal");
+        assert_eq!(agree, 5);
+        assert!(n.dot(&floor) > 0.9999, "{n:?}");
+        assert!(consensus_normal(&[], 5.0).is_none());
+    }
+
+    /// Eq 2.21 clips only rotations beyond the limit, and the step's conversion from OpenCV's
+    /// convention puts the later camera where it is.
+    #[test]
+    fn essential_step_conversion_and_clip() {
+        let r = Rotation3::from_euler_angles(0.0, 0.1, 0.2).into_inner();
+        let (c, clipped) = clip_euler(&r, 40.0);
+        assert!(!clipped && (c - r).norm() < 1e-12);
+        let big = Rotation3::from_euler_angles(0.0, 0.0, 1.2).into_inner();
+        let (c, clipped) = clip_euler(&big, 40.0);
+        let yaw = Rotation3::from_matrix_unchecked(c).euler_angles().2;
+        assert!(clipped && (yaw - 40f64.to_radians()).abs() < 1e-9);
+        // camera 1 one metre along camera 0's z, not rotated: x₁ = x₀ − (0, 0, 1)
+        let st = EssentialStep::from_recover_pose(&Matrix3::identity(), &-Vector3::z(), 50, 40.0);
+        assert!((st.t_cam1_in_cam0_unit - Vector3::z()).norm() < 1e-12);
+    }
+
+    /// With the heading integrated, a heading error made early turns every later step: the
+    /// cross-track variance after two 1 m steps north with σψ on the first is (1 m · σψ)².
+    #[test]
+    fn integrated_heading_error_carries_over() {
+        let mut u = ForwardUncertainty::new(Cov2::zero(), [0.0; 3]);
+        let d = Vector2::new(1.0, 0.0);
+        let q = Matrix3::from_diagonal(&Vector3::new(0.0, 0.0, 0.01));
+        u.add_integrated_heading_step(&d, &q, &SMatrix::zeros());
+        u.add_integrated_heading_step(&d, &Matrix3::zeros(), &SMatrix::zeros());
+        assert!((u.cov_ne().var_e_m2() - 0.01).abs() < 1e-12);
+        assert!((u.var_heading_rad2() - 0.01).abs() < 1e-12);
+        let mut m = ForwardUncertainty::new(Cov2::from_sigmas(0.1, 0.1), [0.0; 3]);
+        m.add_measured_heading_step(&Cov2::from_sigmas(0.3, 0.4), &SMatrix::zeros());
+        assert!((m.cov_ne().var_n_m2() - 0.1).abs() < 1e-12);
+        m.reset();
+        assert!((m.cov_ne().var_e_m2() - 0.01).abs() < 1e-12);
+    }
+}

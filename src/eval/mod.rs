@@ -1,0 +1,11 @@
+//! Evaluation, as OpenVINS's ov_eval: it consumes the tracker's output rather than
+//! re-implementing it. Dataset readers ([`dataset`]), alignment ([`align`]), the figures of
+//! merit each defined once ([`metrics`]), trajectory records and their CSV ([`record`]), plots
+//! ([`plot`]), and recorded sequences through the tracker that flies ([`sequence`]).
+
+pub mod align;
+pub mod dataset;
+pub mod metrics;
+pub mod plot;
+pub mod record;
+pub mod sequence;

@@ -1,0 +1,213 @@
+//! Trajectory records: one [`Epoch`] per camera frame (truth, estimate, stated covariance,
+//! status), written as CSV through serde, and the figures of merit of a whole track
+//! ([`TrackSummary`], DESIGN.md definitions). The simulator, replay and the dataset
+//! evaluations all produce these; the plots read them.
+
+use super::metrics::{nees_2d, percentile, sorted_finite, Consistency};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// One camera epoch: where the vehicle was, where vouch said it was, and how sure it was.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Epoch {
+    /// Capture time, µs (or the frame index × 10⁶ for datasets without times).
+    pub t_us: u64,
+    pub truth_ned_m: [f64; 3],
+    pub est_ned_m: [f64; 3],
+    pub sigma_n_m: f64,
+    pub sigma_e_m: f64,
+    pub cov_ne_m2: f64,
+    pub inliers: usize,
+    /// "ok", "start", "stale_sensor" or a no-estimate reason.
+    pub status: &'static str,
+    /// Wall-clock time of the front end and estimator for this frame, ms (not in the CSV).
+    pub ms: f64,
+}
+
+impl Epoch {
+    /// Horizontal error (north, east) of the estimate, m.
+    pub fn error_ne_m(&self) -> (f64, f64) {
+        (
+            self.est_ned_m[0] - self.truth_ned_m[0],
+            self.est_ned_m[1] - self.truth_ned_m[1],
+        )
+    }
+
+    /// Normalised estimation error squared of the horizontal position, eᵀΣ⁻¹e (χ², 2 dof when
+    /// the stated covariance is honest); `None` for a singular covariance.
+    pub fn nees(&self) -> Option<f64> {
+        let (dn, de) = self.error_ne_m();
+        nees_2d(
+            dn,
+            de,
+            self.sigma_n_m.powi(2),
+            self.cov_ne_m2,
+            self.sigma_e_m.powi(2),
+        )
+    }
+}
+
+/// One CSV row (the columns of `trajectory.csv`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct EpochRow {
+    pub t_us: u64,
+    pub truth_n_m: f64,
+    pub truth_e_m: f64,
+    pub truth_d_m: f64,
+    pub est_n_m: f64,
+    pub est_e_m: f64,
+    pub est_d_m: f64,
+    pub sigma_n_m: f64,
+    pub sigma_e_m: f64,
+    pub cov_ne_m2: f64,
+    pub inliers: usize,
+    pub status: String,
+}
+
+impl From<&Epoch> for EpochRow {
+    fn from(e: &Epoch) -> Self {
+        Self {
+            t_us: e.t_us,
+            truth_n_m: e.truth_ned_m[0],
+            truth_e_m: e.truth_ned_m[1],
+            truth_d_m: e.truth_ned_m[2],
+            est_n_m: e.est_ned_m[0],
+            est_e_m: e.est_ned_m[1],
+            est_d_m: e.est_ned_m[2],
+            sigma_n_m: e.sigma_n_m,
+            sigma_e_m: e.sigma_e_m,
+            cov_ne_m2: e.cov_ne_m2,
+            inliers: e.inliers,
+            status: e.status.to_string(),
+        }
+    }
+}
+
+/// Serialises `rows` as CSV with a header (deterministic: the same rows give the same bytes).
+///
+/// # Errors
+/// A row serde cannot write as CSV.
+pub fn to_csv<T: Serialize>(rows: impl IntoIterator<Item = T>) -> Result<String, csv::Error> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for r in rows {
+        w.serialize(r)?;
+    }
+    let bytes = w.into_inner().map_err(|e| e.into_error())?;
+    Ok(String::from_utf8_lossy(&bytes).into_owned())
+}
+
+/// The trajectory as CSV (`t_us,truth_n_m,…,inliers,status`).
+///
+/// # Errors
+/// As [`to_csv`].
+pub fn trajectory_csv(epochs: &[Epoch]) -> Result<String, csv::Error> {
+    to_csv(epochs.iter().map(EpochRow::from))
+}
+
+/// Writes [`trajectory_csv`] to `path`.
+///
+/// # Errors
+/// Serialisation or file errors, as text naming the file.
+pub fn write_trajectory_csv(path: &Path, epochs: &[Epoch]) -> Result<(), String> {
+    let text = trajectory_csv(epochs).map_err(|e| format!("{}: {e}", path.display()))?;
+    std::fs::write(path, text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// Figures of merit of a track (DESIGN.md definitions).
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct TrackSummary {
+    pub frames: usize,
+    /// Truth path length over the epochs, m.
+    pub distance_m: f64,
+    pub rmse_m: f64,
+    pub max_error_m: f64,
+    pub final_error_m: f64,
+    /// (estimated path length − true path length) / true path length, %.
+    pub length_error_pct: f64,
+    /// Fraction of (epoch, axis) samples, axes north and east, with |error| ≤ N·σ_axis.
+    pub coverage_k1: f64,
+    pub coverage_k2: f64,
+    pub coverage_k3: f64,
+    /// Mean of eᵀΣ⁻¹e for the horizontal error (χ², 2 dof: honest → 2).
+    pub nees_mean: f64,
+    pub ms_per_frame_median: f64,
+    pub ms_per_frame_p99: f64,
+    /// Final stated σ north / east, m.
+    pub final_sigma_n_m: f64,
+    pub final_sigma_e_m: f64,
+}
+
+/// Computes the [`TrackSummary`] of `ep`.
+pub fn summarize_track(ep: &[Epoch]) -> TrackSummary {
+    let mut sq = 0.0;
+    let mut max = 0.0f64;
+    let mut cons = Consistency::default();
+    let (mut lt, mut le) = (0.0, 0.0);
+    for (i, e) in ep.iter().enumerate() {
+        let (dn, de) = e.error_ne_m();
+        let err = dn.hypot(de);
+        sq += err * err;
+        max = max.max(err);
+        cons.add(dn, de, e.sigma_n_m, e.sigma_e_m, e.cov_ne_m2);
+        if i > 0 {
+            let p = &ep[i - 1];
+            lt += (e.truth_ned_m[0] - p.truth_ned_m[0]).hypot(e.truth_ned_m[1] - p.truth_ned_m[1]);
+            le += (e.est_ned_m[0] - p.est_ned_m[0]).hypot(e.est_ned_m[1] - p.est_ned_m[1]);
+        }
+    }
+    let n = ep.len().max(1) as f64;
+    let ms = sorted_finite(ep.iter().map(|e| e.ms));
+    let last = ep.last();
+    TrackSummary {
+        frames: ep.len(),
+        distance_m: lt,
+        rmse_m: (sq / n).sqrt(),
+        max_error_m: max,
+        final_error_m: last.map_or(f64::NAN, |e| {
+            let (dn, de) = e.error_ne_m();
+            dn.hypot(de)
+        }),
+        length_error_pct: if lt > 0.0 {
+            100.0 * (le - lt) / lt
+        } else {
+            f64::NAN
+        },
+        coverage_k1: cons.coverage(1),
+        coverage_k2: cons.coverage(2),
+        coverage_k3: cons.coverage(3),
+        nees_mean: cons.nees_mean(),
+        ms_per_frame_median: percentile(&ms, 0.5),
+        ms_per_frame_p99: percentile(&ms, 0.99),
+        final_sigma_n_m: last.map_or(f64::NAN, |e| e.sigma_n_m),
+        final_sigma_e_m: last.map_or(f64::NAN, |e| e.sigma_e_m),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn csv_has_the_documented_columns_and_round_trips() {
+        let e = Epoch {
+            t_us: 250_000,
+            truth_ned_m: [1.0, 2.0, -50.0],
+            est_ned_m: [1.5, 2.0, -50.0],
+            sigma_n_m: 0.5,
+            sigma_e_m: 0.5,
+            cov_ne_m2: 0.0,
+            inliers: 120,
+            status: "ok",
+            ms: 3.0,
+        };
+        let text = trajectory_csv(std::slice::from_ref(&e)).expect("csv");
+        assert!(text.starts_with("t_us,truth_n_m,truth_e_m,truth_d_m,est_n_m,est_e_m,est_d_m,sigma_n_m,sigma_e_m,cov_ne_m2,inliers,status\n"), "{text}");
+        let mut r = csv::Reader::from_reader(text.as_bytes());
+        let row: EpochRow = r.deserialize().next().expect("row").expect("parse");
+        assert_eq!(row, EpochRow::from(&e));
+        assert!((e.nees().expect("nees") - 1.0).abs() < 1e-12);
+        let s = summarize_track(&[e]);
+        assert_eq!(s.frames, 1);
+        assert!((s.rmse_m - 0.5).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,422 @@
+//! A recorded forward/oblique sequence (SUBVO layout) through the tracker `vouch run` flies with
+//! `model = "essential"`: the frames go through [`FrameStep`], the same per-frame step as on the
+//! vehicle. A dataset has no autopilot: the tracker runs with `rotation = "vo"` (the vehicle
+//! level on its mount, the heading integrated from VO), the camera's tilt given or estimated
+//! from the sequence's floor homographies, and the height given (`floor:H`) or not needed.
+
+use super::dataset::{Dataset, DatasetError, GtFormat};
+use crate::config::{Config, MotionModel, RotationSource, StepNoise, StepScale};
+use crate::core::forward::{consensus_normal, floor_normal_candidates};
+use crate::core::{Attitude, FrameInput, Intrinsics};
+use crate::frontend::solvers::{floor_homography, RobustKind};
+use crate::frontend::DetectorKind;
+use crate::tracker::sensors::Given;
+use crate::tracker::{ForwardStats, ForwardTracker, FrameStatus, FrameStep, Matched, TrackerError};
+use nalgebra::{Matrix2, Vector2, Vector3};
+use opencv::core::Mat;
+use opencv::prelude::*;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Frames of a dataset without time stamps are this far apart, µs (1 s: a step's "speed" is its
+/// length per frame).
+pub const FRAME_PERIOD_US: u64 = 1_000_000;
+
+/// Why a sequence could not be evaluated.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error(transparent)]
+    Tracker(#[from] TrackerError),
+    #[error("OpenCV: {0}")]
+    OpenCv(#[from] opencv::Error),
+    #[error("image {path}: {msg}")]
+    Image { path: PathBuf, msg: String },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Reads an image file (colour as captured).
+///
+/// # Errors
+/// A missing file or one that does not decode.
+pub fn read_image(p: &Path) -> Result<Mat, EvalError> {
+    let img_err = |msg: String| EvalError::Image {
+        path: p.to_path_buf(),
+        msg,
+    };
+    if !p.exists() {
+        return Err(img_err("no such file".into()));
+    }
+    let m = opencv::imgcodecs::imread(p.as_os_str(), opencv::imgcodecs::IMREAD_COLOR)
+        .map_err(|e| img_err(e.to_string()))?;
+    if m.empty() {
+        return Err(img_err("not a decodable image".into()));
+    }
+    Ok(m)
+}
+
+/// A dataset ready for the forward tracker: every `stride`-th frame, the processing scale, the
+/// camera (the dataset's calibration if it passes validation, else a nominal camera).
+pub struct Prepared {
+    pub ds: Dataset,
+    /// Frames are downscaled by this before processing.
+    pub scale_px: f64,
+    /// The camera at the processing size.
+    pub intrinsics: Intrinsics,
+    /// The calibration's distortion coefficients (when it is used).
+    pub distortion: Vec<f64>,
+    /// What was decided about the calibration, and why.
+    pub calib_note: Vec<String>,
+    /// The calibration was rejected (its reasons are in `calib_note`).
+    pub calib_rejected: bool,
+}
+
+/// # Errors
+/// Unreadable dataset, stride 0, implausible field of view.
+pub fn prepare(
+    dir: &Path,
+    stride: usize,
+    width_px: u32,
+    hfov_deg: f64,
+) -> Result<Prepared, EvalError> {
+    if stride == 0 {
+        return Err(EvalError::Invalid("--stride must be ≥ 1".into()));
+    }
+    if !(hfov_deg > 1.0 && hfov_deg < 179.0) {
+        return Err(EvalError::Invalid(format!(
+            "--hfov-deg {hfov_deg}: a field of view between 1° and 179° is needed"
+        )));
+    }
+    let mut ds = Dataset::load(dir, &GtFormat::default())?;
+    ds.stride(stride);
+    if ds.images.len() < 2 {
+        return Err(EvalError::Invalid(format!(
+            "--stride {stride} leaves {} frame(s); at least 2 are needed",
+            ds.images.len()
+        )));
+    }
+    let first = read_image(&ds.images[0])?;
+    let (w0, h0) = (first.cols() as u32, first.rows() as u32);
+    let scale_px = if width_px > 0 {
+        (f64::from(width_px) / f64::from(w0)).min(1.0)
+    } else {
+        1.0
+    };
+    let (w, h) = (
+        (f64::from(w0) * scale_px).round() as u32,
+        (f64::from(h0) * scale_px).round() as u32,
+    );
+    let mut calib_note = Vec::new();
+    let mut calib_rejected = false;
+    let (intrinsics, distortion) = match &ds.calibration {
+        Some(c) => {
+            let warn = c.validate(w0, h0);
+            if warn.is_empty() {
+                calib_note.push("calibration used (fx; square pixels assumed)".to_string());
+                (
+                    Intrinsics {
+                        focal_px: c.k[0][0] * scale_px,
+                        cx_px: c.k[0][2] * scale_px,
+                        cy_px: c.k[1][2] * scale_px,
+                        width_px: w,
+                        height_px: h,
+                    },
+                    c.dist.clone(),
+                )
+            } else {
+                calib_rejected = true;
+                calib_note.extend(warn);
+                calib_note.push(format!("using a nominal camera: HFOV {hfov_deg}°, principal point at the centre, no distortion"));
+                (Intrinsics::from_hfov(w, h, hfov_deg), Vec::new())
+            }
+        }
+        None => {
+            calib_note.push(format!("no calibration: nominal HFOV {hfov_deg}°"));
+            (Intrinsics::from_hfov(w, h, hfov_deg), Vec::new())
+        }
+    };
+    Ok(Prepared {
+        ds,
+        scale_px,
+        intrinsics,
+        distortion,
+        calib_note,
+        calib_rejected,
+    })
+}
+
+impl Prepared {
+    /// Frame `i` at the processing size.
+    ///
+    /// # Errors
+    /// Unreadable image, OpenCV errors.
+    pub fn frame(&self, i: usize) -> Result<Mat, EvalError> {
+        let path =
+            self.ds.images.get(i).ok_or_else(|| {
+                EvalError::Invalid(format!("frame {i} of {}", self.ds.images.len()))
+            })?;
+        let raw = read_image(path)?;
+        if self.scale_px >= 1.0 {
+            return Ok(raw);
+        }
+        let mut img = Mat::default();
+        opencv::imgproc::resize(
+            &raw,
+            &mut img,
+            opencv::core::Size::new(
+                self.intrinsics.width_px as i32,
+                self.intrinsics.height_px as i32,
+            ),
+            0.0,
+            0.0,
+            opencv::imgproc::INTER_AREA,
+        )?;
+        Ok(img)
+    }
+
+    /// The ground truth's positions (x lateral, z forward), m.
+    pub fn truth(&self) -> Vec<Vector2<f64>> {
+        self.ds
+            .gt_m
+            .iter()
+            .map(|g| Vector2::new(g[0], g[1]))
+            .collect()
+    }
+}
+
+/// How each step gets its length in an evaluation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum EvalScale {
+    /// The ground truth's step length (evaluation only).
+    Truth,
+    /// A constant, m per frame.
+    Fixed(f64),
+    /// The floor's homography with the camera this many metres above a flat floor.
+    Floor(f64),
+}
+
+/// What `vouch eval` runs the tracker with.
+#[derive(Clone, Debug)]
+pub struct SequenceSettings {
+    pub detector: DetectorKind,
+    pub ransac_threshold_px: f64,
+    pub robust: RobustKind,
+    pub motion: MotionModel,
+    pub scale: EvalScale,
+    /// The optical axis's angle below the floor, degrees; `None`: estimated from the sequence.
+    pub camera_tilt_deg: Option<f64>,
+    pub u_focal_rel: f64,
+    pub step_noise: StepNoise,
+    pub preprocess: bool,
+}
+
+/// The configuration the tracker runs with on a dataset: the forward pipeline with the VO
+/// heading, the mount from the floor normal (camera frame) or level, detection at the
+/// processing size (which `--width-px` already chose), SUBVO's overlay masked.
+pub fn sequence_config(
+    p: &Prepared,
+    s: &SequenceSettings,
+    normal_cam: Option<Vector3<f64>>,
+) -> Config {
+    let mut c = Config {
+        model: crate::config::ModelChoice::Essential,
+        ..Config::default()
+    };
+    c.camera.width_px = p.intrinsics.width_px;
+    c.camera.height_px = p.intrinsics.height_px;
+    c.camera.focal_px = Some(p.intrinsics.focal_px);
+    c.camera.cx_px = Some(p.intrinsics.cx_px);
+    c.camera.cy_px = Some(p.intrinsics.cy_px);
+    c.camera.distortion = p.distortion.clone();
+    c.camera.mount = crate::config::MountKind::Forward;
+    if let Some(n) = normal_cam {
+        // a forward mount pitched by p and rolled by r sees the floor's normal (sin r·cos p,
+        // cos r·cos p, −sin p) in the camera frame
+        c.camera.mount_pitch_deg = (-n.z.clamp(-1.0, 1.0).asin()).to_degrees();
+        c.camera.mount_roll_deg = n.x.atan2(n.y).to_degrees();
+    }
+    let e = &mut c.essential;
+    e.detector = s.detector;
+    e.detect_width_px = 0;
+    e.max_features = 1000;
+    e.ratio_test = 0.8;
+    e.ransac_threshold_px = s.ransac_threshold_px;
+    e.robust = s.robust;
+    e.preprocess = s.preprocess;
+    e.mask_rect = Some(Dataset::SUBVO_OVERLAY);
+    e.rotation = RotationSource::Vo;
+    e.motion = match s.motion {
+        MotionModel::Auto => MotionModel::Essential,
+        m => m,
+    };
+    e.step_noise = s.step_noise;
+    e.scale = match s.scale {
+        EvalScale::Truth => StepScale::Given,
+        EvalScale::Fixed(m) => {
+            e.speed_m_s = m;
+            StepScale::Speed
+        }
+        EvalScale::Floor(_) => StepScale::Floor,
+    };
+    c.uncertainty.u_focal_rel = s.u_focal_rel;
+    // the start is the origin of the evaluation: no initial uncertainty
+    c.uncertainty.u_x0_m = 0.0;
+    c.uncertainty.u_y0_m = 0.0;
+    c
+}
+
+/// The floor's normal (camera frame) the sequence's pairs agree on: the decompositions of their
+/// homographies that put the floor below and in front of the camera, the normal most of them
+/// share within 5° (a spurious solution moves with the motion, the floor does not). Returns
+/// (normal, agreeing, candidates).
+///
+/// # Errors
+/// Unreadable frames, OpenCV errors.
+pub fn sequence_normal(
+    p: &Prepared,
+    cfg: &Config,
+) -> Result<Option<(Vector3<f64>, usize, usize)>, EvalError> {
+    let mut fe =
+        ForwardTracker::new(cfg, &p.intrinsics, Vector2::zeros()).map_err(TrackerError::from)?;
+    let k = p.intrinsics.k();
+    let mut cands = Vec::new();
+    for i in 0..p.ds.images.len() {
+        if let Matched::Pair(src, dst) = fe.match_frame(&p.frame(i)?).map_err(TrackerError::from)? {
+            if let Some(fh) = floor_homography(&src, &dst, &k)? {
+                cands.extend(floor_normal_candidates(&fh.solutions, 0.02));
+            }
+        }
+    }
+    Ok(consensus_normal(&cands, 5.0).map(|(n, agree)| (n, agree, cands.len())))
+}
+
+/// The floor normal of a camera whose optical axis is `tilt_deg` below the horizontal.
+pub fn tilt_normal(tilt_deg: f64) -> Vector3<f64> {
+    let t = tilt_deg.to_radians();
+    Vector3::new(0.0, t.cos(), t.sin())
+}
+
+/// A trajectory the tracker gave on a sequence.
+#[derive(Clone, Debug)]
+pub struct SequenceRun {
+    /// Positions (north = the first camera's forward direction, east = its right), m; one per
+    /// frame, the first at the origin.
+    pub est: Vec<Vector2<f64>>,
+    /// Their stated covariance, m².
+    pub cov: Vec<Matrix2<f64>>,
+    /// Pairs without a step.
+    pub failed: usize,
+    /// Wall-clock time of the per-frame step (front end + model), ms, one per pair.
+    pub ms: Vec<f64>,
+    pub stats: ForwardStats,
+}
+
+/// Runs every frame of `p` through the per-frame step with configuration `cfg` (from
+/// [`sequence_config`]); the truth's step lengths are given with `EvalScale::Truth`, the floor
+/// height with `EvalScale::Floor`.
+///
+/// # Errors
+/// Unreadable frames, a tracker that cannot be made, OpenCV errors.
+pub fn run_sequence(
+    p: &Prepared,
+    cfg: &Config,
+    scale: EvalScale,
+) -> Result<SequenceRun, EvalError> {
+    let height_m = match scale {
+        EvalScale::Floor(h) => h,
+        _ => 1.0,
+    };
+    let sensors = Given(Ok(FrameInput {
+        attitude: Attitude::default(),
+        depth_m: height_m,
+    }));
+    let mut step = FrameStep::new(cfg);
+    let gt = &p.ds.gt_m;
+    let n = p.ds.images.len();
+    let mut out = SequenceRun {
+        est: Vec::with_capacity(n),
+        cov: Vec::with_capacity(n),
+        failed: 0,
+        ms: Vec::with_capacity(n),
+        stats: ForwardStats::default(),
+    };
+    for i in 0..n {
+        let img = p.frame(i)?;
+        if scale == EvalScale::Truth && i > 0 {
+            let (g0, g1) = (gt[i - 1], gt[i]);
+            step.set_given_step_length(Some((g1[0] - g0[0]).hypot(g1[1] - g0[1])));
+        }
+        let t = i as u64 * FRAME_PERIOD_US;
+        let started = Instant::now();
+        let rep = step.on_frame(t, i as u64, t, &img, &sensors)?;
+        if i > 0 {
+            out.ms.push(started.elapsed().as_secs_f64() * 1e3);
+        }
+        if matches!(
+            rep.status,
+            FrameStatus::NoEstimate(_) | FrameStatus::Stale(..)
+        ) {
+            out.failed += 1;
+        }
+        out.est.push(rep.pos_ne_m);
+        out.cov.push(rep.cov.matrix());
+    }
+    out.stats = step
+        .tracker()
+        .and_then(|t| t.forward())
+        .map(|f| f.stats())
+        .unwrap_or_default();
+    Ok(out)
+}
+
+/// The front end's correspondences of every frame of `p` (computed once; `vouch tune`
+/// re-solves them for every τ it tries with [`solve_matches`]).
+///
+/// # Errors
+/// Unreadable frames, OpenCV errors.
+pub fn match_sequence(p: &Prepared, cfg: &Config) -> Result<Vec<Matched>, EvalError> {
+    let mut tr =
+        ForwardTracker::new(cfg, &p.intrinsics, Vector2::zeros()).map_err(TrackerError::from)?;
+    (0..p.ds.images.len())
+        .map(|i| Ok(tr.match_frame(&p.frame(i)?).map_err(TrackerError::from)?))
+        .collect()
+}
+
+/// The model stage of the tracker ([`ForwardTracker::solve`]) over cached matches of frames
+/// `range` (inclusive of both ends' frames), with the truth's step lengths: the positions.
+///
+/// # Errors
+/// OpenCV errors.
+pub fn solve_matches(
+    p: &Prepared,
+    cfg: &Config,
+    matches: &[Matched],
+    range: std::ops::RangeInclusive<usize>,
+) -> Result<Vec<Vector2<f64>>, EvalError> {
+    let mut tr =
+        ForwardTracker::new(cfg, &p.intrinsics, Vector2::zeros()).map_err(TrackerError::from)?;
+    let sensors = FrameInput {
+        attitude: Attitude::default(),
+        depth_m: 1.0,
+    };
+    let gt = &p.ds.gt_m;
+    let mut est = Vec::new();
+    let first = *range.start();
+    for i in range {
+        let m = if i == first {
+            &Matched::First
+        } else {
+            matches.get(i).unwrap_or(&Matched::First)
+        };
+        if i > first {
+            let (g0, g1) = (gt[i - 1], gt[i]);
+            tr.set_given_step_length(Some((g1[0] - g0[0]).hypot(g1[1] - g0[1])));
+        }
+        tr.solve(i as u64 * FRAME_PERIOD_US, m, sensors)
+            .map_err(TrackerError::from)?;
+        est.push(tr.position_ne_m());
+    }
+    Ok(est)
+}

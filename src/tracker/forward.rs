@@ -1,0 +1,576 @@
+//! The forward/oblique camera's tracker (`model = "essential"`, thesis 2.3.3): what `vouch run`
+//! flies and what `vouch eval` measures on datasets.
+//!
+//! Each frame pair gives a step of the later camera in the earlier camera's frame:
+//! - **floor motion** (default over a floor): the floor's homography between the frames, solved
+//!   for rotation and t/d with the floor normal known (from the autopilot's roll and pitch, or
+//!   the level vehicle's mount), by Gauss–Newton ([`crate::core::forward::refine_floor_step`]).
+//!   Over a flat floor the essential matrix is ambiguous; on rendered oblique frames its
+//!   translation direction was off by more than 10° in 11 of 19 steps (`tests/forward.rs`).
+//! - **essential matrix** (RANSAC/USAC, recoverPose, rotation clipped per eq 2.21): the
+//!   direction when no floor is found, or always with `motion = "essential"`.
+//!
+//! Its length: the floor's (`scale = "floor"`, the rangefinder's height), speed × Δt (`speed`),
+//! or given per frame (`given`: evaluation against ground truth only).
+//!
+//! Its heading: the autopilot's attitude at the earlier frame (`rotation = "attitude"`, the
+//! default on a vehicle), or, without an attitude source (`rotation = "vo"`: datasets, a crawler),
+//! the vehicle taken as level and its heading integrated from each step's rotation.
+//!
+//! Covariance of each step, first order, every term from the data or a configured value: the
+//! solver's own (floor: Σθ = σ²(JᵀJ)⁻¹ of the transfer residuals; E: the 5-dof Sampson one,
+//! optionally raised to the sequence's Type A spread), the height's u_d, roll and pitch moving
+//! the floor normal, roll/pitch/yaw turning the step (measured heading) or the integrated
+//! heading's own error carried forward, the unobserved-motion σ for a step without a measured
+//! length, and the camera's calibration as systematic sources of the run — all through one
+//! owner, [`ForwardUncertainty`].
+
+use crate::config::{Config, EssentialConfig, MotionModel, RotationSource, StepNoise, StepScale};
+use crate::core::forward::{
+    essential_covariance, essential_jacobian, with_spread, EssentialStep, ForwardUncertainty,
+    ImagePoint, StepSpread,
+};
+use crate::core::{
+    Attitude, Cov2, FrameInput, Intrinsics, Mount, NoEstimate, StepOutput, StepStatus,
+};
+use crate::frontend::solvers::{
+    essential_step, image_points, plane_scale, plane_step, RobustKind, UnderwaterPreprocess,
+};
+use crate::frontend::{FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError};
+use nalgebra::{Matrix2, Matrix3, SMatrix, Vector2, Vector3};
+use opencv::core::{Mat, Point2f, Vector};
+
+/// What the forward tracker did over a run.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct ForwardStats {
+    pub steps: u64,
+    /// Pairs without an essential matrix (too few matches or inliers).
+    pub no_essential: u64,
+    /// With `scale = "floor"`: pairs without a plausible floor homography, whose length was
+    /// not measured (the step takes the recent speed, with the unobserved-motion uncertainty).
+    pub no_floor: u64,
+    /// With floor motion: pairs whose floor step failed and whose direction came from E.
+    pub essential_fallback: u64,
+    /// Steps whose direction had no covariance (singular normal matrix).
+    pub no_direction_cov: u64,
+}
+
+/// What the front end made of one frame, before any model.
+#[derive(Clone, Debug)]
+pub enum Matched {
+    /// The first usable frame of a chain.
+    First,
+    /// Tentative correspondences with the earlier frame (undistorted).
+    Pair(Vector<Point2f>, Vector<Point2f>),
+    /// No correspondences; with `usable` the frame starts the next pair.
+    Failed { reason: NoEstimate, usable: bool },
+}
+
+#[derive(Clone, Copy)]
+struct Prev {
+    t_us: u64,
+    sensors: FrameInput,
+}
+
+/// The step of one pair in the earlier camera's frame, before it is turned into north/east.
+struct CamStep {
+    /// The later camera's centre, m.
+    t_m: Vector3<f64>,
+    /// Rotation of the later camera.
+    r_cam1_to_cam0: Matrix3<f64>,
+    /// Covariance of (t_m, δφ) (δφ: left rotation perturbation, camera 0 axes).
+    cov: SMatrix<f64, 6, 6>,
+    /// ∂(t_m, δφ)/∂(relative focal length, principal point x, y).
+    calib: SMatrix<f64, 6, 3>,
+    inliers: usize,
+}
+
+/// Forward-camera VO with a north/east output and its covariance.
+pub struct ForwardTracker {
+    fe: FrontEnd,
+    cfg: EssentialConfig,
+    k: Matrix3<f64>,
+    tau_px: f64,
+    mount: Mount,
+    var_att: [f64; 3],
+    u_depth_m: f64,
+    unobserved_speed_sigma_m_s: f64,
+    prev: Option<Prev>,
+    pos_ne_m: Vector2<f64>,
+    unc: ForwardUncertainty,
+    reset_counter: u32,
+    last_speed_m_s: Option<f64>,
+    /// With `rotation = "vo"`: the heading integrated from the steps, rad.
+    heading_rad: f64,
+    /// With `scale = "given"`: the next step's length, m.
+    given_length_m: Option<f64>,
+    spread: StepSpread,
+    pts: (Vec<ImagePoint>, Vec<ImagePoint>),
+    stats: ForwardStats,
+}
+
+/// The front end the forward pipeline runs for a camera of `intr`: detection downscaled to
+/// `detect_width_px`, eq 2.17 preprocessing, the configured distortion removed.
+///
+/// # Errors
+/// A front-end setting OpenCV rejects.
+pub fn forward_frontend(cfg: &Config, intr: &Intrinsics) -> Result<FrontEnd, FrontEndError> {
+    let e = &cfg.essential;
+    let mut fe = FrontEnd::new(
+        FrontEndConfig::for_essential(
+            e.detector,
+            e.max_features,
+            e.ratio_test,
+            detect_scale(e, intr),
+            e.mask_rect,
+        ),
+        cfg.undistort(intr),
+    )?;
+    if e.preprocess {
+        fe.set_preprocess(Box::new(UnderwaterPreprocess::default()));
+    }
+    Ok(fe)
+}
+
+fn detect_scale(e: &EssentialConfig, intr: &Intrinsics) -> f64 {
+    if e.detect_width_px > 0 && e.detect_width_px < intr.width_px {
+        f64::from(e.detect_width_px) / f64::from(intr.width_px)
+    } else {
+        1.0
+    }
+}
+
+impl ForwardTracker {
+    /// A tracker for frames of the configured camera (`intr`), starting at `start_ne_m`.
+    ///
+    /// # Errors
+    /// A front-end setting OpenCV rejects.
+    pub fn new(
+        cfg: &Config,
+        intr: &Intrinsics,
+        start_ne_m: Vector2<f64>,
+    ) -> Result<Self, FrontEndError> {
+        let e = cfg.essential.clone();
+        let u = cfg.uncertainty_model();
+        let initial = Cov2::from_sigmas(u.sigmas.u_x0_m, u.sigmas.u_y0_m);
+        let calib_vars = [
+            u.sigmas.u_focal_rel.powi(2),
+            u.sigmas.u_principal_px.powi(2),
+            u.sigmas.u_principal_px.powi(2),
+        ];
+        Ok(Self {
+            fe: forward_frontend(cfg, intr)?,
+            tau_px: e.ransac_threshold_px / detect_scale(&e, intr),
+            cfg: e,
+            k: intr.k(),
+            mount: cfg.mount(),
+            var_att: [
+                u.sigmas.u_roll_rad.powi(2),
+                u.sigmas.u_pitch_rad.powi(2),
+                u.sigmas.u_yaw_rad.powi(2),
+            ],
+            u_depth_m: u.sigmas.u_depth_m,
+            unobserved_speed_sigma_m_s: u.unobserved_speed_sigma_m_s,
+            prev: None,
+            pos_ne_m: start_ne_m,
+            unc: ForwardUncertainty::new(initial, calib_vars),
+            reset_counter: 0,
+            last_speed_m_s: None,
+            heading_rad: 0.0,
+            given_length_m: None,
+            spread: StepSpread::default(),
+            pts: (Vec::new(), Vec::new()),
+            stats: ForwardStats::default(),
+        })
+    }
+
+    pub fn stats(&self) -> ForwardStats {
+        self.stats
+    }
+
+    pub fn position_ne_m(&self) -> Vector2<f64> {
+        self.pos_ne_m
+    }
+
+    /// With `rotation = "vo"`: the heading integrated so far, rad (0 at the start).
+    pub fn heading_rad(&self) -> f64 {
+        self.heading_rad
+    }
+
+    /// With `scale = "given"`: the length of the next step, m (evaluation against ground
+    /// truth: `vouch eval --scale gt`).
+    pub fn set_given_step_length(&mut self, len_m: Option<f64>) {
+        self.given_length_m = len_m;
+    }
+
+    /// Re-initialises at `start_ne_m` with the initial uncertainty (a new VO segment;
+    /// reset_counter + 1).
+    pub fn restart(&mut self, start_ne_m: Vector2<f64>) {
+        self.pos_ne_m = start_ne_m;
+        self.unc.reset();
+        self.heading_rad = 0.0;
+        self.reset_counter += 1;
+        self.interrupt();
+    }
+
+    /// Forgets the frames (sensor gap, camera stall); the estimate and covariance are kept.
+    pub fn interrupt(&mut self) {
+        self.fe.reset();
+        self.prev = None;
+        self.spread.clear();
+    }
+
+    /// The stated position covariance now.
+    pub fn covariance(&self) -> Cov2 {
+        self.unc.cov_ne()
+    }
+
+    fn output(
+        &self,
+        t_us: u64,
+        status: StepStatus,
+        d: Vector2<f64>,
+        dc: Cov2,
+        n: usize,
+    ) -> StepOutput {
+        StepOutput {
+            t_us,
+            pos_ne_m: self.pos_ne_m,
+            cov: self.covariance(),
+            displacement_ne_m: d,
+            displacement_cov: dc,
+            status,
+            inliers: n,
+            reset_counter: self.reset_counter,
+        }
+    }
+
+    /// No step measured: the position is held and its covariance grows by the unobserved
+    /// motion over `dt_s`.
+    fn no_estimate(&mut self, t_us: u64, dt_s: f64, why: NoEstimate) -> StepOutput {
+        let s = self.unobserved_speed_sigma_m_s * dt_s;
+        self.unc.add_unobserved(s);
+        self.output(
+            t_us,
+            StepStatus::NoEstimate(why),
+            Vector2::zeros(),
+            Cov2::from_sigmas(s, s),
+            0,
+        )
+    }
+
+    /// The front end's correspondences of frame `img` with the earlier frame.
+    ///
+    /// # Errors
+    /// OpenCV failures (bad images are [`Matched::Failed`]).
+    pub fn match_frame(&mut self, img: &Mat) -> Result<Matched, FrontEndError> {
+        Ok(match self.fe.push_frame(img)? {
+            FrameOutcome::First { .. } => Matched::First,
+            FrameOutcome::Pair { .. }
+            // the matches exist; only the front end's ground-plane homography failed
+            | FrameOutcome::NoEstimate {
+                reason: NoEstimate::DegenerateHomography | NoEstimate::TooFewInliers,
+                ..
+            } => {
+                let (s, d) = self.fe.undistorted_correspondences();
+                Matched::Pair(s.clone(), d.clone())
+            }
+            FrameOutcome::NoEstimate { reason, usable, .. } => Matched::Failed { reason, usable },
+        })
+    }
+
+    /// One frame with the attitude and height at its capture time `t_us`: [`Self::match_frame`]
+    /// then [`Self::solve`]. `None` for the first frame of a chain.
+    ///
+    /// # Errors
+    /// OpenCV failures (bad images are no-estimates).
+    pub fn process(
+        &mut self,
+        t_us: u64,
+        img: &Mat,
+        sensors: FrameInput,
+    ) -> Result<Option<StepOutput>, FrontEndError> {
+        let m = self.match_frame(img)?;
+        self.solve(t_us, &m, sensors)
+    }
+
+    /// The step of a frame whose correspondences are known (the model stage of
+    /// [`Self::process`]; `vouch tune` re-solves cached matches with it).
+    ///
+    /// # Errors
+    /// OpenCV failures.
+    pub fn solve(
+        &mut self,
+        t_us: u64,
+        m: &Matched,
+        sensors: FrameInput,
+    ) -> Result<Option<StepOutput>, FrontEndError> {
+        let Some(prev) = self.prev else {
+            if !matches!(m, Matched::Failed { usable: false, .. }) {
+                self.prev = Some(Prev { t_us, sensors });
+            }
+            return Ok(None);
+        };
+        let dt_s = t_us.saturating_sub(prev.t_us) as f64 * 1e-6;
+        let (src, dst) = match m {
+            Matched::Pair(s, d) => (s, d),
+            Matched::First => {
+                // the front end started a new chain: so do we
+                self.prev = Some(Prev { t_us, sensors });
+                self.spread.clear();
+                return Ok(None);
+            }
+            Matched::Failed { reason, usable } => {
+                if *usable {
+                    self.prev = Some(Prev { t_us, sensors });
+                }
+                return Ok(Some(self.no_estimate(t_us, dt_s, *reason)));
+            }
+        };
+        self.prev = Some(Prev { t_us, sensors });
+        let vo_heading = self.cfg.rotation == RotationSource::Vo;
+        // the earlier and later attitudes: the autopilot's, or a level vehicle on the VO heading
+        let (att0, att1) = if vo_heading {
+            let a = Attitude {
+                roll_rad: 0.0,
+                pitch_rad: 0.0,
+                yaw_rad: self.heading_rad,
+            };
+            (a, a)
+        } else {
+            (prev.sensors.attitude, sensors.attitude)
+        };
+        let r_nc = self.mount.r_cam_to_ned(&att0);
+        let Some(step) = self.cam_step(src, dst, &prev, &att0, &att1, dt_s)? else {
+            return Ok(Some(self.no_estimate(
+                t_us,
+                dt_s,
+                NoEstimate::TooFewInliers,
+            )));
+        };
+        self.stats.steps += 1;
+        let d3 = r_nc * step.t_m;
+        let d = Vector2::new(d3.x, d3.y);
+        let dc = if vo_heading {
+            // (Δn, Δe, Δψ): the first two rows of r_nc on the step, its third on the rotation
+            let mut a = SMatrix::<f64, 3, 6>::zeros();
+            a.fixed_view_mut::<1, 3>(0, 0).copy_from(&r_nc.row(0));
+            a.fixed_view_mut::<1, 3>(1, 0).copy_from(&r_nc.row(1));
+            a.fixed_view_mut::<1, 3>(2, 3).copy_from(&r_nc.row(2));
+            let q = a * step.cov * a.transpose();
+            self.unc
+                .add_integrated_heading_step(&d, &q, &(a * step.calib));
+            // the heading change: the step's rotation seen in the level frame
+            let r_ned = r_nc * step.r_cam1_to_cam0 * r_nc.transpose();
+            self.heading_rad = crate::core::geometry::wrap_pi(
+                self.heading_rad + r_ned[(1, 0)].atan2(r_ned[(0, 0)]),
+            );
+            Cov2::from_sample(q.fixed_view::<2, 2>(0, 0).into_owned())
+        } else {
+            let mut m3 = r_nc * step.cov.fixed_view::<3, 3>(0, 0) * r_nc.transpose();
+            // attitude: a small rotation δφ (NED axes) turns the step, δd = −[d]×·δφ
+            let skew = d3.cross_matrix();
+            m3 += skew * Matrix3::from_diagonal(&Vector3::from(self.var_att)) * skew.transpose();
+            let dc = Cov2::from_sample(m3.fixed_view::<2, 2>(0, 0).into_owned());
+            let g = r_nc * step.calib.fixed_view::<3, 3>(0, 0);
+            self.unc
+                .add_measured_heading_step(&dc, &g.fixed_view::<2, 3>(0, 0).into_owned());
+            dc
+        };
+        self.pos_ne_m += d;
+        Ok(Some(self.output(
+            t_us,
+            StepStatus::Updated,
+            d,
+            dc,
+            step.inliers,
+        )))
+    }
+
+    /// The step in the earlier camera's frame with its covariance, or `None` without one.
+    fn cam_step(
+        &mut self,
+        src: &Vector<Point2f>,
+        dst: &Vector<Point2f>,
+        prev: &Prev,
+        att0: &Attitude,
+        att1: &Attitude,
+        dt_s: f64,
+    ) -> Result<Option<CamStep>, FrontEndError> {
+        let vo_heading = self.cfg.rotation == RotationSource::Vo;
+        let r_nc = self.mount.r_cam_to_ned(att0);
+        let h = prev.sensors.depth_m;
+        let n_cam = r_nc.transpose() * Vector3::z();
+        let floor_motion = match self.cfg.motion {
+            MotionModel::Floor => true,
+            MotionModel::Essential => false,
+            MotionModel::Auto => self.cfg.scale == StepScale::Floor,
+        };
+        // the rotation between the frames the attitude predicts (x₁ = R·x₀); none for VO
+        let r_known = if vo_heading {
+            Matrix3::identity()
+        } else {
+            self.mount.r_cam_to_ned(att1).transpose() * r_nc
+        };
+        let mut raw: Option<CamStep> = None;
+        // the floor step measured the whole metric step (its length too)
+        let mut own_length = false;
+        if floor_motion {
+            match plane_step(src, dst, &self.k, &n_cam, h, Some(&r_known))? {
+                Some(p) => {
+                    let mut cov = p.cov_m2.unwrap_or_else(|| {
+                        self.stats.no_direction_cov += 1;
+                        SMatrix::zeros()
+                    });
+                    // the normal comes from roll and pitch
+                    let ns = p.normal_sens;
+                    cov += ns
+                        * Matrix2::from_diagonal(&Vector2::new(self.var_att[0], self.var_att[1]))
+                        * ns.transpose();
+                    raw = Some(CamStep {
+                        t_m: p.t_cam1_in_cam0_m,
+                        r_cam1_to_cam0: p.r_cam1_to_cam0,
+                        cov,
+                        calib: p.calib_sens,
+                        inliers: p.inliers,
+                    });
+                    own_length = !vo_heading;
+                }
+                None => self.stats.essential_fallback += 1,
+            }
+        }
+        let Some(mut s) = (match raw {
+            Some(s) => Some(s),
+            None => essential_step(
+                src,
+                dst,
+                &self.k,
+                self.tau_px,
+                self.cfg.clip_deg,
+                self.cfg.robust,
+            )?
+            .map(|st| self.essential_cam_step(src, dst, &st)),
+        }) else {
+            self.stats.no_essential += 1;
+            return Ok(None);
+        };
+        // no length measured: the recent speed, with the unobserved-motion σ
+        let unmeasured = (
+            self.last_speed_m_s.unwrap_or(0.0) * dt_s,
+            (self.unobserved_speed_sigma_m_s * dt_s).powi(2),
+        );
+        let len = match self.cfg.scale {
+            StepScale::Given => Some(self.given_length_m.map_or(unmeasured, |l| (l, 0.0))),
+            StepScale::Speed => Some((
+                self.cfg.speed_m_s * dt_s,
+                (self.cfg.u_speed_m_s * dt_s).powi(2),
+            )),
+            StepScale::Floor if own_length => {
+                // the floor step is metric: the height scales all of it
+                let t = s.t_m;
+                let mut c = s.cov.fixed_view_mut::<3, 3>(0, 0);
+                c += t * t.transpose() * (self.u_depth_m / h.max(1e-3)).powi(2);
+                None
+            }
+            StepScale::Floor => {
+                let l = if vo_heading {
+                    // with the normal only assumed (a level vehicle) each pair's own floor
+                    // normal gives the better length (see README, "floor motion + floor scale")
+                    plane_scale(src, dst, &self.k, &n_cam, h)?.map(|(l, _)| l)
+                } else if floor_motion {
+                    None // the floor step with the attitude's normal failed
+                } else {
+                    plane_step(src, dst, &self.k, &n_cam, h, Some(&r_known))?
+                        .map(|p| p.t_cam1_in_cam0_m.norm())
+                };
+                match l {
+                    Some(l) => {
+                        own_length = true;
+                        Some((l, (l * self.u_depth_m / h.max(1e-3)).powi(2)))
+                    }
+                    None => Some(unmeasured),
+                }
+            }
+        };
+        if self.cfg.scale == StepScale::Floor && !own_length {
+            self.stats.no_floor += 1;
+        }
+        if let Some((l, var_l)) = len {
+            s = rescaled(&s, l, var_l);
+        }
+        if own_length && dt_s > 0.0 {
+            self.last_speed_m_s = Some(s.t_m.norm() / dt_s);
+        }
+        Ok(Some(s))
+    }
+
+    /// The essential step's unit direction and rotation with their covariance.
+    fn essential_cam_step(
+        &mut self,
+        src: &Vector<Point2f>,
+        dst: &Vector<Point2f>,
+        st: &EssentialStep,
+    ) -> CamStep {
+        image_points(src, &mut self.pts.0);
+        image_points(dst, &mut self.pts.1);
+        let spread = match self.cfg.step_noise {
+            StepNoise::Sequence => self.spread.update(st),
+            StepNoise::Residuals => None,
+        };
+        let (mut cov, mut calib) = (SMatrix::<f64, 6, 6>::zeros(), SMatrix::<f64, 6, 3>::zeros());
+        match essential_covariance(&self.pts.0, &self.pts.1, &self.k, st, self.tau_px) {
+            Some(c) => {
+                let sig = match spread {
+                    Some(v) => with_spread(&c.sigma_theta, &v),
+                    None => c.sigma_theta,
+                };
+                let j = essential_jacobian(st);
+                cov = j * sig * j.transpose();
+                calib.set_column(0, &(j * c.dtheta_dfocal_rel));
+            }
+            None => self.stats.no_direction_cov += 1,
+        }
+        CamStep {
+            t_m: st.t_cam1_in_cam0_unit,
+            r_cam1_to_cam0: st.r_cam1_to_cam0,
+            cov,
+            calib,
+            inliers: st.inliers,
+        }
+    }
+}
+
+/// The step `s` with its translation rescaled to length `len_m` (direction kept) and the
+/// length's variance `var_len_m2` added along it.
+fn rescaled(s: &CamStep, len_m: f64, var_len_m2: f64) -> CamStep {
+    let n = s.t_m.norm();
+    let u = if n > 1e-12 { s.t_m / n } else { s.t_m };
+    // ∂(L·t/|t|)/∂t = L/|t|·(I − u·uᵀ)
+    let mut a = SMatrix::<f64, 6, 6>::identity();
+    let p = if n > 1e-12 {
+        (Matrix3::identity() - u * u.transpose()) * (len_m / n)
+    } else {
+        Matrix3::zeros()
+    };
+    a.fixed_view_mut::<3, 3>(0, 0).copy_from(&p);
+    let mut cov = a * s.cov * a.transpose();
+    let mut c = cov.fixed_view_mut::<3, 3>(0, 0);
+    c += u * u.transpose() * var_len_m2;
+    CamStep {
+        t_m: u * len_m,
+        r_cam1_to_cam0: s.r_cam1_to_cam0,
+        cov,
+        calib: a * s.calib,
+        inliers: s.inliers,
+    }
+}
+
+impl RobustKind {
+    /// The configured estimator's name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RobustKind::Usac => "usac",
+            RobustKind::Ransac => "ransac",
+        }
+    }
+}

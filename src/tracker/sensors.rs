@@ -1,0 +1,228 @@
+//! Sensor alignment to the frame: the autopilot's attitude and range samples (companion clock)
+//! in ring buffers sized by rate × staleness budget, interpolated at a frame's capture time,
+//! and the [`SensorSource`] the per-frame step reads them through.
+
+use crate::core::geometry::{wrap_pi, Attitude};
+use crate::core::FrameInput;
+use vouch_hal::payload::AltitudeSource;
+
+/// Attitude or range older than this at frame time: no pose is sent, µs.
+pub const STALE_US: u64 = 500_000;
+/// Attitude ring: 50 Hz × 500 ms staleness budget = 25 samples; 64 keeps 1.28 s.
+pub const ATT_CAPACITY: usize = 64;
+/// Range ring: 20 Hz × 500 ms = 10 samples; 32 keeps 1.6 s.
+pub const RANGE_CAPACITY: usize = 32;
+
+#[derive(Clone, Copy, Debug)]
+struct AttSample {
+    t_us: u64,
+    att: Attitude,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct RangeSample {
+    t_us: u64,
+    /// Slant range along body z, m.
+    range_m: f64,
+}
+
+/// A new sensor sample, time on the companion clock.
+#[derive(Clone, Copy, Debug)]
+pub enum Sample {
+    Attitude {
+        t_us: u64,
+        att: Attitude,
+    },
+    /// Range along body z, m.
+    Range {
+        t_us: u64,
+        range_m: f64,
+        source: AltitudeSource,
+    },
+}
+
+/// Attitude and range ring buffers (no heap), interpolated at frame times.
+#[derive(Clone, Debug, Default)]
+pub struct SensorRings {
+    att: heapless::Deque<AttSample, ATT_CAPACITY>,
+    range: heapless::Deque<RangeSample, RANGE_CAPACITY>,
+}
+
+impl SensorRings {
+    pub fn push(&mut self, s: Sample) {
+        match s {
+            Sample::Attitude { t_us, att } => {
+                if self.att.back().is_some_and(|b| b.t_us > t_us) {
+                    return; // out of order: keep the ring sorted
+                }
+                if self.att.is_full() {
+                    let _ = self.att.pop_front();
+                }
+                let _ = self.att.push_back(AttSample { t_us, att });
+            }
+            Sample::Range { t_us, range_m, .. } => {
+                if self.range.back().is_some_and(|b| b.t_us > t_us) {
+                    return;
+                }
+                if self.range.is_full() {
+                    let _ = self.range.pop_front();
+                }
+                let _ = self.range.push_back(RangeSample { t_us, range_m });
+            }
+        }
+    }
+
+    /// An attitude sample stamped `t_us` is among the newest (ATTITUDE and
+    /// ATTITUDE_QUATERNION of one instant carry the same time).
+    pub fn has_attitude_at(&self, t_us: u64) -> bool {
+        self.att.iter().rev().take(4).any(|s| s.t_us == t_us)
+    }
+
+    pub fn clear(&mut self) {
+        self.att.clear();
+        self.range.clear();
+    }
+
+    /// True while both attitude and range arrive (newest younger than [`STALE_US`]).
+    pub fn streaming(&self, now_us: u64) -> bool {
+        self.att
+            .back()
+            .is_some_and(|s| now_us.saturating_sub(s.t_us) < STALE_US)
+            && self
+                .range
+                .back()
+                .is_some_and(|s| now_us.saturating_sub(s.t_us) < STALE_US)
+    }
+
+    /// Autopilot attitude at companion time `t_us`: interpolated between samples, held (up to
+    /// [`STALE_US`]) after the newest.
+    ///
+    /// # Errors
+    /// No data, or stale.
+    pub fn attitude_at(&self, t_us: u64) -> Result<Attitude, Unavailable> {
+        let newest = self.att.back().ok_or(Unavailable::NoData)?;
+        if t_us >= newest.t_us {
+            return if t_us - newest.t_us <= STALE_US {
+                Ok(newest.att)
+            } else {
+                Err(Unavailable::Stale)
+            };
+        }
+        let mut prev: Option<&AttSample> = None;
+        for s in self.att.iter() {
+            if s.t_us >= t_us {
+                return Ok(match prev {
+                    Some(p) if s.t_us > p.t_us => {
+                        let f = (t_us - p.t_us) as f64 / (s.t_us - p.t_us) as f64;
+                        Attitude {
+                            roll_rad: p.att.roll_rad + f * (s.att.roll_rad - p.att.roll_rad),
+                            pitch_rad: p.att.pitch_rad + f * (s.att.pitch_rad - p.att.pitch_rad),
+                            yaw_rad: wrap_pi(
+                                p.att.yaw_rad + f * wrap_pi(s.att.yaw_rad - p.att.yaw_rad),
+                            ),
+                        }
+                    }
+                    _ => s.att,
+                });
+            }
+            prev = Some(s);
+        }
+        Err(Unavailable::NoData)
+    }
+
+    /// Vertical height above the ground at `t_us`: the downward range (interpolated or held)
+    /// times cos(roll)·cos(pitch) of the attitude then.
+    ///
+    /// # Errors
+    /// No data, or stale.
+    pub fn height_at(&self, t_us: u64) -> Result<f64, Unavailable> {
+        let newest = self.range.back().ok_or(Unavailable::NoData)?;
+        let slant = if t_us >= newest.t_us {
+            if t_us - newest.t_us > STALE_US {
+                return Err(Unavailable::Stale);
+            }
+            newest.range_m
+        } else {
+            let mut prev: Option<&RangeSample> = None;
+            let mut v = None;
+            for s in self.range.iter() {
+                if s.t_us >= t_us {
+                    v = Some(match prev {
+                        Some(p) if s.t_us > p.t_us => {
+                            let f = (t_us - p.t_us) as f64 / (s.t_us - p.t_us) as f64;
+                            p.range_m + f * (s.range_m - p.range_m)
+                        }
+                        _ => s.range_m,
+                    });
+                    break;
+                }
+                prev = Some(s);
+            }
+            v.ok_or(Unavailable::NoData)?
+        };
+        let a = self.attitude_at(t_us)?;
+        Ok(slant * a.roll_rad.cos() * a.pitch_rad.cos())
+    }
+}
+
+/// Why no sensor value is available at a frame time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Unavailable {
+    /// Nothing received yet.
+    NoData,
+    /// Newest sample older than [`STALE_US`].
+    Stale,
+}
+
+/// Where the per-frame step gets the attitude and height at a frame's capture time.
+pub trait SensorSource {
+    /// The vehicle's attitude at companion time `t_us`.
+    ///
+    /// # Errors
+    /// No data, or stale.
+    fn attitude_at(&self, t_us: u64) -> Result<Attitude, Unavailable>;
+    /// The vertical height above the ground (or floor) at `t_us`, m.
+    ///
+    /// # Errors
+    /// No data, or stale.
+    fn height_at(&self, t_us: u64) -> Result<f64, Unavailable>;
+}
+
+impl SensorSource for SensorRings {
+    fn attitude_at(&self, t_us: u64) -> Result<Attitude, Unavailable> {
+        SensorRings::attitude_at(self, t_us)
+    }
+    fn height_at(&self, t_us: u64) -> Result<f64, Unavailable> {
+        SensorRings::height_at(self, t_us)
+    }
+}
+
+/// Sensor values known for the frame itself (a dataset's per-frame record, a sensor model
+/// sampled at the frame time).
+#[derive(Clone, Copy, Debug)]
+pub struct Given(pub Result<FrameInput, Unavailable>);
+
+impl SensorSource for Given {
+    fn attitude_at(&self, _t_us: u64) -> Result<Attitude, Unavailable> {
+        self.0.map(|f| f.attitude)
+    }
+    fn height_at(&self, _t_us: u64) -> Result<f64, Unavailable> {
+        self.0.map(|f| f.depth_m)
+    }
+}
+
+/// Another source's attitude with a fixed height (a log without a rangefinder, replayed over a
+/// floor at a known height).
+pub struct WithHeight<'a, S: SensorSource + ?Sized> {
+    pub source: &'a S,
+    pub height_m: f64,
+}
+
+impl<S: SensorSource + ?Sized> SensorSource for WithHeight<'_, S> {
+    fn attitude_at(&self, t_us: u64) -> Result<Attitude, Unavailable> {
+        self.source.attitude_at(t_us)
+    }
+    fn height_at(&self, _t_us: u64) -> Result<f64, Unavailable> {
+        Ok(self.height_m)
+    }
+}
