@@ -151,7 +151,7 @@ pub fn run(a: &CharacterizeArgs) -> Result<(), CliError> {
         .map(str::trim)
         .filter(|s| !s.is_empty())
     {
-        let det = DetectorKind::parse(name).map_err(CliError::usage)?;
+        let det = DetectorKind::parse(name).map_err(|e| CliError::usage(e.0))?;
         // originals: the strongest per cell of a 10×5 grid (uniform spread), up to `keypoints`
         let all = detect(det, &base)?;
         let (gc, gr) = (10usize, 5usize);

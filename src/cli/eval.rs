@@ -59,6 +59,11 @@ pub struct EvalArgs {
     /// nominal camera: 0.15 ≈ ±12° on an 80° field of view), for the stated covariance.
     #[arg(long, default_value_t = 0.15)]
     pub u_focal_rel: f64,
+    /// σ of the vehicle's motion while a pair gives no step, m/s per axis: a failed pair grows
+    /// the stated covariance by this × the time between the frames (as on the vehicle; the
+    /// default is the configuration's).
+    #[arg(long, default_value_t = crate::core::UncertaintyModel::default().unobserved_speed_sigma_m_s)]
+    pub unobserved_speed_m_s: f64,
     /// Use every Nth frame (a wider baseline between the frames of a pair).
     #[arg(long, default_value_t = 1)]
     pub stride: usize,
@@ -188,6 +193,9 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
     if !(a.u_focal_rel >= 0.0 && a.u_focal_rel.is_finite()) {
         return Err(CliError::usage("--u-focal-rel must be ≥ 0"));
     }
+    if !(a.unobserved_speed_m_s >= 0.0 && a.unobserved_speed_m_s.is_finite()) {
+        return Err(CliError::usage("--unobserved-speed-m-s must be ≥ 0"));
+    }
     let p = prepare(&a.dataset, a.stride, a.width_px, a.hfov_deg).map_err(eval_err)?;
     if p.calib_rejected {
         for m in &p.calib_note {
@@ -244,6 +252,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             u_focal_rel: a.u_focal_rel,
             step_noise: a.step_noise,
             preprocess: !a.no_preprocess,
+            unobserved_speed_m_s: a.unobserved_speed_m_s,
         };
         let normal = floor_normal(a, &p, &s)?;
         let cfg = sequence_config(&p, &s, Some(normal));

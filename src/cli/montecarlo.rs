@@ -82,7 +82,9 @@ fn fly_one(
     seed: u64,
 ) -> Result<FlightRecord, CliError> {
     let sa = SimArgs {
-        detector: Some(crate::frontend::DetectorKind::parse(det).map_err(CliError::usage)?),
+        detector: Some(
+            crate::frontend::DetectorKind::parse(det).map_err(|e| CliError::usage(e.0))?,
+        ),
         lighting: vouch_sim::Lighting::parse(light).map_err(CliError::usage)?,
         snr_db: a.snr_db,
         blur_px: a.blur_px,
@@ -165,7 +167,7 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
         ));
     }
     for d in &dets {
-        crate::frontend::DetectorKind::parse(d).map_err(CliError::usage)?;
+        crate::frontend::DetectorKind::parse(d).map_err(|e| CliError::usage(e.0))?;
     }
     for l in &lights {
         vouch_sim::Lighting::parse(l).map_err(CliError::usage)?;

@@ -305,9 +305,7 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
     std::thread::scope(|sc| {
         let est = matches!(a.role, Role::All | Role::Estimator).then(|| {
             let (ipc, cfg, stop) = (ipc.clone(), cfg.clone(), stop.clone());
-            sc.spawn(move || {
-                estimator::run(&ipc, &cfg, &stop, &MonotonicClock).map_err(|e| e.to_string())
-            })
+            sc.spawn(move || estimator::run(&ipc, &cfg, &stop, &MonotonicClock))
         });
         let br = link.map(|(link, spec)| {
             let (ipc, stop, out) = (ipc.clone(), stop.clone(), cfg.companion.output);
@@ -318,16 +316,11 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
                 can_range,
                 health_period_ms: period,
             };
-            sc.spawn(move || {
-                bridge::run(&ipc, setup, &stop, &MonotonicClock).map_err(|e| e.to_string())
-            })
+            sc.spawn(move || bridge::run(&ipc, setup, &stop, &MonotonicClock))
         });
         let cam = cam_src.map(|src| {
             let (ipc, stop) = (ipc.clone(), stop.clone());
-            sc.spawn(move || {
-                camera::run(&ipc, period, &stop, src, open_cam, &MonotonicClock)
-                    .map_err(|e| e.to_string())
-            })
+            sc.spawn(move || camera::run(&ipc, period, &stop, src, open_cam, &MonotonicClock))
         });
         let mut ended_at: Option<Instant> = None;
         let mut next_rss = started;
@@ -390,9 +383,10 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
     }
 }
 
-type Joined<T> = Option<std::thread::Result<Result<T, String>>>;
+type Joined<T, E> = Option<std::thread::Result<Result<T, E>>>;
 
-fn take<T>(errs: &mut Vec<String>, name: &str, r: Joined<T>) -> Option<T> {
+/// A role's report, or its error (or panic) recorded for the summary.
+fn take<T, E: std::fmt::Display>(errs: &mut Vec<String>, name: &str, r: Joined<T, E>) -> Option<T> {
     match r {
         Some(Ok(Ok(v))) => Some(v),
         Some(Ok(Err(e))) => {

@@ -202,7 +202,8 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
     let sum = sitl::summarize(&out);
     let k = s.config.uncertainty.coverage_k;
     let csv = a.out.join("trajectory.csv");
-    crate::eval::record::write_trajectory_csv(&csv, &out.epochs).map_err(CliError::failed)?;
+    crate::eval::record::write_trajectory_csv(&csv, &out.epochs)
+        .map_err(|e| CliError::failed(e.to_string()))?;
     let title = format!(
         "vouch sim: {} | {} model | {} | seed {} | {}",
         s.mission.name,

@@ -91,6 +91,7 @@ pub fn run(a: &TuneArgs) -> Result<(), CliError> {
         u_focal_rel: 0.0,
         step_noise: StepNoise::Residuals,
         preprocess: true,
+        unobserved_speed_m_s: 0.0,
     };
     // the camera's tilt (the tracker takes the vehicle as level on its mount)
     let level = sequence_config(&p, &settings(1.0), None);

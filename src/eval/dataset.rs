@@ -137,6 +137,9 @@ impl Default for GtFormat {
 pub struct Dataset {
     pub root: PathBuf,
     pub images: Vec<PathBuf>,
+    /// Capture times from the file names (SUBVO's `frame_HH_MM_SS.mmm.jpg`), µs from the first;
+    /// `None` when the names carry none.
+    pub times_us: Option<Vec<u64>>,
     pub gt_m: Vec<[f64; 2]>,
     pub calibration: Option<Calibration>,
 }
@@ -214,9 +217,20 @@ impl Dataset {
         } else {
             None
         };
+        let times_us = images
+            .iter()
+            .map(|p| {
+                p.file_stem()
+                    .and_then(|n| n.to_str())
+                    .and_then(subvo_time_us)
+            })
+            .collect::<Option<Vec<u64>>>()
+            .filter(|t| t.windows(2).all(|w| w[1] > w[0]))
+            .map(|t| t.iter().map(|v| v - t[0]).collect());
         Ok(Self {
             root: dir.to_path_buf(),
             images,
+            times_us,
             gt_m,
             calibration,
         })
@@ -233,12 +247,37 @@ impl Dataset {
         let s = stride.max(1);
         self.images = self.images.iter().step_by(s).cloned().collect();
         self.gt_m = self.gt_m.iter().step_by(s).copied().collect();
+        if let Some(t) = &mut self.times_us {
+            *t = t.iter().step_by(s).copied().collect();
+        }
     }
+}
+
+/// The time of a SUBVO file name `frame_HH_MM_SS.mmm` (without extension), µs.
+pub fn subvo_time_us(stem: &str) -> Option<u64> {
+    let rest = stem.strip_prefix("frame_")?;
+    let mut it = rest.split('_');
+    let (h, m, s) = (it.next()?, it.next()?, it.next()?);
+    if it.next().is_some() {
+        return None;
+    }
+    let (h, m): (u64, u64) = (h.parse().ok()?, m.parse().ok()?);
+    let s: f64 = s.parse().ok()?;
+    (m < 60 && (0.0..60.0).contains(&s))
+        .then(|| (h * 3600 + m * 60) * 1_000_000 + (s * 1e6).round() as u64)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn subvo_file_names_carry_the_time() {
+        assert_eq!(subvo_time_us("frame_00_03_20.000"), Some(200_000_000));
+        assert_eq!(subvo_time_us("frame_01_00_00.500"), Some(3_600_500_000));
+        assert_eq!(subvo_time_us("frame_00_61_00.000"), None);
+        assert_eq!(subvo_time_us("IMG_0446"), None);
+    }
 
     #[test]
     fn subvo_calibration_is_flagged() {

@@ -104,13 +104,34 @@ pub fn trajectory_csv(epochs: &[Epoch]) -> Result<String, csv::Error> {
     to_csv(epochs.iter().map(EpochRow::from))
 }
 
+/// A record that could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error("{path}: {source}")]
+    Csv {
+        path: std::path::PathBuf,
+        source: csv::Error,
+    },
+    #[error("{path}: {source}")]
+    Io {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+}
+
 /// Writes [`trajectory_csv`] to `path`.
 ///
 /// # Errors
-/// Serialisation or file errors, as text naming the file.
-pub fn write_trajectory_csv(path: &Path, epochs: &[Epoch]) -> Result<(), String> {
-    let text = trajectory_csv(epochs).map_err(|e| format!("{}: {e}", path.display()))?;
-    std::fs::write(path, text).map_err(|e| format!("{}: {e}", path.display()))
+/// Serialisation or file errors, naming the file.
+pub fn write_trajectory_csv(path: &Path, epochs: &[Epoch]) -> Result<(), RecordError> {
+    let text = trajectory_csv(epochs).map_err(|source| RecordError::Csv {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    std::fs::write(path, text).map_err(|source| RecordError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// Figures of merit of a track (DESIGN.md definitions).

@@ -18,8 +18,7 @@ use opencv::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// Frames of a dataset without time stamps are this far apart, µs (1 s: a step's "speed" is its
-/// length per frame).
+/// Frames of a dataset whose file names carry no time are this far apart, µs.
 pub const FRAME_PERIOD_US: u64 = 1_000_000;
 
 /// Why a sequence could not be evaluated.
@@ -176,6 +175,15 @@ impl Prepared {
         Ok(img)
     }
 
+    /// Capture time of frame `i`: from the file names, else [`FRAME_PERIOD_US`] apart, µs.
+    pub fn time_us(&self, i: usize) -> u64 {
+        self.ds
+            .times_us
+            .as_ref()
+            .and_then(|t| t.get(i).copied())
+            .unwrap_or(i as u64 * FRAME_PERIOD_US)
+    }
+
     /// The ground truth's positions (x lateral, z forward), m.
     pub fn truth(&self) -> Vec<Vector2<f64>> {
         self.ds
@@ -210,6 +218,9 @@ pub struct SequenceSettings {
     pub u_focal_rel: f64,
     pub step_noise: StepNoise,
     pub preprocess: bool,
+    /// σ of the motion while a pair gives no step, m/s per axis (the configuration's
+    /// `unobserved_speed_sigma_m_s`).
+    pub unobserved_speed_m_s: f64,
 }
 
 /// The configuration the tracker runs with on a dataset: the forward pipeline with the VO
@@ -261,6 +272,7 @@ pub fn sequence_config(
         EvalScale::Floor(_) => StepScale::Floor,
     };
     c.uncertainty.u_focal_rel = s.u_focal_rel;
+    c.uncertainty.unobserved_speed_sigma_m_s = s.unobserved_speed_m_s;
     // the start is the origin of the evaluation: no initial uncertainty
     c.uncertainty.u_x0_m = 0.0;
     c.uncertainty.u_y0_m = 0.0;
@@ -348,7 +360,7 @@ pub fn run_sequence(
             let (g0, g1) = (gt[i - 1], gt[i]);
             step.set_given_step_length(Some((g1[0] - g0[0]).hypot(g1[1] - g0[1])));
         }
-        let t = i as u64 * FRAME_PERIOD_US;
+        let t = p.time_us(i);
         let started = Instant::now();
         let rep = step.on_frame(t, i as u64, t, &img, &sensors)?;
         if i > 0 {
@@ -414,7 +426,7 @@ pub fn solve_matches(
             let (g0, g1) = (gt[i - 1], gt[i]);
             tr.set_given_step_length(Some((g1[0] - g0[0]).hypot(g1[1] - g0[1])));
         }
-        tr.solve(i as u64 * FRAME_PERIOD_US, m, sensors)
+        tr.solve(p.time_us(i), m, sensors)
             .map_err(TrackerError::from)?;
         est.push(tr.position_ne_m());
     }

@@ -8,6 +8,11 @@ use opencv::features2d::{
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
 
+/// A detector name this build cannot run, with what it can.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct UnknownDetector(pub String);
+
 /// The detectors the thesis names that Debian's OpenCV 4.6 provides. SURF, BRIEF and FREAK live
 /// in xfeatures2d, which Debian does not build: they are not offered.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -54,7 +59,7 @@ impl DetectorKind {
     ///
     /// # Errors
     /// An unknown or unavailable name.
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, UnknownDetector> {
         let k = s.to_ascii_lowercase();
         for d in ALL_DETECTORS {
             if d.as_str() == k {
@@ -63,12 +68,15 @@ impl DetectorKind {
         }
         match k.as_str() {
             "shi_tomasi" | "shi-tomasi" | "gftt" | "min_eigen" => Ok(DetectorKind::Mef),
-            "surf" | "brief" | "freak" => Err(format!(
+            "surf" | "brief" | "freak" => Err(UnknownDetector(format!(
                 "detector '{s}' needs OpenCV's xfeatures2d (opencv_contrib), which Debian's OpenCV 4.6 does not build; \
                  available: {}",
                 Self::names()
-            )),
-            _ => Err(format!("unknown detector '{s}'; available: {}", Self::names())),
+            ))),
+            _ => Err(UnknownDetector(format!(
+                "unknown detector '{s}'; available: {}",
+                Self::names()
+            ))),
         }
     }
     pub fn names() -> String {

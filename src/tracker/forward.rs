@@ -351,6 +351,7 @@ impl ForwardTracker {
         self.stats.steps += 1;
         let d3 = r_nc * step.t_m;
         let d = Vector2::new(d3.x, d3.y);
+
         let dc = if vo_heading {
             // (Δn, Δe, Δψ): the first two rows of r_nc on the step, its third on the rotation
             let mut a = SMatrix::<f64, 3, 6>::zeros();
