@@ -30,6 +30,9 @@ pub enum ConfigError {
     Unusable { key: &'static str, msg: String },
 }
 
+/// The default ceiling on ranges from the rangefinder, m (`companion.max_range_m`).
+pub const DEFAULT_MAX_RANGE_M: f64 = 500.0;
+
 /// The message the pose goes out as.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -78,6 +81,19 @@ pub struct CompanionConfig {
     /// Downward rangefinder read by vouch itself instead of the autopilot's DISTANCE_SENSOR:
     /// "" (none) or "can:IFACE" (DroneCAN range_sensor.Measurement over SocketCAN).
     pub rangefinder: String,
+    /// The autopilot's MAVLink system and component ids; unset: the first HEARTBEAT of an
+    /// autopilot on the link (not a ground station, not a companion) is locked onto. Sensor
+    /// messages from anyone else are counted and ignored.
+    pub autopilot_system_id: Option<u8>,
+    pub autopilot_component_id: Option<u8>,
+    /// A component of the autopilot's system whose DISTANCE_SENSOR is taken too (a
+    /// rangefinder, DVL or sonar speaking MAVLink itself); unset: only the autopilot's.
+    pub rangefinder_component_id: Option<u8>,
+    /// Ranges above this are rejected (counted), m.
+    pub max_range_m: f64,
+    /// MAVLink 2 signing: 64 hex digits or "passphrase:TEXT"; unsigned input is then rejected
+    /// and counted, and vouch signs what it sends. Unset: no signing.
+    pub signing_key: Option<String>,
     /// The simulated world behind `camera = "sim"` / `link = "sim"`.
     pub sim: CompanionSim,
 }
@@ -92,6 +108,11 @@ impl Default for CompanionConfig {
             camera_timeout_ms: 500,
             health_period_ms: 1000,
             rangefinder: String::new(),
+            autopilot_system_id: None,
+            autopilot_component_id: None,
+            rangefinder_component_id: None,
+            max_range_m: DEFAULT_MAX_RANGE_M,
+            signing_key: None,
             sim: CompanionSim::default(),
         }
     }
@@ -416,6 +437,48 @@ impl Default for UncertaintyConfig {
     }
 }
 
+/// A mask rectangle: fractions of the image, x0 < x1, y0 < y1, all in [0, 1].
+fn mask_ok(path: &Path, key: &str, m: Option<[f64; 4]>) -> Result<(), ConfigError> {
+    match m {
+        Some([x0, y0, x1, y1])
+            if !([x0, y0, x1, y1].iter().all(|v| v.is_finite() && (0.0..=1.0).contains(v))
+                && x0 < x1
+                && y0 < y1) =>
+        {
+            Err(key_err(
+                path,
+                key,
+                format!("[x0, y0, x1, y1] must be fractions of the image with x0 < x1 and y0 < y1, got {:?}", [x0, y0, x1, y1]),
+            ))
+        }
+        _ => Ok(()),
+    }
+}
+
+/// A MAVLink 2 signing key: 64 hex digits, or `passphrase:TEXT` (its SHA-256, as MAVProxy's
+/// `signing setup TEXT` makes it).
+///
+/// # Errors
+/// Neither form.
+pub fn signing_key(s: &str) -> Result<[u8; 32], String> {
+    if let Some(p) = s.strip_prefix("passphrase:") {
+        use sha2::Digest;
+        if p.is_empty() {
+            return Err("an empty passphrase".into());
+        }
+        return Ok(sha2::Sha256::digest(p.as_bytes()).into());
+    }
+    let h = s.trim();
+    if h.len() != 64 || !h.chars().all(|c| c.is_ascii_hexdigit()) {
+        return Err("expected 64 hex digits (32 bytes) or \"passphrase:TEXT\"".into());
+    }
+    let mut k = [0u8; 32];
+    for (i, b) in k.iter_mut().enumerate() {
+        *b = u8::from_str_radix(&h[2 * i..2 * i + 2], 16).map_err(|e| e.to_string())?;
+    }
+    Ok(k)
+}
+
 fn key_err(path: &Path, key: &str, msg: impl Into<String>) -> ConfigError {
     ConfigError::Key {
         path: path.to_path_buf(),
@@ -484,55 +547,239 @@ impl Config {
                 "give focal_px or focal_mm + pixel_um, not both",
             ));
         }
-        let u = &self.uncertainty;
-        if !(u.coverage_k.is_finite() && u.coverage_k > 0.0) {
-            return Err(key_err(path, "uncertainty.coverage_k", "must be positive"));
-        }
-        for (k, v) in [
-            ("u_roll_deg", u.u_roll_deg),
-            ("u_pitch_deg", u.u_pitch_deg),
-            ("u_yaw_deg", u.u_yaw_deg),
-            ("u_depth_m", u.u_depth_m),
-            ("u_focal_rel", u.u_focal_rel),
-            ("u_principal_px", u.u_principal_px),
-            ("u_x0_m", u.u_x0_m),
-            ("u_y0_m", u.u_y0_m),
-            ("u_pixel_px", u.u_pixel_px),
-            ("pixel_floor_px", u.pixel_floor_px),
-            ("unobserved_speed_sigma_m_s", u.unobserved_speed_sigma_m_s),
-            ("pixel_scale", u.pixel_scale),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(key_err(
+        let within = |key: &str, v: f64, lo: f64, hi: f64, unit: &str| {
+            if v.is_finite() && (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(key_err(
                     path,
-                    &format!("uncertainty.{k}"),
-                    format!("must be ≥ 0, got {v}"),
-                ));
+                    key,
+                    format!("must be between {lo} and {hi}{unit}, got {v}"),
+                ))
             }
-        }
-        let e = &self.essential;
-        for (k, v) in [
-            ("ransac_threshold_px", e.ransac_threshold_px),
-            ("speed_m_s", e.speed_m_s),
-            ("u_speed_m_s", e.u_speed_m_s),
-            ("clip_deg", e.clip_deg),
-            ("ratio_test", f64::from(e.ratio_test)),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(key_err(
-                    path,
-                    &format!("essential.{k}"),
-                    format!("must be ≥ 0, got {v}"),
-                ));
-            }
-        }
-        if e.ransac_threshold_px <= 0.0 {
+        };
+        let opt = |key: &str, v: Option<f64>, lo: f64, hi: f64, unit: &str| {
+            v.map_or(Ok(()), |x| within(key, x, lo, hi, unit))
+        };
+        // the camera
+        within(
+            "camera.width_px",
+            f64::from(c.width_px),
+            0.0,
+            16384.0,
+            " px",
+        )?;
+        within(
+            "camera.height_px",
+            f64::from(c.height_px),
+            0.0,
+            16384.0,
+            " px",
+        )?;
+        opt("camera.focal_px", c.focal_px, 1.0, 1.0e6, " px")?;
+        opt("camera.focal_mm", c.focal_mm, 0.1, 5000.0, " mm")?;
+        opt("camera.pixel_um", c.pixel_um, 0.1, 100.0, " µm")?;
+        opt("camera.cx_px", c.cx_px, 0.0, 16384.0, " px")?;
+        opt("camera.cy_px", c.cy_px, 0.0, 16384.0, " px")?;
+        within(
+            "camera.mount_roll_deg",
+            c.mount_roll_deg,
+            -180.0,
+            180.0,
+            "°",
+        )?;
+        within(
+            "camera.mount_pitch_deg",
+            c.mount_pitch_deg,
+            -90.0,
+            90.0,
+            "°",
+        )?;
+        within("camera.mount_yaw_deg", c.mount_yaw_deg, -180.0, 180.0, "°")?;
+        if c.distortion.len() > 14 {
             return Err(key_err(
                 path,
-                "essential.ransac_threshold_px",
-                "must be positive, px",
+                "camera.distortion",
+                format!(
+                    "OpenCV takes at most 14 coefficients, got {}",
+                    c.distortion.len()
+                ),
             ));
         }
+        for (i, d) in c.distortion.iter().enumerate() {
+            within(&format!("camera.distortion[{i}]"), *d, -1.0e3, 1.0e3, "")?;
+        }
+        // the uncertainty sources
+        let u = &self.uncertainty;
+        within("uncertainty.coverage_k", u.coverage_k, 0.1, 10.0, "")?;
+        for (k, v, hi, unit) in [
+            ("u_roll_deg", u.u_roll_deg, 45.0, "°"),
+            ("u_pitch_deg", u.u_pitch_deg, 45.0, "°"),
+            ("u_yaw_deg", u.u_yaw_deg, 180.0, "°"),
+            ("u_depth_m", u.u_depth_m, 1000.0, " m"),
+            ("u_focal_rel", u.u_focal_rel, 1.0, ""),
+            ("u_principal_px", u.u_principal_px, 1000.0, " px"),
+            ("u_x0_m", u.u_x0_m, 1.0e5, " m"),
+            ("u_y0_m", u.u_y0_m, 1.0e5, " m"),
+            ("u_pixel_px", u.u_pixel_px, 100.0, " px"),
+            ("pixel_floor_px", u.pixel_floor_px, 100.0, " px"),
+            (
+                "unobserved_speed_sigma_m_s",
+                u.unobserved_speed_sigma_m_s,
+                1000.0,
+                " m/s",
+            ),
+            ("pixel_scale", u.pixel_scale, 100.0, ""),
+        ] {
+            within(&format!("uncertainty.{k}"), v, 0.0, hi, unit)?;
+        }
+        // the front end
+        let f = &self.frontend;
+        within(
+            "frontend.max_features",
+            f.max_features as f64,
+            4.0,
+            100_000.0,
+            "",
+        )?;
+        within("frontend.grid_cols", f.grid_cols as f64, 1.0, 256.0, "")?;
+        within("frontend.grid_rows", f.grid_rows as f64, 1.0, 256.0, "")?;
+        within("frontend.detect_scale", f.detect_scale, 0.0, 1.0, "")?;
+        within(
+            "frontend.auto_detect_px",
+            f64::from(f.auto_detect_px),
+            32.0,
+            16384.0,
+            " px",
+        )?;
+        within(
+            "frontend.min_distance_px",
+            f.min_distance_px,
+            0.0,
+            1000.0,
+            " px",
+        )?;
+        within(
+            "frontend.ratio_test",
+            f64::from(f.ratio_test),
+            0.0,
+            0.999,
+            "",
+        )?;
+        within(
+            "frontend.klt_window_px",
+            f64::from(f.klt_window_px),
+            3.0,
+            101.0,
+            " px",
+        )?;
+        within("frontend.klt_levels", f64::from(f.klt_levels), 0.0, 8.0, "")?;
+        within(
+            "frontend.klt_fb_max_px",
+            f64::from(f.klt_fb_max_px),
+            0.0,
+            100.0,
+            " px",
+        )?;
+        within(
+            "frontend.ransac_threshold_px",
+            f.ransac_threshold_px,
+            0.01,
+            100.0,
+            " px",
+        )?;
+        within(
+            "frontend.ransac_max_iters",
+            f64::from(f.ransac_max_iters),
+            1.0,
+            1.0e6,
+            "",
+        )?;
+        within(
+            "frontend.ransac_confidence",
+            f.ransac_confidence,
+            0.5,
+            0.999_999,
+            "",
+        )?;
+        within(
+            "frontend.min_features",
+            f.min_features as f64,
+            4.0,
+            100_000.0,
+            "",
+        )?;
+        within(
+            "frontend.min_inliers",
+            f.min_inliers as f64,
+            4.0,
+            100_000.0,
+            "",
+        )?;
+        mask_ok(path, "frontend.mask_rect", f.mask_rect)?;
+        // the forward pipeline
+        let e = &self.essential;
+        within(
+            "essential.detect_width_px",
+            f64::from(e.detect_width_px),
+            0.0,
+            16384.0,
+            " px",
+        )?;
+        within(
+            "essential.max_features",
+            e.max_features as f64,
+            8.0,
+            100_000.0,
+            "",
+        )?;
+        within(
+            "essential.ratio_test",
+            f64::from(e.ratio_test),
+            0.0,
+            0.999,
+            "",
+        )?;
+        within(
+            "essential.ransac_threshold_px",
+            e.ransac_threshold_px,
+            0.01,
+            50.0,
+            " px",
+        )?;
+        within("essential.clip_deg", e.clip_deg, 0.1, 180.0, "°")?;
+        within("essential.speed_m_s", e.speed_m_s, 0.0, 100.0, " m/s")?;
+        within("essential.u_speed_m_s", e.u_speed_m_s, 0.0, 100.0, " m/s")?;
+        mask_ok(path, "essential.mask_rect", e.mask_rect)?;
+        // the companion runtime
+        let r = &self.companion;
+        within(
+            "companion.camera_timeout_ms",
+            r.camera_timeout_ms as f64,
+            10.0,
+            600_000.0,
+            " ms",
+        )?;
+        within(
+            "companion.health_period_ms",
+            r.health_period_ms as f64,
+            10.0,
+            600_000.0,
+            " ms",
+        )?;
+        within("companion.max_range_m", r.max_range_m, 0.1, 10_000.0, " m")?;
+        if let Some(k) = &r.signing_key {
+            signing_key(k).map_err(|m| key_err(path, "companion.signing_key", m))?;
+        }
+        let sim = &r.sim;
+        within("companion.sim.fps", sim.fps, 0.1, 240.0, " Hz")?;
+        within(
+            "companion.sim.texture_m_per_px",
+            sim.texture_m_per_px,
+            1e-4,
+            100.0,
+            " m",
+        )?;
         if self.model == ModelChoice::Essential && e.scale == StepScale::Speed && e.speed_m_s <= 0.0
         {
             return Err(key_err(

@@ -35,6 +35,8 @@ const SENSOR_CALIB: u64 = 3;
 const SENSOR_START: u64 = 4;
 /// A mission is flown for at most this long of simulated time, µs (1 h).
 pub const MAX_MISSION_US: u64 = 3_600_000_000;
+/// The fastest simulated camera, Hz (the vehicle is stepped at 200 Hz).
+pub const MAX_FPS: f64 = 200.0;
 
 /// Why a simulated flight could not be flown.
 #[derive(Debug, thiserror::Error)]
@@ -101,6 +103,8 @@ pub struct SimOutput {
     pub contributions_by_epoch: Vec<Vec<f64>>,
     /// With the forward pipeline: what it did.
     pub forward: Option<crate::tracker::ForwardStats>,
+    /// The vehicle finished the mission (false: cut at [`MAX_MISSION_US`]).
+    pub mission_complete: bool,
 }
 
 /// The simulated camera's true intrinsics: the configured ones plus draws of u_c and u_pp
@@ -162,9 +166,9 @@ pub fn run(
             "camera.width_px and height_px must be set for a simulated camera".into(),
         ));
     }
-    if !(s.fps > 0.0 && s.fps.is_finite()) {
+    if !(s.fps.is_finite() && s.fps > 0.0 && s.fps <= MAX_FPS) {
         return Err(SitlError::Invalid(format!(
-            "fps must be positive, got {}",
+            "fps must be in (0, {MAX_FPS}] Hz, got {}",
             s.fps
         )));
     }
@@ -183,13 +187,27 @@ pub fn run(
         vehicle.step(DT_US);
         hist.push(*vehicle.state());
     }
-    let period_us = (1e6 / s.fps).round() as u64;
+    let mission_complete = vehicle.done();
+    if !mission_complete {
+        tracing::warn!(
+            "sim: the mission was cut at {} s of simulated time",
+            MAX_MISSION_US / 1_000_000
+        );
+    }
+    // frames at multiples of the period, on the vehicle's 5 ms steps
+    let period_us = ((1e6 / s.fps / DT_US as f64).round().max(1.0) as u64) * DT_US;
     let is_frame = |t: u64, st: &TruthState| t.is_multiple_of(period_us) && st.vo;
     let total = hist
         .iter()
         .enumerate()
         .filter(|(j, st)| is_frame(*j as u64 * DT_US, st))
         .count();
+    if total < 2 {
+        return Err(SitlError::Invalid(format!(
+            "the mission gives {total} camera frame(s) with visual odometry at {} Hz: no step to measure",
+            s.fps
+        )));
+    }
 
     let imu = |t_us: u64| -> Option<Attitude> {
         let (k, ts) = latest_sample(t_us, s.imu.rate_hz, s.imu.latency_us)?;
@@ -341,6 +359,7 @@ pub fn run(
         contributions,
         contributions_by_epoch,
         forward: step.tracker().and_then(|t| t.forward()).map(|f| f.stats()),
+        mission_complete,
     })
 }
 
@@ -353,6 +372,13 @@ pub struct Summary {
     /// Fraction of estimates ArduPilot 4.7's EKF3 ingest rules accept (frame ids, covariance,
     /// rate, time order; not its innovation gate).
     pub accepted_by_ekf: f64,
+    /// The vehicle finished the mission (false: cut at 1 h of simulated time).
+    #[serde(default = "complete")]
+    pub mission_complete: bool,
+}
+
+fn complete() -> bool {
+    true
 }
 
 /// Computes the summary.
@@ -361,5 +387,6 @@ pub fn summarize(o: &SimOutput) -> Summary {
         track: summarize_track(&o.epochs),
         failed_pairs: o.failed_pairs,
         accepted_by_ekf: o.accepted_by_ekf,
+        mission_complete: o.mission_complete,
     }
 }

@@ -292,16 +292,7 @@ impl ImageFolder {
 }
 
 fn read_gray(p: &Path) -> HalResult<Mat> {
-    let name = p.display().to_string();
-    let m = opencv::imgcodecs::imread(&name, opencv::imgcodecs::IMREAD_GRAYSCALE)
-        .map_err(|e| cv(&name, e))?;
-    if m.empty() {
-        return Err(HalError::new(
-            ErrorKind::InvalidData,
-            format!("{name}: not a readable image"),
-        ));
-    }
-    Ok(m)
+    crate::image::read(p, opencv::imgcodecs::IMREAD_GRAYSCALE)
 }
 
 impl FrameSource for ImageFolder {
@@ -517,15 +508,11 @@ impl FrameSource for V4l2Camera {
                 }
             }
             PixFmt::Mjpeg => {
-                let v = opencv::core::Vector::<u8>::from_slice(buf);
-                let img = opencv::imgcodecs::imdecode(&v, opencv::imgcodecs::IMREAD_GRAYSCALE)
-                    .map_err(|e| cv(&self.name, e))?;
-                if img.empty() {
-                    return Err(HalError::new(
-                        ErrorKind::InvalidData,
-                        format!("{}: corrupt MJPEG frame", self.name),
-                    ));
-                }
+                let img = crate::image::decode(
+                    buf,
+                    opencv::imgcodecs::IMREAD_GRAYSCALE,
+                    &format!("{}: MJPEG frame", self.name),
+                )?;
                 gray_into(&img, dst, w, h, &self.name)?;
             }
         }

@@ -39,9 +39,22 @@ pub struct RangeMeasurement {
     pub range_m: f32,
 }
 
+/// A rangefinder reading beyond this is not a reading, m (DroneCAN's float16 reaches 65 504).
+pub const MAX_PLAUSIBLE_RANGE_M: f32 = 1000.0;
+/// A field of view outside (0, π] rad is not one.
+pub const MAX_FIELD_OF_VIEW_RAD: f32 = std::f32::consts::PI;
+
 impl RangeMeasurement {
+    /// A valid reading that is physically possible: marked valid by the sensor, a finite range in
+    /// (0, [`MAX_PLAUSIBLE_RANGE_M`]], a field of view that is finite and in [0, π] (0: not
+    /// stated).
     pub fn is_valid(&self) -> bool {
-        self.reading_type == READING_VALID_RANGE && self.range_m.is_finite() && self.range_m > 0.0
+        self.reading_type == READING_VALID_RANGE
+            && self.range_m.is_finite()
+            && self.range_m > 0.0
+            && self.range_m <= MAX_PLAUSIBLE_RANGE_M
+            && self.field_of_view_rad.is_finite()
+            && (0.0..=MAX_FIELD_OF_VIEW_RAD).contains(&self.field_of_view_rad)
     }
 }
 

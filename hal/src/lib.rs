@@ -18,6 +18,7 @@ pub mod can;
 pub mod clock;
 pub mod conformance;
 pub mod error;
+pub mod image;
 pub mod link;
 pub mod mavio;
 pub mod payload;

@@ -155,7 +155,7 @@ impl UdpServer {
         Ok(Self {
             sock,
             peer: None,
-            buf: Vec::with_capacity(2048),
+            buf: Vec::with_capacity(MAX_DATAGRAM),
             pos: 0,
         })
     }
@@ -164,6 +164,9 @@ impl UdpServer {
     }
 }
 
+/// The largest UDP payload (65 535 − 8-byte UDP header − 20-byte IPv4 header), bytes.
+pub const MAX_DATAGRAM: usize = 65_507;
+
 fn read_datagrams(
     buf: &mut Vec<u8>,
     pos: &mut usize,
@@ -171,17 +174,21 @@ fn read_datagrams(
     mut recv: impl FnMut(&mut [u8]) -> io::Result<usize>,
 ) -> io::Result<usize> {
     if *pos >= buf.len() {
-        let mut d = [0u8; 2048];
-        let n = match recv(&mut d) {
+        // room for the largest datagram UDP can carry: none is ever cut short
+        buf.resize(MAX_DATAGRAM, 0);
+        let n = match recv(&mut buf[..]) {
             Ok(n) => n,
             // an ICMP "port unreachable" from an earlier send: the peer is not up yet
             Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => {
-                return Err(io::ErrorKind::WouldBlock.into())
+                buf.clear();
+                return Err(io::ErrorKind::WouldBlock.into());
             }
-            Err(e) => return Err(e),
+            Err(e) => {
+                buf.clear();
+                return Err(e);
+            }
         };
-        buf.clear();
-        buf.extend_from_slice(&d[..n]);
+        buf.truncate(n);
         *pos = 0;
     }
     let n = out.len().min(buf.len() - *pos);
@@ -236,7 +243,7 @@ impl UdpClient {
             .map_err(|e| HalError::io(&what, &e))?;
         Ok(Self {
             sock,
-            buf: Vec::with_capacity(2048),
+            buf: Vec::with_capacity(MAX_DATAGRAM),
             pos: 0,
         })
     }

@@ -3,7 +3,6 @@
 //! tests (the same bytes a serial port or UDP socket would carry).
 
 pub use mavlink::dialects::ardupilotmega::MavMessage;
-use mavlink::error::MessageReadError;
 pub use mavlink::MavHeader;
 use std::collections::VecDeque;
 use std::io::{self, Read, Write};
@@ -73,13 +72,137 @@ pub fn pipe() -> (PipeEnd, PipeEnd) {
     )
 }
 
-/// Incremental MAVLink v1/v2 decoder over a byte source.
+/// Signing of MAVLink 2 frames (mavlink.io/en/guide/message_signing.html): a 32-byte key, our
+/// output signed, unsigned input rejected.
+pub type Signing = mavlink::SigningData;
+
+/// A signing configuration for `key` on link `link_id`: outgoing frames signed, unsigned input
+/// rejected (MAVLink 1 frames, which cannot be signed, too).
+pub fn signing(key: [u8; 32], link_id: u8) -> Signing {
+    mavlink::SigningData::from_config(mavlink::SigningConfig::new(key, link_id, true, false))
+}
+
+/// What stands at the start of a byte window.
+// returned by value once per frame: boxing the message would allocate per frame
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug)]
+pub enum FrameCheck {
+    /// A frame with a valid checksum (and signature, when signing is on) that parsed.
+    Valid {
+        header: MavHeader,
+        message: MavMessage,
+        len: usize,
+    },
+    /// A frame start whose checksum or payload does not decode.
+    Bad,
+    /// A frame that decodes but is unsigned or wrongly signed while signing is required.
+    Unsigned { len: usize },
+    /// More bytes are needed to tell.
+    Incomplete,
+    /// Not a frame start byte.
+    NotStart,
+}
+
+/// Length of the frame starting at `b[0]` from its header, or `None` when unknown yet.
+fn frame_len(b: &[u8]) -> Option<Result<usize, ()>> {
+    use mavlink::consts::{v2, CHECKSUM_SIZE, STX_SIZE};
+    match *b.first()? {
+        0xFE => Some(Ok(STX_SIZE + 5 + usize::from(*b.get(1)?) + CHECKSUM_SIZE)),
+        0xFD => {
+            let plen = usize::from(*b.get(1)?);
+            let iflags = *b.get(2)?;
+            if iflags & !v2::SUPPORTED_IFLAGS != 0 {
+                return Some(Err(()));
+            }
+            let header = v2::MIN_HEADER_SIZE
+                + if iflags & v2::IFLAG_SYSID32 != 0 {
+                    v2::SYSID32_EXTRA_HEADER_SIZE
+                } else {
+                    0
+                };
+            let sig = if iflags & v2::IFLAG_SIGNED != 0 {
+                v2::SIGNATURE_SIZE
+            } else {
+                0
+            };
+            Some(Ok(STX_SIZE + header + plen + CHECKSUM_SIZE + sig))
+        }
+        _ => Some(Err(())),
+    }
+}
+
+/// Checks the frame at the start of `b`: checksum, signature (with `signing`), payload.
+pub fn check_frame(b: &[u8], signing: Option<&Signing>) -> FrameCheck {
+    use mavlink::{MAVLinkV1MessageRaw, MAVLinkV2MessageRaw, MavlinkVersion, Message};
+    if !matches!(b.first(), Some(0xFD | 0xFE)) {
+        return FrameCheck::NotStart;
+    }
+    let len = match frame_len(b) {
+        None => return FrameCheck::Incomplete,
+        Some(Err(())) => return FrameCheck::Bad,
+        Some(Ok(n)) if n > b.len() => return FrameCheck::Incomplete,
+        Some(Ok(n)) => n,
+    };
+    let (header, parsed, signed_ok) = if b[0] == 0xFE {
+        let mut raw = MAVLinkV1MessageRaw::new();
+        raw.as_mut_slice()[..len].copy_from_slice(&b[..len]);
+        if !raw.has_valid_crc::<MavMessage>() {
+            return FrameCheck::Bad;
+        }
+        let header = MavHeader {
+            system_id: u32::from(raw.system_id()),
+            component_id: raw.component_id(),
+            sequence: raw.sequence(),
+        };
+        let id = u32::from(raw.message_id());
+        let parsed = MavMessage::parse(MavlinkVersion::V1, id, raw.payload());
+        // MAVLink 1 cannot be signed
+        (header, parsed, signing.is_none())
+    } else {
+        let mut raw = MAVLinkV2MessageRaw::new();
+        raw.as_mut_slice()[..len].copy_from_slice(&b[..len]);
+        if !raw.has_valid_crc::<MavMessage>() {
+            return FrameCheck::Bad;
+        }
+        let header = MavHeader {
+            system_id: raw.system_id(),
+            component_id: raw.component_id(),
+            sequence: raw.sequence(),
+        };
+        let id = raw.message_id();
+        let parsed = MavMessage::parse(MavlinkVersion::V2, id, raw.payload());
+        let ok = signing.is_none_or(|s| s.verify_signature(&raw));
+        (header, parsed, ok)
+    };
+    match parsed {
+        Ok(message) if signed_ok => FrameCheck::Valid {
+            header,
+            message,
+            len,
+        },
+        Ok(_) => FrameCheck::Unsigned { len },
+        Err(_) => FrameCheck::Bad,
+    }
+}
+
+/// Bytes read from the source at a time.
+const READ_CHUNK: usize = 4096;
+
+/// Incremental MAVLink v1/v2 decoder over a byte source: frames are found by their start byte
+/// and length, checked by their checksum (and signature), and everything else is counted.
 pub struct MavDecoder<R: Read> {
-    reader: mavlink::MavlinkReader<R>,
+    source: R,
+    buf: Vec<u8>,
+    start: usize,
+    signing: Option<Signing>,
     /// Messages decoded.
     pub decoded: u64,
-    /// Frames that were skipped because they could not be parsed (unknown id, bad payload).
+    /// Frames that did not decode (bad checksum, unknown id, bad payload).
     pub bad_frames: u64,
+    /// Bytes between frames (noise, a frame's remains after a bad checksum).
+    pub skipped_bytes: u64,
+    /// Frames rejected because signing is on and they were unsigned or wrongly signed.
+    pub unsigned_rejected: u64,
     /// The last I/O error other than "no data yet".
     pub last_io_error: Option<String>,
 }
@@ -87,27 +210,75 @@ pub struct MavDecoder<R: Read> {
 impl<R: Read> MavDecoder<R> {
     pub fn new(source: R) -> Self {
         Self {
-            reader: mavlink::MavlinkReader::new(source),
+            source,
+            buf: Vec::with_capacity(2 * READ_CHUNK),
+            start: 0,
+            signing: None,
             decoded: 0,
             bad_frames: 0,
+            skipped_bytes: 0,
+            unsigned_rejected: 0,
             last_io_error: None,
         }
     }
+
+    /// Accepts only frames signed with `signing`'s key from now on.
+    pub fn require_signing(&mut self, signing: Signing) {
+        self.signing = Some(signing);
+    }
+
     /// The next complete message, or `None` when the source has nothing more for now.
     pub fn poll(&mut self) -> Option<(MavHeader, MavMessage)> {
         loop {
-            match self.reader.read_any_message::<MavMessage>() {
-                Ok(m) => {
-                    self.decoded += 1;
-                    return Some(m);
+            while self.start < self.buf.len() {
+                match check_frame(&self.buf[self.start..], self.signing.as_ref()) {
+                    FrameCheck::Valid {
+                        header,
+                        message,
+                        len,
+                    } => {
+                        self.start += len;
+                        self.decoded += 1;
+                        return Some((header, message));
+                    }
+                    FrameCheck::Unsigned { len } => {
+                        self.start += len;
+                        self.unsigned_rejected += 1;
+                    }
+                    FrameCheck::Bad => {
+                        // resynchronise on the next start byte
+                        self.bad_frames += 1;
+                        self.start += 1;
+                        self.skipped_bytes += 1;
+                    }
+                    FrameCheck::NotStart => {
+                        self.start += 1;
+                        self.skipped_bytes += 1;
+                    }
+                    FrameCheck::Incomplete => break,
                 }
-                Err(MessageReadError::Parse(_)) => self.bad_frames += 1,
-                Err(MessageReadError::Io(e)) => {
+            }
+            // keep the unread tail at the front, then read more
+            if self.start > 0 {
+                self.buf.drain(..self.start);
+                self.start = 0;
+            }
+            let have = self.buf.len();
+            self.buf.resize(have + READ_CHUNK, 0);
+            match self.source.read(&mut self.buf[have..]) {
+                Ok(0) => {
+                    self.buf.truncate(have);
+                    return None;
+                }
+                Ok(n) => self.buf.truncate(have + n),
+                Err(e) => {
+                    self.buf.truncate(have);
                     if !matches!(
                         e.kind(),
                         io::ErrorKind::WouldBlock
                             | io::ErrorKind::UnexpectedEof
                             | io::ErrorKind::TimedOut
+                            | io::ErrorKind::Interrupted
                     ) {
                         self.last_io_error = Some(e.to_string());
                     }
@@ -116,17 +287,30 @@ impl<R: Read> MavDecoder<R> {
             }
         }
     }
+
     pub fn get_mut(&mut self) -> &mut R {
-        self.reader.get_mut()
+        &mut self.source
     }
 }
 
 /// MAVLink 2 encoder for one (system, component).
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub struct MavEncoder {
     pub system_id: u8,
     pub component_id: u8,
     seq: u8,
+    signing: Option<std::sync::Arc<Signing>>,
+}
+
+impl std::fmt::Debug for MavEncoder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MavEncoder")
+            .field("system_id", &self.system_id)
+            .field("component_id", &self.component_id)
+            .field("seq", &self.seq)
+            .field("signed", &self.signing.is_some())
+            .finish()
+    }
 }
 
 impl MavEncoder {
@@ -135,7 +319,18 @@ impl MavEncoder {
             system_id,
             component_id,
             seq: 0,
+            signing: None,
         }
+    }
+
+    /// Whether frames are signed.
+    pub fn signs(&self) -> bool {
+        self.signing.is_some()
+    }
+
+    /// Signs every frame from now on.
+    pub fn sign_with(&mut self, signing: std::sync::Arc<Signing>) {
+        self.signing = Some(signing);
     }
     /// Appends one MAVLink 2 frame to `out`.
     ///
@@ -148,7 +343,7 @@ impl MavEncoder {
             sequence: self.seq,
         };
         self.seq = self.seq.wrapping_add(1);
-        mavlink::write_v2_msg(out, h, msg)
+        mavlink::write_v2_msg_signed(out, h, msg, self.signing.as_deref())
             .map(|_| ())
             .map_err(|e| io::Error::other(e.to_string()))
     }
@@ -249,10 +444,13 @@ impl UdpLink {
 impl Read for UdpLink {
     fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
         if self.pos >= self.buf.len() {
-            let mut d = [0u8; 2048];
-            let n = self.sock.recv(&mut d)?;
-            self.buf.clear();
-            self.buf.extend_from_slice(&d[..n]);
+            // room for the largest datagram: none is cut short
+            self.buf.resize(crate::link::MAX_DATAGRAM, 0);
+            let n = self
+                .sock
+                .recv(&mut self.buf[..])
+                .inspect_err(|_| self.buf.clear())?;
+            self.buf.truncate(n);
             self.pos = 0;
         }
         let n = out.len().min(self.buf.len() - self.pos);
@@ -288,73 +486,166 @@ pub struct TlogStats {
     pub bad_frames: u64,
     /// Bytes skipped while resynchronising on a record start.
     pub skipped_bytes: u64,
+    /// Records whose time stamp jumped away and back (a corrupt stamp): given their
+    /// neighbour's time.
+    pub bad_timestamps: u64,
+    /// Jumps between consecutive records larger than [`TLOG_MAX_JUMP_US`] that persist (the
+    /// log was paused or two logs were joined), and the longest, µs.
+    pub gaps: u64,
+    pub longest_gap_us: u64,
 }
 
-/// Reads a whole tlog. Each record is an 8-byte big-endian time stamp and one MAVLink v1 or v2
-/// frame; a record that does not parse is counted, and the reader resynchronises on the next
-/// byte that starts a plausible record (time stamp within a day of the previous one, then a
-/// MAVLink start byte). Never panics on corrupt input.
-pub fn read_tlog(bytes: &[u8]) -> (Vec<TlogRecord>, TlogStats) {
-    const DAY_US: u64 = 86_400_000_000;
-    let mut out = Vec::new();
-    let mut st = TlogStats::default();
-    let mut i = 0usize;
-    let mut last_t: Option<u64> = None;
-    let frame_len = |b: &[u8]| -> Option<usize> {
-        match *b.first()? {
-            0xFD => {
-                let len = usize::from(*b.get(1)?);
-                let signed = b.get(2)? & 0x01 != 0;
-                Some(12 + len + if signed { 13 } else { 0 })
+/// Consecutive records more than this apart are a gap (or, if the next record comes back, a
+/// corrupt time stamp), µs.
+pub const TLOG_MAX_JUMP_US: u64 = 60_000_000;
+
+/// A valid frame after 8 stamp bytes at the start of `b`: (stamp, header, message, record
+/// length), `Err(true)` for a frame start that does not decode, `Err(false)` for no frame
+/// start, `Ok(None)` when more bytes are needed.
+fn record_at(b: &[u8]) -> Result<Option<TlogRecordLen>, bool> {
+    if b.len() < 9 {
+        return Ok(None);
+    }
+    let mut ts = [0u8; 8];
+    ts.copy_from_slice(&b[..8]);
+    match check_frame(&b[8..], None) {
+        FrameCheck::Valid {
+            header,
+            message,
+            len,
+        } => Ok(Some((
+            TlogRecord {
+                t_us: u64::from_be_bytes(ts),
+                header,
+                message,
+            },
+            8 + len,
+        ))),
+        FrameCheck::Incomplete => Ok(None),
+        FrameCheck::Bad | FrameCheck::Unsigned { .. } => Err(true),
+        FrameCheck::NotStart => Err(false),
+    }
+}
+
+type TlogRecordLen = (TlogRecord, usize);
+
+/// Streams the records of a tlog (8-byte big-endian time stamp, one MAVLink v1 or v2 frame) from
+/// any reader, holding only a read buffer and two records of look-ahead. A record is a stamp
+/// followed by a frame whose checksum holds; bytes that are not are counted and skipped. A time
+/// stamp that jumps more than [`TLOG_MAX_JUMP_US`] away from its neighbours and back is
+/// corrupt (its record keeps its neighbour's time); a jump that persists is a gap, counted.
+/// Never panics on corrupt input.
+pub struct TlogReader<R: Read> {
+    source: R,
+    buf: Vec<u8>,
+    start: usize,
+    eof: bool,
+    ahead: VecDeque<TlogRecord>,
+    last_t: Option<u64>,
+    pub stats: TlogStats,
+}
+
+impl<R: Read> TlogReader<R> {
+    pub fn new(source: R) -> Self {
+        Self {
+            source,
+            buf: Vec::with_capacity(2 * READ_CHUNK),
+            start: 0,
+            eof: false,
+            ahead: VecDeque::with_capacity(3),
+            last_t: None,
+            stats: TlogStats::default(),
+        }
+    }
+
+    /// The next framed record in the file, before the time-stamp check.
+    fn next_framed(&mut self) -> Option<TlogRecord> {
+        loop {
+            match record_at(&self.buf[self.start..]) {
+                Ok(Some((r, n))) => {
+                    self.start += n;
+                    return Some(r);
+                }
+                Err(bad) => {
+                    self.stats.bad_frames += u64::from(bad);
+                    self.stats.skipped_bytes += 1;
+                    self.start += 1;
+                    continue;
+                }
+                Ok(None) if self.eof => {
+                    // a record cut short at the end of the file
+                    let rest = &self.buf[self.start..];
+                    if rest.len() >= 9 && matches!(rest[8], 0xFD | 0xFE) {
+                        self.stats.bad_frames += 1;
+                    }
+                    self.stats.skipped_bytes += rest.len() as u64;
+                    self.start = self.buf.len();
+                    return None;
+                }
+                Ok(None) => {}
             }
-            0xFE => Some(8 + usize::from(*b.get(1)?)),
-            _ => None,
-        }
-    };
-    let plausible = |i: usize, last: Option<u64>| -> bool {
-        if i + 9 > bytes.len() {
-            return false;
-        }
-        let mut ts = [0u8; 8];
-        ts.copy_from_slice(&bytes[i..i + 8]);
-        let t = u64::from_be_bytes(ts);
-        matches!(bytes[i + 8], 0xFD | 0xFE) && last.is_none_or(|l| t.abs_diff(l) < DAY_US)
-    };
-    while i + 9 <= bytes.len() {
-        if !plausible(i, last_t) {
-            i += 1;
-            st.skipped_bytes += 1;
-            continue;
-        }
-        let mut ts = [0u8; 8];
-        ts.copy_from_slice(&bytes[i..i + 8]);
-        let t_us = u64::from_be_bytes(ts);
-        let f = &bytes[i + 8..];
-        let Some(n) = frame_len(f).filter(|n| *n <= f.len()) else {
-            st.bad_frames += 1;
-            break;
-        };
-        let mut dec = MavDecoder::new(&f[..n]);
-        match dec.poll() {
-            Some((header, message)) => {
-                st.records += 1;
-                last_t = Some(t_us);
-                out.push(TlogRecord {
-                    t_us,
-                    header,
-                    message,
-                });
-                i += 8 + n;
-            }
-            None => {
-                // not a valid frame here: count it and look for the next record start
-                st.bad_frames += 1;
-                i += 1;
+            self.buf.drain(..self.start);
+            self.start = 0;
+            let have = self.buf.len();
+            self.buf.resize(have + READ_CHUNK, 0);
+            match self.source.read(&mut self.buf[have..]) {
+                Ok(0) => {
+                    self.buf.truncate(have);
+                    self.eof = true;
+                }
+                Ok(n) => self.buf.truncate(have + n),
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => self.buf.truncate(have),
+                Err(_) => {
+                    self.buf.truncate(have);
+                    self.eof = true;
+                }
             }
         }
     }
-    st.skipped_bytes += (bytes.len() - i) as u64;
-    (out, st)
+}
+
+impl<R: Read> Iterator for TlogReader<R> {
+    type Item = TlogRecord;
+
+    fn next(&mut self) -> Option<TlogRecord> {
+        while self.ahead.len() < 3 {
+            match self.next_framed() {
+                Some(r) => self.ahead.push_back(r),
+                None => break,
+            }
+        }
+        let mut cur = self.ahead.pop_front()?;
+        let near = |a: u64, b: u64| a.abs_diff(b) <= TLOG_MAX_JUMP_US;
+        let next = self.ahead.front().map(|r| r.t_us);
+        let next2 = self.ahead.get(1).map(|r| r.t_us);
+        match (self.last_t, next) {
+            (Some(prev), Some(n)) if !near(cur.t_us, prev) && near(n, prev) => {
+                // away and back: a corrupt stamp
+                self.stats.bad_timestamps += 1;
+                cur.t_us = prev;
+            }
+            (None, Some(n)) if !near(cur.t_us, n) && next2.is_some_and(|n2| near(n, n2)) => {
+                // the first stamp disagrees with the two after it
+                self.stats.bad_timestamps += 1;
+                cur.t_us = n;
+            }
+            (Some(prev), _) if !near(cur.t_us, prev) => {
+                self.stats.gaps += 1;
+                self.stats.longest_gap_us = self.stats.longest_gap_us.max(cur.t_us.abs_diff(prev));
+            }
+            _ => {}
+        }
+        self.last_t = Some(cur.t_us);
+        self.stats.records += 1;
+        Some(cur)
+    }
+}
+
+/// Reads a whole tlog held in memory ([`TlogReader`] over the bytes).
+pub fn read_tlog(bytes: &[u8]) -> (Vec<TlogRecord>, TlogStats) {
+    let mut r = TlogReader::new(bytes);
+    let recs: Vec<TlogRecord> = r.by_ref().collect();
+    (recs, r.stats)
 }
 
 #[cfg(test)]
@@ -416,5 +707,42 @@ mod tlog_tests {
             .collect();
         let (r, _) = read_tlog(&junk);
         assert!(r.len() <= 1);
+    }
+
+    /// One flipped bit in the first time stamp costs that stamp, not the log; a stamp that
+    /// jumps away and back is corrected; a jump that persists is a gap, counted, not chained.
+    #[test]
+    fn corrupt_stamps_are_repaired_and_gaps_counted() {
+        let mut log = Vec::new();
+        for k in 0..20u64 {
+            log.extend(record(1_000_000 + k * 20_000, 0.1, k as u8));
+        }
+        log[0] ^= 0x40; // the first stamp's top byte
+        let (recs, st) = read_tlog(&log);
+        assert_eq!(recs.len(), 20, "{st:?}");
+        assert_eq!(st.bad_timestamps, 1);
+        assert_eq!(recs[0].t_us, recs[1].t_us);
+        let mut spike = Vec::new();
+        for k in 0..10u64 {
+            let t = if k == 4 {
+                9_000_000_000_000
+            } else {
+                1_000_000 + k * 20_000
+            };
+            spike.extend(record(t, 0.1, k as u8));
+        }
+        // 23 h later the log resumes
+        for k in 0..5u64 {
+            spike.extend(record(83_000_000_000 + k * 20_000, 0.2, k as u8));
+        }
+        let (recs, st) = read_tlog(&spike);
+        assert_eq!(recs.len(), 15);
+        assert_eq!(st.bad_timestamps, 1, "{st:?}");
+        assert_eq!(recs[4].t_us, recs[3].t_us);
+        assert_eq!(st.gaps, 1);
+        assert!(st.longest_gap_us > 80_000_000_000);
+        // streaming a reader gives the same as reading the bytes
+        let streamed: Vec<u64> = TlogReader::new(&spike[..]).map(|r| r.t_us).collect();
+        assert_eq!(streamed, recs.iter().map(|r| r.t_us).collect::<Vec<_>>());
     }
 }

@@ -54,6 +54,19 @@ pub struct SimAutopilot<R: Read, W: Write> {
 }
 
 impl<R: Read, W: Write> SimAutopilot<R, W> {
+    /// MAVLink 2 signing with `key` both ways (as ArduPilot with `SIGNING` set up): unsigned
+    /// frames from the companion are ignored, everything sent is signed.
+    pub fn sign_with(&mut self, key: [u8; 32]) {
+        self.dec.require_signing(vouch_hal::mavio::signing(key, 1));
+        self.enc
+            .sign_with(std::sync::Arc::new(vouch_hal::mavio::signing(key, 1)));
+    }
+
+    /// Frames from the companion rejected for want of a valid signature.
+    pub fn unsigned_rejected(&self) -> u64 {
+        self.dec.unsigned_rejected
+    }
+
     pub fn new(rx: R, tx: W, seed: u64, imu: ImuModel, alt: AltimeterModel) -> Self {
         Self {
             enc: MavEncoder::new(1, 1),

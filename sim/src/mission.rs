@@ -49,6 +49,18 @@ impl Waypoint {
     }
 }
 
+/// Slowest and fastest leg speed a mission may ask for, m/s.
+pub const MIN_SPEED_M_S: f64 = 0.1;
+pub const MAX_SPEED_M_S: f64 = 100.0;
+/// Highest waypoint above the ground, m.
+pub const MAX_ALT_M: f64 = 10_000.0;
+/// Farthest waypoint from the start, m.
+pub const MAX_DISTANCE_M: f64 = 100_000.0;
+/// Most waypoints in a mission.
+pub const MAX_WAYPOINTS: usize = 10_000;
+/// Longest mission simulated (at the legs' speeds), s; the lock-step flight stops at 1 h.
+pub const MAX_DURATION_S: f64 = 3000.0;
+
 /// A mission.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -212,22 +224,66 @@ impl Mission {
         Ok(m)
     }
 
+    /// The simulated time the mission needs at its legs' speeds (climbs, cruise, landing,
+    /// without acceleration), s.
+    pub fn duration_s(&self) -> f64 {
+        let mut prev = (0.0, 0.0, 0.0);
+        let mut t = 0.0;
+        for w in &self.waypoints {
+            let d =
+                ((w.n_m - prev.0).powi(2) + (w.e_m - prev.1).powi(2) + (w.alt_m - prev.2).powi(2))
+                    .sqrt();
+            t += d / w.speed_m_s;
+            prev = (w.n_m, w.e_m, w.alt_m);
+        }
+        t
+    }
+
     /// # Errors
-    /// An empty mission, a non-positive speed, a negative altitude.
+    /// An empty mission, a speed outside [`MIN_SPEED_M_S`, `MAX_SPEED_M_S`], an altitude outside
+    /// [0, `MAX_ALT_M`], a position beyond `MAX_DISTANCE_M`, a mission longer than
+    /// `MAX_DURATION_S` of flight.
     pub fn validate(&self) -> Result<(), String> {
         if self.waypoints.is_empty() {
             return Err("no waypoints".into());
         }
+        if self.waypoints.len() > MAX_WAYPOINTS {
+            return Err(format!(
+                "{} waypoints: at most {MAX_WAYPOINTS}",
+                self.waypoints.len()
+            ));
+        }
         for (i, w) in self.waypoints.iter().enumerate() {
-            if !(w.speed_m_s.is_finite() && w.speed_m_s > 0.0) {
-                return Err(format!("waypoint {i}: speed_m_s must be positive"));
+            if !(w.speed_m_s.is_finite() && (MIN_SPEED_M_S..=MAX_SPEED_M_S).contains(&w.speed_m_s))
+            {
+                return Err(format!(
+                    "waypoint {i}: speed_m_s must be between {MIN_SPEED_M_S} and {MAX_SPEED_M_S} m/s, got {}",
+                    w.speed_m_s
+                ));
             }
-            if !(w.alt_m.is_finite() && w.alt_m >= 0.0) {
-                return Err(format!("waypoint {i}: alt_m must be ≥ 0"));
+            if !(w.alt_m.is_finite() && (0.0..=MAX_ALT_M).contains(&w.alt_m)) {
+                return Err(format!(
+                    "waypoint {i}: alt_m must be between 0 and {MAX_ALT_M} m, got {}",
+                    w.alt_m
+                ));
             }
-            if !(w.n_m.is_finite() && w.e_m.is_finite()) {
-                return Err(format!("waypoint {i}: position not finite"));
+            if !(w.n_m.is_finite()
+                && w.e_m.is_finite()
+                && w.n_m.abs() <= MAX_DISTANCE_M
+                && w.e_m.abs() <= MAX_DISTANCE_M)
+            {
+                return Err(format!(
+                    "waypoint {i}: n_m, e_m must be within ±{MAX_DISTANCE_M} m, got {}, {}",
+                    w.n_m, w.e_m
+                ));
             }
+        }
+        let t = self.duration_s();
+        if t > MAX_DURATION_S {
+            return Err(format!(
+                "the mission needs {:.0} s of flight: at most {MAX_DURATION_S} s are simulated",
+                t
+            ));
         }
         Ok(())
     }

@@ -34,13 +34,12 @@ impl GroundTexture {
                 msg: "no such file".into(),
             });
         }
-        let image = imgcodecs::imread(path.as_os_str(), imgcodecs::IMREAD_GRAYSCALE)?;
-        if image.empty() {
-            return Err(SimError::Texture {
+        let image = vouch_hal::image::read(path, imgcodecs::IMREAD_GRAYSCALE).map_err(|e| {
+            SimError::Texture {
                 path: path.display().to_string(),
-                msg: "not a readable image".into(),
-            });
-        }
+                msg: e.to_string(),
+            }
+        })?;
         Ok(Self { image, m_per_px })
     }
 

@@ -58,6 +58,9 @@ pub struct TransportRow {
     pub socket_us_p99: f64,
 }
 
+/// The largest frame side benchmarked, px.
+const MAX_SIDE_PX: u32 = 8192;
+
 /// Why a transport benchmark could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum BenchError {
@@ -193,7 +196,21 @@ fn socket_latencies(n: usize, frames: usize, interval: Duration) -> Result<Vec<f
 /// Bad sizes, iceoryx2 or socket failures.
 pub fn run(a: &BenchArgs) -> Result<(), CliError> {
     let BenchWhat::Transport(t) = &a.what;
-    let interval = Duration::from_secs_f64(t.interval_ms.max(0.0) / 1000.0);
+    let interval = Duration::try_from_secs_f64(t.interval_ms / 1000.0)
+        .ok()
+        .filter(|_| t.interval_ms <= 10_000.0)
+        .ok_or_else(|| {
+            CliError::usage(format!(
+                "--interval-ms must be between 0 and 10000 ms, got {}",
+                t.interval_ms
+            ))
+        })?;
+    if !(1..=100_000).contains(&t.frames) {
+        return Err(CliError::usage(format!(
+            "--frames must be between 1 and 100000, got {}",
+            t.frames
+        )));
+    }
     let mut rows = Vec::new();
     for s in t.sizes.split(',') {
         let (w, h) = s
@@ -202,6 +219,11 @@ pub fn run(a: &BenchArgs) -> Result<(), CliError> {
             .and_then(|(w, h)| Some((w.parse::<u32>().ok()?, h.parse::<u32>().ok()?)))
             .filter(|(w, h)| *w > 0 && *h > 0)
             .ok_or_else(|| CliError::usage(format!("--sizes: '{s}' is not WxH")))?;
+        if w > MAX_SIDE_PX || h > MAX_SIDE_PX {
+            return Err(CliError::usage(format!(
+                "--sizes: {w}×{h} is beyond {MAX_SIDE_PX} px a side (8K is 7680×4320)"
+            )));
+        }
         let n = (w as usize) * (h as usize);
         eprintln!(
             "transport {w}×{h} ({:.1} MB): {} frames each…",

@@ -61,21 +61,8 @@ fn pick(v: &[f64], i: usize) -> f64 {
 /// # Errors
 /// Missing file, unreadable or undecodable image.
 pub fn read_image(p: &Path) -> Result<Mat, CliError> {
-    if !p.exists() {
-        return Err(CliError::failed(format!(
-            "image {}: no such file",
-            p.display()
-        )));
-    }
-    let m = imgcodecs::imread(p.as_os_str(), imgcodecs::IMREAD_COLOR)
-        .map_err(|e| CliError::failed(format!("image {}: {e}", p.display())))?;
-    if m.empty() {
-        return Err(CliError::failed(format!(
-            "image {}: not a decodable image",
-            p.display()
-        )));
-    }
-    Ok(m)
+    vouch_hal::image::read(p, imgcodecs::IMREAD_COLOR)
+        .map_err(|e| CliError::failed(format!("image {e}")))
 }
 
 /// # Errors
@@ -87,9 +74,9 @@ pub fn run(a: &PairArgs) -> Result<(), CliError> {
     };
     super::apply_overrides(&mut cfg, a.detector, a.model);
     if let Some(f) = a.focal_px {
-        if !(f.is_finite() && f > 0.0) {
+        if !(f.is_finite() && (1.0..=1.0e6).contains(&f)) {
             return Err(CliError::usage(format!(
-                "--focal-px must be positive, got {f}"
+                "--focal-px must be between 1 and 1e6 px, got {f}"
             )));
         }
         cfg.camera.focal_px = Some(f);
@@ -98,9 +85,21 @@ pub fn run(a: &PairArgs) -> Result<(), CliError> {
     }
     let alt_b = a.altitude_b_m.unwrap_or(a.altitude_m);
     for v in [a.altitude_m, alt_b] {
-        if !(v.is_finite() && v > 0.0) {
+        if !(v.is_finite() && v > 0.0 && v <= crate::core::model::MAX_DEPTH_M) {
             return Err(CliError::usage(format!(
-                "altitude must be positive, got {v}"
+                "altitude must be in (0, {}] m, got {v}",
+                crate::core::model::MAX_DEPTH_M
+            )));
+        }
+    }
+    for (name, v) in [
+        ("--roll-deg", &a.roll_deg),
+        ("--pitch-deg", &a.pitch_deg),
+        ("--yaw-deg", &a.yaw_deg),
+    ] {
+        if let Some(x) = v.iter().find(|x| !(x.is_finite() && x.abs() <= 360.0)) {
+            return Err(CliError::usage(format!(
+                "{name} must be finite degrees within ±360, got {x}"
             )));
         }
     }

@@ -12,7 +12,7 @@ use mavlink::Message;
 use serde_json::json;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use vouch_hal::mavio::{read_tlog, ByteQueue, MavEncoder};
+use vouch_hal::mavio::{ByteQueue, MavEncoder, TlogReader};
 
 #[derive(Args, Debug)]
 pub struct ReplayArgs {
@@ -50,6 +50,23 @@ pub struct ReplayArgs {
     pub texture: Option<PathBuf>,
     #[arg(long, default_value_t = 0.005)]
     pub texture_m_per_px: f64,
+    /// Paced replay: a pause in the log longer than this is shortened to it, s (a log of two
+    /// sessions does not sleep for the hours between them; the gaps are reported).
+    #[arg(long, default_value_t = 2.0)]
+    pub max_gap_s: f64,
+}
+
+/// Longest interpolation between two logged track samples, µs (a longer gap is no track).
+const MAX_TRACK_GAP_US: u64 = 2_000_000;
+/// A frame clock further behind the log than this jumps forward (a gap in the log), µs.
+const MAX_FRAME_LAG_US: u64 = 5_000_000;
+
+fn tlog_reader(
+    path: &std::path::Path,
+) -> Result<TlogReader<std::io::BufReader<std::fs::File>>, CliError> {
+    let f = std::fs::File::open(path)
+        .map_err(|e| CliError::failed(format!("tlog {}: {e}", path.display())))?;
+    Ok(TlogReader::new(std::io::BufReader::new(f)))
 }
 
 /// A logged LOCAL_POSITION_NED sample on the log's clock.
@@ -65,6 +82,9 @@ fn track_at(track: &[TrackSample], t: u64) -> Option<[f64; 3]> {
         return None;
     }
     let (a, b) = (track[i - 1], track[i]);
+    if b.t_us - a.t_us > MAX_TRACK_GAP_US {
+        return None;
+    }
     let f = (t - a.t_us) as f64 / (b.t_us - a.t_us).max(1) as f64;
     Some([0, 1, 2].map(|k| a.ned[k] + f * (b.ned[k] - a.ned[k])))
 }
@@ -89,46 +109,63 @@ struct ReplayVo {
 /// # Errors
 /// Missing or unreadable file.
 pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
-    let bytes = std::fs::read(&a.tlog)
-        .map_err(|e| CliError::failed(format!("tlog {}: {e}", a.tlog.display())))?;
-    let (recs, st) = read_tlog(&bytes);
-    let mut counts: BTreeMap<&'static str, u64> = BTreeMap::new();
-    for r in &recs {
-        *counts.entry(r.message.message_name()).or_default() += 1;
+    if !(a.max_gap_s.is_finite() && (0.0..=3600.0).contains(&a.max_gap_s)) {
+        return Err(CliError::usage(format!(
+            "--max-gap-s must be between 0 and 3600 s, got {}",
+            a.max_gap_s
+        )));
     }
-    let track: Vec<TrackSample> = recs
-        .iter()
-        .filter_map(|r| match &r.message {
-            mavlink::dialects::ardupilotmega::MavMessage::LOCAL_POSITION_NED(p) => {
-                Some(TrackSample {
+    let bytes = std::fs::metadata(&a.tlog)
+        .map_err(|e| CliError::failed(format!("tlog {}: {e}", a.tlog.display())))?
+        .len();
+    let mut vo = if a.render || a.frames.is_some() {
+        // a first pass over the log for the track the frames are taken along
+        let mut track = Vec::new();
+        let mut t0 = None;
+        for r in tlog_reader(&a.tlog)? {
+            t0.get_or_insert(r.t_us);
+            if let mavlink::dialects::ardupilotmega::MavMessage::LOCAL_POSITION_NED(p) = &r.message
+            {
+                track.push(TrackSample {
                     t_us: r.t_us,
                     ned: [f64::from(p.x), f64::from(p.y), f64::from(p.z)],
-                })
+                });
             }
-            _ => None,
-        })
-        .collect();
-    let t0 = recs.first().map_or(0, |r| r.t_us);
-    let mut vo = if a.render || a.frames.is_some() {
-        Some(replay_vo(a, &track, t0)?)
+        }
+        Some((
+            replay_vo(a, &track, t0.unwrap_or(0))?,
+            track,
+            t0.unwrap_or(0),
+        ))
     } else {
         None
     };
-    // feed everything through the bridge on the log's own clock
+    let mut counts: BTreeMap<&'static str, u64> = BTreeMap::new();
+    // feed everything through the bridge on the log's own clock, streaming the log
     let (rx, tx) = (ByteQueue::default(), ByteQueue::default());
     let mut feed = rx.clone();
     let mut bridge = Bridge::new(rx, tx);
     let started = std::time::Instant::now();
     let mut attitude_ok = 0u64;
+    // from the autopilot's first HEARTBEAT on (before it, nothing is trusted)
+    let (mut locked_records, mut locked_attitude_ok) = (0u64, 0u64);
     let mut reencode_errors = 0u64;
-    for r in &recs {
+    let max_gap_us = (a.max_gap_s * 1e6) as u64;
+    let (mut t0, mut last_t, mut skipped_us) = (None, 0u64, 0u64);
+    let mut reader = tlog_reader(&a.tlog)?;
+    for r in reader.by_ref() {
+        *counts.entry(r.message.message_name()).or_default() += 1;
+        let t0 = *t0.get_or_insert(r.t_us);
         let t = r.t_us.saturating_sub(t0);
         if !a.as_fast_as_possible {
-            let due = std::time::Duration::from_micros(t);
+            // a long pause in the log is shortened to --max-gap-s
+            skipped_us += t.saturating_sub(last_t).saturating_sub(max_gap_us);
+            let due = std::time::Duration::from_micros(t.saturating_sub(skipped_us));
             if let Some(wait) = due.checked_sub(started.elapsed()) {
                 std::thread::sleep(wait);
             }
         }
+        last_t = last_t.max(t);
         let mut enc = MavEncoder::new(r.header.system_id as u8, r.header.component_id);
         if let Err(e) = enc.encode(&r.message, &mut feed) {
             reencode_errors += 1;
@@ -138,30 +175,54 @@ pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
             );
         }
         bridge.receive(t);
-        if bridge.attitude_at(t).is_ok() {
-            attitude_ok += 1;
+        let has_attitude = bridge.attitude_at(t).is_ok();
+        attitude_ok += u64::from(has_attitude);
+        if bridge.target().is_some() {
+            locked_records += 1;
+            locked_attitude_ok += u64::from(has_attitude);
         }
-        if let Some(v) = vo.as_mut() {
+        if let Some((v, track, log_t0)) = vo.as_mut() {
+            // across a gap in the log the frame clock jumps forward (no frames there)
+            if v.next_us + MAX_FRAME_LAG_US < t {
+                let behind = t - MAX_FRAME_LAG_US - v.next_us;
+                let n = behind / v.period_us;
+                v.next_us += n * v.period_us;
+                v.seq += n;
+            }
             // a frame is processed once the log is 200 ms past it (attitude on both sides)
             while v.next_us + 200_000 <= t {
-                v.frame(&bridge, &track, t0)?;
+                v.frame(&bridge, track, *log_t0)?;
             }
         }
     }
-    let vo_json = vo.map(|v| v.summary());
-    let duration_s = recs
-        .last()
-        .map_or(0.0, |r| (r.t_us.saturating_sub(t0)) as f64 * 1e-6);
+    let st = reader.stats.clone();
+    if st.records == 0 {
+        return Err(CliError::failed(format!(
+            "{}: no MAVLink records in {bytes} bytes ({} bad frames, {} bytes skipped): is it a tlog?",
+            a.tlog.display(),
+            st.bad_frames,
+            st.skipped_bytes
+        )));
+    }
+    let records = st.records;
+    let vo_json = vo.map(|(v, _, _)| v.summary());
+    let duration_s = last_t as f64 * 1e-6;
     let j = json!({
         "tlog": a.tlog.display().to_string(),
-        "bytes": bytes.len(),
+        "bytes": bytes,
         "messages": st.records,
         "bad_frames": st.bad_frames,
         "skipped_bytes": st.skipped_bytes,
+        "bad_timestamps": st.bad_timestamps,
+        "gaps": st.gaps,
+        "longest_gap_s": st.longest_gap_us as f64 * 1e-6,
+        "paced_time_skipped_s": skipped_us as f64 * 1e-6,
         "duration_s": duration_s,
         "counts": counts,
         "bridge": bridge.stats,
-        "attitude_available_fraction": if recs.is_empty() { f64::NAN } else { attitude_ok as f64 / recs.len() as f64 },
+        "attitude_available_fraction": attitude_ok as f64 / records as f64,
+        "autopilot": bridge.target().map(|(s, c)| json!({"system_id": s, "component_id": c})),
+        "attitude_available_fraction_after_lock": if locked_records > 0 { locked_attitude_ok as f64 / locked_records as f64 } else { f64::NAN },
         "reencode_errors": reencode_errors,
         "vo": vo_json,
     });
@@ -188,8 +249,23 @@ fn replay_vo(a: &ReplayArgs, track: &[TrackSample], t0: u64) -> Result<ReplayVo,
             "the log has no LOCAL_POSITION_NED track to replay frames along",
         ));
     }
-    if !(a.fps > 0.0 && a.height_m > 0.0) {
-        return Err(CliError::usage("--fps and --height-m must be positive"));
+    if !(a.fps.is_finite() && a.fps > 0.0 && a.fps <= 1000.0) {
+        return Err(CliError::usage(format!(
+            "--fps must be in (0, 1000] Hz, got {}",
+            a.fps
+        )));
+    }
+    if !(a.height_m.is_finite() && a.height_m > 0.0 && a.height_m <= 1.0e4) {
+        return Err(CliError::usage(format!(
+            "--height-m must be in (0, 10000] m, got {}",
+            a.height_m
+        )));
+    }
+    if !(a.texture_m_per_px.is_finite() && (1e-4..=100.0).contains(&a.texture_m_per_px)) {
+        return Err(CliError::usage(format!(
+            "--texture-m-per-px must be between 0.0001 and 100 m, got {}",
+            a.texture_m_per_px
+        )));
     }
     let mut cfg = match &a.config {
         Some(p) => crate::config::Config::load(p).map_err(|e| CliError::usage(e.to_string()))?,

@@ -65,6 +65,9 @@ pub struct RunArgs {
     pub out: Option<PathBuf>,
 }
 
+/// The longest `--duration-s` (a year), s.
+pub const MAX_DURATION_S: f64 = 3.2e7;
+
 /// The end-of-run summary.
 #[derive(Debug, Default, Serialize)]
 pub struct RunSummary {
@@ -83,6 +86,55 @@ pub struct RunSummary {
     pub rss_end_kib: Option<u64>,
     pub rss_max_kib: Option<u64>,
     pub errors: Vec<String>,
+    /// What kept the run from producing poses, or what the autopilot did not send.
+    pub warnings: Vec<String>,
+}
+
+/// The run's warnings: no autopilot heard, no attitude or range, frames without poses.
+fn warnings(s: &RunSummary) -> Vec<String> {
+    let mut w = Vec::new();
+    if let Some(b) = &s.bridge_role {
+        let st = &b.stats;
+        if st.heartbeats == 0 {
+            w.push(format!(
+                "no HEARTBEAT on link {}: is the autopilot connected and sending MAVLink 2?",
+                s.link
+            ));
+        } else if b.locked_autopilot.is_none() {
+            w.push(
+                "HEARTBEATs heard, none from an autopilot: set companion.autopilot_system_id"
+                    .into(),
+            );
+        }
+        if st.attitude + st.attitude_quaternion == 0 {
+            w.push("no ATTITUDE from the autopilot: the stream request (SET_MESSAGE_INTERVAL 30) was not answered".into());
+        }
+        if st.distance_sensor + st.rangefinder == 0 && b.can_range_readings == 0 {
+            w.push("no rangefinder: no DISTANCE_SENSOR or RANGEFINDER from the autopilot (RNGFND1_TYPE, orientation 25 = down) and no companion.rangefinder".into());
+        }
+        if st.unsigned_rejected > 0 {
+            w.push(format!(
+                "{} unsigned or wrongly signed MAVLink frames rejected (companion.signing_key)",
+                st.unsigned_rejected
+            ));
+        }
+    }
+    if let Some(e) = &s.estimator_role {
+        let c = &e.counts;
+        if c.frames > 0 && c.poses == 0 {
+            w.push(format!(
+                "{} frames, no pose: {} with stale attitude, {} with stale altitude, {} without an estimate",
+                c.frames, c.stale_attitude, c.stale_altitude, c.no_estimate
+            ));
+        }
+        if c.poses_rejected > 0 {
+            w.push(format!(
+                "{} poses not sent (not finite or out of bounds)",
+                c.poses_rejected
+            ));
+        }
+    }
+    w
 }
 
 /// What the simulated autopilot received, against the truth at each pose's capture time.
@@ -299,9 +351,41 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
             }
             _ => None,
         };
-    let deadline = a
-        .duration_s
-        .map(|s| started + Duration::from_secs_f64(s.max(0.0)));
+    let c = &cfg.companion;
+    let trust =
+        crate::mavlink::bridge::BridgeConfig {
+            autopilot: match (c.autopilot_system_id, c.autopilot_component_id) {
+                (Some(s), comp) => Some((s, comp.unwrap_or(1))),
+                (None, Some(_)) => {
+                    return Err(CliError::usage(format!(
+                "companion.autopilot_component_id ({where_}) needs companion.autopilot_system_id"
+            )))
+                }
+                (None, None) => None,
+            },
+            rangefinder_component: c.rangefinder_component_id,
+            max_range_m: c.max_range_m,
+            signing_key: match &c.signing_key {
+                Some(k) => Some(crate::config::signing_key(k).map_err(|m| {
+                    CliError::usage(format!("companion.signing_key ({where_}): {m}"))
+                })?),
+                None => None,
+            },
+        };
+    let deadline = match a.duration_s {
+        None => None,
+        Some(s) => Some(
+            started
+                + Duration::try_from_secs_f64(s)
+                    .ok()
+                    .filter(|_| s <= MAX_DURATION_S)
+                    .ok_or_else(|| {
+                        CliError::usage(format!(
+                            "--duration-s must be between 0 and {MAX_DURATION_S} s, got {s}"
+                        ))
+                    })?,
+        ),
+    };
     std::thread::scope(|sc| {
         let est = matches!(a.role, Role::All | Role::Estimator).then(|| {
             let (ipc, cfg, stop) = (ipc.clone(), cfg.clone(), stop.clone());
@@ -315,6 +399,7 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
                 output: out,
                 can_range,
                 health_period_ms: period,
+                trust: trust.clone(),
             };
             sc.spawn(move || bridge::run(&ipc, setup, &stop, &MonotonicClock))
         });
@@ -360,6 +445,7 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
         summary.bridge_role = take(&mut errs, "bridge", br.map(|h| h.join()));
         summary.estimator_role = take(&mut errs, "estimator", est.map(|h| h.join()));
         summary.errors = errs;
+        summary.warnings = warnings(&summary);
     });
     summary.rss_end_kib = rss_kib();
     summary.world = world.map(|w| WorldSummary::of(w.finish()));
@@ -406,6 +492,9 @@ fn print_summary(s: &RunSummary) {
         "vouch run: {:.1} s, link {}, camera {}",
         s.wall_s, s.link, s.camera
     );
+    for w in &s.warnings {
+        eprintln!("  warning: {w}");
+    }
     if let Some(c) = &s.camera_role {
         eprintln!(
             "  camera: {} frames ({}×{}), {} bad, {} timeouts",

@@ -124,16 +124,27 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
     super::apply_overrides(&mut cfg, a.detector, a.model);
     let mission = Mission::from_arg(&a.mission).map_err(|e| CliError::usage(e.to_string()))?;
     let lighting = a.lighting;
-    if !(a.texture_m_per_px > 0.0 && a.texture_m_per_px.is_finite()) {
-        return Err(CliError::usage("--texture-m-per-px must be positive"));
-    }
-    if !(a.imu_rate_hz > 0.0 && a.alt_rate_hz > 0.0 && a.sensor_latency_ms.is_finite()) {
-        return Err(CliError::usage(
-            "--imu-rate-hz and --alt-rate-hz must be positive, --sensor-latency-ms finite",
-        ));
-    }
-    if a.blur_px < 0.0 || !a.blur_px.is_finite() {
-        return Err(CliError::usage("--blur-px must be ≥ 0"));
+    for (flag, v, lo, hi, unit) in [
+        ("--texture-m-per-px", a.texture_m_per_px, 1e-4, 100.0, " m"),
+        ("--fps", a.fps, 0.01, crate::sitl::MAX_FPS, " Hz"),
+        ("--imu-rate-hz", a.imu_rate_hz, 0.1, 10_000.0, " Hz"),
+        ("--alt-rate-hz", a.alt_rate_hz, 0.1, 10_000.0, " Hz"),
+        (
+            "--sensor-latency-ms",
+            a.sensor_latency_ms,
+            0.0,
+            10_000.0,
+            " ms",
+        ),
+        ("--blur-px", a.blur_px, 0.0, 50.0, " px"),
+        ("--gust-m-s2", a.gust_m_s2, 0.0, 50.0, " m/s²"),
+        ("--snr-db", a.snr_db.unwrap_or(20.0), -20.0, 120.0, " dB"),
+    ] {
+        if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            return Err(CliError::usage(format!(
+                "{flag} must be between {lo} and {hi}{unit}, got {v}"
+            )));
+        }
     }
     let texture = match &a.texture {
         Some(p) => TextureSpec::File {
@@ -199,6 +210,7 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
         }
     };
     let out = sitl::run(&s, &mut progress).map_err(|e| CliError::failed(e.to_string()))?;
+    let complete = out.mission_complete;
     let sum = sitl::summarize(&out);
     let k = s.config.uncertainty.coverage_k;
     let csv = a.out.join("trajectory.csv");
@@ -274,6 +286,12 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
             sj.display(),
             png.display()
         );
+    }
+    if !complete {
+        return Err(CliError::failed(format!(
+            "the mission was not finished: cut at {} s of simulated time (the results are of the part flown)",
+            crate::sitl::MAX_MISSION_US / 1_000_000
+        )));
     }
     Ok(())
 }

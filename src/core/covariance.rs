@@ -90,14 +90,29 @@ impl Cov2 {
     pub fn triple(&self) -> [f64; 3] {
         [self.m[(0, 0)], self.m[(1, 1)], self.m[(0, 1)]]
     }
+    /// Clips to PSD: negative variances to 0, |cov| to σn·σe. Not-finite entries stay as
+    /// they are (they are rejected where a covariance leaves the estimator, never clamped).
     fn clip_psd(&mut self) {
         let a = self.m[(0, 0)].max(0.0);
         let d = self.m[(1, 1)].max(0.0);
         let lim = (a * d).sqrt();
-        let b = self.m[(0, 1)].clamp(-lim, lim);
+        let b = self.m[(0, 1)];
+        let b = if lim.is_finite() && b.is_finite() {
+            b.clamp(-lim, lim)
+        } else {
+            b
+        };
         self.m = Matrix2::new(a, b, b, d);
     }
+
+    /// Every entry is finite.
+    pub fn is_finite(&self) -> bool {
+        self.m.iter().all(|v| v.is_finite())
+    }
     fn check(&self) {
+        if !self.is_finite() {
+            return; // rejected where it leaves the estimator
+        }
         debug_assert!(
             (self.m[(0, 1)] - self.m[(1, 0)]).abs() <= 1e-9 * (1.0 + self.m.abs().max()),
             "covariance not symmetric: {:?}",

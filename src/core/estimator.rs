@@ -140,10 +140,16 @@ impl Estimator {
             mount: &c.mount,
             uncertainty: &c.uncertainty,
         };
-        match c.model {
+        let step = match c.model {
             ModelKind::Nadir => nadir::step(&input),
             ModelKind::Attitude => attitude::step(&input),
+        }?;
+        // absurd inputs that passed every range check can still overflow: state nothing
+        let d = step.displacement_ne_m;
+        if !(d.x.is_finite() && d.y.is_finite() && step.terms.displacement_cov().is_finite()) {
+            return Err(NoEstimate::NotFinite);
         }
+        Ok(step)
     }
 
     /// One step; the estimate is stamped with the later frame's capture time.

@@ -13,14 +13,24 @@ pub struct FrameInput {
     pub depth_m: f64,
 }
 
+/// The deepest depth (height above the ground) a frame may have, m.
+pub const MAX_DEPTH_M: f64 = 1.0e5;
+
 impl FrameInput {
+    /// Finite sensors inside their physical range: depth in (0, [`MAX_DEPTH_M`]], |roll| ≤ π,
+    /// |pitch| ≤ π/2, |yaw| ≤ 2π.
     pub fn is_valid(&self) -> bool {
+        use std::f64::consts::{FRAC_PI_2, PI};
         let a = &self.attitude;
         self.depth_m.is_finite()
             && self.depth_m > 0.0
+            && self.depth_m <= MAX_DEPTH_M
             && a.roll_rad.is_finite()
             && a.pitch_rad.is_finite()
             && a.yaw_rad.is_finite()
+            && a.roll_rad.abs() <= PI + 1e-9
+            && a.pitch_rad.abs() <= FRAC_PI_2 + 1e-9
+            && a.yaw_rad.abs() <= 2.0 * PI + 1e-9
     }
 }
 

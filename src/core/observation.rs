@@ -30,8 +30,11 @@ pub enum NoEstimate {
     DegenerateHomography,
     /// A keypoint ray does not reach the ground (attitude beyond the horizon).
     RayMissesGround,
-    /// Altitude or attitude missing or not finite.
+    /// Altitude or attitude missing, not finite, or outside its physical range.
     InvalidSensorInput,
+    /// The model's displacement or covariance came out not finite or absurd (inputs at the
+    /// edge of what floating point holds): nothing is stated.
+    NotFinite,
 }
 
 impl NoEstimate {
@@ -48,6 +51,7 @@ impl NoEstimate {
             NoEstimate::DegenerateHomography => "degenerate_homography",
             NoEstimate::RayMissesGround => "ray_misses_ground",
             NoEstimate::InvalidSensorInput => "invalid_sensor_input",
+            NoEstimate::NotFinite => "not_finite",
         }
     }
 }

@@ -1,8 +1,6 @@
 //! Dataset readers: the SUBVO layout (an image folder, a ground-truth CSV, an OpenCV
 //! FileStorage calibration) and the calibration check every dataset's camera goes through.
 
-use opencv::core::{self as cvcore};
-use opencv::prelude::*;
 use std::path::{Path, PathBuf};
 
 /// Dataset problems.
@@ -38,26 +36,31 @@ impl Calibration {
         if !path.exists() {
             return Err(bad(path, "no such file"));
         }
-        let fs =
-            cvcore::FileStorage::new(path.as_os_str(), cvcore::FileStorage_Mode::READ as i32, "")?;
-        let km = fs.get("camera_matrix")?.mat()?;
-        if km.rows() != 3 || km.cols() != 3 {
+        let len = std::fs::metadata(path)
+            .map_err(|e| bad(path, e.to_string()))?
+            .len();
+        if len > MAX_CALIBRATION_BYTES {
             return Err(bad(
                 path,
-                format!("camera_matrix is {}×{}, expected 3×3", km.rows(), km.cols()),
+                format!("{len} bytes: a calibration file is at most {MAX_CALIBRATION_BYTES}"),
+            ));
+        }
+        let bytes = std::fs::read(path).map_err(|e| bad(path, e.to_string()))?;
+        let text = String::from_utf8_lossy(&bytes);
+        let k9 = yaml_matrix(path, &text, "camera_matrix", 9)?;
+        if k9.len() != 9 {
+            return Err(bad(
+                path,
+                format!("camera_matrix has {} elements, expected 3×3", k9.len()),
             ));
         }
         let mut k = [[0.0; 3]; 3];
         for (r, row) in k.iter_mut().enumerate() {
             for (c, v) in row.iter_mut().enumerate() {
-                *v = *km.at_2d::<f64>(r as i32, c as i32)?;
+                *v = k9[3 * r + c];
             }
         }
-        let dm = fs.get("dist_coeff")?.mat()?;
-        let mut dist = Vec::new();
-        for i in 0..dm.total() as i32 {
-            dist.push(*dm.at::<f64>(i)?);
-        }
+        let dist = yaml_matrix(path, &text, "dist_coeff", 14)?;
         Ok(Self { k, dist })
     }
 
@@ -100,6 +103,83 @@ impl Calibration {
     }
 }
 
+/// The largest calibration file read, bytes.
+pub const MAX_CALIBRATION_BYTES: u64 = 1 << 20;
+
+/// The elements of the `opencv-matrix` `name` (row-major) of an OpenCV FileStorage YAML text,
+/// read by a Rust YAML parser (OpenCV 4.6's own hangs on some malformed files: found by
+/// `tests/fuzz.rs`), its declared size checked against `max_elems` before anything is taken
+/// from it.
+fn yaml_matrix(
+    path: &Path,
+    text: &str,
+    name: &str,
+    max_elems: usize,
+) -> Result<Vec<f64>, DatasetError> {
+    use yaml_rust2::{Yaml, YamlLoader};
+    if text.trim_start().starts_with('<') {
+        return Err(bad(
+            path,
+            "an XML FileStorage file: vouch reads the YAML form (cv::FileStorage writes either; save as .yaml)",
+        ));
+    }
+    // OpenCV writes a `%YAML:1.0` directive that YAML itself spells `%YAML 1.0`
+    let body: String = text
+        .lines()
+        .filter(|l| !l.trim_start().starts_with("%YAML"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let docs = YamlLoader::load_from_str(&body)
+        .map_err(|e| bad(path, format!("not an OpenCV FileStorage YAML file: {e}")))?;
+    let node = docs
+        .first()
+        .map(|d| &d[name])
+        .filter(|n| !n.is_badvalue())
+        .ok_or_else(|| {
+            bad(
+                path,
+                format!("no {name} (an opencv-matrix with rows, cols, dt, data)"),
+            )
+        })?;
+    let int = |k: &str| -> Result<i64, DatasetError> {
+        node[k]
+            .as_i64()
+            .ok_or_else(|| bad(path, format!("{name}.{k} is not an integer")))
+    };
+    let (rows, cols) = (int("rows")?, int("cols")?);
+    let n = usize::try_from(rows.saturating_mul(cols)).unwrap_or(0);
+    if rows < 1 || cols < 1 || n > max_elems {
+        return Err(bad(
+            path,
+            format!("{name} is {rows}×{cols}: at most {max_elems} elements are expected"),
+        ));
+    }
+    let data = node["data"]
+        .as_vec()
+        .filter(|d| d.len() == n)
+        .ok_or_else(|| {
+            bad(
+                path,
+                format!("{name}.data does not hold {rows}×{cols} = {n} numbers"),
+            )
+        })?;
+    data.iter()
+        .enumerate()
+        .map(|(i, v)| {
+            let x = match v {
+                Yaml::Real(s) => s.parse::<f64>().ok(),
+                Yaml::Integer(k) => Some(*k as f64),
+                _ => None,
+            };
+            match x {
+                Some(x) if x.is_finite() => Ok(x),
+                Some(x) => Err(bad(path, format!("{name}.data[{i}] is {x}"))),
+                None => Err(bad(path, format!("{name}.data[{i}] is not a number"))),
+            }
+        })
+        .collect()
+}
+
 /// Nominal pinhole camera matrix from a horizontal field of view, principal point at the centre.
 pub fn nominal_k(w: u32, h: u32, hfov_deg: f64) -> [[f64; 3]; 3] {
     let f = f64::from(w) / 2.0 / (hfov_deg.to_radians() / 2.0).tan();
@@ -109,6 +189,9 @@ pub fn nominal_k(w: u32, h: u32, hfov_deg: f64) -> [[f64; 3]; 3] {
         [0.0, 0.0, 1.0],
     ]
 }
+
+/// A ground-truth coordinate beyond this is not a position, m.
+pub const MAX_GT_M: f64 = 1.0e6;
 
 /// Ground-truth CSV layout.
 #[derive(Clone, Debug, PartialEq)]
@@ -130,6 +213,47 @@ impl Default for GtFormat {
             header_lines: 1,
         }
     }
+}
+
+/// The ground-truth rows of a CSV `text` (`path` names it in errors): (x, z) per row in metres,
+/// finite and within ±[`MAX_GT_M`].
+///
+/// # Errors
+/// A row whose columns are missing, not numbers, not finite or absurd.
+pub fn parse_gt(text: &str, fmt: &GtFormat, path: &Path) -> Result<Vec<[f64; 2]>, DatasetError> {
+    let gt_path = path;
+    let mut gt_m = Vec::new();
+    for (ln, line) in text.lines().enumerate().skip(fmt.header_lines) {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let cols: Vec<&str> = line.split(',').collect();
+        let get = |c: usize| -> Result<f64, DatasetError> {
+            cols.get(c)
+                .and_then(|v| v.trim().parse::<f64>().ok())
+                .ok_or_else(|| {
+                    bad(
+                        gt_path,
+                        format!("line {}: column {c} is not a number: {line:?}", ln + 1),
+                    )
+                })
+        };
+        let g = [
+            get(fmt.x_col)? * fmt.m_per_unit,
+            get(fmt.z_col)? * fmt.m_per_unit,
+        ];
+        if !g.iter().all(|v| v.is_finite() && v.abs() <= MAX_GT_M) {
+            return Err(bad(
+                gt_path,
+                format!(
+                    "line {}: position {g:?} m is not finite or beyond ±{MAX_GT_M} m",
+                    ln + 1
+                ),
+            ));
+        }
+        gt_m.push(g);
+    }
+    Ok(gt_m)
 }
 
 /// A dataset: sorted frames and the ground truth per frame (x lateral, z forward, m).
@@ -180,27 +304,7 @@ impl Dataset {
             })
             .ok_or_else(|| bad(dir, "no gt*.csv ground truth"))?;
         let text = std::fs::read_to_string(&gt_path).map_err(|e| bad(&gt_path, e.to_string()))?;
-        let mut gt_m = Vec::new();
-        for (ln, line) in text.lines().enumerate().skip(fmt.header_lines) {
-            if line.trim().is_empty() {
-                continue;
-            }
-            let cols: Vec<&str> = line.split(',').collect();
-            let get = |c: usize| -> Result<f64, DatasetError> {
-                cols.get(c)
-                    .and_then(|v| v.trim().parse::<f64>().ok())
-                    .ok_or_else(|| {
-                        bad(
-                            &gt_path,
-                            format!("line {}: column {c} is not a number: {line:?}", ln + 1),
-                        )
-                    })
-            };
-            gt_m.push([
-                get(fmt.x_col)? * fmt.m_per_unit,
-                get(fmt.z_col)? * fmt.m_per_unit,
-            ]);
-        }
+        let gt_m = parse_gt(&text, fmt, &gt_path)?;
         if gt_m.len() != images.len() {
             return Err(bad(
                 &gt_path,

@@ -15,7 +15,7 @@ use crate::tracker::{ForwardStats, ForwardTracker, FrameStatus, FrameStep, Match
 use nalgebra::{Matrix2, Vector2, Vector3};
 use opencv::core::Mat;
 use opencv::prelude::*;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 /// Frames of a dataset whose file names carry no time are this far apart, µs.
@@ -30,8 +30,8 @@ pub enum EvalError {
     Tracker(#[from] TrackerError),
     #[error("OpenCV: {0}")]
     OpenCv(#[from] opencv::Error),
-    #[error("image {path}: {msg}")]
-    Image { path: PathBuf, msg: String },
+    #[error(transparent)]
+    Image(#[from] vouch_hal::HalError),
     #[error("{0}")]
     Invalid(String),
 }
@@ -41,19 +41,7 @@ pub enum EvalError {
 /// # Errors
 /// A missing file or one that does not decode.
 pub fn read_image(p: &Path) -> Result<Mat, EvalError> {
-    let img_err = |msg: String| EvalError::Image {
-        path: p.to_path_buf(),
-        msg,
-    };
-    if !p.exists() {
-        return Err(img_err("no such file".into()));
-    }
-    let m = opencv::imgcodecs::imread(p.as_os_str(), opencv::imgcodecs::IMREAD_COLOR)
-        .map_err(|e| img_err(e.to_string()))?;
-    if m.empty() {
-        return Err(img_err("not a decodable image".into()));
-    }
-    Ok(m)
+    Ok(vouch_hal::image::read(p, opencv::imgcodecs::IMREAD_COLOR)?)
 }
 
 /// A dataset ready for the forward tracker: every `stride`-th frame, the processing scale, the

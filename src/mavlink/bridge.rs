@@ -22,6 +22,18 @@ use std::io::{Read, Write};
 use vouch_hal::mavio::{MavDecoder, MavEncoder, MavHeader};
 use vouch_hal::payload::{AltitudeSource, PoseSample};
 
+/// Attitude inside its physical range: finite, |roll| ≤ π, |pitch| ≤ π/2, |yaw| ≤ 2π (ArduPilot
+/// and PX4 send yaw in (−π, π]; 2π leaves room for a [0, 2π) convention).
+pub fn attitude_ok(a: &Attitude) -> bool {
+    use std::f64::consts::{FRAC_PI_2, PI};
+    a.roll_rad.is_finite()
+        && a.pitch_rad.is_finite()
+        && a.yaw_rad.is_finite()
+        && a.roll_rad.abs() <= PI + 1e-6
+        && a.pitch_rad.abs() <= FRAC_PI_2 + 1e-6
+        && a.yaw_rad.abs() <= 2.0 * PI + 1e-6
+}
+
 /// MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY.
 pub const COMPONENT_ID: u8 = 197;
 /// Interval of our HEARTBEAT, µs (1 Hz).
@@ -39,6 +51,7 @@ pub const STREAMS: [(u32, f32); 3] = [(30, 20_000.0), (132, 50_000.0), (33, 200_
 /// Counters for health and replay summaries.
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct BridgeStats {
+    /// Messages received, by type (trusted or not; `ignored` counts those not used).
     pub heartbeats: u64,
     pub attitude: u64,
     pub distance_sensor: u64,
@@ -53,12 +66,78 @@ pub struct BridgeStats {
     pub other: u64,
     pub autopilot_reboots: u64,
     pub odometry_sent: u64,
+    /// Frame starts whose checksum, signature framing or payload did not decode.
     pub bad_frames: u64,
+    /// Bytes between frames (noise on the link, the rest of a corrupt frame).
+    pub skipped_bytes: u64,
     /// ATTITUDE_QUATERNION with a quaternion that is not finite or not of unit length.
     pub attitude_invalid: u64,
     /// Messages that could not be encoded or written to the link (each counted, none silent).
     pub send_errors: u64,
+    /// Sensor messages from a system or component that is not the autopilot the bridge locked
+    /// onto (or before it locked): counted per sender, never used.
+    pub ignored: u64,
+    pub ignored_by_sender: heapless::Vec<SenderCount, MAX_SENDERS>,
+    /// Senders beyond [`MAX_SENDERS`] (their messages are in `ignored`).
+    pub ignored_senders_overflow: u64,
+    /// Attitude outside its physical range or not finite.
+    pub attitude_rejected: u64,
+    /// Ranges outside the sensor's own limits, at or below zero, or above the configured
+    /// ceiling.
+    pub range_rejected: u64,
+    /// Messages whose time stamp did not fit the sender's clock (a lone step back).
+    pub time_rejected: u64,
+    /// Samples older than the newest of their kind (dropped: the rings are time-ordered).
+    pub out_of_order: u64,
+    /// Frames rejected because signing is on and they were unsigned or wrongly signed.
+    pub unsigned_rejected: u64,
+    /// Poses not sent because their position or covariance was not finite, not positive or out
+    /// of bounds.
+    pub poses_rejected: u64,
 }
+
+/// Messages counted for one (system, component).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct SenderCount {
+    pub system_id: u8,
+    pub component_id: u8,
+    pub messages: u64,
+}
+
+/// Distinct ignored senders counted one by one.
+pub const MAX_SENDERS: usize = 16;
+
+/// Who the bridge trusts and what it accepts.
+#[derive(Clone, Debug)]
+pub struct BridgeConfig {
+    /// The autopilot's (system, component); `None`: the first HEARTBEAT with an autopilot type
+    /// (not a ground station, not a companion) locks it.
+    pub autopilot: Option<(u8, u8)>,
+    /// Another component of the autopilot's system whose DISTANCE_SENSOR is also taken (a
+    /// rangefinder, DVL or sonar with its own MAVLink component), with its own clock.
+    pub rangefinder_component: Option<u8>,
+    /// Ranges above this are rejected, m (a ceiling below any real sensor's maximum).
+    pub max_range_m: f64,
+    /// MAVLink 2 signing key: unsigned input rejected and counted, output signed.
+    pub signing_key: Option<[u8; 32]>,
+}
+
+impl Default for BridgeConfig {
+    fn default() -> Self {
+        Self {
+            autopilot: None,
+            rangefinder_component: None,
+            max_range_m: DEFAULT_MAX_RANGE_M,
+            signing_key: None,
+        }
+    }
+}
+
+pub use crate::config::DEFAULT_MAX_RANGE_M;
+/// The shortest range a rangefinder reports as valid, m (0 cm is "no reading").
+pub const MIN_RANGE_M: f64 = 0.01;
+/// Per-component boot clocks kept (the autopilot's and a rangefinder component's).
+const MAX_CLOCKS: usize = 4;
 
 /// The bridge over one byte link.
 pub struct Bridge<R: Read, W: Write> {
@@ -72,7 +151,9 @@ pub struct Bridge<R: Read, W: Write> {
     outbox: heapless::Deque<Sample, 64>,
     /// Samples dropped because nobody drained the outbox in time.
     pub outbox_overflow: u64,
-    clock: TimeSync,
+    cfg: BridgeConfig,
+    /// One boot clock per (system, component).
+    clocks: heapless::Vec<((u8, u8), TimeSync), MAX_CLOCKS>,
     next_timesync_us: u64,
     last_distance_sensor_us: Option<u64>,
     /// What pose message is sent.
@@ -92,7 +173,8 @@ impl<R: Read, W: Write> Bridge<R, W> {
             rings: SensorRings::default(),
             outbox: heapless::Deque::new(),
             outbox_overflow: 0,
-            clock: TimeSync::default(),
+            cfg: BridgeConfig::default(),
+            clocks: heapless::Vec::new(),
             next_timesync_us: 0,
             last_distance_sensor_us: None,
             output: PoseOutput::Odometry,
@@ -100,9 +182,61 @@ impl<R: Read, W: Write> Bridge<R, W> {
         }
     }
 
-    /// The autopilot (system, component) once its heartbeat was heard.
+    /// The bridge with `cfg`: a configured autopilot is locked at once, a signing key
+    /// applies to both directions.
+    pub fn with_config(rx: R, tx: W, cfg: BridgeConfig) -> Self {
+        let mut b = Self::new(rx, tx);
+        if let Some((sys, comp)) = cfg.autopilot {
+            b.target = Some((sys, comp));
+            b.enc.system_id = sys;
+        }
+        if let Some(key) = cfg.signing_key {
+            b.dec.require_signing(vouch_hal::mavio::signing(key, 0));
+            b.enc
+                .sign_with(std::sync::Arc::new(vouch_hal::mavio::signing(key, 0)));
+        }
+        b.cfg = cfg;
+        b
+    }
+
+    /// The autopilot (system, component) the bridge locked onto.
     pub fn target(&self) -> Option<(u8, u8)> {
         self.target
+    }
+
+    /// A message from `h` is trusted: from the autopilot, or (`rangefinder`) from the
+    /// configured rangefinder component of its system. Anything else is counted per sender.
+    fn trusted(&mut self, h: &MavHeader, rangefinder: bool) -> bool {
+        let from = (h.system_id as u8, h.component_id);
+        let ok = h.system_id <= u32::from(u8::MAX)
+            && self.target.is_some_and(|t| {
+                t == from
+                    || (rangefinder
+                        && t.0 == from.0
+                        && self.cfg.rangefinder_component == Some(from.1))
+            });
+        if !ok {
+            self.stats.ignored += 1;
+            match self
+                .stats
+                .ignored_by_sender
+                .iter_mut()
+                .find(|c| (c.system_id, c.component_id) == from)
+            {
+                Some(c) => c.messages += 1,
+                None => {
+                    let c = SenderCount {
+                        system_id: from.0,
+                        component_id: from.1,
+                        messages: 1,
+                    };
+                    if self.stats.ignored_by_sender.push(c).is_err() {
+                        self.stats.ignored_senders_overflow += 1;
+                    }
+                }
+            }
+        }
+        ok
     }
 
     /// Encodes and writes `m`; a failure is counted (the link layer reconnects by itself).
@@ -120,7 +254,10 @@ impl<R: Read, W: Write> Bridge<R, W> {
     }
 
     fn add(&mut self, x: Sample) {
-        self.rings.push(x);
+        if !self.rings.push(x) {
+            self.stats.out_of_order += 1;
+            return;
+        }
         if self.outbox.is_full() {
             self.outbox.pop_front();
             self.outbox_overflow += 1;
@@ -131,7 +268,25 @@ impl<R: Read, W: Write> Bridge<R, W> {
 
     /// companion µs − autopilot boot µs in use: the TIMESYNC estimate when there is one.
     pub fn clock_offset_us(&self) -> Option<i64> {
-        self.clock.offset_us()
+        self.target
+            .and_then(|t| self.clock_of(t))
+            .and_then(TimeSync::offset_us)
+    }
+
+    fn clock_of(&self, who: (u8, u8)) -> Option<&TimeSync> {
+        self.clocks.iter().find(|(k, _)| *k == who).map(|(_, c)| c)
+    }
+
+    /// The boot clock of `who`, made at its first message.
+    fn clock_mut(&mut self, who: (u8, u8)) -> Option<&mut TimeSync> {
+        if !self.clocks.iter().any(|(k, _)| *k == who) {
+            // room was checked: two clocks (autopilot, rangefinder) are all that is trusted
+            let _ = self.clocks.push((who, TimeSync::default()));
+        }
+        self.clocks
+            .iter_mut()
+            .find(|(k, _)| *k == who)
+            .map(|(_, c)| c)
     }
 
     /// The sensor rings (attitude and range on the companion clock).
@@ -139,16 +294,24 @@ impl<R: Read, W: Write> Bridge<R, W> {
         &self.rings
     }
 
-    fn boot_to_companion(&mut self, now_us: u64, boot_ms: u32) -> u64 {
-        let m = self.clock.on_message(now_us, boot_ms);
-        if m.rebooted {
-            // time went back: the autopilot rebooted
+    /// The companion time of a trusted sender's `boot_ms`, or `None` (counted) when it does
+    /// not fit that sender's clock.
+    fn boot_to_companion(&mut self, now_us: u64, h: &MavHeader, boot_ms: u32) -> Option<u64> {
+        let who = (h.system_id as u8, h.component_id);
+        let is_autopilot = self.target == Some(who);
+        let m = self.clock_mut(who)?.on_message(now_us, boot_ms);
+        let Some(m) = m else {
+            self.stats.time_rejected += 1;
+            return None;
+        };
+        if m.rebooted && is_autopilot {
+            // the autopilot's clock went back, consistently: it rebooted
             self.stats.autopilot_reboots += 1;
             self.rings.clear();
             self.next_timesync_us = now_us;
             self.next_request_us = now_us;
         }
-        m.t_us
+        Some(m.t_us)
     }
 
     /// Reads and handles everything that has arrived, at companion time `now_us`.
@@ -157,49 +320,115 @@ impl<R: Read, W: Write> Bridge<R, W> {
             self.handle(now_us, &h, m);
         }
         self.stats.bad_frames = self.dec.bad_frames;
+        self.stats.skipped_bytes = self.dec.skipped_bytes;
+        self.stats.unsigned_rejected = self.dec.unsigned_rejected;
+    }
+
+    /// A range measurement is physically possible: inside the sensor's own limits (when it
+    /// states them), above [`MIN_RANGE_M`], at or below the configured ceiling.
+    fn range_ok(&mut self, range_m: f64, sensor_min_m: f64, sensor_max_m: f64) -> bool {
+        let ok = range_m.is_finite()
+            && range_m >= MIN_RANGE_M.max(sensor_min_m)
+            && range_m <= sensor_max_m
+            && range_m <= self.cfg.max_range_m;
+        if !ok {
+            self.stats.range_rejected += 1;
+        }
+        ok
     }
 
     fn handle(&mut self, now_us: u64, h: &MavHeader, m: MavMessage) {
+        let sensor = matches!(
+            m,
+            MavMessage::ATTITUDE(_)
+                | MavMessage::ATTITUDE_QUATERNION(_)
+                | MavMessage::RANGEFINDER(_)
+                | MavMessage::GLOBAL_POSITION_INT(_)
+                | MavMessage::SYSTEM_TIME(_)
+                | MavMessage::COMMAND_ACK(_)
+        );
+        // every message is counted by type as it arrives, trusted or not
+        let st = &mut self.stats;
+        match &m {
+            MavMessage::HEARTBEAT(_) => st.heartbeats += 1,
+            MavMessage::ATTITUDE(_) => st.attitude += 1,
+            MavMessage::ATTITUDE_QUATERNION(_) => st.attitude_quaternion += 1,
+            MavMessage::DISTANCE_SENSOR(_) => st.distance_sensor += 1,
+            MavMessage::RANGEFINDER(_) => st.rangefinder += 1,
+            MavMessage::GLOBAL_POSITION_INT(_) => st.global_position_int += 1,
+            MavMessage::SYSTEM_TIME(_) => st.system_time += 1,
+            MavMessage::TIMESYNC(_) => st.timesync += 1,
+            MavMessage::COMMAND_ACK(_) => st.command_ack += 1,
+            _ => st.other += 1,
+        }
+        if sensor && !self.trusted(h, false) {
+            return;
+        }
+        if matches!(m, MavMessage::DISTANCE_SENSOR(_)) && !self.trusted(h, true) {
+            return;
+        }
         match m {
             MavMessage::HEARTBEAT(hb) => {
-                self.stats.heartbeats += 1;
-                if hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID && self.target.is_none() {
+                let is_autopilot = hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
+                    && !matches!(
+                        hb.mavtype,
+                        MavType::MAV_TYPE_GCS | MavType::MAV_TYPE_ONBOARD_CONTROLLER
+                    )
+                    && h.system_id <= u32::from(u8::MAX);
+                if is_autopilot && self.target.is_none() {
                     self.target = Some((h.system_id as u8, h.component_id));
                     self.enc.system_id = h.system_id as u8;
+                    tracing::info!(
+                        "bridge: locked onto the autopilot, system {} component {}",
+                        h.system_id,
+                        h.component_id
+                    );
                 }
             }
             MavMessage::ATTITUDE(a) => {
-                self.stats.attitude += 1;
-                let t_us = self.boot_to_companion(now_us, a.time_boot_ms);
                 let att = Attitude {
                     roll_rad: f64::from(a.roll),
                     pitch_rad: f64::from(a.pitch),
                     yaw_rad: f64::from(a.yaw),
                 };
+                if !attitude_ok(&att) {
+                    self.stats.attitude_rejected += 1;
+                    return;
+                }
+                let Some(t_us) = self.boot_to_companion(now_us, h, a.time_boot_ms) else {
+                    return;
+                };
                 self.add(Sample::Attitude { t_us, att });
             }
             MavMessage::DISTANCE_SENSOR(d) => {
-                self.stats.distance_sensor += 1;
                 if d.orientation != MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270 {
                     self.stats.distance_sensor_not_down += 1;
                     return;
                 }
-                let t_us = self.boot_to_companion(now_us, d.time_boot_ms);
-                if d.current_distance < d.min_distance || d.current_distance > d.max_distance {
+                let range_m = f64::from(d.current_distance) / 100.0;
+                let (lo, hi) = (
+                    f64::from(d.min_distance) / 100.0,
+                    f64::from(d.max_distance) / 100.0,
+                );
+                if !self.range_ok(range_m, lo, hi) {
                     return;
                 }
+                let Some(t_us) = self.boot_to_companion(now_us, h, d.time_boot_ms) else {
+                    return;
+                };
                 self.last_distance_sensor_us = Some(now_us);
                 self.add(Sample::Range {
                     t_us,
-                    range_m: f64::from(d.current_distance) / 100.0,
+                    range_m,
                     source: AltitudeSource::DistanceSensor,
                 });
             }
             MavMessage::ATTITUDE_QUATERNION(q) => {
-                self.stats.attitude_quaternion += 1;
-                let t_us = self.boot_to_companion(now_us, q.time_boot_ms);
                 let Some(att) = from_quaternion([q.q1, q.q2, q.q3, q.q4]) else {
                     self.stats.attitude_invalid += 1;
+                    return;
+                };
+                let Some(t_us) = self.boot_to_companion(now_us, h, q.time_boot_ms) else {
                     return;
                 };
                 // ATTITUDE and ATTITUDE_QUATERNION of one instant carry the same time: keep one
@@ -208,13 +437,12 @@ impl<R: Read, W: Write> Bridge<R, W> {
                 }
             }
             MavMessage::RANGEFINDER(r) => {
-                self.stats.rangefinder += 1;
                 // RANGEFINDER (173) has no time stamp and no orientation: the first rangefinder,
                 // taken as downward, stamped on arrival; ignored while DISTANCE_SENSOR arrives.
                 let ds_recent = self
                     .last_distance_sensor_us
                     .is_some_and(|t| now_us.saturating_sub(t) < DISTANCE_SENSOR_FRESH_US);
-                if !ds_recent && r.distance.is_finite() && r.distance > 0.0 {
+                if !ds_recent && self.range_ok(f64::from(r.distance), 0.0, f64::INFINITY) {
                     self.add(Sample::Range {
                         t_us: now_us,
                         range_m: f64::from(r.distance),
@@ -222,10 +450,8 @@ impl<R: Read, W: Write> Bridge<R, W> {
                     });
                 }
             }
-            MavMessage::GLOBAL_POSITION_INT(_) => self.stats.global_position_int += 1,
-            MavMessage::SYSTEM_TIME(_) => self.stats.system_time += 1,
+            MavMessage::GLOBAL_POSITION_INT(_) | MavMessage::SYSTEM_TIME(_) => {}
             MavMessage::TIMESYNC(t) => {
-                self.stats.timesync += 1;
                 let now_ns = (now_us as i64).saturating_mul(1000);
                 if t.tc1 == 0 {
                     // a request: answer with our time
@@ -237,13 +463,17 @@ impl<R: Read, W: Write> Bridge<R, W> {
                     }));
                 } else if self.target == Some((h.system_id as u8, h.component_id)) {
                     // the autopilot's answer to ours (not a ground station's on a shared link)
-                    if self.clock.on_answer(now_us, t.ts1, t.tc1) {
-                        self.stats.timesync_rtt_us = self.clock.rtt_us().unwrap_or(0);
+                    let who = (h.system_id as u8, h.component_id);
+                    let rtt = self
+                        .clock_mut(who)
+                        .and_then(|c| c.on_answer(now_us, t.ts1, t.tc1).then(|| c.rtt_us()))
+                        .flatten();
+                    if let Some(r) = rtt {
+                        self.stats.timesync_rtt_us = r;
                     }
                 }
             }
-            MavMessage::COMMAND_ACK(_) => self.stats.command_ack += 1,
-            _ => self.stats.other += 1,
+            _ => {}
         }
     }
 
@@ -313,6 +543,13 @@ impl<R: Read, W: Write> Bridge<R, W> {
     /// north/east/down frame here, child BODY_FRD), with the autopilot's own attitude echoed
     /// and velocity marked unknown; time_usec = the frame's capture time.
     pub fn send_pose(&mut self, p: &PoseSample) {
+        if let Err(why) = crate::tracker::pose::check(p) {
+            self.stats.poses_rejected += 1;
+            if self.stats.poses_rejected == 1 {
+                tracing::warn!("bridge: pose not sent: {why}");
+            }
+            return;
+        }
         let att = Attitude {
             roll_rad: p.attitude_rad[0],
             pitch_rad: p.attitude_rad[1],

@@ -12,9 +12,12 @@ pub const RTT_SLACK_US: u64 = 500;
 pub const BOUND_SLACK_US: i64 = 1_000;
 /// … and lie below it by at most this (a message delayed longer is implausible), µs.
 pub const MAX_BELOW_BOUND_US: i64 = 200_000;
-/// A boot time this much earlier than the last one is a reboot (smaller steps back are
+/// A boot time this much earlier than the last one may be a reboot (smaller steps back are
 /// reordered messages), ms.
 pub const REBOOT_STEP_MS: u32 = 1_000;
+/// A reboot is declared once this many messages in a row agree on the new, earlier clock; a
+/// lone odd time stamp (a corrupt field) is rejected instead of wiping the sensor history.
+pub const REBOOT_CONFIRM: u32 = 3;
 /// What mapping one message time did.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Mapped {
@@ -31,27 +34,53 @@ pub struct TimeSync {
     bound_us: Option<i64>,
     /// The newest message's raw boot time and its unwrapped value, ms.
     last: Option<(u32, i64)>,
+    /// A step back seen but not yet confirmed: the candidate clock's newest raw boot time and
+    /// how many messages agreed with it.
+    candidate: Option<(u32, u32)>,
+    /// Messages whose time agreed with neither the current clock nor a confirmed reboot.
+    pub rejected: u64,
     /// Offset from our TIMESYNC round trips with the round trip it was measured with, µs.
     sync: Option<(i64, u64)>,
     pub reboots: u64,
 }
 
 impl TimeSync {
-    /// Maps a message's `time_boot_ms` received at companion time `now_us`.
+    /// Maps a message's `time_boot_ms` received at companion time `now_us`; `None` when the
+    /// time is rejected (a step back not yet confirmed as a reboot).
     ///
     /// The boot time is unwrapped by the signed difference to the newest one (so 2³² ms of
-    /// uptime is not a step back). A reboot is a boot time that steps back by more than
-    /// [`REBOOT_STEP_MS`].
-    pub fn on_message(&mut self, now_us: u64, boot_ms: u32) -> Mapped {
-        let step = REBOOT_STEP_MS as i64;
+    /// uptime is not a step back). A step back by more than [`REBOOT_STEP_MS`] is a reboot once
+    /// [`REBOOT_CONFIRM`] messages in a row move forward from it; until then they are rejected
+    /// and counted, and a message that fits the current clock cancels the candidate.
+    pub fn on_message(&mut self, now_us: u64, boot_ms: u32) -> Option<Mapped> {
+        let step = i64::from(REBOOT_STEP_MS);
         let (unwrapped_ms, rebooted, newest) = match self.last {
             None => (i64::from(boot_ms), false, true),
             Some((raw, unwrapped)) => {
                 let delta = i64::from(boot_ms.wrapping_sub(raw) as i32);
-                if delta < -step {
-                    (i64::from(boot_ms), true, true)
-                } else {
+                if delta >= -step {
+                    self.candidate = None;
                     (unwrapped + delta, false, delta >= 0)
+                } else {
+                    // a step back: a reboot only if the next messages agree on the new clock
+                    let agree = match self.candidate {
+                        Some((c, n)) => {
+                            let d = i64::from(boot_ms.wrapping_sub(c) as i32);
+                            if (0..=step).contains(&d) {
+                                n + 1
+                            } else {
+                                1
+                            }
+                        }
+                        None => 1,
+                    };
+                    if agree < REBOOT_CONFIRM {
+                        self.candidate = Some((boot_ms, agree));
+                        self.rejected += 1;
+                        return None;
+                    }
+                    self.candidate = None;
+                    (i64::from(boot_ms), true, true)
                 }
             }
         };
@@ -68,10 +97,10 @@ impl TimeSync {
         let bound = self.bound_us.map_or(obs, |b| b.min(obs));
         self.bound_us = Some(bound);
         let off = self.sync.map_or(bound, |(o, _)| o);
-        Mapped {
+        Some(Mapped {
             t_us: boot_us.saturating_add(off).max(0) as u64,
             rebooted,
-        }
+        })
     }
 
     /// Our TIMESYNC request sent at companion `ts1_ns`, answered with the autopilot's `tc1_ns`
@@ -120,23 +149,42 @@ mod tests {
         let mut ts = TimeSync::default();
         let start_ms = u32::MAX - 500;
         let now0 = 10_000_000u64;
-        let a = ts.on_message(now0, start_ms);
+        let a = ts.on_message(now0, start_ms).expect("first");
         assert!(!a.rebooted);
         // 600 ms later the boot time has wrapped to 99 ms
-        let b = ts.on_message(now0 + 600_000, start_ms.wrapping_add(600));
+        let b = ts
+            .on_message(now0 + 600_000, start_ms.wrapping_add(600))
+            .expect("wrapped");
         assert!(!b.rebooted, "a wrap is not a reboot");
         assert_eq!(b.t_us - a.t_us, 600_000);
         assert_eq!(ts.reboots, 0);
-        // 5 s later, a reboot: back to half a second of uptime
-        ts.on_message(now0 + 5_500_000, 5_000);
-        let r = ts.on_message(now0 + 5_600_000, 500);
+        // a lone corrupt stamp far back is rejected, not a reboot
+        ts.on_message(now0 + 5_500_000, 5_000).expect("5 s");
+        assert!(ts.on_message(now0 + 5_520_000, 17).is_none());
+        assert!(
+            !ts.on_message(now0 + 5_540_000, 5_040)
+                .expect("back on the clock")
+                .rebooted
+        );
+        assert_eq!((ts.reboots, ts.rejected), (0, 1));
+        // a real reboot: three messages in a row agree on the new clock
+        assert!(ts.on_message(now0 + 5_600_000, 500).is_none());
+        assert!(ts.on_message(now0 + 5_620_000, 520).is_none());
+        let r = ts.on_message(now0 + 5_640_000, 540).expect("confirmed");
         assert!(r.rebooted);
         assert_eq!(ts.reboots, 1);
         // a message 10 ms older than the newest is not a reboot
-        let d = ts.on_message(now0 + 5_610_000, 510);
-        let e = ts.on_message(now0 + 5_611_000, 500);
+        let d = ts.on_message(now0 + 5_650_000, 550).expect("d");
+        let e = ts.on_message(now0 + 5_651_000, 540).expect("e");
         assert!(!d.rebooted && !e.rebooted);
         assert_eq!(d.t_us - e.t_us, 10_000);
+        // time running backwards message after message never confirms a reboot
+        let mut t = 10_000u32;
+        for k in 0..50u64 {
+            ts.on_message(now0 + 6_000_000 + k * 20_000, t);
+            t -= 100;
+        }
+        assert_eq!(ts.reboots, 1);
     }
 
     /// The smallest (arrival − boot) is the offset until a TIMESYNC round trip measures it; an
@@ -144,8 +192,8 @@ mod tests {
     #[test]
     fn timesync_refines_the_message_bound() {
         let mut ts = TimeSync::default();
-        ts.on_message(5_000_000, 1_000); // offset bound 4 000 000 µs
-        ts.on_message(5_103_000, 1_100); // delayed 3 ms: bound stays
+        ts.on_message(5_000_000, 1_000).expect("first"); // offset bound 4 000 000 µs
+        ts.on_message(5_103_000, 1_100).expect("second"); // delayed 3 ms: bound stays
         assert_eq!(ts.offset_us(), Some(4_000_000));
         // sent at 5.200 s, answered with boot 1.1995 s, back at 5.201 s: offset 4 000 000 − 0
         assert!(ts.on_answer(5_201_000, 5_200_000_000, 1_200_500_000));

@@ -45,6 +45,8 @@ pub struct BridgeReport {
     pub can_range_errors: u64,
     /// Samples or health that could not be published to the other roles (counted, none silent).
     pub ipc_send_errors: u64,
+    /// The autopilot (system, component) the bridge locked onto.
+    pub locked_autopilot: Option<(u8, u8)>,
     /// Sensor samples the bridge had to drop before they were published.
     pub outbox_overflow: u64,
 }
@@ -59,6 +61,8 @@ pub struct BridgeSetup {
     /// vouch's own rangefinder, if configured (then the autopilot's range is not used).
     pub can_range: Option<Box<dyn RangeSource>>,
     pub health_period_ms: u64,
+    /// Who is trusted, the range ceiling, signing.
+    pub trust: crate::mavlink::bridge::BridgeConfig,
 }
 
 /// Runs the bridge role until `stop`.
@@ -77,9 +81,11 @@ pub fn run(
         output,
         mut can_range,
         health_period_ms,
+        trust,
     } = setup;
     let spec = &spec;
-    let mut bridge = Bridge::new(link.clone(), link.clone());
+    let max_range_m = trust.max_range_m;
+    let mut bridge = Bridge::with_config(link.clone(), link.clone(), trust);
     bridge.output = output;
     let node = ipc_settings.node("vouch-bridge")?;
     let att_pub = ipc::attitude(&node)?
@@ -141,7 +147,7 @@ pub fn run(
         if let Some(r) = can_range.as_mut() {
             loop {
                 match r.poll() {
-                    Ok(Some(m)) if m.is_valid() => {
+                    Ok(Some(m)) if m.is_valid() && f64::from(m.range_m) <= max_range_m => {
                         can_readings += 1;
                         let sample = AltitudeSample {
                             time_us: m.received_us,
@@ -229,6 +235,7 @@ pub fn run(
         can_range_invalid: can_invalid,
         can_range_errors: can_errors,
         ipc_send_errors: send_errors + health.send_errors,
+        locked_autopilot: bridge.target(),
         outbox_overflow: bridge.outbox_overflow,
     })
 }

@@ -204,6 +204,9 @@ pub struct FrameCounts {
     pub camera_stalls: u64,
     /// Frames missing from the camera's sequence numbers.
     pub dropped: u64,
+    /// Updated steps whose pose was not sendable (not finite, not positive, out of bounds):
+    /// counted, never sent.
+    pub poses_rejected: u64,
 }
 
 /// The one per-frame step: sensors aligned to the frame, stale/gap policy, the model's tracker,
@@ -396,8 +399,19 @@ impl FrameStep {
                     report.transition = Some(Transition::Tracking);
                 }
                 self.flags &= !flags::TRACKING_LOST;
-                self.counts.poses += 1;
-                report.pose = Some(self.pose(now_us, t, &o, &input));
+                let pose = self.pose(now_us, t, &o, &input);
+                match pose::check(&pose) {
+                    Ok(()) => {
+                        self.counts.poses += 1;
+                        report.pose = Some(pose);
+                    }
+                    Err(why) => {
+                        self.counts.poses_rejected += 1;
+                        if self.counts.poses_rejected == 1 {
+                            tracing::warn!("estimator: pose not sent: {why}");
+                        }
+                    }
+                }
             }
             StepStatus::NoEstimate(r) => {
                 // tracking lost: no pose; the covariance keeps growing and the front end

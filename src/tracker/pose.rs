@@ -47,6 +47,57 @@ pub fn cov2_of_cov21(c: &[f32; 21]) -> Cov2 {
     Cov2::from_sample(nalgebra::Matrix2::new(a, b, b, d))
 }
 
+/// A horizontal position beyond this from the start is not an estimate, m.
+pub const MAX_POSITION_M: f64 = 1.0e6;
+/// A stated position variance beyond this (σ = 10 km) is not a measurement, m².
+pub const MAX_POSITION_VAR_M2: f64 = 1.0e8;
+
+/// Why a pose must not reach the autopilot.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub enum PoseRejected {
+    #[error("position not finite or beyond {MAX_POSITION_M} m: {0:?}")]
+    Position([f64; 3]),
+    #[error("attitude not finite: {0:?}")]
+    Attitude([f64; 3]),
+    #[error("covariance not finite, not positive, or beyond {MAX_POSITION_VAR_M2} m² (x {xx}, y {yy}, z {zz})")]
+    Covariance { xx: f32, yy: f32, zz: f32 },
+}
+
+/// Checks that a pose may be sent: finite and bounded position and attitude, a finite, positive,
+/// bounded covariance (positive variances, |c_xy| ≤ σx·σy).
+///
+/// # Errors
+/// What is wrong with it.
+pub fn check(p: &vouch_hal::payload::PoseSample) -> Result<(), PoseRejected> {
+    let [x, y, z] = p.position_ned_m;
+    if !(x.is_finite() && y.is_finite() && z.is_finite())
+        || x.abs().max(y.abs()).max(z.abs()) > MAX_POSITION_M
+    {
+        return Err(PoseRejected::Position(p.position_ned_m));
+    }
+    if !p.attitude_rad.iter().all(|a| a.is_finite()) {
+        return Err(PoseRejected::Attitude(p.attitude_rad));
+    }
+    let c = &p.pose_covariance;
+    let (xx, yy, zz) = (c[XX], c[YY], c[ZZ]);
+    let var_ok = |v: f32| v.is_finite() && v > 0.0 && f64::from(v) <= MAX_POSITION_VAR_M2;
+    let angles_ok = [c[ROLL], c[PITCH], c[YAW]]
+        .iter()
+        .all(|v| v.is_finite() && *v >= 0.0);
+    let corr_ok = c[XY].is_finite()
+        && f64::from(c[XY]).abs() <= (f64::from(xx) * f64::from(yy)).sqrt() * (1.0 + 1e-5);
+    if !(var_ok(xx)
+        && var_ok(yy)
+        && var_ok(zz)
+        && angles_ok
+        && corr_ok
+        && c.iter().all(|v| v.is_finite()))
+    {
+        return Err(PoseRejected::Covariance { xx, yy, zz });
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -68,6 +119,25 @@ mod tests {
         assert_eq!(
             [XX, XY, YY, ZZ, ROLL, PITCH, YAW],
             [0, 1, 6, 11, 15, 18, 20]
+        );
+        let mut p = vouch_hal::payload::PoseSample {
+            position_ned_m: [1.0, 2.0, -3.0],
+            pose_covariance: c,
+            ..Default::default()
+        };
+        assert_eq!(check(&p), Ok(()));
+        p.position_ned_m[0] = 9e37;
+        assert!(matches!(check(&p), Err(PoseRejected::Position(_))));
+        p.position_ned_m[0] = 1.0;
+        p.pose_covariance[XX] = f32::INFINITY;
+        assert!(matches!(check(&p), Err(PoseRejected::Covariance { .. })));
+        p.pose_covariance[XX] = 0.0;
+        assert!(check(&p).is_err(), "a zero variance claims certainty");
+        p.pose_covariance[XX] = c[XX];
+        p.pose_covariance[XY] = 10.0;
+        assert!(
+            check(&p).is_err(),
+            "|c_xy| beyond σx·σy is not a covariance"
         );
         let back = cov2_of_cov21(&c);
         assert!((back.var_n_m2() - h.var_n_m2()).abs() < 1e-6);

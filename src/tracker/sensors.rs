@@ -49,27 +49,32 @@ pub struct SensorRings {
 }
 
 impl SensorRings {
-    pub fn push(&mut self, s: Sample) {
+    /// Adds a sample; `false` (and nothing kept) when it is older than the newest of its kind
+    /// (the rings stay time-ordered).
+    pub fn push(&mut self, s: Sample) -> bool {
         match s {
             Sample::Attitude { t_us, att } => {
                 if self.att.back().is_some_and(|b| b.t_us > t_us) {
-                    return; // out of order: keep the ring sorted
+                    return false;
                 }
                 if self.att.is_full() {
-                    let _ = self.att.pop_front();
+                    self.att.pop_front();
                 }
+                // room was made above
                 let _ = self.att.push_back(AttSample { t_us, att });
             }
             Sample::Range { t_us, range_m, .. } => {
                 if self.range.back().is_some_and(|b| b.t_us > t_us) {
-                    return;
+                    return false;
                 }
                 if self.range.is_full() {
-                    let _ = self.range.pop_front();
+                    self.range.pop_front();
                 }
+                // room was made above
                 let _ = self.range.push_back(RangeSample { t_us, range_m });
             }
         }
+        true
     }
 
     /// An attitude sample stamped `t_us` is among the newest (ATTITUDE and
