@@ -415,6 +415,20 @@ fn absurd_arguments_are_errors() {
         "--sizes",
     );
     run_fails(&["sim", "--fps", "1e7"], "--fps");
+    let tlog = common::shared_data("tlogs/ardusub_small.tlog");
+    let t = tlog.to_str().expect("utf8");
+    run_fails(
+        &["replay", "--tlog", t, "--render", "--fps", "inf"],
+        "--fps",
+    );
+    run_fails(
+        &["replay", "--tlog", t, "--render", "--height-m", "inf"],
+        "--height-m",
+    );
+    run_fails(
+        &["replay", "--tlog", t, "--render", "--texture-m-per-px", "0"],
+        "--texture-m-per-px",
+    );
     run_fails(&["sim", "--blur-px", "1e6"], "--blur-px");
     run_fails(&["sim", "--texture-m-per-px", "0"], "--texture-m-per-px");
     let mission = d.join("far.toml");

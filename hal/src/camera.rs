@@ -359,12 +359,23 @@ impl VideoFile {
         }
         let g = |p| cap.get(p).unwrap_or(0.0);
         let own = g(CAP_PROP_FPS);
-        let fps = fps.unwrap_or(if own > 0.0 { own } else { 30.0 });
+        let fps = fps.unwrap_or(if own > 0.0 && own.is_finite() {
+            own
+        } else {
+            30.0
+        });
+        let (w, h) = (g(CAP_PROP_FRAME_WIDTH), g(CAP_PROP_FRAME_HEIGHT));
+        if !(w >= 1.0 && h >= 1.0 && w * h <= crate::image::MAX_IMAGE_PIXELS as f64) {
+            return Err(HalError::new(
+                ErrorKind::InvalidData,
+                format!(
+                    "{name}: {w}×{h} px frames (at most {} pixels are read)",
+                    crate::image::MAX_IMAGE_PIXELS
+                ),
+            ));
+        }
         Ok(Self {
-            size: (
-                g(CAP_PROP_FRAME_WIDTH) as u32,
-                g(CAP_PROP_FRAME_HEIGHT) as u32,
-            ),
+            size: (w as u32, h as u32),
             cap,
             name,
             seq: 0,

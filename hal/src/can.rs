@@ -427,6 +427,34 @@ mod tests {
         assert!((got.field_of_view_rad - 0.05).abs() < 1e-4);
     }
 
+    /// A reading marked valid is still checked against what a rangefinder can measure: 51 008 m
+    /// or a field of view of −223 rad is not a reading (before: valid).
+    #[test]
+    fn impossible_readings_are_not_valid() {
+        let ok = m(7.0);
+        assert!(ok.is_valid());
+        for bad in [
+            RangeMeasurement {
+                range_m: 51_008.0,
+                ..ok
+            },
+            RangeMeasurement {
+                field_of_view_rad: -223.0,
+                ..ok
+            },
+            RangeMeasurement {
+                field_of_view_rad: f32::NAN,
+                ..ok
+            },
+            RangeMeasurement {
+                range_m: f32::INFINITY,
+                ..ok
+            },
+        ] {
+            assert!(!bad.is_valid(), "{bad:?}");
+        }
+    }
+
     #[test]
     fn corrupt_lost_and_foreign_frames_are_counted() {
         let frames = encode_frames(&m(7.0), 16, 1);
