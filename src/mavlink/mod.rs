@@ -3,6 +3,7 @@
 
 pub mod bridge;
 pub mod convert;
+pub mod firmware;
 pub mod timesync;
 
 pub use bridge::{Bridge, BridgeStats, COMPONENT_ID};

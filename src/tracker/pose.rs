@@ -19,8 +19,8 @@ pub const PITCH: usize = cov21_index(4, 4);
 pub const YAW: usize = cov21_index(5, 5);
 
 /// The 21-float upper triangle (row-major) of the 6×6 pose covariance from the horizontal
-/// 2×2, the vertical variance and the angle variances. ArduPilot 4.7 reads
-/// posErr = √(c[0] + c[6] + c[11]) and angErr = √(c[15] + c[18] + c[20]).
+/// 2×2, the vertical variance and the angle variances (what each firmware makes of it:
+/// [`crate::mavlink::firmware`]).
 pub fn pose_cov21(h: &Cov2, var_d_m2: f64, var_ang_rad2: [f64; 3]) -> [f32; 21] {
     let mut m = [[0.0f64; 6]; 6];
     m[0][0] = h.var_n_m2();
