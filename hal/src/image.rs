@@ -11,6 +11,8 @@ use std::path::Path;
 pub const MAX_IMAGE_PIXELS: u64 = 100_000_000;
 /// The largest image file read, bytes.
 pub const MAX_IMAGE_BYTES: u64 = 256 << 20;
+/// The longest side of an image, px (what a 16-bit size field holds).
+pub const MAX_SIDE_PX: u32 = 65_535;
 
 fn invalid(what: &str, msg: impl std::fmt::Display) -> HalError {
     HalError::new(ErrorKind::InvalidData, format!("{what}: {msg}"))

@@ -28,8 +28,12 @@ pub enum LinkSpec {
     UdpIn(SocketAddr),
     /// `udpout:127.0.0.1:14550`: send to this address (ArduPilot SITL, mavproxy --out).
     UdpOut(SocketAddr),
-    /// `tcpout:127.0.0.1:5760`: connect (ArduPilot SITL's first serial port).
+    /// `tcpout:127.0.0.1:5760` (or `tcp:`, as in MAVProxy): connect (ArduPilot SITL's first
+    /// serial port).
     TcpOut(SocketAddr),
+    /// `tcpin:0.0.0.0:5760`: listen and serve one client at a time (a new one replaces a lost
+    /// one).
+    TcpIn(SocketAddr),
     /// `tlog:FILE[@fast]`: replay a telemetry log at its original pace (or as fast as read).
     Tlog {
         path: PathBuf,
@@ -37,8 +41,8 @@ pub enum LinkSpec {
     },
 }
 
-const FORMS: &str =
-    "serial:DEV:BAUD, udpin:HOST:PORT, udpout:HOST:PORT, tcpout:HOST:PORT, tlog:FILE[@fast]";
+const FORMS: &str = "serial:DEV:BAUD, udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT, \
+                     tcpout:HOST:PORT, tlog:FILE[@fast]";
 
 impl LinkSpec {
     /// Parses a link string.
@@ -78,8 +82,14 @@ impl LinkSpec {
                 })
             }
             "udpin" => Ok(Self::UdpIn(addr(rest)?)),
-            "udpout" | "udp" => Ok(Self::UdpOut(addr(rest)?)),
+            "udpout" => Ok(Self::UdpOut(addr(rest)?)),
+            // MAVProxy and pymavlink read "udp:" as listen, other tools as send: say which
+            "udp" => Err(bad(format!(
+                "'udp:' is ambiguous (MAVProxy and pymavlink listen on it, others send to it): \
+                 write udpin:{rest} to listen or udpout:{rest} to send"
+            ))),
             "tcpout" | "tcp" => Ok(Self::TcpOut(addr(rest)?)),
+            "tcpin" => Ok(Self::TcpIn(addr(rest)?)),
             "tlog" => {
                 let (p, fast) = match rest.strip_suffix("@fast") {
                     Some(p) => (p, true),
@@ -107,6 +117,7 @@ impl LinkSpec {
             Self::UdpIn(a) => Box::new(UdpServer::bind(*a)?),
             Self::UdpOut(a) => Box::new(UdpClient::connect(*a)?),
             Self::TcpOut(a) => Box::new(TcpLink::connect(*a)?),
+            Self::TcpIn(a) => Box::new(TcpServer::bind(*a)?),
             Self::Tlog {
                 path,
                 as_fast_as_possible,
@@ -305,6 +316,100 @@ impl Write for TcpLink {
     }
     fn flush(&mut self) -> io::Result<()> {
         self.s.flush()
+    }
+}
+
+/// A TCP server for one client at a time: reads would block until a client connects; a
+/// client that leaves is replaced by the next one to connect; writes without a client are
+/// dropped (nobody to answer, as [`UdpServer`]).
+pub struct TcpServer {
+    listener: std::net::TcpListener,
+    client: Option<TcpStream>,
+    /// Clients accepted so far.
+    pub clients: u64,
+}
+
+impl TcpServer {
+    /// # Errors
+    /// Address in use or not local.
+    pub fn bind(a: SocketAddr) -> HalResult<Self> {
+        let what = format!("tcpin:{a}");
+        let listener = std::net::TcpListener::bind(a).map_err(|e| HalError::io(&what, &e))?;
+        listener
+            .set_nonblocking(true)
+            .map_err(|e| HalError::io(&what, &e))?;
+        Ok(Self {
+            listener,
+            client: None,
+            clients: 0,
+        })
+    }
+
+    pub fn local_addr(&self) -> Option<SocketAddr> {
+        self.listener.local_addr().ok()
+    }
+
+    /// The connected client, accepting one if there is none.
+    fn client(&mut self) -> Option<&mut TcpStream> {
+        if self.client.is_none() {
+            if let Ok((s, _)) = self.listener.accept() {
+                if s.set_nonblocking(true).is_ok() {
+                    // latency over throughput; a failure leaves Nagle on, which still works
+                    let _ = s.set_nodelay(true);
+                    self.client = Some(s);
+                    self.clients += 1;
+                }
+            }
+        }
+        self.client.as_mut()
+    }
+}
+
+impl Read for TcpServer {
+    fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
+        let Some(c) = self.client() else {
+            return Err(io::ErrorKind::WouldBlock.into());
+        };
+        match c.read(out) {
+            Ok(0) if !out.is_empty() => {
+                // the client left: wait for the next one
+                self.client = None;
+                Err(io::ErrorKind::WouldBlock.into())
+            }
+            Err(e)
+                if !matches!(
+                    e.kind(),
+                    io::ErrorKind::WouldBlock
+                        | io::ErrorKind::TimedOut
+                        | io::ErrorKind::Interrupted
+                ) =>
+            {
+                self.client = None;
+                Err(io::ErrorKind::WouldBlock.into())
+            }
+            r => r,
+        }
+    }
+}
+
+impl Write for TcpServer {
+    fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+        let Some(c) = self.client() else {
+            return Ok(b.len());
+        };
+        match c.write(b) {
+            Err(e) if e.kind() != io::ErrorKind::WouldBlock => {
+                self.client = None;
+                Err(e)
+            }
+            r => r,
+        }
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        match self.client.as_mut() {
+            Some(c) => c.flush(),
+            None => Ok(()),
+        }
     }
 }
 
@@ -596,6 +701,21 @@ mod tests {
             LinkSpec::TcpOut(([127, 0, 0, 1], 5760).into())
         );
         assert_eq!(
+            LinkSpec::parse("tcp:127.0.0.1:5760").unwrap(),
+            LinkSpec::TcpOut(([127, 0, 0, 1], 5760).into())
+        );
+        assert_eq!(
+            LinkSpec::parse("tcpin:0.0.0.0:5760").unwrap(),
+            LinkSpec::TcpIn(([0, 0, 0, 0], 5760).into())
+        );
+        let e = LinkSpec::parse("udp:127.0.0.1:14550")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("udpin:127.0.0.1:14550") && e.contains("udpout:127.0.0.1:14550"),
+            "{e}"
+        );
+        assert_eq!(
             LinkSpec::parse("tlog:a.tlog@fast").unwrap(),
             LinkSpec::Tlog {
                 path: "a.tlog".into(),
@@ -617,6 +737,49 @@ mod tests {
                 ErrorKind::Config,
                 "{bad}"
             );
+        }
+    }
+
+    #[test]
+    fn tcp_server_serves_one_client_then_the_next() {
+        let mut srv = TcpServer::bind(([127, 0, 0, 1], 0).into()).unwrap();
+        let at = srv.local_addr().unwrap();
+        let mut buf = [0u8; 16];
+        // nobody yet: reads would block, writes are dropped
+        assert_eq!(
+            srv.read(&mut buf).unwrap_err().kind(),
+            io::ErrorKind::WouldBlock
+        );
+        assert_eq!(srv.write(b"lost").unwrap(), 4);
+        for round in 1..=2u8 {
+            let mut c = TcpStream::connect(at).unwrap();
+            c.write_all(&[round; 3]).unwrap();
+            let mut got = Vec::new();
+            for _ in 0..2000 {
+                match srv.read(&mut buf) {
+                    Ok(n) => got.extend_from_slice(&buf[..n]),
+                    Err(e) => assert_eq!(e.kind(), io::ErrorKind::WouldBlock),
+                }
+                if got.len() >= 3 {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            assert_eq!(got, vec![round; 3]);
+            srv.write_all(b"ok").unwrap();
+            let mut back = [0u8; 2];
+            c.read_exact(&mut back).unwrap();
+            assert_eq!(&back, b"ok");
+            drop(c);
+            // the server notices the client left and goes back to waiting
+            for _ in 0..2000 {
+                if srv.read(&mut buf).is_err() && srv.client.is_none() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            assert!(srv.client.is_none());
+            assert_eq!(srv.clients, u64::from(round));
         }
     }
 

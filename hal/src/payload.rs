@@ -106,9 +106,10 @@ pub struct PoseSample {
     /// 6×6 pose covariance upper triangle, row-major (MAVLink layout), m² and rad².
     pub pose_covariance: [f32; 21],
     pub reset_counter: u32,
-    /// 0–100.
+    /// 0–100 (ODOMETRY.quality).
     pub quality: u32,
-    pub _pad: u32,
+    /// Inliers of the pair behind this pose (quality is this, capped at 100).
+    pub inliers: u32,
 }
 
 /// Role health (one sample per role per second, and on every change of state).
@@ -131,6 +132,10 @@ pub struct Health {
     pub link_reconnects: u64,
     pub dropped: u64,
     pub reset_counter: u64,
+    /// Why there is no estimate while TRACKING_LOST is set: the estimator's reason code
+    /// (`vouch::core::NoEstimate::code`), 0 = none.
+    pub reason: u32,
+    pub _pad: u32,
 }
 
 /// Health flags.

@@ -56,6 +56,57 @@ impl NoEstimate {
     }
 }
 
+impl NoEstimate {
+    /// Every reason, in code order.
+    pub const ALL: [NoEstimate; 12] = [
+        NoEstimate::TooSmall,
+        NoEstimate::Dark,
+        NoEstimate::Saturated,
+        NoEstimate::Featureless,
+        NoEstimate::SizeMismatch,
+        NoEstimate::TooFewFeatures,
+        NoEstimate::TooFewMatches,
+        NoEstimate::TooFewInliers,
+        NoEstimate::DegenerateHomography,
+        NoEstimate::RayMissesGround,
+        NoEstimate::InvalidSensorInput,
+        NoEstimate::NotFinite,
+    ];
+
+    /// A small nonzero code for the health payload (0 is "no reason").
+    pub fn code(self) -> u32 {
+        Self::ALL
+            .iter()
+            .position(|r| *r == self)
+            .map_or(0, |i| i as u32 + 1)
+    }
+
+    /// The reason of a code; `None` for 0 or an unknown code.
+    pub fn from_code(c: u32) -> Option<Self> {
+        c.checked_sub(1)
+            .and_then(|i| Self::ALL.get(i as usize))
+            .copied()
+    }
+
+    /// What it means for an operator, short enough for a STATUSTEXT.
+    pub fn explain(self) -> &'static str {
+        match self {
+            NoEstimate::TooSmall => "image too small",
+            NoEstimate::Dark => "image too dark",
+            NoEstimate::Saturated => "image saturated",
+            NoEstimate::Featureless => "no texture",
+            NoEstimate::SizeMismatch => "frame size changed",
+            NoEstimate::TooFewFeatures => "too few features",
+            NoEstimate::TooFewMatches => "too few matches",
+            NoEstimate::TooFewInliers => "too few inliers",
+            NoEstimate::DegenerateHomography => "no ground motion fit",
+            NoEstimate::RayMissesGround => "camera above horizon",
+            NoEstimate::InvalidSensorInput => "bad attitude/range",
+            NoEstimate::NotFinite => "estimate not finite",
+        }
+    }
+}
+
 impl std::fmt::Display for NoEstimate {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.as_str())

@@ -195,6 +195,7 @@ impl EstimatorCore {
             camera_timeouts: c.camera_stalls,
             dropped: c.dropped,
             reset_counter: u64::from(self.rep.reset_counter),
+            reason: self.step.reason().map_or(0, |r| r.code()),
             ..Health::default()
         }
     }

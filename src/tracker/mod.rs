@@ -221,6 +221,8 @@ pub struct FrameStep {
     var_att_rad2: [f64; 3],
     /// Health flags of the estimator ([`flags`]).
     flags: u32,
+    /// Why the last pair gave no estimate (while [`flags::TRACKING_LOST`] is set).
+    reason: Option<NoEstimate>,
     counts: FrameCounts,
     last_seq: Option<u64>,
     given_step_length_m: Option<f64>,
@@ -241,6 +243,7 @@ impl FrameStep {
                 u.sigmas.u_yaw_rad.powi(2),
             ],
             flags: 0,
+            reason: None,
             counts: FrameCounts::default(),
             last_seq: None,
             given_step_length_m: None,
@@ -259,6 +262,11 @@ impl FrameStep {
     /// tracking lost).
     pub fn flags(&self) -> u32 {
         self.flags
+    }
+
+    /// Why the last pair gave no estimate, while tracking is lost.
+    pub fn reason(&self) -> Option<NoEstimate> {
+        self.reason
     }
 
     /// A new VO segment starting at `start_ne_m` (reset_counter + 1 once a tracker runs).
@@ -399,6 +407,7 @@ impl FrameStep {
                     report.transition = Some(Transition::Tracking);
                 }
                 self.flags &= !flags::TRACKING_LOST;
+                self.reason = None;
                 let pose = self.pose(now_us, t, &o, &input);
                 match pose::check(&pose) {
                     Ok(()) => {
@@ -421,6 +430,7 @@ impl FrameStep {
                     report.transition = Some(Transition::TrackingLost(r));
                 }
                 self.flags |= flags::TRACKING_LOST;
+                self.reason = Some(r);
                 report.status = FrameStatus::NoEstimate(r);
             }
         }
@@ -440,7 +450,7 @@ impl FrameStep {
             pose_covariance: pose_cov21(&o.cov, self.var_d_m2, self.var_att_rad2),
             reset_counter: o.reset_counter,
             quality: o.inliers.min(100) as u32,
-            _pad: 0,
+            inliers: o.inliers.min(u32::MAX as usize) as u32,
         }
     }
 }
