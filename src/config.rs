@@ -94,8 +94,26 @@ pub struct CompanionConfig {
     /// MAVLink 2 signing: 64 hex digits or "passphrase:TEXT"; unsigned input is then rejected
     /// and counted, and vouch signs what it sends. Unset: no signing.
     pub signing_key: Option<String>,
+    /// How the pose covariance is sent: "auto" (rescaled so the firmware found makes the
+    /// stated σ of it: ArduPilot 4.1–4.7 and 4.8+ read it differently, PX4 per axis), "cbrt" /
+    /// "sqrt" (as ArduPilot ≤ 4.7 / ≥ 4.8 reads it, whatever is reported), "as_stated".
+    pub ekf_covariance: CovarianceMode,
+    /// EKF origin [latitude °, longitude °, altitude m AMSL] set when the autopilot has none
+    /// (GNSS-denied: ArduPilot needs one before it fuses the poses); unset: not set.
+    pub origin: Option<[f64; 3]>,
     /// The simulated world behind `camera = "sim"` / `link = "sim"`.
     pub sim: CompanionSim,
+}
+
+impl CompanionConfig {
+    /// `origin` as an [`Origin`].
+    pub fn origin(&self) -> Option<Origin> {
+        self.origin.map(|[lat_deg, lon_deg, alt_m]| Origin {
+            lat_deg,
+            lon_deg,
+            alt_m,
+        })
+    }
 }
 
 impl Default for CompanionConfig {
@@ -113,6 +131,8 @@ impl Default for CompanionConfig {
             rangefinder_component_id: None,
             max_range_m: DEFAULT_MAX_RANGE_M,
             signing_key: None,
+            ekf_covariance: CovarianceMode::Auto,
+            origin: None,
             sim: CompanionSim::default(),
         }
     }
@@ -131,6 +151,8 @@ pub struct CompanionSim {
     pub texture: String,
     /// Ground size of one texture pixel, m.
     pub texture_m_per_px: f64,
+    /// The simulated autopilot's firmware: "ardupilot-4.6", "ardupilot-4.8" or "px4-1.15".
+    pub autopilot: vouch_sim::ekf_ingest::SimFirmware,
 }
 
 impl Default for CompanionSim {
@@ -141,6 +163,7 @@ impl Default for CompanionSim {
             fps: 10.0,
             texture: String::new(),
             texture_m_per_px: 0.05,
+            autopilot: vouch_sim::ekf_ingest::SimFirmware::default(),
         }
     }
 }
@@ -771,6 +794,10 @@ impl Config {
         if let Some(k) = &r.signing_key {
             signing_key(k).map_err(|m| key_err(path, "companion.signing_key", m))?;
         }
+        if let Some(o) = r.origin() {
+            o.check()
+                .map_err(|m| key_err(path, "companion.origin", m))?;
+        }
         let sim = &r.sim;
         within("companion.sim.fps", sim.fps, 0.1, 240.0, " Hz")?;
         within(
@@ -937,6 +964,53 @@ impl Config {
             k: intr.k(),
             dist: self.camera.distortion.clone(),
         })
+    }
+}
+
+/// How the covariance is sent, `companion.ekf_covariance`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum CovarianceMode {
+    /// Rescaled for the firmware found so its EKF uses the stated σ (default).
+    #[default]
+    Auto,
+    /// As ArduPilot 4.1 – 4.7 reads it, whatever the firmware reports.
+    Cbrt,
+    /// As ArduPilot 4.8+ reads it.
+    Sqrt,
+    /// As estimated, untouched (PX4, a logger, an EKF that reads the matrix).
+    AsStated,
+}
+
+/// An EKF origin: latitude, longitude (degrees, WGS84) and altitude (m above mean sea level).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Origin {
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    pub alt_m: f64,
+}
+
+impl Origin {
+    /// An origin inside the world: |lat| ≤ 90°, |lon| ≤ 180°, −1 000 m ≤ alt ≤ 10 000 m (the
+    /// deepest sea floor a vehicle works at is a few km down; the altitude is the surface's),
+    /// not (0, 0) (ArduPilot refuses a zero location).
+    pub fn check(&self) -> Result<(), String> {
+        let ok = self.lat_deg.is_finite()
+            && self.lon_deg.is_finite()
+            && self.alt_m.is_finite()
+            && self.lat_deg.abs() <= 90.0
+            && self.lon_deg.abs() <= 180.0
+            && (-1_000.0..=10_000.0).contains(&self.alt_m);
+        if !ok {
+            return Err(format!(
+                "[lat, lon, alt] = [{}, {}, {}] is not a place on Earth (|lat| ≤ 90°, |lon| ≤ 180°, alt −1000…10000 m)",
+                self.lat_deg, self.lon_deg, self.alt_m
+            ));
+        }
+        if self.lat_deg == 0.0 && self.lon_deg == 0.0 {
+            return Err("[0, 0, …] is refused by ArduPilot as \"no location\"".into());
+        }
+        Ok(())
     }
 }
 

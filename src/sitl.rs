@@ -21,7 +21,9 @@ use std::time::Instant;
 use vouch_hal::mavio::pipe;
 use vouch_sim::autopilot::SimAutopilot;
 use vouch_sim::conditions::{apply as apply_conditions, ImageConditions};
-use vouch_sim::ekf_ingest::{Ingest, MAV_FRAME_BODY_FRD, MAV_FRAME_LOCAL_FRD};
+use vouch_sim::ekf_ingest::{
+    Ingest, Offered, MAV_ESTIMATOR_TYPE_VIO, MAV_FRAME_BODY_FRD, MAV_FRAME_LOCAL_FRD,
+};
 use vouch_sim::sensors::{latest_sample, normals, AltimeterModel, ImuModel};
 use vouch_sim::world::WorldSettings;
 use vouch_sim::{
@@ -69,6 +71,8 @@ pub struct SimSettings {
     pub config: Config,
     /// How attitude and height reach the estimator and the pose reaches the autopilot.
     pub link: SensorPath,
+    /// The simulated autopilot's firmware and EKF parameters.
+    pub autopilot: vouch_sim::ekf_ingest::IngestParams,
 }
 
 /// The path between the simulated autopilot and vouch.
@@ -144,6 +148,7 @@ pub fn world_settings(s: &SimSettings) -> Result<WorldSettings, SitlError> {
         fps: s.fps,
         texture: s.texture.clone(),
         camera: true_camera(s, &ec),
+        autopilot: s.autopilot,
     })
 }
 
@@ -227,11 +232,12 @@ pub fn run(
 
     let (ap_end, br_end) = pipe();
     let mut autopilot = SimAutopilot::new(ap_end.rx, ap_end.tx, s.seed, s.imu, s.altimeter);
+    autopilot.set_params(s.autopilot);
     let mut bridge = Bridge::new(br_end.rx, br_end.tx);
     let mavlink = s.link == SensorPath::Mavlink;
     let mut step = FrameStep::new(cfg);
     let mut epochs = Vec::with_capacity(total);
-    let mut ingest = Ingest::default();
+    let mut ingest = Ingest::new(s.autopilot);
     let mut failed = 0;
     let mut img = Mat::default();
     let mut scratch = vouch_sim::conditions::ConditionBuffers::default();
@@ -290,18 +296,24 @@ pub fn run(
         };
         let started = Instant::now();
         let rep = step.on_frame(t, i as u64, t, &img, sensors)?;
+        if mavlink {
+            bridge.set_estimator_health(step.flags(), step.reason().map_or(0, |r| r.code()));
+        }
         if let Some(p) = rep.pose {
             if mavlink {
                 bridge.send_pose(&p);
                 autopilot.receive(t);
             } else {
-                ingest.offer(
-                    t,
-                    MAV_FRAME_LOCAL_FRD,
-                    MAV_FRAME_BODY_FRD,
-                    &p.pose_covariance,
-                    p.reset_counter as u8,
-                );
+                // direct mode: no bridge, so the covariance is offered as stated
+                ingest.offer(&Offered {
+                    t_us: t,
+                    frame_id: MAV_FRAME_LOCAL_FRD,
+                    child_frame_id: MAV_FRAME_BODY_FRD,
+                    cov21: &p.pose_covariance,
+                    reset_counter: p.reset_counter as u8,
+                    quality: Some(p.quality.min(100) as i8),
+                    estimator_type: MAV_ESTIMATOR_TYPE_VIO,
+                });
             }
         }
         let ms = started.elapsed().as_secs_f64() * 1e3;

@@ -30,7 +30,7 @@ fn pose(
         pose_covariance: *c21,
         reset_counter,
         quality,
-        _pad: 0,
+        inliers: quality,
     }
 }
 
@@ -150,12 +150,18 @@ fn odometry_round_trip_is_byte_for_byte() {
     let mut again = Vec::new();
     enc.encode(&m, &mut again).expect("encode");
     assert_eq!(again, raw, "re-encoded ODOMETRY differs");
-    // and through the live pipe the autopilot accepts it under EKF3's rules
+    // and through the live pipe the autopilot (ArduCopter 4.6, which the bridge identified)
+    // accepts it under EKF3's rules, with the stated σ (the larger horizontal one)
     br.send_pose(&pose(600_000, [1.0, 2.0, -42.0], &c21, &att, 0, 90));
     ap.receive(600_000);
     let r = ap.received.last().expect("received");
     assert!(r.verdict.accepted, "{:?}", r.verdict);
-    assert!((r.verdict.pos_err_m - (cov.var_n_m2() + cov.var_e_m2() + 0.0009).sqrt()).abs() < 1e-6);
+    let stated = cov.var_n_m2().max(cov.var_e_m2()).sqrt();
+    assert!(
+        (r.verdict.pos_err_m - stated).abs() < 1e-5,
+        "{:?}",
+        r.verdict
+    );
 }
 
 #[test]

@@ -69,7 +69,7 @@ fn sim_run_end_to_end_with_a_monitor() {
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();
-    let out = Command::new(bin())
+    let run = Command::new(bin())
         .args([
             "run",
             "--config",
@@ -81,8 +81,44 @@ fn sim_run_end_to_end_with_a_monitor() {
             "--json",
         ])
         .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // a second run on the same prefix is refused with the reason, not an iceoryx2 error
+    let ipc = vouch::runtime::ipc::IpcSettings::load(
+        Some(&root().join("configs/iceoryx2.toml")),
+        Some(&p),
+    )
+    .unwrap();
+    assert!(
+        wait_until(Duration::from_secs(20), || {
+            vouch::runtime::ipc::live_vouch_nodes(&ipc)
+                .iter()
+                .any(|n| n.name == "vouch-bridge")
+        }),
+        "the first run's bridge never appeared"
+    );
+    let second = Command::new(bin())
+        .args([
+            "run",
+            "--config",
+            "configs/companion/sim.toml",
+            "--duration-s",
+            "1",
+            "--ipc-prefix",
+            &p,
+        ])
+        .current_dir(root())
         .output()
         .unwrap();
+    assert_eq!(second.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        err.contains("another vouch run") && err.contains(&p) && err.contains("--ipc-prefix"),
+        "{err}"
+    );
+    let out = run.wait_with_output().unwrap();
     assert!(
         out.status.success(),
         "{}",
@@ -120,6 +156,29 @@ fn sim_run_end_to_end_with_a_monitor() {
         "bridge {bp}, autopilot {received}"
     );
     assert!(b["e2e_latency_ms_p99"].as_f64().unwrap() > 0.0);
+    let delay = b["viso_delay_ms"].as_f64().unwrap();
+    assert!(
+        delay > 0.0 && delay <= b["e2e_latency_ms_p50"].as_f64().unwrap(),
+        "{b}"
+    );
+    // the firmware was identified, the origin of sim.toml set once, the ground station told
+    let st = &b["stats"];
+    assert_eq!(st["firmware"]["family"], "ardu_pilot", "{st}");
+    assert_eq!(st["firmware"]["version"]["minor"], 6, "{st}");
+    assert_eq!(st["ingest_rule"], "cbrt_sum_squares");
+    assert_eq!(st["origin"]["sent"], 1, "{st}");
+    assert!(w["companion"]["origin"].is_array(), "{w}");
+    let texts: Vec<&str> = w["companion"]["statustexts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t[1].as_str().unwrap())
+        .collect();
+    assert!(texts.contains(&"vouch: tracking"), "{texts:?}");
+    assert!(
+        w["companion"]["named_values"].as_u64().unwrap() >= 10,
+        "{w}"
+    );
     // the monitor, another process, saw poses and the health of all three roles
     let (_, mon) = stop(monitor);
     let lines: Vec<serde_json::Value> = mon

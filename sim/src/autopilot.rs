@@ -1,11 +1,17 @@
-//! A simulated ArduCopter that speaks real MAVLink 2 bytes. Like ArduCopter it sends HEARTBEAT
-//! at 1 Hz and streams nothing else until asked with MAV_CMD_SET_MESSAGE_INTERVAL; it answers
-//! TIMESYNC; it sends ATTITUDE, DISTANCE_SENSOR (orientation 25 = down, cm, the slant range along
-//! body z), GLOBAL_POSITION_INT and SYSTEM_TIME at the requested intervals; and it takes
-//! ODOMETRY / VISION_POSITION_ESTIMATE through ArduPilot 4.7's EKF3 ingest rules, recording each
-//! beside the truth at its time stamp.
+//! A simulated autopilot (ArduCopter 4.6 by default, or 4.8, or PX4: [`SimFirmware`]) that
+//! speaks real MAVLink 2 bytes. Like ArduCopter it sends HEARTBEAT at 1 Hz and streams nothing
+//! else until asked with MAV_CMD_SET_MESSAGE_INTERVAL; it answers TIMESYNC and
+//! MAV_CMD_REQUEST_MESSAGE (AUTOPILOT_VERSION, GPS_GLOBAL_ORIGIN once it has one); it sends
+//! ATTITUDE, DISTANCE_SENSOR (orientation 25 = down, cm, the slant range along body z),
+//! GLOBAL_POSITION_INT and SYSTEM_TIME at the requested intervals; it starts without an EKF
+//! origin (no GNSS) and takes the first one set by SET_GPS_GLOBAL_ORIGIN or, where the
+//! firmware has it, MAV_CMD_DO_SET_GLOBAL_ORIGIN (later ones are refused, as ArduPilot does);
+//! it takes ODOMETRY / VISION_POSITION_ESTIMATE through the firmware's ingest rules
+//! ([`crate::ekf_ingest`]), recording each beside the truth at its time stamp; and it keeps
+//! what a ground station would see from the companion (STATUSTEXT, NAMED_VALUE_FLOAT, the
+//! companion's HEARTBEAT status).
 
-use crate::ekf_ingest::{Ingest, Verdict};
+use crate::ekf_ingest::{Ingest, IngestParams, Offered, SimFirmware, Verdict};
 use crate::sensors::{normals, AltimeterModel, ImuModel};
 use crate::vehicle::TruthState;
 use mavlink::dialects::ardupilotmega::*;
@@ -33,6 +39,22 @@ pub struct ReceivedPose {
     pub truth_ned_m: [f64; 3],
 }
 
+/// What a ground station would have seen from the companion.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct CompanionView {
+    /// STATUSTEXTs in order: (severity, text).
+    pub statustexts: Vec<(u8, String)>,
+    /// NAMED_VALUE_FLOATs received, and the last value of each name.
+    pub named_values: u64,
+    pub last_values: BTreeMap<String, f32>,
+    /// The companion's last HEARTBEAT system_status (MAV_STATE).
+    pub system_status: Option<u8>,
+    /// The EKF origin the autopilot took (lat °, lon °, alt m), and how many times one was
+    /// offered (accepted or not).
+    pub origin: Option<[f64; 3]>,
+    pub origin_offers: u64,
+}
+
 /// The simulated autopilot.
 pub struct SimAutopilot<R: Read, W: Write> {
     enc: MavEncoder,
@@ -49,6 +71,7 @@ pub struct SimAutopilot<R: Read, W: Write> {
     pub received: Vec<ReceivedPose>,
     /// Companion heartbeats seen (component id, type).
     pub companion_heartbeats: u64,
+    pub companion: CompanionView,
     pub sent: u64,
     last_truth: [f64; 3],
 }
@@ -82,16 +105,72 @@ impl<R: Read, W: Write> SimAutopilot<R, W> {
             ingest: Ingest::default(),
             received: Vec::new(),
             companion_heartbeats: 0,
+            companion: CompanionView::default(),
             sent: 0,
             last_truth: [f64::NAN; 3],
         }
     }
 
-    /// Simulates a reboot at `now_us`: time_boot_ms restarts from 0 and all streams stop.
+    /// The firmware and parameters whose ingest rules apply (default: ArduPilot 4.6 with its
+    /// default parameters).
+    pub fn set_params(&mut self, p: IngestParams) {
+        self.ingest = Ingest::new(p);
+    }
+
+    pub fn firmware(&self) -> SimFirmware {
+        self.ingest.params.firmware
+    }
+
+    /// Simulates a reboot at `now_us`: time_boot_ms restarts from 0, all streams stop, the EKF
+    /// origin is gone.
     pub fn reboot(&mut self, now_us: u64) {
         self.boot_offset_us = now_us;
         self.intervals_us.clear();
         self.next_due_us.clear();
+        self.companion.origin = None;
+    }
+
+    /// An EKF origin the autopilot already has (from GNSS or a ground station).
+    pub fn preset_origin(&mut self, lat_lon_alt: [f64; 3]) {
+        self.companion.origin = Some(lat_lon_alt);
+    }
+
+    fn ack(&mut self, h: &vouch_hal::mavio::MavHeader, command: MavCmd, result: MavResult) {
+        self.send(&MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command,
+            result,
+            target_system: h.system_id as u8,
+            target_component: h.component_id,
+            ..Default::default()
+        }));
+    }
+
+    fn send_origin(&mut self) {
+        if let Some([lat, lon, alt]) = self.companion.origin {
+            #[allow(deprecated)] // GPS_GLOBAL_ORIGIN is what ArduPilot and PX4 send
+            self.send(&MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+                latitude: (lat * 1e7).round() as i32,
+                longitude: (lon * 1e7).round() as i32,
+                altitude: (alt * 1000.0).round() as i32,
+                time_usec: 0,
+            }));
+        }
+    }
+
+    /// The first origin offered is taken (ArduPilot's set_ekf_origin refuses one once set);
+    /// returns whether it was.
+    fn offer_origin(&mut self, lat_deg: f64, lon_deg: f64, alt_m: f64) -> bool {
+        self.companion.origin_offers += 1;
+        let valid = lat_deg.abs() <= 90.0
+            && lon_deg.abs() <= 180.0
+            && !(lat_deg == 0.0 && lon_deg == 0.0)
+            && alt_m.is_finite();
+        if self.companion.origin.is_some() || !valid {
+            return false;
+        }
+        self.companion.origin = Some([lat_deg, lon_deg, alt_m]);
+        self.send_origin();
+        true
     }
 
     /// The requested interval of a message, µs.
@@ -113,7 +192,60 @@ impl<R: Read, W: Write> SimAutopilot<R, W> {
     pub fn receive(&mut self, now_us: u64) {
         while let Some((h, m)) = self.dec.poll() {
             match m {
-                MavMessage::HEARTBEAT(_) => self.companion_heartbeats += 1,
+                MavMessage::HEARTBEAT(hb) => {
+                    self.companion_heartbeats += 1;
+                    self.companion.system_status = Some(hb.system_status as u8);
+                }
+                MavMessage::STATUSTEXT(t) => self.companion.statustexts.push((
+                    t.severity as u8,
+                    t.text.to_str().unwrap_or("(not UTF-8)").to_string(),
+                )),
+                MavMessage::NAMED_VALUE_FLOAT(v) => {
+                    self.companion.named_values += 1;
+                    let name = v.name.to_str().unwrap_or("?").to_string();
+                    self.companion.last_values.insert(name, v.value);
+                }
+                MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_REQUEST_MESSAGE => {
+                    match c.param1 as u32 {
+                        148 => {
+                            self.ack(&h, c.command, MavResult::MAV_RESULT_ACCEPTED);
+                            let fw = self.firmware();
+                            self.send(&MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+                                flight_sw_version: fw.flight_sw_version(),
+                                ..Default::default()
+                            }));
+                        }
+                        49 => {
+                            // without an origin there is nothing to send
+                            self.ack(&h, c.command, MavResult::MAV_RESULT_ACCEPTED);
+                            self.send_origin();
+                        }
+                        _ => self.ack(&h, c.command, MavResult::MAV_RESULT_FAILED),
+                    }
+                }
+                #[allow(deprecated)]
+                MavMessage::SET_GPS_GLOBAL_ORIGIN(o) => {
+                    // no ACK: the message has none
+                    self.offer_origin(
+                        f64::from(o.latitude) / 1e7,
+                        f64::from(o.longitude) / 1e7,
+                        f64::from(o.altitude) / 1000.0,
+                    );
+                }
+                MavMessage::COMMAND_INT(c) if c.command == MavCmd::MAV_CMD_DO_SET_GLOBAL_ORIGIN => {
+                    let result = if !self.firmware().has_set_global_origin_command() {
+                        MavResult::MAV_RESULT_UNSUPPORTED
+                    } else if self.offer_origin(
+                        f64::from(c.x) / 1e7,
+                        f64::from(c.y) / 1e7,
+                        f64::from(c.z),
+                    ) {
+                        MavResult::MAV_RESULT_ACCEPTED
+                    } else {
+                        MavResult::MAV_RESULT_FAILED
+                    };
+                    self.ack(&h, c.command, result);
+                }
                 MavMessage::COMMAND_LONG(c)
                     if c.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL =>
                 {
@@ -151,39 +283,52 @@ impl<R: Read, W: Write> SimAutopilot<R, W> {
                 MavMessage::ODOMETRY(o) => {
                     let pos = [f64::from(o.x), f64::from(o.y), f64::from(o.z)];
                     let (frame, child) = (o.frame_id as u8, o.child_frame_id as u8);
-                    self.ingest_pose(
-                        o.time_usec,
-                        frame,
-                        child,
-                        pos,
-                        o.pose_covariance,
-                        o.reset_counter,
-                        true,
-                    );
+                    let offered = Offered {
+                        t_us: o.time_usec,
+                        frame_id: frame,
+                        child_frame_id: child,
+                        cov21: &o.pose_covariance,
+                        reset_counter: o.reset_counter,
+                        quality: Some(o.quality),
+                        estimator_type: o.estimator_type as u8,
+                    };
+                    let verdict = self.ingest.offer(&offered);
+                    self.record(o.time_usec, pos, o.pose_covariance, verdict, true);
                 }
                 MavMessage::VISION_POSITION_ESTIMATE(o) => {
-                    // VISION_POSITION_ESTIMATE has no frame ids: ArduPilot takes it as local NED
+                    // no frame ids: ArduPilot and PX4 take it as local NED; no quality (0)
                     let pos = [f64::from(o.x), f64::from(o.y), f64::from(o.z)];
-                    self.ingest_pose(o.usec, 20, 12, pos, o.covariance, o.reset_counter, false);
+                    let frame = if self.firmware().is_px4() {
+                        crate::ekf_ingest::MAV_FRAME_LOCAL_NED
+                    } else {
+                        crate::ekf_ingest::MAV_FRAME_LOCAL_FRD
+                    };
+                    let offered = Offered {
+                        t_us: o.usec,
+                        frame_id: frame,
+                        child_frame_id: crate::ekf_ingest::MAV_FRAME_BODY_FRD,
+                        cov21: &o.covariance,
+                        reset_counter: o.reset_counter,
+                        quality: None,
+                        estimator_type: crate::ekf_ingest::MAV_ESTIMATOR_TYPE_VIO,
+                    };
+                    let verdict = self.ingest.offer(&offered);
+                    self.record(o.usec, pos, o.covariance, verdict, false);
                 }
                 _ => {}
             }
         }
     }
 
-    /// One received pose through the EKF3 ingest rules, recorded beside the truth.
-    #[allow(clippy::too_many_arguments)]
-    fn ingest_pose(
+    /// One received pose and its verdict, recorded beside the truth.
+    fn record(
         &mut self,
         t_us: u64,
-        frame: u8,
-        child: u8,
         pos_ned_m: [f64; 3],
         cov21: [f32; 21],
-        reset: u8,
+        verdict: Verdict,
         odometry: bool,
     ) {
-        let verdict = self.ingest.offer(t_us, frame, child, &cov21, reset);
         self.received.push(ReceivedPose {
             t_us,
             pos_ned_m,
@@ -199,10 +344,15 @@ impl<R: Read, W: Write> SimAutopilot<R, W> {
         self.last_truth = [truth.pos_ned_m.x, truth.pos_ned_m.y, truth.pos_ned_m.z];
         if now_us >= self.next_heartbeat_us {
             self.next_heartbeat_us = now_us + 1_000_000;
+            let autopilot = if self.firmware().is_px4() {
+                MavAutopilot::MAV_AUTOPILOT_PX4
+            } else {
+                MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
+            };
             self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
                 custom_mode: 0,
                 mavtype: MavType::MAV_TYPE_QUADROTOR,
-                autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                autopilot,
                 base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                 system_status: MavState::MAV_STATE_ACTIVE,
                 mavlink_version: 3,

@@ -37,6 +37,8 @@ pub struct WorldSettings {
     pub texture: TextureSpec,
     /// The simulated camera's true intrinsics and mount.
     pub camera: CameraModel,
+    /// The simulated autopilot's firmware and EKF parameters.
+    pub autopilot: crate::ekf_ingest::IngestParams,
 }
 
 /// One pose the simulated autopilot received, against the truth at its capture time.
@@ -48,6 +50,10 @@ pub struct PoseAgainstTruth {
     /// The pose covariance as received (MAVLink's 21-float upper triangle).
     pub cov21: [f32; 21],
     pub accepted_by_ekf: bool,
+    /// The north/east variances the firmware took from the message (before its floor), m².
+    pub ekf_var_ne_m2: [f64; 2],
+    /// The σ the EKF used (after its floor), m.
+    pub ekf_pos_err_m: f64,
 }
 
 /// Truth kept for lookups (capture times are at most this old when looked up), steps.
@@ -82,6 +88,8 @@ pub struct WorldReport {
     pub poses_received: u64,
     pub poses_accepted_by_ekf: u64,
     pub ekf: crate::ekf_ingest::Ingest,
+    /// What a ground station would have seen from the companion.
+    pub companion: crate::autopilot::CompanionView,
     /// How late the world thread ran behind the clock at worst, ms.
     pub max_lag_ms: f64,
     /// Every received pose whose capture time the truth history still held.
@@ -120,11 +128,9 @@ impl World {
         let thread = std::thread::Builder::new()
             .name("vouch-world".into())
             .spawn(move || {
-                fly(
-                    &s,
-                    &sh,
-                    SimAutopilot::new(rx, tx, s.seed, s.imu, s.altimeter),
-                )
+                let mut ap = SimAutopilot::new(rx, tx, s.seed, s.imu, s.altimeter);
+                ap.set_params(s.autopilot);
+                fly(&s, &sh, ap)
             })
             .map_err(|e| HalError::from_io("world thread", e))?;
         Ok(Self {
@@ -216,6 +222,8 @@ fn fly<R: std::io::Read, W: std::io::Write>(
                 ],
                 cov21: p.cov21,
                 accepted_by_ekf: p.verdict.accepted,
+                ekf_var_ne_m2: p.verdict.var_ne_m2,
+                ekf_pos_err_m: p.verdict.pos_err_m,
             });
         }
         if vehicle.done() {
@@ -226,6 +234,7 @@ fn fly<R: std::io::Read, W: std::io::Write>(
     }
     rep.sim_s = (k * DT_US) as f64 / 1e6;
     rep.ekf = ap.ingest.clone();
+    rep.companion = ap.companion.clone();
     rep
 }
 

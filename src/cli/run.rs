@@ -2,7 +2,7 @@
 
 use super::CliError;
 use crate::config::Config;
-use crate::eval::metrics::Consistency;
+use crate::eval::metrics::{percentile, sorted_finite, Consistency};
 use crate::runtime::{self, bridge, camera, estimator, ipc::IpcSettings, Stop};
 use clap::{Args, ValueEnum};
 use serde::Serialize;
@@ -31,8 +31,11 @@ pub enum Role {
 ///
 /// Examples:
 ///   vouch run --config configs/companion/ardupilot-serial.toml
-///   vouch run --link udpout:127.0.0.1:14550 --camera images:DIR@4
+///   vouch run --link udpout:127.0.0.1:14550 --camera images:DIR@4 --focal-px 554
 ///   vouch run --config configs/companion/sim.toml --duration-s 30 --json
+///
+/// Link strings are MAVProxy's: udpin:HOST:PORT listens, udpout:HOST:PORT sends, tcpin listens,
+/// tcpout (or tcp) connects; a bare udp: is refused because tools disagree on what it means.
 #[derive(Args, Debug, Clone)]
 pub struct RunArgs {
     /// Configuration file (camera, front end, uncertainty, [companion] links). Without one: the
@@ -40,13 +43,24 @@ pub struct RunArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Autopilot link, overriding the config: serial:DEV:BAUD, udpin:HOST:PORT,
-    /// udpout:HOST:PORT, tcpout:HOST:PORT, tlog:FILE[@fast], sim.
+    /// udpout:HOST:PORT, tcpin:HOST:PORT, tcpout:HOST:PORT, tlog:FILE[@fast], sim.
     #[arg(long)]
     pub link: Option<String>,
     /// Camera, overriding the config: v4l2:/dev/video0[@WxH], video:FILE[@FPS],
     /// images:DIR[@FPS], sim.
     #[arg(long)]
     pub camera: Option<String>,
+    /// Focal length in pixels at the frames' size, overriding camera.focal_px (needed by the
+    /// estimator when no configuration gives it).
+    #[arg(long)]
+    pub focal_px: Option<f64>,
+    /// Frame width in pixels, overriding camera.width_px (default: the frames' own size; the
+    /// principal point is at the centre unless camera.cx_px/cy_px say otherwise).
+    #[arg(long)]
+    pub width_px: Option<u32>,
+    /// Frame height in pixels, overriding camera.height_px.
+    #[arg(long)]
+    pub height_px: Option<u32>,
     /// Which role this process runs (the others run in their own `vouch run --role …`).
     #[arg(long, value_enum, default_value = "all")]
     pub role: Role,
@@ -63,6 +77,36 @@ pub struct RunArgs {
     /// Also write the summary to DIR/summary.json.
     #[arg(long)]
     pub out: Option<PathBuf>,
+}
+
+/// The largest `--focal-px`, px (a 100 Mpx frame's side is 10⁴ px; 10⁶ is a 0.6° field).
+pub const MAX_FOCAL_PX: f64 = 1.0e6;
+
+/// `--focal-px/--width-px/--height-px` into the configuration, range-checked.
+fn apply_camera_args(cfg: &mut Config, a: &RunArgs) -> Result<(), CliError> {
+    if let Some(f) = a.focal_px {
+        if !(f.is_finite() && f > 0.0 && f <= MAX_FOCAL_PX) {
+            return Err(CliError::usage(format!(
+                "--focal-px must be between 0 and {MAX_FOCAL_PX} px, got {f}"
+            )));
+        }
+        cfg.camera.focal_px = Some(f);
+    }
+    for (v, name, dst) in [
+        (a.width_px, "--width-px", &mut cfg.camera.width_px),
+        (a.height_px, "--height-px", &mut cfg.camera.height_px),
+    ] {
+        if let Some(v) = v {
+            if v == 0 || v > vouch_hal::image::MAX_SIDE_PX {
+                return Err(CliError::usage(format!(
+                    "{name} must be between 1 and {} px, got {v}",
+                    vouch_hal::image::MAX_SIDE_PX
+                )));
+            }
+            *dst = v;
+        }
+    }
+    Ok(())
 }
 
 /// The longest `--duration-s` (a year), s.
@@ -112,6 +156,20 @@ fn warnings(s: &RunSummary) -> Vec<String> {
         if st.distance_sensor + st.rangefinder == 0 && b.can_range_readings == 0 {
             w.push("no rangefinder: no DISTANCE_SENSOR or RANGEFINDER from the autopilot (RNGFND1_TYPE, orientation 25 = down) and no companion.rangefinder".into());
         }
+        if b.locked_autopilot.is_some() && !st.origin.present {
+            w.push(if st.origin.sent > 0 {
+                "the autopilot did not confirm the EKF origin vouch set (no GPS_GLOBAL_ORIGIN came back)".into()
+            } else {
+                "the autopilot reported no EKF origin: without GNSS ArduPilot fuses no position until one is set; set companion.origin = [lat, lon, alt_m] (vouch sets it) or set it from the ground station".to_string()
+            });
+        }
+        if b.locked_autopilot.is_some() && st.firmware.version.is_none() {
+            w.push(format!(
+                "the autopilot did not answer AUTOPILOT_VERSION ({} requests): the covariance is sent for {:?}; set companion.ekf_covariance if that is wrong",
+                st.version_requests,
+                st.ingest_rule
+            ));
+        }
         if st.unsigned_rejected > 0 {
             w.push(format!(
                 "{} unsigned or wrongly signed MAVLink frames rejected (companion.signing_key)",
@@ -146,9 +204,13 @@ pub struct WorldSummary {
     pub rmse_m: f64,
     pub max_error_m: f64,
     pub final_error_m: f64,
-    /// Per-axis coverage at k = 2 and mean NEES of the covariances as received.
+    /// Per-axis coverage at k = 2 and mean NEES of the north/east variances the autopilot's
+    /// firmware took from the messages (its own formula, before its noise floor): whether the
+    /// σ its EKF uses is honest.
     pub coverage_k2: f64,
     pub nees_mean: f64,
+    /// The σ the EKF used (after VISO_POS_M_NSE / EKF2_EVP_NOISE), median over the poses, m.
+    pub ekf_sigma_m_p50: f64,
 }
 
 impl WorldSummary {
@@ -160,11 +222,12 @@ impl WorldSummary {
             .iter()
             .map(|p| {
                 let [dn, de] = p.error_ne_m;
-                let c = crate::tracker::pose::cov2_of_cov21(&p.cov21);
-                cons.add_var(dn, de, c.var_n_m2(), c.cov_ne_m2(), c.var_e_m2());
+                let [vn, ve] = p.ekf_var_ne_m2;
+                cons.add_var(dn, de, vn, 0.0, ve);
                 dn.hypot(de)
             })
             .collect();
+        let ekf_sigma = sorted_finite(w.poses.iter().map(|p| p.ekf_pos_err_m));
         let n = errs.len();
         Self {
             rmse_m: if n > 0 {
@@ -176,6 +239,7 @@ impl WorldSummary {
             final_error_m: errs.last().copied().unwrap_or(f64::NAN),
             coverage_k2: cons.coverage(2),
             nees_mean: cons.nees_mean(),
+            ekf_sigma_m_p50: percentile(&ekf_sigma, 0.5),
             world: w,
         }
     }
@@ -220,6 +284,7 @@ fn sim_settings(cfg: &Config) -> Result<crate::sitl::SimSettings, CliError> {
     a.fps = c.fps;
     a.texture = (!c.texture.is_empty()).then(|| PathBuf::from(&c.texture));
     a.texture_m_per_px = c.texture_m_per_px;
+    a.autopilot = c.autopilot;
     let mut s = super::sim::settings(&a)?;
     s.config = cfg.clone();
     Ok(s)
@@ -236,6 +301,7 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
     if let Some(c) = &a.camera {
         cfg.companion.camera = c.clone();
     }
+    apply_camera_args(&mut cfg, a)?;
     let link_is_sim = cfg.companion.link == "sim";
     let cam_spec =
         CameraSpec::parse(&cfg.companion.camera).map_err(|e| CliError::usage(e.to_string()))?;
@@ -265,10 +331,28 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
     }
     if a.role != Role::Camera && a.role != Role::Bridge && cfg.focal_px().is_none() {
         return Err(CliError::usage(format!(
-            "{}: camera.focal_px (or focal_mm and pixel_um) must be set for the estimator",
+            "{}: the estimator needs the focal length: give --focal-px, or camera.focal_px (or focal_mm and pixel_um) in a --config file",
             a.config
                 .as_ref()
-                .map_or("configuration".into(), |p| p.display().to_string())
+                .map_or("no configuration file".into(), |p| p.display().to_string())
+        )));
+    }
+    // another run on this prefix would collide on its services (one publisher each)
+    let ours = |n: &str| match a.role {
+        Role::All => matches!(n, "vouch-camera" | "vouch-bridge" | "vouch-estimator"),
+        Role::Camera => n == "vouch-camera",
+        Role::Bridge => n == "vouch-bridge",
+        Role::Estimator => n == "vouch-estimator",
+    };
+    if let Some(other) = runtime::ipc::live_vouch_nodes(&ipc)
+        .into_iter()
+        .find(|n| ours(&n.name))
+    {
+        return Err(CliError::usage(format!(
+            "another vouch run ({}{}) uses ipc prefix '{}': stop it, or give this run its own --ipc-prefix NAME (and its vouch monitor the same)",
+            other.name,
+            other.pid.map_or(String::new(), |p| format!(", pid {p}")),
+            ipc.prefix()
         )));
     }
     runtime::install_signal_handlers();
@@ -371,6 +455,8 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
                 })?),
                 None => None,
             },
+            covariance: c.ekf_covariance,
+            origin: c.origin(),
         };
     let deadline = match a.duration_s {
         None => None,
@@ -521,13 +607,30 @@ fn print_summary(s: &RunSummary) {
     }
     if let Some(w) = &s.world {
         eprintln!(
-            "  simulated autopilot: {} poses, {} accepted by EKF rules, RMSE {:.2} m, final {:.2} m, k2 coverage {:.3}, NEES {:.2}",
-            w.world.poses_received, w.world.poses_accepted_by_ekf, w.rmse_m, w.final_error_m, w.coverage_k2, w.nees_mean
+            "  simulated autopilot ({}): {} poses, {} accepted by its EKF rules, RMSE {:.2} m, final {:.2} m; as its EKF reads the covariance: k2 coverage {:.3}, NEES {:.2}, σ p50 {:.2} m",
+            w.world.ekf.params.firmware.name(), w.world.poses_received, w.world.poses_accepted_by_ekf, w.rmse_m, w.final_error_m, w.coverage_k2, w.nees_mean, w.ekf_sigma_m_p50
+        );
+        let c = &w.world.companion;
+        eprintln!(
+            "  ground station saw: {} STATUSTEXT (last: {}), {} NAMED_VALUE_FLOAT, EKF origin {}",
+            c.statustexts.len(),
+            c.statustexts.last().map_or("none", |(_, t)| t.as_str()),
+            c.named_values,
+            c.origin.map_or("not set".into(), |o| format!(
+                "{:.6}, {:.6}, {:.1} m",
+                o[0], o[1], o[2]
+            ))
         );
     }
 }
 
 /// Print the pose and health that a running `vouch run` publishes (any process may subscribe).
+///
+/// pose lines: t = the frame's capture time on the companion's monotonic clock (s since it
+/// booted); n, e, d = position from where the run started, north/east/down, m; σn, σe = the
+/// stated 1-σ uncertainty, m; q = the quality sent in ODOMETRY (the pair's inlier count,
+/// capped at 100); reset = the reset counter (it steps when the estimate restarts).
+/// health lines: one per role (camera, bridge, estimator) per second and on every change.
 #[derive(Args, Debug, Clone)]
 pub struct MonitorArgs {
     /// The configuration the run uses (for its iceoryx2 settings).
@@ -543,6 +646,9 @@ pub struct MonitorArgs {
     #[arg(long)]
     pub json: bool,
 }
+
+/// What the monitor's text lines mean (printed once on stderr).
+pub const MONITOR_LEGEND: &str = "pose: t = capture time (companion monotonic clock, s); n/e/d = position from the start, north/east/down, m; σn/σe = stated 1-σ, m; q = ODOMETRY quality (inliers, ≤ 100); reset = reset counter\nhealth: per role, once a second and on every change";
 
 /// # Errors
 /// Bad config, iceoryx2 failures.
@@ -568,11 +674,31 @@ pub fn monitor(a: &MonitorArgs) -> Result<(), CliError> {
         .map_err(ipc_failed)?;
     let started = Instant::now();
     let stop = Stop::default();
+    if !a.json {
+        eprintln!("{MONITOR_LEGEND}");
+    }
+    let nothing_runs = || {
+        runtime::ipc::live_vouch_nodes(&ipc)
+            .iter()
+            .all(|n| n.name == "vouch-monitor")
+    };
+    let mut next_check = started;
+    let mut heard = false;
     while !stop.is_set()
         && a.duration_s
             .is_none_or(|d| started.elapsed().as_secs_f64() < d)
     {
+        if !heard && Instant::now() >= next_check {
+            next_check = Instant::now() + Duration::from_secs(5);
+            if nothing_runs() {
+                eprintln!(
+                    "monitor: no vouch run on ipc prefix '{}' (start one with `vouch run`, or give the --ipc-prefix / --config of the one running); waiting",
+                    ipc.prefix()
+                );
+            }
+        }
         while let Ok(Some(p)) = pose.receive() {
+            heard = true;
             let p = *p.payload();
             let c = crate::tracker::pose::cov2_of_cov21(&p.pose_covariance);
             let (sn, se) = (c.sigma_n_m(), c.sigma_e_m());
@@ -589,6 +715,7 @@ pub fn monitor(a: &MonitorArgs) -> Result<(), CliError> {
             }
         }
         while let Ok(Some(h)) = health.receive() {
+            heard = true;
             let h = *h.payload();
             if a.json {
                 println!(

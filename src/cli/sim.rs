@@ -72,6 +72,10 @@ pub struct SimArgs {
     /// runs the simulated autopilot and vouch's bridge over an in-process byte pipe).
     #[arg(long)]
     pub direct: bool,
+    /// The simulated autopilot's firmware, whose rules take the poses: ardupilot-4.6 (posErr
+    /// = ∛Σc²), ardupilot-4.8 (√Σc), px4-1.15 (per-axis variances).
+    #[arg(long, default_value = "ardupilot-4.6", value_parser = vouch_sim::ekf_ingest::SimFirmware::parse)]
+    pub autopilot: vouch_sim::ekf_ingest::SimFirmware,
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
@@ -100,6 +104,7 @@ impl SimArgs {
             alt_rate_hz: 20.0,
             sensor_latency_ms: 0.0,
             direct: false,
+            autopilot: vouch_sim::ekf_ingest::SimFirmware::default(),
             json: true,
         }
     }
@@ -192,6 +197,7 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
         } else {
             sitl::SensorPath::Mavlink
         },
+        autopilot: vouch_sim::ekf_ingest::IngestParams::defaults(a.autopilot),
     })
 }
 

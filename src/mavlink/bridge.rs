@@ -10,8 +10,20 @@
 //! - In: ATTITUDE and DISTANCE_SENSOR (orientation 25 = down, cm) into the sensor rings;
 //!   autopilot time (time_boot_ms) mapped to the companion clock by [`TimeSync`],
 //!   re-synchronised when the autopilot reboots.
+//! - The firmware: HEARTBEAT.autopilot gives the family, AUTOPILOT_VERSION (asked for with
+//!   MAV_CMD_REQUEST_MESSAGE) the version; the covariance is prepared for that firmware's
+//!   ingest rule ([`super::firmware`]) so its EKF uses the stated σ.
+//! - The EKF origin (optional `companion.origin`): asked for with REQUEST_MESSAGE
+//!   GPS_GLOBAL_ORIGIN; when none arrives, set once with SET_GPS_GLOBAL_ORIGIN and
+//!   MAV_CMD_DO_SET_GLOBAL_ORIGIN (COMMAND_INT; firmware without it ignores it).
+//! - The ground station ([`super::status`]): STATUSTEXT on state changes, NAMED_VALUE_FLOAT
+//!   σ and inliers at 1 Hz, HEARTBEAT system_status from the state.
 
 use super::convert::{from_quaternion, quaternion};
+use super::firmware::{
+    ekf_covariance, CovarianceMode, Family, Firmware, IngestRule, Version, AUTOPILOT_VERSION_ID,
+};
+use super::status::{GcsStatus, StatusStats};
 use super::timesync::TimeSync;
 use crate::config::PoseOutput;
 use crate::core::geometry::Attitude;
@@ -42,6 +54,16 @@ pub const HEARTBEAT_PERIOD_US: u64 = 1_000_000;
 pub const TIMESYNC_PERIOD_US: u64 = 10_000_000;
 /// Interval of the stream requests until the streams arrive, µs.
 pub const REQUEST_PERIOD_US: u64 = 2_000_000;
+/// Interval of the AUTOPILOT_VERSION requests until it arrives, µs.
+pub const VERSION_REQUEST_PERIOD_US: u64 = 2_000_000;
+/// AUTOPILOT_VERSION requests before giving up (the firmware is then taken by family only).
+pub const MAX_VERSION_REQUESTS: u32 = 10;
+/// Wait for GPS_GLOBAL_ORIGIN after asking before setting one, µs.
+pub const ORIGIN_WAIT_US: u64 = 3_000_000;
+/// No HEARTBEAT from the autopilot for this long: "no autopilot", µs.
+pub const NO_HEARTBEAT_US: u64 = 3_000_000;
+/// MAVLink message id of GPS_GLOBAL_ORIGIN.
+const GPS_GLOBAL_ORIGIN_ID: u32 = 49;
 /// DISTANCE_SENSOR received within this long: RANGEFINDER is ignored, µs.
 pub const DISTANCE_SENSOR_FRESH_US: u64 = 1_000_000;
 /// The streams asked for: (message id, interval µs): ATTITUDE 50 Hz, DISTANCE_SENSOR 20 Hz,
@@ -94,7 +116,29 @@ pub struct BridgeStats {
     /// Poses not sent because their position or covariance was not finite, not positive or out
     /// of bounds.
     pub poses_rejected: u64,
+    /// The autopilot's firmware (family from its HEARTBEAT, version from AUTOPILOT_VERSION).
+    pub firmware: Firmware,
+    /// The rule the last pose's covariance was prepared for.
+    pub ingest_rule: Option<IngestRule>,
+    pub version_requests: u32,
+    /// The EKF origin: seen from the autopilot, set by vouch, the command's answer.
+    pub origin: OriginStats,
+    /// What the ground station was told.
+    pub status: StatusStats,
 }
+
+/// The EKF origin as the bridge saw and set it.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct OriginStats {
+    /// GPS_GLOBAL_ORIGIN received from the autopilot: its EKF has an origin.
+    pub present: bool,
+    /// The origin vouch set (SET_GPS_GLOBAL_ORIGIN + MAV_CMD_DO_SET_GLOBAL_ORIGIN), times.
+    pub sent: u64,
+    /// The autopilot's answer to MAV_CMD_DO_SET_GLOBAL_ORIGIN (MAV_RESULT), if any.
+    pub command_result: Option<u8>,
+}
+
+pub use crate::config::Origin;
 
 /// Messages counted for one (system, component).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
@@ -120,6 +164,10 @@ pub struct BridgeConfig {
     pub max_range_m: f64,
     /// MAVLink 2 signing key: unsigned input rejected and counted, output signed.
     pub signing_key: Option<[u8; 32]>,
+    /// How the pose covariance is sent (for the firmware found, or as stated).
+    pub covariance: CovarianceMode,
+    /// The EKF origin to set when the autopilot has none.
+    pub origin: Option<Origin>,
 }
 
 impl Default for BridgeConfig {
@@ -129,6 +177,8 @@ impl Default for BridgeConfig {
             rangefinder_component: None,
             max_range_m: DEFAULT_MAX_RANGE_M,
             signing_key: None,
+            covariance: CovarianceMode::Auto,
+            origin: None,
         }
     }
 }
@@ -156,6 +206,14 @@ pub struct Bridge<R: Read, W: Write> {
     clocks: heapless::Vec<((u8, u8), TimeSync), MAX_CLOCKS>,
     next_timesync_us: u64,
     last_distance_sensor_us: Option<u64>,
+    /// Companion time of the autopilot's last HEARTBEAT, and of the bridge's first poll.
+    last_heartbeat_us: Option<u64>,
+    started_us: Option<u64>,
+    next_version_request_us: u64,
+    origin_asked_us: Option<u64>,
+    /// The autopilot boot (its reboot count) the origin was set for.
+    origin_sent_boot: Option<u64>,
+    status: GcsStatus,
     /// What pose message is sent.
     pub output: PoseOutput,
     pub stats: BridgeStats,
@@ -177,8 +235,37 @@ impl<R: Read, W: Write> Bridge<R, W> {
             clocks: heapless::Vec::new(),
             next_timesync_us: 0,
             last_distance_sensor_us: None,
+            last_heartbeat_us: None,
+            started_us: None,
+            next_version_request_us: 0,
+            origin_asked_us: None,
+            origin_sent_boot: None,
+            status: GcsStatus::default(),
             output: PoseOutput::Odometry,
             stats: BridgeStats::default(),
+        }
+    }
+
+    /// The estimator's latest health flags and reason code (from its health samples), for the
+    /// ground-station status.
+    pub fn set_estimator_health(&mut self, flags: u32, reason: u32) {
+        self.status.estimator_flags = flags;
+        self.status.estimator_reason = reason;
+    }
+
+    /// The firmware found so far.
+    pub fn firmware(&self) -> Firmware {
+        self.stats.firmware
+    }
+
+    /// The bridge's own health flags at `now_us`: no HEARTBEAT from the autopilot for
+    /// [`NO_HEARTBEAT_US`] (or none since the bridge started that long ago).
+    pub fn flags(&self, now_us: u64) -> u32 {
+        let since = self.last_heartbeat_us.or(self.started_us).unwrap_or(now_us);
+        if now_us.saturating_sub(since) > NO_HEARTBEAT_US {
+            vouch_hal::payload::flags::NO_AUTOPILOT
+        } else {
+            0
         }
     }
 
@@ -310,6 +397,9 @@ impl<R: Read, W: Write> Bridge<R, W> {
             self.rings.clear();
             self.next_timesync_us = now_us;
             self.next_request_us = now_us;
+            // a rebooted EKF has lost the origin it had
+            self.origin_asked_us = None;
+            self.stats.origin.present = false;
         }
         Some(m.t_us)
     }
@@ -346,6 +436,8 @@ impl<R: Read, W: Write> Bridge<R, W> {
                 | MavMessage::GLOBAL_POSITION_INT(_)
                 | MavMessage::SYSTEM_TIME(_)
                 | MavMessage::COMMAND_ACK(_)
+                | MavMessage::AUTOPILOT_VERSION(_)
+                | MavMessage::GPS_GLOBAL_ORIGIN(_)
         );
         // every message is counted by type as it arrives, trusted or not
         let st = &mut self.stats;
@@ -375,8 +467,9 @@ impl<R: Read, W: Write> Bridge<R, W> {
                         MavType::MAV_TYPE_GCS | MavType::MAV_TYPE_ONBOARD_CONTROLLER
                     )
                     && h.system_id <= u32::from(u8::MAX);
+                let from = (h.system_id as u8, h.component_id);
                 if is_autopilot && self.target.is_none() {
-                    self.target = Some((h.system_id as u8, h.component_id));
+                    self.target = Some(from);
                     self.enc.system_id = h.system_id as u8;
                     tracing::info!(
                         "bridge: locked onto the autopilot, system {} component {}",
@@ -384,6 +477,34 @@ impl<R: Read, W: Write> Bridge<R, W> {
                         h.component_id
                     );
                 }
+                if is_autopilot && self.target == Some(from) {
+                    self.last_heartbeat_us = Some(now_us);
+                    let family = Family::of_heartbeat(hb.autopilot as u8);
+                    if self.stats.firmware.family != family {
+                        self.stats.firmware.family = family;
+                        self.next_version_request_us = now_us;
+                    }
+                }
+            }
+            MavMessage::AUTOPILOT_VERSION(v) => {
+                let version = Version::from_flight_sw(v.flight_sw_version);
+                if version.is_some() && self.stats.firmware.version != version {
+                    self.stats.firmware.version = version;
+                    let fw = self.stats.firmware;
+                    tracing::info!(
+                        "bridge: autopilot firmware {fw}: covariance sent for {:?}",
+                        self.cfg.covariance.rule(&fw)
+                    );
+                }
+            }
+            MavMessage::GPS_GLOBAL_ORIGIN(_) => {
+                if !self.stats.origin.present {
+                    tracing::info!("bridge: the autopilot's EKF has an origin");
+                }
+                self.stats.origin.present = true;
+            }
+            MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_DO_SET_GLOBAL_ORIGIN => {
+                self.stats.origin.command_result = Some(a.result as u8);
             }
             MavMessage::ATTITUDE(a) => {
                 let att = Attitude {
@@ -477,8 +598,98 @@ impl<R: Read, W: Write> Bridge<R, W> {
         }
     }
 
-    /// Sends what is due: heartbeat, and stream requests until the streams arrive.
+    /// Asks the autopilot for message `id` (MAV_CMD_REQUEST_MESSAGE).
+    fn request_message(&mut self, id: u32) {
+        let Some((sys, comp)) = self.target else {
+            return;
+        };
+        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: id as f32,
+            command: MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            target_system: sys,
+            target_component: comp,
+            ..Default::default()
+        }));
+    }
+
+    /// The origin, when configured and the autopilot has shown none since it was asked:
+    /// SET_GPS_GLOBAL_ORIGIN (every firmware) and MAV_CMD_DO_SET_GLOBAL_ORIGIN as COMMAND_INT
+    /// (ArduPilot 4.7+, the message's successor; an older firmware answers UNSUPPORTED). Sent
+    /// once per autopilot boot: ArduPilot ignores a second origin anyway.
+    // SET_GPS_GLOBAL_ORIGIN is deprecated for its command, but ArduPilot ≤ 4.6 and PX4 know
+    // only the message
+    #[allow(deprecated)]
+    fn set_origin_if_missing(&mut self, now_us: u64) {
+        if self.target.is_none() || self.stats.origin.present {
+            return;
+        }
+        // asked once per boot whether or not one is configured: the run says when it is missing
+        let Some(asked) = self.origin_asked_us else {
+            self.origin_asked_us = Some(now_us);
+            self.request_message(GPS_GLOBAL_ORIGIN_ID);
+            return;
+        };
+        let (Some(o), Some((sys, comp))) = (self.cfg.origin, self.target) else {
+            return;
+        };
+        let sent_this_boot = self.origin_sent_boot == Some(self.stats.autopilot_reboots);
+        if sent_this_boot || now_us.saturating_sub(asked) < ORIGIN_WAIT_US {
+            return;
+        }
+        let (lat, lon) = (
+            (o.lat_deg * 1e7).round() as i32,
+            (o.lon_deg * 1e7).round() as i32,
+        );
+        self.send(&MavMessage::SET_GPS_GLOBAL_ORIGIN(
+            SET_GPS_GLOBAL_ORIGIN_DATA {
+                latitude: lat,
+                longitude: lon,
+                altitude: (o.alt_m * 1000.0).round() as i32,
+                target_system: sys,
+                time_usec: now_us,
+            },
+        ));
+        self.send(&MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+            x: lat,
+            y: lon,
+            z: o.alt_m as f32,
+            command: MavCmd::MAV_CMD_DO_SET_GLOBAL_ORIGIN,
+            frame: MavFrame::MAV_FRAME_GLOBAL,
+            target_system: sys,
+            target_component: comp,
+            ..Default::default()
+        }));
+        self.stats.origin.sent += 1;
+        self.origin_sent_boot = Some(self.stats.autopilot_reboots);
+        tracing::info!(
+            "bridge: no EKF origin after {} s: set to {:.7}, {:.7}, {:.1} m",
+            ORIGIN_WAIT_US / 1_000_000,
+            o.lat_deg,
+            o.lon_deg,
+            o.alt_m
+        );
+    }
+
+    /// Sends what is due: heartbeat, stream and version requests, the origin, the status.
     pub fn poll_out(&mut self, now_us: u64) {
+        self.started_us.get_or_insert(now_us);
+        if self.target.is_some()
+            && self.stats.firmware.version.is_none()
+            && self.stats.version_requests < MAX_VERSION_REQUESTS
+            && now_us >= self.next_version_request_us
+        {
+            self.next_version_request_us = now_us.saturating_add(VERSION_REQUEST_PERIOD_US);
+            self.stats.version_requests += 1;
+            self.request_message(AUTOPILOT_VERSION_ID);
+        }
+        self.set_origin_if_missing(now_us);
+        let bridge_flags = self.flags(now_us);
+        let mut status = std::mem::take(&mut self.status);
+        let state = status.poll(now_us, bridge_flags, |m| {
+            self.send(m);
+        });
+        self.stats.status = status.stats.clone();
+        self.status = status;
         if self.target.is_some() && now_us >= self.next_timesync_us {
             self.next_timesync_us = now_us.saturating_add(TIMESYNC_PERIOD_US);
             self.send(&MavMessage::TIMESYNC(TIMESYNC_DATA {
@@ -494,7 +705,7 @@ impl<R: Read, W: Write> Bridge<R, W> {
                 mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
                 autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
                 base_mode: MavModeFlag::empty(),
-                system_status: MavState::MAV_STATE_ACTIVE,
+                system_status: state.system_status(),
                 mavlink_version: 3,
             }));
         }
@@ -557,6 +768,12 @@ impl<R: Read, W: Write> Bridge<R, W> {
         };
         let [x, y, z] = p.position_ned_m.map(|v| v as f32);
         let reset_counter = p.reset_counter as u8;
+        let rule = self.cfg.covariance.rule(&self.stats.firmware);
+        self.stats.ingest_rule = Some(rule);
+        let covariance = ekf_covariance(&p.pose_covariance, rule);
+        let (sigma_m, _) = IngestRule::PerAxis.noise(&p.pose_covariance);
+        self.status
+            .on_pose(p.capture_time_us, sigma_m, p.inliers.max(p.quality));
         let sent = if self.output == PoseOutput::VisionPositionEstimate {
             self.send(&MavMessage::VISION_POSITION_ESTIMATE(
                 VISION_POSITION_ESTIMATE_DATA {
@@ -567,7 +784,7 @@ impl<R: Read, W: Write> Bridge<R, W> {
                     roll: att.roll_rad as f32,
                     pitch: att.pitch_rad as f32,
                     yaw: att.yaw_rad as f32,
-                    covariance: p.pose_covariance,
+                    covariance,
                     reset_counter,
                 },
             ))
@@ -586,7 +803,7 @@ impl<R: Read, W: Write> Bridge<R, W> {
                 rollspeed: f32::NAN,
                 pitchspeed: f32::NAN,
                 yawspeed: f32::NAN,
-                pose_covariance: p.pose_covariance,
+                pose_covariance: covariance,
                 velocity_covariance: vel_cov,
                 frame_id: MavFrame::MAV_FRAME_LOCAL_FRD,
                 child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,

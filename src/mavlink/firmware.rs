@@ -175,20 +175,7 @@ impl IngestRule {
     }
 }
 
-/// How the covariance is sent, `companion.ekf_covariance`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum CovarianceMode {
-    /// Rescaled for the firmware found so its EKF uses the stated σ (default).
-    #[default]
-    Auto,
-    /// As ArduPilot 4.1 – 4.7 reads it, whatever the firmware reports.
-    Cbrt,
-    /// As ArduPilot 4.8+ reads it.
-    Sqrt,
-    /// As estimated, untouched (PX4, a logger, an EKF that reads the matrix).
-    AsStated,
-}
+pub use crate::config::CovarianceMode;
 
 impl CovarianceMode {
     /// The rule the covariance is prepared for, given the firmware found.

@@ -4,6 +4,7 @@
 pub mod bridge;
 pub mod convert;
 pub mod firmware;
+pub mod status;
 pub mod timesync;
 
 pub use bridge::{Bridge, BridgeStats, COMPONENT_ID};

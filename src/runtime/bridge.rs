@@ -14,11 +14,9 @@ use vouch_hal::can::RangeSource;
 use vouch_hal::clock::Clock;
 use vouch_hal::link::{LinkSpec, LinkStats, ReconnectingLink};
 use vouch_hal::payload::{
-    flags, AltitudeSample, AltitudeSource, AttitudeSample, Health, ROLE_BRIDGE,
+    flags, AltitudeSample, AltitudeSource, AttitudeSample, Health, ROLE_BRIDGE, ROLE_ESTIMATOR,
 };
 
-/// No HEARTBEAT from the autopilot for this long: health flag NO_AUTOPILOT, µs.
-pub const NO_HEARTBEAT_US: u64 = 3_000_000;
 /// Pause of an idle loop (links are read without blocking): at most this is added to a pose's
 /// latency, µs.
 pub const IDLE_PAUSE_US: u64 = 500;
@@ -37,6 +35,12 @@ pub struct BridgeReport {
     pub e2e_latency_ms_p50: f64,
     pub e2e_latency_ms_p99: f64,
     pub e2e_latency_ms_max: f64,
+    /// The delay to give the autopilot (VISO_DELAY_MS, EKF2_EV_DELAY): the median over blocks
+    /// of 100 poses of each block's smallest capture → sent latency, ms. ArduPilot maps
+    /// time_usec to its clock with the smallest transit of each 100 messages
+    /// (JitterCorrection), so a pose is placed at capture + that minimum; the EKF's delay
+    /// parameter should then be this minimum, not the median or p99.
+    pub viso_delay_ms: f64,
     pub clock_offset_us: Option<i64>,
     /// DroneCAN rangefinder: valid readings published, readings not valid (too close/far),
     /// read errors.
@@ -100,6 +104,11 @@ pub fn run(
         .subscriber_builder()
         .create()
         .map_err(|e| ipc::err("pose subscriber", e))?;
+    // the estimator's health, for the ground-station status
+    let health_sub = ipc::health(&node)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| ipc::err("health subscriber", e))?;
     let mut health = ipc::HealthPublisher::new(&node, health_period_ms)?;
     let mut st = Health {
         role: ROLE_BRIDGE,
@@ -107,13 +116,18 @@ pub fn run(
     };
     let mut lat_us: Vec<u32> = Vec::with_capacity(LATENCY_KEEP);
     let mut lat_next = 0usize;
-    let mut last_hb = (0u64, 0u64); // (count, time it changed)
     let has_can = can_range.is_some();
     let (mut can_readings, mut can_invalid, mut can_errors) = (0u64, 0u64, 0u64);
     let mut send_errors = 0u64;
     tracing::info!("bridge: link {spec:?}");
+    let started_us = clock.now_us();
+    let mut warned = false;
     while !stop.is_set() {
         let now = clock.now_us();
+        if !warned && now.saturating_sub(started_us) >= STARTUP_CHECK_US {
+            warned = true;
+            startup_warnings(&bridge.stats, has_can || can_readings > 0, spec);
+        }
         bridge.receive(now);
         bridge.drain_samples(|s| {
             let sent = match s {
@@ -194,18 +208,18 @@ pub fn run(
                 lat_next = (lat_next + 1) % LATENCY_KEEP;
             }
         }
+        while let Ok(Some(h)) = health_sub.receive() {
+            let h = *h.payload();
+            if h.role == ROLE_ESTIMATOR {
+                bridge.set_estimator_health(h.flags, h.reason);
+            }
+        }
         bridge.poll_out(now);
         // health
-        if bridge.stats.heartbeats != last_hb.0 {
-            last_hb = (bridge.stats.heartbeats, now);
-        }
         let (connected, reconnects) = link.state();
-        st.flags = 0;
+        st.flags = bridge.flags(now);
         if !connected {
             st.flags |= flags::LINK_DOWN;
-        }
-        if now.saturating_sub(last_hb.1) > NO_HEARTBEAT_US {
-            st.flags |= flags::NO_AUTOPILOT;
         }
         if bridge.attitude_at(now).is_err() {
             st.flags |= flags::ATTITUDE_STALE;
@@ -230,6 +244,7 @@ pub fn run(
         e2e_latency_ms_p50: percentile(&l, 0.5),
         e2e_latency_ms_p99: percentile(&l, 0.99),
         e2e_latency_ms_max: l.last().copied().unwrap_or(f64::NAN),
+        viso_delay_ms: delay_advice_ms(&lat_us),
         clock_offset_us: bridge.clock_offset_us(),
         can_range_readings: can_readings,
         can_range_invalid: can_invalid,
@@ -238,4 +253,66 @@ pub fn run(
         locked_autopilot: bridge.target(),
         outbox_overflow: bridge.outbox_overflow,
     })
+}
+
+/// How long after start the bridge checks that the autopilot is heard and streams, µs.
+pub const STARTUP_CHECK_US: u64 = 5_000_000;
+
+/// Logs what is missing [`STARTUP_CHECK_US`] after start: no HEARTBEAT, no attitude, no
+/// rangefinder (the run summary repeats them at the end).
+fn startup_warnings(st: &crate::mavlink::BridgeStats, own_range: bool, spec: &LinkSpec) {
+    let s = STARTUP_CHECK_US / 1_000_000;
+    if st.heartbeats == 0 {
+        tracing::warn!("bridge: no HEARTBEAT on {spec:?} after {s} s: is the autopilot connected, on this port and baud, sending MAVLink 2?");
+    } else if st.attitude + st.attitude_quaternion == 0 {
+        tracing::warn!("bridge: no ATTITUDE after {s} s: the autopilot did not answer SET_MESSAGE_INTERVAL (check the port's SRn_ rates or its MAVLink forwarding)");
+    }
+    if st.heartbeats > 0 && st.distance_sensor + st.rangefinder == 0 && !own_range {
+        tracing::warn!("bridge: no rangefinder after {s} s: no DISTANCE_SENSOR (orientation 25 = down) or RANGEFINDER from the autopilot; check RNGFND1_TYPE / RNGFND1_ORIENT = 25 (vouch doctor shows the parameters)");
+    }
+}
+
+/// Messages per block of ArduPilot's JitterCorrection (its `convergence_loops`).
+pub const JITTER_BLOCK: usize = 100;
+
+/// The delay an autopilot should assume for poses of these latencies (µs, in arrival order),
+/// ms: the median of each [`JITTER_BLOCK`]'s minimum (the smallest of all when fewer); NaN
+/// when there is none.
+pub fn delay_advice_ms(lat_us: &[u32]) -> f64 {
+    if lat_us.len() < JITTER_BLOCK {
+        return lat_us
+            .iter()
+            .min()
+            .map_or(f64::NAN, |m| f64::from(*m) / 1000.0);
+    }
+    let mins = sorted_finite(
+        lat_us
+            .chunks_exact(JITTER_BLOCK)
+            .filter_map(|c| c.iter().min())
+            .map(|m| f64::from(*m) / 1000.0),
+    );
+    percentile(&mins, 0.5)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn delay_advice_is_the_typical_block_minimum() {
+        assert!(delay_advice_ms(&[]).is_nan());
+        assert_eq!(delay_advice_ms(&[12_000, 9_000, 30_000]), 9.0);
+        // 5 blocks: each has a 8–12 ms floor and spikes to 40 ms; the advice is the median floor
+        let mut l = Vec::new();
+        for b in 0..5u32 {
+            for k in 0..JITTER_BLOCK as u32 {
+                l.push(if k == 50 {
+                    8_000 + b * 1_000
+                } else {
+                    15_000 + (k % 7) * 4_000
+                });
+            }
+        }
+        assert_eq!(delay_advice_ms(&l), 10.0);
+    }
 }

@@ -240,6 +240,46 @@ impl HealthPublisher {
 
 /// Removes what dead vouch processes left in shared memory (a killed role), so a restarted
 /// role can take its place.
+/// A live vouch process on this iceoryx2 prefix: its node name and process id.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct LiveNode {
+    pub name: String,
+    pub pid: Option<i64>,
+}
+
+impl IpcSettings {
+    /// The iceoryx2 file prefix these settings use (runs with different prefixes do not see
+    /// each other).
+    pub fn prefix(&self) -> String {
+        self.config.global.prefix.to_string()
+    }
+}
+
+/// The live nodes of other processes on these settings' prefix whose name starts with
+/// "vouch-" (this process's own nodes are left out).
+pub fn live_vouch_nodes(settings: &IpcSettings) -> Vec<LiveNode> {
+    use iceoryx2::node::NodeView;
+    let me = i64::from(std::process::id());
+    let mut out = Vec::new();
+    // a listing that fails reads as "nothing found": the caller's own service creation then
+    // reports iceoryx2's error
+    let _ = Node::<Svc>::list(&settings.config, |state| {
+        if let NodeState::Alive(view) = state {
+            let pid = view.id().pid::<Svc>().ok().map(|p| i64::from(p.value()));
+            let name = view
+                .details()
+                .as_ref()
+                .map(|d| d.name().to_string())
+                .unwrap_or_default();
+            if name.starts_with("vouch-") && pid != Some(me) {
+                out.push(LiveNode { name, pid });
+            }
+        }
+        CallbackProgression::Continue
+    });
+    out
+}
+
 pub fn cleanup_dead_nodes(settings: &IpcSettings) -> usize {
     let mut n = 0;
     let _ = Node::<Svc>::list(&settings.config, |state| {
