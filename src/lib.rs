@@ -17,6 +17,7 @@
 pub mod cli;
 pub mod config;
 pub mod core;
+pub mod doctor;
 pub mod eval;
 pub mod frontend;
 pub mod mavlink;

@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod characterize;
+pub mod doctor;
 pub mod eval;
 pub mod model;
 pub mod montecarlo;
@@ -49,6 +50,9 @@ pub enum Command {
     Characterize(characterize::CharacterizeArgs),
     /// Each uncertainty source's contribution over a flight, and what halving it buys.
     Sensitivity(sensitivity::SensitivityArgs),
+    /// Check the autopilot's setup for vouch's poses (parameters, streams, firmware), live or from a log.
+    #[command(long_about = doctor::LONG_ABOUT, after_help = doctor::EXAMPLES)]
+    Doctor(doctor::DoctorArgs),
 }
 
 /// Error of a command: a message for people and an exit code for scripts.
@@ -122,5 +126,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Monitor(a) => run::monitor(&a),
         Command::Bench(a) => bench::run(&a),
         Command::Replay(a) => replay::run(&a),
+        Command::Doctor(a) => doctor::run(&a),
     }
 }
