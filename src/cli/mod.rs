@@ -18,7 +18,7 @@ use clap::{Parser, Subcommand};
 /// vouch — monocular visual odometry with an honestly stated, recursively propagated position
 /// uncertainty, for UAV/UUV companion computers.
 #[derive(Parser, Debug)]
-#[command(name = "vouch", version, about, long_about = None)]
+#[command(name = "vouch", version, about, long_about = None, allow_negative_numbers = true)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,

@@ -30,13 +30,13 @@ pub struct PairArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Roll at A[,B], degrees (default 0).
-    #[arg(long, value_delimiter = ',', num_args = 1..=2, allow_negative_numbers = true)]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub roll_deg: Vec<f64>,
     /// Pitch at A[,B], degrees (default 0), e.g. --pitch-deg -2,-1.5.
-    #[arg(long, value_delimiter = ',', num_args = 1..=2, allow_negative_numbers = true)]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub pitch_deg: Vec<f64>,
     /// Yaw (heading) at A[,B], degrees (default 0); at yaw 0 image-up is north.
-    #[arg(long, value_delimiter = ',', num_args = 1..=2, allow_negative_numbers = true)]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub yaw_deg: Vec<f64>,
     /// Measurement model (overrides the config).
     #[arg(long, value_enum)]
