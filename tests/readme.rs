@@ -10,7 +10,10 @@ use std::time::{Duration, Instant};
 
 /// Commands not run here (matched as a substring of the joined command line), and why.
 const NOT_RUN: &[(&str, &str)] = &[
-    ("export PATH=", "puts `vouch` on the shell's path; the test runs the built binary itself"),
+    (
+        "export PATH=",
+        "puts `vouch` on the shell's path; the test runs the built binary itself",
+    ),
     ("./scripts/test", "the test command itself (CI runs it)"),
     (
         "./scripts/run",

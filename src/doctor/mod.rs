@@ -120,15 +120,15 @@ pub struct Problem {
 }
 
 impl Problem {
-    pub fn param(
-        name: &str,
+    fn new(
+        subject: Subject,
         found: Found,
         wanted: impl Into<String>,
         why: impl Into<String>,
         severity: Severity,
     ) -> Self {
         Self {
-            subject: Subject::Parameter(name.to_string()),
+            subject,
             found,
             wanted: wanted.into(),
             why: why.into(),
@@ -136,6 +136,24 @@ impl Problem {
         }
     }
 
+    /// A problem with an autopilot (or vouch) parameter.
+    pub fn param(
+        name: &str,
+        found: Found,
+        wanted: impl Into<String>,
+        why: impl Into<String>,
+        severity: Severity,
+    ) -> Self {
+        Self::new(
+            Subject::Parameter(name.into()),
+            found,
+            wanted,
+            why,
+            severity,
+        )
+    }
+
+    /// A problem with a MAVLink stream.
     pub fn stream(
         name: &str,
         found: Found,
@@ -143,13 +161,7 @@ impl Problem {
         why: impl Into<String>,
         severity: Severity,
     ) -> Self {
-        Self {
-            subject: Subject::Stream(name.to_string()),
-            found,
-            wanted: wanted.into(),
-            why: why.into(),
-            severity,
-        }
+        Self::new(Subject::Stream(name.into()), found, wanted, why, severity)
     }
 }
 
