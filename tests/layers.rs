@@ -1,5 +1,5 @@
 //! The folder layout is the data flow: every module of `src/` imports only the layers before
-//! it (core → frontend → config → tracker → mavlink | eval → sitl | runtime → cli), the
+//! it (core → frontend → config → tracker → mavlink | eval → sitl | runtime | doctor → cli), the
 //! estimator core uses no OpenCV and no clock. Read from the sources themselves, so a new
 //! wrong-way import fails here.
 
@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// Layer of each top-level module; a module may use its own layer's module and lower ranks.
-const RANKS: [(&str, u32); 9] = [
+const RANKS: [(&str, u32); 10] = [
     ("core", 0),
     ("frontend", 1),
     ("config", 2),
@@ -15,6 +15,7 @@ const RANKS: [(&str, u32); 9] = [
     ("mavlink", 4),
     ("eval", 4),
     ("sitl", 5),
+    ("doctor", 5),
     ("runtime", 5),
     ("cli", 6),
 ];
