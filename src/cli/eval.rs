@@ -29,12 +29,28 @@ pub enum EvalMotion {
 
 #[derive(Args, Debug)]
 pub struct EvalArgs {
-    /// Dataset folder: images/, gt*.csv, camera_calibration.yaml.
+    /// Dataset folder. A forward/underwater sequence (SUBVO layout: images/, gt*.csv,
+    /// camera_calibration.yaml), or a real nadir flight (images/ + frames.csv: GPS, height,
+    /// angles, focal; the format of ../shared/data/README.md), whose consecutive pairs go
+    /// through the ground tracker against GPS.
     #[arg(long)]
     pub dataset: PathBuf,
-    /// Detector (default akaze, the thesis's best underwater).
-    #[arg(long, value_parser = DetectorKind::parse, default_value = "akaze")]
-    pub detector: DetectorKind,
+    /// Detector (default: akaze, the thesis's best underwater, on a sequence; the
+    /// configuration's on a nadir flight).
+    #[arg(long, value_parser = DetectorKind::parse)]
+    pub detector: Option<DetectorKind>,
+    /// Nadir flights: TOML configuration (front end, uncertainty); see configs/default.toml.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Nadir flights: GPS's σ per axis of the displacement between consecutive photos, m, added
+    /// to the stated covariance for coverage and NEES (default 0.5: consumer GNSS between photos
+    /// is good to 0.3–1 m; RTK: 0.02).
+    #[arg(long, default_value_t = crate::eval::survey::DEFAULT_TRUTH_SIGMA_M)]
+    pub truth_sigma_m: f64,
+    /// Nadir flights: how the camera's attitude follows from frames.csv (auto: body-fixed when
+    /// the gimbal's yaw equals the flight's in every row).
+    #[arg(long, value_enum, default_value = "auto")]
+    pub camera_mount: crate::eval::survey::CameraMount,
     /// Evaluate orb, sift, brisk, kaze, akaze and print a Table 2.5-style table.
     #[arg(long)]
     pub all_detectors: bool,
@@ -183,6 +199,9 @@ fn floor_normal(
 /// # Errors
 /// Unreadable dataset or images, bad arguments.
 pub fn run(a: &EvalArgs) -> Result<(), CliError> {
+    if a.dataset.join("frames.csv").is_file() {
+        return super::eval_survey::run(a);
+    }
     let scale = scale_of(a)?;
     if !(a.ransac_threshold > 0.0 && a.ransac_threshold.is_finite()) {
         return Err(CliError::usage(format!(
@@ -213,7 +232,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             DetectorKind::Akaze,
         ]
     } else {
-        vec![a.detector]
+        vec![a.detector.unwrap_or(DetectorKind::Akaze)]
     };
     std::fs::create_dir_all(&a.out).map_err(|e| failed(format!("{}: {e}", a.out.display())))?;
     let gt = p.truth();

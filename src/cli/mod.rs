@@ -4,6 +4,7 @@ pub mod bench;
 pub mod characterize;
 pub mod doctor;
 pub mod eval;
+pub mod eval_survey;
 pub mod model;
 pub mod montecarlo;
 pub mod pair;

@@ -1,7 +1,8 @@
 //! Evaluation, as OpenVINS's ov_eval: it consumes the tracker's output rather than
 //! re-implementing it. Dataset readers ([`dataset`]), alignment ([`align`]), the figures of
 //! merit each defined once ([`metrics`]), trajectory records and their CSV ([`record`]), plots
-//! ([`plot`]), and recorded sequences through the tracker that flies ([`sequence`]).
+//! ([`plot`]), recorded sequences through the tracker that flies ([`sequence`]), and real nadir flights
+//! against GPS ([`survey`]).
 
 pub mod align;
 pub mod dataset;
@@ -9,3 +10,4 @@ pub mod metrics;
 pub mod plot;
 pub mod record;
 pub mod sequence;
+pub mod survey;

@@ -1,0 +1,160 @@
+//! `vouch eval --dataset DIR` on a real nadir flight (`images/` + `frames.csv`): every
+//! consecutive pair through the ground tracker, against GPS.
+
+use super::eval::EvalArgs;
+use super::CliError;
+use crate::config::Config;
+use crate::eval::plot::trajectory_png;
+use crate::eval::record::{to_csv, Epoch};
+use crate::eval::survey::{read_frames, run_pairs, summarize, PairRecord, SurveySummary};
+use std::io::Write;
+
+fn failed(e: impl std::fmt::Display) -> CliError {
+    CliError::failed(e.to_string())
+}
+
+/// # Errors
+/// Bad arguments, configuration or dataset; unreadable images.
+pub fn run(a: &EvalArgs) -> Result<(), CliError> {
+    if !(a.truth_sigma_m >= 0.0 && a.truth_sigma_m.is_finite()) {
+        return Err(CliError::usage(format!(
+            "--truth-sigma-m must be ≥ 0 m, got {}",
+            a.truth_sigma_m
+        )));
+    }
+    let mut cfg = match &a.config {
+        Some(p) => Config::load(p).map_err(|e| CliError::usage(e.to_string()))?,
+        None => Config::default(),
+    };
+    if cfg.model == crate::config::ModelChoice::Essential {
+        return Err(CliError::usage(
+            "a nadir flight (frames.csv) goes through the ground models: model = \"nadir\" or \"attitude\", not \"essential\"",
+        ));
+    }
+    super::apply_overrides(&mut cfg, a.detector, None);
+    let frames = read_frames(&a.dataset).map_err(|e| CliError::usage(e.to_string()))?;
+    std::fs::create_dir_all(&a.out).map_err(|e| failed(format!("{}: {e}", a.out.display())))?;
+    let mount = a.camera_mount.resolve(&frames);
+    let detector = cfg.frontend.detector.as_str();
+    if !a.json {
+        eprintln!(
+            "eval: {} frames from {}, {} detector, {} model, camera {:?}",
+            frames.len(),
+            a.dataset.display(),
+            detector,
+            cfg.model.as_str(),
+            mount
+        );
+    }
+    let json = a.json;
+    let pairs = run_pairs(&a.dataset, &frames, &cfg, mount, |done, total| {
+        if !json && (done % 10 == 0 || done == total) {
+            eprint!("\r  {done}/{total} pairs");
+            let _ = std::io::stderr().flush();
+            if done == total {
+                eprintln!();
+            }
+        }
+    })
+    .map_err(|e| match e {
+        crate::eval::survey::SurveyError::Setup(m) => CliError::usage(m),
+        e => failed(e),
+    })?;
+    let s = summarize(&pairs, a.truth_sigma_m);
+    let csv = to_csv(pairs.iter()).map_err(failed)?;
+    std::fs::write(a.out.join("pairs.csv"), csv).map_err(failed)?;
+    let title = format!(
+        "{}: each estimated pair from GPS at its first frame (blue) vs GPS at its second (black); {} of {} overlapping pairs estimated",
+        a.dataset.display(),
+        s.estimated_overlapping,
+        s.pairs_overlapping
+    );
+    trajectory_png(
+        &a.out.join("pairs.png"),
+        &epochs(&pairs),
+        2.0,
+        &title,
+        "pair",
+    )
+    .map_err(failed)?;
+    let j = serde_json::json!({
+        "dataset": a.dataset.display().to_string(),
+        "detector": detector,
+        "model": cfg.model.as_str(),
+        "camera_mount": mount,
+        "summary": s,
+        "note": "per pair: VO's displacement against GPS's in local north/east; coverage and NEES with GPS's σ (truth_sigma_m per axis) added to the stated covariance; overlapping = GPS predicts an image shift ≤ 0.8 of the frame and a heading change < 30°",
+    });
+    let text = serde_json::to_string_pretty(&j).map_err(failed)?;
+    std::fs::write(a.out.join("summary.json"), &text).map_err(failed)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&j).map_err(failed)?);
+    } else {
+        print_summary(&s, a);
+    }
+    Ok(())
+}
+
+fn print_summary(s: &SurveySummary, a: &EvalArgs) {
+    let f = |v: Option<f64>, d: usize| v.map_or("—".to_string(), |x| format!("{x:.d$}"));
+    println!(
+        "pairs {}: {} overlap by GPS, {} of those estimated ({:.1} %); {} estimated in all",
+        s.pairs,
+        s.pairs_overlapping,
+        s.estimated_overlapping,
+        100.0 * s.estimated_fraction_of_overlapping,
+        s.estimated
+    );
+    if !s.failures.is_empty() {
+        let list: Vec<String> = s.failures.iter().map(|(k, v)| format!("{k} {v}")).collect();
+        println!("failures: {}", list.join(", "));
+    }
+    println!(
+        "error against GPS: median {} %, p90 {} %; of the length alone {} % (|VO|/|GPS| median {}), of the direction {}°",
+        f(s.median_rel_error_pct, 1),
+        f(s.p90_rel_error_pct, 1),
+        f(s.median_length_error_pct, 1),
+        f(s.median_length_ratio, 3),
+        f(s.median_direction_error_deg, 1)
+    );
+    println!(
+        "stated covariance + GPS σ {} m: coverage k1/k2/k3 {}/{}/{}, NEES {}",
+        s.truth_sigma_m,
+        f(s.coverage_k1, 3),
+        f(s.coverage_k2, 3),
+        f(s.coverage_k3, 3),
+        f(s.nees_mean, 2)
+    );
+    println!(
+        "{} ms per pair (median); {}: pairs.csv, pairs.png, summary.json",
+        f(s.ms_per_pair_median, 1),
+        a.out.display()
+    );
+}
+
+/// Each estimated pair as an epoch: truth = GPS at the later frame, estimate = GPS at the
+/// earlier one + VO's step, with the stated σ.
+fn epochs(pairs: &[PairRecord]) -> Vec<Epoch> {
+    let mut at = [0.0f64; 2];
+    let mut out = Vec::new();
+    for (i, p) in pairs.iter().enumerate() {
+        let end = [at[0] + p.gps_dn_m, at[1] + p.gps_de_m];
+        if let (Some(dn), Some(de), Some(vn), Some(ve), Some(c)) =
+            (p.dn_m, p.de_m, p.var_n_m2, p.var_e_m2, p.cov_ne_m2)
+        {
+            out.push(Epoch {
+                t_us: (i as u64 + 1) * 1_000_000,
+                truth_ned_m: [end[0], end[1], 0.0],
+                est_ned_m: [at[0] + dn, at[1] + de, 0.0],
+                sigma_n_m: vn.max(0.0).sqrt(),
+                sigma_e_m: ve.max(0.0).sqrt(),
+                cov_ne_m2: c,
+                inliers: p.inliers,
+                status: "ok",
+                ms: p.ms,
+            });
+        }
+        at = end;
+    }
+    out
+}
