@@ -8,6 +8,6 @@ pub mod solvers;
 
 pub use detect::{DetectorKind, ALL_DETECTORS};
 pub use pipeline::{
-    Association, FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError, ImageChecks,
+    AssocPath, Association, FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError, ImageChecks,
 };
 pub use preprocess::{Preprocess, PreprocessKind};

@@ -92,6 +92,9 @@ pub struct FrontEndConfig {
     pub ransac_confidence: f64,
     pub min_features: usize,
     pub min_inliers: usize,
+    /// When KLT from the attitude prior fails, match the two frames coarsely (ORB on small
+    /// images, rotation-invariant) and track again from that (a large shift, a turn).
+    pub coarse_fallback: bool,
     /// Contrast step applied to the detection image (not to the tracked image).
     pub preprocess: PreprocessKind,
     /// No features inside this rectangle, as fractions of the image [x0, y0, x1, y1] (e.g. a
@@ -121,6 +124,7 @@ impl Default for FrontEndConfig {
             ransac_confidence: 0.995,
             min_features: 20,
             min_inliers: 12,
+            coarse_fallback: true,
             preprocess: PreprocessKind::Auto,
             mask_rect: None,
             checks: ImageChecks::default(),
@@ -242,8 +246,51 @@ pub struct FrontEnd {
     small: Mat,
     clahe: Option<Ptr<imgproc::CLAHE>>,
     prior: Option<[[f64; 3]; 3]>,
+    /// How the last pair's correspondences were found.
+    path: AssocPath,
+    /// ORB for the coarse match (made on first use).
+    coarse: Option<Ptr<Feature2D>>,
     obs: PairObservation,
 }
+
+/// How a pair's correspondences were found (reported per pair).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AssocPath {
+    /// No pair yet, or the pair failed before association.
+    #[default]
+    None,
+    /// KLT from the attitude prior (or from no prior): the fast path.
+    Klt,
+    /// KLT failed from the attitude prior, and succeeded from a coarse rotation-invariant match
+    /// (ORB on small images, RANSAC homography).
+    KltCoarse,
+    /// Descriptor matching.
+    Descriptor,
+}
+
+impl AssocPath {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            AssocPath::None => "none",
+            AssocPath::Klt => "klt",
+            AssocPath::KltCoarse => "klt_coarse",
+            AssocPath::Descriptor => "descriptor",
+        }
+    }
+}
+
+/// Longer side of the images of the coarse match, px: the frame's texture at a size where ORB
+/// is fast (≈ 10 ms for both images here) and a shift of half the frame is a few hundred px.
+pub const COARSE_MATCH_PX: f64 = 640.0;
+/// ORB features per image of the coarse match.
+pub const COARSE_FEATURES: i32 = 1500;
+/// RANSAC threshold of the coarse match, px at [`COARSE_MATCH_PX`] (the prior only has to put
+/// KLT within its pyramid's reach).
+pub const COARSE_RANSAC_PX: f64 = 3.0;
+/// RANSAC iterations of the coarse match: enough for 20 % inliers at 0.999 confidence
+/// (log(0.001) / log(1 − 0.2⁴) ≈ 4300).
+pub const COARSE_RANSAC_ITERS: i32 = 5000;
 
 impl FrontEnd {
     /// # Errors
@@ -329,6 +376,8 @@ impl FrontEnd {
             small: Mat::default(),
             clahe: None,
             prior: None,
+            path: AssocPath::None,
+            coarse: None,
             obs: PairObservation::with_capacity(cap),
             cfg,
         })
@@ -350,6 +399,10 @@ impl FrontEnd {
     /// pushed frame only.
     pub fn set_motion_prior(&mut self, h: Option<[[f64; 3]; 3]>) {
         self.prior = h;
+    }
+    /// How the last pair's correspondences were found.
+    pub fn last_path(&self) -> AssocPath {
+        self.path
     }
 
     /// The tentative correspondences of the last pair (earlier px, later px), before RANSAC and
@@ -389,6 +442,7 @@ impl FrontEnd {
         let index = self.next_index;
         self.next_index += 1;
         let prev_index = self.has_prev.then_some(self.prev_index);
+        self.path = AssocPath::None;
         if let Err(reason) = self.load(img)? {
             return Ok(FrameOutcome::NoEstimate {
                 prev_index,
@@ -413,7 +467,29 @@ impl FrontEnd {
             self.detect_cur()?;
         }
         let outcome = if let Some(p) = prev_index {
-            let r = self.associate()?.and(self.fit()?);
+            let mut r = self.associate()?.and(self.fit()?);
+            self.path = if descriptor {
+                AssocPath::Descriptor
+            } else {
+                AssocPath::Klt
+            };
+            let retry = matches!(
+                r,
+                Err(NoEstimate::TooFewMatches
+                    | NoEstimate::TooFewInliers
+                    | NoEstimate::DegenerateHomography)
+            );
+            if !descriptor && retry && self.cfg.coarse_fallback {
+                // the fallback: KLT again from a coarse match of the two images
+                if let Some(h) = self.coarse_prior()? {
+                    self.prior = Some(h);
+                    let again = self.associate()?.and(self.fit()?);
+                    if again.is_ok() {
+                        self.path = AssocPath::KltCoarse;
+                        r = again;
+                    }
+                }
+            }
             match r {
                 Ok(()) => FrameOutcome::Pair {
                     prev_index: p,
@@ -597,6 +673,111 @@ impl FrontEnd {
         scale_keypoints(&mut self.cur.kps, inv)?;
         KeyPoint::convert(&self.cur.kps, &mut self.cur.pts, &Vector::new())?;
         Ok(())
+    }
+
+    /// The earlier frame's motion into the current one from a coarse, rotation-invariant match:
+    /// ORB on both images at [`COARSE_MATCH_PX`], cross-checked Hamming matches, a RANSAC
+    /// homography, scaled to the full image. `None` when it finds too few inliers (fewer than
+    /// the configured `min_inliers`) or a degenerate homography.
+    ///
+    /// # Errors
+    /// OpenCV failures.
+    fn coarse_prior(&mut self) -> Result<Option<[[f64; 3]; 3]>, FrontEndError> {
+        let (w, h) = (self.cur.gray.cols(), self.cur.gray.rows());
+        let long = w.max(h);
+        if long < 64 {
+            return Ok(None);
+        }
+        let s = (COARSE_MATCH_PX / f64::from(long)).min(1.0);
+        if self.coarse.is_none() {
+            self.coarse = Some(
+                opencv::features2d::ORB::create(
+                    COARSE_FEATURES,
+                    1.2,
+                    8,
+                    31,
+                    0,
+                    2,
+                    opencv::features2d::ORB_ScoreType::HARRIS_SCORE,
+                    31,
+                    10,
+                )?
+                .into(),
+            );
+        }
+        let mut kps = [Vector::<KeyPoint>::new(), Vector::<KeyPoint>::new()];
+        let mut desc = [Mat::default(), Mat::default()];
+        for (i, img) in [&self.prev.gray, &self.cur.gray].into_iter().enumerate() {
+            imgproc::resize(
+                img,
+                &mut self.tmp,
+                Size::new(0, 0),
+                s,
+                s,
+                imgproc::INTER_AREA,
+            )?;
+            if let Some(orb) = self.coarse.as_mut() {
+                orb.detect_and_compute(
+                    &self.tmp,
+                    &cvcore::no_array(),
+                    &mut kps[i],
+                    &mut desc[i],
+                    false,
+                )?;
+            }
+        }
+        if desc[0].empty() || desc[1].empty() {
+            return Ok(None);
+        }
+        let matcher = BFMatcher::new(cvcore::NORM_HAMMING, true)?;
+        let mut matches = Vector::<DMatch>::new();
+        matcher.train_match(&desc[0], &desc[1], &mut matches, &cvcore::no_array())?;
+        let min = self.cfg.min_inliers.max(8);
+        if matches.len() < min {
+            return Ok(None);
+        }
+        let mut a = Vector::<Point2f>::new();
+        let mut b = Vector::<Point2f>::new();
+        for m in matches.iter() {
+            a.push(kps[0].get(m.query_idx as usize)?.pt());
+            b.push(kps[1].get(m.train_idx as usize)?.pt());
+        }
+        let mut mask = Mat::default();
+        let hm = calib3d::find_homography_ext(
+            &a,
+            &b,
+            calib3d::RANSAC,
+            COARSE_RANSAC_PX,
+            &mut mask,
+            COARSE_RANSAC_ITERS,
+            0.999,
+        )?;
+        if hm.empty() || hm.rows() != 3 || hm.cols() != 3 {
+            return Ok(None);
+        }
+        let inliers = (0..mask.rows())
+            .filter(|&i| mask.at::<u8>(i).is_ok_and(|v| *v != 0))
+            .count();
+        if inliers < min {
+            return Ok(None);
+        }
+        // full-image prior: S⁻¹ · H · S
+        let mut out = [[0.0f64; 3]; 3];
+        for (r, row) in out.iter_mut().enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                let f = match (r < 2, c < 2) {
+                    (true, false) => 1.0 / s,
+                    (false, true) => s,
+                    _ => 1.0,
+                };
+                *v = *hm.at_2d::<f64>(r as i32, c as i32)? * f;
+            }
+        }
+        let det = (out[0][0] * out[1][1] - out[0][1] * out[1][0]) / (out[2][2] * out[2][2]);
+        if !out.iter().flatten().all(|v| v.is_finite()) || !(0.2..=5.0).contains(&det) {
+            return Ok(None);
+        }
+        Ok(Some(out))
     }
 
     /// Stage 3: correspondences from the earlier frame to the current one, into `src`/`dst`.
