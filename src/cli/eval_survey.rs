@@ -83,7 +83,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         "model": cfg.model.as_str(),
         "camera_mount": mount,
         "summary": s,
-        "note": "per pair: VO's displacement against GPS's in local north/east; coverage and NEES with GPS's σ (truth_sigma_m per axis) added to the stated covariance; overlapping = GPS predicts an image shift ≤ 0.8 of the frame and a heading change < 30°",
+        "note": "per pair: VO's displacement against GPS's in local north/east; coverage and NEES with GPS's σ (truth_sigma_m per axis) added to the stated covariance; overlapping = GPS predicts an image shift ≤ 0.8 of the frame",
     });
     let text = serde_json::to_string_pretty(&j).map_err(failed)?;
     std::fs::write(a.out.join("summary.json"), &text).map_err(failed)?;

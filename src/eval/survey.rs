@@ -198,8 +198,8 @@ pub struct PairRecord {
     pub gps_de_m: f64,
     /// The image shift GPS predicts, as a fraction of the frame (1 = no overlap left).
     pub predicted_shift: f64,
-    /// The frames overlap by GPS (predicted shift below [`OVERLAP_SHIFT`] and yaw change
-    /// below [`OVERLAP_YAW_DEG`]).
+    /// The frames overlap by GPS: the predicted shift is at most [`OVERLAP_SHIFT`] (the logged
+    /// heading is not used for this: on a body-fixed camera it can be off by tens of degrees).
     pub overlaps: bool,
     pub dn_m: Option<f64>,
     pub de_m: Option<f64>,
@@ -208,6 +208,9 @@ pub struct PairRecord {
     pub cov_ne_m2: Option<f64>,
     /// `None` when estimated, else the reason.
     pub failure: Option<String>,
+    /// How the correspondences were found: klt, klt_phase (KLT from the global shift after the
+    /// attitude prior failed), descriptor.
+    pub path: &'static str,
     pub inliers: usize,
     pub matches: usize,
     pub ms: f64,
@@ -228,12 +231,6 @@ impl PairRecord {
 /// A pair whose GPS-predicted image shift is at most this fraction of the frame (per axis, the
 /// larger) counts as overlapping.
 pub const OVERLAP_SHIFT: f64 = 0.8;
-/// … and whose heading changes by less than this, degrees (a turn between flight lines).
-pub const OVERLAP_YAW_DEG: f64 = 30.0;
-
-fn wrap_deg(d: f64) -> f64 {
-    (d + 180.0).rem_euclid(360.0) - 180.0
-}
 
 /// Every consecutive pair of `frames` through the ground tracker configured by `cfg`; calls
 /// `progress(done, total)` after each pair.
@@ -275,7 +272,7 @@ pub fn run_pairs(
         .map_err(|e| SurveyError::Setup(e.to_string()))?;
     let mut fe = FrontEnd::new(cfg.frontend.clone(), cfg.undistort(&est_cfg.intrinsics))
         .map_err(|e| SurveyError::Setup(e.to_string()))?;
-    let est = Estimator::new(est_cfg.clone());
+    let est = Estimator::new(est_cfg);
     let mount = mount.resolve(frames);
     let (lat0, lon0) = (first.lat_deg, first.lon_deg);
     let input = |f: &SurveyFrame| FrameInput {
@@ -316,7 +313,6 @@ pub fn run_pairs(
         let px_per_m = first.focal_px / fa.height_m();
         let shift = (across.abs() * px_per_m / f64::from(first.width_px))
             .max(along.abs() * px_per_m / f64::from(first.height_px));
-        let dyaw = wrap_deg((ib.attitude.yaw_rad - ia.attitude.yaw_rad).to_degrees());
         let img = read(fb)?;
         let t0 = Instant::now();
         fe.set_motion_prior(Some(crate::core::geometry::rotation_homography(
@@ -347,13 +343,14 @@ pub fn run_pairs(
             gps_dn_m: gps.x,
             gps_de_m: gps.y,
             predicted_shift: shift,
-            overlaps: shift <= OVERLAP_SHIFT && dyaw.abs() < OVERLAP_YAW_DEG,
+            overlaps: shift <= OVERLAP_SHIFT,
             dn_m: d.map(|d| d.x),
             de_m: d.map(|d| d.y),
             var_n_m2: cov.map(|c| c.var_n_m2()),
             var_e_m2: cov.map(|c| c.var_e_m2()),
             cov_ne_m2: cov.map(|c| c.cov_ne_m2()),
             failure,
+            path: fe.last_path().as_str(),
             inliers: obs.inliers(),
             matches: obs.matches,
             ms,
@@ -377,6 +374,8 @@ pub struct SurveySummary {
     pub estimated_fraction_of_overlapping: f64,
     /// Failures by reason (all pairs).
     pub failures: BTreeMap<String, usize>,
+    /// Estimated pairs by the path that found their correspondences.
+    pub paths: BTreeMap<String, usize>,
     /// |VO − GPS| / |GPS| over the estimated overlapping pairs, %.
     pub median_rel_error_pct: Option<f64>,
     pub p90_rel_error_pct: Option<f64>,
@@ -403,6 +402,10 @@ pub fn summarize(pairs: &[PairRecord], truth_sigma_m: f64) -> SurveySummary {
         if let Some(f) = &p.failure {
             *failures.entry(f.clone()).or_insert(0) += 1;
         }
+    }
+    let mut paths = BTreeMap::new();
+    for p in pairs.iter().filter(|p| p.failure.is_none()) {
+        *paths.entry(p.path.to_string()).or_insert(0) += 1;
     }
     let overlapping: Vec<&PairRecord> = pairs.iter().filter(|p| p.overlaps).collect();
     let good: Vec<&PairRecord> = overlapping
@@ -453,6 +456,7 @@ pub fn summarize(pairs: &[PairRecord], truth_sigma_m: f64) -> SurveySummary {
             good.len() as f64 / overlapping.len() as f64
         },
         failures,
+        paths,
         median_rel_error_pct: some(&rel, 0.5),
         p90_rel_error_pct: some(&rel, 0.9),
         median_length_ratio: some(&ratio, 0.5),
@@ -556,6 +560,7 @@ mod tests {
             var_e_m2: dn.map(|_| 0.01),
             cov_ne_m2: dn.map(|_| 0.0),
             failure: failure.map(String::from),
+            path: "klt",
             inliers: 50,
             matches: 80,
             ms: 10.0,
