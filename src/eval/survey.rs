@@ -208,8 +208,8 @@ pub struct PairRecord {
     pub cov_ne_m2: Option<f64>,
     /// `None` when estimated, else the reason.
     pub failure: Option<String>,
-    /// How the correspondences were found: klt, klt_phase (KLT from the global shift after the
-    /// attitude prior failed), descriptor.
+    /// How the correspondences were found: klt, klt_coarse (KLT from a coarse match after the
+    /// attitude prior failed), coarse (the coarse match's own), descriptor.
     pub path: &'static str,
     pub inliers: usize,
     pub matches: usize,

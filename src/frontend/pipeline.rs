@@ -248,8 +248,10 @@ pub struct FrontEnd {
     prior: Option<[[f64; 3]; 3]>,
     /// How the last pair's correspondences were found.
     path: AssocPath,
-    /// ORB for the coarse match (made on first use).
+    /// ORB for the coarse match (made on first use), and its inlier matches in full-image px.
     coarse: Option<Ptr<Feature2D>>,
+    coarse_src: Vector<Point2f>,
+    coarse_dst: Vector<Point2f>,
     obs: PairObservation,
 }
 
@@ -265,6 +267,9 @@ pub enum AssocPath {
     /// KLT failed from the attitude prior, and succeeded from a coarse rotation-invariant match
     /// (ORB on small images, RANSAC homography).
     KltCoarse,
+    /// KLT failed from the coarse match too (a large turn: KLT's window does not rotate), and
+    /// the coarse match's own inliers were measured.
+    Coarse,
     /// Descriptor matching.
     Descriptor,
 }
@@ -275,6 +280,7 @@ impl AssocPath {
             AssocPath::None => "none",
             AssocPath::Klt => "klt",
             AssocPath::KltCoarse => "klt_coarse",
+            AssocPath::Coarse => "coarse",
             AssocPath::Descriptor => "descriptor",
         }
     }
@@ -378,6 +384,8 @@ impl FrontEnd {
             prior: None,
             path: AssocPath::None,
             coarse: None,
+            coarse_src: Vector::new(),
+            coarse_dst: Vector::new(),
             obs: PairObservation::with_capacity(cap),
             cfg,
         })
@@ -487,6 +495,17 @@ impl FrontEnd {
                     if again.is_ok() {
                         self.path = AssocPath::KltCoarse;
                         r = again;
+                    } else {
+                        // KLT's square window cannot follow a large turn: the coarse match's
+                        // own correspondences, measured like any other
+                        std::mem::swap(&mut self.src, &mut self.coarse_src);
+                        std::mem::swap(&mut self.dst, &mut self.coarse_dst);
+                        self.obs.matches = self.src.len();
+                        let own = self.fit()?;
+                        if own.is_ok() {
+                            self.path = AssocPath::Coarse;
+                            r = own;
+                        }
                     }
                 }
             }
@@ -755,10 +774,17 @@ impl FrontEnd {
         if hm.empty() || hm.rows() != 3 || hm.cols() != 3 {
             return Ok(None);
         }
-        let inliers = (0..mask.rows())
-            .filter(|&i| mask.at::<u8>(i).is_ok_and(|v| *v != 0))
-            .count();
-        if inliers < min {
+        self.coarse_src.clear();
+        self.coarse_dst.clear();
+        for i in 0..a.len() {
+            if mask.at::<u8>(i as i32).is_ok_and(|v| *v != 0) {
+                let (p, q) = (a.get(i)?, b.get(i)?);
+                let k = (1.0 / s) as f32;
+                self.coarse_src.push(Point2f::new(p.x * k, p.y * k));
+                self.coarse_dst.push(Point2f::new(q.x * k, q.y * k));
+            }
+        }
+        if self.coarse_src.len() < min {
             return Ok(None);
         }
         // full-image prior: S⁻¹ · H · S

@@ -1,0 +1,135 @@
+//! The front end's coarse fallback: when KLT from the attitude prior cannot reach the answer (a
+//! shift of a large part of the frame, a turn the prior does not know of), a coarse
+//! rotation-invariant match finds the motion and KLT tracks again from it. Rendered over the
+//! real Caliterra photograph, with the truth known; the same pairs with the fallback off fail.
+
+mod common;
+
+use common::*;
+use nalgebra::Vector3;
+use vouch::core::{Attitude, Estimator, FrameInput, ModelKind};
+use vouch::frontend::{AssocPath, FrameOutcome, FrontEnd, FrontEndConfig};
+
+const ALT_M: f64 = 50.0;
+const W: i32 = 640;
+const H: i32 = 480;
+const FOCAL_PX: f64 = 554.0;
+
+/// The pair (a at yaw `ya`, b at yaw `yb` moved by `d`) through a default front end with the
+/// fallback `on`, the prior `prior` (None: no attitude prior at all); the displacement error
+/// relative to the truth and |error| / σ per axis, or the reason for none; and the path.
+fn pair(
+    d: Vector3<f64>,
+    ya: f64,
+    yb: f64,
+    prior: Option<(f64, f64)>,
+    on: bool,
+) -> (Result<(f64, [f64; 2]), String>, AssocPath) {
+    let tex = caliterra(0.05);
+    let scene = Scene::new(&tex, W, H, FOCAL_PX);
+    let (atta, attb) = (
+        Attitude::from_deg(0.0, 0.0, ya),
+        Attitude::from_deg(0.0, 0.0, yb),
+    );
+    let pa = Vector3::new(0.0, 0.0, -ALT_M);
+    let (a, b) = (scene.render(pa, atta), scene.render(pa + d, attb));
+    let est = estimator_config(ModelKind::Attitude, scene.intr);
+    let cfg = FrontEndConfig {
+        coarse_fallback: on,
+        ..FrontEndConfig::default()
+    };
+    let mut fe = FrontEnd::new(cfg, None).expect("front end");
+    assert!(matches!(
+        fe.push_frame(&a).expect("a"),
+        FrameOutcome::First { .. }
+    ));
+    fe.set_motion_prior(prior.map(|(pa_deg, pb_deg)| {
+        vouch::core::geometry::rotation_homography(
+            &est.intrinsics,
+            &est.mount,
+            &Attitude::from_deg(0.0, 0.0, pa_deg),
+            &Attitude::from_deg(0.0, 0.0, pb_deg),
+        )
+    }));
+    let out = fe.push_frame(&b).expect("b");
+    let path = fe.last_path();
+    let r = match out {
+        FrameOutcome::Pair { .. } => {
+            let (fa, fb) = (
+                FrameInput {
+                    attitude: atta,
+                    depth_m: ALT_M,
+                },
+                FrameInput {
+                    attitude: attb,
+                    depth_m: ALT_M,
+                },
+            );
+            Estimator::new(est)
+                .evaluate(&fa, &fb, fe.observation())
+                .map(|s| {
+                    let e = s.displacement_ne_m - ne(&d);
+                    let c = s.terms.displacement_cov();
+                    (
+                        e.norm() / ne(&d).norm(),
+                        [e.x.abs() / c.sigma_n_m(), e.y.abs() / c.sigma_e_m()],
+                    )
+                })
+                .map_err(|e| e.to_string())
+        }
+        FrameOutcome::NoEstimate { reason, .. } => Err(reason.to_string()),
+        o => Err(format!("{o:?}")),
+    };
+    (r, path)
+}
+
+/// The error of the pair within 3 of its stated σ per axis, and under `rel_max` of the step.
+fn honest(r: Result<(f64, [f64; 2]), String>, rel_max: f64) {
+    let (rel, k) = r.expect("the fallback finds it");
+    assert!(rel < rel_max, "relative error {rel}");
+    assert!(k[0] <= 3.0 && k[1] <= 3.0, "|error| / σ north, east: {k:?}");
+}
+
+#[test]
+fn a_long_step_and_a_turn_the_prior_gets_wrong() {
+    // 18 m north (40 % of the frame) while the vehicle turned 25° that the prior does not see
+    // (a heading off by degrees, as logged headings are on the real survey)
+    let d = Vector3::new(18.0, 3.0, 0.0);
+    let (off, _) = pair(d, 0.0, 25.0, Some((0.0, 0.0)), false);
+    assert!(
+        off.is_err(),
+        "the fast path alone should fail here: {off:?}"
+    );
+    let (on, path) = pair(d, 0.0, 25.0, Some((0.0, 0.0)), true);
+    assert!(
+        matches!(path, AssocPath::KltCoarse | AssocPath::Coarse),
+        "{path:?}"
+    );
+    honest(on, 0.02);
+}
+
+#[test]
+fn a_half_turn_the_prior_does_not_know_of() {
+    // the vehicle turned 180° between the frames; the front end has no attitude prior (the
+    // estimator has the true attitudes)
+    let d = Vector3::new(4.0, -3.0, 0.0);
+    let (off, _) = pair(d, 20.0, 200.0, None, false);
+    assert!(off.is_err(), "KLT cannot track a half turn: {off:?}");
+    let (on, path) = pair(d, 20.0, 200.0, None, true);
+    // KLT's window does not turn: the coarse match's own correspondences
+    assert_eq!(path, AssocPath::Coarse);
+    honest(on, 0.03);
+}
+
+#[test]
+fn the_fast_path_is_untouched_where_it_works() {
+    let (r, path) = pair(
+        Vector3::new(3.0, -2.0, 0.0),
+        20.0,
+        21.0,
+        Some((20.0, 21.0)),
+        true,
+    );
+    honest(r, 0.01);
+    assert_eq!(path, AssocPath::Klt);
+}
