@@ -188,6 +188,20 @@ pub fn check_frame(b: &[u8], signing: Option<&Signing>) -> FrameCheck {
 /// Bytes read from the source at a time.
 const READ_CHUNK: usize = 4096;
 
+/// Drops the consumed `buf[..start]`, then appends up to [`READ_CHUNK`] bytes from `source`:
+/// the bytes read (0 at the end of the stream), or the read's error (nothing appended).
+fn refill<R: Read>(source: &mut R, buf: &mut Vec<u8>, start: &mut usize) -> io::Result<usize> {
+    if *start > 0 {
+        buf.drain(..*start);
+        *start = 0;
+    }
+    let have = buf.len();
+    buf.resize(have + READ_CHUNK, 0);
+    let r = source.read(&mut buf[have..]);
+    buf.truncate(have + *r.as_ref().unwrap_or(&0));
+    r
+}
+
 /// Incremental MAVLink v1/v2 decoder over a byte source: frames are found by their start byte
 /// and length, checked by their checksum (and signature), and everything else is counted.
 pub struct MavDecoder<R: Read> {
@@ -258,21 +272,10 @@ impl<R: Read> MavDecoder<R> {
                     FrameCheck::Incomplete => break,
                 }
             }
-            // keep the unread tail at the front, then read more
-            if self.start > 0 {
-                self.buf.drain(..self.start);
-                self.start = 0;
-            }
-            let have = self.buf.len();
-            self.buf.resize(have + READ_CHUNK, 0);
-            match self.source.read(&mut self.buf[have..]) {
-                Ok(0) => {
-                    self.buf.truncate(have);
-                    return None;
-                }
-                Ok(n) => self.buf.truncate(have + n),
+            match refill(&mut self.source, &mut self.buf, &mut self.start) {
+                Ok(0) => return None,
+                Ok(_) => {}
                 Err(e) => {
-                    self.buf.truncate(have);
                     if !matches!(
                         e.kind(),
                         io::ErrorKind::WouldBlock
@@ -584,21 +587,11 @@ impl<R: Read> TlogReader<R> {
                 }
                 Ok(None) => {}
             }
-            self.buf.drain(..self.start);
-            self.start = 0;
-            let have = self.buf.len();
-            self.buf.resize(have + READ_CHUNK, 0);
-            match self.source.read(&mut self.buf[have..]) {
-                Ok(0) => {
-                    self.buf.truncate(have);
-                    self.eof = true;
-                }
-                Ok(n) => self.buf.truncate(have + n),
-                Err(e) if e.kind() == io::ErrorKind::Interrupted => self.buf.truncate(have),
-                Err(_) => {
-                    self.buf.truncate(have);
-                    self.eof = true;
-                }
+            match refill(&mut self.source, &mut self.buf, &mut self.start) {
+                Ok(0) => self.eof = true,
+                Ok(_) => {}
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                Err(_) => self.eof = true,
             }
         }
     }
