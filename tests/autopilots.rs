@@ -2,7 +2,8 @@
 //! reaches each EKF as the stated σ, the EKF origin is set once and only when missing, the
 //! ground station hears state changes, PX4's EKF2 rules take vouch's ODOMETRY.
 
-use nalgebra::Vector3;
+mod common;
+use common::hovering_vehicle as truth;
 use vouch::core::{Attitude, Cov2, NoEstimate};
 use vouch::mavlink::bridge::{BridgeConfig, Origin};
 use vouch::mavlink::firmware::{CovarianceMode, Family, IngestRule};
@@ -13,22 +14,9 @@ use vouch_hal::payload::{flags, PoseSample};
 use vouch_sim::autopilot::SimAutopilot;
 use vouch_sim::ekf_ingest::{IngestParams, SimFirmware};
 use vouch_sim::sensors::{AltimeterModel, ImuModel};
-use vouch_sim::TruthState;
 
 type Ap = SimAutopilot<ByteQueue, ByteQueue>;
 type Br = Bridge<ByteQueue, ByteQueue>;
-
-fn truth(t_us: u64) -> TruthState {
-    TruthState {
-        t_us,
-        pos_ned_m: Vector3::new(3.0, -2.0, -42.0),
-        vel_ned_m_s: Vector3::new(5.0, 0.0, 0.0),
-        roll_rad: 0.05,
-        pitch_rad: -0.08,
-        yaw_rad: 1.2,
-        vo: true,
-    }
-}
 
 fn pair(fw: SimFirmware, cfg: BridgeConfig) -> (Ap, Br) {
     let (a, b) = pipe();

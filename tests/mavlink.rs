@@ -1,8 +1,9 @@
 //! The simulated autopilot and vouch's bridge over real MAVLink bytes: round trips byte for byte,
 //! ArduCopter's stream behaviour, staleness, reboot, corrupt bytes, and UDP loopback.
 
+mod common;
+use common::hovering_vehicle as truth;
 use mavlink::dialects::ardupilotmega::*;
-use nalgebra::Vector3;
 use std::io::Write;
 use vouch::core::{Attitude, Cov2};
 use vouch::mavlink::{Bridge, COMPONENT_ID};
@@ -11,7 +12,6 @@ use vouch::tracker::sensors::Unavailable;
 use vouch_hal::mavio::{pipe, ByteQueue, MavDecoder, MavEncoder, PipeEnd, UdpLink};
 use vouch_sim::autopilot::SimAutopilot;
 use vouch_sim::sensors::{AltimeterModel, ImuModel};
-use vouch_sim::TruthState;
 
 /// The pose sample the estimator would publish.
 fn pose(
@@ -31,18 +31,6 @@ fn pose(
         reset_counter,
         quality,
         inliers: quality,
-    }
-}
-
-fn truth(t_us: u64) -> TruthState {
-    TruthState {
-        t_us,
-        pos_ned_m: Vector3::new(3.0, -2.0, -42.0),
-        vel_ned_m_s: Vector3::new(5.0, 0.0, 0.0),
-        roll_rad: 0.05,
-        pitch_rad: -0.08,
-        yaw_rad: 1.2,
-        vo: true,
     }
 }
 

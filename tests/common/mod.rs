@@ -116,3 +116,17 @@ pub fn ne(v: &Vector3<f64>) -> Vector2<f64> {
 pub fn identity() -> Matrix3<f64> {
     Matrix3::identity()
 }
+
+/// A vehicle hovering at 42 m, north-east of the origin, level but for a small roll and pitch,
+/// heading 1.2 rad, moving north at 5 m/s (what the simulated autopilot reports at `t_us`).
+pub fn hovering_vehicle(t_us: u64) -> vouch_sim::TruthState {
+    vouch_sim::TruthState {
+        t_us,
+        pos_ned_m: Vector3::new(3.0, -2.0, -42.0),
+        vel_ned_m_s: Vector3::new(5.0, 0.0, 0.0),
+        roll_rad: 0.05,
+        pitch_rad: -0.08,
+        yaw_rad: 1.2,
+        vo: true,
+    }
+}
