@@ -4,8 +4,8 @@
 use super::eval::EvalArgs;
 use super::CliError;
 use crate::config::Config;
-use crate::eval::plot::trajectory_png;
-use crate::eval::record::{to_csv, Epoch};
+use crate::eval::plot::{pairs_png, PairStep};
+use crate::eval::record::to_csv;
 use crate::eval::survey::{read_frames, run_pairs, summarize, PairRecord, SurveySummary};
 use std::io::Write;
 
@@ -64,19 +64,13 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
     let csv = to_csv(pairs.iter()).map_err(failed)?;
     std::fs::write(a.out.join("pairs.csv"), csv).map_err(failed)?;
     let title = format!(
-        "{}: each estimated pair from GPS at its first frame (blue) vs GPS at its second (black); {} of {} overlapping pairs estimated",
+        "{}: {} of {} overlapping pairs estimated ({} detector)",
         a.dataset.display(),
         s.estimated_overlapping,
-        s.pairs_overlapping
+        s.pairs_overlapping,
+        detector
     );
-    trajectory_png(
-        &a.out.join("pairs.png"),
-        &epochs(&pairs),
-        2.0,
-        &title,
-        "pair",
-    )
-    .map_err(failed)?;
+    pairs_png(&a.out.join("pairs.png"), &steps(&pairs), 2.0, &title).map_err(failed)?;
     let j = serde_json::json!({
         "dataset": a.dataset.display().to_string(),
         "detector": detector,
@@ -132,29 +126,22 @@ fn print_summary(s: &SurveySummary, a: &EvalArgs) {
     );
 }
 
-/// Each estimated pair as an epoch: truth = GPS at the later frame, estimate = GPS at the
-/// earlier one + VO's step, with the stated σ.
-fn epochs(pairs: &[PairRecord]) -> Vec<Epoch> {
+/// The pairs along the GPS track for the figure.
+fn steps(pairs: &[PairRecord]) -> Vec<PairStep> {
     let mut at = [0.0f64; 2];
-    let mut out = Vec::new();
-    for (i, p) in pairs.iter().enumerate() {
-        let end = [at[0] + p.gps_dn_m, at[1] + p.gps_de_m];
-        if let (Some(dn), Some(de), Some(vn), Some(ve), Some(c)) =
-            (p.dn_m, p.de_m, p.var_n_m2, p.var_e_m2, p.cov_ne_m2)
-        {
-            out.push(Epoch {
-                t_us: (i as u64 + 1) * 1_000_000,
-                truth_ned_m: [end[0], end[1], 0.0],
-                est_ned_m: [at[0] + dn, at[1] + de, 0.0],
-                sigma_n_m: vn.max(0.0).sqrt(),
-                sigma_e_m: ve.max(0.0).sqrt(),
-                cov_ne_m2: c,
-                inliers: p.inliers,
-                status: "ok",
-                ms: p.ms,
-            });
-        }
-        at = end;
+    let mut out = Vec::with_capacity(pairs.len());
+    for p in pairs {
+        let vo = match (p.dn_m, p.de_m, p.var_n_m2, p.cov_ne_m2, p.var_e_m2) {
+            (Some(dn), Some(de), Some(vn), Some(c), Some(ve)) => Some(([dn, de], [vn, c, ve])),
+            _ => None,
+        };
+        out.push(PairStep {
+            from_ne_m: at,
+            gps_ne_m: [p.gps_dn_m, p.gps_de_m],
+            vo,
+            overlaps: p.overlaps,
+        });
+        at = [at[0] + p.gps_dn_m, at[1] + p.gps_de_m];
     }
     out
 }

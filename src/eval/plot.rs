@@ -72,6 +72,35 @@ impl Axes {
             ymax,
         }
     }
+    /// The 600×600 north-up, east-right track panel at (90, 70), equal scale on both axes,
+    /// covering the north limits `n` and east limits `e`.
+    fn track(n: (f64, f64), e: (f64, f64)) -> Self {
+        let span = (n.1 - n.0).max(e.1 - e.0);
+        let (mn, me) = ((n.0 + n.1) / 2.0, (e.0 + e.1) / 2.0);
+        Self {
+            x0: 90,
+            y0: 70,
+            w: 600,
+            h: 600,
+            xmin: me - span / 2.0,
+            xmax: me + span / 2.0,
+            ymin: mn - span / 2.0,
+            ymax: mn + span / 2.0,
+        }
+    }
+    /// Side panel `row` (0 upper, 1 lower) beside the track panel, x from 0 to `xmax`.
+    fn side(row: usize, xmax: f64, ymin: f64, ymax: f64) -> Self {
+        Self {
+            x0: 830,
+            y0: 70 + row as i32 * 345,
+            w: 540,
+            h: 260,
+            xmin: 0.0,
+            xmax,
+            ymin,
+            ymax,
+        }
+    }
     fn map(&self, x: f64, y: f64) -> Point {
         let px = f64::from(self.x0) + (x - self.xmin) / (self.xmax - self.xmin) * f64::from(self.w);
         let py = f64::from(self.y0 + self.h)
@@ -160,6 +189,27 @@ impl Axes {
     }
 }
 
+/// The k-σ ellipse of the north/east covariance [var_n, cov_ne, var_e] around (n, e), as
+/// (east, north) points for an east-right, north-up panel.
+fn ellipse(n: f64, e: f64, cov: [f64; 3], k: f64) -> Vec<(f64, f64)> {
+    let [a, b, cc] = cov;
+    // eigen-decomposition of [[a, b], [b, cc]] (north, east)
+    let tr = a + cc;
+    let disc = ((a - cc).powi(2) / 4.0 + b * b).sqrt();
+    let (l1, l2) = ((tr / 2.0 + disc).max(0.0), (tr / 2.0 - disc).max(0.0));
+    let ang = 0.5 * (2.0 * b).atan2(a - cc); // angle of the major axis from north towards east
+    let n_pts = 48;
+    (0..=n_pts)
+        .map(|i| {
+            let t = std::f64::consts::TAU * f64::from(i) / f64::from(n_pts);
+            let (u, v) = (k * l1.sqrt() * t.cos(), k * l2.sqrt() * t.sin());
+            let dn = u * ang.cos() - v * ang.sin();
+            let de = u * ang.sin() + v * ang.cos();
+            (e + de, n + dn)
+        })
+        .collect()
+}
+
 fn limits(v: impl Iterator<Item = f64>) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for x in v.filter(|x| x.is_finite()) {
@@ -215,18 +265,7 @@ pub fn trajectory_png(
                 .flat_map(|e| [e.truth_ned_m[1], e.est_ned_m[1]]),
         ),
     );
-    let span = (en.1 - en.0).max(ee.1 - ee.0);
-    let (mn, me) = ((en.0 + en.1) / 2.0, (ee.0 + ee.1) / 2.0);
-    let track = Axes {
-        x0: 90,
-        y0: 70,
-        w: 600,
-        h: 600,
-        xmin: me - span / 2.0,
-        xmax: me + span / 2.0,
-        ymin: mn - span / 2.0,
-        ymax: mn + span / 2.0,
-    };
+    let track = Axes::track(en, ee);
     track.frame(
         &mut img,
         &format!("track (north up), truth black, estimate blue, {k}-sigma ellipses"),
@@ -235,22 +274,8 @@ pub fn trajectory_png(
     )?;
     let every = (epochs.len() / 12).max(1);
     for e in epochs.iter().step_by(every) {
-        let (a, b, cc) = (e.sigma_n_m.powi(2), e.cov_ne_m2, e.sigma_e_m.powi(2));
-        // eigen-decomposition of [[a, b], [b, cc]] (north, east)
-        let tr = a + cc;
-        let disc = ((a - cc).powi(2) / 4.0 + b * b).sqrt();
-        let (l1, l2) = (tr / 2.0 + disc, (tr / 2.0 - disc).max(0.0));
-        let ang = 0.5 * (2.0 * b).atan2(a - cc); // angle of the major axis from north towards east
-        let n_pts = 48;
-        let pts: Vec<(f64, f64)> = (0..=n_pts)
-            .map(|i| {
-                let t = std::f64::consts::TAU * f64::from(i) / f64::from(n_pts);
-                let (u, v) = (k * l1.sqrt() * t.cos(), k * l2.sqrt() * t.sin());
-                let dn = u * ang.cos() - v * ang.sin();
-                let de = u * ang.sin() + v * ang.cos();
-                (e.est_ned_m[1] + de, e.est_ned_m[0] + dn)
-            })
-            .collect();
+        let cov = [e.sigma_n_m.powi(2), e.cov_ne_m2, e.sigma_e_m.powi(2)];
+        let pts = ellipse(e.est_ned_m[0], e.est_ned_m[1], cov, k);
         track.polyline(&mut img, &pts, LIGHT, 1)?;
     }
     let truth: Vec<(f64, f64)> = epochs
@@ -283,16 +308,7 @@ pub fn trajectory_png(
                 .chain(hi.iter().copied())
                 .chain(lo.iter().copied()),
         );
-        let ax = Axes {
-            x0: 830,
-            y0: 70 + row as i32 * 345,
-            w: 540,
-            h: 260,
-            xmin: 0.0,
-            xmax: t.last().copied().unwrap_or(1.0).max(1.0),
-            ymin,
-            ymax,
-        };
+        let ax = Axes::side(row, t.last().copied().unwrap_or(1.0).max(1.0), ymin, ymax);
         ax.band(&mut img, &t, &lo, &hi)?;
         ax.frame(
             &mut img,
@@ -490,5 +506,140 @@ pub fn stacked_png(
         )?;
     }
     ax.frame(&mut img, title, "time since VO start [s]", ylabel)?;
+    imgcodecs::imwrite(path.as_os_str(), &img, &Vector::new()).map(|_| ())
+}
+
+/// One consecutive pair of a real flight for [`pairs_png`]: where GPS put the earlier frame
+/// (north, east, m), GPS's step, VO's step and its stated covariance [var_n, cov_ne, var_e] when
+/// estimated, and whether GPS says the frames overlap.
+pub struct PairStep {
+    pub from_ne_m: [f64; 2],
+    pub gps_ne_m: [f64; 2],
+    pub vo: Option<([f64; 2], [f64; 3])>,
+    pub overlaps: bool,
+}
+
+/// The real-flight figure: the GPS track with each estimated pair's VO step drawn from GPS at
+/// its earlier frame (blue, with its k-σ ellipse; black dot = GPS at the later frame; red cross =
+/// an overlapping pair with no estimate), and per pair the relative error and |VO| / |GPS|.
+///
+/// # Errors
+/// OpenCV drawing or writing errors.
+pub fn pairs_png(
+    path: &std::path::Path,
+    steps: &[PairStep],
+    k: f64,
+    title: &str,
+) -> opencv::Result<()> {
+    let mut img = Mat::new_size_with_default(Size::new(1400, 760), CV_8UC3, Scalar::all(255.0))?;
+    text(&mut img, title, Point::new(20, 28), 0.55, c(BLACK))?;
+    let to = |s: &PairStep| {
+        [
+            s.from_ne_m[0] + s.gps_ne_m[0],
+            s.from_ne_m[1] + s.gps_ne_m[1],
+        ]
+    };
+    let (en, ee) = (
+        limits(steps.iter().flat_map(|s| [s.from_ne_m[0], to(s)[0]])),
+        limits(steps.iter().flat_map(|s| [s.from_ne_m[1], to(s)[1]])),
+    );
+    let track = Axes::track(en, ee);
+    track.frame(
+        &mut img,
+        &format!("GPS track (grey; dot: GPS at a pair's end), VO steps (blue), {k}-sigma ellipses"),
+        "east [m]",
+        "north[m]",
+    )?;
+    let gps: Vec<(f64, f64)> = steps
+        .iter()
+        .map(|s| (s.from_ne_m[1], s.from_ne_m[0]))
+        .chain(steps.last().map(|s| (to(s)[1], to(s)[0])))
+        .collect();
+    track.polyline(&mut img, &gps, GREY, 1)?;
+    for s in steps {
+        let [n0, e0] = s.from_ne_m;
+        match s.vo {
+            Some((d, cov)) => {
+                let end = (n0 + d[0], e0 + d[1]);
+                track.polyline(&mut img, &ellipse(end.0, end.1, cov, k), LIGHT, 1)?;
+                track.polyline(&mut img, &[(e0, n0), (end.1, end.0)], BLUE, 2)?;
+                let g = to(s);
+                imgproc::circle(&mut img, track.map(g[1], g[0]), 3, c(BLACK), -1, LINE_AA, 0)?;
+            }
+            None if s.overlaps => {
+                let p = track.map(e0, n0);
+                for (dx, dy) in [(4, 4), (4, -4)] {
+                    imgproc::line(
+                        &mut img,
+                        Point::new(p.x - dx, p.y - dy),
+                        Point::new(p.x + dx, p.y + dy),
+                        c(RED),
+                        2,
+                        LINE_AA,
+                        0,
+                    )?;
+                }
+            }
+            None => {}
+        }
+    }
+    // per pair: relative error and length ratio; failures of overlapping pairs in red at 0
+    let n = steps.len().max(1) as f64;
+    let rel: Vec<(f64, Option<f64>, Option<f64>)> = steps
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let g = s.gps_ne_m[0].hypot(s.gps_ne_m[1]);
+            let v = s.vo.filter(|_| g > 0.0).map(|(d, _)| {
+                let err = (d[0] - s.gps_ne_m[0]).hypot(d[1] - s.gps_ne_m[1]);
+                (100.0 * err / g, d[0].hypot(d[1]) / g)
+            });
+            (i as f64, v.map(|x| x.0), v.map(|x| x.1))
+        })
+        .collect();
+    for (row, (name, ymax, pick)) in [
+        (
+            "relative error [%] per pair (red: overlapping, no estimate)",
+            100.0,
+            0usize,
+        ),
+        ("|VO| / |GPS| per pair", 2.0, 1usize),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let ax = Axes::side(row, n, 0.0, ymax);
+        ax.frame(
+            &mut img,
+            name,
+            "pair",
+            if pick == 0 { "%" } else { "ratio" },
+        )?;
+        if pick == 1 {
+            ax.polyline(&mut img, &[(0.0, 1.0), (n, 1.0)], BLACK, 1)?;
+        }
+        for (s, (i, e, r)) in steps.iter().zip(&rel) {
+            let v = if pick == 0 { *e } else { *r };
+            match v {
+                Some(y) => {
+                    let p = ax.map(*i, y.min(ymax));
+                    imgproc::circle(&mut img, p, 3, c(BLUE), -1, LINE_AA, 0)?;
+                }
+                None if s.overlaps => {
+                    let p = ax.map(*i, 0.0);
+                    imgproc::line(
+                        &mut img,
+                        Point::new(p.x, p.y),
+                        Point::new(p.x, p.y - 8),
+                        c(RED),
+                        2,
+                        LINE_AA,
+                        0,
+                    )?;
+                }
+                None => {}
+            }
+        }
+    }
     imgcodecs::imwrite(path.as_os_str(), &img, &Vector::new()).map(|_| ())
 }
