@@ -1,5 +1,6 @@
 //! `vouch eval`: a forward/underwater dataset (SUBVO layout) through the tracker `vouch run`
-//! flies with `model = "essential"`, against ground truth.
+//! flies with `model = "essential"`, against ground truth; a real nadir flight (frames.csv) goes
+//! to [`super::eval_survey`].
 
 use super::CliError;
 use crate::config::{MotionModel, StepNoise};

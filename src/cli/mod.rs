@@ -41,7 +41,8 @@ pub enum Command {
     Monitor(run::MonitorArgs),
     /// Benchmarks that need the runtime: `vouch bench transport`.
     Bench(bench::BenchArgs),
-    /// Forward/underwater VO (essential matrix) on a dataset against ground truth.
+    /// A dataset against its truth: a forward/underwater sequence (essential matrix), or a real
+    /// nadir flight (images/ + frames.csv) against GPS.
     Eval(eval::EvalArgs),
     /// Genetic search for the essential-matrix RANSAC threshold τ (thesis section 2.3.3).
     Tune(tune::TuneArgs),
