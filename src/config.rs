@@ -599,7 +599,13 @@ impl Config {
             16384.0,
             " px",
         )?;
-        opt("camera.focal_px", c.focal_px, 1.0, 1.0e6, " px")?;
+        opt(
+            "camera.focal_px",
+            c.focal_px,
+            *FOCAL_PX_RANGE.start(),
+            *FOCAL_PX_RANGE.end(),
+            " px",
+        )?;
         opt("camera.focal_mm", c.focal_mm, 0.1, 5000.0, " mm")?;
         opt("camera.pixel_um", c.pixel_um, 0.1, 100.0, " µm")?;
         opt("camera.cx_px", c.cx_px, 0.0, 16384.0, " px")?;
@@ -966,6 +972,10 @@ impl Config {
         })
     }
 }
+
+/// The focal lengths a camera may have, px (a 100 Mpx frame's side is 10⁴ px; 10⁶ is a 0.6°
+/// field): `camera.focal_px`, `--focal-px`, a dataset's focal.
+pub const FOCAL_PX_RANGE: std::ops::RangeInclusive<f64> = 1.0..=1.0e6;
 
 /// How the covariance is sent, `companion.ekf_covariance`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]

@@ -4,6 +4,7 @@ use super::CliError;
 use crate::config::Config;
 use crate::core::{Attitude, Estimator, FrameInput};
 use crate::frontend::{FrameOutcome, FrontEnd};
+use crate::tracker::ground::pair_step;
 use clap::Args;
 use opencv::core::Mat;
 use opencv::imgcodecs;
@@ -74,7 +75,7 @@ pub fn run(a: &PairArgs) -> Result<(), CliError> {
     };
     super::apply_overrides(&mut cfg, a.detector, a.model);
     if let Some(f) = a.focal_px {
-        if !(f.is_finite() && (1.0..=1.0e6).contains(&f)) {
+        if !crate::config::FOCAL_PX_RANGE.contains(&f) {
             return Err(CliError::usage(format!(
                 "--focal-px must be between 1 and 1e6 px, got {f}"
             )));
@@ -128,26 +129,15 @@ pub fn run(a: &PairArgs) -> Result<(), CliError> {
         depth_m: alt_b,
     };
     let t0 = Instant::now();
-    let first = fe
-        .push_frame(&img_a)
-        .map_err(|e| CliError::failed(e.to_string()))?;
-    fe.set_motion_prior(Some(crate::core::geometry::rotation_homography(
-        &est_cfg.intrinsics,
-        &est_cfg.mount,
-        &fa.attitude,
-        &fb.attitude,
-    )));
-    let outcome = match first {
-        FrameOutcome::First { .. } => fe
-            .push_frame(&img_b)
-            .map_err(|e| CliError::failed(e.to_string()))?,
-        other => other,
-    };
     let est = Estimator::new(est_cfg);
-    let result = match outcome {
-        FrameOutcome::Pair { .. } => est.evaluate(&fa, &fb, fe.observation()),
+    let result = match fe
+        .push_frame(&img_a)
+        .map_err(|e| CliError::failed(e.to_string()))?
+    {
+        FrameOutcome::First { .. } => pair_step(&mut fe, &est, &img_b, &fa, &fb)
+            .map_err(|e| CliError::failed(e.to_string()))?,
         FrameOutcome::NoEstimate { reason, .. } => Err(reason),
-        FrameOutcome::First { .. } => Err(crate::core::NoEstimate::TooFewFeatures),
+        FrameOutcome::Pair { .. } => Err(crate::core::NoEstimate::TooFewFeatures),
     };
     let ms = t0.elapsed().as_secs_f64() * 1e3;
     let obs = fe.observation();

@@ -79,8 +79,8 @@ pub struct RunArgs {
     pub out: Option<PathBuf>,
 }
 
-/// The largest `--focal-px`, px (a 100 Mpx frame's side is 10⁴ px; 10⁶ is a 0.6° field).
-pub const MAX_FOCAL_PX: f64 = 1.0e6;
+/// The largest `--focal-px`, px.
+pub const MAX_FOCAL_PX: f64 = *crate::config::FOCAL_PX_RANGE.end();
 
 /// `--focal-px/--width-px/--height-px` into the configuration, range-checked.
 fn apply_camera_args(cfg: &mut Config, a: &RunArgs) -> Result<(), CliError> {

@@ -5,9 +5,10 @@
 //! displacement is compared with GPS's in local north/east.
 
 use crate::config::Config;
-use crate::core::{Attitude, Cov2, Estimator, FrameInput, NoEstimate};
+use crate::core::{Attitude, Estimator, FrameInput};
 use crate::eval::metrics::{percentile, sorted_finite, Consistency};
-use crate::frontend::{FrameOutcome, FrontEnd};
+use crate::frontend::FrontEnd;
+use crate::tracker::ground::pair_step;
 use nalgebra::{Matrix2, Vector2};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -109,7 +110,7 @@ impl SurveyFrame {
             Some("a latitude beyond ±90° or a longitude beyond ±180°")
         } else if !(self.height_m() > 0.0 && self.height_m() <= crate::core::model::MAX_DEPTH_M) {
             Some("a height that is not positive or beyond the models' limit")
-        } else if !(1.0..=1.0e6).contains(&self.focal_px)
+        } else if !crate::config::FOCAL_PX_RANGE.contains(&self.focal_px)
             || self.width_px == 0
             || self.height_px == 0
         {
@@ -315,22 +316,9 @@ pub fn run_pairs(
             .max(along.abs() * px_per_m / f64::from(first.height_px));
         let img = read(fb)?;
         let t0 = Instant::now();
-        fe.set_motion_prior(Some(crate::core::geometry::rotation_homography(
-            &est_cfg.intrinsics,
-            &est_cfg.mount,
-            &ia.attitude,
-            &ib.attitude,
-        )));
-        let outcome = fe
-            .push_frame(&img)
-            .map_err(|e| SurveyError::Setup(e.to_string()))?;
-        let result: Result<Cov2Step, NoEstimate> = match outcome {
-            FrameOutcome::Pair { .. } => est
-                .evaluate(&ia, &ib, fe.observation())
-                .map(|s| (s.displacement_ne_m, s.terms.displacement_cov())),
-            FrameOutcome::NoEstimate { reason, .. } => Err(reason),
-            FrameOutcome::First { .. } => Err(NoEstimate::TooFewFeatures),
-        };
+        let result = pair_step(&mut fe, &est, &img, &ia, &ib)
+            .map_err(|e| SurveyError::Setup(e.to_string()))?
+            .map(|s| (s.displacement_ne_m, s.terms.displacement_cov()));
         let ms = t0.elapsed().as_secs_f64() * 1e3;
         let obs = fe.observation();
         let (d, cov, failure) = match result {
@@ -359,8 +347,6 @@ pub fn run_pairs(
     }
     Ok(out)
 }
-
-type Cov2Step = (Vector2<f64>, Cov2);
 
 /// The figures of merit of a survey run.
 #[derive(Clone, Debug, Serialize)]

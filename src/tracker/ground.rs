@@ -4,7 +4,8 @@
 
 use crate::core::geometry::rotation_homography;
 use crate::core::{
-    Estimator, EstimatorConfig, FrameInput, FrameSample, StepInput, StepOutput, StepStatus,
+    Estimator, EstimatorConfig, FrameInput, FrameSample, ModelStep, NoEstimate, StepInput,
+    StepOutput, StepStatus,
 };
 use crate::frontend::pipeline::Undistort;
 use crate::frontend::{FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError};
@@ -13,6 +14,34 @@ use opencv::core::Mat;
 
 /// A frame's step: `None` for the first frame of a chain; errors are OpenCV failures.
 pub type StepResult = Result<Option<StepOutput>, FrontEndError>;
+
+/// One pair, not chained: `cur` (captured with `cur_in`) after the front end's earlier frame
+/// (captured with `prev_in`), the attitude prior between the two set first, and the model's
+/// step between them or the reason for none. What `vouch pair` and the survey evaluation
+/// measure per pair.
+///
+/// # Errors
+/// OpenCV failures (not bad images: those are no-estimates).
+pub fn pair_step(
+    fe: &mut FrontEnd,
+    est: &Estimator,
+    cur: &Mat,
+    prev_in: &FrameInput,
+    cur_in: &FrameInput,
+) -> Result<Result<ModelStep, NoEstimate>, FrontEndError> {
+    let cfg = est.config();
+    fe.set_motion_prior(Some(rotation_homography(
+        &cfg.intrinsics,
+        &cfg.mount,
+        &prev_in.attitude,
+        &cur_in.attitude,
+    )));
+    Ok(match fe.push_frame(cur)? {
+        FrameOutcome::Pair { .. } => est.evaluate(prev_in, cur_in, fe.observation()),
+        FrameOutcome::NoEstimate { reason, .. } => Err(reason),
+        FrameOutcome::First { .. } => Err(NoEstimate::TooFewFeatures),
+    })
+}
 
 /// Frame samples kept for pairing (the front end pairs with its last usable frame).
 const KEPT: usize = 8;

@@ -9,6 +9,7 @@ use vouch::core::{
     UncertaintyModel,
 };
 use vouch::frontend::{DetectorKind, FrameOutcome, FrontEnd, FrontEndConfig};
+use vouch::tracker::ground::pair_step;
 use vouch_sim::{CameraModel, GroundTexture, Renderer};
 
 /// `../shared/data/...` relative to the project root; fails with a clear message when missing.
@@ -84,20 +85,8 @@ pub fn measure_pair(
         FrameOutcome::First { .. } => {}
         o => return Err(format!("first frame: {o:?}")),
     }
-    fe.set_motion_prior(Some(vouch::core::geometry::rotation_homography(
-        &est.intrinsics,
-        &est.mount,
-        &fa.attitude,
-        &fb.attitude,
-    )));
-    match fe.push_frame(b).map_err(|e| e.to_string())? {
-        FrameOutcome::Pair { .. } => {}
-        FrameOutcome::NoEstimate { reason, .. } => return Err(reason.to_string()),
-        o => return Err(format!("second frame: {o:?}")),
-    }
-    let e = Estimator::new(*est);
-    let s = e
-        .evaluate(&fa, &fb, fe.observation())
+    let s = pair_step(&mut fe, &Estimator::new(*est), b, &fa, &fb)
+        .map_err(|e| e.to_string())?
         .map_err(|r| r.to_string())?;
     Ok((s, fe.observation().inliers()))
 }
