@@ -422,8 +422,15 @@ pub struct UncertaintyConfig {
     pub epochs: EpochCorrelation,
     /// Nadir model: "standard_error" (s/√N, default) or "spread" (s, thesis 2.2.5).
     pub disparity: DisparityStatistic,
-    /// Unobserved horizontal motion while no estimate is possible, m/s (1σ).
+    /// Through a tracking gap without the autopilot's velocity: σ per axis of the change of
+    /// velocity from the last one VO measured (the position is predicted with it), m/s.
     pub unobserved_speed_sigma_m_s: f64,
+    /// Through a tracking gap with the autopilot's velocity (GLOBAL_POSITION_INT): its σ per
+    /// axis, m/s.
+    pub link_velocity_sigma_m_s: f64,
+    /// Through a tracking gap with no velocity known: the vehicle's maximum horizontal speed,
+    /// m/s (σ per axis; the position is held).
+    pub max_speed_m_s: f64,
     /// Factor on u_ε, u_η (and the nadir disparity uncertainty); 1 = as measured. For what-if
     /// analysis (`vouch sensitivity`).
     pub pixel_scale: f64,
@@ -455,6 +462,8 @@ impl Default for UncertaintyConfig {
             epochs: m.epochs,
             disparity: m.disparity,
             unobserved_speed_sigma_m_s: m.unobserved_speed_sigma_m_s,
+            link_velocity_sigma_m_s: m.link_velocity_sigma_m_s,
+            max_speed_m_s: m.max_speed_m_s,
             pixel_scale: m.pixel_scale,
         }
     }
@@ -658,6 +667,13 @@ impl Config {
                 1000.0,
                 " m/s",
             ),
+            (
+                "link_velocity_sigma_m_s",
+                u.link_velocity_sigma_m_s,
+                1000.0,
+                " m/s",
+            ),
+            ("max_speed_m_s", u.max_speed_m_s, 1000.0, " m/s"),
             ("pixel_scale", u.pixel_scale, 100.0, ""),
         ] {
             within(&format!("uncertainty.{k}"), v, 0.0, hi, unit)?;
@@ -703,6 +719,13 @@ impl Config {
             " px",
         )?;
         within("frontend.klt_levels", f64::from(f.klt_levels), 0.0, 8.0, "")?;
+        within(
+            "frontend.gap_frames",
+            f64::from(f.gap_frames),
+            0.0,
+            1000.0,
+            "",
+        )?;
         within(
             "frontend.klt_fb_max_px",
             f64::from(f.klt_fb_max_px),
@@ -921,6 +944,8 @@ impl Config {
             disparity: u.disparity,
             coverage_k: u.coverage_k,
             unobserved_speed_sigma_m_s: u.unobserved_speed_sigma_m_s,
+            link_velocity_sigma_m_s: u.link_velocity_sigma_m_s,
+            max_speed_m_s: u.max_speed_m_s,
             pixel_scale: u.pixel_scale,
         }
     }

@@ -97,6 +97,8 @@ pub struct SimOutput {
     /// What crossed the MAVLink link (empty in direct mode).
     pub bridge: Option<BridgeStats>,
     pub failed_pairs: usize,
+    /// The tracking gaps: bridged, and how the position was predicted through them.
+    pub gaps: GapSummary,
     /// True focal length and principal point of the simulated camera.
     pub true_camera: CameraModel,
     pub configured_focal_px: f64,
@@ -366,6 +368,7 @@ pub fn run(
         },
         bridge: mavlink.then(|| bridge.stats.clone()),
         failed_pairs: failed,
+        gaps: GapSummary::of(&step.counts()),
         true_camera: true_cam,
         configured_focal_px: intr.focal_px,
         contributions,
@@ -375,12 +378,40 @@ pub fn run(
     })
 }
 
+/// The tracking gaps of a flight: how many were bridged (a later frame measured against the
+/// last good keyframe), the frames they spanned, the longest, and how the position was
+/// predicted at the frames without an estimate.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
+pub struct GapSummary {
+    pub bridged: u64,
+    pub frames_bridged: u64,
+    pub longest_bridge_s: f64,
+    pub predicted_link_velocity: u64,
+    pub predicted_last_velocity: u64,
+    pub held: u64,
+}
+
+impl GapSummary {
+    pub fn of(c: &crate::tracker::FrameCounts) -> Self {
+        Self {
+            bridged: c.gaps_bridged,
+            frames_bridged: c.gap_frames_bridged,
+            longest_bridge_s: c.longest_bridge_s,
+            predicted_link_velocity: c.gap_link_velocity,
+            predicted_last_velocity: c.gap_last_velocity,
+            held: c.gap_held,
+        }
+    }
+}
+
 /// Figures of merit of a flight (DESIGN.md definitions).
 #[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Summary {
     #[serde(flatten)]
     pub track: TrackSummary,
     pub failed_pairs: usize,
+    #[serde(default)]
+    pub gaps: GapSummary,
     /// Fraction of estimates ArduPilot 4.7's EKF3 ingest rules accept (frame ids, covariance,
     /// rate, time order; not its innovation gate).
     pub accepted_by_ekf: f64,
@@ -398,6 +429,7 @@ pub fn summarize(o: &SimOutput) -> Summary {
     Summary {
         track: summarize_track(&o.epochs),
         failed_pairs: o.failed_pairs,
+        gaps: o.gaps,
         accepted_by_ekf: o.accepted_by_ekf,
         mission_complete: o.mission_complete,
     }

@@ -84,6 +84,7 @@ fn model_and_uncertainty_allocate_nothing_after_warm_up() {
                 prev: frame(i),
                 cur: frame(i + 1),
                 observation: Ok(obs),
+                link_velocity_ne_m_s: None,
             });
             assert_eq!(out.status, vouch::core::StepStatus::Updated);
         };

@@ -101,6 +101,14 @@ fn autopilot_streams_nothing_until_asked_then_the_bridge_decodes_its_values() {
     // the range is the slant along body z, converted back to the vertical 42 m (cm resolution)
     let h = br.height_at(2_000_000).expect("height");
     assert!((h - 42.0).abs() < 0.006, "height {h}");
+    // GLOBAL_POSITION_INT's velocity (5 m/s north; the simulated EKF's error is 0.5 m/s bias
+    // and 0.3 m/s noise per axis): what predicts the position through a tracking gap
+    let v = br.rings().velocity_at(2_000_000).expect("velocity");
+    assert!(
+        (v[0] - 5.0).abs() < 2.0 && v[1].abs() < 2.0 && (v[0] - 5.0).abs() > 1e-3,
+        "velocity {v:?}"
+    );
+    assert_eq!(br.rings().velocity_at(3_100_000), None, "older than 1 s");
     // stale after 500 ms without messages
     assert_eq!(br.attitude_at(2_600_000), Err(Unavailable::Stale));
 }

@@ -67,6 +67,7 @@ proptest! {
             prev: frame(0, a0, d0),
             cur: frame(1, a1, d1),
             observation: Ok(&obs),
+    link_velocity_ne_m_s: None,
         });
         prop_assert!(psd(&out.cov), "{:?} {:?}", out.status, out.cov);
         if out.status == StepStatus::Updated {

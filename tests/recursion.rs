@@ -66,6 +66,7 @@ fn nadir_recursion_matches_eq_2_6() {
                 prev: frame(i - 1, 50.0),
                 cur: frame(i, 50.0),
                 observation: Ok(&obs),
+                link_velocity_ne_m_s: None,
             });
             let want = closed_form(i as u32, u_dp, m, 0.1);
             assert!(
@@ -95,23 +96,33 @@ fn covariance_grows_each_step_and_while_lost() {
     let mut est = Estimator::new(cfg);
     let obs = observation(0.5, [5.0, 3.0]);
     let mut last = est.covariance().var_n_m2() + est.covariance().var_e_m2();
+    let mut last_d = nalgebra::Vector2::zeros();
     for i in 1..=10u64 {
         let out = est.step(&StepInput {
             prev: frame(i - 1, 50.0),
             cur: frame(i, 50.0),
             observation: Ok(&obs),
+            link_velocity_ne_m_s: None,
         });
         let tr = out.cov.var_n_m2() + out.cov.var_e_m2();
         assert!(tr > last, "trace must grow without aiding");
         last = tr;
+        last_d = out.displacement_ne_m;
     }
     let p = est.position_ne_m();
     let out = est.step(&StepInput {
         prev: frame(10, 50.0),
         cur: frame(11, 50.0),
         observation: Err(NoEstimate::TooFewInliers),
+        link_velocity_ne_m_s: None,
     });
-    assert_eq!(out.pos_ne_m, p, "no update without an estimate");
+    // no measurement: predicted one frame on with the last velocity VO measured
+    assert!(
+        (out.pos_ne_m - (p + last_d)).norm() < 1e-9,
+        "predicted with the last velocity: {:?} vs {:?}",
+        out.pos_ne_m,
+        p + last_d
+    );
     assert!(
         out.cov.var_n_m2() + out.cov.var_e_m2() > last,
         "covariance keeps growing while lost"
@@ -121,6 +132,7 @@ fn covariance_grows_each_step_and_while_lost() {
         prev: frame(11, f64::NAN),
         cur: frame(12, 50.0),
         observation: Ok(&obs),
+        link_velocity_ne_m_s: None,
     });
     assert_eq!(
         out.status,

@@ -10,6 +10,7 @@ pub mod service {
     pub const FRAMES: &str = "vouch/camera/frames";
     pub const ATTITUDE: &str = "vouch/bridge/attitude";
     pub const ALTITUDE: &str = "vouch/bridge/altitude";
+    pub const VELOCITY: &str = "vouch/bridge/velocity";
     pub const POSE: &str = "vouch/estimator/pose";
     pub const HEALTH: &str = "vouch/health";
     /// Event service the estimator waits on: the camera notifies after each frame.
@@ -55,6 +56,17 @@ pub struct AltitudeSample {
     /// [`AltitudeSource`] as `u32` (`AltitudeSource::code`).
     pub source: u32,
     pub _pad: u32,
+}
+
+/// The autopilot's horizontal velocity estimate (GLOBAL_POSITION_INT), time mapped to the
+/// companion clock.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("vouch::VelocitySample")]
+#[repr(C)]
+pub struct VelocitySample {
+    pub time_us: u64,
+    pub v_north_m_s: f64,
+    pub v_east_m_s: f64,
 }
 
 /// Where an altitude sample came from.

@@ -21,6 +21,12 @@ use vouch_hal::mavio::{MavDecoder, MavEncoder};
 
 const SENSOR_ATT: u64 = 11;
 const SENSOR_RANGE: u64 = 12;
+const SENSOR_VEL: u64 = 13;
+/// The simulated EKF's horizontal velocity error in GLOBAL_POSITION_INT, m/s (1σ per axis): a
+/// bias drawn once per flight and a noise per message. A guess at an inertial velocity a few
+/// seconds after its last aiding, harsher than a GNSS-aided one; vouch states 1 m/s.
+const VEL_BIAS_M_S: f64 = 0.5;
+const VEL_NOISE_M_S: f64 = 0.3;
 /// Home of the simulated world, for GLOBAL_POSITION_INT (deg).
 pub const HOME_LAT_DEG: f64 = 30.2672;
 pub const HOME_LON_DEG: f64 = -97.7431;
@@ -398,6 +404,12 @@ impl<R: Read, W: Write> SimAutopilot<R, W> {
                     }))
                 }
                 33 => {
+                    let bias = normals::<2>(self.seed, SENSOR_VEL, 0);
+                    let noise = normals::<2>(self.seed, SENSOR_VEL, k.wrapping_add(1));
+                    let vel_err = [
+                        VEL_BIAS_M_S * bias[0] + VEL_NOISE_M_S * noise[0],
+                        VEL_BIAS_M_S * bias[1] + VEL_NOISE_M_S * noise[1],
+                    ];
                     let lat = HOME_LAT_DEG + (truth.pos_ned_m.x / 6_371_000.0).to_degrees();
                     let lon = HOME_LON_DEG
                         + (truth.pos_ned_m.y / (6_371_000.0 * HOME_LAT_DEG.to_radians().cos()))
@@ -408,8 +420,8 @@ impl<R: Read, W: Write> SimAutopilot<R, W> {
                         lon: (lon * 1e7) as i32,
                         alt: ((200.0 - truth.pos_ned_m.z) * 1000.0) as i32,
                         relative_alt: (-truth.pos_ned_m.z * 1000.0) as i32,
-                        vx: (truth.vel_ned_m_s.x * 100.0) as i16,
-                        vy: (truth.vel_ned_m_s.y * 100.0) as i16,
+                        vx: ((truth.vel_ned_m_s.x + vel_err[0]) * 100.0) as i16,
+                        vy: ((truth.vel_ned_m_s.y + vel_err[1]) * 100.0) as i16,
                         vz: (truth.vel_ned_m_s.z * 100.0) as i16,
                         hdg: (truth.yaw_rad.to_degrees().rem_euclid(360.0) * 100.0) as u16,
                     }))

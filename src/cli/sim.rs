@@ -286,6 +286,13 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
             100.0 * sum.accepted_by_ekf,
             sum.failed_pairs
         );
+        let g = &sum.gaps;
+        if sum.failed_pairs > 0 {
+            println!(
+                "gaps: {} bridged ({} frames, longest {:.2} s); frames without an estimate predicted from the autopilot's velocity {}, from VO's last velocity {}, held {}",
+                g.bridged, g.frames_bridged, g.longest_bridge_s, g.predicted_link_velocity, g.predicted_last_velocity, g.held
+            );
+        }
         println!(
             "wrote {}, {}, {}",
             csv.display(),

@@ -34,6 +34,9 @@ pub struct StepInput<'a> {
     pub prev: FrameSample,
     pub cur: FrameSample,
     pub observation: Result<&'a PairObservation, NoEstimate>,
+    /// The autopilot's horizontal velocity estimate at the later frame, north/east m/s, where
+    /// the link gives one: predicts the position through a gap.
+    pub link_velocity_ne_m_s: Option<Vector2<f64>>,
 }
 
 /// Outcome of one step.
@@ -61,9 +64,60 @@ pub struct StepOutput {
     pub inliers: usize,
     /// Times the estimate was re-initialised.
     pub reset_counter: u32,
+    /// With an update: the failed frames since the keyframe it was measured from (0: no gap;
+    /// n: a gap of n frames bridged).
+    pub bridged: u32,
+    /// With `bridged > 0`: the time from the keyframe to this frame, s.
+    pub bridge_s: f64,
+}
+
+/// What predicts the position through a gap (the frames since the keyframe without an
+/// estimate).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GapPrediction {
+    /// The autopilot's velocity (σ `link_velocity_sigma_m_s`).
+    Link,
+    /// The last velocity VO measured (its own σ plus `unobserved_speed_sigma_m_s`).
+    LastVelocity,
+    /// No velocity known: held, σ the maximum speed (`max_speed_m_s`).
+    Held,
+}
+
+/// The estimate at the front end's keyframe: the earlier frame the next pair is measured from.
+#[derive(Clone, Debug)]
+struct Keyframe {
+    frame_id: u64,
+    t_us: u64,
+    pos_ne_m: Vector2<f64>,
+    unc: PositionUncertainty,
+    /// Frames since this keyframe without an estimate.
+    failed: u32,
+    /// The displacement predicted since it, integrated up to `pred_t_us`, m.
+    pred_ne_m: Vector2<f64>,
+    pred_t_us: u64,
+}
+
+impl Keyframe {
+    fn at(f: &FrameSample, pos_ne_m: Vector2<f64>, unc: &PositionUncertainty) -> Self {
+        Self {
+            frame_id: f.frame_id,
+            t_us: f.t_us,
+            pos_ne_m,
+            unc: unc.clone(),
+            failed: 0,
+            pred_ne_m: Vector2::zeros(),
+            pred_t_us: f.t_us,
+        }
+    }
 }
 
 /// Position estimator with its recursive uncertainty.
+///
+/// Through a gap (pairs without an estimate) the position is predicted from the keyframe's
+/// estimate over the time since it, and its covariance grows from the keyframe's by the
+/// prediction's; when a later frame is measured against the keyframe, the gap is bridged: the
+/// prediction is dropped and the estimate is the keyframe's plus the measured displacement.
 #[derive(Clone, Debug)]
 pub struct Estimator {
     cfg: EstimatorConfig,
@@ -71,6 +125,12 @@ pub struct Estimator {
     unc: PositionUncertainty,
     reset_counter: u32,
     last_step: Option<ModelStep>,
+    keyframe: Option<Keyframe>,
+    /// The estimate predicted at a frame that failed and yet starts the next pair.
+    chain: Option<Keyframe>,
+    /// The last velocity VO measured (north/east m/s) and its covariance.
+    velocity: Option<(Vector2<f64>, Cov2)>,
+    prediction: Option<GapPrediction>,
 }
 
 impl Estimator {
@@ -86,6 +146,10 @@ impl Estimator {
             unc,
             reset_counter: 0,
             last_step: None,
+            keyframe: None,
+            chain: None,
+            velocity: None,
+            prediction: None,
         }
     }
 
@@ -119,6 +183,91 @@ impl Estimator {
             Cov2::from_sigmas(s.u_x0_m, s.u_y0_m),
         );
         self.reset_counter += 1;
+        self.keyframe = None;
+        self.chain = None;
+        self.velocity = None;
+    }
+
+    /// Frame `f` gave no estimate and yet starts the next pair (the front end measures the
+    /// next frame against it): the estimate predicted to it is kept for that pair.
+    pub fn hold(&mut self, f: &FrameSample) {
+        self.chain = Some(Keyframe::at(f, self.pos_ne_m, &self.unc));
+    }
+
+    /// How the position was predicted at the last step without an estimate.
+    pub fn gap_prediction(&self) -> Option<GapPrediction> {
+        self.prediction
+    }
+
+    /// Frame `f` becomes the keyframe the next pair is measured from although it was not
+    /// measured itself (the front end gave up an older keyframe, or a new chain starts after
+    /// an interruption): the estimate is predicted to its time and kept there.
+    pub fn rebase(&mut self, f: &FrameSample, link_velocity_ne_m_s: Option<Vector2<f64>>) {
+        self.coast(f.t_us, link_velocity_ne_m_s);
+        self.keyframe = Some(Keyframe::at(f, self.pos_ne_m, &self.unc));
+    }
+
+    /// The velocity the gap model predicts with: the autopilot's where given, else VO's last
+    /// (zero without either), north/east m/s. A prior for tracking.
+    pub fn predicted_velocity(&self, link_velocity_ne_m_s: Option<Vector2<f64>>) -> Vector2<f64> {
+        link_velocity_ne_m_s
+            .or(self.velocity.map(|(v, _)| v))
+            .unwrap_or_else(Vector2::zeros)
+    }
+
+    /// The displacement from the keyframe to `t_us` that the gap model predicts (the
+    /// autopilot's velocity or VO's last one times the time; zero without either), north/east m.
+    /// A prior for tracking.
+    pub fn predicted_since_keyframe(
+        &self,
+        t_us: u64,
+        link_velocity_ne_m_s: Option<Vector2<f64>>,
+    ) -> Vector2<f64> {
+        let Some(k) = self.keyframe.as_ref() else {
+            return Vector2::zeros();
+        };
+        let dt = t_us.saturating_sub(k.pred_t_us) as f64 * 1e-6;
+        k.pred_ne_m + self.predicted_velocity(link_velocity_ne_m_s) * dt
+    }
+
+    /// The position and covariance at `t_us` predicted from the keyframe (no-op without one):
+    /// the velocity integrated since the last prediction, the covariance grown from the
+    /// keyframe's over the whole time since it (the velocity's error taken as constant through
+    /// the gap: it grows linearly, not as a random walk).
+    fn coast(&mut self, t_us: u64, link_v: Option<Vector2<f64>>) {
+        let vo_v = self.velocity;
+        let Some(k) = self.keyframe.as_mut() else {
+            return;
+        };
+        let t = t_us.saturating_sub(k.t_us) as f64 * 1e-6;
+        let dt = t_us.saturating_sub(k.pred_t_us) as f64 * 1e-6;
+        let u = &self.cfg.uncertainty;
+        let (v, cov, how) = match (link_v, vo_v) {
+            (Some(v), _) => {
+                let s = u.link_velocity_sigma_m_s * t;
+                (v, Cov2::from_sigmas(s, s), GapPrediction::Link)
+            }
+            (None, Some((v, cv))) => {
+                let s = u.unobserved_speed_sigma_m_s * t;
+                let mut c = cv.scaled(t * t);
+                c.add(&Cov2::from_sigmas(s, s));
+                (v, c, GapPrediction::LastVelocity)
+            }
+            (None, None) => {
+                let s = u.max_speed_m_s * t;
+                (
+                    Vector2::zeros(),
+                    Cov2::from_sigmas(s, s),
+                    GapPrediction::Held,
+                )
+            }
+        };
+        k.pred_ne_m += v * dt;
+        k.pred_t_us = k.pred_t_us.max(t_us);
+        self.pos_ne_m = k.pos_ne_m + k.pred_ne_m;
+        self.unc = k.unc.clone();
+        self.unc.add_unobserved(&cov);
+        self.prediction = Some(how);
     }
 
     /// Evaluates the configured model for one frame pair without changing the state.
@@ -160,6 +309,25 @@ impl Estimator {
         });
         match result {
             Ok((ms, inliers)) => {
+                let dt_s = input.cur.t_us.saturating_sub(input.prev.t_us) as f64 * 1e-6;
+                // measured from the keyframe: a gap since it is bridged, its prediction dropped
+                // measured from a frame that failed: from the estimate predicted there
+                let mut bridged = 0;
+                let from_key = self
+                    .keyframe
+                    .as_ref()
+                    .filter(|k| k.frame_id == input.prev.frame_id);
+                let from_chain = self
+                    .chain
+                    .as_ref()
+                    .filter(|k| k.frame_id == input.prev.frame_id);
+                if let Some(k) = from_key.or(from_chain) {
+                    if from_key.is_some() {
+                        bridged = k.failed;
+                    }
+                    self.pos_ne_m = k.pos_ne_m;
+                    self.unc = k.unc.clone();
+                }
                 self.pos_ne_m += ms.displacement_ne_m;
                 self.unc
                     .propagate(input.prev.frame_id, input.cur.frame_id, &ms.terms);
@@ -172,14 +340,29 @@ impl Estimator {
                     status: StepStatus::Updated,
                     inliers,
                     reset_counter: self.reset_counter,
+                    bridged,
+                    bridge_s: if bridged > 0 { dt_s } else { 0.0 },
                 };
+                if dt_s > 0.0 {
+                    self.velocity = Some((
+                        ms.displacement_ne_m / dt_s,
+                        ms.terms.displacement_cov().scaled(1.0 / (dt_s * dt_s)),
+                    ));
+                }
+                self.keyframe = Some(Keyframe::at(&input.cur, self.pos_ne_m, &self.unc));
+                self.prediction = None;
+                self.chain = None;
                 self.last_step = Some(ms);
                 out
             }
             Err(reason) => {
-                let dt_s = input.cur.t_us.saturating_sub(input.prev.t_us) as f64 * 1e-6;
-                let s = self.cfg.uncertainty.unobserved_speed_sigma_m_s * dt_s;
-                self.unc.add_unobserved(&Cov2::from_sigmas(s, s));
+                if self.keyframe.is_none() {
+                    self.rebase(&input.prev, input.link_velocity_ne_m_s);
+                }
+                self.coast(input.cur.t_us, input.link_velocity_ne_m_s);
+                if let Some(k) = self.keyframe.as_mut() {
+                    k.failed = k.failed.saturating_add(1);
+                }
                 StepOutput {
                     t_us: input.cur.t_us,
                     pos_ne_m: self.pos_ne_m,
@@ -189,6 +372,8 @@ impl Estimator {
                     status: StepStatus::NoEstimate(reason),
                     inliers: input.observation.map(|o| o.inliers()).unwrap_or(0),
                     reset_counter: self.reset_counter,
+                    bridged: 0,
+                    bridge_s: 0.0,
                 }
             }
         }

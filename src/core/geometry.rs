@@ -4,7 +4,7 @@
 //! z along the optical axis. Angles in radians.
 
 use super::dual::Scalar;
-use nalgebra::Matrix3;
+use nalgebra::{Matrix3, Vector3};
 
 /// Wraps an angle difference to (−π, π].
 pub fn wrap_pi(a: f64) -> f64 {
@@ -148,6 +148,37 @@ pub fn rotation_homography(
     let (rp, rc) = (mount.r_cam_to_ned(prev), mount.r_cam_to_ned(cur));
     let h = k * rc.transpose() * rp * kinv;
     let mut out = [[0.0; 3]; 3];
+    for (r, row) in out.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = h[(r, c)] / h[(2, 2)];
+        }
+    }
+    out
+}
+
+/// The image motion of the ground plane when the camera also moves `d_ned_m` between the two
+/// frames, at `height_m` above the ground at the earlier frame: the plane-induced homography
+/// H = K·R_c⊤·(I − d·e_z⊤/h)·R_p·K⁻¹ (R = camera → NED; e_z = down). With no usable height, the
+/// rotation alone ([`rotation_homography`]). A prior for tracking.
+pub fn plane_homography(
+    intr: &Intrinsics,
+    mount: &Mount,
+    prev: &Attitude,
+    cur: &Attitude,
+    d_ned_m: &Vector3<f64>,
+    height_m: f64,
+) -> [[f64; 3]; 3] {
+    if !(height_m > 0.0 && height_m.is_finite() && d_ned_m.iter().all(|v| v.is_finite())) {
+        return rotation_homography(intr, mount, prev, cur);
+    }
+    let (k, kinv) = (intr.k(), intr.k_inv());
+    let (rp, rc) = (mount.r_cam_to_ned(prev), mount.r_cam_to_ned(cur));
+    let plane = Matrix3::identity() - d_ned_m * Vector3::z().transpose() / height_m;
+    let h = k * rc.transpose() * plane * rp * kinv;
+    let mut out = [[0.0; 3]; 3];
+    if h[(2, 2)].abs() < 1e-12 || !h.iter().all(|v| v.is_finite()) {
+        return rotation_homography(intr, mount, prev, cur);
+    }
     for (r, row) in out.iter_mut().enumerate() {
         for (c, v) in row.iter_mut().enumerate() {
             *v = h[(r, c)] / h[(2, 2)];

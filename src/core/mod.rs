@@ -14,7 +14,9 @@ pub mod recursive;
 pub mod sources;
 
 pub use covariance::{Cov2, EpochCorrelation, PositionUncertainty, StepTerms};
-pub use estimator::{Estimator, EstimatorConfig, FrameSample, StepInput, StepOutput, StepStatus};
+pub use estimator::{
+    Estimator, EstimatorConfig, FrameSample, GapPrediction, StepInput, StepOutput, StepStatus,
+};
 pub use geometry::{Attitude, Intrinsics, Mount};
 pub use model::{FrameInput, ModelInput, ModelKind, ModelStep};
 pub use observation::{KeypointPair, NoEstimate, PairObservation};

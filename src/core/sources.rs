@@ -100,8 +100,16 @@ pub struct UncertaintyModel {
     pub disparity: DisparityStatistic,
     /// Coverage factor k for expanded uncertainties U = k·σ.
     pub coverage_k: f64,
-    /// Standard deviation of unobserved horizontal motion while no estimate is possible, m/s.
+    /// Through a tracking gap without the autopilot's velocity: the σ per axis of the vehicle's
+    /// change of velocity from the last one VO measured, m/s (the position is predicted with
+    /// that last velocity).
     pub unobserved_speed_sigma_m_s: f64,
+    /// Through a tracking gap with the autopilot's velocity (GLOBAL_POSITION_INT): its σ per
+    /// axis, m/s (the position is predicted with it).
+    pub link_velocity_sigma_m_s: f64,
+    /// Through a tracking gap with no velocity known at all (tracking never started): the
+    /// vehicle's maximum horizontal speed, taken as the σ per axis, m/s (the position is held).
+    pub max_speed_m_s: f64,
     /// Factor on the keypoint/disparity uncertainty (1 = as measured or configured); for
     /// what-if analysis.
     pub pixel_scale: f64,
@@ -118,6 +126,8 @@ impl Default for UncertaintyModel {
             disparity: DisparityStatistic::StandardError,
             coverage_k: 2.0,
             unobserved_speed_sigma_m_s: 2.0,
+            link_velocity_sigma_m_s: 1.0,
+            max_speed_m_s: 15.0,
             pixel_scale: 1.0,
         }
     }

@@ -271,7 +271,10 @@ pub fn run_pairs(
     let est_cfg = cfg
         .estimator(first.width_px, first.height_px)
         .map_err(|e| SurveyError::Setup(e.to_string()))?;
-    let mut fe = FrontEnd::new(cfg.frontend.clone(), cfg.undistort(&est_cfg.intrinsics))
+    // every consecutive pair is scored against its own GPS step: no keyframe held over a gap
+    let mut fe_cfg = cfg.frontend.clone();
+    fe_cfg.gap_frames = 0;
+    let mut fe = FrontEnd::new(fe_cfg, cfg.undistort(&est_cfg.intrinsics))
         .map_err(|e| SurveyError::Setup(e.to_string()))?;
     let est = Estimator::new(est_cfg);
     let mount = mount.resolve(frames);

@@ -95,6 +95,11 @@ pub struct FrontEndConfig {
     /// When KLT from the attitude prior fails, match the two frames coarsely (ORB on small
     /// images, rotation-invariant) and track again from that (a large shift, a turn).
     pub coarse_fallback: bool,
+    /// Failed pairs through which the last good frame is kept as a second keyframe: a frame
+    /// that fails against the previous one is tried against it too, so a bad frame or a
+    /// blurred second costs a step, not the track (dark or unusable frames never replace the
+    /// keyframe). 0 = only the previous frame.
+    pub gap_frames: u32,
     /// Contrast step applied to the detection image (not to the tracked image).
     pub preprocess: PreprocessKind,
     /// No features inside this rectangle, as fractions of the image [x0, y0, x1, y1] (e.g. a
@@ -125,6 +130,7 @@ impl Default for FrontEndConfig {
             min_features: 20,
             min_inliers: 12,
             coarse_fallback: true,
+            gap_frames: 10,
             preprocess: PreprocessKind::Auto,
             mask_rect: None,
             checks: ImageChecks::default(),
@@ -135,7 +141,9 @@ impl Default for FrontEndConfig {
 impl FrontEndConfig {
     /// The front end of the essential-matrix pipeline: descriptors matched brute force with a
     /// ratio test, no contrast step (eq 2.17 is a separate preprocessing), at least 8 inliers,
-    /// detection at `detect_scale`, an optional mask.
+    /// detection at `detect_scale`, an optional mask; consecutive frames only (no anchor: the
+    /// forward pipeline chains every pair and uses a pair's matches even when the ground-plane
+    /// homography fails).
     pub fn for_essential(
         detector: DetectorKind,
         max_features: usize,
@@ -150,6 +158,7 @@ impl FrontEndConfig {
             max_features,
             ratio_test,
             min_inliers: 8,
+            gap_frames: 0,
             preprocess: PreprocessKind::None,
             mask_rect,
             ..Self::default()
@@ -226,6 +235,18 @@ pub struct FrontEnd {
     has_prev: bool,
     next_index: u64,
     prev_index: u64,
+    /// The last good keyframe while a gap is open (pairs failing since it): each new frame
+    /// that fails against the previous frame is tried against it too.
+    anchor: FrameBuf,
+    has_anchor: bool,
+    anchor_index: u64,
+    /// Failed pairs since the anchor.
+    anchor_failed: u32,
+    /// The motion prior from the anchor to the current frame.
+    anchor_prior: Option<[[f64; 3]; 3]>,
+    /// The last frame measured (a pair's later frame, or a chain's first): only it becomes an
+    /// anchor.
+    last_good: Option<u64>,
     raw_kps: Vector<KeyPoint>,
     raw_pts: Vector<Point2f>,
     quality: Mat,
@@ -362,6 +383,12 @@ impl FrontEnd {
             has_prev: false,
             next_index: 0,
             prev_index: 0,
+            anchor: FrameBuf::default(),
+            has_anchor: false,
+            anchor_index: 0,
+            anchor_failed: 0,
+            anchor_prior: None,
+            last_good: None,
             raw_kps: Vector::new(),
             raw_pts: Vector::new(),
             quality: Mat::default(),
@@ -408,6 +435,16 @@ impl FrontEnd {
     pub fn set_motion_prior(&mut self, h: Option<[[f64; 3]; 3]>) {
         self.prior = h;
     }
+    /// The motion prior from the anchor (the last good keyframe, while a gap is open) to the
+    /// next frame.
+    pub fn set_anchor_prior(&mut self, h: Option<[[f64; 3]; 3]>) {
+        self.anchor_prior = h;
+    }
+    /// The index of the last good keyframe the next frame is also tried against, while a gap
+    /// is open.
+    pub fn anchor_index(&self) -> Option<u64> {
+        self.has_anchor.then_some(self.anchor_index)
+    }
     /// How the last pair's correspondences were found.
     pub fn last_path(&self) -> AssocPath {
         self.path
@@ -436,6 +473,8 @@ impl FrontEnd {
     /// Forgets the earlier frame (the next frame starts a new chain).
     pub fn reset(&mut self) {
         self.has_prev = false;
+        self.has_anchor = false;
+        self.last_good = None;
     }
     /// Features of the most recent usable frame.
     pub fn features_in_last_frame(&self) -> usize {
@@ -475,51 +514,40 @@ impl FrontEnd {
             self.detect_cur()?;
         }
         let outcome = if let Some(p) = prev_index {
-            let mut r = self.associate()?.and(self.fit()?);
-            self.path = if descriptor {
-                AssocPath::Descriptor
-            } else {
-                AssocPath::Klt
-            };
-            let retry = matches!(
-                r,
-                Err(NoEstimate::TooFewMatches
-                    | NoEstimate::TooFewInliers
-                    | NoEstimate::DegenerateHomography)
-            );
-            if !descriptor && retry && self.cfg.coarse_fallback {
-                // the fallback: KLT again from a coarse match of the two images
-                if let Some(h) = self.coarse_prior()? {
-                    self.prior = Some(h);
-                    let again = self.associate()?.and(self.fit()?);
-                    if again.is_ok() {
-                        self.path = AssocPath::KltCoarse;
-                        r = again;
-                    } else {
-                        // KLT's square window cannot follow a large turn: the coarse match's
-                        // own correspondences, measured like any other
-                        std::mem::swap(&mut self.src, &mut self.coarse_src);
-                        std::mem::swap(&mut self.dst, &mut self.coarse_dst);
-                        self.obs.matches = self.src.len();
-                        let own = self.fit()?;
-                        if own.is_ok() {
-                            self.path = AssocPath::Coarse;
-                            r = own;
-                        }
-                    }
+            let mut r = self.measure(descriptor)?;
+            let mut from = p;
+            if r.is_err() && self.has_anchor {
+                // a gap: the same frame against the last good keyframe, from its own prior
+                std::mem::swap(&mut self.prev, &mut self.anchor);
+                std::mem::swap(&mut self.prior, &mut self.anchor_prior);
+                let again = self.measure(descriptor)?;
+                if again.is_ok() {
+                    // bridged: the frames of the gap are dropped
+                    r = again;
+                    from = self.anchor_index;
+                    self.has_anchor = false;
+                } else {
+                    std::mem::swap(&mut self.prev, &mut self.anchor);
+                    std::mem::swap(&mut self.prior, &mut self.anchor_prior);
                 }
             }
             match r {
-                Ok(()) => FrameOutcome::Pair {
-                    prev_index: p,
-                    cur_index: index,
-                },
-                Err(reason) => FrameOutcome::NoEstimate {
-                    prev_index,
-                    cur_index: index,
-                    reason,
-                    usable: true,
-                },
+                Ok(()) => {
+                    self.has_anchor = false;
+                    FrameOutcome::Pair {
+                        prev_index: from,
+                        cur_index: index,
+                    }
+                }
+                Err(reason) => {
+                    self.keep_anchor(p);
+                    FrameOutcome::NoEstimate {
+                        prev_index,
+                        cur_index: index,
+                        reason,
+                        usable: true,
+                    }
+                }
             }
         } else {
             FrameOutcome::First { index }
@@ -538,8 +566,72 @@ impl FrontEnd {
                 });
             }
         }
+        if matches!(
+            outcome,
+            FrameOutcome::Pair { .. } | FrameOutcome::First { .. }
+        ) {
+            self.last_good = Some(index);
+        }
         self.commit(index);
         Ok(outcome)
+    }
+
+    /// Association and fit of the current frame with the earlier one, with the coarse fallback
+    /// (sets [`Self::last_path`]).
+    fn measure(&mut self, descriptor: bool) -> Result<Result<(), NoEstimate>, FrontEndError> {
+        let mut r = self.associate()?.and(self.fit()?);
+        self.path = if descriptor {
+            AssocPath::Descriptor
+        } else {
+            AssocPath::Klt
+        };
+        let retry = matches!(
+            r,
+            Err(NoEstimate::TooFewMatches
+                | NoEstimate::TooFewInliers
+                | NoEstimate::DegenerateHomography)
+        );
+        if !descriptor && retry && self.cfg.coarse_fallback {
+            // the fallback: KLT again from a coarse match of the two images
+            if let Some(h) = self.coarse_prior()? {
+                self.prior = Some(h);
+                let again = self.associate()?.and(self.fit()?);
+                if again.is_ok() {
+                    self.path = AssocPath::KltCoarse;
+                    r = again;
+                } else {
+                    // KLT's square window cannot follow a large turn: the coarse match's
+                    // own correspondences, measured like any other
+                    std::mem::swap(&mut self.src, &mut self.coarse_src);
+                    std::mem::swap(&mut self.dst, &mut self.coarse_dst);
+                    self.obs.matches = self.src.len();
+                    let own = self.fit()?;
+                    if own.is_ok() {
+                        self.path = AssocPath::Coarse;
+                        r = own;
+                    }
+                }
+            }
+        }
+        Ok(r)
+    }
+
+    /// A pair from `prev_index` failed: its earlier frame stays the anchor (the last good
+    /// keyframe) the next frames are also tried against, for up to `gap_frames` failures.
+    fn keep_anchor(&mut self, prev_index: u64) {
+        if self.has_anchor {
+            self.anchor_failed += 1;
+            if self.anchor_failed > self.cfg.gap_frames {
+                self.has_anchor = false;
+            }
+        } else if self.cfg.gap_frames > 0 && self.last_good == Some(prev_index) {
+            // the earlier frame's buffers move to the anchor; the commit that follows makes the
+            // current frame the next pair's earlier one
+            std::mem::swap(&mut self.prev, &mut self.anchor);
+            self.anchor_index = prev_index;
+            self.anchor_failed = 1;
+            self.has_anchor = true;
+        }
     }
 
     /// Stage 1: preprocessing, gray conversion and image checks into the current frame.

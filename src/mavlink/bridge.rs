@@ -27,7 +27,7 @@ use super::status::{GcsStatus, StatusStats};
 use super::timesync::TimeSync;
 use crate::config::PoseOutput;
 use crate::core::geometry::Attitude;
-use crate::tracker::sensors::{Sample, SensorRings, Unavailable};
+use crate::tracker::sensors::{Sample, SensorRings, Unavailable, MAX_VELOCITY_M_S};
 use mavlink::dialects::ardupilotmega::*;
 use mavlink::Message;
 use std::io::{Read, Write};
@@ -107,6 +107,8 @@ pub struct BridgeStats {
     /// Ranges outside the sensor's own limits, at or below zero, or above the configured
     /// ceiling.
     pub range_rejected: u64,
+    /// GLOBAL_POSITION_INT velocities above a vehicle's (`MAX_VELOCITY_M_S`).
+    pub velocity_rejected: u64,
     /// Messages whose time stamp did not fit the sender's clock (a lone step back).
     pub time_rejected: u64,
     /// Samples older than the newest of their kind (dropped: the rings are time-ordered).
@@ -571,7 +573,20 @@ impl<R: Read, W: Write> Bridge<R, W> {
                     });
                 }
             }
-            MavMessage::GLOBAL_POSITION_INT(_) | MavMessage::SYSTEM_TIME(_) => {}
+            MavMessage::GLOBAL_POSITION_INT(g) => {
+                // the autopilot's velocity estimate (cm/s, NED): predicts the position
+                // through a tracking gap
+                let v = [f64::from(g.vx) / 100.0, f64::from(g.vy) / 100.0];
+                if v[0].hypot(v[1]) > MAX_VELOCITY_M_S {
+                    self.stats.velocity_rejected += 1;
+                    return;
+                }
+                let Some(t_us) = self.boot_to_companion(now_us, h, g.time_boot_ms) else {
+                    return;
+                };
+                self.add(Sample::Velocity { t_us, v_ne_m_s: v });
+            }
+            MavMessage::SYSTEM_TIME(_) => {}
             MavMessage::TIMESYNC(t) => {
                 let now_ns = (now_us as i64).saturating_mul(1000);
                 if t.tc1 == 0 {

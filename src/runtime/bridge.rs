@@ -14,7 +14,8 @@ use vouch_hal::can::RangeSource;
 use vouch_hal::clock::Clock;
 use vouch_hal::link::{LinkSpec, LinkStats, ReconnectingLink};
 use vouch_hal::payload::{
-    flags, AltitudeSample, AltitudeSource, AttitudeSample, Health, ROLE_BRIDGE, ROLE_ESTIMATOR,
+    flags, AltitudeSample, AltitudeSource, AttitudeSample, Health, VelocitySample, ROLE_BRIDGE,
+    ROLE_ESTIMATOR,
 };
 
 /// Pause of an idle loop (links are read without blocking): at most this is added to a pose's
@@ -100,6 +101,10 @@ pub fn run(
         .publisher_builder()
         .create()
         .map_err(|e| ipc::err("altitude publisher", e))?;
+    let vel_pub = ipc::velocity(&node)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| ipc::err("velocity publisher", e))?;
     let pose_sub = ipc::pose(&node)?
         .subscriber_builder()
         .create()
@@ -153,6 +158,13 @@ pub fn run(
                     })
                     .is_ok(),
                 Sample::Range { .. } => true,
+                Sample::Velocity { t_us, v_ne_m_s } => vel_pub
+                    .send_copy(VelocitySample {
+                        time_us: t_us,
+                        v_north_m_s: v_ne_m_s[0],
+                        v_east_m_s: v_ne_m_s[1],
+                    })
+                    .is_ok(),
             };
             if !sent {
                 send_errors += 1;

@@ -16,7 +16,7 @@ use std::time::Duration;
 use vouch_hal::clock::Clock;
 use vouch_hal::payload::{
     service, AltitudeSample, AltitudeSource, AttitudeSample, FrameHeader, Health, PoseSample,
-    ROLE_ESTIMATOR,
+    VelocitySample, ROLE_ESTIMATOR,
 };
 
 /// What the estimator role did.
@@ -97,6 +97,14 @@ impl EstimatorCore {
             t_us: a.time_us,
             range_m: a.range_m,
             source,
+        });
+    }
+
+    /// A velocity sample from the bridge (the autopilot's estimate).
+    pub fn on_velocity(&mut self, v: &VelocitySample) {
+        self.rings.push(Sample::Velocity {
+            t_us: v.time_us,
+            v_ne_m_s: [v.v_north_m_s, v.v_east_m_s],
         });
     }
 
@@ -239,6 +247,10 @@ pub fn run(
         .subscriber_builder()
         .create()
         .map_err(|e| ipc::err("altitude subscriber", e))?;
+    let vel_sub = ipc::velocity(&node)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| ipc::err("velocity subscriber", e))?;
     let pose_pub = ipc::pose(&node)?
         .publisher_builder()
         .create()
@@ -269,6 +281,9 @@ pub fn run(
         }
         while let Ok(Some(s)) = alt_sub.receive() {
             core.on_altitude(s.payload());
+        }
+        while let Ok(Some(s)) = vel_sub.receive() {
+            core.on_velocity(s.payload());
         }
         if id.has_missed_deadline(&frame_guard) {
             core.on_camera_timeout(timeout_ms);

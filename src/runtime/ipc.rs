@@ -19,7 +19,7 @@ use iceoryx2::prelude::*;
 use std::os::unix::ffi::OsStrExt;
 use std::path::Path;
 use vouch_hal::payload::{
-    service, AltitudeSample, AttitudeSample, FrameHeader, Health, PoseSample,
+    service, AltitudeSample, AttitudeSample, FrameHeader, Health, PoseSample, VelocitySample,
 };
 
 pub type Svc = ipc::Service;
@@ -154,6 +154,7 @@ macro_rules! typed_service {
 
 typed_service!(attitude, AttitudeSample, service::ATTITUDE, 64, 16, 1);
 typed_service!(altitude, AltitudeSample, service::ALTITUDE, 32, 8, 1);
+typed_service!(velocity, VelocitySample, service::VELOCITY, 16, 4, 1);
 typed_service!(pose, PoseSample, service::POSE, 16, 1, 1);
 typed_service!(health, Health, service::HEALTH, 16, 3, 4);
 

@@ -242,6 +242,8 @@ impl ForwardTracker {
             status,
             inliers: n,
             reset_counter: self.reset_counter,
+            bridged: 0,
+            bridge_s: 0.0,
         }
     }
 

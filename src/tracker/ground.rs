@@ -2,14 +2,14 @@
 //! recent frame samples the front end may still pair with. One frame in (image, attitude and
 //! height at its capture time), at most one step out.
 
-use crate::core::geometry::rotation_homography;
+use crate::core::geometry::{plane_homography, rotation_homography};
 use crate::core::{
     Estimator, EstimatorConfig, FrameInput, FrameSample, ModelStep, NoEstimate, StepInput,
     StepOutput, StepStatus,
 };
 use crate::frontend::pipeline::Undistort;
 use crate::frontend::{FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError};
-use nalgebra::Vector2;
+use nalgebra::{Vector2, Vector3};
 use opencv::core::Mat;
 
 /// A frame's step: `None` for the first frame of a chain; errors are OpenCV failures.
@@ -52,6 +52,9 @@ pub struct VoTracker {
     est: Estimator,
     cfg: EstimatorConfig,
     samples: heapless::Vec<(u64, FrameSample), KEPT>,
+    /// The last frame measured (or the first of the chain): the front end's anchor while a gap
+    /// is open.
+    keyframe: Option<(u64, FrameSample)>,
 }
 
 impl VoTracker {
@@ -70,6 +73,7 @@ impl VoTracker {
             est: Estimator::new_at(cfg, start_ne_m),
             cfg,
             samples: heapless::Vec::new(),
+            keyframe: None,
         })
     }
 
@@ -88,13 +92,28 @@ impl VoTracker {
     pub fn interrupt(&mut self) {
         self.fe.reset();
         self.samples.clear();
+        self.keyframe = None;
     }
 
     fn find(&self, idx: u64) -> Option<FrameSample> {
         self.samples
             .iter()
+            .chain(self.keyframe.iter())
             .find(|(k, _)| *k == idx)
             .map(|(_, f)| *f)
+    }
+
+    /// The tracking prior from frame `from` to a frame with `cur`: the attitude change and the
+    /// predicted displacement `d_ne_m` over the ground at `from`'s height.
+    fn prior(&self, from: &FrameSample, cur: &FrameInput, d_ne_m: Vector2<f64>) -> [[f64; 3]; 3] {
+        plane_homography(
+            &self.cfg.intrinsics,
+            &self.cfg.mount,
+            &from.sensors.attitude,
+            &cur.attitude,
+            &Vector3::new(d_ne_m.x, d_ne_m.y, 0.0),
+            from.sensors.depth_m,
+        )
     }
 
     fn keep(&mut self, idx: u64, s: FrameSample) {
@@ -110,24 +129,39 @@ impl VoTracker {
     ///
     /// # Errors
     /// OpenCV failures (not bad images: those are no-estimates).
-    pub fn process(&mut self, frame_id: u64, t_us: u64, img: &Mat, s: FrameInput) -> StepResult {
+    pub fn process(
+        &mut self,
+        frame_id: u64,
+        t_us: u64,
+        img: &Mat,
+        s: FrameInput,
+        link_velocity_ne_m_s: Option<Vector2<f64>>,
+    ) -> StepResult {
         let sensors = s;
+        let link_v = link_velocity_ne_m_s;
         let sample = FrameSample {
             frame_id,
             t_us,
             sensors,
         };
+        // the attitude change and the motion predicted since the previous frame, and since the
+        // last good keyframe while a gap is open
         if let Some((_, prev)) = self.samples.last() {
-            self.fe.set_motion_prior(Some(rotation_homography(
-                &self.cfg.intrinsics,
-                &self.cfg.mount,
-                &prev.sensors.attitude,
-                &sensors.attitude,
-            )));
+            let dt_s = t_us.saturating_sub(prev.t_us) as f64 * 1e-6;
+            let d = self.est.predicted_velocity(link_v) * dt_s;
+            self.fe
+                .set_motion_prior(Some(self.prior(prev, &sensors, d)));
+        }
+        if let Some(kf) = self.fe.anchor_index().and_then(|i| self.find(i)) {
+            let d = self.est.predicted_since_keyframe(t_us, link_v);
+            self.fe.set_anchor_prior(Some(self.prior(&kf, &sensors, d)));
         }
         let out = match self.fe.push_frame(img)? {
             FrameOutcome::First { index } => {
+                // a new chain: after an interruption the estimate is predicted to this frame
                 self.keep(index, sample);
+                self.keyframe = Some((index, sample));
+                self.est.rebase(&sample, link_v);
                 None
             }
             FrameOutcome::Pair {
@@ -136,11 +170,13 @@ impl VoTracker {
             } => {
                 let prev = self.find(prev_index);
                 self.keep(cur_index, sample);
+                self.keyframe = Some((cur_index, sample));
                 prev.map(|prev| {
                     self.est.step(&StepInput {
                         prev,
                         cur: sample,
                         observation: Ok(self.fe.observation()),
+                        link_velocity_ne_m_s: link_v,
                     })
                 })
             }
@@ -151,14 +187,19 @@ impl VoTracker {
                 usable,
             } => {
                 let prev = prev_index.and_then(|p| self.find(p)).unwrap_or(sample);
-                if usable {
-                    self.keep(cur_index, sample);
-                }
-                Some(self.est.step(&StepInput {
+                let out = self.est.step(&StepInput {
                     prev,
                     cur: sample,
                     observation: Err(reason),
-                }))
+                    link_velocity_ne_m_s: link_v,
+                });
+                if usable {
+                    // the next pair starts from this frame (and from the anchor, if one is kept);
+                    // the estimate there is the prediction of this step
+                    self.keep(cur_index, sample);
+                    self.est.hold(&sample);
+                }
+                Some(out)
             }
         };
         Ok(out)

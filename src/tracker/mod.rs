@@ -12,7 +12,7 @@ pub mod pose;
 pub mod sensors;
 
 use crate::config::{Config, ConfigError, ModelChoice};
-use crate::core::{Cov2, FrameInput, NoEstimate, StepOutput, StepStatus};
+use crate::core::{Cov2, FrameInput, GapPrediction, NoEstimate, StepOutput, StepStatus};
 use crate::frontend::FrontEndError;
 use nalgebra::Vector2;
 use opencv::core::Mat;
@@ -116,9 +116,16 @@ impl Tracker {
     ///
     /// # Errors
     /// OpenCV failures.
-    pub fn process(&mut self, id: u64, t_us: u64, img: &Mat, s: FrameInput) -> StepResult {
+    pub fn process(
+        &mut self,
+        id: u64,
+        t_us: u64,
+        img: &Mat,
+        s: FrameInput,
+        link_velocity_ne_m_s: Option<Vector2<f64>>,
+    ) -> StepResult {
         match self {
-            Tracker::Ground(v) => v.process(id, t_us, img, s),
+            Tracker::Ground(v) => v.process(id, t_us, img, s, link_velocity_ne_m_s),
             Tracker::Forward(f) => f.process(t_us, img, s),
         }
     }
@@ -207,6 +214,16 @@ pub struct FrameCounts {
     /// Updated steps whose pose was not sendable (not finite, not positive, out of bounds):
     /// counted, never sent.
     pub poses_rejected: u64,
+    /// Gaps (frames without an estimate) closed by measuring a later frame against the last
+    /// good keyframe, the frames they spanned, and the longest, s.
+    pub gaps_bridged: u64,
+    pub gap_frames_bridged: u64,
+    pub longest_bridge_s: f64,
+    /// Frames without an estimate predicted from the autopilot's velocity, from VO's last
+    /// velocity, or held (no velocity known).
+    pub gap_link_velocity: u64,
+    pub gap_last_velocity: u64,
+    pub gap_held: u64,
 }
 
 /// The one per-frame step: sensors aligned to the frame, stale/gap policy, the model's tracker,
@@ -378,7 +395,8 @@ impl FrameStep {
         if let Tracker::Forward(f) = tracker {
             f.set_given_step_length(self.given_step_length_m.take());
         }
-        let out = tracker.process(seq, t, img, input)?;
+        let link_v = sensors.velocity_at(t).map(|v| Vector2::new(v[0], v[1]));
+        let out = tracker.process(seq, t, img, input, link_v)?;
         let Some(o) = out else {
             return Ok(FrameReport {
                 status: FrameStatus::First,
@@ -408,6 +426,13 @@ impl FrameStep {
                 }
                 self.flags &= !flags::TRACKING_LOST;
                 self.reason = None;
+                if o.bridged > 0 {
+                    let c = &mut self.counts;
+                    c.gaps_bridged += 1;
+                    c.gap_frames_bridged += u64::from(o.bridged);
+                    let s = o.bridge_s;
+                    c.longest_bridge_s = c.longest_bridge_s.max(s);
+                }
                 let pose = self.pose(now_us, t, &o, &input);
                 match pose::check(&pose) {
                     Ok(()) => {
@@ -426,6 +451,15 @@ impl FrameStep {
                 // tracking lost: no pose; the covariance keeps growing and the front end
                 // re-acquires on the next frames
                 self.counts.no_estimate += 1;
+                let how = tracker
+                    .ground()
+                    .and_then(|g| g.estimator().gap_prediction());
+                match how {
+                    Some(GapPrediction::Link) => self.counts.gap_link_velocity += 1,
+                    Some(GapPrediction::LastVelocity) => self.counts.gap_last_velocity += 1,
+                    Some(GapPrediction::Held) => self.counts.gap_held += 1,
+                    None => {}
+                }
                 if self.flags & flags::TRACKING_LOST == 0 {
                     report.transition = Some(Transition::TrackingLost(r));
                 }

@@ -12,11 +12,24 @@ pub const STALE_US: u64 = 500_000;
 pub const ATT_CAPACITY: usize = 64;
 /// Range ring: 20 Hz × 500 ms = 10 samples; 32 keeps 1.6 s.
 pub const RANGE_CAPACITY: usize = 32;
+/// The autopilot's velocity older than this at frame time is not used through a gap, µs
+/// (GLOBAL_POSITION_INT arrives at 5 Hz: a few samples).
+pub const VELOCITY_FRESH_US: u64 = 1_000_000;
+/// Velocity ring: 5 Hz × 1 s = 5 samples; 8 keeps 1.6 s.
+pub const VELOCITY_CAPACITY: usize = 8;
+/// A horizontal velocity above this is not a vehicle's, m/s (refused at the input).
+pub const MAX_VELOCITY_M_S: f64 = 100.0;
 
 #[derive(Clone, Copy, Debug)]
 struct AttSample {
     t_us: u64,
     att: Attitude,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct VelocitySample {
+    t_us: u64,
+    v_ne_m_s: [f64; 2],
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -39,6 +52,11 @@ pub enum Sample {
         range_m: f64,
         source: AltitudeSource,
     },
+    /// The autopilot's horizontal velocity estimate north/east, m/s (GLOBAL_POSITION_INT).
+    Velocity {
+        t_us: u64,
+        v_ne_m_s: [f64; 2],
+    },
 }
 
 /// Attitude and range ring buffers (no heap), interpolated at frame times.
@@ -46,6 +64,7 @@ pub enum Sample {
 pub struct SensorRings {
     att: heapless::Deque<AttSample, ATT_CAPACITY>,
     range: heapless::Deque<RangeSample, RANGE_CAPACITY>,
+    vel: heapless::Deque<VelocitySample, VELOCITY_CAPACITY>,
 }
 
 impl SensorRings {
@@ -73,6 +92,18 @@ impl SensorRings {
                 // room was made above
                 let _ = self.range.push_back(RangeSample { t_us, range_m });
             }
+            Sample::Velocity { t_us, v_ne_m_s } => {
+                let ok = v_ne_m_s.iter().all(|v| v.is_finite())
+                    && v_ne_m_s[0].hypot(v_ne_m_s[1]) <= MAX_VELOCITY_M_S;
+                if !ok || self.vel.back().is_some_and(|b| b.t_us > t_us) {
+                    return false;
+                }
+                if self.vel.is_full() {
+                    self.vel.pop_front();
+                }
+                // room was made above
+                let _ = self.vel.push_back(VelocitySample { t_us, v_ne_m_s });
+            }
         }
         true
     }
@@ -86,6 +117,18 @@ impl SensorRings {
     pub fn clear(&mut self) {
         self.att.clear();
         self.range.clear();
+        self.vel.clear();
+    }
+
+    /// The autopilot's velocity north/east nearest to `t_us` (m/s), if one is within
+    /// [`VELOCITY_FRESH_US`] of it.
+    pub fn velocity_at(&self, t_us: u64) -> Option<[f64; 2]> {
+        self.vel
+            .iter()
+            .map(|s| (s.t_us.abs_diff(t_us), s.v_ne_m_s))
+            .filter(|(d, _)| *d <= VELOCITY_FRESH_US)
+            .min_by_key(|(d, _)| *d)
+            .map(|(_, v)| v)
     }
 
     /// True while both attitude and range arrive (newest younger than [`STALE_US`]).
@@ -191,6 +234,11 @@ pub trait SensorSource {
     /// # Errors
     /// No data, or stale.
     fn height_at(&self, t_us: u64) -> Result<f64, Unavailable>;
+    /// The autopilot's own horizontal velocity estimate north/east at `t_us`, m/s, where the
+    /// source has one (used only to predict the position through a tracking gap).
+    fn velocity_at(&self, _t_us: u64) -> Option<[f64; 2]> {
+        None
+    }
 }
 
 impl SensorSource for SensorRings {
@@ -199,6 +247,9 @@ impl SensorSource for SensorRings {
     }
     fn height_at(&self, t_us: u64) -> Result<f64, Unavailable> {
         SensorRings::height_at(self, t_us)
+    }
+    fn velocity_at(&self, t_us: u64) -> Option<[f64; 2]> {
+        SensorRings::velocity_at(self, t_us)
     }
 }
 
@@ -229,5 +280,38 @@ impl<S: SensorSource + ?Sized> SensorSource for WithHeight<'_, S> {
     }
     fn height_at(&self, _t_us: u64) -> Result<f64, Unavailable> {
         Ok(self.height_m)
+    }
+    fn velocity_at(&self, t_us: u64) -> Option<[f64; 2]> {
+        self.source.velocity_at(t_us)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn velocity_is_the_nearest_fresh_sample_and_absurd_ones_are_refused() {
+        let mut r = SensorRings::default();
+        assert_eq!(r.velocity_at(0), None);
+        assert!(r.push(Sample::Velocity {
+            t_us: 1_000_000,
+            v_ne_m_s: [5.0, -1.0],
+        }));
+        assert!(r.push(Sample::Velocity {
+            t_us: 1_200_000,
+            v_ne_m_s: [5.5, -1.0],
+        }));
+        assert_eq!(r.velocity_at(1_050_000), Some([5.0, -1.0]));
+        assert_eq!(r.velocity_at(1_190_000), Some([5.5, -1.0]));
+        assert_eq!(r.velocity_at(2_200_000), Some([5.5, -1.0]));
+        assert_eq!(r.velocity_at(2_300_000), None, "stale");
+        for bad in [[f64::NAN, 0.0], [0.0, f64::INFINITY], [90.0, 90.0]] {
+            assert!(!r.push(Sample::Velocity {
+                t_us: 1_300_000,
+                v_ne_m_s: bad,
+            }));
+        }
+        assert_eq!(r.velocity_at(1_300_000), Some([5.5, -1.0]));
     }
 }

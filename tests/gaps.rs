@@ -1,0 +1,232 @@
+//! Tracking gaps: frames that give no estimate cost a step, not the track, and the stated σ
+//! through a gap contains the motion the vehicle really made.
+//!
+//! Rendered over the real Caliterra photograph at 50 m, 10 frames/s, flying north-east at
+//! 5 m/s; the truth is known at every frame.
+
+mod common;
+
+use common::*;
+use nalgebra::{Vector2, Vector3};
+use opencv::core::{Mat, Scalar, CV_8UC1};
+use opencv::prelude::*;
+use vouch::core::{
+    Attitude, Estimator, FrameInput, FrameSample, ModelKind, NoEstimate, StepInput, StepOutput,
+    StepStatus,
+};
+use vouch::frontend::FrontEndConfig;
+use vouch::tracker::VoTracker;
+
+const ALT_M: f64 = 50.0;
+const W: i32 = 640;
+const H: i32 = 480;
+const FOCAL_PX: f64 = 554.0;
+const DT_US: u64 = 100_000;
+/// North/east velocity, m/s.
+const V: [f64; 2] = [4.0, 3.0];
+
+fn truth(i: u64) -> Vector2<f64> {
+    let t = i as f64 * DT_US as f64 * 1e-6;
+    Vector2::new(V[0] * t, V[1] * t)
+}
+
+fn input() -> FrameInput {
+    FrameInput {
+        attitude: Attitude::from_deg(0.0, 0.0, 20.0),
+        depth_m: ALT_M,
+    }
+}
+
+/// Flies `n` frames through a ground tracker with front-end settings `fe`; frame `i` is the
+/// rendered view unless `bad(i)` gives a replacement. Returns every frame's step.
+fn fly(fe: FrontEndConfig, n: u64, bad: impl Fn(u64) -> Option<Mat>) -> Vec<Option<StepOutput>> {
+    let tex = caliterra(0.05);
+    let scene = Scene::new(&tex, W, H, FOCAL_PX);
+    let est = estimator_config(ModelKind::Attitude, scene.intr);
+    let mut t = VoTracker::new(est, fe, None, Vector2::zeros()).expect("tracker");
+    (0..n)
+        .map(|i| {
+            let p = truth(i);
+            let img = bad(i).unwrap_or_else(|| {
+                scene.render(
+                    Vector3::new(p.x, p.y, -ALT_M),
+                    Attitude::from_deg(0.0, 0.0, 20.0),
+                )
+            });
+            t.process(i, i * DT_US, &img, input(), None)
+                .expect("process")
+        })
+        .collect()
+}
+
+/// A frame of uniform noise: texture enough for features, nothing to match.
+fn noise(i: u64) -> Mat {
+    let mut m = Mat::new_rows_cols_with_default(H, W, CV_8UC1, Scalar::all(0.0)).expect("mat");
+    let mut rng = opencv::core::RNG::new(1000 + i).expect("rng");
+    rng.fill(
+        &mut m,
+        opencv::core::RNG_UNIFORM,
+        &Scalar::all(0.0),
+        &Scalar::all(255.0),
+        false,
+    )
+    .expect("fill");
+    m
+}
+
+fn dark() -> Mat {
+    Mat::new_rows_cols_with_default(H, W, CV_8UC1, Scalar::all(3.0)).expect("mat")
+}
+
+/// |estimate − truth| / σ per axis at frame `i`.
+fn normalised(o: &StepOutput, i: u64) -> [f64; 2] {
+    let e = o.pos_ne_m - truth(i);
+    [e.x.abs() / o.cov.sigma_n_m(), e.y.abs() / o.cov.sigma_e_m()]
+}
+
+#[test]
+fn a_dark_second_is_bridged() {
+    // frames 10..20 dark: one second without an image
+    let out = fly(FrontEndConfig::default(), 30, |i| {
+        (10..20).contains(&i).then(dark)
+    });
+    for (i, o) in out.iter().enumerate().skip(1) {
+        let o = o.as_ref().expect("a step per frame after the first");
+        let gap = (10..20).contains(&(i as u64));
+        match o.status {
+            StepStatus::NoEstimate(NoEstimate::Dark) => assert!(gap, "frame {i}: dark"),
+            StepStatus::Updated => assert!(!gap, "frame {i} in the gap updated"),
+            s => panic!("frame {i}: {s:?}"),
+        }
+        // through the gap and after it, the truth is inside the stated 2σ
+        let z = normalised(o, i as u64);
+        assert!(z[0] < 2.0 && z[1] < 2.0, "frame {i}: |error|/σ {z:?}");
+    }
+    let after = out[20].as_ref().expect("frame 20");
+    assert_eq!(after.bridged, 10, "frame 20 measured against frame 9");
+    assert!((after.bridge_s - 1.1).abs() < 1e-9, "{}", after.bridge_s);
+    // bridged, not predicted: the error after the gap is the measurement's (a few cm at this
+    // step), not the prediction's
+    let e = (after.pos_ne_m - truth(20)).norm();
+    assert!(e < 0.25, "error after the bridge {e:.3} m");
+}
+
+#[test]
+fn frames_that_match_nothing_are_bridged_from_the_last_good_keyframe() {
+    // frames 10, 11, 12 pass the image checks (texture everywhere) and match nothing: each
+    // becomes the previous frame of the next pair, and frame 13 fails against frame 12 but is
+    // measured against frame 9, the anchor
+    let bad = |i: u64| (10..13).contains(&i).then(|| noise(i));
+    let out = fly(FrontEndConfig::default(), 20, bad);
+    let failed: Vec<usize> = (1..20)
+        .filter(|&i| {
+            out[i]
+                .as_ref()
+                .is_some_and(|o| o.status != StepStatus::Updated)
+        })
+        .collect();
+    assert_eq!(failed, vec![10, 11, 12]);
+    let o = out[13].as_ref().expect("frame 13");
+    assert_eq!(o.bridged, 3);
+    let z = normalised(o, 13);
+    assert!(z[0] < 2.0 && z[1] < 2.0, "|error|/σ {z:?}");
+    // without the anchor the same frames cost four steps, and the track is not bridged
+    let cfg = FrontEndConfig {
+        gap_frames: 0,
+        ..FrontEndConfig::default()
+    };
+    let out = fly(cfg, 20, bad);
+    let failed: Vec<usize> = (1..20)
+        .filter(|&i| {
+            out[i]
+                .as_ref()
+                .is_some_and(|o| o.status != StepStatus::Updated)
+        })
+        .collect();
+    assert_eq!(failed, vec![10, 11, 12, 13]);
+    assert!(out.iter().flatten().all(|o| o.bridged == 0));
+}
+
+/// Estimator-level: ten measured steps at `v0`, then `n` steps without an estimate while the
+/// vehicle flies at `v1`; the autopilot reports `link` (or nothing). The largest |error|/σ
+/// per axis over the gap.
+fn worst_through_gap(v0: [f64; 2], v1: [f64; 2], link: Option<[f64; 2]>, n: u64) -> f64 {
+    let intr = vouch::core::Intrinsics::centred(FOCAL_PX, W as u32, H as u32);
+    let cfg = estimator_config(ModelKind::Attitude, intr);
+    let mut est = Estimator::new(cfg);
+    let frame = |id: u64| FrameSample {
+        frame_id: id,
+        t_us: id * DT_US,
+        sensors: FrameInput {
+            attitude: Attitude::default(),
+            depth_m: ALT_M,
+        },
+    };
+    // a measured step of v0·dt: keypoints shifted by the ground motion in pixels (camera x =
+    // east, y = south for a level downward camera at yaw 0)
+    let px_per_m = FOCAL_PX / ALT_M;
+    let dt = DT_US as f64 * 1e-6;
+    let mut obs = vouch::core::PairObservation::with_capacity(64);
+    for k in 0..40 {
+        let (x, y) = (20.0 + 15.0 * (k % 8) as f64, 20.0 + 40.0 * (k / 8) as f64);
+        let jitter = 0.3 * ((k * 7919) % 11) as f64 / 11.0 - 0.15;
+        obs.pairs.push(vouch::core::KeypointPair {
+            prev_px: [x, y],
+            cur_px: [
+                x - v0[1] * dt * px_per_m + jitter,
+                y + v0[0] * dt * px_per_m - jitter,
+            ],
+        });
+    }
+    obs.update_disparity_stats();
+    let mut truth = Vector2::zeros();
+    for i in 1..=10 {
+        let o = est.step(&StepInput {
+            prev: frame(i - 1),
+            cur: frame(i),
+            observation: Ok(&obs),
+            link_velocity_ne_m_s: None,
+        });
+        assert_eq!(o.status, StepStatus::Updated);
+        truth += Vector2::new(v0[0], v0[1]) * dt;
+    }
+    // the estimate's own error before the gap (small), so the gap's σ is what is tested
+    let start_err = est.position_ne_m() - truth;
+    assert!(
+        start_err.norm() < 0.02 * truth.norm(),
+        "the measured steps are v0's: {start_err:?}"
+    );
+    let mut worst: f64 = 0.0;
+    for i in 11..=10 + n {
+        truth += Vector2::new(v1[0], v1[1]) * dt;
+        let o = est.step(&StepInput {
+            prev: frame(10),
+            cur: frame(i),
+            observation: Err(NoEstimate::Dark),
+            link_velocity_ne_m_s: link.map(|l| Vector2::new(l[0], l[1])),
+        });
+        let e = o.pos_ne_m - truth - start_err;
+        worst = worst
+            .max(e.x.abs() / o.cov.sigma_n_m())
+            .max(e.y.abs() / o.cov.sigma_e_m());
+    }
+    worst
+}
+
+#[test]
+fn sigma_through_a_gap_covers_the_motion() {
+    // straight on at 5 m/s: the last velocity predicts it
+    let w = worst_through_gap([4.0, 3.0], [4.0, 3.0], None, 20);
+    assert!(w < 0.5, "constant velocity: {w:.2}");
+    // slowing from 5 to 2.5 m/s for 2 s (a change below the stated 2 m/s per axis)
+    let w = worst_through_gap([4.0, 3.0], [2.0, 1.5], None, 20);
+    assert!(w < 2.0, "slowing: {w:.2}");
+    // the autopilot's velocity, 0.5 m/s off per axis (its stated σ is 1 m/s), through a turn
+    // VO's last velocity knows nothing of
+    let w = worst_through_gap([4.0, 3.0], [-3.0, 4.0], Some([-2.5, 4.5]), 20);
+    assert!(w < 1.0, "turn, with the autopilot's velocity: {w:.2}");
+    // the same turn without it: VO's last velocity is 7 m/s wrong per axis, beyond what a gap
+    // is stated to allow (2 m/s): the prediction does not cover it, and this test says so
+    let w = worst_through_gap([4.0, 3.0], [-3.0, 4.0], None, 20);
+    assert!(w > 2.0, "a turn the prediction cannot know: {w:.2}");
+}
