@@ -459,13 +459,16 @@ fn live_ardupilot_peer() {
     let r = att["rate_hz"].as_f64().expect("rate");
     assert!((25.0..75.0).contains(&r), "ATTITUDE at {r} Hz");
     assert_eq!(o.status.code(), Some(1));
-    // what the doctor said: vouch's heartbeat (system = the autopilot's), then its requests
+    // what the doctor said: vouch's heartbeat (system = the autopilot's), then its requests;
+    // a stream is asked for while it does not arrive (this peer streams ATTITUDE unasked, so
+    // whether ATTITUDE was asked for depends on which came first; GLOBAL_POSITION_INT it never
+    // sends)
     for said in [
         "HEARTBEAT 1/197",
         "PARAM_REQUEST_LIST",
         "MAV_CMD_REQUEST_MESSAGE 148",
         "MAV_CMD_REQUEST_MESSAGE 49",
-        "MAV_CMD_SET_MESSAGE_INTERVAL 30",
+        "MAV_CMD_SET_MESSAGE_INTERVAL 33",
     ] {
         assert!(
             heard.said.iter().any(|s| s == said),
