@@ -450,3 +450,39 @@ fn fuzz_image_files() {
         }
     });
 }
+
+#[test]
+fn fuzz_photo_metadata() {
+    // the real photo's header (EXIF with GPS and a thumbnail, XMP) up to its image data, and
+    // the same with a DJI-style XMP packet
+    let real =
+        std::fs::read(common::shared_data("textures/caliterra_IMG_9400.jpg")).expect("photo");
+    let head = real[..real.len().min(64 * 1024)].to_vec();
+    let mut xmp = b"http://ns.adobe.com/xap/1.0/\0".to_vec();
+    xmp.extend_from_slice(br#"<x:xmpmeta xmlns:x="adobe:ns:meta/"><rdf:RDF xmlns:rdf="http://www.w3.org/1999/02/22-rdf-syntax-ns#"><rdf:Description xmlns:drone-dji="http://www.dji.com/drone-dji/1.0/" drone-dji:RelativeAltitude="+50.2" drone-dji:FlightYawDegree="12"/></rdf:RDF></x:xmpmeta>"#);
+    let mut dji = head[..2].to_vec();
+    dji.extend_from_slice(&[0xFF, 0xE1]);
+    dji.extend_from_slice(&u16::try_from(xmp.len() + 2).expect("len").to_be_bytes());
+    dji.extend_from_slice(&xmp);
+    dji.extend_from_slice(&head[2..]);
+    let seed = vouch::eval::photos::parse_meta(&dji).expect("seed");
+    assert_eq!(seed.relative_alt_m, Some(50.2));
+    assert!(seed.lat_deg.is_some() && seed.focal_px.is_some());
+    fuzz("photo_metadata", 9, vec![head, dji], 1500, |bytes| {
+        if let Ok(m) = vouch::eval::photos::parse_meta(bytes) {
+            for v in [
+                m.lat_deg,
+                m.lon_deg,
+                m.gps_alt_m,
+                m.relative_alt_m,
+                m.focal_px,
+                m.flight_yaw_deg,
+            ]
+            .into_iter()
+            .flatten()
+            {
+                assert!(v.is_finite());
+            }
+        }
+    });
+}

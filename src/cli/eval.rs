@@ -31,9 +31,10 @@ pub enum EvalMotion {
 #[derive(Args, Debug)]
 pub struct EvalArgs {
     /// Dataset folder. A forward/underwater sequence (SUBVO layout: images/, gt*.csv,
-    /// camera_calibration.yaml), or a real nadir flight (images/ + frames.csv: GPS, height,
-    /// angles, focal; the format of ../shared/data/README.md), whose consecutive pairs go
-    /// through the ground tracker against GPS.
+    /// camera_calibration.yaml), or a real nadir flight whose consecutive pairs go through the
+    /// ground tracker against GPS: images/ + frames.csv (GPS, height, angles, focal; the format
+    /// of ../shared/data/README.md), or a plain folder of survey JPEGs read through their EXIF
+    /// (GPS, focal length) and XMP (RelativeAltitude, gimbal and flight angles: DJI, Parrot, …).
     #[arg(long)]
     pub dataset: PathBuf,
     /// Detector (default: akaze, the thesis's best underwater, on a sequence; the
@@ -48,6 +49,10 @@ pub struct EvalArgs {
     /// is good to 0.3–1 m; RTK: 0.02).
     #[arg(long, default_value_t = crate::eval::survey::DEFAULT_TRUTH_SIGMA_M)]
     pub truth_sigma_m: f64,
+    /// Nadir flights from photos without XMP RelativeAltitude: the ground's altitude on the GPS
+    /// altitude's datum, m (the height is the GPS altitude minus this).
+    #[arg(long, allow_hyphen_values = true)]
+    pub ground_alt_m: Option<f64>,
     /// Nadir flights: how the camera's attitude follows from frames.csv (auto: body-fixed when
     /// the gimbal's yaw equals the flight's in every row).
     #[arg(long, value_enum, default_value = "auto")]
@@ -197,10 +202,28 @@ fn floor_normal(
     Ok(n)
 }
 
+/// A real nadir flight: `frames.csv`, or photos (in the folder or its `images/`) with no
+/// sequence's ground truth (`gt*.csv`) or calibration beside them.
+fn is_survey(dir: &std::path::Path) -> bool {
+    if dir.join("frames.csv").is_file() {
+        return true;
+    }
+    let sequence = dir.join("camera_calibration.yaml").is_file()
+        || std::fs::read_dir(dir).is_ok_and(|rd| {
+            rd.filter_map(Result::ok).any(|e| {
+                let n = e.file_name().to_string_lossy().to_ascii_lowercase();
+                n.starts_with("gt") && n.ends_with(".csv")
+            })
+        });
+    let photos =
+        |d: &std::path::Path| crate::eval::photos::list_photos(d).is_ok_and(|p| !p.is_empty());
+    !sequence && (photos(dir) || photos(&dir.join("images")))
+}
+
 /// # Errors
 /// Unreadable dataset or images, bad arguments.
 pub fn run(a: &EvalArgs) -> Result<(), CliError> {
-    if a.dataset.join("frames.csv").is_file() {
+    if is_survey(&a.dataset) {
         return super::eval_survey::run(a);
     }
     let scale = scale_of(a)?;

@@ -6,7 +6,7 @@ use super::CliError;
 use crate::config::Config;
 use crate::eval::plot::{pairs_png, PairStep};
 use crate::eval::record::to_csv;
-use crate::eval::survey::{read_frames, run_pairs, summarize, PairRecord, SurveySummary};
+use crate::eval::survey::{read_dataset, run_pairs, summarize, PairRecord, SurveySummary};
 use std::io::Write;
 
 fn failed(e: impl std::fmt::Display) -> CliError {
@@ -32,22 +32,32 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         ));
     }
     super::apply_overrides(&mut cfg, a.detector, None);
-    let frames = read_frames(&a.dataset).map_err(|e| CliError::usage(e.to_string()))?;
+    if let Some(g) = a.ground_alt_m {
+        if !g.is_finite() || g.abs() > 20_000.0 {
+            return Err(CliError::usage(format!(
+                "--ground-alt-m must be a finite altitude within ±20 km, got {g}"
+            )));
+        }
+    }
+    let set =
+        read_dataset(&a.dataset, a.ground_alt_m).map_err(|e| CliError::usage(e.to_string()))?;
+    let frames = set.frames;
     std::fs::create_dir_all(&a.out).map_err(|e| failed(format!("{}: {e}", a.out.display())))?;
     let mount = a.camera_mount.resolve(&frames);
     let detector = cfg.frontend.detector.as_str();
     if !a.json {
         eprintln!(
-            "eval: {} frames from {}, {} detector, {} model, camera {:?}",
+            "eval: {} frames from {} ({}), {} detector, {} model, camera {:?}",
             frames.len(),
-            a.dataset.display(),
+            set.images.display(),
+            set.source,
             detector,
             cfg.model.as_str(),
             mount
         );
     }
     let json = a.json;
-    let pairs = run_pairs(&a.dataset, &frames, &cfg, mount, |done, total| {
+    let pairs = run_pairs(&set.images, &frames, &cfg, mount, |done, total| {
         if !json && (done % 10 == 0 || done == total) {
             eprint!("\r  {done}/{total} pairs");
             let _ = std::io::stderr().flush();

@@ -26,7 +26,7 @@ pub enum SurveyError {
     OpenCv(#[from] opencv::Error),
 }
 
-fn bad(path: &Path, msg: impl Into<String>) -> SurveyError {
+pub(crate) fn bad(path: &Path, msg: impl Into<String>) -> SurveyError {
     SurveyError::Bad {
         path: path.to_path_buf(),
         msg: msg.into(),
@@ -90,7 +90,7 @@ impl SurveyFrame {
         }
     }
 
-    fn check(&self, path: &Path, row: usize) -> Result<(), SurveyError> {
+    pub(crate) fn check(&self, path: &Path, row: usize) -> Result<(), SurveyError> {
         let finite = [self.lat_deg, self.lon_deg, self.rel_alt_m, self.focal_px]
             .iter()
             .all(|v| v.is_finite());
@@ -189,6 +189,47 @@ pub fn read_frames(dir: &Path) -> Result<Vec<SurveyFrame>, SurveyError> {
     Ok(out)
 }
 
+/// A real flight: where its images are, and one row per image.
+#[derive(Clone, Debug)]
+pub struct SurveySet {
+    pub images: PathBuf,
+    pub frames: Vec<SurveyFrame>,
+    /// "frames.csv" or "photo metadata (EXIF/XMP)".
+    pub source: &'static str,
+}
+
+/// `dir` as a real flight: `dir/frames.csv` with `dir/images/` when there is one, else the
+/// JPEG photos in `dir` (or in `dir/images/`) read through their EXIF/XMP
+/// ([`super::photos::read_photo_folder`]; `ground_alt_m` where they carry no relative
+/// altitude).
+///
+/// # Errors
+/// As [`read_frames`] or [`super::photos::read_photo_folder`].
+pub fn read_dataset(dir: &Path, ground_alt_m: Option<f64>) -> Result<SurveySet, SurveyError> {
+    if dir.join("frames.csv").is_file() {
+        return Ok(SurveySet {
+            images: dir.join("images"),
+            frames: read_frames(dir)?,
+            source: "frames.csv",
+        });
+    }
+    let sub = dir.join("images");
+    let images = if sub.is_dir() && !super::photos::list_photos(&sub)?.is_empty() {
+        sub
+    } else {
+        dir.to_path_buf()
+    };
+    let frames = super::photos::read_photo_folder(&images, ground_alt_m)?;
+    for (i, f) in frames.iter().enumerate() {
+        f.check(&images.join(&f.file), i + 1)?;
+    }
+    Ok(SurveySet {
+        images,
+        frames,
+        source: "photo metadata (EXIF/XMP)",
+    })
+}
+
 /// One consecutive pair.
 #[derive(Clone, Debug, Serialize)]
 pub struct PairRecord {
@@ -240,7 +281,7 @@ pub const OVERLAP_SHIFT: f64 = 0.8;
 /// An image that cannot be read, frames of another size than the first's, an invalid
 /// configuration, OpenCV failures.
 pub fn run_pairs(
-    dir: &Path,
+    images: &Path,
     frames: &[SurveyFrame],
     cfg: &Config,
     mount: CameraMount,
@@ -284,7 +325,7 @@ pub fn run_pairs(
         depth_m: f.height_m(),
     };
     let read = |f: &SurveyFrame| {
-        let p = dir.join("images").join(&f.file);
+        let p = images.join(&f.file);
         let img = vouch_hal::image::read(&p, opencv::imgcodecs::IMREAD_COLOR)
             .map_err(|e| bad(&p, e.to_string()))?;
         use opencv::prelude::MatTraitConst;
@@ -292,7 +333,7 @@ pub fn run_pairs(
             return Err(bad(
                 &p,
                 format!(
-                    "{}×{} px, frames.csv says {}×{}",
+                    "{}×{} px, its metadata says {}×{}",
                     img.cols(),
                     img.rows(),
                     f.width_px,
