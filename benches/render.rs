@@ -36,6 +36,7 @@ fn bench(c: &mut Criterion) {
         lighting: Lighting::Sunset,
         snr_db: Some(20.0),
         blur_px: 2.0,
+        ..ImageConditions::default()
     };
     g.bench_function("warp+sunset+snr20+blur2", |b| {
         b.iter(|| {

@@ -272,14 +272,20 @@ pub fn run(
                 truth.pos_ned_m.y + unc.sigmas.u_y0_m * n0[1],
             ));
         }
+        if s.conditions.dropped(s.seed, t) {
+            // the camera never delivers it: the next frame's sequence number jumps
+            continue;
+        }
         renderer.render(
             &truth.pos_ned_m,
             &truth.r_body_to_ned(),
             &true_cam,
             &mut img,
         )?;
+        let mut frame_conditions = s.conditions;
+        frame_conditions.exposure_gain = s.conditions.exposure_at(s.seed, t);
         apply_conditions(
-            &s.conditions,
+            &frame_conditions,
             &mut img,
             s.seed ^ t.wrapping_mul(0x2545_F491_4F6C_DD1D),
             &mut scratch,

@@ -63,3 +63,61 @@ fn montecarlo_writes_summary_and_resumes() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("delete it to fly again"));
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn mixed_conditions_over_real_photos_are_drawn_per_flight_and_recorded() {
+    let out = std::env::temp_dir().join(format!("vouch-mc-mixed-{}", std::process::id()));
+    let tex = out.join("textures");
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::create_dir_all(&tex).expect("dir");
+    for f in ["0009_IMG_0455.jpg", "0089_IMG_0535.jpg"] {
+        let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/data/real/seneca_swinglet/images")
+            .join(f);
+        std::fs::copy(&src, tex.join(f)).expect("copy a real photo");
+    }
+    let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args([
+            "montecarlo",
+            "--flights",
+            "3",
+            "--conditions",
+            "mixed",
+            "--textures",
+        ])
+        .arg(&tex)
+        .args(["--jobs", "2", "--out"])
+        .arg(&out)
+        .output()
+        .expect("run vouch");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+            .expect("json");
+    assert_eq!(s["conditions"], "mixed");
+    let f = s["failed_pairs_fraction"]
+        .as_f64()
+        .expect("failed_pairs_fraction");
+    assert!((0.0..=1.0).contains(&f), "{f}");
+    assert!(s["groups"]["mef/mixed"].is_object(), "{s}");
+    // each flight records the photo it flew over and what it drew; the draws differ
+    let mut draws = Vec::new();
+    for e in std::fs::read_dir(out.join("flights")).expect("flights") {
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(e.expect("entry").path()).expect("read"))
+                .expect("json");
+        let t = r["texture"].as_str().expect("texture");
+        assert!(t.ends_with(".jpg"), "{t}");
+        let m = &r["mixed"];
+        let snr = m["snr_db"].as_f64().expect("snr");
+        let blur = m["blur_px"].as_f64().expect("blur");
+        assert!(
+            (10.0..40.0).contains(&snr) && (0.0..2.0).contains(&blur),
+            "{m}"
+        );
+        draws.push(snr);
+    }
+    assert_eq!(draws.len(), 3);
+    assert!(draws.windows(2).all(|w| w[0] != w[1]), "{draws:?}");
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -78,7 +78,20 @@ pub struct ImageConditions {
     pub snr_db: Option<f64>,
     /// Gaussian blur standard deviation, px; 0 = none.
     pub blur_px: f64,
+    /// Auto-exposure steps: every [`EXPOSURE_STEP_S`] the camera's gain jumps to a new level in
+    /// [`EXPOSURE_RANGE`] (a sequence-level setting; see [`Self::exposure_at`]).
+    pub exposure_steps: bool,
+    /// Fraction of frames the camera drops (never delivered), 0–0.5 (see [`Self::dropped`]).
+    pub dropped_fraction: f64,
+    /// The gain of this frame (1 = as rendered): what [`apply`] multiplies by; set per frame
+    /// from [`Self::exposure_at`].
+    pub exposure_gain: f64,
 }
+
+/// Time between auto-exposure steps, s.
+pub const EXPOSURE_STEP_S: f64 = 2.0;
+/// The gains an exposure step jumps between.
+pub const EXPOSURE_RANGE: (f64, f64) = (0.6, 1.5);
 
 impl Default for ImageConditions {
     fn default() -> Self {
@@ -86,7 +99,33 @@ impl Default for ImageConditions {
             lighting: Lighting::Noon,
             snr_db: None,
             blur_px: 0.0,
+            exposure_steps: false,
+            dropped_fraction: 0.0,
+            exposure_gain: 1.0,
         }
+    }
+}
+
+impl ImageConditions {
+    /// The exposure gain at `t_us` of a flight seeded `seed`: 1 without exposure steps, else the
+    /// level of the current [`EXPOSURE_STEP_S`] segment (the first segment at 1).
+    pub fn exposure_at(&self, seed: u64, t_us: u64) -> f64 {
+        let k = (t_us as f64 * 1e-6 / EXPOSURE_STEP_S) as u64;
+        if !self.exposure_steps || k == 0 {
+            return 1.0;
+        }
+        let mut r = crate::rng::SplitMix64::new(seed ^ 0xE7F0_5E75 ^ k.wrapping_mul(0x2545_F491));
+        r.range(EXPOSURE_RANGE.0, EXPOSURE_RANGE.1)
+    }
+
+    /// Whether the camera drops the frame captured at `t_us` of a flight seeded `seed`.
+    pub fn dropped(&self, seed: u64, t_us: u64) -> bool {
+        if self.dropped_fraction <= 0.0 {
+            return false;
+        }
+        let mut r =
+            crate::rng::SplitMix64::new(seed ^ 0xD209_F4A3 ^ t_us.wrapping_mul(0x9E37_79B9));
+        r.uniform() < self.dropped_fraction
     }
 }
 
@@ -111,14 +150,24 @@ pub fn apply(
     seed: u64,
     buf: &mut ConditionBuffers,
 ) -> Result<(), SimError> {
-    if c.lighting == Lighting::Noon && c.snr_db.is_none() && c.blur_px <= 0.0 {
+    if c.lighting == Lighting::Noon
+        && c.snr_db.is_none()
+        && c.blur_px <= 0.0
+        && c.exposure_gain == 1.0
+    {
         return Ok(());
+    }
+    if !(c.exposure_gain > 0.0 && c.exposure_gain.is_finite()) {
+        return Err(SimError::Invalid(format!(
+            "exposure gain must be positive, got {}",
+            c.exposure_gain
+        )));
     }
     let scratch = &mut buf.float;
     let (alt_deg, az_deg) = c.lighting.sun_deg();
     let alt = alt_deg.to_radians();
     // direct sun scales with sin(altitude); sky light keeps a floor; low sun lowers contrast
-    let gain = 0.35 + 0.65 * alt.sin();
+    let gain = (0.35 + 0.65 * alt.sin()) * c.exposure_gain;
     let contrast = 0.6 + 0.4 * alt.sin();
     let mean = cvcore::mean(img, &cvcore::no_array())?[0];
     // I' = gain·(mean + contrast·(I − mean))
@@ -202,6 +251,42 @@ pub fn apply(
 mod tests {
     use super::*;
 
+    #[test]
+    fn exposure_steps_and_dropped_frames_are_seeded_and_bounded() {
+        let c = ImageConditions {
+            exposure_steps: true,
+            dropped_fraction: 0.1,
+            ..ImageConditions::default()
+        };
+        // the first segment is as rendered; later ones step within the range, constant inside
+        assert_eq!(c.exposure_at(7, 1_000_000), 1.0);
+        let g = c.exposure_at(7, 2_500_000);
+        assert!((EXPOSURE_RANGE.0..EXPOSURE_RANGE.1).contains(&g));
+        assert_eq!(g, c.exposure_at(7, 3_900_000));
+        assert_ne!(g, c.exposure_at(7, 4_100_000));
+        assert_eq!(ImageConditions::default().exposure_at(7, 9_000_000), 1.0);
+        // about the fraction asked for, the same for the same seed
+        let n = (0..10_000u64).filter(|k| c.dropped(3, k * 250_000)).count();
+        assert!((800..1200).contains(&n), "{n} of 10000 dropped");
+        assert_eq!(c.dropped(3, 750_000), c.dropped(3, 750_000));
+        assert!(!(0..1000u64).any(|k| ImageConditions::default().dropped(3, k * 250_000)));
+        // a darker exposure darkens the image
+        let mut a = flat(128.0);
+        let mut b = flat(128.0);
+        let mut buf = ConditionBuffers::default();
+        let dark = ImageConditions {
+            exposure_gain: 0.6,
+            ..ImageConditions::default()
+        };
+        apply(&dark, &mut b, 1, &mut buf).expect("apply");
+        apply(&ImageConditions::default(), &mut a, 1, &mut buf).expect("apply");
+        let (ma, mb) = (
+            cvcore::mean(&a, &cvcore::no_array()).expect("mean")[0],
+            cvcore::mean(&b, &cvcore::no_array()).expect("mean")[0],
+        );
+        assert!((mb / ma - 0.6).abs() < 0.02, "{mb} / {ma}");
+    }
+
     fn flat(v: f64) -> Mat {
         let mut m = Mat::new_rows_cols_with_default(200, 300, CV_8U, Scalar::all(v)).expect("mat");
         // a pattern so contrast is defined
@@ -232,6 +317,7 @@ mod tests {
                     lighting: l,
                     snr_db: None,
                     blur_px: 0.0,
+                    ..ImageConditions::default()
                 },
                 &mut img,
                 1,
@@ -261,6 +347,7 @@ mod tests {
                     lighting: Lighting::Noon,
                     snr_db: Some(snr),
                     blur_px: 0.0,
+                    ..ImageConditions::default()
                 },
                 &mut noisy,
                 9,

@@ -130,6 +130,7 @@ pub fn run(a: &CharacterizeArgs) -> Result<(), CliError> {
             lighting: Lighting::Noon,
             snr_db: Some(rng.range(5.0, 40.0)),
             blur_px: rng.range(1.0, 4.0),
+            ..ImageConditions::default()
         };
         apply(
             &cond,

@@ -52,6 +52,74 @@ pub struct MonteCarloArgs {
     /// Sample the sensor models directly instead of over MAVLink bytes.
     #[arg(long)]
     pub direct: bool,
+    /// A folder of real photos (jpg, png): each flight draws one of them as its ground (by its
+    /// seed); default: a procedural texture per seed.
+    #[arg(long)]
+    pub textures: Option<PathBuf>,
+    /// Ground size of one pixel of the --textures photos, m.
+    #[arg(long, default_value_t = 0.05)]
+    pub texture_m_per_px: f64,
+    /// `fixed`: the --lighting, --snr-db and --blur-px given; `mixed`: each flight draws its own
+    /// (a lighting preset, SNR 10–40 dB, blur 0–2 px, auto-exposure steps, 2 % dropped frames, 4
+    /// or 2 frames/s) and its group is labelled `mixed`.
+    #[arg(long, value_enum, default_value = "fixed")]
+    pub conditions: ConditionsMode,
+}
+
+/// How the image conditions of a Monte Carlo flight are chosen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ConditionsMode {
+    Fixed,
+    Mixed,
+}
+
+/// The photos of a --textures folder, sorted by name.
+fn texture_files(dir: &Path) -> Result<Vec<PathBuf>, CliError> {
+    let rd = std::fs::read_dir(dir)
+        .map_err(|e| CliError::usage(format!("--textures {}: {e}", dir.display())))?;
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| {
+            p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                ["jpg", "jpeg", "png"]
+                    .iter()
+                    .any(|x| e.eq_ignore_ascii_case(x))
+            })
+        })
+        .collect();
+    v.sort();
+    if v.is_empty() {
+        return Err(CliError::usage(format!(
+            "--textures {}: no jpg or png photos there",
+            dir.display()
+        )));
+    }
+    Ok(v)
+}
+
+/// What a flight of seed `seed` draws with `--conditions mixed`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MixedDraw {
+    pub lighting: vouch_sim::Lighting,
+    pub snr_db: f64,
+    pub blur_px: f64,
+    pub fps: f64,
+}
+
+/// Frames a mixed flight's camera drops.
+pub const MIXED_DROPPED_FRACTION: f64 = 0.02;
+
+pub fn mixed_draw(seed: u64) -> MixedDraw {
+    let mut r = vouch_sim::rng::SplitMix64::new(seed ^ 0x3C0D_171C_0D5E_ED00);
+    let all = vouch_sim::conditions::ALL_LIGHTING;
+    let lighting = all[(r.next_u64() % all.len() as u64) as usize];
+    MixedDraw {
+        lighting,
+        snr_db: r.range(10.0, 40.0),
+        blur_px: r.range(0.0, 2.0),
+        fps: if r.uniform() < 0.5 { 4.0 } else { 2.0 },
+    }
 }
 
 /// What is kept of one flight.
@@ -69,6 +137,12 @@ pub struct FlightRecord {
     pub nees_final: f64,
     /// (distance flown, expanded horizontal uncertainty k·√(σn² + σe²)) every few epochs.
     pub growth: Vec<(f64, f64)>,
+    /// The photo the flight flew over (with --textures).
+    #[serde(default)]
+    pub texture: Option<String>,
+    /// What it drew (with --conditions mixed).
+    #[serde(default)]
+    pub mixed: Option<MixedDraw>,
 }
 
 fn flight_path(out: &Path, d: &str, l: &str, seed: u64) -> PathBuf {
@@ -81,18 +155,39 @@ fn fly_one(
     light: &str,
     seed: u64,
 ) -> Result<FlightRecord, CliError> {
-    let sa = SimArgs {
+    let texture = match &a.textures {
+        Some(dir) => {
+            let files = texture_files(dir)?;
+            let mut r = vouch_sim::rng::SplitMix64::new(seed ^ 0x7E87_0E5E);
+            Some(files[(r.next_u64() % files.len() as u64) as usize].clone())
+        }
+        None => None,
+    };
+    let mut sa = SimArgs {
         detector: Some(
             crate::frontend::DetectorKind::parse(det).map_err(|e| CliError::usage(e.0))?,
         ),
-        lighting: vouch_sim::Lighting::parse(light).map_err(CliError::usage)?,
         snr_db: a.snr_db,
         blur_px: a.blur_px,
         config: a.config.clone(),
         exact_calibration: a.exact_calibration,
         direct: a.direct,
+        texture: texture.clone(),
+        texture_m_per_px: a.texture_m_per_px,
         ..SimArgs::with_defaults(&a.mission, seed, a.out.clone())
     };
+    let mixed = (a.conditions == ConditionsMode::Mixed).then(|| mixed_draw(seed));
+    match mixed {
+        Some(m) => {
+            sa.lighting = m.lighting;
+            sa.snr_db = Some(m.snr_db);
+            sa.blur_px = m.blur_px;
+            sa.fps = m.fps;
+            sa.exposure_steps = true;
+            sa.dropped_fraction = MIXED_DROPPED_FRACTION;
+        }
+        None => sa.lighting = vouch_sim::Lighting::parse(light).map_err(CliError::usage)?,
+    }
     let s = settings(&sa)?;
     let k = s.config.uncertainty.coverage_k;
     let out = fly(&s, &mut |_, _| {}).map_err(|e| CliError::failed(e.to_string()))?;
@@ -118,6 +213,12 @@ fn fly_one(
         nees_final,
         growth,
         summary: sum,
+        texture: texture.map(|t| {
+            t.file_name()
+                .map(|f| f.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        }),
+        mixed,
     })
 }
 
@@ -126,9 +227,16 @@ pub fn group_stats(recs: &[&FlightRecord]) -> serde_json::Value {
     let nees_final = mean(recs.iter().map(|r| r.nees_final));
     // mean of n independent χ²(2) values is χ²(2n)/n
     let [lo, hi] = mean_chi2_interval_95(recs.len(), 2.0);
+    let failed: usize = recs.iter().map(|r| r.summary.failed_pairs).sum();
+    let pairs: usize = recs
+        .iter()
+        .map(|r| r.summary.track.frames.saturating_sub(1))
+        .sum();
     json!({
         "flights": recs.len(),
-        "failed_pairs": recs.iter().map(|r| r.summary.failed_pairs).sum::<usize>(),
+        "failed_pairs": failed,
+        "failed_pairs_fraction": failed as f64 / pairs.max(1) as f64,
+        "gaps_bridged": recs.iter().map(|r| r.summary.gaps.bridged).sum::<u64>(),
         "drift_pct_median": median(recs.iter().map(|r| r.drift_pct)),
         "drift_pct_mean": mean(recs.iter().map(|r| r.drift_pct)),
         "final_error_m_mean": mean(recs.iter().map(|r| r.summary.track.final_error_m)),
@@ -155,12 +263,25 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
         .map(|s| s.trim().to_string())
         .filter(|s| !s.is_empty())
         .collect();
-    let lights: Vec<String> = a
-        .lighting
-        .split(',')
-        .map(|s| s.trim().to_string())
-        .filter(|s| !s.is_empty())
-        .collect();
+    let lights: Vec<String> = if a.conditions == ConditionsMode::Mixed {
+        // each flight draws its own lighting: one group
+        vec!["mixed".into()]
+    } else {
+        a.lighting
+            .split(',')
+            .map(|s| s.trim().to_string())
+            .filter(|s| !s.is_empty())
+            .collect()
+    };
+    if let Some(d) = &a.textures {
+        texture_files(d)?;
+    }
+    if !(a.texture_m_per_px.is_finite() && (1e-4..=100.0).contains(&a.texture_m_per_px)) {
+        return Err(CliError::usage(format!(
+            "--texture-m-per-px must be between 0.0001 and 100 m, got {}",
+            a.texture_m_per_px
+        )));
+    }
     if dets.is_empty() || lights.is_empty() || a.flights == 0 {
         return Err(CliError::usage(
             "need at least one detector, one lighting preset and one flight",
@@ -169,7 +290,7 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
     for d in &dets {
         crate::frontend::DetectorKind::parse(d).map_err(|e| CliError::usage(e.0))?;
     }
-    for l in &lights {
+    for l in lights.iter().filter(|l| l.as_str() != "mixed") {
         vouch_sim::Lighting::parse(l).map_err(CliError::usage)?;
     }
     std::fs::create_dir_all(a.out.join("flights"))
@@ -265,7 +386,7 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
         })
         .collect();
     println!(
-        "{:8} {:11} {:>7} {:>10} {:>9} {:>9} {:>7} {:>7} {:>7} {:>7} {:>16} {:>9}",
+        "{:8} {:11} {:>7} {:>10} {:>9} {:>9} {:>7} {:>7} {:>7} {:>7} {:>16} {:>9} {:>8}",
         "detector",
         "lighting",
         "flights",
@@ -277,7 +398,8 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
         "cov_k3",
         "NEES",
         "NEES_final[95%]",
-        "vs_base_%"
+        "vs_base_%",
+        "failed_%"
     );
     for d in &dets {
         for (li, l) in lights.iter().enumerate() {
@@ -293,7 +415,7 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
             }
             let iv = &st["nees_final_interval_95"];
             println!(
-                "{:8} {:11} {:>7} {:>10.3} {:>9.3} {:>9.3} {:>7.3} {:>7.3} {:>7.3} {:>7.2} {:>5.2} [{:.2},{:.2}] {:>9.1}",
+                "{:8} {:11} {:>7} {:>10.3} {:>9.3} {:>9.3} {:>7.3} {:>7.3} {:>7.3} {:>7.2} {:>5.2} [{:.2},{:.2}] {:>9.1} {:>8.1}",
                 d,
                 l,
                 g.len(),
@@ -307,7 +429,8 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
                 st["nees_final_mean"].as_f64().unwrap_or(f64::NAN),
                 iv[0].as_f64().unwrap_or(f64::NAN),
                 iv[1].as_f64().unwrap_or(f64::NAN),
-                vs
+                vs,
+                100.0 * st["failed_pairs_fraction"].as_f64().unwrap_or(f64::NAN)
             );
             boxes.push((
                 format!("{d}/{l}"),
@@ -338,6 +461,9 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
         "coverage_k3": head["coverage_k3"],
         "nees_final_mean": head["nees_final_mean"],
         "nees_final_interval_95": head["nees_final_interval_95"],
+        "failed_pairs_fraction": head["failed_pairs_fraction"],
+        "textures": a.textures.as_ref().map(|d| d.display().to_string()),
+        "conditions": if a.conditions == ConditionsMode::Mixed { "mixed" } else { "fixed" },
         "baseline_detector": dets[0],
         "mission": a.mission,
         "flights_total": recs.len(),
@@ -351,6 +477,7 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
             "nees_mean": "mean over flights of the per-flight mean of e^T Sigma^-1 e (2-D); honest: 2",
             "nees_final_interval_95": "95 % interval of the mean of per-flight final-epoch NEES, chi2(2n)/n",
             "drift_pct": "final horizontal error / distance flown * 100",
+            "failed_pairs_fraction": "frame pairs without an estimate (or with a stale sensor) / pairs, over the group's flights",
         },
     });
     let sp = a.out.join("summary.json");

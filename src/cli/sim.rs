@@ -38,6 +38,12 @@ pub struct SimArgs {
     /// Gaussian blur σ, px (thesis range 1–4); 0 = none.
     #[arg(long, default_value_t = 0.0)]
     pub blur_px: f64,
+    /// Auto-exposure steps: every 2 s the camera's gain jumps to a new level in 0.6–1.5.
+    #[arg(long)]
+    pub exposure_steps: bool,
+    /// Fraction of frames the camera drops (never delivered), 0–0.5.
+    #[arg(long, default_value_t = 0.0)]
+    pub dropped_fraction: f64,
     /// Seed of everything random (texture, gusts, sensor noise, calibration error).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -94,6 +100,8 @@ impl SimArgs {
             lighting: Lighting::Noon,
             snr_db: None,
             blur_px: 0.0,
+            exposure_steps: false,
+            dropped_fraction: 0.0,
             seed,
             out,
             config: None,
@@ -142,6 +150,7 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
             " ms",
         ),
         ("--blur-px", a.blur_px, 0.0, 50.0, " px"),
+        ("--dropped-fraction", a.dropped_fraction, 0.0, 0.5, ""),
         ("--gust-m-s2", a.gust_m_s2, 0.0, 50.0, " m/s²"),
         ("--snr-db", a.snr_db.unwrap_or(20.0), -20.0, 120.0, " dB"),
     ] {
@@ -170,6 +179,9 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
             lighting,
             snr_db: a.snr_db,
             blur_px: a.blur_px,
+            exposure_steps: a.exposure_steps,
+            dropped_fraction: a.dropped_fraction,
+            exposure_gain: 1.0,
         },
         seed: a.seed,
         fps: a.fps,
@@ -241,7 +253,7 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
             json!({
                 "mission": s.mission.name, "model": s.config.model.as_str(),
                 "detector": s.config.frontend.detector.as_str(), "seed": s.seed,
-                "lighting": s.conditions.lighting.as_str(), "snr_db": s.conditions.snr_db, "blur_px": s.conditions.blur_px,
+                "lighting": s.conditions.lighting.as_str(), "snr_db": s.conditions.snr_db, "blur_px": s.conditions.blur_px, "exposure_steps": s.conditions.exposure_steps, "dropped_fraction": s.conditions.dropped_fraction,
                 "fps": s.fps, "coverage_factor_k": k,
                 "configured_focal_px": out.configured_focal_px, "true_focal_px": out.true_camera.focal_px,
                 "true_principal_px": [out.true_camera.cx_px, out.true_camera.cy_px],
