@@ -121,3 +121,193 @@ fn mixed_conditions_over_real_photos_are_drawn_per_flight_and_recorded() {
     assert!(draws.windows(2).all(|w| w[0] != w[1]), "{draws:?}");
     let _ = std::fs::remove_dir_all(&out);
 }
+
+fn vouch(args: &[&str], out: &std::path::Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args(args)
+        .arg(out)
+        .output()
+        .expect("run vouch")
+}
+
+#[test]
+fn shards_merge_into_the_single_machine_summary() {
+    let base = std::env::temp_dir().join(format!("vouch-mc-shards-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let run = ["montecarlo", "--flights", "3", "--jobs", "1", "--out"];
+    let one = base.join("one");
+    let o = vouch(&run, &one);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // two shards as separate processes, as a Slurm array or an Indexed Job runs them
+    let (s0, s1) = (base.join("shard0"), base.join("shard1"));
+    let mut procs = Vec::new();
+    for (i, dir) in [(0, &s0), (1, &s1)] {
+        let shard = format!("{i}/2");
+        procs.push(
+            Command::new(env!("CARGO_BIN_EXE_vouch"))
+                .args([
+                    "montecarlo",
+                    "--flights",
+                    "3",
+                    "--jobs",
+                    "1",
+                    "--shard",
+                    &shard,
+                    "--out",
+                ])
+                .arg(dir)
+                .spawn()
+                .expect("spawn"),
+        );
+    }
+    for mut p in procs {
+        assert!(p.wait().expect("wait").success());
+    }
+    let count = |d: &std::path::Path| {
+        std::fs::read_dir(d.join("flights"))
+            .expect("flights")
+            .count()
+    };
+    assert_eq!((count(&s0), count(&s1)), (2, 1), "flights 0 and 2, and 1");
+    assert!(
+        !s0.join("summary.json").exists(),
+        "a shard writes no summary of its own"
+    );
+    // a merge of one shard alone says what is missing
+    let merged = base.join("merged");
+    let partial = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args(["montecarlo", "merge", "--out"])
+        .arg(&merged)
+        .arg(&s0)
+        .output()
+        .expect("merge");
+    assert!(!partial.status.success());
+    assert!(String::from_utf8_lossy(&partial.stderr).contains("has not finished"));
+    let m = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args(["montecarlo", "merge", "--out"])
+        .arg(&merged)
+        .args([&s0, &s1])
+        .output()
+        .expect("merge");
+    assert!(m.status.success(), "{}", String::from_utf8_lossy(&m.stderr));
+    let a = std::fs::read(one.join("summary.json")).expect("single summary");
+    let b = std::fs::read(merged.join("summary.json")).expect("merged summary");
+    assert!(a == b, "the merged summary differs from the single run's");
+    assert_eq!(count(&merged), 3);
+    // a shard of another run is refused
+    let other = base.join("other");
+    let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args([
+            "montecarlo",
+            "--flights",
+            "1",
+            "--seed",
+            "5",
+            "--jobs",
+            "1",
+            "--shard",
+            "0/2",
+            "--out",
+        ])
+        .arg(&other)
+        .output()
+        .expect("run");
+    assert!(o.status.success());
+    let bad = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args(["montecarlo", "merge", "--out"])
+        .arg(base.join("bad"))
+        .args([&s0, &other])
+        .output()
+        .expect("merge");
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("another run"));
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+/// The shipped Slurm array script and Kubernetes Indexed Job, run as far as they go here: the
+/// script under bash with the array variables Slurm sets, the Job's container command under sh
+/// with the index Kubernetes sets (flights and volume path made small and local); the shards
+/// then merge.
+#[test]
+fn the_cluster_job_definitions_run_their_shards() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let base = std::env::temp_dir().join(format!("vouch-mc-cluster-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    std::fs::create_dir_all(&base).expect("dir");
+    let bin_dir = std::path::Path::new(env!("CARGO_BIN_EXE_vouch"))
+        .parent()
+        .expect("bin dir")
+        .to_path_buf();
+    let path = format!(
+        "{}:{}",
+        bin_dir.display(),
+        std::env::var("PATH").unwrap_or_default()
+    );
+    let slurm = base.join("slurm");
+    for i in 0..2 {
+        let o = Command::new("bash")
+            .arg(root.join("configs/cluster/montecarlo.sbatch"))
+            .env("PATH", &path)
+            .env("SLURM_ARRAY_TASK_ID", i.to_string())
+            .env("SLURM_ARRAY_TASK_COUNT", "2")
+            .env("SLURM_CPUS_PER_TASK", "1")
+            .env("VOUCH_MC_FLIGHTS", "2")
+            .env("VOUCH_MC_OUT", &slurm)
+            .output()
+            .expect("bash");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    assert!(slurm.join("shard-0/run.json").exists() && slurm.join("shard-1/run.json").exists());
+    // the Job: its container command, at each completion index
+    let text =
+        std::fs::read_to_string(root.join("configs/cluster/montecarlo-job.yaml")).expect("yaml");
+    let docs = yaml_rust2::YamlLoader::load_from_str(&text).expect("valid YAML");
+    let job = &docs[0];
+    assert_eq!(job["kind"].as_str(), Some("Job"));
+    assert_eq!(job["spec"]["completionMode"].as_str(), Some("Indexed"));
+    let n = job["spec"]["completions"].as_i64().expect("completions");
+    let c = &job["spec"]["template"]["spec"]["containers"][0]["command"];
+    assert_eq!(c[0].as_str(), Some("sh"));
+    let cmd = c[2].as_str().expect("command");
+    assert!(
+        cmd.contains(&format!("/{n}\"")),
+        "the shard count in {cmd:?} is not completions = {n}"
+    );
+    let k8s = base.join("k8s");
+    let small = cmd
+        .replace("--flights 420", "--flights 1")
+        .replace("--jobs 2", "--jobs 1")
+        .replace("/results", &k8s.display().to_string());
+    for i in 0..n {
+        let o = Command::new("sh")
+            .args(["-c", &small])
+            .env("PATH", &path)
+            .env("JOB_COMPLETION_INDEX", i.to_string())
+            .output()
+            .expect("sh");
+        assert!(
+            o.status.success(),
+            "index {i}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    for (shards, total) in [(slurm, 2), (k8s, 1)] {
+        let dirs: Vec<_> = std::fs::read_dir(&shards)
+            .expect("shards")
+            .map(|e| e.expect("entry").path())
+            .collect();
+        let m = Command::new(env!("CARGO_BIN_EXE_vouch"))
+            .args(["montecarlo", "merge", "--out"])
+            .arg(shards.join("merged"))
+            .args(&dirs)
+            .output()
+            .expect("merge");
+        assert!(m.status.success(), "{}", String::from_utf8_lossy(&m.stderr));
+        let s: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(shards.join("merged/summary.json")).expect("summary"),
+        )
+        .expect("json");
+        assert_eq!(s["flights_total"].as_u64(), Some(total));
+    }
+    let _ = std::fs::remove_dir_all(&base);
+}

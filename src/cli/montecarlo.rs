@@ -15,7 +15,15 @@ use serde_json::json;
 use std::path::{Path, PathBuf};
 
 #[derive(Args, Debug)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct MonteCarloArgs {
+    #[command(subcommand)]
+    pub command: Option<MonteCarloCommand>,
+    /// Fly only this share of the flights: `I/N` is the I-th of N shards (0 ≤ I < N; flight k
+    /// of the run's list when k mod N = I), into the same resumable layout; combine the shards'
+    /// folders with `vouch montecarlo merge`.
+    #[arg(long, value_parser = parse_shard)]
+    pub shard: Option<(usize, usize)>,
     /// Flights per (detector, lighting) group.
     #[arg(long, default_value_t = 20)]
     pub flights: u64,
@@ -64,6 +72,95 @@ pub struct MonteCarloArgs {
     /// or 2 frames/s) and its group is labelled `mixed`.
     #[arg(long, value_enum, default_value = "fixed")]
     pub conditions: ConditionsMode,
+}
+
+#[derive(clap::Subcommand, Debug)]
+pub enum MonteCarloCommand {
+    /// Combine the folders of the shards of one run (`--shard I/N`) into one summary, identical
+    /// to the single-machine run's.
+    Merge {
+        /// The shards' output folders (each holds `run.json` and `flights/`).
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Output folder (summary.json, plots, and every flight's JSON).
+        #[arg(long, default_value = "out/montecarlo")]
+        out: PathBuf,
+    },
+}
+
+fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+    let (i, n) = s
+        .split_once('/')
+        .ok_or_else(|| format!("--shard takes I/N (e.g. 0/4), got {s:?}"))?;
+    let (i, n): (usize, usize) = (
+        i.trim()
+            .parse()
+            .map_err(|_| format!("--shard {s:?}: I is not a number"))?,
+        n.trim()
+            .parse()
+            .map_err(|_| format!("--shard {s:?}: N is not a number"))?,
+    );
+    if n == 0 || i >= n {
+        return Err(format!("--shard {s:?}: need 0 ≤ I < N"));
+    }
+    Ok((i, n))
+}
+
+/// What defines a run: every shard of it, and the merge, must agree on this (`DIR/run.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunSpec {
+    pub flights: u64,
+    pub detectors: Vec<String>,
+    pub lighting: Vec<String>,
+    pub mission: String,
+    pub seed: u64,
+    pub snr_db: Option<f64>,
+    pub blur_px: f64,
+    pub config: Option<String>,
+    pub exact_calibration: bool,
+    pub direct: bool,
+    pub textures: Option<String>,
+    pub texture_m_per_px: f64,
+    pub conditions: String,
+}
+
+impl RunSpec {
+    /// Every flight of the run, in the order shards are cut from.
+    fn jobs(&self) -> Vec<(String, String, u64)> {
+        let mut jobs = Vec::new();
+        for d in &self.detectors {
+            for l in &self.lighting {
+                for i in 0..self.flights {
+                    jobs.push((d.clone(), l.clone(), self.seed + i));
+                }
+            }
+        }
+        jobs
+    }
+
+    /// Writes `dir/run.json`, or checks that the one there is this run's.
+    fn claim(&self, dir: &Path) -> Result<(), CliError> {
+        let p = dir.join("run.json");
+        if let Ok(text) = std::fs::read_to_string(&p) {
+            let there: RunSpec = serde_json::from_str(&text).map_err(|e| {
+                CliError::failed(format!(
+                    "{}: {e} (delete it to start this run)",
+                    p.display()
+                ))
+            })?;
+            if &there != self {
+                return Err(CliError::usage(format!(
+                    "{} holds a run with other settings ({}); use another --out",
+                    dir.display(),
+                    p.display()
+                )));
+            }
+            return Ok(());
+        }
+        let text =
+            serde_json::to_string_pretty(self).map_err(|e| CliError::failed(e.to_string()))?;
+        std::fs::write(&p, text).map_err(|e| CliError::failed(format!("{}: {e}", p.display())))
+    }
 }
 
 /// How the image conditions of a Monte Carlo flight are chosen.
@@ -250,13 +347,15 @@ pub fn group_stats(recs: &[&FlightRecord]) -> serde_json::Value {
         "nees_final_interval_95": [lo, hi],
         "nees_final_inside_interval": nees_final >= lo && nees_final <= hi,
         "accepted_by_ekf": mean(recs.iter().map(|r| r.summary.accepted_by_ekf)),
-        "ms_per_frame_median": median(recs.iter().map(|r| r.summary.track.ms_per_frame_median)),
     })
 }
 
 /// # Errors
 /// Bad arguments; a flight that cannot be flown; output that cannot be written.
 pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
+    if let Some(MonteCarloCommand::Merge { dirs, out }) = &a.command {
+        return merge(dirs, out);
+    }
     let dets: Vec<String> = a
         .detectors
         .split(',')
@@ -295,21 +394,44 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
     }
     std::fs::create_dir_all(a.out.join("flights"))
         .map_err(|e| CliError::failed(format!("{}: {e}", a.out.display())))?;
-    let mut jobs: Vec<(String, String, u64)> = Vec::new();
-    for d in &dets {
-        for l in &lights {
-            for i in 0..a.flights {
-                jobs.push((d.clone(), l.clone(), a.seed + i));
-            }
-        }
+    let spec = RunSpec {
+        flights: a.flights,
+        detectors: dets.clone(),
+        lighting: lights.clone(),
+        mission: a.mission.clone(),
+        seed: a.seed,
+        snr_db: a.snr_db,
+        blur_px: a.blur_px,
+        config: a.config.as_ref().map(|p| p.display().to_string()),
+        exact_calibration: a.exact_calibration,
+        direct: a.direct,
+        textures: a.textures.as_ref().map(|p| p.display().to_string()),
+        texture_m_per_px: a.texture_m_per_px,
+        conditions: match a.conditions {
+            ConditionsMode::Fixed => "fixed".into(),
+            ConditionsMode::Mixed => "mixed".into(),
+        },
+    };
+    spec.claim(&a.out)?;
+    let mut jobs = spec.jobs();
+    if let Some((i, n)) = a.shard {
+        jobs = jobs
+            .into_iter()
+            .enumerate()
+            .filter(|(k, _)| k % n == i)
+            .map(|(_, j)| j)
+            .collect();
     }
     let todo: Vec<_> = jobs
         .iter()
         .filter(|(d, l, s)| !flight_path(&a.out, d, l, *s).exists())
         .cloned()
         .collect();
+    let share = a
+        .shard
+        .map_or(String::new(), |(i, n)| format!(", shard {i}/{n}"));
     eprintln!(
-        "montecarlo: {} flights ({} already done, {} to fly) of {}",
+        "montecarlo: {} flights ({} already done, {} to fly) of {}{share}",
         jobs.len(),
         jobs.len() - todo.len(),
         todo.len(),
@@ -361,10 +483,55 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
             errors.join("; ")
         )));
     }
-    // gather
+    if let Some((i, n)) = a.shard {
+        eprintln!(
+            "montecarlo: shard {i}/{n}: {} flights in {wall_s:.0} s with {threads} jobs into {}; combine the shards with `vouch montecarlo merge DIR… --out OUT`",
+            todo.len(),
+            a.out.display()
+        );
+        return Ok(());
+    }
+    let recs = gather(&spec, std::slice::from_ref(&a.out))?;
+    let sp = write_summary(&spec, &recs, &a.out)?;
+    let timing = json!({
+        "flown_this_run": todo.len(),
+        "wall_s_this_run": wall_s,
+        "jobs": threads,
+        "ms_per_frame_median": median(recs.iter().map(|r| r.summary.track.ms_per_frame_median)),
+    });
+    let tp = a.out.join("timing.json");
+    std::fs::write(
+        &tp,
+        serde_json::to_string_pretty(&timing).unwrap_or_default(),
+    )
+    .map_err(|e| CliError::failed(format!("{}: {e}", tp.display())))?;
+    eprintln!(
+        "montecarlo: {} flights in {:.0} s with {} jobs; wrote {}, drift_boxplot.png, uncertainty_growth.png",
+        todo.len(),
+        wall_s,
+        threads,
+        sp.display()
+    );
+    Ok(())
+}
+
+/// Every flight of `spec`, read from the first of `dirs` that has it.
+fn gather(spec: &RunSpec, dirs: &[PathBuf]) -> Result<Vec<FlightRecord>, CliError> {
     let mut recs: Vec<FlightRecord> = Vec::new();
-    for (d, l, s) in &jobs {
-        let p = flight_path(&a.out, d, l, *s);
+    for (d, l, s) in &spec.jobs() {
+        let Some(p) = dirs
+            .iter()
+            .map(|dir| flight_path(dir, d, l, *s))
+            .find(|p| p.exists())
+        else {
+            return Err(CliError::failed(format!(
+                "flight {d}/{l}/seed {s} is in none of {}: a shard has not finished",
+                dirs.iter()
+                    .map(|d| d.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )));
+        };
         let text = std::fs::read_to_string(&p)
             .map_err(|e| CliError::failed(format!("{}: {e}", p.display())))?;
         let r: FlightRecord = serde_json::from_str(&text).map_err(|e| {
@@ -372,6 +539,69 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
         })?;
         recs.push(r);
     }
+    Ok(recs)
+}
+
+/// `vouch montecarlo merge`: the shards' flights into `out`, and the run's summary.
+fn merge(dirs: &[PathBuf], out: &Path) -> Result<(), CliError> {
+    let mut spec: Option<RunSpec> = None;
+    for d in dirs {
+        let p = d.join("run.json");
+        let text = std::fs::read_to_string(&p).map_err(|e| {
+            CliError::usage(format!(
+                "{}: {e} (not a vouch montecarlo folder?)",
+                p.display()
+            ))
+        })?;
+        let here: RunSpec = serde_json::from_str(&text)
+            .map_err(|e| CliError::failed(format!("{}: {e}", p.display())))?;
+        match &spec {
+            Some(s) if s != &here => {
+                return Err(CliError::usage(format!(
+                    "{} is another run than {} (their run.json differ)",
+                    d.display(),
+                    dirs[0].display()
+                )))
+            }
+            Some(_) => {}
+            None => spec = Some(here),
+        }
+    }
+    let Some(spec) = spec else {
+        return Err(CliError::usage("merge needs at least one folder"));
+    };
+    let recs = gather(&spec, dirs)?;
+    std::fs::create_dir_all(out.join("flights"))
+        .map_err(|e| CliError::failed(format!("{}: {e}", out.display())))?;
+    spec.claim(out)?;
+    for (d, l, s) in &spec.jobs() {
+        let to = flight_path(out, d, l, *s);
+        if to.exists() {
+            continue;
+        }
+        if let Some(from) = dirs
+            .iter()
+            .map(|dir| flight_path(dir, d, l, *s))
+            .find(|p| p.exists())
+        {
+            std::fs::copy(&from, &to)
+                .map_err(|e| CliError::failed(format!("{}: {e}", to.display())))?;
+        }
+    }
+    let sp = write_summary(&spec, &recs, out)?;
+    eprintln!(
+        "montecarlo merge: {} flights from {} folders; wrote {}",
+        recs.len(),
+        dirs.len(),
+        sp.display()
+    );
+    Ok(())
+}
+
+/// The run's summary (the table on stdout, summary.json, the plots) from its flights; returns
+/// the summary's path. Nothing in it depends on how or where the flights were flown.
+fn write_summary(spec: &RunSpec, recs: &[FlightRecord], out: &Path) -> Result<PathBuf, CliError> {
+    let (dets, lights) = (&spec.detectors, &spec.lighting);
     let mut groups = serde_json::Map::new();
     let mut boxes = Vec::new();
     let mut curves = Vec::new();
@@ -401,7 +631,7 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
         "vs_base_%",
         "failed_%"
     );
-    for d in &dets {
+    for d in dets {
         for (li, l) in lights.iter().enumerate() {
             let g: Vec<&FlightRecord> = recs
                 .iter()
@@ -462,14 +692,11 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
         "nees_final_mean": head["nees_final_mean"],
         "nees_final_interval_95": head["nees_final_interval_95"],
         "failed_pairs_fraction": head["failed_pairs_fraction"],
-        "textures": a.textures.as_ref().map(|d| d.display().to_string()),
-        "conditions": if a.conditions == ConditionsMode::Mixed { "mixed" } else { "fixed" },
+        "textures": spec.textures,
+        "conditions": spec.conditions,
         "baseline_detector": dets[0],
-        "mission": a.mission,
+        "mission": spec.mission,
         "flights_total": recs.len(),
-        "flown_this_run": todo.len(),
-        "wall_s_this_run": wall_s,
-        "jobs": threads,
         "all_flights": group_stats(&all),
         "groups": groups,
         "definitions": {
@@ -480,33 +707,26 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
             "failed_pairs_fraction": "frame pairs without an estimate (or with a stale sensor) / pairs, over the group's flights",
         },
     });
-    let sp = a.out.join("summary.json");
+    let sp = out.join("summary.json");
     std::fs::write(
         &sp,
         serde_json::to_string_pretty(&summary).unwrap_or_default(),
     )
     .map_err(|e| CliError::failed(format!("{}: {e}", sp.display())))?;
     crate::eval::plot::box_plot_png(
-        &a.out.join("drift_boxplot.png"),
+        &out.join("drift_boxplot.png"),
         &boxes,
         "drift: final error / distance [%]",
         "drift[%]",
     )
     .map_err(|e| CliError::failed(e.to_string()))?;
     crate::eval::plot::curves_png(
-        &a.out.join("uncertainty_growth.png"),
+        &out.join("uncertainty_growth.png"),
         &curves,
         "expanded horizontal uncertainty k*sqrt(sn^2+se^2), median over flights",
         "distance flown [m]",
         "U[m]",
     )
     .map_err(|e| CliError::failed(e.to_string()))?;
-    eprintln!(
-        "montecarlo: {} flights in {:.0} s with {} jobs; wrote {}, drift_boxplot.png, uncertainty_growth.png",
-        todo.len(),
-        wall_s,
-        threads,
-        sp.display()
-    );
-    Ok(())
+    Ok(sp)
 }
