@@ -22,6 +22,8 @@ pub struct BenchArgs {
 pub enum BenchWhat {
     /// Frame transport latency: iceoryx2 zero-copy vs a Unix-socket copy.
     Transport(TransportArgs),
+    /// The front end on a folder of frames, one OpenCV thread, per-stage times.
+    Frontend(super::bench_frontend::FrontendBenchArgs),
 }
 
 #[derive(Args, Debug, Clone)]
@@ -195,7 +197,10 @@ fn socket_latencies(n: usize, frames: usize, interval: Duration) -> Result<Vec<f
 /// # Errors
 /// Bad sizes, iceoryx2 or socket failures.
 pub fn run(a: &BenchArgs) -> Result<(), CliError> {
-    let BenchWhat::Transport(t) = &a.what;
+    let t = match &a.what {
+        BenchWhat::Transport(t) => t,
+        BenchWhat::Frontend(f) => return super::bench_frontend::run(f),
+    };
     let interval = Duration::try_from_secs_f64(t.interval_ms / 1000.0)
         .ok()
         .filter(|_| t.interval_ms <= 10_000.0)

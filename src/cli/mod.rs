@@ -1,6 +1,7 @@
 //! The command line: argument types and the commands.
 
 pub mod bench;
+pub mod bench_frontend;
 pub mod characterize;
 pub mod doctor;
 pub mod eval;
@@ -39,7 +40,8 @@ pub enum Command {
     Run(run::RunArgs),
     /// Print the pose and health a running `vouch run` publishes.
     Monitor(run::MonitorArgs),
-    /// Benchmarks that need the runtime: `vouch bench transport`.
+    /// Benchmarks: `vouch bench transport` (frames through iceoryx2), `vouch bench frontend`
+    /// (the front end on a folder of frames).
     Bench(bench::BenchArgs),
     /// A dataset against its truth: a forward/underwater sequence (essential matrix), or a real
     /// nadir flight (images/ + frames.csv) against GPS.

@@ -9,5 +9,6 @@ pub mod solvers;
 pub use detect::{DetectorKind, ALL_DETECTORS};
 pub use pipeline::{
     AssocPath, Association, FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError, ImageChecks,
+    StageTimes,
 };
 pub use preprocess::{Preprocess, PreprocessKind};

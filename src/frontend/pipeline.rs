@@ -269,11 +269,24 @@ pub struct FrontEnd {
     prior: Option<[[f64; 3]; 3]>,
     /// How the last pair's correspondences were found.
     path: AssocPath,
+    /// Where the last frame's time went.
+    stages: StageTimes,
     /// ORB for the coarse match (made on first use), and its inlier matches in full-image px.
     coarse: Option<Ptr<Feature2D>>,
     coarse_src: Vector<Point2f>,
     coarse_dst: Vector<Point2f>,
     obs: PairObservation,
+}
+
+/// Where one frame's time went in [`FrontEnd::push_frame`], ms (for benchmarks).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct StageTimes {
+    /// Preprocessing, gray conversion, image checks, the KLT pyramid.
+    pub load_ms: f64,
+    /// Tracking or matching, the homography RANSAC, the fallbacks.
+    pub associate_ms: f64,
+    /// Detection (the next pair's features; with descriptors, this frame's).
+    pub detect_ms: f64,
 }
 
 /// How a pair's correspondences were found (reported per pair).
@@ -383,6 +396,7 @@ impl FrontEnd {
             has_prev: false,
             next_index: 0,
             prev_index: 0,
+            stages: StageTimes::default(),
             anchor: FrameBuf::default(),
             has_anchor: false,
             anchor_index: 0,
@@ -445,6 +459,10 @@ impl FrontEnd {
     pub fn anchor_index(&self) -> Option<u64> {
         self.has_anchor.then_some(self.anchor_index)
     }
+    /// Where the last frame's time went.
+    pub fn last_stages(&self) -> StageTimes {
+        self.stages
+    }
     /// How the last pair's correspondences were found.
     pub fn last_path(&self) -> AssocPath {
         self.path
@@ -490,7 +508,12 @@ impl FrontEnd {
         self.next_index += 1;
         let prev_index = self.has_prev.then_some(self.prev_index);
         self.path = AssocPath::None;
-        if let Err(reason) = self.load(img)? {
+        self.stages = StageTimes::default();
+        let ms = |t: std::time::Instant| t.elapsed().as_secs_f64() * 1e3;
+        let t0 = std::time::Instant::now();
+        let loaded = self.load(img)?;
+        self.stages.load_ms = ms(t0);
+        if let Err(reason) = loaded {
             return Ok(FrameOutcome::NoEstimate {
                 prev_index,
                 cur_index: index,
@@ -511,8 +534,11 @@ impl FrontEnd {
         }
         let descriptor = self.assoc == Association::Descriptor;
         if descriptor || !self.has_prev {
+            let t = std::time::Instant::now();
             self.detect_cur()?;
+            self.stages.detect_ms += ms(t);
         }
+        let t_assoc = std::time::Instant::now();
         let outcome = if let Some(p) = prev_index {
             let mut r = self.measure(descriptor)?;
             let mut from = p;
@@ -552,8 +578,11 @@ impl FrontEnd {
         } else {
             FrameOutcome::First { index }
         };
+        self.stages.associate_ms = ms(t_assoc);
         if !descriptor && prev_index.is_some() {
+            let t = std::time::Instant::now();
             self.detect_cur()?;
+            self.stages.detect_ms += ms(t);
         }
         if self.cur.pts.len() < self.cfg.min_features {
             // a frame with too few features cannot start the next pair: keep the earlier one

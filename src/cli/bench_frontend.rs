@@ -1,0 +1,182 @@
+//! `vouch bench frontend --frames DIR`: a folder of frames streamed through the front end `vouch
+//! run` uses (its configuration's, or `--detector`), OpenCV held to one thread, each frame's
+//! time split by stage. Decoding and the gray conversion are outside the timing: the camera
+//! role delivers gray frames.
+
+use super::CliError;
+use crate::config::Config;
+use crate::eval::metrics::{median, percentile, sorted_finite};
+use crate::frontend::{DetectorKind, FrameOutcome, FrontEnd};
+use clap::Args;
+use opencv::prelude::*;
+use serde::Serialize;
+use std::path::PathBuf;
+
+#[derive(Args, Debug, Clone)]
+pub struct FrontendBenchArgs {
+    /// Folder of frames (jpg, png), in name order: one sequence.
+    #[arg(long)]
+    pub frames: PathBuf,
+    /// Detector (default: the configuration's, MEF + KLT).
+    #[arg(long, value_parser = DetectorKind::parse)]
+    pub detector: Option<DetectorKind>,
+    /// TOML configuration (its [frontend]).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// At most this many frames.
+    #[arg(long, default_value_t = 1000)]
+    pub max_frames: usize,
+    /// Passes over the frames (the first one's times are dropped: caches warm up).
+    #[arg(long, default_value_t = 3)]
+    pub passes: usize,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Serialize)]
+pub struct FrontendBench {
+    pub frames: usize,
+    pub width_px: i32,
+    pub height_px: i32,
+    pub detector: &'static str,
+    pub opencv_threads: i32,
+    /// Per frame (all stages), over the timed passes.
+    pub ms_median: f64,
+    pub ms_p90: f64,
+    /// Pairs without an estimate (first pass).
+    pub failed: usize,
+    pub load_ms_median: f64,
+    pub associate_ms_median: f64,
+    pub detect_ms_median: f64,
+    /// Median disparity residual of the RANSAC inliers (first pass), px.
+    pub residual_px_median: f64,
+}
+
+fn images(dir: &std::path::Path) -> Result<Vec<PathBuf>, CliError> {
+    let rd = std::fs::read_dir(dir)
+        .map_err(|e| CliError::usage(format!("--frames {}: {e}", dir.display())))?;
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| {
+            p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                ["jpg", "jpeg", "png"]
+                    .iter()
+                    .any(|x| e.eq_ignore_ascii_case(x))
+            })
+        })
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+/// # Errors
+/// No or unreadable frames, frames of different sizes, a configuration OpenCV rejects.
+pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
+    let mut cfg = match &a.config {
+        Some(p) => Config::load(p).map_err(|e| CliError::usage(e.to_string()))?,
+        None => Config::default(),
+    };
+    super::apply_overrides(&mut cfg, a.detector, None);
+    if !(1..=10).contains(&a.passes) || a.max_frames < 2 {
+        return Err(CliError::usage(
+            "--passes must be 1–10 and --max-frames at least 2",
+        ));
+    }
+    let mut files = images(&a.frames)?;
+    files.truncate(a.max_frames);
+    if files.len() < 2 {
+        return Err(CliError::usage(format!(
+            "--frames {}: {} jpg/png frames there, a pair needs two",
+            a.frames.display(),
+            files.len()
+        )));
+    }
+    let mut gray = Vec::with_capacity(files.len());
+    for f in &files {
+        let img = vouch_hal::image::read(f, opencv::imgcodecs::IMREAD_GRAYSCALE)
+            .map_err(|e| CliError::usage(format!("{}: {e}", f.display())))?;
+        if let Some(first) = gray.first() {
+            let first: &opencv::core::Mat = first;
+            if img.size().ok() != first.size().ok() {
+                return Err(CliError::usage(format!(
+                    "{}: {}×{} px, the first frame is {}×{}",
+                    f.display(),
+                    img.cols(),
+                    img.rows(),
+                    first.cols(),
+                    first.rows()
+                )));
+            }
+        }
+        gray.push(img);
+    }
+    opencv::core::set_num_threads(1).map_err(|e| CliError::failed(e.to_string()))?;
+    let threads = opencv::core::get_num_threads().unwrap_or(-1);
+    let passes = a.passes.max(1);
+    let (mut total, mut load, mut assoc, mut detect) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut failed, mut residuals) = (0usize, Vec::new());
+    for pass in 0..passes {
+        let mut fe = FrontEnd::new(cfg.frontend.clone(), None)
+            .map_err(|e| CliError::usage(e.to_string()))?;
+        for img in &gray {
+            let t = std::time::Instant::now();
+            let out = fe
+                .push_frame(img)
+                .map_err(|e| CliError::failed(e.to_string()))?;
+            let ms = t.elapsed().as_secs_f64() * 1e3;
+            let first_frame = matches!(out, FrameOutcome::First { .. });
+            if pass == 0 {
+                match out {
+                    FrameOutcome::NoEstimate { .. } => failed += 1,
+                    FrameOutcome::Pair { .. } => {
+                        let r = fe.observation().residual_sigma_px;
+                        residuals.push(r[0].hypot(r[1]));
+                    }
+                    FrameOutcome::First { .. } => {}
+                }
+            }
+            // the first pass warms caches; a chain's first frame has no pair
+            if (pass > 0 || passes == 1) && !first_frame {
+                let s = fe.last_stages();
+                total.push(ms);
+                load.push(s.load_ms);
+                assoc.push(s.associate_ms);
+                detect.push(s.detect_ms);
+            }
+        }
+    }
+    let sorted = sorted_finite(total.clone());
+    let r = FrontendBench {
+        frames: gray.len(),
+        width_px: gray[0].cols(),
+        height_px: gray[0].rows(),
+        detector: cfg.frontend.detector.as_str(),
+        opencv_threads: threads,
+        ms_median: median(total.iter().copied()),
+        ms_p90: percentile(&sorted, 90.0),
+        failed,
+        load_ms_median: median(load),
+        associate_ms_median: median(assoc),
+        detect_ms_median: median(detect),
+        residual_px_median: median(residuals),
+    };
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&r).map_err(|e| CliError::failed(e.to_string()))?
+        );
+    } else {
+        println!(
+            "{} frames {}×{}, {} front end, {} OpenCV thread: {:.2} ms per frame median, {:.2} p90; failed pairs {}",
+            r.frames, r.width_px, r.height_px, r.detector, r.opencv_threads, r.ms_median, r.ms_p90, r.failed
+        );
+        println!(
+            "stages (median): load + pyramid {:.2} ms, track/match + RANSAC {:.2} ms, detection {:.2} ms; inlier residual {:.3} px",
+            r.load_ms_median, r.associate_ms_median, r.detect_ms_median, r.residual_px_median
+        );
+    }
+    Ok(())
+}

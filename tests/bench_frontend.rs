@@ -1,0 +1,69 @@
+//! `vouch bench frontend` on a folder of rendered frames: the report a script reads (JSON keys,
+//! every stage timed), and clear errors for a bad folder.
+//! Times are reported, never asserted against a target (the machine is shared).
+
+mod common;
+
+use common::*;
+use nalgebra::Vector3;
+use opencv::core::Vector;
+use std::process::Command;
+use vouch::core::Attitude;
+
+#[test]
+fn frontend_bench_reports_per_stage_times() {
+    let dir = std::env::temp_dir().join(format!("vouch-bench-fe-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let tex = caliterra(0.05);
+    let scene = Scene::new(&tex, 640, 480, 554.0);
+    for k in 0..6 {
+        let img = scene.render(
+            Vector3::new(0.4 * f64::from(k), 0.2 * f64::from(k), -50.0),
+            Attitude::from_deg(0.0, 0.0, 0.5 * f64::from(k)),
+        );
+        opencv::imgcodecs::imwrite(
+            dir.join(format!("f{k}.png")).to_str().expect("path"),
+            &img,
+            &Vector::new(),
+        )
+        .expect("write");
+    }
+    let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args(["bench", "frontend", "--passes", "2", "--json", "--frames"])
+        .arg(&dir)
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(j["frames"], 6);
+    assert_eq!(j["failed"], 0);
+    assert_eq!(j["opencv_threads"], 1);
+    assert_eq!(
+        (j["width_px"].as_i64(), j["height_px"].as_i64()),
+        (Some(640), Some(480))
+    );
+    let ms = j["ms_median"].as_f64().expect("ms_median");
+    let p90 = j["ms_p90"].as_f64().expect("ms_p90");
+    assert!(ms > 0.0 && p90 >= ms, "{j}");
+    for k in ["load_ms_median", "associate_ms_median", "detect_ms_median"] {
+        let v = j[k].as_f64().expect("stage");
+        assert!(v.is_finite() && v > 0.0, "{k}: {j}");
+    }
+    assert!(
+        j["residual_px_median"].as_f64().expect("residual") < 1.0,
+        "{j}"
+    );
+    // one frame is not a sequence
+    for f in 1..6 {
+        std::fs::remove_file(dir.join(format!("f{f}.png"))).expect("rm");
+    }
+    let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args(["bench", "frontend", "--frames"])
+        .arg(&dir)
+        .output()
+        .expect("run");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("a pair needs two"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
