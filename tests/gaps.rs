@@ -59,6 +59,17 @@ fn fly(fe: FrontEndConfig, n: u64, bad: impl Fn(u64) -> Option<Mat>) -> Vec<Opti
         .collect()
 }
 
+/// The frames (after the first) that gave no update.
+fn failed_frames(out: &[Option<StepOutput>]) -> Vec<usize> {
+    (1..out.len())
+        .filter(|&i| {
+            out[i]
+                .as_ref()
+                .is_some_and(|o| o.status != StepStatus::Updated)
+        })
+        .collect()
+}
+
 /// A frame of uniform noise: texture enough for features, nothing to match.
 fn noise(i: u64) -> Mat {
     let mut m = Mat::new_rows_cols_with_default(H, W, CV_8UC1, Scalar::all(0.0)).expect("mat");
@@ -118,13 +129,7 @@ fn frames_that_match_nothing_are_bridged_from_the_last_good_keyframe() {
     // measured against frame 9, the anchor
     let bad = |i: u64| (10..13).contains(&i).then(|| noise(i));
     let out = fly(FrontEndConfig::default(), 20, bad);
-    let failed: Vec<usize> = (1..20)
-        .filter(|&i| {
-            out[i]
-                .as_ref()
-                .is_some_and(|o| o.status != StepStatus::Updated)
-        })
-        .collect();
+    let failed = failed_frames(&out);
     assert_eq!(failed, vec![10, 11, 12]);
     let o = out[13].as_ref().expect("frame 13");
     assert_eq!(o.bridged, 3);
@@ -136,13 +141,7 @@ fn frames_that_match_nothing_are_bridged_from_the_last_good_keyframe() {
         ..FrontEndConfig::default()
     };
     let out = fly(cfg, 20, bad);
-    let failed: Vec<usize> = (1..20)
-        .filter(|&i| {
-            out[i]
-                .as_ref()
-                .is_some_and(|o| o.status != StepStatus::Updated)
-        })
-        .collect();
+    let failed = failed_frames(&out);
     assert_eq!(failed, vec![10, 11, 12, 13]);
     assert!(out.iter().flatten().all(|o| o.bridged == 0));
 }

@@ -5,7 +5,7 @@
 use crate::{ErrorKind, HalError, HalResult};
 use opencv::core::{Mat, Vector};
 use opencv::prelude::*;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The largest image decoded, pixels (e.g. 12 000 × 8 000).
 pub const MAX_IMAGE_PIXELS: u64 = 100_000_000;
@@ -129,4 +129,24 @@ mod tests {
         assert!(e.contains("cut short"), "{e}");
         assert!(decode(b"not an image", 0, "x").is_err());
     }
+}
+
+/// The files directly in `dir` whose ending is one of `endings` (case-insensitive, without the
+/// dot), sorted by name.
+///
+/// # Errors
+/// The folder cannot be read.
+pub fn files_ending(dir: &Path, endings: &[&str]) -> std::io::Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| {
+            p.is_file()
+                && p.extension()
+                    .and_then(|e| e.to_str())
+                    .is_some_and(|e| endings.iter().any(|x| e.eq_ignore_ascii_case(x)))
+        })
+        .collect();
+    v.sort();
+    Ok(v)
 }

@@ -54,21 +54,8 @@ pub struct FrontendBench {
 }
 
 fn images(dir: &std::path::Path) -> Result<Vec<PathBuf>, CliError> {
-    let rd = std::fs::read_dir(dir)
-        .map_err(|e| CliError::usage(format!("--frames {}: {e}", dir.display())))?;
-    let mut v: Vec<PathBuf> = rd
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| {
-            p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
-                ["jpg", "jpeg", "png"]
-                    .iter()
-                    .any(|x| e.eq_ignore_ascii_case(x))
-            })
-        })
-        .collect();
-    v.sort();
-    Ok(v)
+    vouch_hal::image::files_ending(dir, &["jpg", "jpeg", "png"])
+        .map_err(|e| CliError::usage(format!("--frames {}: {e}", dir.display())))
 }
 
 /// # Errors

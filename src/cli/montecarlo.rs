@@ -172,20 +172,8 @@ pub enum ConditionsMode {
 
 /// The photos of a --textures folder, sorted by name.
 fn texture_files(dir: &Path) -> Result<Vec<PathBuf>, CliError> {
-    let rd = std::fs::read_dir(dir)
+    let v = vouch_hal::image::files_ending(dir, &["jpg", "jpeg", "png"])
         .map_err(|e| CliError::usage(format!("--textures {}: {e}", dir.display())))?;
-    let mut v: Vec<PathBuf> = rd
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| {
-            p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
-                ["jpg", "jpeg", "png"]
-                    .iter()
-                    .any(|x| e.eq_ignore_ascii_case(x))
-            })
-        })
-        .collect();
-    v.sort();
     if v.is_empty() {
         return Err(CliError::usage(format!(
             "--textures {}: no jpg or png photos there",

@@ -23,19 +23,7 @@ const FULL_FRAME_DIAGONAL_MM: f64 = 43.266_615;
 /// # Errors
 /// An unreadable folder.
 pub fn list_photos(dir: &Path) -> Result<Vec<PathBuf>, SurveyError> {
-    let rd = std::fs::read_dir(dir).map_err(|e| bad(dir, e.to_string()))?;
-    let mut out: Vec<PathBuf> = rd
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| {
-            p.is_file()
-                && p.extension()
-                    .and_then(|e| e.to_str())
-                    .is_some_and(|e| ENDINGS.iter().any(|x| e.eq_ignore_ascii_case(x)))
-        })
-        .collect();
-    out.sort();
-    Ok(out)
+    vouch_hal::image::files_ending(dir, &ENDINGS).map_err(|e| bad(dir, e.to_string()))
 }
 
 /// What one photo's metadata says.
