@@ -169,6 +169,23 @@ fn bad_input_is_a_clear_error() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // a focal length below 1 px is refused by vouch run as by the config and vouch pair
+    let out = vouch()
+        .args([
+            "run",
+            "--focal-px",
+            "0.5",
+            "--link",
+            "udpin:127.0.0.1:14999",
+        ])
+        .output()
+        .expect("run");
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--focal-px must be between 1 and"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     // unknown config key names file and key
     let cfg = dir.join("bad.toml");
     std::fs::write(&cfg, "[uncertainty]\nu_depth = 0.03\n").expect("write");

@@ -79,15 +79,15 @@ pub struct RunArgs {
     pub out: Option<PathBuf>,
 }
 
-/// The largest `--focal-px`, px.
-pub const MAX_FOCAL_PX: f64 = *crate::config::FOCAL_PX_RANGE.end();
-
 /// `--focal-px/--width-px/--height-px` into the configuration, range-checked.
 fn apply_camera_args(cfg: &mut Config, a: &RunArgs) -> Result<(), CliError> {
     if let Some(f) = a.focal_px {
-        if !(f.is_finite() && f > 0.0 && f <= MAX_FOCAL_PX) {
+        let r = crate::config::FOCAL_PX_RANGE;
+        if !r.contains(&f) {
             return Err(CliError::usage(format!(
-                "--focal-px must be between 0 and {MAX_FOCAL_PX} px, got {f}"
+                "--focal-px must be between {} and {} px, got {f}",
+                r.start(),
+                r.end()
             )));
         }
         cfg.camera.focal_px = Some(f);
