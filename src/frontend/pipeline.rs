@@ -331,6 +331,10 @@ pub const COARSE_RANSAC_PX: f64 = 3.0;
 /// RANSAC iterations of the coarse match: enough for 20 % inliers at 0.999 confidence
 /// (log(0.001) / log(1 − 0.2⁴) ≈ 4300).
 pub const COARSE_RANSAC_ITERS: i32 = 5000;
+/// RANSAC iterations of a second try when a pair's homography failed with the configured
+/// count (the thesis's 100 suffices above ~50 % inliers): the same 20 % inliers at 0.999 as the
+/// coarse match. Only failing pairs pay for it.
+pub const RETRY_RANSAC_ITERS: i32 = COARSE_RANSAC_ITERS;
 
 impl FrontEnd {
     /// # Errors
@@ -1085,6 +1089,21 @@ impl FrontEnd {
     /// # Errors
     /// OpenCV failures.
     pub fn fit(&mut self) -> Result<Result<(), NoEstimate>, FrontEndError> {
+        let r = self.fit_with(self.cfg.ransac_max_iters)?;
+        // a low inlier ratio needs more iterations than the fast path's: those pairs only try
+        // again with enough of them
+        let retry = matches!(
+            r,
+            Err(NoEstimate::TooFewInliers | NoEstimate::DegenerateHomography)
+        ) && self.src.len() >= self.cfg.min_inliers
+            && self.cfg.ransac_max_iters < RETRY_RANSAC_ITERS;
+        if retry {
+            return self.fit_with(RETRY_RANSAC_ITERS);
+        }
+        Ok(r)
+    }
+
+    fn fit_with(&mut self, iters: i32) -> Result<Result<(), NoEstimate>, FrontEndError> {
         self.obs.pairs.clear();
         self.src_u.clear();
         self.dst_u.clear();
@@ -1104,7 +1123,7 @@ impl FrontEnd {
             calib3d::RANSAC,
             self.cfg.ransac_threshold_px,
             &mut self.mask,
-            self.cfg.ransac_max_iters,
+            iters,
             self.cfg.ransac_confidence,
         )?;
         if h.empty() || h.rows() != 3 || h.cols() != 3 {
