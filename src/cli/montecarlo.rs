@@ -234,20 +234,19 @@ fn flight_path(out: &Path, d: &str, l: &str, seed: u64) -> PathBuf {
     out.join("flights").join(format!("{d}_{l}_{seed}.json"))
 }
 
-fn fly_one(
+/// The `vouch sim` arguments of one flight: the photo it draws from `textures` (the
+/// --textures folder's, listed once) and, with --conditions mixed, its draws.
+fn flight_args(
     a: &MonteCarloArgs,
+    textures: &[PathBuf],
     det: &str,
     light: &str,
     seed: u64,
-) -> Result<FlightRecord, CliError> {
-    let texture = match &a.textures {
-        Some(dir) => {
-            let files = texture_files(dir)?;
-            let mut r = vouch_sim::rng::SplitMix64::new(seed ^ 0x7E87_0E5E);
-            Some(files[(r.next_u64() % files.len() as u64) as usize].clone())
-        }
-        None => None,
-    };
+) -> Result<(SimArgs, Option<MixedDraw>), CliError> {
+    let texture = (!textures.is_empty()).then(|| {
+        let mut r = vouch_sim::rng::SplitMix64::new(seed ^ 0x7E87_0E5E);
+        textures[(r.next_u64() % textures.len() as u64) as usize].clone()
+    });
     let mut sa = SimArgs {
         detector: Some(
             crate::frontend::DetectorKind::parse(det).map_err(|e| CliError::usage(e.0))?,
@@ -273,6 +272,18 @@ fn fly_one(
         }
         None => sa.lighting = vouch_sim::Lighting::parse(light).map_err(CliError::usage)?,
     }
+    Ok((sa, mixed))
+}
+
+fn fly_one(
+    a: &MonteCarloArgs,
+    textures: &[PathBuf],
+    det: &str,
+    light: &str,
+    seed: u64,
+) -> Result<FlightRecord, CliError> {
+    let (sa, mixed) = flight_args(a, textures, det, light, seed)?;
+    let texture = sa.texture.clone();
     let s = settings(&sa)?;
     let k = s.config.uncertainty.coverage_k;
     let out = fly(&s, &mut |_, _| {}).map_err(|e| CliError::failed(e.to_string()))?;
@@ -360,15 +371,10 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
             .filter(|s| !s.is_empty())
             .collect()
     };
-    if let Some(d) = &a.textures {
-        texture_files(d)?;
-    }
-    if !(a.texture_m_per_px.is_finite() && (1e-4..=100.0).contains(&a.texture_m_per_px)) {
-        return Err(CliError::usage(format!(
-            "--texture-m-per-px must be between 0.0001 and 100 m, got {}",
-            a.texture_m_per_px
-        )));
-    }
+    let textures = match &a.textures {
+        Some(d) => texture_files(d)?,
+        None => Vec::new(),
+    };
     if dets.is_empty() || lights.is_empty() || a.flights == 0 {
         return Err(CliError::usage(
             "need at least one detector, one lighting preset and one flight",
@@ -380,6 +386,8 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
     for l in lights.iter().filter(|l| l.as_str() != "mixed") {
         vouch_sim::Lighting::parse(l).map_err(CliError::usage)?;
     }
+    // the flights' other settings checked once, before any is flown, as `vouch sim` checks them
+    settings(&flight_args(a, &textures, &dets[0], &lights[0], a.seed)?.0)?;
     std::fs::create_dir_all(a.out.join("flights"))
         .map_err(|e| CliError::failed(format!("{}: {e}", a.out.display())))?;
     let spec = RunSpec {
@@ -450,7 +458,7 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
     let errors: Vec<String> = pool.install(|| {
         todo.par_iter()
             .filter_map(|(d, l, s)| {
-                let r = fly_one(a, d, l, *s).and_then(|rec| {
+                let r = fly_one(a, &textures, d, l, *s).and_then(|rec| {
                     let text =
                         serde_json::to_string(&rec).map_err(|e| CliError::failed(e.to_string()))?;
                     let p = flight_path(&a.out, d, l, *s);

@@ -199,9 +199,9 @@ impl Estimator {
         self.prediction
     }
 
-    /// Frame `f` becomes the keyframe the next pair is measured from although it was not
-    /// measured itself (the front end gave up an older keyframe, or a new chain starts after
-    /// an interruption): the estimate is predicted to its time and kept there.
+    /// Frame `f` starts a new chain (the first frame, or the first after an interruption) and
+    /// becomes the keyframe the next pair is measured from: the estimate is predicted to its
+    /// time from the old keyframe, if any, and kept there.
     pub fn rebase(&mut self, f: &FrameSample, link_velocity_ne_m_s: Option<Vector2<f64>>) {
         self.coast(f.t_us, link_velocity_ne_m_s);
         self.keyframe = Some(Keyframe::at(f, self.pos_ne_m, &self.unc));

@@ -238,8 +238,8 @@ pub struct FrontEnd {
     /// The last good keyframe while a gap is open (pairs failing since it): each new frame
     /// that fails against the previous frame is tried against it too.
     anchor: FrameBuf,
-    has_anchor: bool,
-    anchor_index: u64,
+    /// The anchor's index, while one is kept.
+    anchor_index: Option<u64>,
     /// Failed pairs since the anchor.
     anchor_failed: u32,
     /// The motion prior from the anchor to the current frame.
@@ -402,8 +402,7 @@ impl FrontEnd {
             prev_index: 0,
             stages: StageTimes::default(),
             anchor: FrameBuf::default(),
-            has_anchor: false,
-            anchor_index: 0,
+            anchor_index: None,
             anchor_failed: 0,
             anchor_prior: None,
             last_good: None,
@@ -461,7 +460,7 @@ impl FrontEnd {
     /// The index of the last good keyframe the next frame is also tried against, while a gap
     /// is open.
     pub fn anchor_index(&self) -> Option<u64> {
-        self.has_anchor.then_some(self.anchor_index)
+        self.anchor_index
     }
     /// Where the last frame's time went.
     pub fn last_stages(&self) -> StageTimes {
@@ -495,7 +494,7 @@ impl FrontEnd {
     /// Forgets the earlier frame (the next frame starts a new chain).
     pub fn reset(&mut self) {
         self.has_prev = false;
-        self.has_anchor = false;
+        self.anchor_index = None;
         self.last_good = None;
     }
     /// Features of the most recent usable frame.
@@ -546,16 +545,15 @@ impl FrontEnd {
         let outcome = if let Some(p) = prev_index {
             let mut r = self.measure(descriptor)?;
             let mut from = p;
-            if r.is_err() && self.has_anchor {
+            if let (Err(_), Some(a)) = (r, self.anchor_index) {
                 // a gap: the same frame against the last good keyframe, from its own prior
                 std::mem::swap(&mut self.prev, &mut self.anchor);
                 std::mem::swap(&mut self.prior, &mut self.anchor_prior);
                 let again = self.measure(descriptor)?;
                 if again.is_ok() {
-                    // bridged: the frames of the gap are dropped
+                    // bridged: the frames of the gap are dropped (the anchor with them, below)
                     r = again;
-                    from = self.anchor_index;
-                    self.has_anchor = false;
+                    from = a;
                 } else {
                     std::mem::swap(&mut self.prev, &mut self.anchor);
                     std::mem::swap(&mut self.prior, &mut self.anchor_prior);
@@ -563,7 +561,7 @@ impl FrontEnd {
             }
             match r {
                 Ok(()) => {
-                    self.has_anchor = false;
+                    self.anchor_index = None;
                     FrameOutcome::Pair {
                         prev_index: from,
                         cur_index: index,
@@ -652,18 +650,17 @@ impl FrontEnd {
     /// A pair from `prev_index` failed: its earlier frame stays the anchor (the last good
     /// keyframe) the next frames are also tried against, for up to `gap_frames` failures.
     fn keep_anchor(&mut self, prev_index: u64) {
-        if self.has_anchor {
+        if self.anchor_index.is_some() {
             self.anchor_failed += 1;
             if self.anchor_failed > self.cfg.gap_frames {
-                self.has_anchor = false;
+                self.anchor_index = None;
             }
         } else if self.cfg.gap_frames > 0 && self.last_good == Some(prev_index) {
             // the earlier frame's buffers move to the anchor; the commit that follows makes the
             // current frame the next pair's earlier one
             std::mem::swap(&mut self.prev, &mut self.anchor);
-            self.anchor_index = prev_index;
+            self.anchor_index = Some(prev_index);
             self.anchor_failed = 1;
-            self.has_anchor = true;
         }
     }
 
