@@ -19,6 +19,7 @@ pub mod config;
 pub mod core;
 pub mod doctor;
 pub mod eval;
+pub mod flightlog;
 pub mod frontend;
 pub mod mavlink;
 pub mod runtime;

@@ -11,6 +11,7 @@
 use crate::config::{Config, ConfigError};
 use crate::core::{Attitude, FrameInput};
 use crate::eval::record::{summarize_track, Epoch, TrackSummary};
+use crate::flightlog::{transition_text, Event, Recorder, Tee};
 use crate::mavlink::{Bridge, BridgeStats};
 use crate::tracker::sensors::{Given, SensorSource, Unavailable};
 use crate::tracker::{FrameStatus, FrameStep, TrackerError};
@@ -166,6 +167,20 @@ pub fn run(
     s: &SimSettings,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<SimOutput, SitlError> {
+    run_recorded(s, progress, None)
+}
+
+/// [`run`], recording the flight to a flight log ([`crate::flightlog`]): every frame, the
+/// sensors aligned to it, the poses, the estimator's health once per simulated second, and every
+/// MAVLink frame vouch sent.
+///
+/// # Errors
+/// As [`run`].
+pub fn run_recorded(
+    s: &SimSettings,
+    progress: &mut dyn FnMut(usize, usize),
+    rec: Option<&Recorder>,
+) -> Result<SimOutput, SitlError> {
     let cfg = &s.config;
     let (w, h) = (cfg.camera.width_px, cfg.camera.height_px);
     if w == 0 || h == 0 {
@@ -235,7 +250,7 @@ pub fn run(
     let (ap_end, br_end) = pipe();
     let mut autopilot = SimAutopilot::new(ap_end.rx, ap_end.tx, s.seed, s.imu, s.altimeter);
     autopilot.set_params(s.autopilot);
-    let mut bridge = Bridge::new(br_end.rx, br_end.tx);
+    let mut bridge = Bridge::new(br_end.rx, Tee::new(br_end.tx, rec.is_some()));
     let mavlink = s.link == SensorPath::Mavlink;
     let mut step = FrameStep::new(cfg);
     let mut epochs = Vec::with_capacity(total);
@@ -245,6 +260,8 @@ pub fn run(
     let mut scratch = vouch_sim::conditions::ConditionBuffers::default();
     let mut last_t: Option<u64> = None;
     let mut i = 0usize;
+    let mut next_health_us = 0u64;
+    let mut reset_counter = 0u32;
     let mut contributions: Vec<(&'static str, [f64; 3])> = Vec::new();
     let mut contributions_by_epoch: Vec<Vec<f64>> = Vec::new();
     for (j, truth) in hist.iter().enumerate() {
@@ -255,6 +272,17 @@ pub fn run(
             bridge.receive(t);
             bridge.poll_out(t);
             autopilot.receive(t);
+            if let Some(r) = rec {
+                r.mavlink_out(t, &bridge.writer_mut().take());
+            }
+        }
+        if let Some(r) = rec {
+            if t >= next_health_us {
+                next_health_us = t + 1_000_000;
+                let mut h = step.health(reset_counter);
+                h.time_us = t;
+                r.health(&h);
+            }
         }
         if !is_frame(t, truth) {
             continue;
@@ -267,10 +295,19 @@ pub fn run(
         if !contiguous {
             // a new VO segment starts from the true position plus the initial uncertainty
             let n0 = normals::<2>(s.seed, SENSOR_START, t);
-            step.restart(Vector2::new(
+            let start = Vector2::new(
                 truth.pos_ned_m.x + unc.sigmas.u_x0_m * n0[0],
                 truth.pos_ned_m.y + unc.sigmas.u_y0_m * n0[1],
-            ));
+            );
+            step.restart(start);
+            if let Some(r) = rec {
+                r.event(
+                    t,
+                    Event::Restart {
+                        start_ne_m: [start.x, start.y],
+                    },
+                );
+            }
         }
         if s.conditions.dropped(s.seed, t) {
             // the camera never delivers it: the next frame's sequence number jumps
@@ -304,6 +341,15 @@ pub fn run(
         };
         let started = Instant::now();
         let rep = step.on_frame(t, i as u64, t, &img, sensors)?;
+        if let Some(r) = rec {
+            r.frame(t, i as u64, t, &img, sensors, &rep);
+            if let Some((level, text)) = rep.transition.map(|tr| transition_text(&tr, i as u64)) {
+                r.log(t, level, text);
+            }
+        }
+        if rep.status == FrameStatus::Updated {
+            reset_counter = rep.reset_counter;
+        }
         if mavlink {
             bridge.set_estimator_health(step.flags(), step.reason().map_or(0, |r| r.code()));
         }
@@ -311,6 +357,9 @@ pub fn run(
             if mavlink {
                 bridge.send_pose(&p);
                 autopilot.receive(t);
+                if let Some(r) = rec {
+                    r.mavlink_out(t, &bridge.writer_mut().take());
+                }
             } else {
                 // direct mode: no bridge, so the covariance is offered as stated
                 ingest.offer(&Offered {

@@ -94,6 +94,10 @@ fn stale_attitude_camera_gap_and_restart_in_lock_step() {
     let mut rig = Rig::new();
     let mut core = EstimatorCore::new(&config());
     let mut t = 1_000_000u64;
+    // 0. deadlines before the first frame: the camera is starting, not stalled
+    core.on_camera_timeout(t, 500);
+    assert_eq!(core.health().flags & flags::CAMERA_STALLED, 0);
+    assert_eq!(core.health().camera_timeouts, 0);
     // 1. sensors and frames: a pose from every frame after the first
     let mut poses = Vec::new();
     for _ in 0..10 {
@@ -138,8 +142,8 @@ fn stale_attitude_camera_gap_and_restart_in_lock_step() {
 
     // 3. a camera gap: the deadline fires, the chain restarts with the next frame
     let poses_before = core.health().poses;
-    core.on_camera_timeout(500);
-    core.on_camera_timeout(500);
+    core.on_camera_timeout(t, 500);
+    core.on_camera_timeout(t, 500);
     let h = core.health();
     assert!(h.flags & flags::CAMERA_STALLED != 0);
     assert_eq!(h.camera_timeouts, 1, "one stall, however many deadlines");

@@ -10,6 +10,7 @@ pub mod model;
 pub mod montecarlo;
 pub mod pair;
 pub mod replay;
+pub mod replay_mcap;
 pub mod run;
 pub mod sensitivity;
 pub mod sim;
@@ -79,6 +80,75 @@ impl CliError {
             code: 1,
         }
     }
+}
+
+/// `--record FILE.mcap` and its options (`vouch run`, `vouch sim`, `vouch replay`).
+#[derive(clap::Args, Debug, Clone)]
+pub struct RecordArgs {
+    /// Record a flight log (MCAP: opens in Foxglove, Rerun or the `mcap` tools): every frame's
+    /// sensors, status and estimate, every pose with its covariance, health, the MAVLink vouch
+    /// sent, and the frames. `vouch replay --mcap FILE` re-runs the estimator on it.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<std::path::PathBuf>,
+    /// Keep the image of every N-th frame (1 = all, 0 = none; the other channels always have
+    /// every frame). A replay needs every frame's image to reproduce the poses.
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub record_image_every: u32,
+    /// Image format in the flight log: png (lossless: a replay reproduces the poses exactly) or
+    /// jpeg (about 5× smaller; a replay is then close, not identical).
+    #[arg(long, value_enum, default_value_t = crate::flightlog::ImageFormat::Png)]
+    pub record_format: crate::flightlog::ImageFormat,
+}
+
+impl RecordArgs {
+    /// Opens the flight log, if `--record` was given. `blocking`: offline runs wait for the
+    /// writer; live runs drop (and count) what it cannot keep up with.
+    ///
+    /// # Errors
+    /// The file cannot be created, or the configuration not written.
+    pub fn open(
+        &self,
+        cfg: &crate::config::Config,
+        blocking: bool,
+    ) -> Result<Option<crate::flightlog::FlightLog>, CliError> {
+        let Some(path) = &self.record else {
+            return Ok(None);
+        };
+        let toml = toml::to_string(cfg)
+            .map_err(|e| CliError::failed(format!("cannot write the configuration: {e}")))?;
+        let opts = crate::flightlog::RecordOptions {
+            image_every: self.record_image_every,
+            image_format: self.record_format,
+            blocking,
+        };
+        crate::flightlog::FlightLog::create(path, opts, &toml)
+            .map(Some)
+            .map_err(|e| CliError::failed(e.to_string()))
+    }
+}
+
+/// Closes a flight log and prints what it holds (stderr), or says why it failed.
+///
+/// # Errors
+/// The writer failed.
+pub fn finish_record(
+    log: Option<crate::flightlog::FlightLog>,
+) -> Result<Option<crate::flightlog::LogSummary>, CliError> {
+    let Some(log) = log else { return Ok(None) };
+    let sum = log.finish().map_err(|e| CliError::failed(e.to_string()))?;
+    let n: u64 = sum.messages.values().sum();
+    eprintln!(
+        "record: {} ({} messages, {:.1} MB{})",
+        sum.path.display(),
+        n,
+        sum.bytes as f64 / 1e6,
+        if sum.dropped > 0 {
+            format!(", {} dropped: the disk did not keep up", sum.dropped)
+        } else {
+            String::new()
+        }
+    );
+    Ok(Some(sum))
 }
 
 /// A ground model chosen on the command line.

@@ -15,10 +15,20 @@ use std::path::PathBuf;
 use vouch_hal::mavio::{ByteQueue, MavEncoder, TlogReader};
 
 #[derive(Args, Debug)]
+#[command(group(clap::ArgGroup::new("input").required(true).args(["tlog", "mcap"])))]
 pub struct ReplayArgs {
     /// The tlog file.
     #[arg(long)]
-    pub tlog: PathBuf,
+    pub tlog: Option<PathBuf>,
+    /// A flight log vouch recorded (`--record FILE.mcap`): re-run the estimator on its frames
+    /// and sensors with its configuration (or `--config`'s) and compare the poses.
+    #[arg(long, conflicts_with_all = ["render", "frames", "texture"])]
+    pub mcap: Option<PathBuf>,
+    /// With `--mcap`: exit 1 unless the replay reproduces every recorded pose (within 1 mm).
+    #[arg(long, requires = "mcap")]
+    pub check: bool,
+    #[command(flatten)]
+    pub record: super::RecordArgs,
     /// Do not pace the replay at the log's own rate (the summary is the same either way).
     #[arg(long)]
     pub as_fast_as_possible: bool,
@@ -104,6 +114,9 @@ struct ReplayVo {
     consistency: Consistency,
     /// Rendered frames skipped for want of a logged attitude to render them with.
     stale_render: u64,
+    /// `--record`: the flight log and its handle.
+    log: Option<crate::flightlog::FlightLog>,
+    rec: Option<crate::flightlog::Recorder>,
 }
 
 /// # Errors
@@ -115,14 +128,25 @@ pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
             a.max_gap_s
         )));
     }
-    let bytes = std::fs::metadata(&a.tlog)
-        .map_err(|e| CliError::failed(format!("tlog {}: {e}", a.tlog.display())))?
+    if a.record.record.is_some() && a.mcap.is_none() && !a.render && a.frames.is_none() {
+        return Err(CliError::usage(
+            "--record with --tlog needs --render or --frames: a flight log records the frames VO ran on",
+        ));
+    }
+    if let Some(m) = &a.mcap {
+        return super::replay_mcap::run(m, a.config.as_deref(), a.check, a.json, &a.record);
+    }
+    let Some(tlog) = a.tlog.as_deref() else {
+        return Err(CliError::usage("give --tlog FILE or --mcap FILE"));
+    };
+    let bytes = std::fs::metadata(tlog)
+        .map_err(|e| CliError::failed(format!("tlog {}: {e}", tlog.display())))?
         .len();
     let mut vo = if a.render || a.frames.is_some() {
         // a first pass over the log for the track the frames are taken along
         let mut track = Vec::new();
         let mut t0 = None;
-        for r in tlog_reader(&a.tlog)? {
+        for r in tlog_reader(tlog)? {
             t0.get_or_insert(r.t_us);
             if let mavlink::dialects::ardupilotmega::MavMessage::LOCAL_POSITION_NED(p) = &r.message
             {
@@ -152,7 +176,7 @@ pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
     let mut reencode_errors = 0u64;
     let max_gap_us = (a.max_gap_s * 1e6) as u64;
     let (mut t0, mut last_t, mut skipped_us) = (None, 0u64, 0u64);
-    let mut reader = tlog_reader(&a.tlog)?;
+    let mut reader = tlog_reader(tlog)?;
     for r in reader.by_ref() {
         *counts.entry(r.message.message_name()).or_default() += 1;
         let t0 = *t0.get_or_insert(r.t_us);
@@ -199,16 +223,27 @@ pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
     if st.records == 0 {
         return Err(CliError::failed(format!(
             "{}: no MAVLink records in {bytes} bytes ({} bad frames, {} bytes skipped): is it a tlog?",
-            a.tlog.display(),
+            tlog.display(),
             st.bad_frames,
             st.skipped_bytes
         )));
     }
     let records = st.records;
-    let vo_json = vo.map(|(v, _, _)| v.summary());
+    let vo_json = match vo {
+        Some((mut v, _, _)) => {
+            v.rec = None;
+            let record = super::finish_record(v.log.take())?;
+            let mut j = v.summary();
+            if let (Some(m), Some(r)) = (j.as_object_mut(), record) {
+                m.insert("record".into(), serde_json::to_value(r).unwrap_or_default());
+            }
+            Some(j)
+        }
+        None => None,
+    };
     let duration_s = last_t as f64 * 1e-6;
     let j = json!({
-        "tlog": a.tlog.display().to_string(),
+        "tlog": tlog.display().to_string(),
         "bytes": bytes,
         "messages": st.records,
         "bad_frames": st.bad_frames,
@@ -231,7 +266,7 @@ pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
     } else {
         println!(
             "{}: {} messages over {duration_s:.1} s, {} bad frames, {} bytes skipped",
-            a.tlog.display(),
+            tlog.display(),
             st.records,
             st.bad_frames,
             st.skipped_bytes
@@ -315,7 +350,10 @@ fn replay_vo(a: &ReplayArgs, track: &[TrackSample], t0: u64) -> Result<ReplayVo,
         None
     };
     let period_us = (1e6 / a.fps).round() as u64;
+    let log = a.record.open(&cfg, true)?;
     Ok(ReplayVo {
+        rec: log.as_ref().and_then(|l| l.recorder()),
+        log,
         step: FrameStep::new(&cfg),
         renderer,
         files,
@@ -357,6 +395,9 @@ impl ReplayVo {
             // that height above a plane; the attitude the autopilot logged (none: no frame)
             let Ok(att) = bridge.attitude_at(t) else {
                 self.step.interrupt();
+                if let Some(r) = &self.rec {
+                    r.event(t, crate::flightlog::Event::Interrupt);
+                }
                 self.stale_render += 1;
                 return Ok(());
             };
@@ -374,6 +415,9 @@ impl ReplayVo {
             .step
             .on_frame(t, seq, t, &self.img, &sensors)
             .map_err(|e| CliError::failed(e.to_string()))?;
+        if let Some(r) = &self.rec {
+            r.frame(t, seq, t, &self.img, &sensors, &rep);
+        }
         if rep.status != FrameStatus::Updated {
             return Ok(());
         }

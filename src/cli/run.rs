@@ -77,6 +77,8 @@ pub struct RunArgs {
     /// Also write the summary to DIR/summary.json.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub record: super::RecordArgs,
 }
 
 /// `--focal-px/--width-px/--height-px` into the configuration, range-checked.
@@ -132,6 +134,9 @@ pub struct RunSummary {
     pub errors: Vec<String>,
     /// What kept the run from producing poses, or what the autopilot did not send.
     pub warnings: Vec<String>,
+    /// The flight log (`--record`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub record: Option<crate::flightlog::LogSummary>,
 }
 
 /// The run's warnings: no autopilot heard, no attitude or range, frames without poses.
@@ -472,10 +477,12 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
                     })?,
         ),
     };
+    let log = a.record.open(&cfg, false)?;
     std::thread::scope(|sc| {
         let est = matches!(a.role, Role::All | Role::Estimator).then(|| {
             let (ipc, cfg, stop) = (ipc.clone(), cfg.clone(), stop.clone());
-            sc.spawn(move || estimator::run(&ipc, &cfg, &stop, &MonotonicClock))
+            let rec = log.as_ref().and_then(|l| l.recorder());
+            sc.spawn(move || estimator::run(&ipc, &cfg, &stop, &MonotonicClock, rec))
         });
         let br = link.map(|(link, spec)| {
             let (ipc, stop, out) = (ipc.clone(), stop.clone(), cfg.companion.output);
@@ -486,6 +493,7 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
                 can_range,
                 health_period_ms: period,
                 trust: trust.clone(),
+                recorder: log.as_ref().and_then(|l| l.recorder()),
             };
             sc.spawn(move || bridge::run(&ipc, setup, &stop, &MonotonicClock))
         });
@@ -533,6 +541,7 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
         summary.errors = errs;
         summary.warnings = warnings(&summary);
     });
+    summary.record = super::finish_record(log)?;
     summary.rss_end_kib = rss_kib();
     summary.world = world.map(|w| WorldSummary::of(w.finish()));
     summary.wall_s = started.elapsed().as_secs_f64();

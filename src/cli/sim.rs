@@ -85,6 +85,8 @@ pub struct SimArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub record: super::RecordArgs,
 }
 
 impl SimArgs {
@@ -114,6 +116,11 @@ impl SimArgs {
             direct: false,
             autopilot: vouch_sim::ekf_ingest::SimFirmware::default(),
             json: true,
+            record: super::RecordArgs {
+                record: None,
+                record_image_every: 1,
+                record_format: crate::flightlog::ImageFormat::Png,
+            },
         }
     }
 }
@@ -227,7 +234,12 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
             last_pct = pct;
         }
     };
-    let out = sitl::run(&s, &mut progress).map_err(|e| CliError::failed(e.to_string()))?;
+    let log = a.record.open(&s.config, true)?;
+    let rec = log.as_ref().and_then(|l| l.recorder());
+    let out = sitl::run_recorded(&s, &mut progress, rec.as_ref());
+    drop(rec);
+    let record = super::finish_record(log)?;
+    let out = out.map_err(|e| CliError::failed(e.to_string()))?;
     let complete = out.mission_complete;
     let sum = sitl::summarize(&out);
     let k = s.config.uncertainty.coverage_k;
@@ -270,6 +282,9 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
             "mavlink".into(),
             serde_json::to_value(&out.bridge).unwrap_or_default(),
         );
+        if let Some(r) = &record {
+            m.insert("record".into(), serde_json::to_value(r).unwrap_or_default());
+        }
         m.insert(
             "note".into(),
             json!({

@@ -379,6 +379,11 @@ impl<R: Read, W: Write> Bridge<R, W> {
     }
 
     /// The sensor rings (attitude and range on the companion clock).
+    /// The link's writing half (a flight log's [`crate::flightlog::Tee`] reads what was sent).
+    pub fn writer_mut(&mut self) -> &mut W {
+        &mut self.out
+    }
+
     pub fn rings(&self) -> &SensorRings {
         &self.rings
     }

@@ -68,6 +68,8 @@ pub struct BridgeSetup {
     pub health_period_ms: u64,
     /// Who is trusted, the range ceiling, signing.
     pub trust: crate::mavlink::bridge::BridgeConfig,
+    /// A flight log the MAVLink vouch sends is recorded to.
+    pub recorder: Option<crate::flightlog::Recorder>,
 }
 
 /// Runs the bridge role until `stop`.
@@ -87,10 +89,12 @@ pub fn run(
         mut can_range,
         health_period_ms,
         trust,
+        recorder,
     } = setup;
     let spec = &spec;
     let max_range_m = trust.max_range_m;
-    let mut bridge = Bridge::with_config(link.clone(), link.clone(), trust);
+    let tx = crate::flightlog::Tee::new(link.clone(), recorder.is_some());
+    let mut bridge = Bridge::with_config(link.clone(), tx, trust);
     bridge.output = output;
     let node = ipc_settings.node("vouch-bridge")?;
     let att_pub = ipc::attitude(&node)?
@@ -227,6 +231,9 @@ pub fn run(
             }
         }
         bridge.poll_out(now);
+        if let Some(r) = &recorder {
+            r.mavlink_out(now, &bridge.writer_mut().take());
+        }
         // health
         let (connected, reconnects) = link.state();
         st.flags = bridge.flags(now);

@@ -7,8 +7,9 @@ use super::ipc::{self, IpcError, IpcSettings};
 use super::Stop;
 use crate::config::Config;
 use crate::eval::metrics::{percentile, sorted_finite};
+use crate::flightlog::{transition_text, Event, Level, Recorder};
 use crate::tracker::sensors::{Sample, SensorRings};
-use crate::tracker::{FrameCounts, FrameStatus, FrameStep, TrackerError, Transition};
+use crate::tracker::{FrameCounts, FrameStatus, FrameStep, TrackerError};
 use iceoryx2::prelude::*;
 use opencv::core::Mat;
 use serde::Serialize;
@@ -16,7 +17,7 @@ use std::time::Duration;
 use vouch_hal::clock::Clock;
 use vouch_hal::payload::{
     service, AltitudeSample, AltitudeSource, AttitudeSample, FrameHeader, Health, PoseSample,
-    VelocitySample, ROLE_ESTIMATOR,
+    VelocitySample,
 };
 
 /// What the estimator role did.
@@ -63,6 +64,7 @@ pub struct EstimatorCore {
     rings: SensorRings,
     rep: EstimatorReport,
     step_ms: Vec<f32>,
+    recorder: Option<Recorder>,
 }
 
 impl EstimatorCore {
@@ -72,6 +74,7 @@ impl EstimatorCore {
             rings: SensorRings::default(),
             rep: EstimatorReport::default(),
             step_ms: Vec::with_capacity(STEP_KEEP),
+            recorder: None,
         }
     }
 
@@ -108,10 +111,24 @@ impl EstimatorCore {
         });
     }
 
-    /// No frame within the camera timeout.
-    pub fn on_camera_timeout(&mut self, timeout_ms: u64) {
+    /// No frame within the camera timeout, at companion time `now_us`. Before the first frame
+    /// the camera is starting, not stalled: nothing is flagged or logged.
+    pub fn on_camera_timeout(&mut self, now_us: u64, timeout_ms: u64) {
+        if self.step.counts().frames == 0 {
+            return;
+        }
         if self.step.on_camera_timeout() {
             tracing::warn!("estimator: no frame for {timeout_ms} ms: camera stalled");
+            if let Some(rec) = &self.recorder {
+                rec.log(
+                    now_us,
+                    Level::Warning,
+                    format!("no frame for {timeout_ms} ms: camera stalled"),
+                );
+            }
+        }
+        if let Some(rec) = &self.recorder {
+            rec.event(now_us, Event::CameraTimeout);
         }
     }
 
@@ -150,19 +167,17 @@ impl EstimatorCore {
         let r = self
             .step
             .on_frame(now_us, hd.seq, hd.capture_time_us, &img, &self.rings)?;
-        match r.transition {
-            Some(Transition::SensorStale(s)) => {
-                tracing::warn!(
-                    "estimator: {} stale at frame {}: no pose",
-                    s.as_str(),
-                    hd.seq
-                )
+        if let Some((level, text)) = r.transition.map(|t| transition_text(&t, hd.seq)) {
+            match level {
+                Level::Info => tracing::info!("estimator: {text}"),
+                _ => tracing::warn!("estimator: {text}"),
             }
-            Some(Transition::TrackingLost(why)) => {
-                tracing::warn!("estimator: no estimate: {}", why.as_str())
+        }
+        if let Some(rec) = &self.recorder {
+            rec.frame(now_us, hd.seq, hd.capture_time_us, &img, &self.rings, &r);
+            if let Some((level, text)) = r.transition.map(|t| transition_text(&t, hd.seq)) {
+                rec.log(hd.capture_time_us, level, text);
             }
-            Some(Transition::Tracking) => tracing::info!("estimator: tracking again"),
-            None => {}
         }
         if r.status == FrameStatus::Updated {
             self.rep.reset_counter = r.reset_counter;
@@ -191,21 +206,17 @@ impl EstimatorCore {
 
     /// The role's health now.
     pub fn health(&self) -> Health {
-        let c = self.step.counts();
-        Health {
-            role: ROLE_ESTIMATOR,
-            flags: self.step.flags(),
-            frames: c.frames,
-            poses: c.poses,
-            no_estimate: c.no_estimate,
-            stale_attitude: c.stale_attitude,
-            stale_altitude: c.stale_altitude,
-            camera_timeouts: c.camera_stalls,
-            dropped: c.dropped,
-            reset_counter: u64::from(self.rep.reset_counter),
-            reason: self.step.reason().map_or(0, |r| r.code()),
-            ..Health::default()
-        }
+        self.step.health(self.rep.reset_counter)
+    }
+
+    /// Records every frame, its sensors, pose and state changes to a flight log from now on.
+    pub fn record_to(&mut self, rec: Recorder) {
+        self.recorder = Some(rec);
+    }
+
+    /// The flight log's handle, if recording.
+    pub fn recorder(&self) -> Option<&Recorder> {
+        self.recorder.as_ref()
     }
 
     /// The report of the run so far.
@@ -233,6 +244,7 @@ pub fn run(
     cfg: &Config,
     stop: &Stop,
     clock: &dyn Clock,
+    recorder: Option<Recorder>,
 ) -> Result<EstimatorReport, EstimatorError> {
     let node = ipc_settings.node("vouch-estimator")?;
     let frames = ipc::frames(&node)?
@@ -272,6 +284,9 @@ pub fn run(
         ))
         .map_err(|e| ipc::err("waitset interval", e))?;
     let mut core = EstimatorCore::new(cfg);
+    if let Some(r) = recorder {
+        core.record_to(r);
+    }
     let failure: std::cell::RefCell<Option<EstimatorError>> = std::cell::RefCell::new(None);
     tracing::info!("estimator: waiting for frames on {}", service::FRAMES);
 
@@ -286,7 +301,7 @@ pub fn run(
             core.on_velocity(s.payload());
         }
         if id.has_missed_deadline(&frame_guard) {
-            core.on_camera_timeout(timeout_ms);
+            core.on_camera_timeout(clock.now_us(), timeout_ms);
         }
         if id.has_event_from(&frame_guard) {
             // the wake-up itself is the information; its count is not needed
@@ -317,7 +332,11 @@ pub fn run(
             }
         }
         // every wake-up (frame, deadline or the health interval) ticks the health publisher
-        health.tick(clock.now_us(), &core.health());
+        if let Some(h) = health.tick(clock.now_us(), &core.health()) {
+            if let Some(r) = core.recorder() {
+                r.health(&h);
+            }
+        }
         CallbackProgression::Continue
     };
     while !stop.is_set() && failure.borrow().is_none() {

@@ -222,8 +222,8 @@ impl HealthPublisher {
         })
     }
 
-    /// Publishes when due or when the flags changed.
-    pub fn tick(&mut self, now_us: u64, h: &Health) {
+    /// Publishes when due or when the flags changed; returns the sample when it was due.
+    pub fn tick(&mut self, now_us: u64, h: &Health) -> Option<Health> {
         if now_us >= self.next_us || h.flags != self.last_flags {
             self.next_us = now_us.saturating_add(self.period_us);
             self.last_flags = h.flags;
@@ -235,7 +235,9 @@ impl HealthPublisher {
                     tracing::warn!("health: cannot publish: {e:?}");
                 }
             }
+            return Some(s);
         }
+        None
     }
 }
 

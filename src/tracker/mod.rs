@@ -286,6 +286,26 @@ impl FrameStep {
         self.reason
     }
 
+    /// The estimator's health sample (time left 0 for the caller to stamp), with the reset
+    /// counter of the last pose.
+    pub fn health(&self, reset_counter: u32) -> vouch_hal::payload::Health {
+        let c = self.counts;
+        vouch_hal::payload::Health {
+            role: vouch_hal::payload::ROLE_ESTIMATOR,
+            flags: self.flags,
+            frames: c.frames,
+            poses: c.poses,
+            no_estimate: c.no_estimate,
+            stale_attitude: c.stale_attitude,
+            stale_altitude: c.stale_altitude,
+            camera_timeouts: c.camera_stalls,
+            dropped: c.dropped,
+            reset_counter: u64::from(reset_counter),
+            reason: self.reason.map_or(0, |r| r.code()),
+            ..vouch_hal::payload::Health::default()
+        }
+    }
+
     /// A new VO segment starting at `start_ne_m` (reset_counter + 1 once a tracker runs).
     pub fn restart(&mut self, start_ne_m: Vector2<f64>) {
         self.start_ne_m = start_ne_m;

@@ -1,0 +1,234 @@
+//! Reading a flight log back (`vouch replay --mcap`): the configuration, the frames with the
+//! sensors aligned to them and their images, the chain events, and the poses the run sent.
+
+use super::{
+    Event, FlightLogError, TOPIC_ATTITUDE, TOPIC_CAMERA, TOPIC_CONFIG, TOPIC_EVENT, TOPIC_POSE,
+};
+use crate::core::Attitude;
+use crate::tracker::sensors::{SensorSource, Unavailable};
+use base64::Engine;
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// The largest flight log read, bytes (it is read into memory).
+pub const MAX_LOG_BYTES: u64 = 8 << 30;
+
+/// The sensor values a frame's step read, as recorded.
+#[derive(Clone, Copy, Debug)]
+pub struct RecordedSensors {
+    pub attitude: Result<Attitude, Unavailable>,
+    pub height_m: Result<f64, Unavailable>,
+    pub velocity_ne_m_s: Option<[f64; 2]>,
+}
+
+impl SensorSource for RecordedSensors {
+    fn attitude_at(&self, _t_us: u64) -> Result<Attitude, Unavailable> {
+        self.attitude
+    }
+    fn height_at(&self, _t_us: u64) -> Result<f64, Unavailable> {
+        self.height_m
+    }
+    fn velocity_at(&self, _t_us: u64) -> Option<[f64; 2]> {
+        self.velocity_ne_m_s
+    }
+}
+
+/// One recorded frame.
+#[derive(Clone, Debug)]
+pub struct RecordedFrame {
+    pub now_us: u64,
+    pub seq: u64,
+    pub capture_time_us: u64,
+    pub sensors: RecordedSensors,
+    /// The encoded image (PNG or JPEG), when it was recorded.
+    pub image: Option<Vec<u8>>,
+}
+
+/// A pose the run sent.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RecordedPose {
+    pub seq: u64,
+    pub position_ned_m: [f64; 3],
+    /// Variances of north and east, m².
+    pub var_ne_m2: [f64; 2],
+}
+
+/// What replay needs, in the file's order.
+#[derive(Clone, Debug)]
+pub enum Item {
+    Event(u64, Event),
+    Frame(RecordedFrame),
+}
+
+/// A flight log as read.
+#[derive(Debug, Default)]
+pub struct Recording {
+    pub config_toml: Option<String>,
+    pub items: Vec<Item>,
+    pub poses: BTreeMap<u64, RecordedPose>,
+    /// Messages per topic.
+    pub messages: BTreeMap<String, u64>,
+    /// Messages of vouch's topics that did not parse (skipped, counted).
+    pub bad_messages: u64,
+    /// Why reading stopped before the end (a file cut by a power loss, a corrupt record): what
+    /// came before is kept.
+    pub truncated: Option<String>,
+}
+
+fn f64_at(v: &Value, k: &str) -> Option<f64> {
+    v.get(k).and_then(Value::as_f64).filter(|x| x.is_finite())
+}
+
+fn unavailable(v: &Value, k: &str) -> Unavailable {
+    match v.get(k).and_then(Value::as_str) {
+        Some("stale") => Unavailable::Stale,
+        _ => Unavailable::NoData,
+    }
+}
+
+fn frame_of(v: &Value) -> Option<RecordedFrame> {
+    let attitude = match v.get("attitude").filter(|a| !a.is_null()) {
+        Some(a) => Ok(Attitude {
+            roll_rad: f64_at(a, "roll_rad")?,
+            pitch_rad: f64_at(a, "pitch_rad")?,
+            yaw_rad: f64_at(a, "yaw_rad")?,
+        }),
+        None => Err(unavailable(v, "attitude_unavailable")),
+    };
+    let height_m = match f64_at(v, "height_m") {
+        Some(h) => Ok(h),
+        None => Err(unavailable(v, "height_unavailable")),
+    };
+    let velocity_ne_m_s = v
+        .get("velocity_ne_m_s")
+        .and_then(Value::as_array)
+        .and_then(|a| Some([a.first()?.as_f64()?, a.get(1)?.as_f64()?]));
+    Some(RecordedFrame {
+        now_us: v.get("now_us")?.as_u64()?,
+        seq: v.get("seq")?.as_u64()?,
+        capture_time_us: v.get("capture_time_us")?.as_u64()?,
+        sensors: RecordedSensors {
+            attitude,
+            height_m,
+            velocity_ne_m_s,
+        },
+        image: None,
+    })
+}
+
+fn event_of(v: &Value) -> Option<(u64, Event)> {
+    let t = v.get("t_us")?.as_u64()?;
+    let e = match v.get("kind")?.as_str()? {
+        "restart" => {
+            let s = v.get("start_ne_m")?.as_array()?;
+            Event::Restart {
+                start_ne_m: [s.first()?.as_f64()?, s.get(1)?.as_f64()?],
+            }
+        }
+        "interrupt" => Event::Interrupt,
+        "camera_timeout" => Event::CameraTimeout,
+        _ => return None,
+    };
+    Some((t, e))
+}
+
+fn pose_of(v: &Value) -> Option<RecordedPose> {
+    let p = v.get("pose")?.get("position")?;
+    let c = v.get("covariance")?.as_array()?;
+    Some(RecordedPose {
+        seq: v.get("seq")?.as_u64()?,
+        position_ned_m: [f64_at(p, "x")?, f64_at(p, "y")?, f64_at(p, "z")?],
+        var_ne_m2: [c.first()?.as_f64()?, c.get(7)?.as_f64()?],
+    })
+}
+
+/// Reads a flight log written by vouch.
+///
+/// A file that ends early or has a corrupt record is read up to there ([`Recording::truncated`]
+/// says why it stopped).
+///
+/// # Errors
+/// Missing or oversized file, not an MCAP file.
+pub fn read(path: &Path) -> Result<Recording, FlightLogError> {
+    let bad = |msg: String| FlightLogError::File {
+        path: path.to_path_buf(),
+        msg,
+    };
+    let len = std::fs::metadata(path)
+        .map_err(|e| bad(format!("cannot read: {e}")))?
+        .len();
+    if len > MAX_LOG_BYTES {
+        return Err(bad(format!(
+            "{len} bytes: the replay reads at most {MAX_LOG_BYTES}"
+        )));
+    }
+    let buf = std::fs::read(path).map_err(|e| bad(format!("cannot read: {e}")))?;
+    if !buf.starts_with(b"\x89MCAP0\r\n") {
+        return Err(bad("not an MCAP file (no MCAP magic at the start)".into()));
+    }
+    let stream = mcap::MessageStream::new(&buf).map_err(|e| bad(e.to_string()))?;
+    let mut rec = Recording::default();
+    // frames by sequence number, for their images (which follow them)
+    let mut frame_index: BTreeMap<u64, usize> = BTreeMap::new();
+    for m in stream {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                rec.truncated = Some(e.to_string());
+                break;
+            }
+        };
+        let topic = m.channel.topic.as_str();
+        *rec.messages.entry(topic.to_string()).or_default() += 1;
+        if !topic.starts_with("/vouch/") {
+            continue;
+        }
+        let Ok(v) = serde_json::from_slice::<Value>(&m.data) else {
+            rec.bad_messages += 1;
+            continue;
+        };
+        let ok = match topic {
+            TOPIC_CONFIG => v
+                .get("toml")
+                .and_then(Value::as_str)
+                .map(|s| rec.config_toml = Some(s.to_string()))
+                .is_some(),
+            TOPIC_ATTITUDE => frame_of(&v)
+                .map(|f| {
+                    frame_index.insert(f.seq, rec.items.len());
+                    rec.items.push(Item::Frame(f));
+                })
+                .is_some(),
+            TOPIC_CAMERA => {
+                let seq = v.get("seq").and_then(Value::as_u64);
+                let data = v
+                    .get("data")
+                    .and_then(Value::as_str)
+                    .and_then(|d| base64::engine::general_purpose::STANDARD.decode(d).ok());
+                match (seq.and_then(|s| frame_index.get(&s)), data) {
+                    (Some(&i), Some(d)) => {
+                        if let Some(Item::Frame(f)) = rec.items.get_mut(i) {
+                            f.image = Some(d);
+                        }
+                        true
+                    }
+                    _ => false,
+                }
+            }
+            TOPIC_EVENT => event_of(&v)
+                .map(|(t, e)| rec.items.push(Item::Event(t, e)))
+                .is_some(),
+            TOPIC_POSE => pose_of(&v)
+                .map(|p| {
+                    rec.poses.insert(p.seq, p);
+                })
+                .is_some(),
+            _ => true,
+        };
+        if !ok {
+            rec.bad_messages += 1;
+        }
+    }
+    Ok(rec)
+}
