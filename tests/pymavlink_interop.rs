@@ -87,11 +87,13 @@ fn pymavlink_decodes_everything_vouch_sends() {
         env!("CARGO_MANIFEST_DIR"),
         "/tests/peers/pymavlink_decode.py"
     );
-    let out = std::process::Command::new("python3")
-        .arg(script)
-        .arg(&f)
-        .output()
-        .expect("python3");
+    let out = std::process::Command::new(
+        std::env::var("VOUCH_PYTHON").unwrap_or_else(|_| "python3".into()),
+    )
+    .arg(script)
+    .arg(&f)
+    .output()
+    .expect("python3");
     assert!(
         out.status.success(),
         "pymavlink failed (install it: pip install 'pymavlink<3'): {}",
