@@ -67,7 +67,8 @@ pub struct CompanionConfig {
     /// `tcpout:HOST:PORT`, `tlog:FILE[@fast]`, or `sim` (the simulated autopilot, over UDP
     /// loopback).
     pub link: String,
-    /// Camera: `v4l2:/dev/video0[@WxH]`, `video:FILE[@FPS]`, `images:DIR[@FPS]`, `sim`.
+    /// Camera: `v4l2:/dev/video0[@WxH][,exposure=MS][,gain=G]`, `rtsp://HOST[:PORT]/PATH`,
+    /// `gst:PIPELINE`, `video:FILE[@FPS]`, `images:DIR[@FPS]`, `sim`.
     pub camera: String,
     /// "odometry" (ODOMETRY 331) or "vision_position_estimate" (102).
     pub output: PoseOutput,

@@ -37,18 +37,45 @@ pub trait FrameSource: Send {
     fn next_into(&mut self, dst: &mut [MaybeUninit<u8>]) -> HalResult<FrameMeta>;
 }
 
+/// Fixed exposure and gain for a V4L2 camera (auto exposure moves the image's brightness between
+/// the frames of a pair, which costs VO matches): `None` leaves the driver's setting.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct V4l2Controls {
+    /// Manual exposure time, ms (V4L2 counts it in 100 µs units).
+    pub exposure_ms: Option<f64>,
+    /// Manual analogue gain, in the driver's units (auto gain is turned off).
+    pub gain: Option<i64>,
+}
+
+/// V4L2 control ids (linux/v4l2-controls.h).
+mod cid {
+    pub const AUTOGAIN: u32 = 0x0098_0912;
+    pub const GAIN: u32 = 0x0098_0913;
+    pub const EXPOSURE_AUTO: u32 = 0x009a_0901;
+    pub const EXPOSURE_ABSOLUTE: u32 = 0x009a_0902;
+    /// `V4L2_EXPOSURE_MANUAL`.
+    pub const EXPOSURE_MANUAL: i64 = 1;
+}
+
 /// A parsed camera string (DESIGN.md "Command line").
 #[derive(Clone, Debug, PartialEq)]
 pub enum CameraSpec {
-    /// `v4l2:/dev/video0[@WxH]`.
+    /// `v4l2:/dev/video0[@WxH][,exposure=MS][,gain=G]`.
     V4l2 {
         device: PathBuf,
         size: Option<(u32, u32)>,
+        controls: V4l2Controls,
     },
     /// `video:FILE[@FPS]` (FPS defaults to the file's own).
     Video { path: PathBuf, fps: Option<f64> },
     /// `images:DIR[@FPS]` (default 10 fps).
     Images { dir: PathBuf, fps: f64 },
+    /// `rtsp://HOST[:PORT]/PATH` (or `rtsp:rtsp://…`): an RTSP camera (IP cameras, BlueOS),
+    /// decoded by OpenCV's FFmpeg back end.
+    Rtsp { url: String },
+    /// `gst:PIPELINE`: a GStreamer pipeline through OpenCV's GStreamer back end (ending in
+    /// `appsink`; one is appended when it does not).
+    Gst { pipeline: String },
     /// `sim`: the simulated world's camera.
     Sim,
 }
@@ -63,12 +90,31 @@ impl CameraSpec {
             HalError::new(
                 ErrorKind::Config,
                 format!(
-                    "camera '{s}': {why} (forms: v4l2:/dev/video0[@WxH], video:FILE[@FPS], images:DIR[@FPS], sim)"
+                    "camera '{s}': {why} (forms: v4l2:/dev/video0[@WxH], video:FILE[@FPS], images:DIR[@FPS], rtsp://HOST/PATH, gst:PIPELINE, sim)"
                 ),
             )
         };
         if s == "sim" {
             return Ok(Self::Sim);
+        }
+        // URLs and pipelines keep their ':' and '@' (user:password@host, caps)
+        let url = s
+            .strip_prefix("rtsp:")
+            .filter(|u| u.starts_with("rtsp"))
+            .unwrap_or(s);
+        if url.starts_with("rtsp://") || url.starts_with("rtsps://") {
+            if url.len() <= "rtsp://".len() + 1 {
+                return Err(bad("no host in the RTSP URL"));
+            }
+            return Ok(Self::Rtsp { url: url.into() });
+        }
+        if let Some(p) = s.strip_prefix("gst:") {
+            if p.trim().is_empty() {
+                return Err(bad("empty GStreamer pipeline"));
+            }
+            return Ok(Self::Gst {
+                pipeline: p.trim().into(),
+            });
         }
         let (scheme, rest) = s.split_once(':').ok_or_else(|| bad("no scheme"))?;
         let (path, suffix) = match rest.rsplit_once('@') {
@@ -86,21 +132,40 @@ impl CameraSpec {
         };
         match scheme {
             "v4l2" => {
-                let size = match suffix {
-                    None => None,
-                    Some(x) => {
-                        let (w, h) = x
-                            .split_once('x')
-                            .ok_or_else(|| bad(&format!("size '{x}' is not WxH")))?;
-                        Some((
+                let (mut size, mut controls) = (None, V4l2Controls::default());
+                for x in suffix.iter().flat_map(|x| x.split(',')) {
+                    if let Some(v) = x.strip_prefix("exposure=") {
+                        controls.exposure_ms = Some(
+                            v.parse::<f64>()
+                                .ok()
+                                .filter(|e| e.is_finite() && *e > 0.0 && *e <= 10_000.0)
+                                .ok_or_else(|| {
+                                    bad(&format!("exposure '{v}' is not a time in (0, 10000] ms"))
+                                })?,
+                        );
+                    } else if let Some(v) = x.strip_prefix("gain=") {
+                        controls.gain = Some(
+                            v.parse::<i64>()
+                                .ok()
+                                .filter(|g| (0..=1_000_000).contains(g))
+                                .ok_or_else(|| {
+                                    bad(&format!("gain '{v}' is not a whole number ≥ 0"))
+                                })?,
+                        );
+                    } else {
+                        let (w, h) = x.split_once('x').ok_or_else(|| {
+                            bad(&format!("'{x}' is not WxH, exposure=MS or gain=G"))
+                        })?;
+                        size = Some((
                             w.parse().map_err(|_| bad("width is not a number"))?,
                             h.parse().map_err(|_| bad("height is not a number"))?,
-                        ))
+                        ));
                     }
-                };
+                }
                 Ok(Self::V4l2 {
                     device: path.into(),
                     size,
+                    controls,
                 })
             }
             "video" => Ok(Self::Video {
@@ -122,9 +187,15 @@ impl CameraSpec {
 /// Missing device/file/folder, unsupported format, or `sim` (opened by the simulator).
 pub fn open(spec: &CameraSpec) -> HalResult<Box<dyn FrameSource>> {
     Ok(match spec {
-        CameraSpec::V4l2 { device, size } => Box::new(V4l2Camera::open(device, *size)?),
+        CameraSpec::V4l2 {
+            device,
+            size,
+            controls,
+        } => Box::new(V4l2Camera::open_with(device, *size, *controls)?),
         CameraSpec::Video { path, fps } => Box::new(VideoFile::open(path, *fps)?),
         CameraSpec::Images { dir, fps } => Box::new(ImageFolder::open(dir, *fps)?),
+        CameraSpec::Rtsp { url } => Box::new(StreamCamera::open_rtsp(url)?),
+        CameraSpec::Gst { pipeline } => Box::new(StreamCamera::open_gst(pipeline)?),
         CameraSpec::Sim => {
             return Err(HalError::new(
                 ErrorKind::Unsupported,
@@ -411,6 +482,189 @@ impl FrameSource for VideoFile {
     }
 }
 
+/// How long opening a network stream may take, ms.
+pub const STREAM_OPEN_TIMEOUT_MS: i32 = 5000;
+/// How long a live stream may deliver nothing before the read fails (and the camera role
+/// reopens it), ms.
+pub const STREAM_READ_TIMEOUT_MS: i32 = 2000;
+/// A source clock further than this from the companion's arrival times is re-anchored, µs.
+const STREAM_CLOCK_SLACK_US: u64 = 500_000;
+
+/// A live stream through OpenCV's videoio: RTSP (FFmpeg back end) or a GStreamer pipeline.
+///
+/// Capture times: the stream's own presentation times (`CAP_PROP_POS_MSEC`) anchored to the
+/// companion clock at the first frame (its arrival), so network jitter does not reach the
+/// estimator; re-anchored when they drift more than 0.5 s from arrival (a source restart), and
+/// kept strictly increasing. The first frame's transport latency is not known and not removed:
+/// RTSP/H.264 adds about 100–300 ms (the decoder's buffer), a raw GStreamer source about a frame.
+pub struct StreamCamera {
+    cap: opencv::videoio::VideoCapture,
+    name: String,
+    size: (u32, u32),
+    seq: u64,
+    frame: Mat,
+    /// The first frame, read at open to learn the size.
+    pending: bool,
+    /// A finite pipeline (a test source with num-buffers) ends; a network stream that stops is
+    /// a lost connection.
+    finite: bool,
+    ended: bool,
+    anchor: Option<(u64, f64)>,
+    last_us: u64,
+}
+
+impl StreamCamera {
+    /// Opens an RTSP URL (FFmpeg back end, with open and read timeouts).
+    ///
+    /// # Errors
+    /// The stream does not open within [`STREAM_OPEN_TIMEOUT_MS`], or delivers no frame.
+    pub fn open_rtsp(url: &str) -> HalResult<Self> {
+        use opencv::videoio::{CAP_FFMPEG, CAP_PROP_OPEN_TIMEOUT_MSEC, CAP_PROP_READ_TIMEOUT_MSEC};
+        let params = opencv::core::Vector::<i32>::from_slice(&[
+            CAP_PROP_OPEN_TIMEOUT_MSEC,
+            STREAM_OPEN_TIMEOUT_MS,
+            CAP_PROP_READ_TIMEOUT_MSEC,
+            STREAM_READ_TIMEOUT_MS,
+        ]);
+        let cap = opencv::videoio::VideoCapture::from_file_with_params(url, CAP_FFMPEG, &params)
+            .map_err(|e| cv(url, e))?;
+        Self::start(cap, url.to_string(), false, "RTSP (FFmpeg)")
+    }
+
+    /// Opens a GStreamer pipeline; `appsink` is appended (after a conversion to gray) when the
+    /// pipeline has none.
+    ///
+    /// # Errors
+    /// GStreamer cannot build or start the pipeline, or it delivers no frame.
+    pub fn open_gst(pipeline: &str) -> HalResult<Self> {
+        let p = if pipeline.contains("appsink") {
+            pipeline.to_string()
+        } else {
+            format!("{pipeline} ! videoconvert ! video/x-raw,format=GRAY8 ! appsink drop=true max-buffers=2")
+        };
+        let cap = opencv::videoio::VideoCapture::from_file(&p, opencv::videoio::CAP_GSTREAMER)
+            .map_err(|e| cv(&p, e))?;
+        let finite = p.contains("num-buffers");
+        Self::start(cap, p, finite, "GStreamer")
+    }
+
+    fn start(
+        cap: opencv::videoio::VideoCapture,
+        name: String,
+        finite: bool,
+        backend: &str,
+    ) -> HalResult<Self> {
+        if !cap.is_opened().unwrap_or(false) {
+            return Err(HalError::new(
+                ErrorKind::Unsupported,
+                format!("{name}: OpenCV's {backend} back end cannot open it (is the source up? `vouch doctor` does not check cameras; try gst-launch-1.0 / ffprobe on it)"),
+            ));
+        }
+        let mut me = Self {
+            cap,
+            name,
+            size: (0, 0),
+            seq: 0,
+            frame: Mat::default(),
+            pending: false,
+            finite,
+            ended: false,
+            anchor: None,
+            last_us: 0,
+        };
+        let ok = me.cap.read(&mut me.frame).map_err(|e| cv(&me.name, e))?;
+        if !ok || me.frame.empty() {
+            return Err(HalError::new(
+                ErrorKind::Disconnected,
+                format!("{}: opened, but no frame arrived", me.name),
+            ));
+        }
+        let (w, h) = (me.frame.cols(), me.frame.rows());
+        if !(w >= 1 && h >= 1 && (w as u64) * (h as u64) <= crate::image::MAX_IMAGE_PIXELS) {
+            return Err(HalError::new(
+                ErrorKind::InvalidData,
+                format!("{}: {w}×{h} px frames", me.name),
+            ));
+        }
+        me.size = (w as u32, h as u32);
+        me.pending = true;
+        Ok(me)
+    }
+
+    /// The companion-clock capture time of the frame just read, arrived at `now_us`.
+    fn capture_time(&mut self, now_us: u64) -> u64 {
+        let pts_ms = self
+            .cap
+            .get(opencv::videoio::CAP_PROP_POS_MSEC)
+            .ok()
+            .filter(|v| v.is_finite() && *v >= 0.0);
+        let t = match (pts_ms, self.anchor) {
+            (Some(p), Some((a_us, a_ms))) if p >= a_ms => {
+                let t = a_us + ((p - a_ms) * 1e3) as u64;
+                if t > now_us || now_us - t > STREAM_CLOCK_SLACK_US {
+                    self.anchor = Some((now_us, p));
+                    now_us
+                } else {
+                    t
+                }
+            }
+            (Some(p), _) => {
+                self.anchor = Some((now_us, p));
+                now_us
+            }
+            (None, _) => now_us,
+        };
+        let t = t.max(self.last_us + 1);
+        self.last_us = t;
+        t
+    }
+}
+
+impl FrameSource for StreamCamera {
+    fn size(&self) -> (u32, u32) {
+        self.size
+    }
+    fn next_into(&mut self, dst: &mut [MaybeUninit<u8>]) -> HalResult<FrameMeta> {
+        if self.ended {
+            return Err(HalError::new(
+                ErrorKind::EndOfStream,
+                format!("{}: ended", self.name),
+            ));
+        }
+        if !self.pending {
+            let ok = self
+                .cap
+                .read(&mut self.frame)
+                .map_err(|e| cv(&self.name, e))?;
+            if !ok || self.frame.empty() {
+                if self.finite {
+                    self.ended = true;
+                    return Err(HalError::new(
+                        ErrorKind::EndOfStream,
+                        format!("{}: end of stream", self.name),
+                    ));
+                }
+                return Err(HalError::new(
+                    ErrorKind::Disconnected,
+                    format!(
+                        "{}: no frame for {STREAM_READ_TIMEOUT_MS} ms or the stream closed",
+                        self.name
+                    ),
+                ));
+            }
+        }
+        self.pending = false;
+        let t = self.capture_time(monotonic_us());
+        let seq = self.seq;
+        self.seq += 1;
+        gray_into(&self.frame, dst, self.size.0, self.size.1, &self.name)?;
+        Ok(FrameMeta {
+            capture_time_us: t,
+            seq,
+        })
+    }
+}
+
 /// Pixel formats the V4L2 back end converts to gray.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum PixFmt {
@@ -435,9 +689,48 @@ impl V4l2Camera {
     /// # Errors
     /// Missing device, permission (video group), busy, or no format this back end converts.
     pub fn open(device: &Path, size: Option<(u32, u32)>) -> HalResult<Self> {
+        Self::open_with(device, size, V4l2Controls::default())
+    }
+
+    /// [`Self::open`], then fixes exposure and gain as `controls` says (auto exposure / auto
+    /// gain off first).
+    ///
+    /// # Errors
+    /// As [`Self::open`]; a control the driver refuses is an error naming it (a camera without
+    /// manual exposure says so instead of running on auto unnoticed).
+    pub fn open_with(
+        device: &Path,
+        size: Option<(u32, u32)>,
+        controls: V4l2Controls,
+    ) -> HalResult<Self> {
         use v4l::video::Capture;
         let name = device.display().to_string();
         let dev = v4l::Device::with_path(device).map_err(|e| HalError::io(&name, &e))?;
+        let set = |id: u32, v: i64, what: &str| {
+            dev.set_control(v4l::control::Control {
+                id,
+                value: v4l::control::Value::Integer(v),
+            })
+            .map_err(|e| {
+                HalError::new(
+                    ErrorKind::Unsupported,
+                    format!("{name}: cannot set {what} ({e}); `v4l2-ctl -d {name} --list-ctrls` shows what it offers"),
+                )
+            })
+        };
+        if let Some(ms) = controls.exposure_ms {
+            set(cid::EXPOSURE_AUTO, cid::EXPOSURE_MANUAL, "manual exposure")?;
+            set(
+                cid::EXPOSURE_ABSOLUTE,
+                (ms * 10.0).round().max(1.0) as i64,
+                "exposure_time_absolute",
+            )?;
+        }
+        if let Some(g) = controls.gain {
+            // not every driver has an auto-gain switch; the gain itself must take
+            let _ = set(cid::AUTOGAIN, 0, "autogain");
+            set(cid::GAIN, g, "gain")?;
+        }
         let mut fmt = dev.format().map_err(|e| HalError::io(&name, &e))?;
         if let Some((w, h)) = size {
             fmt.width = w;
@@ -552,7 +845,37 @@ mod tests {
             CameraSpec::parse("v4l2:/dev/video0@1280x720").unwrap(),
             CameraSpec::V4l2 {
                 device: "/dev/video0".into(),
-                size: Some((1280, 720))
+                size: Some((1280, 720)),
+                controls: V4l2Controls::default(),
+            }
+        );
+        assert_eq!(
+            CameraSpec::parse("v4l2:/dev/video2@640x480,exposure=2.5,gain=16").unwrap(),
+            CameraSpec::V4l2 {
+                device: "/dev/video2".into(),
+                size: Some((640, 480)),
+                controls: V4l2Controls {
+                    exposure_ms: Some(2.5),
+                    gain: Some(16)
+                },
+            }
+        );
+        assert_eq!(
+            CameraSpec::parse("rtsp://192.168.2.2:8554/video_stream__dev_video2").unwrap(),
+            CameraSpec::Rtsp {
+                url: "rtsp://192.168.2.2:8554/video_stream__dev_video2".into()
+            }
+        );
+        assert_eq!(
+            CameraSpec::parse("rtsp:rtsp://user:pw@cam/h264").unwrap(),
+            CameraSpec::Rtsp {
+                url: "rtsp://user:pw@cam/h264".into()
+            }
+        );
+        assert_eq!(
+            CameraSpec::parse("gst:libcamerasrc ! video/x-raw,width=1280,height=720").unwrap(),
+            CameraSpec::Gst {
+                pipeline: "libcamerasrc ! video/x-raw,width=1280,height=720".into()
             }
         );
         assert_eq!(
@@ -570,6 +893,10 @@ mod tests {
             "images:",
             "images:d@-1",
             "v4l2:/dev/video0@12",
+            "v4l2:/dev/video0@exposure=-1",
+            "v4l2:/dev/video0@gain=x",
+            "gst:",
+            "rtsp://",
         ] {
             let e = CameraSpec::parse(bad).unwrap_err();
             assert_eq!(e.kind(), ErrorKind::Config, "{bad}");

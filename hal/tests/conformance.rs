@@ -265,3 +265,112 @@ fn dronecan_range_on_a_live_vcan_interface() {
         .status();
     assert_eq!(got.map(|g| g.range_m), Some(23.5));
 }
+
+/// Whether CI asked for every test peer (`.ci/run` sets VOUCH_REQUIRE_PEERS=1): then a missing
+/// peer fails the test instead of skipping it.
+fn peers_required() -> bool {
+    std::env::var("VOUCH_REQUIRE_PEERS").is_ok_and(|v| v == "1")
+}
+
+fn gst_has(element: &str) -> bool {
+    std::process::Command::new("gst-inspect-1.0")
+        .arg(element)
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+#[test]
+fn gstreamer_pipeline_source() {
+    if !gst_has("videotestsrc") {
+        assert!(
+            !peers_required(),
+            "GStreamer's videotestsrc is missing (gstreamer1.0-plugins-base)"
+        );
+        eprintln!("skipped: no GStreamer videotestsrc (apt-get install gstreamer1.0-plugins-base gstreamer1.0-tools)");
+        return;
+    }
+    let spec = CameraSpec::parse(
+        "gst:videotestsrc num-buffers=25 pattern=ball ! video/x-raw,width=320,height=240,framerate=30/1",
+    )
+    .unwrap();
+    let mut cam = vouch_hal::camera::open(&spec).expect("gst source opens");
+    assert_eq!(cam.size(), (320, 240));
+    let n = conformance::frame_source(cam.as_mut(), 100).unwrap();
+    assert!((20..=25).contains(&n), "{n} of 25 frames before the end");
+    // a pipeline GStreamer cannot build is an error naming it, not a panic
+    let bad = CameraSpec::parse("gst:nosuchelement ! appsink").unwrap();
+    let e = vouch_hal::camera::open(&bad)
+        .err()
+        .expect("no such element");
+    assert!(e.to_string().contains("nosuchelement"), "{e}");
+}
+
+#[test]
+fn rtsp_source_from_a_local_rtsp_server() {
+    let server = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/peers/rtsp_server.py");
+    let have = std::process::Command::new("/usr/bin/python3")
+        .args(["-c", "import gi; gi.require_version('GstRtspServer', '1.0'); from gi.repository import GstRtspServer"])
+        .output()
+        .is_ok_and(|o| o.status.success())
+        && gst_has("rtpjpegpay");
+    if !have {
+        assert!(!peers_required(), "the RTSP server peer is missing (python3-gi, gir1.2-gst-rtsp-server-1.0, gstreamer1.0-plugins-good)");
+        eprintln!("skipped: no GStreamer RTSP server (apt-get install python3-gi gir1.2-gst-rtsp-server-1.0 gstreamer1.0-plugins-good)");
+        return;
+    }
+    // a free port: bind, read it, release
+    let port = TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let mut child = std::process::Command::new("/usr/bin/python3")
+        .arg(&server)
+        .arg(port.to_string())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("rtsp server");
+    let mut line = String::new();
+    {
+        use std::io::BufRead;
+        let out = child.stdout.take().unwrap();
+        std::io::BufReader::new(out).read_line(&mut line).unwrap();
+    }
+    assert!(line.starts_with("ready"), "server: {line}");
+    let url = format!("rtsp://127.0.0.1:{port}/test");
+    let spec = CameraSpec::parse(&url).unwrap();
+    assert_eq!(spec, CameraSpec::parse(&format!("rtsp:{url}")).unwrap());
+    let r = vouch_hal::camera::open(&spec);
+    let mut cam = match r {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = child.kill();
+            panic!("rtsp source: {e}");
+        }
+    };
+    assert_eq!(cam.size(), (320, 240));
+    let n = conformance::frame_source(cam.as_mut(), 20);
+    // the server going away is a lost connection (the camera role reopens), not an end
+    let _ = child.kill();
+    let _ = child.wait();
+    assert_eq!(n, Ok(20));
+    let mut buf = vec![std::mem::MaybeUninit::uninit(); 320 * 240];
+    let mut kinds = Vec::new();
+    for _ in 0..200 {
+        match cam.next_into(&mut buf) {
+            Ok(_) => continue,
+            Err(e) => {
+                kinds.push(e.kind());
+                break;
+            }
+        }
+    }
+    assert_eq!(kinds, [ErrorKind::Disconnected], "after the server stopped");
+    // nobody serving: a clear error within the open timeout
+    let t = Instant::now();
+    let e = vouch_hal::camera::open(&spec)
+        .err()
+        .expect("nothing serves");
+    assert!(t.elapsed() < Duration::from_secs(15), "{:?}", t.elapsed());
+    assert!(e.to_string().contains(&url), "{e}");
+}

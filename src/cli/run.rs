@@ -46,8 +46,8 @@ pub struct RunArgs {
     /// udpout:HOST:PORT, tcpin:HOST:PORT, tcpout:HOST:PORT, tlog:FILE[@fast], sim.
     #[arg(long)]
     pub link: Option<String>,
-    /// Camera, overriding the config: v4l2:/dev/video0[@WxH], video:FILE[@FPS],
-    /// images:DIR[@FPS], sim.
+    /// Camera, overriding the config: v4l2:/dev/video0[@WxH][,exposure=MS][,gain=G],
+    /// rtsp://HOST[:PORT]/PATH, gst:PIPELINE, video:FILE[@FPS], images:DIR[@FPS], sim.
     #[arg(long)]
     pub camera: Option<String>,
     /// Focal length in pixels at the frames' size, overriding camera.focal_px (needed by the
