@@ -6,6 +6,7 @@ use crate::eval::metrics::{percentile, sorted_finite, Consistency};
 use crate::runtime::{self, bridge, camera, estimator, ipc::IpcSettings, Stop};
 use clap::{Args, ValueEnum};
 use serde::Serialize;
+use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use vouch_hal::camera::{CameraSpec, FrameSource};
@@ -79,6 +80,11 @@ pub struct RunArgs {
     pub out: Option<PathBuf>,
     #[command(flatten)]
     pub record: super::RecordArgs,
+    /// Serve the live view (health, rates, track with 2σ ellipses, last frame) on this address,
+    /// e.g. 127.0.0.1:8080 (port 0: any free port; the address is printed). Off by default; no
+    /// authentication: 0.0.0.0:PORT opens it to the vehicle's network.
+    #[arg(long, value_name = "HOST:PORT")]
+    pub http: Option<String>,
 }
 
 /// `--focal-px/--width-px/--height-px` into the configuration, range-checked.
@@ -134,6 +140,9 @@ pub struct RunSummary {
     pub errors: Vec<String>,
     /// What kept the run from producing poses, or what the autopilot did not send.
     pub warnings: Vec<String>,
+    /// The live view (`--http`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub live: Option<runtime::live::LiveReport>,
     /// The flight log (`--record`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub record: Option<crate::flightlog::LogSummary>,
@@ -478,7 +487,29 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
         ),
     };
     let log = a.record.open(&cfg, false)?;
+    let http = match &a.http {
+        Some(addr) => {
+            let l = runtime::live::bind(addr)
+                .map_err(|e| CliError::usage(format!("--http {addr}: {e}")))?;
+            let local = l
+                .local_addr()
+                .map_err(|e| CliError::failed(e.to_string()))?;
+            if !local.ip().is_loopback() {
+                tracing::warn!(
+                    "live view on {local}: reachable from the network, without authentication"
+                );
+            }
+            eprintln!("live view: http://{local}/");
+            Some(l)
+        }
+        None => None,
+    };
+    let live_info = json!({ "link": cfg.companion.link, "camera": cfg.companion.camera });
     std::thread::scope(|sc| {
+        let live = http.map(|l| {
+            let (ipc, stop, info) = (ipc.clone(), stop.clone(), live_info.clone());
+            sc.spawn(move || runtime::live::run(&ipc, l, info, &stop))
+        });
         let est = matches!(a.role, Role::All | Role::Estimator).then(|| {
             let (ipc, cfg, stop) = (ipc.clone(), cfg.clone(), stop.clone());
             let rec = log.as_ref().and_then(|l| l.recorder());
@@ -538,6 +569,7 @@ pub fn run(a: &RunArgs) -> Result<(), CliError> {
         summary.camera_role = take(&mut errs, "camera", cam.map(|h| h.join()));
         summary.bridge_role = take(&mut errs, "bridge", br.map(|h| h.join()));
         summary.estimator_role = take(&mut errs, "estimator", est.map(|h| h.join()));
+        summary.live = take(&mut errs, "live view", live.map(|h| h.join()));
         summary.errors = errs;
         summary.warnings = warnings(&summary);
     });

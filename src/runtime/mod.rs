@@ -9,6 +9,7 @@ pub mod bridge;
 pub mod camera;
 pub mod estimator;
 pub mod ipc;
+pub mod live;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
