@@ -398,12 +398,16 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             &epochs,
             2.0,
             &format!(
-                "{} on {}: RMSE {:.3} m (SE(2)); drawn with the start anchored and the heading fitted; Z up, X right",
+                "{} on {}: RMSE {:.3} m (SE(2)); drawn with the start anchored and the heading fitted",
                 det.as_str(),
                 a.dataset.display(),
                 st.rmse_m
             ),
             "frame",
+            crate::eval::plot::TrackAxes {
+                horizontal: "X",
+                vertical: "Z",
+            },
         )
         .map_err(|e| failed(format!("{}: {e}", png.display())))?;
         rows.push(json!({

@@ -713,7 +713,7 @@ fn write_summary(spec: &RunSpec, recs: &[FlightRecord], out: &Path) -> Result<Pa
         &out.join("drift_boxplot.png"),
         &boxes,
         "drift: final error / distance [%]",
-        "drift[%]",
+        "drift [%]",
     )
     .map_err(|e| CliError::failed(e.to_string()))?;
     crate::eval::plot::curves_png(
@@ -721,7 +721,7 @@ fn write_summary(spec: &RunSpec, recs: &[FlightRecord], out: &Path) -> Result<Pa
         &curves,
         "expanded horizontal uncertainty k*sqrt(sn^2+se^2), median over flights",
         "distance flown [m]",
-        "U[m]",
+        "U = k sigma [m]",
     )
     .map_err(|e| CliError::failed(e.to_string()))?;
     Ok(sp)

@@ -159,13 +159,20 @@ pub fn run(a: &SensitivityArgs) -> Result<(), CliError> {
                 .collect()
         })
         .collect();
-    crate::eval::plot::stacked_png(
+    let halved: Vec<(String, f64)> = results
+        .iter()
+        .map(|(n, u)| (n.clone(), 100.0 * (u - u0) / u0))
+        .collect();
+    crate::eval::plot::sensitivity_png(
         &a.out.join("sensitivity.png"),
         &t,
         &names,
         &layers,
-        "cumulative variance by source (each alone), var_n + var_e",
-        "m^2",
+        &halved,
+        &format!(
+            "vouch sensitivity: {} | final U (k = {k}) {u0:.3} m",
+            base_s.mission.name
+        ),
     )
     .map_err(|e| CliError::failed(e.to_string()))?;
     let j = json!({

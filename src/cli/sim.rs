@@ -255,8 +255,15 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
         s.conditions.lighting.as_str()
     );
     let png = a.out.join("trajectory.png");
-    crate::eval::plot::trajectory_png(&png, &out.epochs, k, &title, "time since VO start [s]")
-        .map_err(|e| CliError::failed(format!("{}: {e}", png.display())))?;
+    crate::eval::plot::trajectory_png(
+        &png,
+        &out.epochs,
+        k,
+        &title,
+        "time since VO start [s]",
+        crate::eval::plot::TrackAxes::NORTH_EAST,
+    )
+    .map_err(|e| CliError::failed(format!("{}: {e}", png.display())))?;
     let t = &sum.track;
     let mut j = serde_json::to_value(&sum).map_err(|e| CliError::failed(e.to_string()))?;
     if let Some(m) = j.as_object_mut() {

@@ -5,12 +5,15 @@ use super::record::Epoch;
 use opencv::core::{Mat, Point, Scalar, Size, Vector, CV_8UC3};
 use opencv::imgcodecs;
 use opencv::imgproc::{self, LINE_AA};
+use opencv::prelude::*;
 
 const BLACK: (f64, f64, f64) = (0.0, 0.0, 0.0);
 const BLUE: (f64, f64, f64) = (200.0, 80.0, 20.0);
 const LIGHT: (f64, f64, f64) = (245.0, 215.0, 190.0);
 const GREY: (f64, f64, f64) = (200.0, 200.0, 200.0);
 const RED: (f64, f64, f64) = (40.0, 40.0, 210.0);
+/// The k·σ ellipses (BGR orange): visible on white, apart from the blue estimate.
+const ORANGE: (f64, f64, f64) = (0.0, 120.0, 240.0);
 
 fn c(v: (f64, f64, f64)) -> Scalar {
     Scalar::new(v.0, v.1, v.2, 0.0)
@@ -29,6 +32,123 @@ fn text(img: &mut Mat, s: &str, at: Point, scale: f64, colour: Scalar) -> opencv
         LINE_AA,
         false,
     )
+}
+
+/// The width and height of `s` in the plots' font at `scale`, px.
+fn text_size(s: &str, scale: f64) -> (i32, i32) {
+    let mut base = 0;
+    imgproc::get_text_size(s, imgproc::FONT_HERSHEY_SIMPLEX, scale, 1, &mut base)
+        .map_or((8 * s.len() as i32, 12), |z| (z.width, z.height))
+}
+
+/// `s` turned a quarter anticlockwise (read bottom to top), centred vertically on `centre_y`,
+/// its left edge at `x` (a y-axis label).
+fn vertical_text(img: &mut Mat, s: &str, x: i32, centre_y: i32, scale: f64) -> opencv::Result<()> {
+    let (w, h) = text_size(s, scale);
+    let (w, h) = (w + 4, h + 8);
+    let mut strip = Mat::new_size_with_default(Size::new(w, h), CV_8UC3, Scalar::all(255.0))?;
+    text(&mut strip, s, Point::new(2, h - 5), scale, c(BLACK))?;
+    let mut turned = Mat::default();
+    opencv::core::rotate(
+        &strip,
+        &mut turned,
+        opencv::core::ROTATE_90_COUNTERCLOCKWISE,
+    )?;
+    let y = (centre_y - w / 2).max(0);
+    let (iw, ih) = (img.cols(), img.rows());
+    if x < 0 || x + h > iw || y + w > ih {
+        return Ok(());
+    }
+    let mut roi = Mat::roi_mut(img, opencv::core::Rect::new(x, y, h, w))?;
+    turned.copy_to(&mut roi)
+}
+
+/// A tick label: `decimals` places, never "-0".
+fn tick_label(v: f64, decimals: usize) -> String {
+    let s = format!("{v:.decimals$}");
+    if s.trim_start_matches('-')
+        .chars()
+        .all(|ch| ch == '0' || ch == '.')
+    {
+        s.trim_start_matches('-').to_string()
+    } else {
+        s
+    }
+}
+
+/// What a legend line shows.
+#[derive(Clone, Copy)]
+enum Key {
+    Line(i32),
+    Dot,
+    Cross,
+    Fill,
+}
+
+/// A legend box in the upper left (or right with `right`) corner of `ax`.
+fn legend(
+    img: &mut Mat,
+    ax: &Axes,
+    entries: &[(&str, (f64, f64, f64), Key)],
+    right: bool,
+) -> opencv::Result<()> {
+    if entries.is_empty() {
+        return Ok(());
+    }
+    let scale = 0.42;
+    let tw = entries
+        .iter()
+        .map(|(s, _, _)| text_size(s, scale).0)
+        .max()
+        .unwrap_or(0);
+    let (bw, bh) = (tw + 46, 18 * entries.len() as i32 + 8);
+    let x = if right {
+        ax.x0 + ax.w - bw - 8
+    } else {
+        ax.x0 + 8
+    };
+    let y = ax.y0 + 8;
+    let r = opencv::core::Rect::new(x, y, bw, bh);
+    imgproc::rectangle(img, r, Scalar::all(255.0), -1, imgproc::LINE_8, 0)?;
+    imgproc::rectangle(img, r, c(GREY), 1, imgproc::LINE_8, 0)?;
+    for (i, (name, col, key)) in entries.iter().enumerate() {
+        let cy = y + 13 + 18 * i as i32;
+        let (a, b) = (Point::new(x + 8, cy), Point::new(x + 32, cy));
+        match key {
+            Key::Line(t) => imgproc::line(img, a, b, c(*col), *t, LINE_AA, 0)?,
+            Key::Dot => imgproc::circle(img, Point::new(x + 20, cy), 3, c(*col), -1, LINE_AA, 0)?,
+            Key::Cross => {
+                imgproc::line(
+                    img,
+                    Point::new(x + 16, cy - 4),
+                    Point::new(x + 24, cy + 4),
+                    c(*col),
+                    2,
+                    LINE_AA,
+                    0,
+                )?;
+                imgproc::line(
+                    img,
+                    Point::new(x + 16, cy + 4),
+                    Point::new(x + 24, cy - 4),
+                    c(*col),
+                    2,
+                    LINE_AA,
+                    0,
+                )?;
+            }
+            Key::Fill => imgproc::rectangle(
+                img,
+                opencv::core::Rect::new(x + 8, cy - 5, 24, 10),
+                c(*col),
+                -1,
+                imgproc::LINE_8,
+                0,
+            )?,
+        }
+        text(img, name, Point::new(x + 38, cy + 5), scale, c(BLACK))?;
+    }
+    Ok(())
 }
 
 /// A plotting rectangle with data limits.
@@ -108,32 +228,49 @@ impl Axes {
         Point::new(px.round() as i32, py.round() as i32)
     }
     fn frame(&self, img: &mut Mat, title: &str, xlabel: &str, ylabel: &str) -> opencv::Result<()> {
+        self.frame_ticks(img, title, xlabel, ylabel, (true, true))
+    }
+
+    /// [`Self::frame`] with the numeric ticks of the x and/or y axis left out (categories).
+    fn frame_ticks(
+        &self,
+        img: &mut Mat,
+        title: &str,
+        xlabel: &str,
+        ylabel: &str,
+        ticks: (bool, bool),
+    ) -> opencv::Result<()> {
         let font = imgproc::FONT_HERSHEY_SIMPLEX;
         for (lo, hi, vertical) in [(self.xmin, self.xmax, true), (self.ymin, self.ymax, false)] {
+            if (vertical && !ticks.0) || (!vertical && !ticks.1) {
+                continue;
+            }
             let step = nice_step(hi - lo);
             let mut v = (lo / step).ceil() * step;
             while v <= hi + 1e-9 {
+                let decimals = if step >= 1.0 {
+                    0
+                } else {
+                    (-step.log10()).ceil().clamp(1.0, 6.0) as usize
+                };
+                let txt = tick_label(v, decimals);
+                let (tw, _) = text_size(&txt, 0.38);
                 let (a, b, label_at) = if vertical {
                     let p = self.map(v, self.ymin);
                     (
                         Point::new(p.x, self.y0),
                         Point::new(p.x, self.y0 + self.h),
-                        Point::new(p.x - 12, self.y0 + self.h + 16),
+                        Point::new(p.x - tw / 2, self.y0 + self.h + 16),
                     )
                 } else {
                     let p = self.map(self.xmin, v);
                     (
                         Point::new(self.x0, p.y),
                         Point::new(self.x0 + self.w, p.y),
-                        Point::new(self.x0 - 52, p.y + 4),
+                        Point::new(self.x0 - 6 - tw, p.y + 4),
                     )
                 };
                 imgproc::line(img, a, b, c(GREY), 1, LINE_AA, 0)?;
-                let txt = if step < 1.0 {
-                    format!("{v:.2}")
-                } else {
-                    format!("{v:.0}")
-                };
                 imgproc::put_text(img, &txt, label_at, font, 0.38, c(BLACK), 1, LINE_AA, false)?;
                 v += step;
             }
@@ -147,24 +284,21 @@ impl Axes {
             0,
         )?;
         text(img, title, Point::new(self.x0, self.y0 - 8), 0.5, c(BLACK))?;
+        let (xw, _) = text_size(xlabel, 0.42);
         text(
             img,
             xlabel,
-            Point::new(self.x0 + self.w / 2 - 30, self.y0 + self.h + 34),
+            Point::new(self.x0 + self.w / 2 - xw / 2, self.y0 + self.h + 36),
             0.42,
             c(BLACK),
         )?;
-        // vertical label: write it rotated by drawing letters down the left margin
-        for (i, ch) in ylabel.chars().enumerate() {
-            text(
-                img,
-                &ch.to_string(),
-                Point::new(self.x0 - 72, self.y0 + 14 + 13 * i as i32),
-                0.4,
-                c(BLACK),
-            )?;
-        }
-        Ok(())
+        vertical_text(
+            img,
+            ylabel,
+            (self.x0 - 82).max(0),
+            self.y0 + self.h / 2,
+            0.42,
+        )
     }
     fn polyline(
         &self,
@@ -223,6 +357,22 @@ fn limits(v: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// The names of a track figure's axes: the horizontal one (the epochs' second coordinate, east on
+/// the ground) and the vertical one (the first, north).
+#[derive(Clone, Copy, Debug)]
+pub struct TrackAxes<'a> {
+    pub horizontal: &'a str,
+    pub vertical: &'a str,
+}
+
+impl TrackAxes<'static> {
+    /// North up, east right.
+    pub const NORTH_EAST: Self = Self {
+        horizontal: "east",
+        vertical: "north",
+    };
+}
+
 /// Writes the trajectory figure to `path`; the error panels' x axis is the epochs' time in
 /// seconds, labelled `time_label`.
 ///
@@ -234,6 +384,7 @@ pub fn trajectory_png(
     k: f64,
     title: &str,
     time_label: &str,
+    axes: TrackAxes,
 ) -> opencv::Result<()> {
     let mut img = Mat::new_size_with_default(Size::new(1400, 760), CV_8UC3, Scalar::all(255.0))?;
     let font = imgproc::FONT_HERSHEY_SIMPLEX;
@@ -266,18 +417,29 @@ pub fn trajectory_png(
         ),
     );
     let track = Axes::track(en, ee);
+    let (hn, vn) = (axes.horizontal, axes.vertical);
     track.frame(
         &mut img,
-        &format!("track (north up), truth black, estimate blue, {k}-sigma ellipses"),
-        "east [m]",
-        "north[m]",
+        &format!("track ({vn} up, {hn} right, equal scale)"),
+        &format!("{hn} [m]"),
+        &format!("{vn} [m]"),
     )?;
     let every = (epochs.len() / 12).max(1);
-    for e in epochs.iter().step_by(every) {
-        let cov = [e.sigma_n_m.powi(2), e.cov_ne_m2, e.sigma_e_m.powi(2)];
-        let pts = ellipse(e.est_ned_m[0], e.est_ned_m[1], cov, k);
-        track.polyline(&mut img, &pts, LIGHT, 1)?;
-    }
+    // ellipses far smaller than the track (a long straight flight) are drawn magnified, and the
+    // legend says by how much
+    let px_per_m = f64::from(track.w) / (track.xmax - track.xmin);
+    let mut major: Vec<f64> = epochs
+        .iter()
+        .step_by(every)
+        .map(|e| k * e.sigma_n_m.max(e.sigma_e_m) * px_per_m)
+        .filter(|r| r.is_finite() && *r > 0.0)
+        .collect();
+    major.sort_by(f64::total_cmp);
+    let median_px = major.get(major.len() / 2).copied().unwrap_or(0.0);
+    let magnify = [1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0]
+        .into_iter()
+        .find(|m| median_px * m >= 10.0)
+        .unwrap_or(100.0);
     let truth: Vec<(f64, f64)> = epochs
         .iter()
         .map(|e| (e.truth_ned_m[1], e.truth_ned_m[0]))
@@ -288,10 +450,30 @@ pub fn trajectory_png(
         .collect();
     track.polyline(&mut img, &truth, BLACK, 2)?;
     track.polyline(&mut img, &est, BLUE, 2)?;
+    for e in epochs.iter().step_by(every) {
+        let cov = [e.sigma_n_m.powi(2), e.cov_ne_m2, e.sigma_e_m.powi(2)];
+        let pts = ellipse(e.est_ned_m[0], e.est_ned_m[1], cov, k * magnify);
+        track.polyline(&mut img, &pts, ORANGE, 2)?;
+    }
+    let ell = if magnify > 1.0 {
+        format!("{k}-sigma ellipse, drawn x{magnify} (every {every}th epoch)")
+    } else {
+        format!("{k}-sigma ellipse (every {every}th epoch)")
+    };
+    legend(
+        &mut img,
+        &track,
+        &[
+            ("truth", BLACK, Key::Line(2)),
+            ("estimate", BLUE, Key::Line(2)),
+            (&ell, ORANGE, Key::Line(1)),
+        ],
+        false,
+    )?;
     // errors against time with bands
     let t0 = epochs[0].t_us as f64 * 1e-6;
     let t: Vec<f64> = epochs.iter().map(|e| e.t_us as f64 * 1e-6 - t0).collect();
-    for (row, (name, axis)) in [("north", 0usize), ("east", 1usize)].iter().enumerate() {
+    for (row, (name, axis)) in [(vn, 0usize), (hn, 1usize)].iter().enumerate() {
         let err: Vec<f64> = epochs
             .iter()
             .map(|e| e.est_ned_m[*axis] - e.truth_ned_m[*axis])
@@ -312,13 +494,20 @@ pub fn trajectory_png(
         ax.band(&mut img, &t, &lo, &hi)?;
         ax.frame(
             &mut img,
-            &format!("{name} error [m] and +/-{k} sigma"),
+            &format!("{name} error against time"),
             time_label,
-            "err[m]",
+            &format!("{name} error [m]"),
         )?;
         let pts: Vec<(f64, f64)> = t.iter().copied().zip(err.iter().copied()).collect();
         ax.polyline(&mut img, &pts, BLUE, 2)?;
         ax.polyline(&mut img, &[(0.0, 0.0), (ax.xmax, 0.0)], BLACK, 1)?;
+        let band = format!("+/-{k} sigma stated");
+        legend(
+            &mut img,
+            &ax,
+            &[("error", BLUE, Key::Line(2)), (&band, LIGHT, Key::Fill)],
+            true,
+        )?;
     }
     imgcodecs::imwrite(path.as_os_str(), &img, &Vector::new()).map(|_| ())
 }
@@ -367,7 +556,7 @@ pub fn box_plot_png(
         ymin,
         ymax,
     };
-    ax.frame(&mut img, title, "", ylabel)?;
+    ax.frame_ticks(&mut img, title, "", ylabel, (false, true))?;
     for (i, (name, vals)) in groups.iter().enumerate() {
         let mut v: Vec<f64> = vals.iter().copied().filter(|x| x.is_finite()).collect();
         v.sort_by(f64::total_cmp);
@@ -406,17 +595,20 @@ pub fn box_plot_png(
             }
         }
         let p = ax.map(x, ymin);
+        let (nw, _) = text_size(name, 0.4);
         text(
             &mut img,
             name,
-            Point::new(p.x - 45, p.y + 36),
+            Point::new(p.x - nw / 2, p.y + 36),
             0.4,
             c(BLACK),
         )?;
+        let count = format!("n={}", v.len());
+        let (cw, _) = text_size(&count, 0.35);
         text(
             &mut img,
-            &format!("n={}", v.len()),
-            Point::new(p.x - 20, p.y + 52),
+            &count,
+            Point::new(p.x - cw / 2, p.y + 52),
             0.35,
             c(BLACK),
         )?;
@@ -441,33 +633,34 @@ pub fn curves_png(
     let (_, ymax) = limits(series.iter().flat_map(|(_, v)| v.iter().map(|p| p.1)));
     let ax = Axes::standard(xmin.max(0.0), xmax, 0.0, ymax);
     ax.frame(&mut img, title, xlabel, ylabel)?;
+    let mut keys = Vec::new();
     for (i, (name, pts)) in series.iter().enumerate() {
         let col = PALETTE[i % PALETTE.len()];
         ax.polyline(&mut img, pts, col, 2)?;
-        text(
-            &mut img,
-            name,
-            Point::new(760, 80 + 20 * i as i32),
-            0.45,
-            c(col),
-        )?;
+        keys.push((name.as_str(), col, Key::Line(2)));
     }
+    legend(&mut img, &ax, &keys, false)?;
     imgcodecs::imwrite(path.as_os_str(), &img, &Vector::new()).map(|_| ())
 }
 
-/// Stacked areas of cumulative per-source variance against time (each layer one source).
+/// The sensitivity figure. Left: stacked areas of the cumulative per-source variance against
+/// time, each source alone per step and summed (the thesis's eq 2.16 view, which ranks the
+/// per-step noise). Right: what halving each source does to the final expanded uncertainty under
+/// the exact propagation the stated covariance uses (calibration errors add up linearly there,
+/// so they weigh more than in the left panel) — the ranking the text reports.
 ///
 /// # Errors
 /// OpenCV drawing or writing errors.
-pub fn stacked_png(
+pub fn sensitivity_png(
     path: &std::path::Path,
     t_s: &[f64],
     names: &[&str],
     layers: &[Vec<f64>],
+    halved_change_pct: &[(String, f64)],
     title: &str,
-    ylabel: &str,
 ) -> opencv::Result<()> {
-    let mut img = Mat::new_size_with_default(Size::new(1000, 560), CV_8UC3, Scalar::all(255.0))?;
+    let mut img = Mat::new_size_with_default(Size::new(1400, 600), CV_8UC3, Scalar::all(255.0))?;
+    text(&mut img, title, Point::new(20, 28), 0.6, c(BLACK))?;
     let n = t_s.len();
     let mut top = vec![0.0f64; n];
     let total_max = (0..n)
@@ -478,12 +671,17 @@ pub fn stacked_png(
                 .sum::<f64>()
         })
         .fold(0.0, f64::max);
-    let ax = Axes::standard(
-        0.0,
-        t_s.last().copied().unwrap_or(1.0).max(1e-3),
-        0.0,
-        (total_max * 1.05).max(1e-9),
-    );
+    let ax = Axes {
+        x0: 100,
+        y0: 80,
+        w: 620,
+        h: 420,
+        xmin: 0.0,
+        xmax: t_s.last().copied().unwrap_or(1.0).max(1e-3),
+        ymin: 0.0,
+        ymax: (total_max * 1.05).max(1e-9),
+    };
+    let mut keys = Vec::new();
     for (k, layer) in layers.iter().enumerate() {
         let lo = top.clone();
         for (i, v) in top.iter_mut().enumerate() {
@@ -497,15 +695,76 @@ pub fn stacked_png(
         let mut all = Vector::<Vector<Point>>::new();
         all.push(poly);
         imgproc::fill_poly(&mut img, &all, c(col), LINE_AA, 0, Point::new(0, 0))?;
+        keys.push((names.get(k).copied().unwrap_or("?"), col, Key::Fill));
+    }
+    ax.frame(
+        &mut img,
+        "per-step view: each source alone, summed (eq 2.16)",
+        "time since VO start [s]",
+        "var_n + var_e [m^2]",
+    )?;
+    legend(&mut img, &ax, &keys, false)?;
+    // right: change of the final U with each source halved
+    let lo = halved_change_pct
+        .iter()
+        .map(|(_, v)| *v)
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, f64::min)
+        .min(-1.0);
+    let bx = Axes {
+        x0: 960,
+        y0: 80,
+        w: 400,
+        h: 420,
+        xmin: (lo * 1.1).floor(),
+        xmax: 0.0,
+        ymin: 0.0,
+        ymax: halved_change_pct.len().max(1) as f64,
+    };
+    bx.frame_ticks(
+        &mut img,
+        "exact propagation: final U with the source halved",
+        "change of the final U [%]",
+        "",
+        (true, false),
+    )?;
+    let bar_h = (f64::from(bx.h) / bx.ymax * 0.6) as i32;
+    for (i, (name, v)) in halved_change_pct.iter().enumerate() {
+        let y = bx.ymax - i as f64 - 0.5;
+        let (a, b) = (bx.map(v.max(bx.xmin), y), bx.map(0.0, y));
+        if v.is_finite() {
+            imgproc::rectangle(
+                &mut img,
+                opencv::core::Rect::new(a.x, a.y - bar_h / 2, (b.x - a.x).max(1), bar_h),
+                c(BLUE),
+                -1,
+                imgproc::LINE_8,
+                0,
+            )?;
+        }
+        let (tw, _) = text_size(name, 0.4);
         text(
             &mut img,
-            names.get(k).copied().unwrap_or("?"),
-            Point::new(760, 80 + 18 * k as i32),
-            0.42,
-            c(col),
+            name,
+            Point::new(bx.x0 - 8 - tw, a.y + 5),
+            0.4,
+            c(BLACK),
         )?;
+        // the value inside the plot, left of the bar's end (or of the axis for a short bar)
+        let label = if v.abs() < 0.05 {
+            "0.0 %".to_string()
+        } else {
+            format!("{v:+.1} %")
+        };
+        let (lw, _) = text_size(&label, 0.38);
+        let outside = a.x.min(b.x) - lw - 6;
+        let (at, col) = if outside >= bx.x0 + 2 {
+            (outside, BLACK)
+        } else {
+            (a.x + 6, (255.0, 255.0, 255.0))
+        };
+        text(&mut img, &label, Point::new(at, a.y + 5), 0.38, c(col))?;
     }
-    ax.frame(&mut img, title, "time since VO start [s]", ylabel)?;
     imgcodecs::imwrite(path.as_os_str(), &img, &Vector::new()).map(|_| ())
 }
 
@@ -546,9 +805,22 @@ pub fn pairs_png(
     let track = Axes::track(en, ee);
     track.frame(
         &mut img,
-        &format!("GPS track (grey; dot: GPS at a pair's end), VO steps (blue), {k}-sigma ellipses"),
+        "GPS track and each pair's VO step from GPS at its first frame",
         "east [m]",
-        "north[m]",
+        "north [m]",
+    )?;
+    let ell = format!("{k}-sigma ellipse of the step");
+    legend(
+        &mut img,
+        &track,
+        &[
+            ("GPS track", GREY, Key::Line(1)),
+            ("VO step", BLUE, Key::Line(2)),
+            ("GPS at the pair's end", BLACK, Key::Dot),
+            (&ell, ORANGE, Key::Line(1)),
+            ("overlap, no estimate", RED, Key::Cross),
+        ],
+        false,
     )?;
     let gps: Vec<(f64, f64)> = steps
         .iter()
@@ -561,7 +833,7 @@ pub fn pairs_png(
         match s.vo {
             Some((d, cov)) => {
                 let end = (n0 + d[0], e0 + d[1]);
-                track.polyline(&mut img, &ellipse(end.0, end.1, cov, k), LIGHT, 1)?;
+                track.polyline(&mut img, &ellipse(end.0, end.1, cov, k), ORANGE, 1)?;
                 track.polyline(&mut img, &[(e0, n0), (end.1, end.0)], BLUE, 2)?;
                 let g = to(s);
                 imgproc::circle(&mut img, track.map(g[1], g[0]), 3, c(BLACK), -1, LINE_AA, 0)?;
@@ -613,7 +885,11 @@ pub fn pairs_png(
             &mut img,
             name,
             "pair",
-            if pick == 0 { "%" } else { "ratio" },
+            if pick == 0 {
+                "relative error [%]"
+            } else {
+                "|VO| / |GPS|"
+            },
         )?;
         if pick == 1 {
             ax.polyline(&mut img, &[(0.0, 1.0), (n, 1.0)], BLACK, 1)?;
