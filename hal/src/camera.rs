@@ -557,7 +557,7 @@ impl StreamCamera {
         if !cap.is_opened().unwrap_or(false) {
             return Err(HalError::new(
                 ErrorKind::Unsupported,
-                format!("{name}: OpenCV's {backend} back end cannot open it (is the source up? `vouch doctor` does not check cameras; try gst-launch-1.0 / ffprobe on it)"),
+                format!("{name}: OpenCV's {backend} back end cannot open it (is the stream up? `gst-launch-1.0 uridecodebin uri=URL ! fakesink` or `gst-launch-1.0 PIPELINE ! fakesink` shows GStreamer's own error)"),
             ));
         }
         let mut me = Self {

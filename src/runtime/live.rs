@@ -4,7 +4,8 @@
 //! beside roles in other processes too, and costs the estimator nothing.
 //!
 //! Routes: `/` the page (plain HTML and JavaScript, no build step), `/events` server-sent events
-//! (the track as it grows, health, rates), `/thumb.jpg` the last frame, `/state.json` a snapshot.
+//! (the track as it grows, health, rates), `/thumb.jpg` the last frame, `/state.json` a snapshot,
+//! `/register_service` what BlueOS lists an extension by.
 //! Off by default; bind it to 127.0.0.1 unless the vehicle's network is trusted: there is no
 //! authentication.
 
@@ -369,6 +370,20 @@ fn handle(mut sock: TcpStream, _peer: SocketAddr, shared: &Shared, stop: &Stop) 
             );
         }
         "/events" => events(sock, shared, stop),
+        // BlueOS lists an extension's page from this
+        "/register_service" => {
+            let v = json!({
+                "name": "vouch", "description": "Visual odometry with an honest covariance: live view",
+                "icon": "mdi-crosshairs-gps", "company": "vouch", "version": env!("CARGO_PKG_VERSION"),
+                "webpage": "", "api": "", "new_page": false,
+            });
+            let _ = respond(
+                &sock,
+                "200 OK",
+                "application/json",
+                v.to_string().as_bytes(),
+            );
+        }
         _ => {
             let _ = respond(&sock, "404 Not Found", "text/plain", b"not found");
         }
