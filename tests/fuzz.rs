@@ -429,6 +429,33 @@ fn fuzz_calibration_yaml() {
 }
 
 #[test]
+fn fuzz_calibration_formats() {
+    // one file of each format vouch reads as a camera's calibration (OpenCV, ROS, Kalibr)
+    let opencv = "%YAML:1.0\n---\nimage_width: 1280\nimage_height: 720\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 1000., 0., 640., 0., 1000., 360., 0., 0., 1. ]\ndistortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n   data: [ -0.1, 0.02, 0., 0., 0. ]\n";
+    let ros = "image_width: 752\nimage_height: 480\ncamera_matrix:\n  rows: 3\n  cols: 3\n  data: [461.6, 0, 362.7, 0, 460.2, 246.0, 0, 0, 1]\ndistortion_model: plumb_bob\ndistortion_coefficients:\n  rows: 1\n  cols: 5\n  data: [-0.277, 0.067, 0.0009, 0.0001, 0]\n";
+    let kalibr = "cam0:\n  camera_model: pinhole\n  intrinsics: [458.654, 457.296, 367.215, 248.375]\n  distortion_model: radtan\n  distortion_coeffs: [-0.2834, 0.0739, 0.0002, 0.00002]\n  resolution: [752, 480]\n";
+    let corpus = [opencv, ros, kalibr]
+        .iter()
+        .map(|s| s.as_bytes().to_vec())
+        .collect();
+    let opts = vouch::calib::ReadOptions::default();
+    fuzz("calib", 11, corpus, 3000, |bytes| {
+        let text = String::from_utf8_lossy(bytes);
+        if let Ok(c) = vouch::calib::parse(&text, Path::new("c.yaml"), &opts) {
+            // what is read is finite, plausible and in OpenCV's model
+            assert!([c.fx, c.fy, c.cx, c.cy]
+                .iter()
+                .all(|v| v.is_finite() && *v >= 0.0));
+            assert!(c.distortion.len() <= 14 && c.distortion.iter().all(|v| v.is_finite()));
+            assert!(c.size.0 >= 1 && c.size.1 >= 1);
+            assert!(
+                vouch::calib::plausibility(&c.k(), &c.distortion, c.size.0, c.size.1).is_empty()
+            );
+        }
+    });
+}
+
+#[test]
 fn fuzz_image_files() {
     use opencv::core::{Mat, Vector};
     let tex = vouch_sim::GroundTexture::procedural(2, 256, 0.05).expect("texture");

@@ -28,26 +28,26 @@ pub struct Calibration {
 }
 
 impl Calibration {
-    /// Reads `camera_matrix` and `dist_coeff` from an OpenCV FileStorage YAML/XML file.
+    /// Reads `camera_matrix` and `dist_coeff` (or `distortion_coefficients`, the spelling of
+    /// OpenCV's calibration sample) from an OpenCV FileStorage YAML file. No model or
+    /// plausibility check: [`Calibration::validate`] (or [`crate::calib::read`] for a camera's
+    /// calibration file of any format, checked).
     ///
     /// # Errors
     /// Missing file or nodes, wrong shapes.
     pub fn load(path: &Path) -> Result<Self, DatasetError> {
-        if !path.exists() {
-            return Err(bad(path, "no such file"));
-        }
-        let len = std::fs::metadata(path)
-            .map_err(|e| bad(path, e.to_string()))?
-            .len();
-        if len > MAX_CALIBRATION_BYTES {
-            return Err(bad(
-                path,
-                format!("{len} bytes: a calibration file is at most {MAX_CALIBRATION_BYTES}"),
-            ));
-        }
-        let bytes = std::fs::read(path).map_err(|e| bad(path, e.to_string()))?;
-        let text = String::from_utf8_lossy(&bytes);
-        let k9 = yaml_matrix(path, &text, "camera_matrix", 9)?;
+        let text = crate::calib::read_text(path).map_err(|e| match e {
+            crate::calib::CalibError::File { msg, .. } => bad(path, msg),
+            other => bad(path, other.to_string()),
+        })?;
+        let doc = crate::calib::yaml_doc(&text).map_err(|m| {
+            if m.starts_with("not a YAML") {
+                bad(path, format!("not an OpenCV FileStorage YAML file: {m}"))
+            } else {
+                bad(path, m)
+            }
+        })?;
+        let k9 = yaml_matrix(path, &doc, "camera_matrix", 9)?;
         if k9.len() != 9 {
             return Err(bad(
                 path,
@@ -60,124 +60,41 @@ impl Calibration {
                 *v = k9[3 * r + c];
             }
         }
-        let dist = yaml_matrix(path, &text, "dist_coeff", 14)?;
+        let name =
+            if doc["dist_coeff"].is_badvalue() && !doc["distortion_coefficients"].is_badvalue() {
+                "distortion_coefficients"
+            } else {
+                "dist_coeff"
+            };
+        let dist = yaml_matrix(path, &doc, name, 14)?;
         Ok(Self { k, dist })
     }
 
-    /// Plausibility checks for an image of `w × h`: field of view, aspect of the focal lengths,
-    /// principal point inside (and near the middle of) the image, distortion magnitude. Returns the
-    /// warnings (with the numbers); empty when the calibration looks usable.
+    /// Plausibility checks for an image of `w × h` ([`crate::calib::plausibility`]): field of
+    /// view, aspect of the focal lengths, principal point inside (and near the middle of) the
+    /// image, distortion magnitude. Returns the warnings (with the numbers); empty when the
+    /// calibration looks usable.
     pub fn validate(&self, w: u32, h: u32) -> Vec<String> {
-        let (fx, fy, cx, cy) = (self.k[0][0], self.k[1][1], self.k[0][2], self.k[1][2]);
-        let (wf, hf) = (f64::from(w), f64::from(h));
-        let mut out = Vec::new();
-        let hfov = 2.0 * (wf / (2.0 * fx)).atan().to_degrees();
-        if !(15.0..=170.0).contains(&hfov) {
-            out.push(format!("horizontal field of view {hfov:.1}° (fx = {fx:.1} px for {w} px wide) is implausible for a VO camera"));
-        }
-        if fy <= 0.0 || (fx / fy - 1.0).abs() > 0.05 {
-            out.push(format!(
-                "fx/fy = {:.3} (fx {fx:.1}, fy {fy:.1}): pixels far from square",
-                fx / fy
-            ));
-        }
-        if !(0.0..wf).contains(&cx) || !(0.0..hf).contains(&cy) {
-            out.push(format!(
-                "principal point ({cx:.1}, {cy:.1}) outside the {w}×{h} image"
-            ));
-        } else if (cx - wf / 2.0).abs() > 0.2 * wf || (cy - hf / 2.0).abs() > 0.2 * hf {
-            out.push(format!(
-                "principal point ({cx:.1}, {cy:.1}) far from the centre ({:.0}, {:.0})",
-                wf / 2.0,
-                hf / 2.0
-            ));
-        }
-        if self.dist.iter().take(2).any(|d| d.abs() > 2.0) {
-            out.push(format!(
-                "radial distortion k1 = {:.3}, k2 = {:.3}: far beyond a real lens",
-                self.dist.first().copied().unwrap_or(0.0),
-                self.dist.get(1).copied().unwrap_or(0.0)
-            ));
-        }
-        out
+        crate::calib::plausibility(&self.k, &self.dist, w, h)
     }
 }
 
 /// The largest calibration file read, bytes.
-pub const MAX_CALIBRATION_BYTES: u64 = 1 << 20;
+pub use crate::calib::MAX_CALIBRATION_BYTES;
 
-/// The elements of the `opencv-matrix` `name` (row-major) of an OpenCV FileStorage YAML text,
-/// read by a Rust YAML parser (OpenCV 4.6's own hangs on some malformed files: found by
-/// `tests/fuzz.rs`), its declared size checked against `max_elems` before anything is taken
-/// from it.
+/// The elements of the `opencv-matrix` `name` (row-major) of an OpenCV FileStorage YAML
+/// document ([`crate::calib::yaml_doc`]: a Rust YAML parser, as OpenCV 4.6's own hangs on some
+/// malformed files: found by `tests/fuzz.rs`), its declared size checked against `max_elems`
+/// before anything is taken from it.
 fn yaml_matrix(
     path: &Path,
-    text: &str,
+    doc: &yaml_rust2::Yaml,
     name: &str,
     max_elems: usize,
 ) -> Result<Vec<f64>, DatasetError> {
-    use yaml_rust2::{Yaml, YamlLoader};
-    if text.trim_start().starts_with('<') {
-        return Err(bad(
-            path,
-            "an XML FileStorage file: vouch reads the YAML form (cv::FileStorage writes either; save as .yaml)",
-        ));
-    }
-    // OpenCV writes a `%YAML:1.0` directive that YAML itself spells `%YAML 1.0`
-    let body: String = text
-        .lines()
-        .filter(|l| !l.trim_start().starts_with("%YAML"))
-        .collect::<Vec<_>>()
-        .join("\n");
-    let docs = YamlLoader::load_from_str(&body)
-        .map_err(|e| bad(path, format!("not an OpenCV FileStorage YAML file: {e}")))?;
-    let node = docs
-        .first()
-        .map(|d| &d[name])
-        .filter(|n| !n.is_badvalue())
-        .ok_or_else(|| {
-            bad(
-                path,
-                format!("no {name} (an opencv-matrix with rows, cols, dt, data)"),
-            )
-        })?;
-    let int = |k: &str| -> Result<i64, DatasetError> {
-        node[k]
-            .as_i64()
-            .ok_or_else(|| bad(path, format!("{name}.{k} is not an integer")))
-    };
-    let (rows, cols) = (int("rows")?, int("cols")?);
-    let n = usize::try_from(rows.saturating_mul(cols)).unwrap_or(0);
-    if rows < 1 || cols < 1 || n > max_elems {
-        return Err(bad(
-            path,
-            format!("{name} is {rows}×{cols}: at most {max_elems} elements are expected"),
-        ));
-    }
-    let data = node["data"]
-        .as_vec()
-        .filter(|d| d.len() == n)
-        .ok_or_else(|| {
-            bad(
-                path,
-                format!("{name}.data does not hold {rows}×{cols} = {n} numbers"),
-            )
-        })?;
-    data.iter()
-        .enumerate()
-        .map(|(i, v)| {
-            let x = match v {
-                Yaml::Real(s) => s.parse::<f64>().ok(),
-                Yaml::Integer(k) => Some(*k as f64),
-                _ => None,
-            };
-            match x {
-                Some(x) if x.is_finite() => Ok(x),
-                Some(x) => Err(bad(path, format!("{name}.data[{i}] is {x}"))),
-                None => Err(bad(path, format!("{name}.data[{i}] is not a number"))),
-            }
-        })
-        .collect()
+    crate::calib::matrix_node(&doc[name], name, max_elems)
+        .map(|(_, _, v)| v)
+        .map_err(|m| bad(path, m))
 }
 
 /// Nominal pinhole camera matrix from a horizontal field of view, principal point at the centre.
