@@ -351,6 +351,16 @@ pub struct CameraConfig {
     /// OpenCV distortion coefficients k1, k2, p1, p2[, k3]; empty = none. Keypoints are
     /// undistorted before the models see them.
     pub distortion: Vec<f64>,
+    /// A calibration file, relative to this file's folder: OpenCV FileStorage, ROS
+    /// `camera_info` or Kalibr camchain YAML (told apart by content, [`crate::calib`];
+    /// `vouch calibrate` makes one). It supplies `focal_px`, `cx_px`, `cy_px`, `distortion` and,
+    /// where it states it, the image size; giving any of those here too is an error (a size
+    /// here must agree with the file's, and serves a file that has none). vouch's camera has one
+    /// focal length: the file's fx and fy are averaged (a file with them more than 5 % apart is
+    /// refused as implausible, with the other checks of [`crate::calib::plausibility`]).
+    pub calibration: Option<String>,
+    /// With a Kalibr camchain in `calibration`: the camera taken (default "cam0").
+    pub calibration_cam: Option<String>,
     pub mount: MountKind,
     /// Small mounting rotation relative to the nominal mount, degrees.
     pub mount_roll_deg: f64,
@@ -369,6 +379,8 @@ impl Default for CameraConfig {
             cx_px: None,
             cy_px: None,
             distortion: Vec::new(),
+            calibration: None,
+            calibration_cam: None,
             mount: MountKind::Down,
             mount_roll_deg: 0.0,
             mount_pitch_deg: 0.0,
@@ -539,13 +551,65 @@ impl Config {
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
         let de = toml::de::Deserializer::parse(text)
             .map_err(|e| key_err(path, "(syntax)", e.to_string()))?;
-        let cfg: Config = serde_path_to_error::deserialize(de).map_err(|e| {
+        let mut cfg: Config = serde_path_to_error::deserialize(de).map_err(|e| {
             let key = e.path().to_string();
             let inner = e.into_inner().to_string();
             key_err(path, &key, inner.trim().replace('\n', " "))
         })?;
+        cfg.apply_calibration_file(path)?;
         cfg.validate(path)?;
         Ok(cfg)
+    }
+
+    /// `camera.calibration`: reads the file (relative to the folder of `path`) into
+    /// `focal_px` (the mean of fx and fy), `cx_px`, `cy_px`, `distortion`, `width_px` and
+    /// `height_px`.
+    fn apply_calibration_file(&mut self, path: &Path) -> Result<(), ConfigError> {
+        let c = &mut self.camera;
+        let Some(file) = c.calibration.clone() else {
+            if c.calibration_cam.is_some() {
+                return Err(key_err(
+                    path,
+                    "camera.calibration_cam",
+                    "chooses a camera of the Kalibr camchain in camera.calibration, which is not set",
+                ));
+            }
+            return Ok(());
+        };
+        for (key, given) in [
+            ("camera.focal_px", c.focal_px.is_some()),
+            ("camera.focal_mm", c.focal_mm.is_some()),
+            ("camera.pixel_um", c.pixel_um.is_some()),
+            ("camera.cx_px", c.cx_px.is_some()),
+            ("camera.cy_px", c.cy_px.is_some()),
+            ("camera.distortion", !c.distortion.is_empty()),
+        ] {
+            if given {
+                return Err(key_err(
+                    path,
+                    key,
+                    format!(
+                        "camera.calibration = {file:?} supplies it: give the file or the key, not both"
+                    ),
+                ));
+            }
+        }
+        let full = path.parent().unwrap_or(Path::new("")).join(&file);
+        let size = (c.width_px != 0 || c.height_px != 0).then_some((c.width_px, c.height_px));
+        let cal = crate::calib::read_with(
+            &full,
+            &crate::calib::ReadOptions {
+                camera: c.calibration_cam.clone(),
+                size,
+            },
+        )
+        .map_err(|e| key_err(path, "camera.calibration", e.to_string()))?;
+        c.focal_px = Some(cal.focal_px());
+        c.cx_px = Some(cal.cx);
+        c.cy_px = Some(cal.cy);
+        c.distortion = cal.distortion;
+        (c.width_px, c.height_px) = cal.size;
+        Ok(())
     }
 
     fn validate(&self, path: &Path) -> Result<(), ConfigError> {
@@ -1113,6 +1177,68 @@ mod tests {
             let c = Config::load(&p).unwrap_or_else(|e| panic!("{e}"));
             assert!(!c.companion.link.is_empty(), "{}", p.display());
         }
+    }
+
+    #[test]
+    fn camera_calibration_file_supplies_the_intrinsics() {
+        let dir = std::env::temp_dir().join(format!("vouch-config-calib-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("cal")).expect("dir");
+        std::fs::write(
+            dir.join("cal/down.yaml"),
+            "image_width: 1280\nimage_height: 720\ncamera_matrix:\n  rows: 3\n  cols: 3\n  \
+             data: [1010, 0, 641.5, 0, 990, 358.5, 0, 0, 1]\ndistortion_model: plumb_bob\n\
+             distortion_coefficients:\n  rows: 1\n  cols: 5\n  data: [-0.1, 0.02, 0, 0, 0]\n",
+        )
+        .expect("write");
+        let cfg_path = dir.join("vehicle.toml");
+        let c = Config::parse("[camera]\ncalibration = \"cal/down.yaml\"\n", &cfg_path)
+            .expect("loads the file relative to the config");
+        assert_eq!(c.focal_px(), Some(1000.0), "the mean of fx and fy");
+        assert_eq!((c.camera.cx_px, c.camera.cy_px), (Some(641.5), Some(358.5)));
+        assert_eq!(c.camera.distortion, vec![-0.1, 0.02, 0.0, 0.0, 0.0]);
+        assert_eq!((c.camera.width_px, c.camera.height_px), (1280, 720));
+        let i = c.intrinsics(1280, 720).expect("intrinsics");
+        assert_eq!((i.focal_px, i.cx_px), (1000.0, 641.5));
+        assert!(
+            c.intrinsics(640, 480).is_err(),
+            "the file is for 1280×720 images"
+        );
+        // the file and a key it supplies
+        for extra in [
+            "focal_px = 900.0",
+            "focal_mm = 4.0\npixel_um = 3.0",
+            "cx_px = 600.0",
+        ] {
+            let e = Config::parse(
+                &format!("[camera]\ncalibration = \"cal/down.yaml\"\n{extra}\n"),
+                &cfg_path,
+            )
+            .expect_err("both")
+            .to_string();
+            assert!(e.contains("vehicle.toml") && e.contains("not both"), "{e}");
+        }
+        // a size that disagrees, a missing file, a refused model: named with the key
+        let e = Config::parse(
+            "[camera]\ncalibration = \"cal/down.yaml\"\nwidth_px = 640\nheight_px = 480\n",
+            &cfg_path,
+        )
+        .expect_err("size")
+        .to_string();
+        assert!(
+            e.contains("`camera.calibration`") && e.contains("640×480"),
+            "{e}"
+        );
+        let e = Config::parse("[camera]\ncalibration = \"cal/none.yaml\"\n", &cfg_path)
+            .expect_err("missing")
+            .to_string();
+        assert!(
+            e.contains("`camera.calibration`") && e.contains("no such file"),
+            "{e}"
+        );
+        let e = Config::parse("[camera]\ncalibration_cam = \"cam1\"\n", &cfg_path)
+            .expect_err("cam without file")
+            .to_string();
+        assert!(e.contains("`camera.calibration_cam`"), "{e}");
     }
 
     #[test]
