@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod bench_frontend;
+pub mod calibrate;
 pub mod characterize;
 pub mod doctor;
 pub mod eval;
@@ -54,6 +55,9 @@ pub enum Command {
     Characterize(characterize::CharacterizeArgs),
     /// Each uncertainty source's contribution over a flight, and what halving it buys.
     Sensitivity(sensitivity::SensitivityArgs),
+    /// Camera intrinsics and their σ from checkerboard photos, or from an OpenCV/ROS/Kalibr file, as vouch TOML.
+    #[command(long_about = calibrate::LONG_ABOUT, after_help = calibrate::EXAMPLES)]
+    Calibrate(calibrate::CalibrateArgs),
     /// Check the autopilot's setup for vouch's poses (parameters, streams, firmware), live or from a log.
     #[command(long_about = doctor::LONG_ABOUT, after_help = doctor::EXAMPLES)]
     Doctor(doctor::DoctorArgs),
@@ -131,5 +135,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Bench(a) => bench::run(&a),
         Command::Replay(a) => replay::run(&a),
         Command::Doctor(a) => doctor::run(&a),
+        Command::Calibrate(a) => calibrate::run(&a),
     }
 }
