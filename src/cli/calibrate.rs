@@ -64,8 +64,9 @@ pub struct CalibrateArgs {
     )]
     pub images: Option<PathBuf>,
     /// Inner corners of the checkerboard, COLUMNSxROWS (a board of 10 × 7 squares is 9x6).
-    #[arg(long, value_name = "COLSxROWS", value_parser = parse_board, default_value = "9x6")]
-    pub board: (i32, i32),
+    /// Count them: with a wrong count the search takes about a minute per image.
+    #[arg(long, value_name = "COLSxROWS", value_parser = parse_board, required_unless_present = "from")]
+    pub board: Option<(i32, i32)>,
     /// Side of one square of the board, mm (scales the board's poses; fx, fy, cx, cy and the
     /// distortion do not depend on it).
     #[arg(long, value_name = "MM", default_value_t = 25.0)]
@@ -371,12 +372,12 @@ struct Found {
     size: Option<(i32, i32)>,
 }
 
-fn find_boards(a: &CalibrateArgs, files: &[PathBuf]) -> Result<Found, CliError> {
+fn find_boards(board: (i32, i32), files: &[PathBuf]) -> Result<Found, CliError> {
     let mut names = Vec::new();
     let mut views = Vector::<Vector<Point2f>>::new();
     let mut rejected = Vec::new();
     let mut size: Option<(i32, i32)> = None;
-    let pattern = Size::new(a.board.0, a.board.1);
+    let pattern = Size::new(board.0, board.1);
     let crit = TermCriteria::new(
         opencv::core::TermCriteria_COUNT + opencv::core::TermCriteria_EPS,
         50,
@@ -418,16 +419,16 @@ fn find_boards(a: &CalibrateArgs, files: &[PathBuf]) -> Result<Found, CliError> 
             calib3d::CALIB_CB_ADAPTIVE_THRESH | calib3d::CALIB_CB_NORMALIZE_IMAGE,
         )
         .map_err(|e| cv_err(&format!("findChessboardCorners on {name}"), &e))?;
-        if !found || corners.len() != (a.board.0 * a.board.1) as usize {
+        if !found || corners.len() != (board.0 * board.1) as usize {
             let why = format!(
                 "the {}x{} inner corners of the board were not found",
-                a.board.0, a.board.1
+                board.0, board.1
             );
             eprintln!("{progress}: {why}");
             rejected.push((name, why));
             continue;
         }
-        let half = subpix_half_window(&corners, a.board);
+        let half = subpix_half_window(&corners, board);
         imgproc::corner_sub_pix(
             &gray,
             &mut corners,
@@ -452,6 +453,9 @@ fn find_boards(a: &CalibrateArgs, files: &[PathBuf]) -> Result<Found, CliError> 
 }
 
 fn from_images(a: &CalibrateArgs, dir: &Path) -> Result<(Outcome, serde_json::Value), CliError> {
+    let board = a
+        .board
+        .ok_or_else(|| CliError::usage("--images needs --board COLSxROWS (the inner corners)"))?;
     if !(a.square_mm.is_finite() && a.square_mm > 0.0 && a.square_mm <= 10_000.0) {
         return Err(CliError::usage(format!(
             "--square-mm {}: the side of a square must be a positive number of mm (at most 10 000)",
@@ -478,7 +482,7 @@ fn from_images(a: &CalibrateArgs, dir: &Path) -> Result<(Outcome, serde_json::Va
         views,
         rejected,
         size,
-    } = find_boards(a, &files)?;
+    } = find_boards(board, &files)?;
     if views.len() < MIN_VIEWS {
         let mut why: Vec<String> = rejected
             .iter()
@@ -490,8 +494,8 @@ fn from_images(a: &CalibrateArgs, dir: &Path) -> Result<(Outcome, serde_json::Va
         }
         return Err(CliError::failed(format!(
             "the {}x{} board was found in {} of {} images in {}: at least {MIN_VIEWS} views are needed{}{}",
-            a.board.0,
-            a.board.1,
+            board.0,
+            board.1,
             views.len(),
             files.len(),
             dir.display(),
@@ -502,10 +506,10 @@ fn from_images(a: &CalibrateArgs, dir: &Path) -> Result<(Outcome, serde_json::Va
     let (w, h) = size.unwrap_or((0, 0));
     // the board's corners in its own plane, row by row as findChessboardCorners orders them
     let s = a.square_mm as f32;
-    let board: Vector<Point3f> = (0..a.board.1)
-        .flat_map(|r| (0..a.board.0).map(move |c| Point3f::new(c as f32 * s, r as f32 * s, 0.0)))
+    let plane: Vector<Point3f> = (0..board.1)
+        .flat_map(|r| (0..board.0).map(move |c| Point3f::new(c as f32 * s, r as f32 * s, 0.0)))
         .collect();
-    let objects: Vector<Vector<Point3f>> = (0..views.len()).map(|_| board.clone()).collect();
+    let objects: Vector<Vector<Point3f>> = (0..views.len()).map(|_| plane.clone()).collect();
     let mut k = Mat::default();
     let mut d = Mat::default();
     let (mut rvecs, mut tvecs) = (Vector::<Mat>::new(), Vector::<Mat>::new());
@@ -570,8 +574,8 @@ fn from_images(a: &CalibrateArgs, dir: &Path) -> Result<(Outcome, serde_json::Va
             format!(
                 "vouch camera calibration by `vouch calibrate --images {} --board {}x{} --square-mm {}{}`",
                 dir.display(),
-                a.board.0,
-                a.board.1,
+                board.0,
+                board.1,
                 a.square_mm,
                 if a.k3 { " --k3" } else { "" }
             ),
@@ -579,7 +583,7 @@ fn from_images(a: &CalibrateArgs, dir: &Path) -> Result<(Outcome, serde_json::Va
                 "{} of {} images used ({} corners), RMS reprojection error {rms:.4} px; OpenCV calibrateCamera{}",
                 names.len(),
                 files.len(),
-                names.len() * (a.board.0 * a.board.1) as usize,
+                names.len() * (board.0 * board.1) as usize,
                 if a.k3 { "" } else { ", k3 fixed at 0" }
             ),
         ],
@@ -611,7 +615,7 @@ fn from_images(a: &CalibrateArgs, dir: &Path) -> Result<(Outcome, serde_json::Va
     }
     eprintln!(
         "calibrate: RMS reprojection error {rms:.4} px over {} corners",
-        names.len() * (a.board.0 * a.board.1) as usize
+        names.len() * (board.0 * board.1) as usize
     );
     let names_p = ["fx", "fy", "cx", "cy"];
     for (n, p) in names_p.iter().zip([&res.fx, &res.fy, &res.cx, &res.cy]) {
@@ -652,7 +656,7 @@ fn from_images(a: &CalibrateArgs, dir: &Path) -> Result<(Outcome, serde_json::Va
         "images": files.len(),
         "used": names,
         "rejected": rejected.iter().map(|(f, w)| json!({"file": f, "reason": w})).collect::<Vec<_>>(),
-        "board": [a.board.0, a.board.1],
+        "board": [board.0, board.1],
         "square_mm": a.square_mm,
         "k3_fitted": a.k3,
         "rms_px": rms,
