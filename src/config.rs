@@ -1239,6 +1239,7 @@ mod tests {
             .expect_err("cam without file")
             .to_string();
         assert!(e.contains("`camera.calibration_cam`"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
