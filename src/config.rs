@@ -361,6 +361,9 @@ pub struct CameraConfig {
     /// refused as implausible, with the other checks of [`crate::calib::plausibility`]).
     pub calibration: Option<String>,
     /// With a Kalibr camchain in `calibration`: the camera taken (default "cam0").
+    ///
+    /// Both are cleared once the file's intrinsics are in the keys above (a loaded
+    /// configuration serialises to one that needs no file).
     pub calibration_cam: Option<String>,
     pub mount: MountKind,
     /// Small mounting rotation relative to the nominal mount, degrees.
@@ -610,6 +613,10 @@ impl Config {
         c.cy_px = Some(cal.cy);
         c.distortion = cal.distortion;
         (c.width_px, c.height_px) = cal.size;
+        // the configuration now holds the intrinsics themselves: written back out (a flight
+        // log's copy) it reads again as it is, without the file
+        c.calibration = None;
+        c.calibration_cam = None;
         Ok(())
     }
 
@@ -1204,6 +1211,10 @@ mod tests {
             c.intrinsics(640, 480).is_err(),
             "the file is for 1280×720 images"
         );
+        // written back out (a flight log's copy), it reads again without the file
+        let text = toml::to_string(&c).expect("serialises");
+        let again = Config::parse(&text, Path::new("elsewhere/copy.toml")).expect("reads again");
+        assert_eq!(again, c);
         // the file and a key it supplies
         for extra in [
             "focal_px = 900.0",
