@@ -1,23 +1,25 @@
 //! The folder layout is the data flow: every module of `src/` imports only the layers before
-//! it (core → frontend → config → tracker → mavlink | eval → sitl | runtime | doctor → cli), the
-//! estimator core uses no OpenCV and no clock. Read from the sources themselves, so a new
+//! it (core → frontend | calib → config → tracker → mavlink | eval → flightlog → sitl | runtime |
+//! doctor → cli), the estimator core uses no OpenCV and no clock. Read from the sources themselves, so a new
 //! wrong-way import fails here.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// Layer of each top-level module; a module may use its own layer's module and lower ranks.
-const RANKS: [(&str, u32); 10] = [
+const RANKS: [(&str, u32); 12] = [
     ("core", 0),
     ("frontend", 1),
+    ("calib", 1),
     ("config", 2),
     ("tracker", 3),
     ("mavlink", 4),
     ("eval", 4),
-    ("sitl", 5),
-    ("doctor", 5),
-    ("runtime", 5),
-    ("cli", 6),
+    ("flightlog", 5),
+    ("sitl", 6),
+    ("doctor", 6),
+    ("runtime", 6),
+    ("cli", 7),
 ];
 
 fn rank(m: &str) -> Option<u32> {
