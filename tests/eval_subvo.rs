@@ -61,7 +61,7 @@ fn subvo_eval_rejects_the_calibration_and_tracks_the_crawler() {
     );
     // our ATE against evo's (an independent implementation, PyPI) on the same trajectory file
     let peer = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/evo_ate.py");
-    let e = Command::new(std::env::var("VOUCH_PYTHON").unwrap_or_else(|_| "python3".into()))
+    let e = Command::new(common::python())
         .arg(peer)
         .arg(out.join("trajectory_orb.csv"))
         .output()

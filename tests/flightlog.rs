@@ -2,16 +2,14 @@
 //! (Foxglove's reader, independent of vouch's writer: `scripts/test` installs it in its venv),
 //! and `vouch replay --mcap` re-runs the estimator on it and reproduces the poses.
 
+mod common;
+
+use common::python;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn vouch() -> Command {
     Command::new(env!("CARGO_BIN_EXE_vouch"))
-}
-
-/// The Python the test peers run in (`scripts/test` sets VOUCH_PYTHON to its venv's).
-fn python() -> String {
-    std::env::var("VOUCH_PYTHON").unwrap_or_else(|_| "python3".into())
 }
 
 fn tmp(name: &str) -> PathBuf {

@@ -1,5 +1,7 @@
 //! Interop: every kind of message vouch sends is decoded by pymavlink (an independent MAVLink
-//! implementation, from PyPI: `.ci/run` installs it) and its fields checked.
+//! implementation, from PyPI: scripts/test-peers installs it in its venv) and its fields checked.
+
+mod common;
 
 use mavlink::dialects::ardupilotmega::*;
 use std::io::Read;
@@ -87,13 +89,11 @@ fn pymavlink_decodes_everything_vouch_sends() {
         env!("CARGO_MANIFEST_DIR"),
         "/tests/peers/pymavlink_decode.py"
     );
-    let out = std::process::Command::new(
-        std::env::var("VOUCH_PYTHON").unwrap_or_else(|_| "python3".into()),
-    )
-    .arg(script)
-    .arg(&f)
-    .output()
-    .expect("python3");
+    let out = std::process::Command::new(common::python())
+        .arg(script)
+        .arg(&f)
+        .output()
+        .expect("python3");
     assert!(
         out.status.success(),
         "pymavlink failed (install it: pip install 'pymavlink<3'): {}",

@@ -12,6 +12,12 @@ use vouch::frontend::{DetectorKind, FrameOutcome, FrontEnd, FrontEndConfig};
 use vouch::tracker::ground::pair_step;
 use vouch_sim::{CameraModel, GroundTexture, Renderer};
 
+/// The Python the test peers run in (`scripts/test` sets VOUCH_PYTHON to the venv
+/// scripts/test-peers makes; otherwise the `python3` on the path).
+pub fn python() -> String {
+    std::env::var("VOUCH_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
 /// `../shared/data/...` relative to the project root; fails with a clear message when missing.
 pub fn shared_data(rel: &str) -> PathBuf {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
