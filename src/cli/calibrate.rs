@@ -412,13 +412,8 @@ fn find_boards(board: (i32, i32), files: &[PathBuf]) -> Result<Found, CliError> 
             _ => size = Some(this),
         }
         let mut corners = Vector::<Point2f>::new();
-        let found = calib3d::find_chessboard_corners(
-            &gray,
-            pattern,
-            &mut corners,
-            calib3d::CALIB_CB_ADAPTIVE_THRESH | calib3d::CALIB_CB_NORMALIZE_IMAGE,
-        )
-        .map_err(|e| cv_err(&format!("findChessboardCorners on {name}"), &e))?;
+        let found = find_board(&gray, pattern, &mut corners)
+            .map_err(|e| cv_err(&format!("findChessboardCorners on {name}"), &e))?;
         if !found || corners.len() != (board.0 * board.1) as usize {
             let why = format!(
                 "the {}x{} inner corners of the board were not found",
@@ -450,6 +445,36 @@ fn find_boards(board: (i32, i32), files: &[PathBuf]) -> Result<Found, CliError> 
         rejected,
         size,
     })
+}
+
+/// Widest image the board is searched in, px: larger photos are searched scaled down (OpenCV
+/// 4.6's search over a full 1280×720 photo takes about a minute when the board is not there,
+/// e.g. a wrong `--board`), and the corners found are refined at full resolution.
+pub const SEARCH_WIDTH_PX: i32 = 960;
+
+/// The board's inner corners in `gray` (full-resolution pixel coordinates, before the sub-pixel
+/// refinement).
+fn find_board(gray: &Mat, pattern: Size, corners: &mut Vector<Point2f>) -> opencv::Result<bool> {
+    let flags = calib3d::CALIB_CB_ADAPTIVE_THRESH | calib3d::CALIB_CB_NORMALIZE_IMAGE;
+    if gray.cols() <= SEARCH_WIDTH_PX {
+        return calib3d::find_chessboard_corners(gray, pattern, corners, flags);
+    }
+    let s = f64::from(SEARCH_WIDTH_PX) / f64::from(gray.cols());
+    let mut small = Mat::default();
+    imgproc::resize(gray, &mut small, Size::new(0, 0), s, s, imgproc::INTER_AREA)?;
+    let found = calib3d::find_chessboard_corners(&small, pattern, corners, flags)?;
+    // back to full resolution (pixel centres: x_full + 0.5 = (x_small + 0.5) / s)
+    let back: Vector<Point2f> = corners
+        .iter()
+        .map(|p| {
+            Point2f::new(
+                ((f64::from(p.x) + 0.5) / s - 0.5) as f32,
+                ((f64::from(p.y) + 0.5) / s - 0.5) as f32,
+            )
+        })
+        .collect();
+    *corners = back;
+    Ok(found)
 }
 
 fn from_images(a: &CalibrateArgs, dir: &Path) -> Result<(Outcome, serde_json::Value), CliError> {
