@@ -146,10 +146,11 @@ pub fn finish_record(
         sum.path.display(),
         n,
         sum.bytes as f64 / 1e6,
-        if sum.dropped > 0 {
-            format!(", {} dropped: the disk did not keep up", sum.dropped)
-        } else {
-            String::new()
+        match (sum.dropped, sum.images_shed) {
+            (0, 0) => String::new(),
+            (d, i) => format!(
+                ", {i} images shed and {d} messages dropped: the writer did not keep up (try --record-format jpeg or --record-image-every N)"
+            ),
         }
     );
     Ok(Some(sum))

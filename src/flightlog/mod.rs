@@ -18,9 +18,10 @@
 //! | `/vouch/config` | `vouch.Config` | the configuration the run used (TOML), once |
 //!
 //! Recording happens on its own thread: the caller's side only copies (a frame is cloned when it
-//! is to be recorded). With `blocking = false` (`vouch run`) a full queue drops the message and
-//! counts it, so a slow disk never stalls the estimator; the simulator blocks instead, so its
-//! recording is complete.
+//! is to be recorded). With `blocking = false` (`vouch run`) a writer that falls behind first
+//! sheds images (the frame's records are still written, counted as `images_shed`), and a full
+//! queue drops the message and counts it, so a slow disk never stalls the estimator; the
+//! simulator blocks instead, so its recording is complete.
 
 pub mod read;
 
@@ -192,6 +193,9 @@ pub struct LogSummary {
     pub messages: BTreeMap<String, u64>,
     /// Messages dropped because the writer could not keep up (live runs only).
     pub dropped: u64,
+    /// Frames recorded without their image because the writer was behind (live runs only: a
+    /// slow disk or image encoder sheds images first, so the per-frame records stay complete).
+    pub images_shed: u64,
     /// Frames whose image could not be encoded (recorded without image).
     pub image_errors: u64,
     pub bytes: u64,
@@ -203,7 +207,16 @@ pub struct Recorder {
     tx: SyncSender<Rec>,
     blocking: bool,
     image_every: u32,
-    dropped: Arc<AtomicU64>,
+    counts: Arc<Counts>,
+}
+
+/// What the callers and the writer thread count together.
+#[derive(Default)]
+struct Counts {
+    dropped: AtomicU64,
+    images_shed: AtomicU64,
+    /// Messages queued and not yet written.
+    pending: std::sync::atomic::AtomicUsize,
 }
 
 impl Recorder {
@@ -216,8 +229,10 @@ impl Recorder {
                 Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => false,
             }
         };
-        if !sent {
-            self.dropped.fetch_add(1, Ordering::Relaxed);
+        if sent {
+            self.counts.pending.fetch_add(1, Ordering::Relaxed);
+        } else {
+            self.counts.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
 
@@ -233,9 +248,13 @@ impl Recorder {
         rep: &FrameReport,
     ) {
         let t = capture_time_us;
-        let image = (self.image_every > 0 && seq.is_multiple_of(u64::from(self.image_every)))
-            .then(|| img.try_clone().ok())
-            .flatten();
+        let mut want = self.image_every > 0 && seq.is_multiple_of(u64::from(self.image_every));
+        if want && !self.blocking && self.counts.pending.load(Ordering::Relaxed) > QUEUE / 2 {
+            // the writer is behind: keep the records, shed the image
+            self.counts.images_shed.fetch_add(1, Ordering::Relaxed);
+            want = false;
+        }
+        let image = want.then(|| img.try_clone().ok()).flatten();
         self.send(Rec::Frame(Box::new(FrameRec {
             now_us,
             seq,
@@ -303,23 +322,24 @@ impl FlightLog {
         })?;
         let mut w = McapOut::new(BufWriter::new(file), opts.image_format)?;
         let (tx, rx) = sync_channel(QUEUE);
-        let dropped = Arc::new(AtomicU64::new(0));
+        let counts = Arc::new(Counts::default());
         let rec = Recorder {
             tx,
             blocking: opts.blocking,
             image_every: opts.image_every,
-            dropped: dropped.clone(),
+            counts: counts.clone(),
         };
         rec.send(Rec::Config(config_toml.to_string()));
         let p = path.to_path_buf();
         let join = std::thread::Builder::new()
             .name("vouch-record".into())
             .spawn(move || {
-                let r = w.drain(&rx);
+                let r = w.drain(&rx, &counts.pending);
                 let fin = w.finish();
                 let mut sum = r.and(fin)?;
                 sum.path = p.clone();
-                sum.dropped = dropped.load(Ordering::Relaxed);
+                sum.dropped = counts.dropped.load(Ordering::Relaxed);
+                sum.images_shed = counts.images_shed.load(Ordering::Relaxed);
                 sum.bytes = std::fs::metadata(&p).map(|m| m.len()).unwrap_or(0);
                 Ok(sum)
             })
@@ -431,9 +451,15 @@ impl<W: Write + Seek> McapOut<W> {
         Ok(())
     }
 
-    fn drain(&mut self, rx: &Receiver<Rec>) -> Result<(), FlightLogError> {
+    fn drain(
+        &mut self,
+        rx: &Receiver<Rec>,
+        pending: &std::sync::atomic::AtomicUsize,
+    ) -> Result<(), FlightLogError> {
         while let Ok(r) = rx.recv() {
-            self.write(r)?;
+            let done = self.write(r);
+            pending.fetch_sub(1, Ordering::Relaxed);
+            done?;
         }
         Ok(())
     }
@@ -733,6 +759,62 @@ mod tests {
                 assert_eq!(m[6 * r + k], m[6 * k + r]);
             }
         }
+    }
+
+    #[test]
+    fn a_live_recording_accounts_for_every_frame() {
+        use crate::tracker::sensors::Given;
+        use crate::tracker::FrameStatus;
+        let path = std::env::temp_dir().join(format!("vouch-live-rec-{}.mcap", std::process::id()));
+        let opts = RecordOptions {
+            image_every: 1,
+            image_format: ImageFormat::Png,
+            blocking: false,
+        };
+        let log = FlightLog::create(&path, opts, "").expect("create");
+        let rec = log.recorder().expect("recorder");
+        // noisy 640x480 frames as fast as the caller can: the writer (PNG) may fall behind
+        let mut img = Mat::new_rows_cols_with_default(480, 640, opencv::core::CV_8UC1, 0.into())
+            .expect("mat");
+        opencv::core::randu(&mut img, &0.0, &255.0).expect("noise");
+        let rep = FrameReport {
+            status: FrameStatus::First,
+            pos_ne_m: nalgebra::Vector2::zeros(),
+            cov: crate::core::Cov2::zero(),
+            inliers: 0,
+            reset_counter: 0,
+            sensors: None,
+            pose: None,
+            transition: None,
+        };
+        let n = 600u64;
+        for seq in 0..n {
+            rec.frame(seq, seq, seq, &img, &Given(Err(Unavailable::NoData)), &rep);
+        }
+        drop(rec);
+        let sum = log.finish().expect("finish");
+        let r = read::read(&path).expect("read");
+        let _ = std::fs::remove_file(&path);
+        let count = |t: &str| sum.messages.get(t).copied().unwrap_or(0);
+        // every frame is a record or a counted drop (the config message may be dropped too)
+        let frames = count(TOPIC_ATTITUDE);
+        assert!(
+            frames <= n && frames + sum.dropped >= n,
+            "{frames} + {} of {n}",
+            sum.dropped
+        );
+        assert_eq!(count(TOPIC_STEP), frames);
+        // every recorded frame has its image, or its image was shed (counted); a shed frame
+        // whose record was then dropped as well counts in both
+        assert!(count(TOPIC_CAMERA) <= frames);
+        assert!(
+            count(TOPIC_CAMERA) + sum.images_shed >= frames,
+            "{} images, {} shed, {frames} frames",
+            count(TOPIC_CAMERA),
+            sum.images_shed
+        );
+        assert_eq!(sum.image_errors, 0);
+        assert_eq!(r.items.len() as u64, frames, "what the reader finds");
     }
 
     #[test]
