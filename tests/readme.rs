@@ -1,8 +1,9 @@
-//! Every command in README.md's `sh` blocks runs as written: each `vouch …` line is run from the
-//! repository's root (the built binary stands for `vouch`) and must exit 0; the few that need
-//! hardware or take minutes are listed in [`NOT_RUN`] with the reason, and are still parsed
-//! (`… --help` must exit 0: every flag exists and every value parses). An entry of
-//! [`NOT_RUN`] that matches no README line fails the test, so the list cannot go stale.
+//! Every command in the `sh` blocks of README.md and of every `docs/*.md` runs as written: each
+//! `vouch …` line is run from the repository's root (the built binary stands for `vouch`) and
+//! must exit 0; the few that need hardware or take minutes are listed in [`NOT_RUN`] with the
+//! reason, and are still parsed (`… --help` must exit 0: every flag exists and every value
+//! parses). One [`NOT_RUN`] list serves all the files; an entry of it that matches no line of any
+//! of them fails the test, so the list cannot go stale. Failures name the file and the line.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -46,6 +47,26 @@ const NOT_RUN: &[(&str, &str)] = &[
     ),
     ("vouch tune", "a genetic search: minutes"),
     ("--duration-s 60", "a minute of real time"),
+    (
+        "--images photos/",
+        "needs your own checkerboard photos (tests/calibrate.rs calibrates rendered ones)",
+    ),
+    (
+        "mkdir -p out/textures",
+        "prepares the textures of the 40-flight run below it, which is not run",
+    ),
+    (
+        "cp ../shared/data/",
+        "prepares the textures of the 40-flight run below it, which is not run",
+    ),
+    (
+        "--flights 40",
+        "40 flights over real photos: about 90 s of both cores",
+    ),
+    (
+        "--test fuzz",
+        "the fuzz test itself: ./scripts/test runs it (the longer run takes about 11 minutes)",
+    ),
 ];
 
 /// Commands whose exit status is not 0 by design (matched as in [`NOT_RUN`]), and why.
@@ -63,7 +84,29 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// The commands of the README's `sh` blocks: continuation lines joined, comments dropped.
+/// The files whose `sh` blocks are run: README.md, then every `docs/*.md` in name order (as
+/// paths relative to the repository's root, and their text).
+fn sources(dir: &Path) -> Vec<(String, String)> {
+    let mut names = vec!["README.md".to_string()];
+    let mut docs: Vec<String> = std::fs::read_dir(dir.join("docs"))
+        .expect("docs/")
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".md"))
+        .map(|n| format!("docs/{n}"))
+        .collect();
+    docs.sort();
+    names.extend(docs);
+    names
+        .into_iter()
+        .map(|n| {
+            let text = std::fs::read_to_string(dir.join(&n)).unwrap_or_else(|e| panic!("{n}: {e}"));
+            (n, text)
+        })
+        .collect()
+}
+
+/// The commands of a Markdown file's `sh` blocks: continuation lines joined, comments dropped.
 fn commands(readme: &str) -> Vec<(usize, String)> {
     let mut out = Vec::new();
     let mut in_sh = false;
@@ -171,19 +214,39 @@ fn the_splitter_joins_lines_and_drops_comments() {
 }
 
 #[test]
-fn every_readme_command_runs_as_written() {
-    let dir = root();
-    let readme = std::fs::read_to_string(dir.join("README.md")).expect("README.md");
-    let cmds = commands(&readme);
+fn the_sources_are_the_readme_and_every_doc() {
+    let names: Vec<String> = sources(&root()).into_iter().map(|(n, _)| n).collect();
+    assert_eq!(names[0], "README.md");
     assert!(
-        cmds.len() >= 10,
-        "only {} commands found in README.md",
-        cmds.len()
+        names.iter().any(|n| n == "docs/calibration.md"),
+        "{names:?}"
     );
+    assert!(names[1..].windows(2).all(|w| w[0] < w[1]), "{names:?}");
+}
+
+#[test]
+fn every_readme_and_docs_command_runs_as_written() {
+    let dir = root();
+    let mut cmds: Vec<(String, usize, String)> = Vec::new();
+    for (name, text) in sources(&dir) {
+        let found = commands(&text);
+        if name == "README.md" {
+            assert!(
+                found.len() >= 10,
+                "only {} commands found in README.md",
+                found.len()
+            );
+        }
+        cmds.extend(
+            found
+                .into_iter()
+                .map(|(line, cmd)| (name.clone(), line, cmd)),
+        );
+    }
     let mut used = vec![false; NOT_RUN.len()];
     let mut failures = Vec::new();
     let mut ran = 0;
-    for (line, cmd) in &cmds {
+    for (file, line, cmd) in &cmds {
         let skip = NOT_RUN.iter().position(|(pat, _)| cmd.contains(pat));
         if let Some(k) = skip {
             used[k] = true;
@@ -193,7 +256,7 @@ fn every_readme_command_runs_as_written() {
         if !is_vouch {
             if skip.is_none() {
                 failures.push(format!(
-                    "README.md:{line}: `{cmd}` is neither a vouch command nor listed in NOT_RUN"
+                    "{file}:{line}: `{cmd}` is neither a vouch command nor listed in NOT_RUN"
                 ));
             }
             continue;
@@ -204,7 +267,7 @@ fn every_readme_command_runs_as_written() {
         }
         let t0 = Instant::now();
         eprintln!(
-            "README.md:{line}: {cmd}{}",
+            "{file}:{line}: {cmd}{}",
             if skip.is_some() { " --help" } else { "" }
         );
         let want = match skip {
@@ -222,25 +285,25 @@ fn every_readme_command_runs_as_written() {
                 eprintln!("  ok, {:.1} s", t0.elapsed().as_secs_f64());
             }
             Ok((code, tail)) => failures.push(format!(
-                "README.md:{line}: `{cmd}` exited {code:?}, not {want}:\n{tail}"
+                "{file}:{line}: `{cmd}` exited {code:?}, not {want}:\n{tail}"
             )),
-            Err(e) => failures.push(format!("README.md:{line}: `{cmd}`: {e}")),
+            Err(e) => failures.push(format!("{file}:{line}: `{cmd}`: {e}")),
         }
     }
     for (pat, _, why) in EXIT {
-        if !cmds.iter().any(|(_, c)| c.contains(pat)) {
+        if !cmds.iter().any(|(_, _, c)| c.contains(pat)) {
             failures.push(format!(
-                "EXIT entry {pat:?} ({why}) matches no README command: remove it"
+                "EXIT entry {pat:?} ({why}) matches no command of README.md or docs/*.md: remove it"
             ));
         }
     }
     for ((pat, why), u) in NOT_RUN.iter().zip(&used) {
         if !u {
             failures.push(format!(
-                "NOT_RUN entry {pat:?} ({why}) matches no README command: remove it"
+                "NOT_RUN entry {pat:?} ({why}) matches no command of README.md or docs/*.md: remove it"
             ));
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n\n"));
-    assert!(ran >= 8, "only {ran} README commands were run");
+    assert!(ran >= 8, "only {ran} commands were run");
 }
