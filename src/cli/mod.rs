@@ -99,7 +99,7 @@ pub struct RecordArgs {
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub record_image_every: u32,
     /// Image format in the flight log: png (lossless: a replay reproduces the poses exactly) or
-    /// jpeg (about 5× smaller; a replay is then close, not identical).
+    /// jpeg (2.5× smaller on the SITL delivery flight; a replay is then close, not identical).
     #[arg(long, value_enum, default_value_t = crate::flightlog::ImageFormat::Png)]
     pub record_format: crate::flightlog::ImageFormat,
 }
