@@ -261,7 +261,6 @@ pub fn run_recorded(
     let mut last_t: Option<u64> = None;
     let mut i = 0usize;
     let mut next_health_us = 0u64;
-    let mut reset_counter = 0u32;
     let mut contributions: Vec<(&'static str, [f64; 3])> = Vec::new();
     let mut contributions_by_epoch: Vec<Vec<f64>> = Vec::new();
     for (j, truth) in hist.iter().enumerate() {
@@ -279,7 +278,7 @@ pub fn run_recorded(
         if let Some(r) = rec {
             if t >= next_health_us {
                 next_health_us = t + 1_000_000;
-                let mut h = step.health(reset_counter);
+                let mut h = step.health();
                 h.time_us = t;
                 r.health(&h);
             }
@@ -346,9 +345,6 @@ pub fn run_recorded(
             if let Some((level, text)) = rep.transition.map(|tr| transition_text(&tr, i as u64)) {
                 r.log(t, level, text);
             }
-        }
-        if rep.status == FrameStatus::Updated {
-            reset_counter = rep.reset_counter;
         }
         if mavlink {
             bridge.set_estimator_health(step.flags(), step.reason().map_or(0, |r| r.code()));

@@ -114,9 +114,8 @@ struct ReplayVo {
     consistency: Consistency,
     /// Rendered frames skipped for want of a logged attitude to render them with.
     stale_render: u64,
-    /// `--record`: the flight log and its handle.
+    /// `--record`: the flight log.
     log: Option<crate::flightlog::FlightLog>,
-    rec: Option<crate::flightlog::Recorder>,
 }
 
 /// # Errors
@@ -231,7 +230,6 @@ pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
     let records = st.records;
     let vo_json = match vo {
         Some((mut v, _, _)) => {
-            v.rec = None;
             let record = super::finish_record(v.log.take())?;
             let mut j = v.summary();
             if let (Some(m), Some(r)) = (j.as_object_mut(), record) {
@@ -352,7 +350,6 @@ fn replay_vo(a: &ReplayArgs, track: &[TrackSample], t0: u64) -> Result<ReplayVo,
     let period_us = (1e6 / a.fps).round() as u64;
     let log = a.record.open(&cfg, true)?;
     Ok(ReplayVo {
-        rec: log.as_ref().and_then(|l| l.recorder()),
         log,
         step: FrameStep::new(&cfg),
         renderer,
@@ -395,7 +392,7 @@ impl ReplayVo {
             // that height above a plane; the attitude the autopilot logged (none: no frame)
             let Ok(att) = bridge.attitude_at(t) else {
                 self.step.interrupt();
-                if let Some(r) = &self.rec {
+                if let Some(r) = self.log.as_ref().and_then(|l| l.handle()) {
                     r.event(t, crate::flightlog::Event::Interrupt);
                 }
                 self.stale_render += 1;
@@ -415,7 +412,7 @@ impl ReplayVo {
             .step
             .on_frame(t, seq, t, &self.img, &sensors)
             .map_err(|e| CliError::failed(e.to_string()))?;
-        if let Some(r) = &self.rec {
+        if let Some(r) = self.log.as_ref().and_then(|l| l.handle()) {
             r.frame(t, seq, t, &self.img, &sensors, &rep);
         }
         if rep.status != FrameStatus::Updated {

@@ -57,7 +57,7 @@ pub fn run(
         );
     }
     let log = record.open(&cfg, true)?;
-    let recorder = log.as_ref().and_then(|l| l.recorder());
+    let recorder = log.as_ref().and_then(|l| l.handle());
     let mut step = FrameStep::new(&cfg);
     let (mut replayed, mut without_image, mut undecodable) = (0u64, 0u64, 0u64);
     let (mut poses, mut matched, mut missing, mut extra) = (0u64, 0u64, 0u64, 0u64);
@@ -76,7 +76,7 @@ pub fn run(
                         step.on_camera_timeout();
                     }
                 }
-                if let Some(r) = &recorder {
+                if let Some(r) = recorder {
                     r.event(*t, *e);
                 }
             }
@@ -98,7 +98,7 @@ pub fn run(
                     .on_frame(f.now_us, f.seq, f.capture_time_us, &img, &f.sensors)
                     .map_err(|e| CliError::failed(e.to_string()))?;
                 replayed += 1;
-                if let Some(r) = &recorder {
+                if let Some(r) = recorder {
                     r.frame(f.now_us, f.seq, f.capture_time_us, &img, &f.sensors, &rep);
                 }
                 let then = rec.poses.get(&f.seq);
@@ -137,7 +137,6 @@ pub fn run(
             }
         }
     }
-    drop(recorder);
     let record_summary = super::finish_record(log)?;
     let recorded = rec.poses.len() as u64;
     let same = matched == recorded && extra == 0 && missing == 0;

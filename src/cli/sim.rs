@@ -235,9 +235,7 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
         }
     };
     let log = a.record.open(&s.config, true)?;
-    let rec = log.as_ref().and_then(|l| l.recorder());
-    let out = sitl::run_recorded(&s, &mut progress, rec.as_ref());
-    drop(rec);
+    let out = sitl::run_recorded(&s, &mut progress, log.as_ref().and_then(|l| l.handle()));
     let record = super::finish_record(log)?;
     let out = out.map_err(|e| CliError::failed(e.to_string()))?;
     let complete = out.mission_complete;

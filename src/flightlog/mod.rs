@@ -350,9 +350,14 @@ impl FlightLog {
         })
     }
 
-    /// A handle for one recording thread.
+    /// A handle for one more recording thread.
     pub fn recorder(&self) -> Option<Recorder> {
         self.rec.clone()
+    }
+
+    /// The log's own handle, for the thread that owns it (released by [`Self::finish`]).
+    pub fn handle(&self) -> Option<&Recorder> {
+        self.rec.as_ref()
     }
 
     /// Waits for everything queued to be written and closes the file. Handles still held by
@@ -386,6 +391,18 @@ fn unavailable(u: Unavailable) -> &'static str {
         Unavailable::NoData => "no_data",
         Unavailable::Stale => "stale",
     }
+}
+
+/// A role's health as JSON (the flight log's `/vouch/health`, the live view's roles table).
+pub fn health_json(h: &Health) -> Value {
+    json!({
+        "timestamp": ts(h.time_us), "role": vouch_hal::payload::role_name(h.role),
+        "flags": h.flags, "status": flags::describe(h.flags), "frames": h.frames,
+        "poses": h.poses, "no_estimate": h.no_estimate, "stale_attitude": h.stale_attitude,
+        "stale_altitude": h.stale_altitude, "camera_timeouts": h.camera_timeouts,
+        "bad_input": h.bad_input, "link_reconnects": h.link_reconnects, "dropped": h.dropped,
+        "reset_counter": h.reset_counter, "reason": h.reason,
+    })
 }
 
 /// The full 6×6 matrix (row-major) of MAVLink's 21-element upper triangle.
@@ -472,17 +489,7 @@ impl<W: Write + Seek> McapOut<W> {
                 &json!({ "vouch_version": env!("CARGO_PKG_VERSION"), "toml": toml }),
             ),
             Rec::Frame(f) => self.frame(*f),
-            Rec::Health(h) => self.put(
-                TOPIC_HEALTH,
-                h.time_us,
-                &json!({
-                    "timestamp": ts(h.time_us), "role": h.role, "flags": h.flags,
-                    "flags_text": flags::describe(h.flags), "frames": h.frames, "poses": h.poses,
-                    "no_estimate": h.no_estimate, "stale_attitude": h.stale_attitude,
-                    "stale_altitude": h.stale_altitude, "camera_timeouts": h.camera_timeouts,
-                    "dropped": h.dropped, "reset_counter": h.reset_counter, "reason": h.reason,
-                }),
-            ),
+            Rec::Health(h) => self.put(TOPIC_HEALTH, h.time_us, &health_json(&h)),
             Rec::Mavlink { t_us, bytes } => {
                 for frame in mavlink_frames(&bytes) {
                     let (id, name) = mavlink_name(frame);
@@ -503,17 +510,15 @@ impl<W: Write + Seek> McapOut<W> {
                 }),
             ),
             Rec::Event { t_us, event } => {
-                let v = match event {
-                    Event::Restart { start_ne_m } => {
-                        json!({ "timestamp": ts(t_us), "t_us": t_us, "kind": "restart", "start_ne_m": start_ne_m })
-                    }
-                    Event::Interrupt => {
-                        json!({ "timestamp": ts(t_us), "t_us": t_us, "kind": "interrupt" })
-                    }
-                    Event::CameraTimeout => {
-                        json!({ "timestamp": ts(t_us), "t_us": t_us, "kind": "camera_timeout" })
-                    }
+                let (kind, start) = match event {
+                    Event::Restart { start_ne_m } => ("restart", Some(start_ne_m)),
+                    Event::Interrupt => ("interrupt", None),
+                    Event::CameraTimeout => ("camera_timeout", None),
                 };
+                let mut v = json!({ "timestamp": ts(t_us), "t_us": t_us, "kind": kind });
+                if let (Some(s), Some(m)) = (start, v.as_object_mut()) {
+                    m.insert("start_ne_m".into(), json!(s));
+                }
                 self.put(TOPIC_EVENT, t_us, &v)
             }
         }
@@ -702,7 +707,7 @@ mod schemas {
         r#""frame_id":{"type":"string"},"format":{"type":"string"},"data":{"type":"string","contentEncoding":"base64"},"seq":{"type":"integer"}"#
     );
     pub const HEALTH: &str = with_time!(
-        r#""role":{"type":"integer"},"flags":{"type":"integer"},"flags_text":{"type":"string"},"frames":{"type":"integer"},"poses":{"type":"integer"},"no_estimate":{"type":"integer"},"stale_attitude":{"type":"integer"},"stale_altitude":{"type":"integer"},"camera_timeouts":{"type":"integer"},"dropped":{"type":"integer"},"reset_counter":{"type":"integer"},"reason":{"type":"integer"}"#
+        r#""role":{"type":"string"},"flags":{"type":"integer"},"status":{"type":"string"},"frames":{"type":"integer"},"poses":{"type":"integer"},"no_estimate":{"type":"integer"},"stale_attitude":{"type":"integer"},"stale_altitude":{"type":"integer"},"camera_timeouts":{"type":"integer"},"bad_input":{"type":"integer"},"link_reconnects":{"type":"integer"},"dropped":{"type":"integer"},"reset_counter":{"type":"integer"},"reason":{"type":"integer"}"#
     );
     pub const MAVLINK: &str = with_time!(
         r#""msgid":{"type":"integer"},"name":{"type":"string"},"bytes":{"type":"string","contentEncoding":"base64"}"#

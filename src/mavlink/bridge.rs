@@ -378,12 +378,12 @@ impl<R: Read, W: Write> Bridge<R, W> {
             .map(|(_, c)| c)
     }
 
-    /// The sensor rings (attitude and range on the companion clock).
     /// The link's writing half (a flight log's [`crate::flightlog::Tee`] reads what was sent).
     pub fn writer_mut(&mut self) -> &mut W {
         &mut self.out
     }
 
+    /// The sensor rings (attitude and range on the companion clock).
     pub fn rings(&self) -> &SensorRings {
         &self.rings
     }

@@ -167,7 +167,8 @@ impl EstimatorCore {
         let r = self
             .step
             .on_frame(now_us, hd.seq, hd.capture_time_us, &img, &self.rings)?;
-        if let Some((level, text)) = r.transition.map(|t| transition_text(&t, hd.seq)) {
+        let transition = r.transition.map(|t| transition_text(&t, hd.seq));
+        if let Some((level, text)) = &transition {
             match level {
                 Level::Info => tracing::info!("estimator: {text}"),
                 _ => tracing::warn!("estimator: {text}"),
@@ -175,7 +176,7 @@ impl EstimatorCore {
         }
         if let Some(rec) = &self.recorder {
             rec.frame(now_us, hd.seq, hd.capture_time_us, &img, &self.rings, &r);
-            if let Some((level, text)) = r.transition.map(|t| transition_text(&t, hd.seq)) {
+            if let Some((level, text)) = transition {
                 rec.log(hd.capture_time_us, level, text);
             }
         }
@@ -206,7 +207,7 @@ impl EstimatorCore {
 
     /// The role's health now.
     pub fn health(&self) -> Health {
-        self.step.health(self.rep.reset_counter)
+        self.step.health()
     }
 
     /// Records every frame, its sensors, pose and state changes to a flight log from now on.

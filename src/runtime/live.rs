@@ -20,7 +20,7 @@ use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
-use vouch_hal::payload::{flags, role_name, Health, PoseSample};
+use vouch_hal::payload::{role_name, PoseSample};
 
 /// The page.
 const PAGE: &str = include_str!("live.html");
@@ -102,16 +102,6 @@ fn pose_row(p: &PoseSample, t0_us: u64) -> [f64; 9] {
     ]
 }
 
-fn health_json(h: &Health) -> Value {
-    json!({
-        "role": role_name(h.role), "flags": h.flags, "status": flags::describe(h.flags),
-        "frames": h.frames, "poses": h.poses, "no_estimate": h.no_estimate,
-        "stale_attitude": h.stale_attitude, "stale_altitude": h.stale_altitude,
-        "camera_timeouts": h.camera_timeouts, "bad_input": h.bad_input,
-        "link_reconnects": h.link_reconnects, "dropped": h.dropped,
-    })
-}
-
 /// Runs the live view on `listener` until `stop`; `info` (link, camera) is shown on the page.
 ///
 /// # Errors
@@ -168,7 +158,7 @@ pub fn run(
         let mut hs = Vec::new();
         while let Ok(Some(h)) = health_sub.receive() {
             let h = *h.payload();
-            hs.push((role_name(h.role), health_json(&h)));
+            hs.push((role_name(h.role), crate::flightlog::health_json(&h)));
         }
         let mut newest = None;
         while let Ok(Some(f)) = frame_sub.receive() {

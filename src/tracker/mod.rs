@@ -243,6 +243,8 @@ pub struct FrameStep {
     counts: FrameCounts,
     last_seq: Option<u64>,
     given_step_length_m: Option<f64>,
+    /// The reset counter of the last updated step.
+    reset_counter: u32,
 }
 
 impl FrameStep {
@@ -264,6 +266,7 @@ impl FrameStep {
             counts: FrameCounts::default(),
             last_seq: None,
             given_step_length_m: None,
+            reset_counter: 0,
         }
     }
 
@@ -286,9 +289,8 @@ impl FrameStep {
         self.reason
     }
 
-    /// The estimator's health sample (time left 0 for the caller to stamp), with the reset
-    /// counter of the last pose.
-    pub fn health(&self, reset_counter: u32) -> vouch_hal::payload::Health {
+    /// The estimator's health sample (time left 0 for the caller to stamp).
+    pub fn health(&self) -> vouch_hal::payload::Health {
         let c = self.counts;
         vouch_hal::payload::Health {
             role: vouch_hal::payload::ROLE_ESTIMATOR,
@@ -300,7 +302,7 @@ impl FrameStep {
             stale_altitude: c.stale_altitude,
             camera_timeouts: c.camera_stalls,
             dropped: c.dropped,
-            reset_counter: u64::from(reset_counter),
+            reset_counter: u64::from(self.reset_counter),
             reason: self.reason.map_or(0, |r| r.code()),
             ..vouch_hal::payload::Health::default()
         }
@@ -441,6 +443,7 @@ impl FrameStep {
         };
         match o.status {
             StepStatus::Updated => {
+                self.reset_counter = o.reset_counter;
                 if self.flags & flags::TRACKING_LOST != 0 {
                     report.transition = Some(Transition::Tracking);
                 }
