@@ -42,6 +42,7 @@ def make_frames(out: Path, photo: Path, n: int) -> None:
         sys.exit(f"bench-frontend: cannot read {photo}")
     out.mkdir(parents=True, exist_ok=True)
     h, w = img.shape[:2]
+    truth = []
     for k in range(n):
         cx, cy = w / 2 - 300 + 12 * k, h / 2 + 100 - 5 * k
         a = math.radians(0.3 * k)
@@ -54,16 +55,41 @@ def make_frames(out: Path, photo: Path, n: int) -> None:
 
         frame = cv2.warpAffine(img, np.array(m), (1920, 1080), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
         cv2.imwrite(str(out / f"frame_{k:03d}.png"), frame)
-    print(f"bench-frontend: wrote {n} frames to {out}")
+        truth.append(m)
+    # the true motion: each frame's pixel -> photo pixel map, for the disparity error
+    (out / "motion.json").write_text(json.dumps({"frame_to_photo": truth}))
+    print(f"bench-frontend: wrote {n} frames and motion.json to {out}")
+
+
+def true_pair_map(motion: list, i: int, j: int):
+    """The 3x3 map from frame i's pixels to frame j's (both frame-to-photo maps are rigid)."""
+    import numpy as np  # noqa: PLC0415
+
+    def full(m):
+        return np.vstack([np.array(m, dtype=float), [0.0, 0.0, 1.0]])
+
+    return np.linalg.inv(full(motion[j])) @ full(motion[i])
+
+
+def disparity_error(h, t, w: int, hgt: int) -> float:
+    """RMS distance (px) between where homography h and the true map t send a 16x9 grid of
+    the earlier frame's pixels: the error of the measured image motion."""
+    import numpy as np  # noqa: PLC0415
+
+    xs, ys = np.meshgrid(np.linspace(0.05 * w, 0.95 * w, 16), np.linspace(0.05 * hgt, 0.95 * hgt, 9))
+    g = np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)])
+    a, b = np.asarray(h, dtype=float) @ g, t @ g
+    d = a[:2] / a[2] - b[:2] / b[2]
+    return float(np.sqrt((d**2).sum(axis=0).mean()))
 
 
 def peer(frames: list, passes: int) -> dict:
     cv2 = cv()
     cv2.setNumThreads(1)
     gray = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in frames]
-    times, failed = [], 0
+    times, failed, hs = [], 0, {}
     for p in range(passes):
-        for a, b in zip(gray, gray[1:]):
+        for k, (a, b) in enumerate(zip(gray, gray[1:])):
             t0 = time.perf_counter()
             pts = cv2.goodFeaturesToTrack(a, 300, 0.01, 8)
             ok = pts is not None and len(pts) >= 12
@@ -77,9 +103,11 @@ def peer(frames: list, passes: int) -> dict:
             ms = (time.perf_counter() - t0) * 1e3
             if p == 0:
                 failed += 0 if ok else 1
+                if ok:
+                    hs[k] = hmat
             if p > 0 or passes == 1:
                 times.append(ms)
-    return {"ms_median": statistics.median(times), "failed": failed}
+    return {"ms_median": statistics.median(times), "failed": failed, "homographies": hs}
 
 
 def vouch_bin() -> str:
@@ -120,19 +148,42 @@ def main() -> None:
     )
     p = peer(files, a.passes)
     ratio = v["ms_median"] / p["ms_median"]
+    motion_file = a.frames / "motion.json"
+    if motion_file.exists():
+        # the error of the measured motion against the truth the frame maker wrote
+        motion = json.loads(motion_file.read_text())["frame_to_photo"]
+        w, hgt = v["width_px"], v["height_px"]
+        v["disparity_error_px"] = statistics.median(
+            disparity_error(q["h"], true_pair_map(motion, q["prev"], q["cur"]), w, hgt) for q in v["pairs"]
+        )
+        p["disparity_error_px"] = statistics.median(
+            disparity_error(hm, true_pair_map(motion, k, k + 1), w, hgt) for k, hm in p["homographies"].items()
+        )
+    p.pop("homographies")
+    v.pop("pairs")
     res = {"vouch": v, "plain_opencv": p, "ratio": ratio}
     if a.json:
         print(json.dumps(res, indent=2))
         return
     print(f"{len(files)} frames {v['width_px']}x{v['height_px']}, one OpenCV thread each")
-    print(f"| pipeline | ms per frame (median) | failed pairs |")
-    print(f"|---|---|---|")
-    print(f"| vouch default ({v['detector']} + KLT) | {v['ms_median']:.2f} (p90 {v['ms_p90']:.2f}) | {v['failed']} |")
-    print(f"| plain OpenCV (GFTT-300 full size + KLT 21/3 + RANSAC) | {p['ms_median']:.2f} | {p['failed']} |")
+    def err(r):
+        return f"{r['disparity_error_px']:.3f}" if "disparity_error_px" in r else "—"
+
+    print("| pipeline | ms per frame (median) | failed pairs | disparity error, px (median) |")
+    print("|---|---|---|---|")
+    print(
+        f"| vouch default ({v['detector']} + KLT) | {v['ms_median']:.2f} (p90 {v['ms_p90']:.2f}) | {v['failed']} | {err(v)} |"
+    )
+    print(f"| plain OpenCV (GFTT-300 full size + KLT 21/3 + RANSAC) | {p['ms_median']:.2f} | {p['failed']} | {err(p)} |")
     print(f"ratio vouch / plain OpenCV: {ratio:.3f}")
     print(
         f"vouch stages (median): load + pyramid {v['load_ms_median']:.2f} ms, track + RANSAC "
         f"{v['associate_ms_median']:.2f} ms, detection {v['detect_ms_median']:.2f} ms"
+    )
+    det = v.get("detection_frame_ms_median")
+    print(
+        f"vouch detected on {v['detection_frames']} of {v['frames'] - 1} frames"
+        + (f" (a detecting frame {det:.2f} ms, a tracking-only frame {v['tracked_frame_ms_median']:.2f} ms)" if det else "")
     )
 
 

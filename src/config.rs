@@ -799,6 +799,13 @@ impl Config {
             "",
         )?;
         within(
+            "frontend.replenish_below",
+            f.replenish_below,
+            0.0,
+            1.0,
+            "",
+        )?;
+        within(
             "frontend.klt_fb_max_px",
             f64::from(f.klt_fb_max_px),
             0.0,

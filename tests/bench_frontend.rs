@@ -46,10 +46,37 @@ fn frontend_bench_reports_per_stage_times() {
     let ms = j["ms_median"].as_f64().expect("ms_median");
     let p90 = j["ms_p90"].as_f64().expect("ms_p90");
     assert!(ms > 0.0 && p90 >= ms, "{j}");
-    for k in ["load_ms_median", "associate_ms_median", "detect_ms_median"] {
+    for k in ["load_ms_median", "associate_ms_median"] {
         let v = j[k].as_f64().expect("stage");
         assert!(v.is_finite() && v > 0.0, "{k}: {j}");
     }
+    // track and replenish: the tracks of a smooth sequence carry on, so detection (which the
+    // first frame always runs) is skipped on some later frames, and both kinds are timed
+    let v = j["detect_ms_median"].as_f64().expect("detect");
+    assert!(v.is_finite() && v >= 0.0, "{j}");
+    let detected = j["detection_frames"].as_u64().expect("detection_frames");
+    assert!(detected < 5, "detection on every frame: {j}");
+    assert!(j["tracked_frame_ms_median"].as_f64().is_some(), "{j}");
+    let pairs = j["pairs"].as_array().expect("pairs");
+    assert_eq!(pairs.len(), 5, "{j}");
+    assert_eq!(
+        (pairs[0]["prev"].as_u64(), pairs[0]["cur"].as_u64()),
+        (Some(0), Some(1))
+    );
+    // with replenishing off, every frame detects
+    let cfg = dir.join("detect-always.toml");
+    std::fs::write(&cfg, "[frontend]\nreplenish_below = 0.0\n").expect("cfg");
+    let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args(["bench", "frontend", "--passes", "1", "--json", "--config"])
+        .arg(&cfg)
+        .arg("--frames")
+        .arg(&dir)
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(j["detection_frames"], 5, "{j}");
+    std::fs::remove_file(&cfg).expect("rm");
     assert!(
         j["residual_px_median"].as_f64().expect("residual") < 1.0,
         "{j}"

@@ -92,15 +92,16 @@ fn honest(r: Result<(f64, [f64; 2]), String>, rel_max: f64) {
 
 #[test]
 fn a_long_step_and_a_turn_the_prior_gets_wrong() {
-    // 18 m north (40 % of the frame) while the vehicle turned 25° that the prior does not see
-    // (a heading off by degrees, as logged headings are on the real survey)
+    // 18 m north (40 % of the frame) while the vehicle turned 35° that the prior does not see
+    // (a heading off by degrees, as logged headings are on the real survey). With the base-level
+    // forward–backward check the fast path alone reaches 25° at this step; 35° it does not.
     let d = Vector3::new(18.0, 3.0, 0.0);
-    let (off, _) = pair(d, 0.0, 25.0, Some((0.0, 0.0)), false);
+    let (off, _) = pair(d, 0.0, 35.0, Some((0.0, 0.0)), false);
     assert!(
         off.is_err(),
         "the fast path alone should fail here: {off:?}"
     );
-    let (on, path) = pair(d, 0.0, 25.0, Some((0.0, 0.0)), true);
+    let (on, path) = pair(d, 0.0, 35.0, Some((0.0, 0.0)), true);
     assert!(
         matches!(path, AssocPath::KltCoarse | AssocPath::Coarse),
         "{path:?}"

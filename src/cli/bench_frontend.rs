@@ -51,6 +51,22 @@ pub struct FrontendBench {
     pub detect_ms_median: f64,
     /// Median disparity residual of the RANSAC inliers (first pass), px.
     pub residual_px_median: f64,
+    /// Frames of the first pass on which detection ran (track and replenish detects only when
+    /// the tracks run low, or after a failed pair), the chain's first frame excluded.
+    pub detection_frames: usize,
+    /// Median cost of a frame that detected, and of one that only tracked (timed passes), ms.
+    pub detection_frame_ms_median: Option<f64>,
+    pub tracked_frame_ms_median: Option<f64>,
+    /// Each measured pair of the first pass: frame indices and homography (earlier px → later
+    /// px), for comparing against a known motion.
+    pub pairs: Vec<BenchPair>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct BenchPair {
+    pub prev: u64,
+    pub cur: u64,
+    pub h: [[f64; 3]; 3],
 }
 
 fn images(dir: &std::path::Path) -> Result<Vec<PathBuf>, CliError> {
@@ -105,6 +121,8 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
     let (mut total, mut load, mut assoc, mut detect) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut failed, mut residuals) = (0usize, Vec::new());
+    let (mut detected_frames, mut det_ms, mut trk_ms, mut pairs) =
+        (0usize, Vec::new(), Vec::new(), Vec::new());
     for pass in 0..passes {
         let mut fe = FrontEnd::new(cfg.frontend.clone(), None)
             .map_err(|e| CliError::usage(e.to_string()))?;
@@ -118,11 +136,22 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
             if pass == 0 {
                 match out {
                     FrameOutcome::NoEstimate { .. } => failed += 1,
-                    FrameOutcome::Pair { .. } => {
+                    FrameOutcome::Pair {
+                        prev_index,
+                        cur_index,
+                    } => {
                         let r = fe.observation().residual_sigma_px;
                         residuals.push(r[0].hypot(r[1]));
+                        pairs.push(BenchPair {
+                            prev: prev_index,
+                            cur: cur_index,
+                            h: fe.observation().homography,
+                        });
                     }
                     FrameOutcome::First { .. } => {}
+                }
+                if !first_frame && fe.last_stages().detected {
+                    detected_frames += 1;
                 }
             }
             // the first pass warms caches; a chain's first frame has no pair
@@ -132,6 +161,11 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
                 load.push(s.load_ms);
                 assoc.push(s.associate_ms);
                 detect.push(s.detect_ms);
+                if s.detected {
+                    det_ms.push(ms);
+                } else {
+                    trk_ms.push(ms);
+                }
             }
         }
     }
@@ -143,12 +177,16 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
         detector: cfg.frontend.detector.as_str(),
         opencv_threads: threads,
         ms_median: median(total.iter().copied()),
-        ms_p90: percentile(&sorted, 90.0),
+        ms_p90: percentile(&sorted, 0.9),
         failed,
         load_ms_median: median(load),
         associate_ms_median: median(assoc),
         detect_ms_median: median(detect),
         residual_px_median: median(residuals),
+        detection_frames: detected_frames,
+        detection_frame_ms_median: (!det_ms.is_empty()).then(|| median(det_ms)),
+        tracked_frame_ms_median: (!trk_ms.is_empty()).then(|| median(trk_ms)),
+        pairs,
     };
     if a.json {
         println!(
@@ -163,6 +201,14 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
         println!(
             "stages (median): load + pyramid {:.2} ms, track/match + RANSAC {:.2} ms, detection {:.2} ms; inlier residual {:.3} px",
             r.load_ms_median, r.associate_ms_median, r.detect_ms_median, r.residual_px_median
+        );
+        let opt = |v: Option<f64>| v.map_or_else(|| "—".to_string(), |m| format!("{m:.2} ms"));
+        println!(
+            "detection ran on {} of {} frames (track and replenish); a detecting frame {}, a tracking-only frame {}",
+            r.detection_frames,
+            r.frames.saturating_sub(1),
+            opt(r.detection_frame_ms_median),
+            opt(r.tracked_frame_ms_median)
         );
     }
     Ok(())

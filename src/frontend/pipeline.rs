@@ -100,6 +100,11 @@ pub struct FrontEndConfig {
     /// blurred second costs a step, not the track (dark or unusable frames never replace the
     /// keyframe). 0 = only the previous frame.
     pub gap_frames: u32,
+    /// Track and replenish (KLT association): a pair's inlier tracks are the next pair's
+    /// features, and detection runs only when fewer than this fraction of `max_features` are
+    /// left, adding corners in the grid's emptier cells away from the kept tracks. 0 detects
+    /// anew on every frame.
+    pub replenish_below: f64,
     /// Contrast step applied to the detection image (not to the tracked image).
     pub preprocess: PreprocessKind,
     /// No features inside this rectangle, as fractions of the image [x0, y0, x1, y1] (e.g. a
@@ -131,6 +136,7 @@ impl Default for FrontEndConfig {
             min_inliers: 12,
             coarse_fallback: true,
             gap_frames: 10,
+            replenish_below: 0.8,
             preprocess: PreprocessKind::Auto,
             mask_rect: None,
             checks: ImageChecks::default(),
@@ -265,8 +271,17 @@ pub struct FrontEnd {
     pre: Mat,
     tmp: Mat,
     small: Mat,
+    /// Whether `small` holds the current frame at detection scale (made on demand: a tracked
+    /// frame that needs no detection never resizes).
+    small_ready: bool,
+    /// Cells of the replenish occupancy grid that hold a kept track (cell side = the corner
+    /// spacing at detection scale).
+    occupied: Vec<bool>,
     clahe: Option<Ptr<imgproc::CLAHE>>,
     prior: Option<[[f64; 3]; 3]>,
+    /// The last measured pair's homography: the next pair's motion prior when the caller gives
+    /// none (constant image velocity).
+    last_h: Option<[[f64; 3]; 3]>,
     /// How the last pair's correspondences were found.
     path: AssocPath,
     /// Where the last frame's time went.
@@ -287,6 +302,9 @@ pub struct StageTimes {
     pub associate_ms: f64,
     /// Detection (the next pair's features; with descriptors, this frame's).
     pub detect_ms: f64,
+    /// Whether detection ran on this frame (with track and replenish, only when the tracks
+    /// ran low or the pair failed).
+    pub detected: bool,
 }
 
 /// How a pair's correspondences were found (reported per pair).
@@ -357,6 +375,12 @@ impl FrontEnd {
                 msg: "need max_features ≥ 4 and a grid of at least 1×1".into(),
             });
         }
+        if !(0.0..=1.0).contains(&cfg.replenish_below) {
+            return Err(FrontEndError::Setting {
+                key: "frontend.replenish_below",
+                msg: format!("must be in [0, 1]; got {}", cfg.replenish_below),
+            });
+        }
         if cfg.ransac_threshold_px <= 0.0 || cfg.ransac_max_iters <= 0 {
             return Err(FrontEndError::Setting {
                 key: "frontend.ransac_threshold_px",
@@ -424,8 +448,11 @@ impl FrontEnd {
             pre: Mat::default(),
             tmp: Mat::default(),
             small: Mat::default(),
+            small_ready: false,
+            occupied: Vec::new(),
             clahe: None,
             prior: None,
+            last_h: None,
             path: AssocPath::None,
             coarse: None,
             coarse_src: Vector::new(),
@@ -494,6 +521,7 @@ impl FrontEnd {
     /// Forgets the earlier frame (the next frame starts a new chain).
     pub fn reset(&mut self) {
         self.has_prev = false;
+        self.last_h = None;
         self.anchor_index = None;
         self.last_good = None;
     }
@@ -542,6 +570,10 @@ impl FrontEnd {
             self.stages.detect_ms += ms(t);
         }
         let t_assoc = std::time::Instant::now();
+        if self.prior.is_none() {
+            // no prior from the caller: the image moves as it did in the last pair
+            self.prior = self.last_h;
+        }
         let outcome = if let Some(p) = prev_index {
             let mut r = self.measure(descriptor)?;
             let mut from = p;
@@ -581,10 +613,20 @@ impl FrontEnd {
             FrameOutcome::First { index }
         };
         self.stages.associate_ms = ms(t_assoc);
+        let tracked = matches!(outcome, FrameOutcome::Pair { .. })
+            && matches!(self.path, AssocPath::Klt | AssocPath::KltCoarse);
+        self.last_h = tracked.then_some(self.obs.homography);
         if !descriptor && prev_index.is_some() {
-            let t = std::time::Instant::now();
-            self.detect_cur()?;
-            self.stages.detect_ms += ms(t);
+            // track and replenish: the pair's inlier tracks carry on; detection only when they
+            // run low (or the pair failed, or its correspondences were not tracks)
+            let keep = tracked && self.cfg.replenish_below > 0.0;
+            let kept = if keep { self.keep_tracks()? } else { 0 };
+            let low = (kept as f64) < self.cfg.replenish_below * self.cfg.max_features as f64;
+            if kept == 0 || low {
+                let t = std::time::Instant::now();
+                self.detect(kept > 0)?;
+                self.stages.detect_ms += ms(t);
+            }
         }
         if self.cur.pts.len() < self.cfg.min_features {
             // a frame with too few features cannot start the next pair: keep the earlier one
@@ -669,7 +711,7 @@ impl FrontEnd {
     /// # Errors
     /// OpenCV failures.
     pub fn load(&mut self, img: &Mat) -> Result<Result<(), NoEstimate>, FrontEndError> {
-        let c = &self.cfg.checks;
+        let c = self.cfg.checks;
         if img.empty() || img.cols() < c.min_size_px || img.rows() < c.min_size_px {
             return Ok(Err(NoEstimate::TooSmall));
         }
@@ -679,28 +721,47 @@ impl FrontEnd {
                 msg: format!("8-bit images expected, got OpenCV depth {}", img.depth()),
             });
         }
+        // a gray frame tracked by KLT is copied once, not twice: the pyramid's base level (its
+        // own padded copy) is the frame's gray image
+        let direct = self.custom.is_none() && img.channels() == 1 && self.assoc == Association::Klt;
         if let Some(p) = self.custom.as_mut() {
             p.apply(img, &mut self.pre)?;
             to_gray(&self.pre, &mut self.cur.gray)?;
-        } else {
+        } else if !direct {
             to_gray(img, &mut self.cur.gray)?;
         }
-        let scale = self.scale_for(&self.cur.gray);
-        if scale < 1.0 {
-            imgproc::resize(
-                &self.cur.gray,
-                &mut self.small,
-                Size::new(0, 0),
-                scale,
-                scale,
-                imgproc::INTER_AREA,
+        self.small_ready = false;
+        if self.assoc == Association::Klt {
+            let w = Size::new(self.cfg.klt_window_px, self.cfg.klt_window_px);
+            video::build_optical_flow_pyramid(
+                if direct { img } else { &self.cur.gray },
+                &mut self.cur.pyr,
+                w,
+                self.cfg.klt_levels,
+                true,
+                cvcore::BORDER_REFLECT_101,
+                cvcore::BORDER_CONSTANT,
+                // never the caller's memory as the base level (a frame in shared memory is
+                // released after the call): always the pyramid's own copy
+                false,
             )?;
-        } else {
-            self.cur.gray.copy_to(&mut self.small)?;
+            if direct {
+                self.cur.gray = self.cur.pyr.get(0)?;
+            }
         }
         let mut mean = Vector::<f64>::new();
         let mut std = Vector::<f64>::new();
-        cvcore::mean_std_dev(&self.small, &mut mean, &mut std, &cvcore::no_array())?;
+        // the checks look at the image about as detection sees it: the pyramid's level nearest
+        // the detection scale from above (no resize on a frame that needs no detection), or the
+        // detection image itself
+        let level = self.check_level();
+        if let Some(l) = level {
+            let img = self.cur.pyr.get(2 * l)?;
+            cvcore::mean_std_dev(&img, &mut mean, &mut std, &cvcore::no_array())?;
+        } else {
+            self.ensure_small()?;
+            cvcore::mean_std_dev(&self.small, &mut mean, &mut std, &cvcore::no_array())?;
+        }
         let (m, s) = (mean.get(0)?, std.get(0)?);
         if m <= c.dark_mean_max {
             return Ok(Err(NoEstimate::Dark));
@@ -711,20 +772,25 @@ impl FrontEnd {
         if s <= c.featureless_std_max {
             return Ok(Err(NoEstimate::Featureless));
         }
-        if self.assoc == Association::Klt {
-            let w = Size::new(self.cfg.klt_window_px, self.cfg.klt_window_px);
-            video::build_optical_flow_pyramid(
-                &self.cur.gray,
-                &mut self.cur.pyr,
-                w,
-                self.cfg.klt_levels,
-                true,
-                cvcore::BORDER_REFLECT_101,
-                cvcore::BORDER_CONSTANT,
-                true,
-            )?;
-        }
         Ok(Ok(()))
+    }
+
+    /// The KLT pyramid level the image checks use: the smallest level at least as large as
+    /// the detection image (`None` without a pyramid).
+    fn check_level(&self) -> Option<usize> {
+        if self.assoc != Association::Klt {
+            return None;
+        }
+        let s = self.scale_for(&self.cur.gray);
+        let mut l = 0usize;
+        // the pyramid holds image and derivatives per level
+        while (l + 1) as i32 <= self.cfg.klt_levels
+            && 2 * (l + 1) < self.cur.pyr.len()
+            && 0.5f64.powi((l + 1) as i32) >= s
+        {
+            l += 1;
+        }
+        Some(l)
     }
 
     /// Detection scale for an image.
@@ -741,8 +807,39 @@ impl FrontEnd {
     /// # Errors
     /// OpenCV failures.
     pub fn detect_cur(&mut self) -> Result<(), FrontEndError> {
-        // `small` holds the detection-scale image made by `load`
+        self.detect(false)
+    }
+
+    /// The current frame at detection scale in `small` (once per frame).
+    fn ensure_small(&mut self) -> Result<f64, FrontEndError> {
         let s = self.scale_for(&self.cur.gray);
+        if !self.small_ready {
+            if s < 1.0 {
+                imgproc::resize(
+                    &self.cur.gray,
+                    &mut self.small,
+                    Size::new(0, 0),
+                    s,
+                    s,
+                    imgproc::INTER_AREA,
+                )?;
+            } else {
+                self.cur.gray.copy_to(&mut self.small)?;
+            }
+            self.small_ready = true;
+        }
+        Ok(s)
+    }
+
+    /// Detection on the current frame. With `keep`, the tracks already in `cur.pts` stay and
+    /// count toward their cells' shares; new corners closer than the corner spacing to one of
+    /// them are not taken (replenishing).
+    fn detect(&mut self, keep: bool) -> Result<(), FrontEndError> {
+        self.stages.detected = true;
+        let s = self.ensure_small()?;
+        if !keep {
+            self.cur.pts.clear();
+        }
         // contrast normalisation for detection only: tracking keeps the raw gray levels, whose
         // brightness constancy CLAHE's image-fixed tiles would break
         let pre = match self.cfg.preprocess {
@@ -755,42 +852,97 @@ impl FrontEnd {
         let (w, h) = (img.cols() as f32, img.rows() as f32);
         let inv = (1.0 / s) as f32;
         self.cands.clear();
-        if self.describer.is_none() && self.cfg.detector.is_gftt() {
-            // corners for tracking only: plain points, no KeyPoint objects
-            imgproc::good_features_to_track_with_quality(
-                img,
-                &mut self.raw_pts,
-                (self.cfg.max_features * 4) as i32,
-                0.01,
-                self.cfg.min_distance_px,
-                &cvcore::no_array(),
-                &mut self.quality,
-                3,
-                3,
-                self.cfg.detector == DetectorKind::Harris,
-                0.04,
-            )?;
-            for (i, p) in self.raw_pts.iter().enumerate() {
-                let q = if (i as i32) < self.quality.rows() {
-                    *self.quality.at::<f32>(i as i32)?
-                } else {
-                    0.0
-                };
+        if self.describer.is_none() {
+            // features for tracking only: plain points, kept tracks first (response +∞, so
+            // every one of them is selected and counts toward its cell's share)
+            let sf = s as f32;
+            for p in self.cur.pts.iter() {
                 self.cands.push(Candidate {
-                    x: p.x,
-                    y: p.y,
-                    response: q,
+                    x: p.x * sf,
+                    y: p.y * sf,
+                    response: f32::INFINITY,
                 });
             }
-            select_candidates(&mut self.bucketing, &mut self.cands, &self.cfg, w, h);
-            self.cur.kps.clear();
-            self.cur.pts.clear();
-            for &i in &self.bucketing.selected {
-                let c = self.cands[i];
-                self.cur
-                    .pts
-                    .push(unscale_point(Point2f::new(c.x, c.y), inv));
+            let kept = self.cands.len();
+            let cell = self.cfg.min_distance_px.max(1.0) as f32;
+            let gc = (w / cell) as usize + 1;
+            let gr = (h / cell) as usize + 1;
+            self.occupied.clear();
+            self.occupied.resize(gc * gr, false);
+            let at = |x: f32, y: f32| {
+                let c = ((x / cell).max(0.0) as usize).min(gc - 1);
+                let r = ((y / cell).max(0.0) as usize).min(gr - 1);
+                (c, r)
+            };
+            for k in &self.cands {
+                let (c, r) = at(k.x, k.y);
+                self.occupied[r * gc + c] = true;
             }
+            let near = |occ: &[bool], x: f32, y: f32| {
+                let (c, r) = at(x, y);
+                (r.saturating_sub(1)..=(r + 1).min(gr - 1)).any(|rr| {
+                    (c.saturating_sub(1)..=(c + 1).min(gc - 1)).any(|cc| occ[rr * gc + cc])
+                })
+            };
+            if self.cfg.detector.is_gftt() {
+                imgproc::good_features_to_track_with_quality(
+                    img,
+                    &mut self.raw_pts,
+                    (self.cfg.max_features * 4) as i32,
+                    0.01,
+                    self.cfg.min_distance_px,
+                    &cvcore::no_array(),
+                    &mut self.quality,
+                    3,
+                    3,
+                    self.cfg.detector == DetectorKind::Harris,
+                    0.04,
+                )?;
+                for (i, p) in self.raw_pts.iter().enumerate() {
+                    if kept > 0 && near(&self.occupied, p.x, p.y) {
+                        continue;
+                    }
+                    let q = if (i as i32) < self.quality.rows() {
+                        *self.quality.at::<f32>(i as i32)?
+                    } else {
+                        0.0
+                    };
+                    self.cands.push(Candidate {
+                        x: p.x,
+                        y: p.y,
+                        response: q,
+                    });
+                }
+            } else {
+                self.detector
+                    .detect(img, &mut self.raw_kps, &cvcore::no_array())?;
+                for kp in self.raw_kps.iter() {
+                    let p = kp.pt();
+                    if kept > 0 && near(&self.occupied, p.x, p.y) {
+                        continue;
+                    }
+                    self.cands.push(Candidate {
+                        x: p.x,
+                        y: p.y,
+                        response: kp.response(),
+                    });
+                }
+            }
+            select_candidates(&mut self.bucketing, &mut self.cands, &self.cfg, w, h);
+            // the kept tracks are read back from `cur.pts` (full-resolution positions), the new
+            // corners from the detection image
+            self.raw_pts.clear();
+            for &i in &self.bucketing.selected {
+                let p = if i < kept {
+                    self.cur.pts.get(i)?
+                } else {
+                    let c = self.cands[i];
+                    unscale_point(Point2f::new(c.x, c.y), inv)
+                };
+                self.raw_pts.push(p);
+            }
+            std::mem::swap(&mut self.cur.pts, &mut self.raw_pts);
+            self.cur.kps.clear();
             return Ok(());
         }
         self.detector
@@ -814,6 +966,21 @@ impl FrontEnd {
         scale_keypoints(&mut self.cur.kps, inv)?;
         KeyPoint::convert(&self.cur.kps, &mut self.cur.pts, &Vector::new())?;
         Ok(())
+    }
+
+    /// The last pair's inlier tracks (their positions in the current frame) become the
+    /// current frame's features; returns how many.
+    fn keep_tracks(&mut self) -> Result<usize, FrontEndError> {
+        self.cur.pts.clear();
+        if self.mask.rows() as usize != self.dst.len() {
+            return Ok(0);
+        }
+        for i in 0..self.dst.len() {
+            if *self.mask.at::<u8>(i as i32)? != 0 {
+                self.cur.pts.push(self.dst.get(i)?);
+            }
+        }
+        Ok(self.cur.pts.len())
     }
 
     /// The earlier frame's motion into the current one from a coarse, rotation-invariant match:
@@ -996,6 +1163,8 @@ impl FrontEnd {
             for p in self.prev.pts.iter() {
                 self.back.push(p);
             }
+            // it starts where a good track ends, so it needs no pyramid: the base level alone
+            // (a third of the cost of the forward track)
             video::calc_optical_flow_pyr_lk(
                 &self.cur.pyr,
                 &self.prev.pyr,
@@ -1004,7 +1173,7 @@ impl FrontEnd {
                 &mut self.status_back,
                 &mut self.err,
                 w,
-                self.cfg.klt_levels,
+                0,
                 crit,
                 video::OPTFLOW_USE_INITIAL_FLOW,
                 1e-4,
