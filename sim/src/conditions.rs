@@ -3,7 +3,7 @@
 //! given SNR, and Gaussian blur.
 
 use crate::SimError;
-use opencv::core::{self as cvcore, Mat, Scalar, Size, CV_32F, CV_8U};
+use opencv::core::{self as cvcore, Mat, Size, CV_8U};
 use opencv::imgproc;
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -129,18 +129,90 @@ impl ImageConditions {
     }
 }
 
-/// Reusable buffers for [`apply`]: the float image and the shading map (built once per image size
-/// and lighting).
+/// Reusable buffers for [`apply`]: the blurred frame and the shading map (built once per image
+/// size and lighting).
 #[derive(Default)]
 pub struct ConditionBuffers {
-    float: Mat,
-    grad: Mat,
+    blurred: Mat,
+    grad: Vec<f32>,
     grad_key: Option<(i32, i32, Lighting)>,
-    tmp: Mat,
-    noise: Mat,
+    row: Vec<f32>,
+}
+
+/// Entries of the noise table: standard-normal quantiles at (i + ½)/N, so a uniform 12-bit index
+/// draws a Gaussian value (tails cut at ±3.7σ, where a Gaussian has 2·10⁻⁴ of its mass).
+const NOISE_TABLE_BITS: u32 = 12;
+
+/// The standard-normal quantile table, scaled to unit variance exactly (the cut tails would
+/// otherwise leave it 0.2 % short).
+fn noise_table() -> &'static [f32] {
+    static T: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    T.get_or_init(|| {
+        let n = 1usize << NOISE_TABLE_BITS;
+        let q: Vec<f64> = (0..n)
+            .map(|i| normal_quantile((i as f64 + 0.5) / n as f64))
+            .collect();
+        let var = q.iter().map(|v| v * v).sum::<f64>() / n as f64;
+        q.iter().map(|v| (v / var.sqrt()) as f32).collect()
+    })
+}
+
+/// The standard normal's quantile function (Acklam's rational approximation, relative error
+/// below 1.2·10⁻⁹ on (0, 1)).
+fn normal_quantile(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969_683_028_665_376e1,
+        2.209_460_984_245_205e2,
+        -2.759_285_104_469_687e2,
+        1.383_577_518_672_69e2,
+        -3.066_479_806_614_716e1,
+        2.506_628_277_459_239,
+    ];
+    const B: [f64; 5] = [
+        -5.447_609_879_822_406e1,
+        1.615_858_368_580_409e2,
+        -1.556_989_798_598_866e2,
+        6.680_131_188_771_972e1,
+        -1.328_068_155_288_572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784_894_002_430_293e-3,
+        -3.223_964_580_411_365e-1,
+        -2.400_758_277_161_838,
+        -2.549_732_539_343_734,
+        4.374_664_141_464_968,
+        2.938_163_982_698_783,
+    ];
+    const D: [f64; 4] = [
+        7.784_695_709_041_462e-3,
+        3.224_671_290_700_398e-1,
+        2.445_134_137_142_996,
+        3.754_408_661_907_416,
+    ];
+    let tail = |q: f64| {
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    };
+    if p < 0.02425 {
+        tail((-2.0 * p.ln()).sqrt())
+    } else if p > 1.0 - 0.02425 {
+        -tail((-2.0 * (1.0 - p).ln()).sqrt())
+    } else {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    }
 }
 
 /// Applies the conditions to `img` (8-bit gray) in place; `seed` draws the noise.
+///
+/// In order: the optics' Gaussian blur (on the 8-bit frame: blur is linear and the shading
+/// below varies over the whole image, so blurring first is the same image to within the
+/// rounding), the light — I' = gain·(mean + contrast·(I − mean))·shade(x, y) — and the
+/// sensor's additive Gaussian noise at the requested SNR (signal power = mean of I'²), rounded
+/// and clipped to 8 bits once. The noise is fresh per pixel and frame: 12-bit uniform indices
+/// from a seeded SplitMix64 into a table of Gaussian quantiles.
 ///
 /// # Errors
 /// OpenCV errors, invalid values.
@@ -163,93 +235,135 @@ pub fn apply(
             c.exposure_gain
         )));
     }
-    let scratch = &mut buf.float;
-    let (alt_deg, az_deg) = c.lighting.sun_deg();
-    let alt = alt_deg.to_radians();
-    // direct sun scales with sin(altitude); sky light keeps a floor; low sun lowers contrast
-    let gain = (0.35 + 0.65 * alt.sin()) * c.exposure_gain;
-    let contrast = 0.6 + 0.4 * alt.sin();
-    let mean = cvcore::mean(img, &cvcore::no_array())?[0];
-    // I' = gain·(mean + contrast·(I − mean))
-    img.convert_to(
-        scratch,
-        CV_32F,
-        gain * contrast,
-        gain * mean * (1.0 - contrast),
-    )?;
-    // shading gradient across the image towards the sun's azimuth, stronger for a low sun
-    let shade = 0.25 * alt.cos();
-    if shade > 1e-6 {
-        let (w, h) = (scratch.cols(), scratch.rows());
-        if buf.grad_key != Some((w, h, c.lighting)) {
-            let az = az_deg.to_radians();
-            // image-up = north, image-right = east
-            let (dx, dy) = (az.sin(), -az.cos());
-            let mut grad = Mat::new_rows_cols_with_default(h, w, CV_32F, Scalar::all(0.0))?;
-            let (cx, cy) = (f64::from(w) / 2.0, f64::from(h) / 2.0);
-            let norm = cx.hypot(cy);
-            for r in 0..h {
-                let row = grad.at_row_mut::<f32>(r)?;
-                for (col, v) in row.iter_mut().enumerate() {
-                    let t = ((col as f64 - cx) * dx + (f64::from(r) - cy) * dy) / norm;
-                    *v = (1.0 + shade * t) as f32;
-                }
-            }
-            buf.grad = grad;
-            buf.grad_key = Some((w, h, c.lighting));
-        }
-        cvcore::multiply(scratch, &buf.grad, &mut buf.tmp, 1.0, -1)?;
-        std::mem::swap(scratch, &mut buf.tmp);
-    }
-    if c.blur_px > 0.0 {
-        imgproc::gaussian_blur(
-            scratch,
-            &mut buf.tmp,
-            Size::new(0, 0),
-            c.blur_px,
-            c.blur_px,
-            cvcore::BORDER_REFLECT_101,
-        )?;
-        std::mem::swap(scratch, &mut buf.tmp);
-    }
     if let Some(snr) = c.snr_db {
         if !snr.is_finite() {
             return Err(SimError::Invalid(format!(
                 "snr_db must be finite, got {snr}"
             )));
         }
-        // signal power mean(I²) = mean² + variance
-        let mut m = opencv::core::Vector::<f64>::new();
-        let mut sd = opencv::core::Vector::<f64>::new();
-        cvcore::mean_std_dev(scratch, &mut m, &mut sd, &cvcore::no_array())?;
-        let power = m.get(0)?.powi(2) + sd.get(0)?.powi(2);
-        let sigma = (power / 10f64.powf(snr / 10.0)).sqrt();
-        if buf.noise.size()? != scratch.size()? {
-            buf.noise = Mat::new_rows_cols_with_default(
-                scratch.rows(),
-                scratch.cols(),
-                CV_32F,
-                Scalar::all(0.0),
-            )?;
-        }
-        let mut rng = cvcore::RNG::new(seed | 1)?;
-        rng.fill(
-            &mut buf.noise,
-            cvcore::RNG_NORMAL,
-            &Scalar::all(0.0),
-            &Scalar::all(sigma),
-            false,
-        )?;
-        cvcore::add(scratch, &buf.noise, &mut buf.tmp, &cvcore::no_array(), -1)?;
-        std::mem::swap(scratch, &mut buf.tmp);
     }
-    scratch.convert_to(img, CV_8U, 1.0, 0.0)?;
+    if img.typ() != CV_8U || !img.is_continuous() {
+        return Err(SimError::Invalid(format!(
+            "conditions apply to a continuous 8-bit gray frame, got OpenCV type {}",
+            img.typ()
+        )));
+    }
+    let (alt_deg, az_deg) = c.lighting.sun_deg();
+    let alt = alt_deg.to_radians();
+    // direct sun scales with sin(altitude); sky light keeps a floor; low sun lowers contrast
+    let gain = (0.35 + 0.65 * alt.sin()) * c.exposure_gain;
+    let contrast = 0.6 + 0.4 * alt.sin();
+    let mean = cvcore::mean(img, &cvcore::no_array())?[0];
+    // I' = a·I + b, then times the shading
+    let (a, b) = (
+        (gain * contrast) as f32,
+        (gain * mean * (1.0 - contrast)) as f32,
+    );
+    let blurred = c.blur_px > 0.0;
+    if blurred {
+        imgproc::gaussian_blur(
+            img,
+            &mut buf.blurred,
+            Size::new(0, 0),
+            c.blur_px,
+            c.blur_px,
+            cvcore::BORDER_REFLECT_101,
+        )?;
+    }
+    let (w, h) = (img.cols(), img.rows());
+    // shading gradient across the image towards the sun's azimuth, stronger for a low sun
+    let shade = 0.25 * alt.cos();
+    let shaded = shade > 1e-6;
+    if shaded && buf.grad_key != Some((w, h, c.lighting)) {
+        let az = az_deg.to_radians();
+        // image-up = north, image-right = east
+        let (dx, dy) = (az.sin(), -az.cos());
+        let (cx, cy) = (f64::from(w) / 2.0, f64::from(h) / 2.0);
+        let norm = cx.hypot(cy);
+        buf.grad.clear();
+        for r in 0..h {
+            for col in 0..w {
+                let t = ((f64::from(col) - cx) * dx + (f64::from(r) - cy) * dy) / norm;
+                buf.grad.push((1.0 + shade * t) as f32);
+            }
+        }
+        buf.grad_key = Some((w, h, c.lighting));
+    }
+    let n = (w as usize) * (h as usize);
+    let wu = w as usize;
+    let src: Option<&[u8]> = if blurred {
+        Some(buf.blurred.data_bytes()?)
+    } else {
+        None
+    };
+    let dst = img.data_bytes_mut()?;
+    if dst.len() != n || src.is_some_and(|s| s.len() != n) || (shaded && buf.grad.len() != n) {
+        return Err(SimError::Invalid("frame buffers of unequal size".into()));
+    }
+    // one row of I' at a time (the frame is read before it is written: in place without blur)
+    let row = &mut buf.row;
+    row.resize(wu, 0.0);
+    let lit = |r: usize, dst: &[u8], row: &mut [f32]| {
+        let span = r * wu..(r + 1) * wu;
+        let px = src.map_or(&dst[span.clone()], |s| &s[span.clone()]);
+        for (x, &v) in row.iter_mut().zip(px) {
+            *x = a * f32::from(v) + b;
+        }
+        if shaded {
+            for (x, g) in row.iter_mut().zip(&buf.grad[span]) {
+                *x *= g;
+            }
+        }
+    };
+    let sigma = match c.snr_db {
+        Some(snr) => {
+            // signal power mean(I'²), summed per row in f32 and over rows in f64
+            let mut power = 0.0f64;
+            for r in 0..h as usize {
+                lit(r, dst, row);
+                // eight partial sums: a sum the compiler may vectorise
+                let mut acc = [0.0f32; 8];
+                let mut chunks = row.chunks_exact(8);
+                for ch in &mut chunks {
+                    for (s, x) in acc.iter_mut().zip(ch) {
+                        *s += x * x;
+                    }
+                }
+                let tail: f32 = chunks.remainder().iter().map(|x| x * x).sum();
+                power += f64::from(acc.iter().sum::<f32>() + tail);
+            }
+            power /= n as f64;
+            (power / 10f64.powf(snr / 10.0)).sqrt() as f32
+        }
+        None => 0.0,
+    };
+    let table = noise_table();
+    let mask = (1u64 << NOISE_TABLE_BITS) - 1;
+    let per_draw = 64 / NOISE_TABLE_BITS;
+    let mut rng = crate::rng::SplitMix64::new(seed ^ 0x5EED_0FA0_15E0);
+    for r in 0..h as usize {
+        lit(r, dst, row);
+        if sigma > 0.0 {
+            for chunk in row.chunks_mut(per_draw as usize) {
+                let mut bits = rng.next_u64();
+                for x in chunk {
+                    *x += sigma * table[(bits & mask) as usize];
+                    bits >>= NOISE_TABLE_BITS;
+                }
+            }
+        }
+        for (d, x) in dst[r * wu..(r + 1) * wu].iter_mut().zip(row.iter()) {
+            // round half up of the clipped value (a truncating conversion: no libm call)
+            *d = (x.clamp(0.0, 255.0) + 0.5) as u8;
+        }
+    }
     Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use opencv::core::{Scalar, CV_32F};
 
     #[test]
     fn exposure_steps_and_dropped_frames_are_seeded_and_bounded() {
@@ -377,5 +491,39 @@ mod tests {
                 assert!((got - snr).abs() < tol, "asked {snr} dB, got {got:.2} dB");
             }
         }
+    }
+
+    #[test]
+    fn noise_is_fresh_gaussian_and_white() {
+        // a flat frame: what comes back is the noise alone (plus 8-bit rounding)
+        let noise = |seed: u64| -> Vec<f64> {
+            let mut m =
+                Mat::new_rows_cols_with_default(300, 400, CV_8U, Scalar::all(128.0)).expect("m");
+            let c = ImageConditions {
+                snr_db: Some(20.0),
+                ..ImageConditions::default()
+            };
+            apply(&c, &mut m, seed, &mut ConditionBuffers::default()).expect("apply");
+            m.data_bytes()
+                .expect("px")
+                .iter()
+                .map(|&v| f64::from(v) - 128.0)
+                .collect()
+        };
+        let (a, b) = (noise(1), noise(2));
+        let n = a.len() as f64;
+        let var = a.iter().map(|x| x * x).sum::<f64>() / n;
+        // 20 dB of a 128 signal: σ = 12.8 gray levels (rounding adds 1/12)
+        assert!((var.sqrt() - 12.8).abs() < 0.2, "σ {}", var.sqrt());
+        let kurt = a.iter().map(|x| x.powi(4)).sum::<f64>() / n / (var * var);
+        assert!((kurt - 3.0).abs() < 0.1, "kurtosis {kurt}");
+        let corr = |x: &[f64], y: &[f64]| {
+            x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>() / x.len() as f64 / var
+        };
+        // neighbours along a row, the next row, and another frame's noise: uncorrelated
+        assert!(corr(&a[..a.len() - 1], &a[1..]).abs() < 0.02);
+        assert!(corr(&a[..a.len() - 400], &a[400..]).abs() < 0.02);
+        assert!(corr(&a, &b).abs() < 0.02);
+        assert_eq!(noise(1), a, "the same seed draws the same noise");
     }
 }
