@@ -49,37 +49,32 @@ impl GroundTexture {
     /// OpenCV errors.
     pub fn procedural(seed: u64, size_px: i32, m_per_px: f64) -> Result<Self, SimError> {
         let mut rng = SplitMix64::new(seed);
-        let size = Size::new(size_px, size_px);
-        let mut acc = Mat::new_size_with_default(size, CV_32F, Scalar::all(0.0))?;
-        let mut up = Mat::default();
-        let mut tmp = Mat::default();
-        // value-noise octaves from 4×4 to size/4 cells
-        let mut cells = 4;
-        let mut weight = 1.0;
-        while cells <= size_px / 4 {
-            let mut grid = Mat::new_rows_cols_with_default(cells, cells, CV_32F, Scalar::all(0.0))?;
-            for r in 0..cells {
-                for c in 0..cells {
-                    *grid.at_2d_mut::<f32>(r, c)? = rng.uniform() as f32;
-                }
-            }
-            imgproc::resize(&grid, &mut up, size, 0.0, 0.0, imgproc::INTER_CUBIC)?;
-            cvcore::add_weighted(&acc, 1.0, &up, weight, 0.0, &mut tmp, -1)?;
-            std::mem::swap(&mut acc, &mut tmp);
-            cells *= 2;
-            weight *= 0.8;
+        // value-noise octaves from 4×4 to size/4 cells, weight 0.8 per octave, into a float
+        // field kept per thread: a Monte Carlo worker makes one texture per flight, and fresh
+        // 64 MB buffers cost more in page faults than the arithmetic
+        thread_local! {
+            static SCRATCH: std::cell::RefCell<(Mat, Mat)> =
+                std::cell::RefCell::new((Mat::default(), Mat::default()));
         }
         let mut img = Mat::default();
-        cvcore::normalize(
-            &acc,
-            &mut tmp,
-            30.0,
-            200.0,
-            cvcore::NORM_MINMAX,
-            CV_32F,
-            &cvcore::no_array(),
-        )?;
-        tmp.convert_to(&mut img, CV_8U, 1.0, 0.0)?;
+        SCRATCH.with(|sc| -> Result<(), SimError> {
+            let (field, up) = &mut *sc.borrow_mut();
+            octaves(&mut rng, size_px, field, up)?;
+            // stretched to 30–200 gray levels in the one conversion to 8 bits
+            let (mut lo, mut hi) = (0.0f64, 0.0f64);
+            cvcore::min_max_loc(
+                &*field,
+                Some(&mut lo),
+                Some(&mut hi),
+                None,
+                None,
+                &cvcore::no_array(),
+            )?;
+            let alpha = if hi > lo { 170.0 / (hi - lo) } else { 0.0 };
+            field.convert_to(&mut img, CV_8U, alpha, 30.0 - lo * alpha)?;
+            Ok(())
+        })?;
+        let mut tmp = Mat::default();
         // edges and blobs
         let n_shapes = (size_px as f64 * size_px as f64 / 6000.0) as usize;
         for _ in 0..n_shapes {
@@ -116,6 +111,46 @@ impl GroundTexture {
             m_per_px,
         })
     }
+}
+
+/// The value-noise field of [`GroundTexture::procedural`] into `field` (`size_px`², f32). The
+/// octaves whose cells span 16 px or more are summed on a quarter-size image (still 4+ px per
+/// cell) and upsampled once; only the two finest are interpolated at full size: the same
+/// smooth field for a fraction of the memory traffic.
+fn octaves(
+    rng: &mut SplitMix64,
+    size_px: i32,
+    field: &mut Mat,
+    up: &mut Mat,
+) -> Result<(), SimError> {
+    let size = Size::new(size_px, size_px);
+    let coarse_px = (size_px / 4).max(16);
+    let coarse_size = Size::new(coarse_px, coarse_px);
+    let mut acc = Mat::new_size_with_default(coarse_size, CV_32F, Scalar::all(0.0))?;
+    let mut cells = 4;
+    let mut weight = 1.0;
+    let mut at_full = false;
+    while cells <= size_px / 4 {
+        if !at_full && size_px / cells < 16 {
+            imgproc::resize(&acc, field, size, 0.0, 0.0, imgproc::INTER_CUBIC)?;
+            at_full = true;
+        }
+        let mut grid = Mat::new_rows_cols_with_default(cells, cells, CV_32F, Scalar::all(0.0))?;
+        // row-major, one slice (not a checked element access per cell)
+        for v in grid.data_typed_mut::<f32>()? {
+            *v = (rng.uniform() * weight) as f32;
+        }
+        let to = if at_full { size } else { coarse_size };
+        imgproc::resize(&grid, up, to, 0.0, 0.0, imgproc::INTER_CUBIC)?;
+        let dst = if at_full { &mut *field } else { &mut acc };
+        imgproc::accumulate(&*up, dst, &cvcore::no_array())?;
+        cells *= 2;
+        weight *= 0.8;
+    }
+    if !at_full {
+        imgproc::resize(&acc, field, size, 0.0, 0.0, imgproc::INTER_CUBIC)?;
+    }
+    Ok(())
 }
 
 /// Ground texture of the world.
