@@ -270,8 +270,14 @@ pub enum StepNoise {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EssentialConfig {
-    /// Detector (AKAZE: the thesis's best underwater).
+    /// Detector: MEF corners tracked by KLT (as fast as the downward front end; in SITL as
+    /// accurate as AKAZE, the thesis's best underwater, at a seventh of the cost: docs/underwater.md).
     pub detector: crate::frontend::DetectorKind,
+    /// "auto": descriptors matched for the detectors that have them (AKAZE, ORB, SIFT, …), KLT
+    /// for the corner detectors (MEF, Harris, FAST), whose tracks carry from frame to frame and
+    /// are re-detected only when they run low, with ORB on small images re-acquiring a pair KLT
+    /// loses; "descriptor": ORB descriptors at the corners instead; "klt".
+    pub association: crate::frontend::Association,
     /// Features are detected on the frame downscaled to this width (keypoints are mapped back);
     /// 0 = full size. 320 keeps AKAZE real time on one core.
     pub detect_width_px: u32,
@@ -303,7 +309,8 @@ pub struct EssentialConfig {
 impl Default for EssentialConfig {
     fn default() -> Self {
         Self {
-            detector: crate::frontend::DetectorKind::Akaze,
+            detector: crate::frontend::DetectorKind::Mef,
+            association: crate::frontend::Association::Auto,
             detect_width_px: 320,
             max_features: 1000,
             ratio_test: 0.8,
@@ -798,13 +805,7 @@ impl Config {
             1000.0,
             "",
         )?;
-        within(
-            "frontend.replenish_below",
-            f.replenish_below,
-            0.0,
-            1.0,
-            "",
-        )?;
+        within("frontend.replenish_below", f.replenish_below, 0.0, 1.0, "")?;
         within(
             "frontend.klt_fb_max_px",
             f64::from(f.klt_fb_max_px),

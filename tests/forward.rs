@@ -127,6 +127,7 @@ fn over_a_floor_the_homography_beats_the_essential_matrix() {
     let mut fe = vouch::frontend::FrontEnd::new(
         vouch::frontend::FrontEndConfig::for_essential(
             vouch::frontend::DetectorKind::Akaze,
+            vouch::frontend::Association::Auto,
             1000,
             0.8,
             0.5,

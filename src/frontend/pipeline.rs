@@ -150,16 +150,26 @@ impl FrontEndConfig {
     /// detection at `detect_scale`, an optional mask; consecutive frames only (no anchor: the
     /// forward pipeline chains every pair and uses a pair's matches even when the ground-plane
     /// homography fails).
+    ///
+    /// With `association` KLT (or auto and a corner detector), corners are tracked and
+    /// replenished as in the downward front end, and a pair KLT loses is re-acquired by the
+    /// coarse ORB match: descriptors only then.
     pub fn for_essential(
         detector: DetectorKind,
+        association: Association,
         max_features: usize,
         ratio_test: f32,
         detect_scale: f64,
         mask_rect: Option<[f64; 4]>,
     ) -> Self {
+        let association = match association {
+            Association::Auto if !detector.has_descriptor() => Association::Klt,
+            Association::Auto => Association::Descriptor,
+            a => a,
+        };
         Self {
             detector,
-            association: Association::Descriptor,
+            association,
             detect_scale,
             max_features,
             ratio_test,

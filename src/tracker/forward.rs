@@ -119,6 +119,7 @@ pub fn forward_frontend(cfg: &Config, intr: &Intrinsics) -> Result<FrontEnd, Fro
     let mut fe = FrontEnd::new(
         FrontEndConfig::for_essential(
             e.detector,
+            e.association,
             e.max_features,
             e.ratio_test,
             detect_scale(e, intr),
