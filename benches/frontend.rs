@@ -61,6 +61,8 @@ fn configs() -> Vec<(String, FrontEndConfig)> {
     v
 }
 
+const IDENTITY: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+
 fn bench(c: &mut Criterion) {
     opencv::core::set_num_threads(1).expect("threads");
     let tex = GroundTexture::procedural(11, 4096, 0.03).expect("texture");
@@ -81,6 +83,10 @@ fn bench(c: &mut Criterion) {
                 fe.push_frame(&a).expect("a");
                 bch.iter(|| {
                     flip = !flip;
+                    // the frames alternate a → b → a: the front end's own constant-velocity
+                    // prior would point the wrong way every time, so each pair starts KLT from
+                    // no motion (the stream case is `vouch bench frontend`)
+                    fe.set_motion_prior(Some(IDENTITY));
                     black_box(fe.push_frame(if flip { &b } else { &a }).expect("push"))
                 })
             });

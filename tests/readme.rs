@@ -32,7 +32,7 @@ const NOT_RUN: &[(&str, &str)] = &[
         "px4-serial.toml",
         "needs the flight controller and a UVC camera",
     ),
-    ("--flights 420", "420 flights: about 9 minutes on 2 cores"),
+    ("--flights 420", "420 flights: about 5 minutes on 2 cores"),
     (
         "--flights 20",
         "20 flights per detector and lighting: minutes",
