@@ -105,6 +105,10 @@ pub struct FrontEndConfig {
     /// left, adding corners in the grid's emptier cells away from the kept tracks. 0 detects
     /// anew on every frame.
     pub replenish_below: f64,
+    /// Track and replenish keeps every forward–backward-checked track, not only the
+    /// homography's inliers (the forward pipeline: off-floor points carry the parallax the
+    /// essential matrix needs).
+    pub keep_homography_outliers: bool,
     /// Contrast step applied to the detection image (not to the tracked image).
     pub preprocess: PreprocessKind,
     /// No features inside this rectangle, as fractions of the image [x0, y0, x1, y1] (e.g. a
@@ -137,6 +141,7 @@ impl Default for FrontEndConfig {
             coarse_fallback: true,
             gap_frames: 10,
             replenish_below: 0.8,
+            keep_homography_outliers: false,
             preprocess: PreprocessKind::Auto,
             mask_rect: None,
             checks: ImageChecks::default(),
@@ -175,6 +180,7 @@ impl FrontEndConfig {
             ratio_test,
             min_inliers: 8,
             gap_frames: 0,
+            keep_homography_outliers: true,
             preprocess: PreprocessKind::None,
             mask_rect,
             ..Self::default()
@@ -281,6 +287,8 @@ pub struct FrontEnd {
     pre: Mat,
     tmp: Mat,
     small: Mat,
+    /// The kept tracks a replenishing detection starts from (full-resolution positions).
+    kept_pts: Vector<Point2f>,
     /// Whether `small` holds the current frame at detection scale (made on demand: a tracked
     /// frame that needs no detection never resizes).
     small_ready: bool,
@@ -460,6 +468,7 @@ impl FrontEnd {
             small: Mat::default(),
             small_ready: false,
             occupied: Vec::new(),
+            kept_pts: Vector::with_capacity(cap),
             clahe: None,
             prior: None,
             last_h: None,
@@ -564,6 +573,7 @@ impl FrontEnd {
         }
         if self.has_prev && self.prev.gray.size()? != self.cur.gray.size()? {
             self.has_prev = false;
+            self.last_h = None;
             self.detect_cur()?;
             self.commit(index);
             return Ok(FrameOutcome::NoEstimate {
@@ -625,13 +635,20 @@ impl FrontEnd {
         self.stages.associate_ms = ms(t_assoc);
         let tracked = matches!(outcome, FrameOutcome::Pair { .. })
             && matches!(self.path, AssocPath::Klt | AssocPath::KltCoarse);
-        self.last_h = tracked.then_some(self.obs.homography);
+        // a bridged pair spans the gap: not one frame's motion
+        let one_frame =
+            matches!(outcome, FrameOutcome::Pair { prev_index: f, .. } if Some(f) == prev_index);
+        self.last_h = (tracked && one_frame).then_some(self.obs.homography);
         if !descriptor && prev_index.is_some() {
             // track and replenish: the pair's inlier tracks carry on; detection only when they
             // run low (or the pair failed, or its correspondences were not tracks)
             let keep = tracked && self.cfg.replenish_below > 0.0;
             let kept = if keep { self.keep_tracks()? } else { 0 };
-            let low = (kept as f64) < self.cfg.replenish_below * self.cfg.max_features as f64;
+            // never fewer than a pair needs
+            let floor = (self.cfg.replenish_below * self.cfg.max_features as f64)
+                .max(self.cfg.min_features as f64)
+                .max(self.cfg.min_inliers as f64);
+            let low = (kept as f64) < floor;
             if kept == 0 || low {
                 let t = std::time::Instant::now();
                 self.detect(kept > 0)?;
@@ -692,6 +709,12 @@ impl FrontEnd {
                     if own.is_ok() {
                         self.path = AssocPath::Coarse;
                         r = own;
+                    } else {
+                        // the tracks stay the pair's tentative correspondences (the forward
+                        // pipeline reads them when the homography fails), not the coarse matches
+                        std::mem::swap(&mut self.src, &mut self.coarse_src);
+                        std::mem::swap(&mut self.dst, &mut self.coarse_dst);
+                        self.obs.matches = self.src.len();
                     }
                 }
             }
@@ -736,8 +759,15 @@ impl FrontEnd {
         let direct = self.custom.is_none() && img.channels() == 1 && self.assoc == Association::Klt;
         if let Some(p) = self.custom.as_mut() {
             p.apply(img, &mut self.pre)?;
+            if self.cur.gray.is_submatrix() {
+                self.cur.gray = Mat::default();
+            }
             to_gray(&self.pre, &mut self.cur.gray)?;
         } else if !direct {
+            if self.cur.gray.is_submatrix() {
+                // the base level of an earlier direct load: a frame of its own, not a view
+                self.cur.gray = Mat::default();
+            }
             to_gray(img, &mut self.cur.gray)?;
         }
         self.small_ready = false;
@@ -866,14 +896,6 @@ impl FrontEnd {
             // features for tracking only: plain points, kept tracks first (response +∞, so
             // every one of them is selected and counts toward its cell's share)
             let sf = s as f32;
-            for p in self.cur.pts.iter() {
-                self.cands.push(Candidate {
-                    x: p.x * sf,
-                    y: p.y * sf,
-                    response: f32::INFINITY,
-                });
-            }
-            let kept = self.cands.len();
             let cell = self.cfg.min_distance_px.max(1.0) as f32;
             let gc = (w / cell) as usize + 1;
             let gr = (h / cell) as usize + 1;
@@ -884,10 +906,23 @@ impl FrontEnd {
                 let r = ((y / cell).max(0.0) as usize).min(gr - 1);
                 (c, r)
             };
-            for k in &self.cands {
-                let (c, r) = at(k.x, k.y);
+            self.kept_pts.clear();
+            for p in self.cur.pts.iter() {
+                let (x, y) = (p.x * sf, p.y * sf);
+                let (c, r) = at(x, y);
+                if self.occupied[r * gc + c] {
+                    // two tracks that converged on one corner: the first stays
+                    continue;
+                }
                 self.occupied[r * gc + c] = true;
+                self.cands.push(Candidate {
+                    x,
+                    y,
+                    response: f32::INFINITY,
+                });
+                self.kept_pts.push(p);
             }
+            let kept = self.cands.len();
             let near = |occ: &[bool], x: f32, y: f32| {
                 let (c, r) = at(x, y);
                 (r.saturating_sub(1)..=(r + 1).min(gr - 1)).any(|rr| {
@@ -944,7 +979,7 @@ impl FrontEnd {
             self.raw_pts.clear();
             for &i in &self.bucketing.selected {
                 let p = if i < kept {
-                    self.cur.pts.get(i)?
+                    self.kept_pts.get(i)?
                 } else {
                     let c = self.cands[i];
                     unscale_point(Point2f::new(c.x, c.y), inv)
@@ -978,10 +1013,17 @@ impl FrontEnd {
         Ok(())
     }
 
-    /// The last pair's inlier tracks (their positions in the current frame) become the
-    /// current frame's features; returns how many.
+    /// The last pair's inlier tracks (their positions in the current frame; every checked
+    /// track with `keep_homography_outliers`) become the current frame's features; returns how
+    /// many.
     fn keep_tracks(&mut self) -> Result<usize, FrontEndError> {
         self.cur.pts.clear();
+        if self.cfg.keep_homography_outliers {
+            for q in self.dst.iter() {
+                self.cur.pts.push(q);
+            }
+            return Ok(self.cur.pts.len());
+        }
         if self.mask.rows() as usize != self.dst.len() {
             return Ok(0);
         }
@@ -1173,8 +1215,8 @@ impl FrontEnd {
             for p in self.prev.pts.iter() {
                 self.back.push(p);
             }
-            // it starts where a good track ends, so it needs no pyramid: the base level alone
-            // (a third of the cost of the forward track)
+            // it starts where a good track ends, so it needs little pyramid: the base level
+            // and one above (as VINS-Fusion's reverse check), half the forward track's cost
             video::calc_optical_flow_pyr_lk(
                 &self.cur.pyr,
                 &self.prev.pyr,
@@ -1183,7 +1225,7 @@ impl FrontEnd {
                 &mut self.status_back,
                 &mut self.err,
                 w,
-                0,
+                self.cfg.klt_levels.min(1),
                 crit,
                 video::OPTFLOW_USE_INITIAL_FLOW,
                 1e-4,
