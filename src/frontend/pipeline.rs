@@ -1215,8 +1215,9 @@ impl FrontEnd {
             for p in self.prev.pts.iter() {
                 self.back.push(p);
             }
-            // it starts where a good track ends, so it needs little pyramid: the base level
-            // and one above (as VINS-Fusion's reverse check), half the forward track's cost
+            // it starts where a good track ends, so it needs no pyramid: the base level alone.
+            // VINS-Fusion's reverse check uses one level more; measured here, that costs ≈ 1 ms
+            // per 1080p frame for the same disparity error (docs/speed.md)
             video::calc_optical_flow_pyr_lk(
                 &self.cur.pyr,
                 &self.prev.pyr,
@@ -1225,7 +1226,7 @@ impl FrontEnd {
                 &mut self.status_back,
                 &mut self.err,
                 w,
-                self.cfg.klt_levels.min(1),
+                0,
                 crit,
                 video::OPTFLOW_USE_INITIAL_FLOW,
                 1e-4,
