@@ -30,15 +30,25 @@ fn eval(args: &[&str]) -> std::process::Output {
         .expect("vouch eval")
 }
 
-/// A copy of the set's first `n` rows (images linked, not copied), `edit` applied to each row.
-fn subset(name: &str, n: usize, edit: impl Fn(usize, &str) -> String) -> PathBuf {
+/// A copy of the set's rows `rows` (images linked, not copied), `edit` applied to each row.
+fn subset(
+    name: &str,
+    rows: std::ops::Range<usize>,
+    edit: impl Fn(usize, &str) -> String,
+) -> PathBuf {
     let d = tmp(name);
     let src = set();
     std::os::unix::fs::symlink(src.join("images"), d.join("images")).expect("link");
     let text = std::fs::read_to_string(src.join("frames.csv")).expect("frames.csv");
     let mut lines = text.lines();
     let mut out = vec![lines.next().expect("header").to_string()];
-    out.extend(lines.take(n).enumerate().map(|(i, l)| edit(i, l)));
+    out.extend(
+        lines
+            .skip(rows.start)
+            .take(rows.len())
+            .enumerate()
+            .map(|(i, l)| edit(i, l)),
+    );
     std::fs::write(d.join("frames.csv"), out.join("\n") + "\n").expect("write");
     d
 }
@@ -47,7 +57,7 @@ fn subset(name: &str, n: usize, edit: impl Fn(usize, &str) -> String) -> PathBuf
 fn a_real_flight_against_gps() {
     let out = tmp("sift");
     // 30 frames: the first flight lines and a turn
-    let d = subset("sift30", 30, |_, l| l.to_string());
+    let d = subset("sift30", 0..30, |_, l| l.to_string());
     let o = eval(&[
         "--dataset",
         d.to_str().expect("path"),
@@ -106,9 +116,42 @@ fn a_real_flight_against_gps() {
     assert!(out.join("pairs.png").is_file() && out.join("summary.json").is_file());
 }
 
+/// Two real pairs whose low-contrast fields the coarse match at 640 px does not find (bare soil
+/// and crop rows, 39–42 % of the frame apart, turned): with the coarse match tried again at
+/// twice the size they are estimated, near GPS (whose scale this set matches to ~15 %).
+#[test]
+fn the_finer_coarse_match_finds_what_the_small_one_loses() {
+    for (first, name) in [(104, "p104"), (40, "p40")] {
+        let d = subset(name, first..first + 2, |_, l| l.to_string());
+        let run = |fine: bool| {
+            let cfg = d.join(format!("fine-{fine}.toml"));
+            std::fs::write(&cfg, format!("[frontend]\ncoarse_fine = {fine}\n")).expect("cfg");
+            let o = eval(&[
+                "--dataset",
+                d.to_str().expect("path"),
+                "--config",
+                cfg.to_str().expect("path"),
+                "--json",
+            ]);
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+            j["summary"].clone()
+        };
+        let off = run(false);
+        assert_eq!(
+            off["estimated"], 0,
+            "pair {first} without the finer match: {off}"
+        );
+        let on = run(true);
+        assert_eq!(on["estimated"], 1, "pair {first} with it: {on}");
+        let e = on["median_rel_error_pct"].as_f64().expect("error");
+        assert!(e < 25.0, "pair {first}: {e} % from GPS");
+    }
+}
+
 #[test]
 fn bad_sets_are_refused_with_the_row() {
-    let d = subset("nan", 3, |i, l| {
+    let d = subset("nan", 0..3, |i, l| {
         if i == 1 {
             l.replacen("67.875", "nan", 1)
         } else {
@@ -122,7 +165,7 @@ fn bad_sets_are_refused_with_the_row() {
         err.contains("row 3") && err.contains("0001_IMG_0447.jpg"),
         "{err}"
     );
-    let d = subset("missing", 3, |i, l| {
+    let d = subset("missing", 0..3, |i, l| {
         if i == 2 {
             l.replacen("0002_IMG_0448.jpg", "nope.jpg", 1)
         } else {
@@ -132,7 +175,7 @@ fn bad_sets_are_refused_with_the_row() {
     let o = eval(&["--dataset", d.to_str().expect("path")]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("images/nope.jpg does not exist"));
-    let d = subset("one", 1, |_, l| l.to_string());
+    let d = subset("one", 0..1, |_, l| l.to_string());
     let o = eval(&["--dataset", d.to_str().expect("path")]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("a pair needs two"));

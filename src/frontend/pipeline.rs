@@ -95,6 +95,9 @@ pub struct FrontEndConfig {
     /// When KLT from the attitude prior fails, match the two frames coarsely (ORB on small
     /// images, rotation-invariant) and track again from that (a large shift, a turn).
     pub coarse_fallback: bool,
+    /// When the coarse match at [`COARSE_MATCH_PX`] fails too, try it once more at twice that
+    /// size (frames at least 1.25 times as large): texture the small image averaged away.
+    pub coarse_fine: bool,
     /// Failed pairs through which the last good frame is kept as a second keyframe: a frame
     /// that fails against the previous one is tried against it too, so a bad frame or a
     /// blurred second costs a step, not the track (dark or unusable frames never replace the
@@ -139,6 +142,7 @@ impl Default for FrontEndConfig {
             min_features: 20,
             min_inliers: 12,
             coarse_fallback: true,
+            coarse_fine: true,
             gap_frames: 10,
             replenish_below: 0.8,
             keep_homography_outliers: false,
@@ -305,7 +309,8 @@ pub struct FrontEnd {
     /// Where the last frame's time went.
     stages: StageTimes,
     /// ORB for the coarse match (made on first use), and its inlier matches in full-image px.
-    coarse: Option<Ptr<Feature2D>>,
+    /// The coarse match's ORB and its feature count.
+    coarse: Option<(i32, Ptr<Feature2D>)>,
     coarse_src: Vector<Point2f>,
     coarse_dst: Vector<Point2f>,
     obs: PairObservation,
@@ -361,6 +366,17 @@ impl AssocPath {
 pub const COARSE_MATCH_PX: f64 = 640.0;
 /// ORB features per image of the coarse match.
 pub const COARSE_FEATURES: i32 = 1500;
+/// A 3×3 homography, rows.
+type Homography = [[f64; 3]; 3];
+
+/// The coarse fallback's rungs (longer side px, ORB features per image): the coarse match, then
+/// at twice its size with twice the features, tried only where the frame is at least 1.25 times
+/// that size (texture the small image averaged away: bare soil, water, thermal). Only pairs the
+/// fast path and the first rung both fail pay for the second.
+pub const COARSE_RUNGS: [(f64, i32); 2] = [
+    (COARSE_MATCH_PX, COARSE_FEATURES),
+    (2.0 * COARSE_MATCH_PX, 2 * COARSE_FEATURES),
+];
 /// RANSAC threshold of the coarse match, px at [`COARSE_MATCH_PX`] (the prior only has to put
 /// KLT within its pyramid's reach).
 pub const COARSE_RANSAC_PX: f64 = 3.0;
@@ -692,34 +708,60 @@ impl FrontEnd {
                 | NoEstimate::DegenerateHomography)
         );
         if !descriptor && retry && self.cfg.coarse_fallback {
-            // the fallback: KLT again from a coarse match of the two images
-            if let Some(h) = self.coarse_prior()? {
-                self.prior = Some(h);
-                let again = self.associate()?.and(self.fit()?);
-                if again.is_ok() {
-                    self.path = AssocPath::KltCoarse;
-                    r = again;
-                } else {
-                    // KLT's square window cannot follow a large turn: the coarse match's
-                    // own correspondences, measured like any other
-                    std::mem::swap(&mut self.src, &mut self.coarse_src);
-                    std::mem::swap(&mut self.dst, &mut self.coarse_dst);
-                    self.obs.matches = self.src.len();
-                    let own = self.fit()?;
-                    if own.is_ok() {
-                        self.path = AssocPath::Coarse;
-                        r = own;
-                    } else {
-                        // the tracks stay the pair's tentative correspondences (the forward
-                        // pipeline reads them when the homography fails), not the coarse matches
-                        std::mem::swap(&mut self.src, &mut self.coarse_src);
-                        std::mem::swap(&mut self.dst, &mut self.coarse_dst);
-                        self.obs.matches = self.src.len();
+            // the fallback: KLT again from a coarse match of the two images, at the coarse size
+            // and, on a frame large enough, once more at twice it (texture the small image
+            // lost: low-contrast fields, water, thermal)
+            let long = f64::from(self.cur.gray.cols().max(self.cur.gray.rows()));
+            for (px, features) in COARSE_RUNGS {
+                if px > COARSE_MATCH_PX && (!self.cfg.coarse_fine || long < px * 1.25) {
+                    break;
+                }
+                if let Some(own) = self.coarse_attempt(px, features)? {
+                    r = own;
+                    if r.is_ok() {
+                        break;
                     }
                 }
             }
         }
         Ok(r)
+    }
+
+    /// One rung of the coarse fallback: the images matched by ORB (`features` per image) at
+    /// `px` on the longer side, then KLT from that homography (`klt_coarse`) or else the coarse
+    /// match's own correspondences (`coarse`), fitted with the RANSAC threshold scaled to their
+    /// precision (a coarse pixel is 1/s full-size pixels). `None` when the coarse match itself
+    /// finds nothing.
+    fn coarse_attempt(
+        &mut self,
+        px: f64,
+        features: i32,
+    ) -> Result<Option<Result<(), NoEstimate>>, FrontEndError> {
+        let Some((h, s)) = self.coarse_prior(px, features)? else {
+            return Ok(None);
+        };
+        self.prior = Some(h);
+        let again = self.associate()?.and(self.fit()?);
+        if again.is_ok() {
+            self.path = AssocPath::KltCoarse;
+            return Ok(Some(again));
+        }
+        // KLT's square window cannot follow a large turn: the coarse match's own
+        // correspondences, measured like any other
+        std::mem::swap(&mut self.src, &mut self.coarse_src);
+        std::mem::swap(&mut self.dst, &mut self.coarse_dst);
+        self.obs.matches = self.src.len();
+        let own = self.fit_scaled(self.cfg.ransac_threshold_px / s)?;
+        if own.is_ok() {
+            self.path = AssocPath::Coarse;
+        } else {
+            // the tracks stay the pair's tentative correspondences (the forward pipeline reads
+            // them when the homography fails), not the coarse matches
+            std::mem::swap(&mut self.src, &mut self.coarse_src);
+            std::mem::swap(&mut self.dst, &mut self.coarse_dst);
+            self.obs.matches = self.src.len();
+        }
+        Ok(Some(own))
     }
 
     /// A pair from `prev_index` failed: its earlier frame stays the anchor (the last good
@@ -1036,23 +1078,29 @@ impl FrontEnd {
     }
 
     /// The earlier frame's motion into the current one from a coarse, rotation-invariant match:
-    /// ORB on both images at [`COARSE_MATCH_PX`], cross-checked Hamming matches, a RANSAC
-    /// homography, scaled to the full image. `None` when it finds too few inliers (fewer than
+    /// ORB (`features` per image) on both images scaled so their longer side is `px`,
+    /// cross-checked Hamming matches, a RANSAC homography, scaled to the full image, with the
+    /// scale s (coarse px per full-size px). `None` when it finds too few inliers (fewer than
     /// the configured `min_inliers`) or a degenerate homography.
     ///
     /// # Errors
     /// OpenCV failures.
-    fn coarse_prior(&mut self) -> Result<Option<[[f64; 3]; 3]>, FrontEndError> {
+    fn coarse_prior(
+        &mut self,
+        px: f64,
+        features: i32,
+    ) -> Result<Option<(Homography, f64)>, FrontEndError> {
         let (w, h) = (self.cur.gray.cols(), self.cur.gray.rows());
         let long = w.max(h);
         if long < 64 {
             return Ok(None);
         }
-        let s = (COARSE_MATCH_PX / f64::from(long)).min(1.0);
-        if self.coarse.is_none() {
-            self.coarse = Some(
+        let s = (px / f64::from(long)).min(1.0);
+        if self.coarse.as_ref().is_none_or(|(n, _)| *n != features) {
+            self.coarse = Some((
+                features,
                 opencv::features2d::ORB::create(
-                    COARSE_FEATURES,
+                    features,
                     1.2,
                     8,
                     31,
@@ -1063,7 +1111,7 @@ impl FrontEnd {
                     10,
                 )?
                 .into(),
-            );
+            ));
         }
         let mut kps = [Vector::<KeyPoint>::new(), Vector::<KeyPoint>::new()];
         let mut desc = [Mat::default(), Mat::default()];
@@ -1076,7 +1124,7 @@ impl FrontEnd {
                 s,
                 imgproc::INTER_AREA,
             )?;
-            if let Some(orb) = self.coarse.as_mut() {
+            if let Some((_, orb)) = self.coarse.as_mut() {
                 orb.detect_and_compute(
                     &self.tmp,
                     &cvcore::no_array(),
@@ -1144,7 +1192,7 @@ impl FrontEnd {
         if !out.iter().flatten().all(|v| v.is_finite()) || !(0.2..=5.0).contains(&det) {
             return Ok(None);
         }
-        Ok(Some(out))
+        Ok(Some((out, s)))
     }
 
     /// Stage 3: correspondences from the earlier frame to the current one, into `src`/`dst`.
@@ -1308,7 +1356,12 @@ impl FrontEnd {
     /// # Errors
     /// OpenCV failures.
     pub fn fit(&mut self) -> Result<Result<(), NoEstimate>, FrontEndError> {
-        let r = self.fit_with(self.cfg.ransac_max_iters)?;
+        self.fit_scaled(self.cfg.ransac_threshold_px)
+    }
+
+    /// [`Self::fit`] with the RANSAC threshold `threshold_px` (full-size px).
+    fn fit_scaled(&mut self, threshold_px: f64) -> Result<Result<(), NoEstimate>, FrontEndError> {
+        let r = self.fit_with(self.cfg.ransac_max_iters, threshold_px)?;
         // a low inlier ratio needs more iterations than the fast path's: those pairs only try
         // again with enough of them
         let retry = matches!(
@@ -1317,12 +1370,16 @@ impl FrontEnd {
         ) && self.src.len() >= self.cfg.min_inliers
             && self.cfg.ransac_max_iters < RETRY_RANSAC_ITERS;
         if retry {
-            return self.fit_with(RETRY_RANSAC_ITERS);
+            return self.fit_with(RETRY_RANSAC_ITERS, threshold_px);
         }
         Ok(r)
     }
 
-    fn fit_with(&mut self, iters: i32) -> Result<Result<(), NoEstimate>, FrontEndError> {
+    fn fit_with(
+        &mut self,
+        iters: i32,
+        threshold_px: f64,
+    ) -> Result<Result<(), NoEstimate>, FrontEndError> {
         self.obs.pairs.clear();
         self.src_u.clear();
         self.dst_u.clear();
@@ -1340,7 +1397,7 @@ impl FrontEnd {
             src,
             dst,
             calib3d::RANSAC,
-            self.cfg.ransac_threshold_px,
+            threshold_px,
             &mut self.mask,
             iters,
             self.cfg.ransac_confidence,
