@@ -112,6 +112,82 @@ pub struct SimOutput {
     pub forward: Option<crate::tracker::ForwardStats>,
     /// The vehicle finished the mission (false: cut at [`MAX_MISSION_US`]).
     pub mission_complete: bool,
+    /// With the forward pipeline's own rotation (`rotation = "vo"`): each turn on the spot, the
+    /// true heading change against VO's.
+    pub turns: Vec<Turn>,
+}
+
+/// One turn of a flight whose heading VO measures itself: the true change of heading over it
+/// and VO's, from the last frame before the turn to the first after it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
+pub struct Turn {
+    /// Time of the frame before the turn, µs.
+    pub t_us: u64,
+    pub true_deg: f64,
+    pub vo_deg: f64,
+    /// VO − true, deg.
+    pub error_deg: f64,
+    /// |error| scaled to a 90° turn, deg.
+    pub error_per_90_deg: f64,
+}
+
+/// Smallest heading change between frames that counts as turning, deg.
+const TURNING_DEG: f64 = 0.5;
+/// Frames without turning that still belong to the same turn.
+const TURN_PAUSE_FRAMES: usize = 2;
+/// Smallest turn reported, deg.
+const MIN_TURN_DEG: f64 = 30.0;
+
+/// The turns of a flight, from each frame's true heading and VO's (`None` without VO's own
+/// heading) and its VO segment (a restart begins a new one: headings are compared within one).
+pub fn turns_of(frames: &[(u64, f64, Option<f64>, u32)]) -> Vec<Turn> {
+    use crate::core::geometry::wrap_pi;
+    let turning: Vec<bool> = (0..frames.len())
+        .map(|j| j > 0 && wrap_pi(frames[j].1 - frames[j - 1].1).to_degrees().abs() > TURNING_DEG)
+        .collect();
+    let mut out = Vec::new();
+    let mut j = 1;
+    while j < frames.len() {
+        if !turning[j] {
+            j += 1;
+            continue;
+        }
+        // the turn: from frame j − 1 to the last turning frame before a longer pause
+        let start = j - 1;
+        let mut end = j;
+        let mut k = j + 1;
+        while k < frames.len() && k <= end + TURN_PAUSE_FRAMES + 1 {
+            if turning[k] {
+                end = k;
+            }
+            k += 1;
+        }
+        j = end + 1;
+        let (a, b) = (&frames[start], &frames[end]);
+        let (Some(va), Some(vb)) = (a.2, b.2) else {
+            continue;
+        };
+        if a.3 != b.3 {
+            continue;
+        }
+        // the true change summed frame by frame (a turn may pass 180°)
+        let truth: f64 = (start + 1..=end)
+            .map(|i| wrap_pi(frames[i].1 - frames[i - 1].1))
+            .sum();
+        if truth.to_degrees().abs() < MIN_TURN_DEG {
+            continue;
+        }
+        let err = wrap_pi(vb - va - truth);
+        let vo = truth + err;
+        out.push(Turn {
+            t_us: a.0,
+            true_deg: truth.to_degrees(),
+            vo_deg: vo.to_degrees(),
+            error_deg: err.to_degrees(),
+            error_per_90_deg: err.to_degrees().abs() * 90.0 / truth.to_degrees().abs(),
+        });
+    }
+    out
 }
 
 /// The simulated camera's true intrinsics: the configured ones plus draws of u_c and u_pp
@@ -263,6 +339,9 @@ pub fn run_recorded(
     let mut next_health_us = 0u64;
     let mut contributions: Vec<(&'static str, [f64; 3])> = Vec::new();
     let mut contributions_by_epoch: Vec<Vec<f64>> = Vec::new();
+    // per frame: time, true heading, VO's own heading, VO segment
+    let mut headings: Vec<(u64, f64, Option<f64>, u32)> = Vec::new();
+    let mut segment = 0u32;
     for (j, truth) in hist.iter().enumerate() {
         let t = j as u64 * DT_US;
         if mavlink {
@@ -299,6 +378,7 @@ pub fn run_recorded(
                 truth.pos_ned_m.y + unc.sigmas.u_y0_m * n0[1],
             );
             step.restart(start);
+            segment += 1;
             if let Some(r) = rec {
                 r.event(
                     t,
@@ -392,6 +472,14 @@ pub fn run_recorded(
             failed += 1;
         }
         let down = rep.sensors.map_or(f64::NAN, |f| -f.depth_m);
+        headings.push((
+            t,
+            truth.yaw_rad,
+            step.tracker()
+                .and_then(|tr| tr.forward())
+                .and_then(|f| f.vo_heading_rad()),
+            segment,
+        ));
         epochs.push(Epoch {
             t_us: t,
             truth_ned_m: [truth.pos_ned_m.x, truth.pos_ned_m.y, truth.pos_ned_m.z],
@@ -426,6 +514,7 @@ pub fn run_recorded(
         contributions_by_epoch,
         forward: step.tracker().and_then(|t| t.forward()).map(|f| f.stats()),
         mission_complete,
+        turns: turns_of(&headings),
     })
 }
 
@@ -469,6 +558,9 @@ pub struct Summary {
     /// The vehicle finished the mission (false: cut at 1 h of simulated time).
     #[serde(default = "complete")]
     pub mission_complete: bool,
+    /// With VO's own heading: each turn, true against measured.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub turns: Vec<Turn>,
 }
 
 fn complete() -> bool {
@@ -483,5 +575,61 @@ pub fn summarize(o: &SimOutput) -> Summary {
         gaps: o.gaps,
         accepted_by_ekf: o.accepted_by_ekf,
         mission_complete: o.mission_complete,
+        turns: o.turns.clone(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A straight leg, a 90° turn at 3° per frame with a one-frame pause inside, a leg, a
+    /// turn through ±180° that VO under-measures by 2°, and a turn cut by a restart.
+    #[test]
+    fn turns_are_found_and_compared() {
+        let mut f: Vec<(u64, f64, Option<f64>, u32)> = Vec::new();
+        let mut push = |truth_deg: f64, vo_deg: f64, seg: u32| {
+            let t = f.len() as u64 * 100_000;
+            f.push((
+                t,
+                crate::core::geometry::wrap_pi(truth_deg.to_radians()),
+                Some(crate::core::geometry::wrap_pi(vo_deg.to_radians())),
+                seg,
+            ));
+        };
+        for _ in 0..5 {
+            push(0.0, 0.0, 0);
+        }
+        for k in 1..=30 {
+            let d = 3.0 * f64::from(k);
+            push(d, d * 1.01, 0);
+            if k == 15 {
+                push(d, d * 1.01, 0);
+            }
+        }
+        for _ in 0..5 {
+            push(90.0, 90.9, 0);
+        }
+        // 150° → 270° (through 180°), VO 2° short
+        for k in 1..=40 {
+            let d = 90.0 + 4.5 * f64::from(k);
+            push(d, 90.9 + (4.5 - 0.05) * f64::from(k), 0);
+        }
+        for _ in 0..5 {
+            push(270.0, 268.9, 0);
+        }
+        // a turn across a restart: not compared
+        for k in 1..=20 {
+            push(270.0 + 3.0 * f64::from(k), 0.0, 1);
+        }
+        push(330.0, 0.0, 1);
+        let t = turns_of(&f);
+        assert_eq!(t.len(), 2, "{t:?}");
+        assert!((t[0].true_deg - 90.0).abs() < 1e-9, "{t:?}");
+        assert!((t[0].error_deg - 0.9).abs() < 1e-9, "{t:?}");
+        assert!((t[0].error_per_90_deg - 0.9).abs() < 1e-9, "{t:?}");
+        assert!((t[1].true_deg - 180.0).abs() < 1e-9, "{t:?}");
+        assert!((t[1].error_deg + 2.0).abs() < 1e-9, "{t:?}");
+        assert!((t[1].error_per_90_deg - 1.0).abs() < 1e-9, "{t:?}");
     }
 }

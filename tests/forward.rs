@@ -291,6 +291,44 @@ fn forward_k2_coverage_over_10_seeds_between_090_and_099() {
     assert!((0.90..=0.99).contains(&(c2 / nf)), "k2 {:.3}", c2 / nf);
 }
 
+/// The pool crawler (configs/missions/pool-crawler.toml: 0.4 m above the floor, three 90° turns
+/// on the spot) with VO's own rotation: each turn is found and VO's heading change compared
+/// with the truth. Over 20 seeded flights the error was 0.45° per 90° median, 1.87° at worst
+/// (docs/underwater.md); one flight must not be off by more than 3°, which an unmeasured turn
+/// (90°) or a 5 % under-rotation (4.5°) would be. With the autopilot's attitude nothing is
+/// reported (VO does not measure the heading).
+#[test]
+fn turns_of_the_pool_crawler_are_measured() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for (cfg, vo) in [
+        ("sim-forward-vo-rotation.toml", true),
+        ("sim-forward.toml", false),
+    ] {
+        let mission = root.join("configs/missions/pool-crawler.toml");
+        let mut a = vouch::cli::sim::SimArgs::with_defaults(
+            mission.to_str().expect("path"),
+            1000,
+            std::env::temp_dir(),
+        );
+        a.config = Some(root.join("configs/companion").join(cfg));
+        a.texture_m_per_px = 0.001;
+        let st = vouch::cli::sim::settings(&a).expect("settings");
+        let o = vouch::sitl::run(&st, &mut |_, _| {}).expect("flight");
+        let s = vouch::sitl::summarize(&o);
+        println!("{cfg}: {:?}", s.turns);
+        assert_eq!(s.failed_pairs, 0, "{cfg}");
+        if !vo {
+            assert!(s.turns.is_empty(), "{cfg}: {:?}", s.turns);
+            continue;
+        }
+        assert_eq!(s.turns.len(), 3, "{:?}", s.turns);
+        for t in &s.turns {
+            assert!((85.0..95.0).contains(&t.true_deg.abs()), "{t:?}");
+            assert!(t.error_per_90_deg < 3.0, "{t:?}");
+        }
+    }
+}
+
 /// `vouch run` with `model = "essential"` over iceoryx2 and MAVLink to the simulated autopilot.
 #[test]
 fn vouch_run_with_the_forward_camera() {

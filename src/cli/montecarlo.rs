@@ -328,7 +328,7 @@ pub fn group_stats(recs: &[&FlightRecord]) -> serde_json::Value {
         .iter()
         .map(|r| r.summary.track.frames.saturating_sub(1))
         .sum();
-    json!({
+    let mut st = json!({
         "flights": recs.len(),
         "failed_pairs": failed,
         "failed_pairs_fraction": failed as f64 / pairs.max(1) as f64,
@@ -346,7 +346,28 @@ pub fn group_stats(recs: &[&FlightRecord]) -> serde_json::Value {
         "nees_final_interval_95": [lo, hi],
         "nees_final_inside_interval": nees_final >= lo && nees_final <= hi,
         "accepted_by_ekf": mean(recs.iter().map(|r| r.summary.accepted_by_ekf)),
-    })
+    });
+    // with VO's own heading: its error over the turns (absent when no flight turned)
+    let per90: Vec<f64> = recs
+        .iter()
+        .flat_map(|r| r.summary.turns.iter().map(|t| t.error_per_90_deg))
+        .collect();
+    if let (false, Some(o)) = (per90.is_empty(), st.as_object_mut()) {
+        o.insert("turns".into(), json!(per90.len()));
+        o.insert(
+            "turn_error_per_90_deg_median".into(),
+            json!(median(per90.iter().copied())),
+        );
+        o.insert(
+            "turn_error_per_90_deg_max".into(),
+            json!(per90.iter().copied().fold(0.0, f64::max)),
+        );
+        o.insert(
+            "turns_within_1_deg_per_90".into(),
+            json!(per90.iter().filter(|e| **e <= 1.0).count() as f64 / per90.len() as f64),
+        );
+    }
+    st
 }
 
 /// # Errors
@@ -701,6 +722,7 @@ fn write_summary(spec: &RunSpec, recs: &[FlightRecord], out: &Path) -> Result<Pa
             "nees_final_interval_95": "95 % interval of the mean of per-flight final-epoch NEES, chi2(2n)/n",
             "drift_pct": "final horizontal error / distance flown * 100",
             "failed_pairs_fraction": "frame pairs without an estimate (or with a stale sensor) / pairs, over the group's flights",
+            "turn_error_per_90_deg": "with VO's own heading (essential.rotation = vo): |VO's heading change - the true one| over a turn, scaled to 90 deg; in the groups when a flight turned",
         },
     });
     let sp = out.join("summary.json");

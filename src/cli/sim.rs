@@ -325,6 +325,22 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
                 g.bridged, g.frames_bridged, g.longest_bridge_s, g.predicted_link_velocity, g.predicted_last_velocity, g.held
             );
         }
+        if !sum.turns.is_empty() {
+            let list: Vec<String> = sum
+                .turns
+                .iter()
+                .map(|t| format!("{:+.1}° as {:+.1}°", t.true_deg, t.vo_deg))
+                .collect();
+            let worst = sum
+                .turns
+                .iter()
+                .map(|t| t.error_per_90_deg)
+                .fold(0.0, f64::max);
+            println!(
+                "turns (VO's own heading): {}; worst error {worst:.2}° per 90°",
+                list.join(", ")
+            );
+        }
         println!(
             "wrote {}, {}, {}",
             csv.display(),

@@ -198,6 +198,12 @@ impl ForwardTracker {
         self.heading_rad
     }
 
+    /// The heading VO measured itself (`rotation = "vo"`), rad; `None` when the autopilot's
+    /// attitude gives it.
+    pub fn vo_heading_rad(&self) -> Option<f64> {
+        (self.cfg.rotation == RotationSource::Vo).then_some(self.heading_rad)
+    }
+
     /// With `scale = "given"`: the length of the next step, m (evaluation against ground
     /// truth: `vouch eval --scale gt`).
     pub fn set_given_step_length(&mut self, len_m: Option<f64>) {
