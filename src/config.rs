@@ -304,6 +304,10 @@ pub struct EssentialConfig {
     /// With scale = "speed": the vehicle's speed and its standard uncertainty, m/s.
     pub speed_m_s: f64,
     pub u_speed_m_s: f64,
+    /// With rotation = "vo": standard uncertainty of the level-vehicle assumption (roll and
+    /// pitch each), deg: the floor normal's error, which turns each floor step and its rotation
+    /// (without an attitude source the IMU's σ says nothing about it).
+    pub u_level_deg: f64,
 }
 
 impl Default for EssentialConfig {
@@ -325,6 +329,7 @@ impl Default for EssentialConfig {
             step_noise: StepNoise::Residuals,
             speed_m_s: 0.0,
             u_speed_m_s: 0.0,
+            u_level_deg: 1.0,
         }
     }
 }
@@ -882,6 +887,7 @@ impl Config {
         within("essential.clip_deg", e.clip_deg, 0.1, 180.0, "°")?;
         within("essential.speed_m_s", e.speed_m_s, 0.0, 100.0, " m/s")?;
         within("essential.u_speed_m_s", e.u_speed_m_s, 0.0, 100.0, " m/s")?;
+        within("essential.u_level_deg", e.u_level_deg, 0.0, 45.0, "°")?;
         mask_ok(path, "essential.mask_rect", e.mask_rect)?;
         // the companion runtime
         let r = &self.companion;

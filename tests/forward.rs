@@ -291,12 +291,13 @@ fn forward_k2_coverage_over_10_seeds_between_090_and_099() {
     assert!((0.90..=0.99).contains(&(c2 / nf)), "k2 {:.3}", c2 / nf);
 }
 
-/// The pool crawler (configs/missions/pool-crawler.toml: 0.4 m above the floor, three 90° turns
-/// on the spot) with VO's own rotation: each turn is found and VO's heading change compared
-/// with the truth. Over 20 seeded flights the error was 0.45° per 90° median, 1.87° at worst
-/// (docs/underwater.md); one flight must not be off by more than 3°, which an unmeasured turn
-/// (90°) or a 5 % under-rotation (4.5°) would be. With the autopilot's attitude nothing is
-/// reported (VO does not measure the heading).
+/// The pool crawler (configs/missions/pool-crawler.toml: level, 0.4 m above the floor, three
+/// 90° turns on the spot) with VO's own rotation: each turn is found and VO's heading change
+/// compared with the truth. Over 20 seeded flights the error was 0.21° per 90° median, 0.65° at
+/// worst (docs/underwater.md); each turn of one flight must be within the target's 1° per 90°.
+/// The path's length must be right to 3 %: while the crawler turns on the spot, a step without
+/// parallax once took the recent speed as its length (+4 to +11 % over 20 flights; now −1.4 to
+/// +1.3 %). With the autopilot's attitude no turn is reported (VO does not measure the heading).
 #[test]
 fn turns_of_the_pool_crawler_are_measured() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -324,8 +325,13 @@ fn turns_of_the_pool_crawler_are_measured() {
         assert_eq!(s.turns.len(), 3, "{:?}", s.turns);
         for t in &s.turns {
             assert!((85.0..95.0).contains(&t.true_deg.abs()), "{t:?}");
-            assert!(t.error_per_90_deg < 3.0, "{t:?}");
+            assert!(t.error_per_90_deg < 1.0, "{t:?}");
         }
+        assert!(
+            s.track.length_error_pct.abs() < 3.0,
+            "length error {:.2} %",
+            s.track.length_error_pct
+        );
     }
 }
 

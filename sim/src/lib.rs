@@ -19,7 +19,7 @@ pub mod vehicle;
 pub mod world;
 
 pub use conditions::{ImageConditions, Lighting};
-pub use mission::{Mission, Waypoint};
+pub use mission::{Mission, VehicleKind, Waypoint};
 pub use render::{project_ground_point, CameraModel, Renderer};
 pub use texture::{GroundTexture, TextureSpec};
 pub use vehicle::{TruthState, Vehicle, VehicleParams, YawMode, DT_US};

@@ -2,10 +2,11 @@
 //! a TOML file or a QGroundControl `.plan`.
 //!
 //! TOML format (every key per waypoint; `vo` marks the legs *ending* at that waypoint on which
-//! visual odometry runs):
+//! visual odometry runs; `vehicle` is optional):
 //!
 //! ```toml
 //! name = "my-mission"
+//! vehicle = "multicopter"  # or "crawler": stays level, no gusts
 //! [[waypoint]]
 //! n_m = 0.0        # north of the start, m
 //! e_m = 0.0        # east of the start, m
@@ -61,11 +62,26 @@ pub const MAX_WAYPOINTS: usize = 10_000;
 /// Longest mission simulated (at the legs' speeds), s; the lock-step flight stops at 1 h.
 pub const MAX_DURATION_S: f64 = 3000.0;
 
+/// What flies (or drives) the mission.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VehicleKind {
+    /// A multirotor: it tilts into each acceleration and wind gusts push it.
+    #[default]
+    Multicopter,
+    /// A crawler on the floor (or a ROV held level on it): it stays level, no gusts; the
+    /// waypoints' `alt_m` is the camera's height above the floor.
+    Crawler,
+}
+
 /// A mission.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Mission {
     pub name: String,
+    /// `vehicle = "multicopter"` (default) or `"crawler"`.
+    #[serde(default)]
+    pub vehicle: VehicleKind,
     #[serde(rename = "waypoint")]
     pub waypoints: Vec<Waypoint>,
 }
@@ -76,6 +92,7 @@ impl Mission {
     pub fn delivery() -> Self {
         Self {
             name: "delivery".into(),
+            vehicle: VehicleKind::Multicopter,
             waypoints: vec![
                 Waypoint::new(0.0, 0.0, 50.0, 2.5, false),
                 Waypoint::new(60.0, 0.0, 50.0, 5.0, true),
@@ -91,6 +108,7 @@ impl Mission {
         let corner = |n: f64, e: f64| Waypoint::new(n, e, 50.0, 5.0, true);
         Self {
             name: "square".into(),
+            vehicle: VehicleKind::Multicopter,
             waypoints: vec![
                 Waypoint::new(0.0, 0.0, 50.0, 2.5, false),
                 corner(side, 0.0),
@@ -218,6 +236,7 @@ impl Mission {
         }
         let m = Mission {
             name: "qgc-plan".into(),
+            vehicle: VehicleKind::Multicopter,
             waypoints: wps,
         };
         m.validate()?;
@@ -323,6 +342,7 @@ mod tests {
         assert!(m.validate().is_ok());
         let bad = Mission {
             name: "b".into(),
+            vehicle: VehicleKind::Multicopter,
             waypoints: vec![Waypoint {
                 speed_m_s: 0.0,
                 ..m.waypoints[0]

@@ -1,9 +1,10 @@
 //! Kinematic multirotor: a reference trajectory along the mission legs (trapezoidal speed
 //! profile), a PD position controller, tilt from the commanded acceleration (thrust direction),
 //! a yaw-rate limit, and optional wind gusts (a seeded Ornstein–Uhlenbeck acceleration the
-//! controller has to reject). Stepped by hand: no clock, fully deterministic.
+//! controller has to reject). A mission with `vehicle = "crawler"` drives it level and without
+//! gusts. Stepped by hand: no clock, fully deterministic.
 
-use crate::mission::Mission;
+use crate::mission::{Mission, VehicleKind};
 use crate::rng::SplitMix64;
 use nalgebra::{Matrix3, Vector3};
 
@@ -137,6 +138,8 @@ pub struct Vehicle {
     gust: Vector3<f64>,
     rng: SplitMix64,
     done: bool,
+    /// A crawler: level, no gusts.
+    crawler: bool,
 }
 
 impl Vehicle {
@@ -175,6 +178,7 @@ impl Vehicle {
             gust: Vector3::zeros(),
             rng: SplitMix64::new(seed ^ 0x005E_ED0F_0A17),
             done: mission.waypoints.is_empty(),
+            crawler: mission.vehicle == VehicleKind::Crawler,
         }
     }
 
@@ -220,7 +224,7 @@ impl Vehicle {
             (p, v, a)
         };
         // gusts: Ornstein–Uhlenbeck, horizontal
-        if self.p.gust_sigma_m_s2 > 0.0 {
+        if self.p.gust_sigma_m_s2 > 0.0 && !self.crawler {
             let tau = self.p.gust_tau_s.max(1e-3);
             let phi = (-dt / tau).exp();
             let q = self.p.gust_sigma_m_s2 * (1.0 - phi * phi).sqrt();
@@ -243,8 +247,12 @@ impl Vehicle {
             s.pos_ned_m.z = 0.0;
             s.vel_ned_m_s.z = s.vel_ned_m_s.z.min(0.0);
         }
-        // thrust along −z_body: z_body ∝ g − a_cmd
-        let zb = Vector3::new(-a_cmd.x, -a_cmd.y, G_M_S2 - a_cmd.z).normalize();
+        // thrust along −z_body: z_body ∝ g − a_cmd (a crawler stays level on its floor)
+        let zb = if self.crawler {
+            Vector3::z()
+        } else {
+            Vector3::new(-a_cmd.x, -a_cmd.y, G_M_S2 - a_cmd.z).normalize()
+        };
         let xc = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
         let yb = zb.cross(&xc).normalize();
         let xb = yb.cross(&zb);
@@ -269,6 +277,36 @@ fn wrap(a: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_crawler_stays_level_through_its_turns() {
+        let mut m = Mission::square();
+        m.vehicle = VehicleKind::Crawler;
+        // gusts configured: a crawler ignores them
+        let mut v = Vehicle::new(&m, VehicleParams::default(), 1);
+        let (mut max_tilt, mut yaws) = (0.0f64, Vec::new());
+        while !v.done() && v.state().t_us < 400_000_000 {
+            v.step(5_000);
+            let s = v.state();
+            max_tilt = max_tilt.max(s.roll_rad.abs()).max(s.pitch_rad.abs());
+            yaws.push(s.yaw_rad);
+        }
+        assert!(v.done());
+        assert_eq!(max_tilt, 0.0);
+        // it still turns: east, then south, then west
+        let turned = yaws
+            .iter()
+            .any(|y| (y - std::f64::consts::FRAC_PI_2).abs() < 1e-6);
+        assert!(turned);
+        // and a multicopter on the same mission does tilt
+        let mut v = Vehicle::new(&Mission::square(), VehicleParams::default(), 1);
+        let mut tilt = 0.0f64;
+        while !v.done() && v.state().t_us < 400_000_000 {
+            v.step(5_000);
+            tilt = tilt.max(v.state().pitch_rad.abs());
+        }
+        assert!(tilt > 1f64.to_radians(), "{}", tilt.to_degrees());
+    }
 
     #[test]
     fn flies_delivery_and_tilts_into_acceleration() {

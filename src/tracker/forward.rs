@@ -425,6 +425,8 @@ impl ForwardTracker {
         let mut raw: Option<CamStep> = None;
         // the floor step measured the whole metric step (its length too)
         let mut own_length = false;
+        // the floor step's length with the assumed normal, m
+        let mut floor_len: Option<f64> = None;
         if floor_motion {
             match plane_step(src, dst, &self.k, &n_cam, h, Some(&r_known))? {
                 Some(p) => {
@@ -432,11 +434,16 @@ impl ForwardTracker {
                         self.stats.no_direction_cov += 1;
                         SMatrix::zeros()
                     });
-                    // the normal comes from roll and pitch
+                    // the normal comes from roll and pitch: the autopilot's, or with VO's own
+                    // rotation the level-vehicle assumption's
                     let ns = p.normal_sens;
-                    cov += ns
-                        * Matrix2::from_diagonal(&Vector2::new(self.var_att[0], self.var_att[1]))
-                        * ns.transpose();
+                    let var_normal = if vo_heading {
+                        let v = self.cfg.u_level_deg.to_radians().powi(2);
+                        Vector2::new(v, v)
+                    } else {
+                        Vector2::new(self.var_att[0], self.var_att[1])
+                    };
+                    cov += ns * Matrix2::from_diagonal(&var_normal) * ns.transpose();
                     raw = Some(CamStep {
                         t_m: p.t_cam1_in_cam0_m,
                         r_cam1_to_cam0: p.r_cam1_to_cam0,
@@ -445,6 +452,7 @@ impl ForwardTracker {
                         inliers: p.inliers,
                     });
                     own_length = !vo_heading;
+                    floor_len = Some(p.t_cam1_in_cam0_m.norm());
                 }
                 None => self.stats.essential_fallback += 1,
             }
@@ -485,8 +493,13 @@ impl ForwardTracker {
             StepScale::Floor => {
                 let l = if vo_heading {
                     // with the normal only assumed (a level vehicle) each pair's own floor
-                    // normal gives the better length (see README, "floor motion + floor scale")
-                    plane_scale(src, dst, &self.k, &n_cam, h)?.map(|(l, _)| l)
+                    // normal gives the better length (docs/underwater.md, "floor motion +
+                    // floor scale"); without parallax (a turn on the spot, a stop) it has no
+                    // solution, and the floor step with the assumed normal measures the length
+                    // (a few tenths of a mm), not the recent speed
+                    plane_scale(src, dst, &self.k, &n_cam, h)?
+                        .map(|(l, _)| l)
+                        .or(floor_len)
                 } else if floor_motion {
                     None // the floor step with the attitude's normal failed
                 } else {
