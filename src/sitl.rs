@@ -398,6 +398,15 @@ pub fn run_recorded(
             &true_cam,
             &mut img,
         )?;
+        renderer.apply_water(
+            &s.conditions,
+            s.seed,
+            t as f64 * 1e-6,
+            &truth.pos_ned_m,
+            &truth.r_body_to_ned(),
+            &true_cam,
+            &mut img,
+        )?;
         let mut frame_conditions = s.conditions;
         frame_conditions.exposure_gain = s.conditions.exposure_at(s.seed, t);
         apply_conditions(

@@ -430,6 +430,9 @@ fn absurd_arguments_are_errors() {
         "--texture-m-per-px",
     );
     run_fails(&["sim", "--blur-px", "1e6"], "--blur-px");
+    run_fails(&["sim", "--turbidity-per-m=-1"], "--turbidity-per-m");
+    run_fails(&["sim", "--turbidity-per-m", "NaN"], "--turbidity-per-m");
+    run_fails(&["sim", "--caustics", "1.5"], "--caustics");
     run_fails(&["sim", "--texture-m-per-px", "0"], "--texture-m-per-px");
     let mission = d.join("far.toml");
     std::fs::write(

@@ -86,6 +86,14 @@ pub struct ImageConditions {
     /// The gain of this frame (1 = as rendered): what [`apply`] multiplies by; set per frame
     /// from [`Self::exposure_at`].
     pub exposure_gain: f64,
+    /// Water between the camera and the floor: the attenuation coefficient β, 1/m (0 = clear
+    /// air; a clear pool 0.1–0.3, coastal water 0.5–2). Applied with the scene's geometry by
+    /// [`crate::Renderer::apply_water`], not by [`apply`].
+    pub turbidity_per_m: f64,
+    /// Caustics on the floor, their amplitude (0 = none; 0.3 a sunny pool, peaks ≈ 3× the mean
+    /// light): sunlight focused by surface waves into a moving pattern, applied with
+    /// [`Self::turbidity_per_m`] by [`crate::Renderer::apply_water`].
+    pub caustics: f64,
 }
 
 /// Time between auto-exposure steps, s.
@@ -102,6 +110,8 @@ impl Default for ImageConditions {
             exposure_steps: false,
             dropped_fraction: 0.0,
             exposure_gain: 1.0,
+            turbidity_per_m: 0.0,
+            caustics: 0.0,
         }
     }
 }

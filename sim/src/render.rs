@@ -35,7 +35,16 @@ impl CameraModel {
 /// Renders frames of one ground texture.
 pub struct Renderer {
     levels: Vec<(Mat, f64)>,
+    /// The texture's mean gray: the light the water scatters back ([`Self::apply_water`]).
+    mean_gray: f64,
 }
+
+/// Surface waves that focus sunlight into caustics on the floor.
+const CAUSTIC_WAVES: usize = 3;
+
+/// The mean of the caustic pattern s = (½ + Σᵢ cos φᵢ / 6)⁴ over independent uniform phases
+/// φ₁…φ₃: 1/16 + 6·¼·E[Y²] + E[Y⁴] with Y = Σ cos φᵢ / 6, E[Y²] = 1/24, E[Y⁴] = (45/8)/6⁴.
+const CAUSTIC_MEAN: f64 = 1.0 / 16.0 + 1.5 / 24.0 + 45.0 / 8.0 / 1296.0;
 
 impl Renderer {
     /// Builds the pre-filtered pyramid (each level half the previous).
@@ -55,7 +64,8 @@ impl Renderer {
             let m = *m * scale;
             levels.push((down, m));
         }
-        Ok(Self { levels })
+        let mean_gray = opencv::core::mean(&tex.image, &opencv::core::no_array())?[0];
+        Ok(Self { levels, mean_gray })
     }
 
     /// Homography camera px → texture px at pyramid `level`.
@@ -130,6 +140,100 @@ impl Renderer {
     }
 }
 
+impl Renderer {
+    /// Puts water between the camera and the floor of a frame [`Self::render`] made with the
+    /// same pose and camera, in place: caustics on the floor, then attenuation and backscatter
+    /// along each pixel's ray (the single-scattering image model: a floor point of radiance J at
+    /// range r is seen as J·e^(−βr) + B·(1 − e^(−βr)), B the texture's mean gray). A ray that
+    /// does not reach the floor sees B alone. The caustics multiply the floor's light by
+    /// 1 + a·(s/E[s] − 1), s = (½ + Σᵢ cos(kᵢ·p − ωᵢt + φᵢ)/6)⁴ over three surface waves of
+    /// 0.2–0.35 m wavelength moving at 0.15–0.35 m/s, their directions and phases drawn from
+    /// `seed` (one pool per flight), p the floor point in metres, `t_s` the frame's time.
+    /// Gray frames have no colour cast: the red light water absorbs first shows as the loss of
+    /// contrast β gives. Nothing is done when both are zero.
+    ///
+    /// # Errors
+    /// A frame that is not continuous 8-bit gray of the camera's size; non-finite or negative
+    /// settings.
+    #[allow(clippy::too_many_arguments)]
+    pub fn apply_water(
+        &self,
+        c: &crate::ImageConditions,
+        seed: u64,
+        t_s: f64,
+        pos_ned_m: &Vector3<f64>,
+        r_body_to_ned: &Matrix3<f64>,
+        cam: &CameraModel,
+        img: &mut Mat,
+    ) -> Result<(), SimError> {
+        let (beta, amp) = (c.turbidity_per_m, c.caustics);
+        if !(beta.is_finite() && beta >= 0.0 && amp.is_finite() && (0.0..=1.0).contains(&amp)) {
+            return Err(SimError::Invalid(format!(
+                "turbidity must be ≥ 0 per m and caustics in 0–1, got {beta} and {amp}"
+            )));
+        }
+        if beta == 0.0 && amp == 0.0 {
+            return Ok(());
+        }
+        if img.typ() != opencv::core::CV_8U
+            || !img.is_continuous()
+            || img.cols() != cam.width_px
+            || img.rows() != cam.height_px
+        {
+            return Err(SimError::Invalid(
+                "water applies to the continuous 8-bit gray frame the camera rendered".into(),
+            ));
+        }
+        let kinv = cam
+            .k()
+            .try_inverse()
+            .ok_or_else(|| SimError::Invalid("singular camera matrix".into()))?;
+        let m = r_body_to_ned * cam.r_cam_to_body * kinv;
+        let d = -pos_ned_m.z;
+        let mut rng = crate::rng::SplitMix64::new(seed ^ 0xCA05_71C5);
+        let base = rng.range(0.0, std::f64::consts::TAU);
+        let waves: Vec<[f64; 3]> = (0..CAUSTIC_WAVES)
+            .map(|i| {
+                let dir = base
+                    + i as f64 * std::f64::consts::TAU / CAUSTIC_WAVES as f64
+                    + rng.range(-0.3, 0.3);
+                let k = std::f64::consts::TAU / rng.range(0.2, 0.35);
+                let omega = k * rng.range(0.15, 0.35);
+                let phase = rng.range(0.0, std::f64::consts::TAU) - omega * t_s;
+                [k * dir.cos(), k * dir.sin(), phase]
+            })
+            .collect();
+        let b = self.mean_gray;
+        let w = cam.width_px as usize;
+        let data = img.data_bytes_mut()?;
+        for (v, row) in data.chunks_exact_mut(w).enumerate() {
+            let r0 = m * Vector3::new(0.0, v as f64, 1.0);
+            for (u, px) in row.iter_mut().enumerate() {
+                let r = r0 + m.column(0) * u as f64;
+                if r.z <= 1e-9 || d <= 0.0 {
+                    *px = b.round().clamp(0.0, 255.0) as u8;
+                    continue;
+                }
+                let s = d / r.z;
+                let range = s * r.norm();
+                let mut light = f64::from(*px);
+                if amp > 0.0 {
+                    let (n, e) = (pos_ned_m.x + s * r.x, pos_ned_m.y + s * r.y);
+                    let sum: f64 = waves
+                        .iter()
+                        .map(|k| (k[0] * n + k[1] * e + k[2]).cos())
+                        .sum();
+                    let q = 0.5 + sum / (2.0 * CAUSTIC_WAVES as f64);
+                    light *= 1.0 + amp * (q.powi(4) / CAUSTIC_MEAN - 1.0);
+                }
+                let t = (-beta * range).exp();
+                *px = (light * t + b * (1.0 - t)).round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Projects the ground point `g_ne_m` (on z = 0) into the camera; `None` if behind it.
 pub fn project_ground_point(
     g_ne_m: &Vector2<f64>,
@@ -193,5 +297,115 @@ mod tests {
         let q = h * Vector3::new(px.x, px.y, 1.0);
         assert!((q.x / q.z - (127.5 + 15.0)).abs() < 1e-9);
         assert!((q.y / q.z - (127.5 - 13.0)).abs() < 1e-9);
+    }
+
+    /// A forward camera tilted 45° down, 0.4 m above the floor (the pool crawler's).
+    fn pool_camera() -> (CameraModel, Matrix3<f64>, Vector3<f64>) {
+        // camera x right, y down, z forward → body FRD: z along body x, tilted 45° down
+        let fwd = Matrix3::new(0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0);
+        let tilt = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), -45f64.to_radians());
+        let cam = CameraModel {
+            focal_px: 277.0,
+            cx_px: 160.0,
+            cy_px: 120.0,
+            width_px: 320,
+            height_px: 240,
+            r_cam_to_body: tilt.matrix() * fwd,
+        };
+        (cam, Matrix3::identity(), Vector3::new(0.0, 0.0, -0.4))
+    }
+
+    #[test]
+    fn turbid_water_fades_the_far_floor_into_the_backscatter() {
+        let tex = GroundTexture::procedural(3, 1024, 0.002).expect("texture");
+        let r = Renderer::new(&tex).expect("renderer");
+        let (cam, att, pos) = pool_camera();
+        let mut clear = Mat::default();
+        r.render(&pos, &att, &cam, &mut clear).expect("render");
+        let mut murky = clear.clone();
+        let c = crate::ImageConditions {
+            turbidity_per_m: 1.5,
+            ..crate::ImageConditions::default()
+        };
+        r.apply_water(&c, 1, 0.0, &pos, &att, &cam, &mut murky)
+            .expect("water");
+        let (a, b) = (
+            clear.data_bytes().expect("a"),
+            murky.data_bytes().expect("b"),
+        );
+        let kinv = cam.k().try_inverse().expect("k");
+        let m = att * cam.r_cam_to_body * kinv;
+        // every pixel: J·e^(−βr) + B·(1 − e^(−βr)) with r the range along its ray, to the rounding
+        for (i, (&j, &seen)) in a.iter().zip(b).enumerate() {
+            let (u, v) = ((i % 320) as f64, (i / 320) as f64);
+            let ray = m * Vector3::new(u, v, 1.0);
+            assert!(ray.z > 0.0, "the whole frame sees the floor");
+            let range = 0.4 / ray.z * ray.norm();
+            let t = (-1.5 * range).exp();
+            let want = f64::from(j) * t + r.mean_gray * (1.0 - t);
+            assert!((f64::from(seen) - want).abs() <= 0.5 + 1e-9, "pixel {i}");
+        }
+        // the far (top) rows keep less of their contrast than the near (bottom) rows
+        let spread = |img: &[u8], rows: std::ops::Range<usize>| {
+            let px: Vec<f64> = rows
+                .flat_map(|v| img[v * 320..(v + 1) * 320].iter().map(|&p| f64::from(p)))
+                .collect();
+            let mu = px.iter().sum::<f64>() / px.len() as f64;
+            (px.iter().map(|p| (p - mu).powi(2)).sum::<f64>() / px.len() as f64).sqrt()
+        };
+        let top = spread(b, 0..20) / spread(a, 0..20);
+        let bottom = spread(b, 220..240) / spread(a, 220..240);
+        assert!(
+            top < bottom && top < 0.25 && bottom > 0.45,
+            "{top} {bottom}"
+        );
+        // a ray above the horizon sees the backscatter alone
+        let mut sky = clear.clone();
+        let up = Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0);
+        r.apply_water(&c, 1, 0.0, &pos, &up, &cam, &mut sky)
+            .expect("water");
+        let b0 = r.mean_gray.round() as u8;
+        assert!(sky.data_bytes().expect("sky").iter().all(|&p| p == b0));
+    }
+
+    #[test]
+    fn caustics_move_over_the_floor_and_keep_its_mean_light() {
+        let (cam, att, pos) = pool_camera();
+        // a floor of even gray, so the pattern is all there is
+        let flat = GroundTexture {
+            image: Mat::new_rows_cols_with_default(
+                512,
+                512,
+                opencv::core::CV_8U,
+                Scalar::all(60.0),
+            )
+            .expect("flat"),
+            m_per_px: 0.002,
+        };
+        let r = Renderer::new(&flat).expect("renderer");
+        let c = crate::ImageConditions {
+            caustics: 0.3,
+            ..crate::ImageConditions::default()
+        };
+        let lit = |seed: u64, t_s: f64| {
+            let mut img = Mat::default();
+            r.render(&pos, &att, &cam, &mut img).expect("render");
+            r.apply_water(&c, seed, t_s, &pos, &att, &cam, &mut img)
+                .expect("water");
+            img.data_bytes().expect("img").to_vec()
+        };
+        let (a, again, later, other) = (lit(1, 0.0), lit(1, 0.0), lit(1, 0.5), lit(2, 0.0));
+        assert_eq!(a, again, "seeded: the same pool at the same time");
+        let mean = a.iter().map(|&p| f64::from(p)).sum::<f64>() / a.len() as f64;
+        assert!((mean - 60.0).abs() < 6.0, "mean light {mean}");
+        let (lo, hi) = (a.iter().min().copied(), a.iter().max().copied());
+        assert!(lo < Some(45) && hi > Some(110), "pattern {lo:?}..{hi:?}");
+        let moved = a
+            .iter()
+            .zip(&later)
+            .filter(|(x, y)| x.abs_diff(**y) > 5)
+            .count();
+        assert!(moved > a.len() / 4, "{moved} pixels changed in 0.5 s");
+        assert_ne!(a, other, "another flight, another pool");
     }
 }

@@ -51,6 +51,12 @@ pub struct MonteCarloArgs {
     /// Gaussian blur σ, px.
     #[arg(long, default_value_t = 0.0)]
     pub blur_px: f64,
+    /// Water between camera and floor, attenuation coefficient 1/m (as `vouch sim`).
+    #[arg(long, default_value_t = 0.0)]
+    pub turbidity_per_m: f64,
+    /// Caustics on the floor, amplitude 0–1 (as `vouch sim`).
+    #[arg(long, default_value_t = 0.0)]
+    pub caustics: f64,
     /// TOML configuration (camera, front end, uncertainty).
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -116,6 +122,10 @@ pub struct RunSpec {
     pub seed: u64,
     pub snr_db: Option<f64>,
     pub blur_px: f64,
+    #[serde(default)]
+    pub turbidity_per_m: f64,
+    #[serde(default)]
+    pub caustics: f64,
     pub config: Option<String>,
     pub exact_calibration: bool,
     pub direct: bool,
@@ -253,6 +263,8 @@ fn flight_args(
         ),
         snr_db: a.snr_db,
         blur_px: a.blur_px,
+        turbidity_per_m: a.turbidity_per_m,
+        caustics: a.caustics,
         config: a.config.clone(),
         exact_calibration: a.exact_calibration,
         direct: a.direct,
@@ -419,6 +431,8 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
         seed: a.seed,
         snr_db: a.snr_db,
         blur_px: a.blur_px,
+        turbidity_per_m: a.turbidity_per_m,
+        caustics: a.caustics,
         config: a.config.as_ref().map(|p| p.display().to_string()),
         exact_calibration: a.exact_calibration,
         direct: a.direct,

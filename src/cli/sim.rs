@@ -44,6 +44,14 @@ pub struct SimArgs {
     /// Fraction of frames the camera drops (never delivered), 0–0.5.
     #[arg(long, default_value_t = 0.0)]
     pub dropped_fraction: f64,
+    /// Water between camera and floor: attenuation coefficient, 1/m (0 = clear air; a clear
+    /// pool 0.1–0.3, coastal water 0.5–2): the far floor fades into the backscattered light.
+    #[arg(long, default_value_t = 0.0)]
+    pub turbidity_per_m: f64,
+    /// Caustics on the floor, amplitude 0–1 (0.3: a sunny pool, peaks about 3× the mean light),
+    /// moving with the surface waves.
+    #[arg(long, default_value_t = 0.0)]
+    pub caustics: f64,
     /// Seed of everything random (texture, gusts, sensor noise, calibration error).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -104,6 +112,8 @@ impl SimArgs {
             blur_px: 0.0,
             exposure_steps: false,
             dropped_fraction: 0.0,
+            turbidity_per_m: 0.0,
+            caustics: 0.0,
             seed,
             out,
             config: None,
@@ -158,6 +168,8 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
         ),
         ("--blur-px", a.blur_px, 0.0, 50.0, " px"),
         ("--dropped-fraction", a.dropped_fraction, 0.0, 0.5, ""),
+        ("--turbidity-per-m", a.turbidity_per_m, 0.0, 20.0, " per m"),
+        ("--caustics", a.caustics, 0.0, 1.0, ""),
         ("--gust-m-s2", a.gust_m_s2, 0.0, 50.0, " m/s²"),
         ("--snr-db", a.snr_db.unwrap_or(20.0), -20.0, 120.0, " dB"),
     ] {
@@ -189,6 +201,8 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
             exposure_steps: a.exposure_steps,
             dropped_fraction: a.dropped_fraction,
             exposure_gain: 1.0,
+            turbidity_per_m: a.turbidity_per_m,
+            caustics: a.caustics,
         },
         seed: a.seed,
         fps: a.fps,
@@ -271,6 +285,7 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
                 "mission": s.mission.name, "model": s.config.model.as_str(),
                 "detector": s.config.frontend.detector.as_str(), "seed": s.seed,
                 "lighting": s.conditions.lighting.as_str(), "snr_db": s.conditions.snr_db, "blur_px": s.conditions.blur_px, "exposure_steps": s.conditions.exposure_steps, "dropped_fraction": s.conditions.dropped_fraction,
+                "turbidity_per_m": s.conditions.turbidity_per_m, "caustics": s.conditions.caustics,
                 "fps": s.fps, "coverage_factor_k": k,
                 "configured_focal_px": out.configured_focal_px, "true_focal_px": out.true_camera.focal_px,
                 "true_principal_px": [out.true_camera.cx_px, out.true_camera.cy_px],
