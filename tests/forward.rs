@@ -94,6 +94,44 @@ fn floor_steps_follow_an_oblique_flight() {
     assert_eq!(r.tracker.stats().no_floor, 0);
 }
 
+/// A step longer than the vehicle can move between two frames is no measurement: the same
+/// flight at 10 m/s (1 m per frame at 10 fps) with a maximum speed of 5 m/s configured has
+/// every pair refused as implausible motion, the position held, its σ growing; at 15 m/s the
+/// first pairs are steps.
+#[test]
+fn a_step_beyond_the_maximum_speed_is_refused() {
+    for (max_speed, refused) in [(5.0, true), (15.0, false)] {
+        let mut cfg = forward_config(45.0);
+        cfg.uncertainty.max_speed_m_s = max_speed;
+        let mut r = rig(&cfg);
+        let att = Attitude::from_deg(0.0, -2.0, 0.0);
+        let mut sigma = 0.0;
+        for i in 0..4u32 {
+            let pos = Vector3::new(f64::from(i), 0.0, -30.0);
+            let img = r.scene.render(pos, att);
+            let Some(o) = r.feed(i, &img, att, 30.0) else {
+                continue;
+            };
+            if refused {
+                assert_eq!(
+                    o.status,
+                    StepStatus::NoEstimate(vouch::core::NoEstimate::ImplausibleMotion),
+                    "frame {i}"
+                );
+                assert_eq!(o.pos_ne_m, Vector2::zeros());
+                assert!(
+                    o.cov.sigma_n_m() > sigma,
+                    "σ grows through the refused steps"
+                );
+                sigma = o.cov.sigma_n_m();
+            } else {
+                assert_eq!(o.status, StepStatus::Updated, "frame {i}");
+            }
+        }
+        assert_eq!(r.tracker.stats().implausible_motion > 0, refused);
+    }
+}
+
 /// A hovering camera (no translation, the attitude wobbling): the floor normal is not
 /// observable from the homography then; with the attitude's normal the step is solved anyway
 /// and is zero (before the normal was taken from the attitude, every hover pair failed).

@@ -35,6 +35,10 @@ pub enum NoEstimate {
     /// The model's displacement or covariance came out not finite or absurd (inputs at the
     /// edge of what floating point holds): nothing is stated.
     NotFinite,
+    /// The measured step is longer than the vehicle can move between the frames (its
+    /// configured maximum speed, `uncertainty.max_speed_m_s`): a fit to a few wrong
+    /// correspondences, not motion.
+    ImplausibleMotion,
 }
 
 impl NoEstimate {
@@ -52,13 +56,14 @@ impl NoEstimate {
             NoEstimate::RayMissesGround => "ray_misses_ground",
             NoEstimate::InvalidSensorInput => "invalid_sensor_input",
             NoEstimate::NotFinite => "not_finite",
+            NoEstimate::ImplausibleMotion => "implausible_motion",
         }
     }
 }
 
 impl NoEstimate {
     /// Every reason, in code order.
-    pub const ALL: [NoEstimate; 12] = [
+    pub const ALL: [NoEstimate; 13] = [
         NoEstimate::TooSmall,
         NoEstimate::Dark,
         NoEstimate::Saturated,
@@ -71,6 +76,7 @@ impl NoEstimate {
         NoEstimate::RayMissesGround,
         NoEstimate::InvalidSensorInput,
         NoEstimate::NotFinite,
+        NoEstimate::ImplausibleMotion,
     ];
 
     /// A small nonzero code for the health payload (0 is "no reason").
@@ -103,6 +109,7 @@ impl NoEstimate {
             NoEstimate::RayMissesGround => "camera above horizon",
             NoEstimate::InvalidSensorInput => "bad attitude/range",
             NoEstimate::NotFinite => "estimate not finite",
+            NoEstimate::ImplausibleMotion => "step beyond max speed",
         }
     }
 }

@@ -53,6 +53,8 @@ pub struct ForwardStats {
     pub essential_fallback: u64,
     /// Steps whose direction had no covariance (singular normal matrix).
     pub no_direction_cov: u64,
+    /// Steps refused as longer than the maximum speed allows (`implausible_motion`).
+    pub implausible_motion: u64,
 }
 
 /// What the front end made of one frame, before any model.
@@ -95,6 +97,8 @@ pub struct ForwardTracker {
     var_att: [f64; 3],
     u_depth_m: f64,
     unobserved_speed_sigma_m_s: f64,
+    /// The vehicle's maximum speed: a longer step between two frames is refused, m/s.
+    max_speed_m_s: f64,
     prev: Option<Prev>,
     pos_ne_m: Vector2<f64>,
     unc: ForwardUncertainty,
@@ -172,6 +176,7 @@ impl ForwardTracker {
             ],
             u_depth_m: u.sigmas.u_depth_m,
             unobserved_speed_sigma_m_s: u.unobserved_speed_sigma_m_s,
+            max_speed_m_s: u.max_speed_m_s,
             prev: None,
             pos_ne_m: start_ne_m,
             unc: ForwardUncertainty::new(initial, calib_vars),
@@ -357,6 +362,20 @@ impl ForwardTracker {
                 NoEstimate::TooFewInliers,
             )));
         };
+        // a few wrong correspondences (caustics, backscatter, noise in murky water) can fit a
+        // step of any length: one the vehicle cannot fly is no measurement
+        let len = step.t_m.norm();
+        if !(len.is_finite() && step.cov.iter().all(|v| v.is_finite())) {
+            return Ok(Some(self.no_estimate(t_us, dt_s, NoEstimate::NotFinite)));
+        }
+        if len > self.max_speed_m_s * dt_s {
+            self.stats.implausible_motion += 1;
+            return Ok(Some(self.no_estimate(
+                t_us,
+                dt_s,
+                NoEstimate::ImplausibleMotion,
+            )));
+        }
         self.stats.steps += 1;
         let d3 = r_nc * step.t_m;
         let d = Vector2::new(d3.x, d3.y);
@@ -521,7 +540,8 @@ impl ForwardTracker {
         if let Some((l, var_l)) = len {
             s = rescaled(&s, l, var_l);
         }
-        if own_length && dt_s > 0.0 {
+        // (a step the vehicle cannot fly is refused by the caller and sets no speed)
+        if own_length && dt_s > 0.0 && s.t_m.norm() <= self.max_speed_m_s * dt_s {
             self.last_speed_m_s = Some(s.t_m.norm() / dt_s);
         }
         Ok(Some(s))
