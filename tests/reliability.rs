@@ -433,6 +433,11 @@ fn absurd_arguments_are_errors() {
     run_fails(&["sim", "--turbidity-per-m=-1"], "--turbidity-per-m");
     run_fails(&["sim", "--turbidity-per-m", "NaN"], "--turbidity-per-m");
     run_fails(&["sim", "--caustics", "1.5"], "--caustics");
+    run_fails(&["sim", "--floor-tiles-m", "2"], "--floor-tiles-m");
+    run_fails(
+        &["sim", "--floor-tiles-m", "0.025", "--texture", "x.png"],
+        "--floor-tiles-m and --texture",
+    );
     run_fails(&["sim", "--texture-m-per-px", "0"], "--texture-m-per-px");
     let mission = d.join("far.toml");
     std::fs::write(

@@ -113,6 +113,51 @@ impl GroundTexture {
     }
 }
 
+impl GroundTexture {
+    /// A tiled floor of `size_px`² pixels: square tiles of `tile_m` with bright grout lines
+    /// (12 % of the period, gray 190), each tile's gray drawn from N(70, 3²) and a fine
+    /// noise of σ 4 gray levels over it, lightly blurred. A pool's floor: texture that
+    /// repeats every `tile_m`, so a match one tile off fits as well as the true one, and
+    /// little else to tell them apart.
+    ///
+    /// # Errors
+    /// A tile shorter than 4 texture pixels or longer than the texture; OpenCV errors.
+    pub fn tiles(seed: u64, size_px: i32, m_per_px: f64, tile_m: f64) -> Result<Self, SimError> {
+        let period = tile_m / m_per_px;
+        if !(period.is_finite() && period >= 4.0 && period <= f64::from(size_px)) {
+            return Err(SimError::Invalid(format!(
+                "a tile of {tile_m} m is {period:.1} texture pixels: it must be 4 to {size_px}"
+            )));
+        }
+        let mut rng = SplitMix64::new(seed ^ 0x711E_5EED);
+        let n_tiles = (f64::from(size_px) / period).ceil() as usize + 1;
+        let tile_gray: Vec<f64> = (0..n_tiles * n_tiles)
+            .map(|_| 70.0 + 3.0 * rng.normal())
+            .collect();
+        let grout = 0.12 * period;
+        let n = size_px as usize;
+        let mut img = Mat::new_rows_cols_with_default(size_px, size_px, CV_8U, Scalar::all(0.0))?;
+        for (y, row) in img.data_bytes_mut()?.chunks_exact_mut(n).enumerate() {
+            let (ty, fy) = ((y as f64 / period) as usize, (y as f64 % period) < grout);
+            for (x, px) in row.iter_mut().enumerate() {
+                let (tx, fx) = ((x as f64 / period) as usize, (x as f64 % period) < grout);
+                let g = if fy || fx {
+                    190.0
+                } else {
+                    tile_gray[ty * n_tiles + tx]
+                };
+                *px = (g + 4.0 * rng.normal()).round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        let mut out = Mat::default();
+        imgproc::gaussian_blur_def(&img, &mut out, Size::new(3, 3), 0.7)?;
+        Ok(Self {
+            image: out,
+            m_per_px,
+        })
+    }
+}
+
 /// The value-noise field of [`GroundTexture::procedural`] into `field` (`size_px`², f32). The
 /// octaves whose cells span 16 px or more are summed on a quarter-size image (still 4+ px per
 /// cell) and upsampled once; only the two finest are interpolated at full size: the same
@@ -165,6 +210,13 @@ pub enum TextureSpec {
         size_px: i32,
         m_per_px: f64,
     },
+    /// [`GroundTexture::tiles`].
+    Tiles {
+        seed: u64,
+        size_px: i32,
+        m_per_px: f64,
+        tile_m: f64,
+    },
 }
 
 impl TextureSpec {
@@ -180,6 +232,43 @@ impl TextureSpec {
                 size_px,
                 m_per_px,
             } => GroundTexture::procedural(*seed, *size_px, *m_per_px),
+            TextureSpec::Tiles {
+                seed,
+                size_px,
+                m_per_px,
+                tile_m,
+            } => GroundTexture::tiles(*seed, *size_px, *m_per_px, *tile_m),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The tiled floor repeats with its tile: shifted by one tile (25 px here) it differs from
+    /// itself by its noise alone, by half a tile by the grout's contrast; the noise and the
+    /// tiles' spread are what was asked for. Tiles under 4 px are refused.
+    #[test]
+    fn the_tiled_floor_repeats_every_tile() {
+        let t = GroundTexture::tiles(3, 512, 0.001, 0.025).expect("tiles");
+        let img = t.image.data_bytes().expect("bytes");
+        let n = 512usize;
+        let diff = |dx: usize| {
+            let (mut s, mut c) = (0.0, 0.0);
+            for y in 0..n {
+                for x in 0..n - dx {
+                    s += (f64::from(img[y * n + x]) - f64::from(img[y * n + x + dx])).abs();
+                    c += 1.0;
+                }
+            }
+            s / c
+        };
+        let (one, half) = (diff(25), diff(12));
+        println!("mean |difference|: one tile {one:.2}, half a tile {half:.2}");
+        assert!(one < 6.0, "one tile {one}");
+        assert!(half > 4.0 * one, "half {half}, one {one}");
+        assert!(GroundTexture::tiles(3, 512, 0.001, 0.003).is_err());
+        assert!(GroundTexture::tiles(3, 512, 0.001, f64::NAN).is_err());
     }
 }

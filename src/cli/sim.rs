@@ -23,6 +23,10 @@ pub struct SimArgs {
     /// Ground size of one texture pixel, m.
     #[arg(long, default_value_t = 0.05)]
     pub texture_m_per_px: f64,
+    /// A tiled floor instead of the procedural texture: square tiles of this size, m (a
+    /// pool's mosaic: 0.025), grout between them, little else; 0 = none. Not with --texture.
+    #[arg(long, default_value_t = 0.0)]
+    pub floor_tiles_m: f64,
     /// Detector (overrides the config): orb, sift, akaze, kaze, brisk, fast, harris, mef.
     #[arg(long, value_parser = crate::frontend::DetectorKind::parse)]
     pub detector: Option<crate::frontend::DetectorKind>,
@@ -105,6 +109,7 @@ impl SimArgs {
             mission: mission.into(),
             texture: None,
             texture_m_per_px: 0.05,
+            floor_tiles_m: 0.0,
             detector: None,
             model: None,
             lighting: Lighting::Noon,
@@ -179,10 +184,27 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
             )));
         }
     }
+    if !(a.floor_tiles_m == 0.0 || (0.005..=1.0).contains(&a.floor_tiles_m)) {
+        return Err(CliError::usage(format!(
+            "--floor-tiles-m must be 0 (none) or between 0.005 and 1 m, got {}",
+            a.floor_tiles_m
+        )));
+    }
     let texture = match &a.texture {
+        Some(_) if a.floor_tiles_m > 0.0 => {
+            return Err(CliError::usage(
+                "--floor-tiles-m and --texture both choose the ground: give one".to_string(),
+            ))
+        }
         Some(p) => TextureSpec::File {
             path: p.clone(),
             m_per_px: a.texture_m_per_px,
+        },
+        None if a.floor_tiles_m > 0.0 => TextureSpec::Tiles {
+            seed: a.seed,
+            size_px: 4096,
+            m_per_px: a.texture_m_per_px,
+            tile_m: a.floor_tiles_m,
         },
         None => TextureSpec::Procedural {
             seed: a.seed,
@@ -285,7 +307,7 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
                 "mission": s.mission.name, "model": s.config.model.as_str(),
                 "detector": s.config.frontend.detector.as_str(), "seed": s.seed,
                 "lighting": s.conditions.lighting.as_str(), "snr_db": s.conditions.snr_db, "blur_px": s.conditions.blur_px, "exposure_steps": s.conditions.exposure_steps, "dropped_fraction": s.conditions.dropped_fraction,
-                "turbidity_per_m": s.conditions.turbidity_per_m, "caustics": s.conditions.caustics,
+                "turbidity_per_m": s.conditions.turbidity_per_m, "caustics": s.conditions.caustics, "floor_tiles_m": a.floor_tiles_m,
                 "fps": s.fps, "coverage_factor_k": k,
                 "configured_focal_px": out.configured_focal_px, "true_focal_px": out.true_camera.focal_px,
                 "true_principal_px": [out.true_camera.cx_px, out.true_camera.cy_px],
