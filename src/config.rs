@@ -457,7 +457,8 @@ pub struct UncertaintyConfig {
     /// axis, m/s.
     pub link_velocity_sigma_m_s: f64,
     /// Through a tracking gap with no velocity known: the vehicle's maximum horizontal speed,
-    /// m/s (σ per axis; the position is held).
+    /// m/s (σ per axis; the position is held). The forward pipeline also refuses a step longer
+    /// than this speed × the frame interval (`implausible_motion`).
     pub max_speed_m_s: f64,
     /// Factor on u_ε, u_η (and the nadir disparity uncertainty); 1 = as measured. For what-if
     /// analysis (`vouch sensitivity`).

@@ -109,6 +109,7 @@ pub struct UncertaintyModel {
     pub link_velocity_sigma_m_s: f64,
     /// Through a tracking gap with no velocity known at all (tracking never started): the
     /// vehicle's maximum horizontal speed, taken as the σ per axis, m/s (the position is held).
+    /// The forward pipeline refuses a step longer than it allows (`implausible_motion`).
     pub max_speed_m_s: f64,
     /// Factor on the keypoint/disparity uncertainty (1 = as measured or configured); for
     /// what-if analysis.
