@@ -260,6 +260,21 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
 /// Bad arguments, or the flight could not be simulated or written.
 pub fn run(a: &SimArgs) -> Result<(), CliError> {
     let s = settings(a)?;
+    let top = s
+        .mission
+        .waypoints
+        .iter()
+        .map(|w| w.speed_m_s)
+        .fold(0.0, f64::max);
+    if top > s.config.uncertainty.max_speed_m_s {
+        // the gap σ of a vehicle that has not been tracked yet, and the forward pipeline's
+        // refusal of implausible steps, both take that as the fastest the vehicle goes
+        eprintln!(
+            "sim: warning: the mission flies at up to {top} m/s, faster than \
+             uncertainty.max_speed_m_s = {} m/s: raise it in the configuration",
+            s.config.uncertainty.max_speed_m_s
+        );
+    }
     std::fs::create_dir_all(&a.out)
         .map_err(|e| CliError::failed(format!("cannot create {}: {e}", a.out.display())))?;
     let mut last_pct = usize::MAX;
