@@ -204,14 +204,21 @@ impl Renderer {
             })
             .collect();
         let b = self.mean_gray;
+        let backscatter = b.round().clamp(0.0, 255.0) as u8;
         let w = cam.width_px as usize;
         let data = img.data_bytes_mut()?;
+        if d <= 0.0 {
+            // at or under the floor: no ray reaches it
+            data.fill(backscatter);
+            return Ok(());
+        }
+        let du = m.column(0).into_owned();
         for (v, row) in data.chunks_exact_mut(w).enumerate() {
             let r0 = m * Vector3::new(0.0, v as f64, 1.0);
             for (u, px) in row.iter_mut().enumerate() {
-                let r = r0 + m.column(0) * u as f64;
-                if r.z <= 1e-9 || d <= 0.0 {
-                    *px = b.round().clamp(0.0, 255.0) as u8;
+                let r = r0 + du * u as f64;
+                if r.z <= 1e-9 {
+                    *px = backscatter;
                     continue;
                 }
                 let s = d / r.z;

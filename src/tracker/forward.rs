@@ -368,7 +368,7 @@ impl ForwardTracker {
         if !(len.is_finite() && step.cov.iter().all(|v| v.is_finite())) {
             return Ok(Some(self.no_estimate(t_us, dt_s, NoEstimate::NotFinite)));
         }
-        if len > self.max_speed_m_s * dt_s {
+        if !self.flyable(len, dt_s) {
             self.stats.implausible_motion += 1;
             return Ok(Some(self.no_estimate(
                 t_us,
@@ -414,6 +414,11 @@ impl ForwardTracker {
             dc,
             step.inliers,
         )))
+    }
+
+    /// A step of `len_m` in `dt_s` is one the vehicle can make (`uncertainty.max_speed_m_s`).
+    fn flyable(&self, len_m: f64, dt_s: f64) -> bool {
+        len_m <= self.max_speed_m_s * dt_s
     }
 
     /// The step in the earlier camera's frame with its covariance, or `None` without one.
@@ -541,7 +546,7 @@ impl ForwardTracker {
             s = rescaled(&s, l, var_l);
         }
         // (a step the vehicle cannot fly is refused by the caller and sets no speed)
-        if own_length && dt_s > 0.0 && s.t_m.norm() <= self.max_speed_m_s * dt_s {
+        if own_length && dt_s > 0.0 && self.flyable(s.t_m.norm(), dt_s) {
             self.last_speed_m_s = Some(s.t_m.norm() / dt_s);
         }
         Ok(Some(s))
