@@ -71,6 +71,15 @@ fn a_real_flight_against_gps() {
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
     let s = &j["summary"];
     assert_eq!(s["pairs"], 29);
+    // a body-fixed camera's photo log states a fixed-wing log's sources, each with its reason
+    assert_eq!(j["platform"], "fixed-wing-log", "{j}");
+    let sources = j["stated_sources"].as_array().expect("stated_sources");
+    assert_eq!(sources.len(), 5, "{j}");
+    let yaw = sources.iter().find(|x| x["source"] == "yaw").expect("yaw");
+    assert_eq!(yaw["value"], 15.0);
+    assert!(sources
+        .iter()
+        .all(|x| x["why"].as_str().is_some_and(|w| w.len() > 20)));
     let failures: u64 = s["failures"]
         .as_object()
         .expect("failures")

@@ -57,6 +57,13 @@ pub struct EvalArgs {
     /// the gimbal's yaw equals the flight's in every row).
     #[arg(long, value_enum, default_value = "auto")]
     pub camera_mount: crate::eval::survey::CameraMount,
+    /// Nadir flights: the stated uncertainty of the photo log's heading, roll, pitch, height
+    /// and focal length (default: auto, or config when --config is given). The configuration's
+    /// defaults are datasheet values for an IMU sampled with the camera, as on the vehicle; a
+    /// photo's metadata is not that. The values and their reasons are printed and written to
+    /// summary.json.
+    #[arg(long, value_enum)]
+    pub platform: Option<crate::eval::platform::Platform>,
     /// Evaluate orb, sift, brisk, kaze, akaze and print a Table 2.5-style table.
     #[arg(long)]
     pub all_detectors: bool,

@@ -4,6 +4,7 @@
 use super::eval::EvalArgs;
 use super::CliError;
 use crate::config::Config;
+use crate::eval::platform::Platform;
 use crate::eval::plot::{pairs_png, PairStep};
 use crate::eval::record::to_csv;
 use crate::eval::survey::{read_dataset, run_pairs, summarize, PairRecord, SurveySummary};
@@ -44,6 +45,14 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
     let frames = set.frames;
     std::fs::create_dir_all(&a.out).map_err(|e| failed(format!("{}: {e}", a.out.display())))?;
     let mount = a.camera_mount.resolve(&frames);
+    let default_platform = if a.config.is_some() {
+        Platform::Config
+    } else {
+        Platform::Auto
+    };
+    let platform = a.platform.unwrap_or(default_platform).resolve(mount);
+    let stated = platform.apply(&mut cfg.uncertainty, &frames);
+    let sources = Platform::in_use(stated, &cfg.uncertainty);
     let detector = cfg.frontend.detector.as_str();
     if !a.json {
         eprintln!(
@@ -55,6 +64,10 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             cfg.model.as_str(),
             mount
         );
+        eprintln!("  stated sources ({}):", platform.as_str());
+        for x in &sources {
+            eprintln!("    {:?} {} {}: {}", x.source, x.value, x.unit, x.why);
+        }
     }
     let json = a.json;
     let pairs = run_pairs(&set.images, &frames, &cfg, mount, |done, total| {
@@ -86,6 +99,8 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         "detector": detector,
         "model": cfg.model.as_str(),
         "camera_mount": mount,
+        "platform": platform,
+        "stated_sources": sources,
         "summary": s,
         "note": "per pair: VO's displacement against GPS's in local north/east; coverage and NEES with GPS's σ (truth_sigma_m per axis) added to the stated covariance; overlapping = GPS predicts an image shift ≤ 0.8 of the frame",
     });

@@ -8,6 +8,7 @@ pub mod align;
 pub mod dataset;
 pub mod metrics;
 pub mod photos;
+pub mod platform;
 pub mod plot;
 pub mod record;
 pub mod sequence;
