@@ -125,6 +125,22 @@ fn a_real_flight_against_gps() {
     assert!(out.join("pairs.png").is_file() && out.join("summary.json").is_file());
 }
 
+/// `vouch eval --json` on `d` with `toml` as its configuration: the summary.
+fn summary_with(d: &Path, name: &str, toml: &str) -> serde_json::Value {
+    let cfg = d.join(format!("{name}.toml"));
+    std::fs::write(&cfg, toml).expect("cfg");
+    let o = eval(&[
+        "--dataset",
+        d.to_str().expect("path"),
+        "--config",
+        cfg.to_str().expect("path"),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    j["summary"].clone()
+}
+
 /// Two real pairs whose low-contrast fields the coarse match at 640 px does not find (bare soil
 /// and crop rows, 39–42 % of the frame apart, turned): with the coarse match tried again at
 /// twice the size they are estimated, near GPS (whose scale this set matches to ~15 %).
@@ -132,27 +148,33 @@ fn a_real_flight_against_gps() {
 fn the_finer_coarse_match_finds_what_the_small_one_loses() {
     for (first, name) in [(104, "p104"), (40, "p40")] {
         let d = subset(name, first..first + 2, |_, l| l.to_string());
-        let run = |fine: bool| {
-            let cfg = d.join(format!("fine-{fine}.toml"));
-            std::fs::write(&cfg, format!("[frontend]\ncoarse_fine = {fine}\n")).expect("cfg");
-            let o = eval(&[
-                "--dataset",
-                d.to_str().expect("path"),
-                "--config",
-                cfg.to_str().expect("path"),
-                "--json",
-            ]);
-            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-            let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
-            j["summary"].clone()
-        };
-        let off = run(false);
+        let off = summary_with(
+            &d,
+            "fine-off",
+            "[frontend]\ncoarse_fine = false\ncoarse_sift = false\n",
+        );
         assert_eq!(
             off["estimated"], 0,
             "pair {first} without the finer match: {off}"
         );
-        let on = run(true);
+        let on = summary_with(&d, "fine-on", "[frontend]\ncoarse_sift = false\n");
         assert_eq!(on["estimated"], 1, "pair {first} with it: {on}");
+        let e = on["median_rel_error_pct"].as_f64().expect("error");
+        assert!(e < 25.0, "pair {first}: {e} % from GPS");
+    }
+}
+
+/// Two real pairs no ORB rung finds (a field 56 % of the frame apart; a tree line and crops 71 %
+/// apart): SIFT's last rung does, near GPS.
+#[test]
+fn the_sift_rung_finds_what_every_orb_rung_loses() {
+    for (first, name) in [(16, "p16"), (129, "p129")] {
+        let d = subset(name, first..first + 2, |_, l| l.to_string());
+        let off = summary_with(&d, "sift-off", "[frontend]\ncoarse_sift = false\n");
+        assert_eq!(off["estimated"], 0, "pair {first} without SIFT: {off}");
+        let on = summary_with(&d, "sift-on", "[frontend]\ncoarse_sift = true\n");
+        assert_eq!(on["estimated"], 1, "pair {first} with it: {on}");
+        assert_eq!(on["paths"]["coarse"], 1, "{on}");
         let e = on["median_rel_error_pct"].as_f64().expect("error");
         assert!(e < 25.0, "pair {first}: {e} % from GPS");
     }

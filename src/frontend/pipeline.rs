@@ -98,6 +98,11 @@ pub struct FrontEndConfig {
     /// When the coarse match at [`COARSE_MATCH_PX`] fails too, try it once more at twice that
     /// size (frames at least 1.25 times as large): texture the small image averaged away.
     pub coarse_fine: bool,
+    /// When the ORB rungs fail too, a last rung with SIFT (Lowe's ratio test) at
+    /// [`SIFT_RUNG_PX`]: a gradient-histogram descriptor keeps matching on low-contrast soil,
+    /// crops and water where ORB's binary tests find too few inliers. Hundreds of ms; only
+    /// pairs every other rung failed pay for it.
+    pub coarse_sift: bool,
     /// Failed pairs through which the last good frame is kept as a second keyframe: a frame
     /// that fails against the previous one is tried against it too, so a bad frame or a
     /// blurred second costs a step, not the track (dark or unusable frames never replace the
@@ -143,6 +148,7 @@ impl Default for FrontEndConfig {
             min_inliers: 12,
             coarse_fallback: true,
             coarse_fine: true,
+            coarse_sift: true,
             gap_frames: 10,
             replenish_below: 0.8,
             keep_homography_outliers: false,
@@ -308,9 +314,9 @@ pub struct FrontEnd {
     path: AssocPath,
     /// Where the last frame's time went.
     stages: StageTimes,
-    /// ORB for the coarse match (made on first use), and its inlier matches in full-image px.
-    /// The coarse match's ORB and its feature count.
-    coarse: Option<(i32, Ptr<Feature2D>)>,
+    /// The coarse match's detector (made on first use, again when the rung changes), its
+    /// feature count and kind; its inlier matches in full-image px.
+    coarse: Option<(i32, CoarseKind, Ptr<Feature2D>)>,
     coarse_src: Vector<Point2f>,
     coarse_dst: Vector<Point2f>,
     obs: PairObservation,
@@ -369,14 +375,31 @@ pub const COARSE_FEATURES: i32 = 1500;
 /// A 3×3 homography, rows.
 type Homography = [[f64; 3]; 3];
 
-/// The coarse fallback's rungs (longer side px, ORB features per image): the coarse match, then
-/// at twice its size with twice the features, tried only where the frame is at least 1.25 times
-/// that size (texture the small image averaged away: bare soil, water, thermal). Only pairs the
-/// fast path and the first rung both fail pay for the second.
-pub const COARSE_RUNGS: [(f64, i32); 2] = [
-    (COARSE_MATCH_PX, COARSE_FEATURES),
-    (2.0 * COARSE_MATCH_PX, 2 * COARSE_FEATURES),
+/// The descriptor of a coarse rung.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum CoarseKind {
+    /// ORB, cross-checked Hamming matches.
+    Orb,
+    /// SIFT, L2 matches with Lowe's ratio test ([`SIFT_RATIO`]).
+    Sift,
+}
+
+/// The coarse fallback's rungs (longer side px, features per image, descriptor): the coarse
+/// match, then at twice its size with twice the features, tried only where the frame is at
+/// least 1.25 times that size (texture the small image averaged away: bare soil, water,
+/// thermal), then SIFT ([`FrontEndConfig::coarse_sift`]). Only pairs the fast path and the
+/// rungs before both fail pay for a rung.
+const COARSE_RUNGS: [(f64, i32, CoarseKind); 3] = [
+    (COARSE_MATCH_PX, COARSE_FEATURES, CoarseKind::Orb),
+    (2.0 * COARSE_MATCH_PX, 2 * COARSE_FEATURES, CoarseKind::Orb),
+    (SIFT_RUNG_PX, SIFT_RUNG_FEATURES, CoarseKind::Sift),
 ];
+/// Longer side of the SIFT rung's images, px (a frame below it at its own size).
+pub const SIFT_RUNG_PX: f64 = 2.0 * COARSE_MATCH_PX;
+/// SIFT features per image of the SIFT rung.
+pub const SIFT_RUNG_FEATURES: i32 = 4000;
+/// Lowe's ratio for the SIFT rung's matches (his paper's 0.8).
+pub const SIFT_RATIO: f32 = 0.8;
 /// RANSAC threshold of the coarse match, px at [`COARSE_MATCH_PX`] (the prior only has to put
 /// KLT within its pyramid's reach).
 pub const COARSE_RANSAC_PX: f64 = 3.0;
@@ -712,11 +735,17 @@ impl FrontEnd {
             // and, on a frame large enough, once more at twice it (texture the small image
             // lost: low-contrast fields, water, thermal)
             let long = f64::from(self.cur.gray.cols().max(self.cur.gray.rows()));
-            for (px, features) in COARSE_RUNGS {
-                if px > COARSE_MATCH_PX && (!self.cfg.coarse_fine || long < px * 1.25) {
-                    break;
+            for (px, features, kind) in COARSE_RUNGS {
+                let skip = match kind {
+                    CoarseKind::Orb => {
+                        px > COARSE_MATCH_PX && (!self.cfg.coarse_fine || long < px * 1.25)
+                    }
+                    CoarseKind::Sift => !self.cfg.coarse_sift,
+                };
+                if skip {
+                    continue;
                 }
-                if let Some(own) = self.coarse_attempt(px, features)? {
+                if let Some(own) = self.coarse_attempt(px, features, kind)? {
                     r = own;
                     if r.is_ok() {
                         break;
@@ -736,8 +765,9 @@ impl FrontEnd {
         &mut self,
         px: f64,
         features: i32,
+        kind: CoarseKind,
     ) -> Result<Option<Result<(), NoEstimate>>, FrontEndError> {
-        let Some((h, s)) = self.coarse_prior(px, features)? else {
+        let Some((h, s)) = self.coarse_prior(px, features, kind)? else {
             return Ok(None);
         };
         self.prior = Some(h);
@@ -1089,6 +1119,7 @@ impl FrontEnd {
         &mut self,
         px: f64,
         features: i32,
+        kind: CoarseKind,
     ) -> Result<Option<(Homography, f64)>, FrontEndError> {
         let (w, h) = (self.cur.gray.cols(), self.cur.gray.rows());
         let long = w.max(h);
@@ -1096,10 +1127,13 @@ impl FrontEnd {
             return Ok(None);
         }
         let s = (px / f64::from(long)).min(1.0);
-        if self.coarse.as_ref().is_none_or(|(n, _)| *n != features) {
-            self.coarse = Some((
-                features,
-                opencv::features2d::ORB::create(
+        if self
+            .coarse
+            .as_ref()
+            .is_none_or(|(n, k, _)| *n != features || *k != kind)
+        {
+            let f: Ptr<Feature2D> = match kind {
+                CoarseKind::Orb => opencv::features2d::ORB::create(
                     features,
                     1.2,
                     8,
@@ -1111,7 +1145,12 @@ impl FrontEnd {
                     10,
                 )?
                 .into(),
-            ));
+                // the front end's own SIFT settings (a low contrast threshold)
+                CoarseKind::Sift => {
+                    opencv::features2d::SIFT::create(features, 3, 0.01, 10.0, 1.6)?.into()
+                }
+            };
+            self.coarse = Some((features, kind, f));
         }
         let mut kps = [Vector::<KeyPoint>::new(), Vector::<KeyPoint>::new()];
         let mut desc = [Mat::default(), Mat::default()];
@@ -1124,8 +1163,8 @@ impl FrontEnd {
                 s,
                 imgproc::INTER_AREA,
             )?;
-            if let Some((_, orb)) = self.coarse.as_mut() {
-                orb.detect_and_compute(
+            if let Some((_, _, f)) = self.coarse.as_mut() {
+                f.detect_and_compute(
                     &self.tmp,
                     &cvcore::no_array(),
                     &mut kps[i],
@@ -1137,9 +1176,33 @@ impl FrontEnd {
         if desc[0].empty() || desc[1].empty() {
             return Ok(None);
         }
-        let matcher = BFMatcher::new(cvcore::NORM_HAMMING, true)?;
         let mut matches = Vector::<DMatch>::new();
-        matcher.train_match(&desc[0], &desc[1], &mut matches, &cvcore::no_array())?;
+        match kind {
+            CoarseKind::Orb => {
+                let matcher = BFMatcher::new(cvcore::NORM_HAMMING, true)?;
+                matcher.train_match(&desc[0], &desc[1], &mut matches, &cvcore::no_array())?;
+            }
+            CoarseKind::Sift => {
+                let matcher = BFMatcher::new(cvcore::NORM_L2, false)?;
+                let mut knn = Vector::<Vector<DMatch>>::new();
+                matcher.knn_train_match(
+                    &desc[0],
+                    &desc[1],
+                    &mut knn,
+                    2,
+                    &cvcore::no_array(),
+                    false,
+                )?;
+                for m in knn.iter() {
+                    if m.len() == 2 {
+                        let (a, b) = (m.get(0)?, m.get(1)?);
+                        if a.distance < SIFT_RATIO * b.distance {
+                            matches.push(a);
+                        }
+                    }
+                }
+            }
+        }
         let min = self.cfg.min_inliers.max(8);
         if matches.len() < min {
             return Ok(None);
