@@ -2,6 +2,7 @@
 //! shift of a large part of the frame, a turn the prior does not know of), a coarse
 //! rotation-invariant match finds the motion and KLT tracks again from it. Rendered over the
 //! real Caliterra photograph, with the truth known; the same pairs with the fallback off fail.
+//! Descriptor pairs (ORB) that fail take the coarse match's own correspondences.
 
 mod common;
 
@@ -25,6 +26,18 @@ fn pair(
     prior: Option<(f64, f64)>,
     on: bool,
 ) -> (Result<(f64, [f64; 2]), String>, AssocPath) {
+    pair_with(FrontEndConfig::default(), d, ya, yb, prior, on)
+}
+
+/// [`pair`] through a front end configured by `base` (its fallback set to `on`).
+fn pair_with(
+    base: FrontEndConfig,
+    d: Vector3<f64>,
+    ya: f64,
+    yb: f64,
+    prior: Option<(f64, f64)>,
+    on: bool,
+) -> (Result<(f64, [f64; 2]), String>, AssocPath) {
     let tex = caliterra(0.05);
     let scene = Scene::new(&tex, W, H, FOCAL_PX);
     let (atta, attb) = (
@@ -36,7 +49,7 @@ fn pair(
     let est = estimator_config(ModelKind::Attitude, scene.intr);
     let cfg = FrontEndConfig {
         coarse_fallback: on,
-        ..FrontEndConfig::default()
+        ..base
     };
     let mut fe = FrontEnd::new(cfg, None).expect("front end");
     assert!(matches!(
@@ -133,4 +146,21 @@ fn the_fast_path_is_untouched_where_it_works() {
     );
     honest(r, 0.01);
     assert_eq!(path, AssocPath::Klt);
+}
+
+#[test]
+fn a_descriptor_pair_the_configured_match_loses() {
+    // ORB's 300 features, 28 m north (65 % of the frame): the configured match's homography
+    // comes out degenerate; the coarse match's own correspondences (1500 features) give it
+    let orb = FrontEndConfig {
+        detector: vouch::frontend::DetectorKind::Orb,
+        ..FrontEndConfig::default()
+    };
+    let d = Vector3::new(28.0, 3.0, 0.0);
+    let (off, path) = pair_with(orb.clone(), d, 0.0, 0.0, Some((0.0, 0.0)), false);
+    assert!(off.is_err(), "{off:?}");
+    assert_eq!(path, AssocPath::Descriptor);
+    let (on, path) = pair_with(orb, d, 0.0, 0.0, Some((0.0, 0.0)), true);
+    assert_eq!(path, AssocPath::Coarse);
+    honest(on, 0.01);
 }

@@ -92,8 +92,9 @@ pub struct FrontEndConfig {
     pub ransac_confidence: f64,
     pub min_features: usize,
     pub min_inliers: usize,
-    /// When KLT from the attitude prior fails, match the two frames coarsely (ORB on small
-    /// images, rotation-invariant) and track again from that (a large shift, a turn).
+    /// When KLT from the attitude prior (or the configured descriptor match) fails, match the
+    /// two frames coarsely (ORB on small images, rotation-invariant) and track again from that
+    /// (a large shift, a turn); descriptor pairs take the coarse match's own correspondences.
     pub coarse_fallback: bool,
     /// When the coarse match at [`COARSE_MATCH_PX`] fails too, try it once more at twice that
     /// size (frames at least 1.25 times as large): texture the small image averaged away.
@@ -189,6 +190,9 @@ impl FrontEndConfig {
             max_features,
             ratio_test,
             min_inliers: 8,
+            // descriptor matches stand when the floor's homography fails (the essential
+            // matrix reads them): no coarse match replaces them
+            coarse_fallback: association != Association::Descriptor,
             gap_frames: 0,
             keep_homography_outliers: true,
             preprocess: PreprocessKind::None,
@@ -400,6 +404,12 @@ pub const SIFT_RUNG_PX: f64 = 2.0 * COARSE_MATCH_PX;
 pub const SIFT_RUNG_FEATURES: i32 = 4000;
 /// Lowe's ratio for the SIFT rung's matches (his paper's 0.8).
 pub const SIFT_RATIO: f32 = 0.8;
+/// Inliers a coarse match needs, whatever the configured `min_inliers`: its RANSAC (3 px at
+/// 640 px, 5000 hypotheses, up to 4000 matches) must not take a chance consensus for a motion.
+/// With wrong matches spread over a 640×360 image a hypothesis collects each within 3 px with
+/// p = π·3²/(640·360) ≈ 1.2·10⁻⁴, so ≈ 0.2 of 1500 beyond its 4; at least 8 beyond them
+/// (Poisson, ≈ 3·10⁻¹¹ per hypothesis) over 5000 hypotheses is below 10⁻⁶.
+pub const COARSE_MIN_INLIERS: usize = 12;
 /// RANSAC threshold of the coarse match, px at [`COARSE_MATCH_PX`] (the prior only has to put
 /// KLT within its pyramid's reach).
 pub const COARSE_RANSAC_PX: f64 = 3.0;
@@ -730,7 +740,7 @@ impl FrontEnd {
                 | NoEstimate::TooFewInliers
                 | NoEstimate::DegenerateHomography)
         );
-        if !descriptor && retry && self.cfg.coarse_fallback {
+        if retry && self.cfg.coarse_fallback {
             // the fallback: KLT again from a coarse match of the two images, at the coarse size
             // and, on a frame large enough, once more at twice it (texture the small image
             // lost: low-contrast fields, water, thermal)
@@ -771,10 +781,12 @@ impl FrontEnd {
             return Ok(None);
         };
         self.prior = Some(h);
-        let again = self.associate()?.and(self.fit()?);
-        if again.is_ok() {
-            self.path = AssocPath::KltCoarse;
-            return Ok(Some(again));
+        if self.assoc != Association::Descriptor {
+            let again = self.associate()?.and(self.fit()?);
+            if again.is_ok() {
+                self.path = AssocPath::KltCoarse;
+                return Ok(Some(again));
+            }
         }
         // KLT's square window cannot follow a large turn: the coarse match's own
         // correspondences, measured like any other
@@ -1108,10 +1120,10 @@ impl FrontEnd {
     }
 
     /// The earlier frame's motion into the current one from a coarse, rotation-invariant match:
-    /// ORB (`features` per image) on both images scaled so their longer side is `px`,
-    /// cross-checked Hamming matches, a RANSAC homography, scaled to the full image, with the
+    /// ORB or SIFT (`kind`, `features` per image) on both images scaled so their longer side
+    /// is `px`, cross-checked Hamming matches (SIFT: L2 with the ratio test), a RANSAC homography, scaled to the full image, with the
     /// scale s (coarse px per full-size px). `None` when it finds too few inliers (fewer than
-    /// the configured `min_inliers`) or a degenerate homography.
+    /// [`COARSE_MIN_INLIERS`]) or a degenerate homography.
     ///
     /// # Errors
     /// OpenCV failures.
@@ -1203,7 +1215,7 @@ impl FrontEnd {
                 }
             }
         }
-        let min = self.cfg.min_inliers.max(8);
+        let min = COARSE_MIN_INLIERS;
         if matches.len() < min {
             return Ok(None);
         }
