@@ -438,6 +438,18 @@ fn absurd_arguments_are_errors() {
         &["sim", "--floor-tiles-m", "0.025", "--texture", "x.png"],
         "--floor-tiles-m and --texture",
     );
+    run_fails(
+        &[
+            "montecarlo",
+            "--floor-tiles-m",
+            "0.025",
+            "--textures",
+            "x",
+            "--flights",
+            "1",
+        ],
+        "--floor-tiles-m and --textures",
+    );
     run_fails(&["sim", "--texture-m-per-px", "0"], "--texture-m-per-px");
     let mission = d.join("far.toml");
     std::fs::write(

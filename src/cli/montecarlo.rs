@@ -411,6 +411,11 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
             .filter(|s| !s.is_empty())
             .collect()
     };
+    if a.textures.is_some() && a.floor_tiles_m > 0.0 {
+        return Err(CliError::usage(
+            "--floor-tiles-m and --textures both choose the ground: give one",
+        ));
+    }
     let textures = match &a.textures {
         Some(d) => texture_files(d)?,
         None => Vec::new(),
