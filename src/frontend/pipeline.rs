@@ -245,6 +245,24 @@ struct FrameBuf {
     kps: Vector<KeyPoint>,
     pts: Vector<Point2f>,
     desc: Mat,
+    /// This frame's features of the coarse rungs it went through (cleared when the buffer
+    /// takes a new frame): the next pair, whose earlier frame it is, reuses them.
+    coarse: Vec<CoarseFeatures>,
+}
+
+/// One coarse rung's features of one frame, in the rung's image's px.
+struct CoarseFeatures {
+    px: f64,
+    features: i32,
+    kind: CoarseKind,
+    kps: Vector<KeyPoint>,
+    desc: Mat,
+}
+
+impl CoarseFeatures {
+    fn is(&self, px: f64, features: i32, kind: CoarseKind) -> bool {
+        self.px == px && self.features == features && self.kind == kind
+    }
 }
 
 /// Camera model for undistorting keypoints.
@@ -828,6 +846,8 @@ impl FrontEnd {
     /// # Errors
     /// OpenCV failures.
     pub fn load(&mut self, img: &Mat) -> Result<Result<(), NoEstimate>, FrontEndError> {
+        // the buffer takes a new frame: the last one's coarse features are not its
+        self.cur.coarse.clear();
         let c = self.cfg.checks;
         if img.empty() || img.cols() < c.min_size_px || img.rows() < c.min_size_px {
             return Ok(Err(NoEstimate::TooSmall));
@@ -1164,27 +1184,44 @@ impl FrontEnd {
             };
             self.coarse = Some((features, kind, f));
         }
-        let mut kps = [Vector::<KeyPoint>::new(), Vector::<KeyPoint>::new()];
-        let mut desc = [Mat::default(), Mat::default()];
-        for (i, img) in [&self.prev.gray, &self.cur.gray].into_iter().enumerate() {
+        let Some((_, _, detector)) = self.coarse.as_mut() else {
+            return Ok(None);
+        };
+        for buf in [&mut self.prev, &mut self.cur] {
+            if buf.coarse.iter().any(|c| c.is(px, features, kind)) {
+                continue;
+            }
             imgproc::resize(
-                img,
+                &buf.gray,
                 &mut self.tmp,
                 Size::new(0, 0),
                 s,
                 s,
                 imgproc::INTER_AREA,
             )?;
-            if let Some((_, _, f)) = self.coarse.as_mut() {
-                f.detect_and_compute(
-                    &self.tmp,
-                    &cvcore::no_array(),
-                    &mut kps[i],
-                    &mut desc[i],
-                    false,
-                )?;
-            }
+            let mut c = CoarseFeatures {
+                px,
+                features,
+                kind,
+                kps: Vector::new(),
+                desc: Mat::default(),
+            };
+            detector.detect_and_compute(
+                &self.tmp,
+                &cvcore::no_array(),
+                &mut c.kps,
+                &mut c.desc,
+                false,
+            )?;
+            buf.coarse.push(c);
         }
+        let find = |b: &FrameBuf| b.coarse.iter().position(|c| c.is(px, features, kind));
+        let (Some(ia), Some(ib)) = (find(&self.prev), find(&self.cur)) else {
+            return Ok(None);
+        };
+        let (ca, cb) = (&self.prev.coarse[ia], &self.cur.coarse[ib]);
+        let kps = [&ca.kps, &cb.kps];
+        let desc = [&ca.desc, &cb.desc];
         if desc[0].empty() || desc[1].empty() {
             return Ok(None);
         }
@@ -1192,14 +1229,14 @@ impl FrontEnd {
         match kind {
             CoarseKind::Orb => {
                 let matcher = BFMatcher::new(cvcore::NORM_HAMMING, true)?;
-                matcher.train_match(&desc[0], &desc[1], &mut matches, &cvcore::no_array())?;
+                matcher.train_match(desc[0], desc[1], &mut matches, &cvcore::no_array())?;
             }
             CoarseKind::Sift => {
                 let matcher = BFMatcher::new(cvcore::NORM_L2, false)?;
                 let mut knn = Vector::<Vector<DMatch>>::new();
                 matcher.knn_train_match(
-                    &desc[0],
-                    &desc[1],
+                    desc[0],
+                    desc[1],
                     &mut knn,
                     2,
                     &cvcore::no_array(),
