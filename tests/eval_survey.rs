@@ -218,3 +218,125 @@ fn bad_sets_are_refused_with_the_row() {
     ]);
     assert_eq!(o.status.code(), Some(2));
 }
+
+/// One pair's estimate: (north, east), their variances, the path and the inliers.
+struct Step {
+    ne: (f64, f64),
+    var: (f64, f64),
+    path: String,
+    inliers: usize,
+}
+
+/// The one pair of `d` through `vouch eval --out`, from its pairs.csv.
+fn one_step(d: &Path, out: &Path) -> Step {
+    let o = eval(&[
+        "--dataset",
+        d.to_str().expect("path"),
+        "--json",
+        "--out",
+        out.to_str().expect("path"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(out.join("pairs.csv")).expect("pairs.csv");
+    let mut rd = csv::Reader::from_reader(csv.as_bytes());
+    let hdr = rd.headers().expect("header").clone();
+    let col = |n: &str| hdr.iter().position(|h| h == n).expect(n);
+    let r = rd.records().next().expect("a row").expect("row");
+    let f = |n: &str| r[col(n)].parse::<f64>().unwrap_or(f64::NAN);
+    assert!(r[col("failure")].is_empty(), "no estimate: {:?}", r);
+    Step {
+        ne: (f("dn_m"), f("de_m")),
+        var: (f("var_n_m2"), f("var_e_m2")),
+        path: r[col("path")].to_string(),
+        inliers: r[col("inliers")].parse().unwrap_or(0),
+    }
+}
+
+/// Rows `first` and `first + 1` of the set with the later photo turned half a turn about the
+/// optical axis (its logged heading + 180°, roll and pitch negated: the same camera pose,
+/// turned), written as PNG.
+fn turned_pair(name: &str, first: usize) -> PathBuf {
+    use opencv::core::{rotate, Mat, Vector, ROTATE_180};
+    use opencv::imgcodecs::{imread, imwrite, IMREAD_COLOR};
+    let d = tmp(name);
+    std::fs::create_dir_all(d.join("images")).expect("images");
+    let src = set();
+    let text = std::fs::read_to_string(src.join("frames.csv")).expect("frames.csv");
+    let lines: Vec<&str> = text.lines().collect();
+    let (a, b) = (lines[first + 1], lines[first + 2]);
+    let a_file = a.split(',').next().expect("file");
+    std::os::unix::fs::symlink(
+        src.join("images").join(a_file),
+        d.join("images").join(a_file),
+    )
+    .expect("link");
+    let mut f: Vec<String> = b.split(',').map(str::to_string).collect();
+    let img = imread(
+        src.join("images").join(&f[0]).to_str().expect("path"),
+        IMREAD_COLOR,
+    )
+    .expect("read");
+    let mut turned = Mat::default();
+    rotate(&img, &mut turned, ROTATE_180).expect("rotate");
+    let turned_file = format!("{}_turned.png", f[0].trim_end_matches(".jpg"));
+    imwrite(
+        d.join("images").join(&turned_file).to_str().expect("path"),
+        &turned,
+        &Vector::new(),
+    )
+    .expect("write");
+    let num = |s: &str| s.parse::<f64>().expect("number");
+    let yaw = (num(&f[6]) + 180.0) % 360.0;
+    f[0] = turned_file;
+    f[5] = format!("{yaw:.3}");
+    f[6] = format!("{yaw:.3}");
+    f[7] = format!("{:.3}", -num(&f[7]));
+    f[8] = format!("{:.3}", -num(&f[8]));
+    std::fs::write(
+        d.join("frames.csv"),
+        format!("{}\n{a}\n{}\n", lines[0], f.join(",")),
+    )
+    .expect("frames.csv");
+    d
+}
+
+/// Real pairs with the later photo turned half a turn: KLT's square window cannot follow it,
+/// the rotation-invariant coarse match does, and the step in north/east is the unturned pair's
+/// within what the two state. The five pairs (the set's best-textured `klt_coarse` ones and
+/// pair 1) differ by 1.4–14 % of the step (0.5–4.8 m): the turned pair is measured on the
+/// coarse match's ORB correspondences, the plain one on KLT tracks spread over the frame, and
+/// the photo log's attitude (σ 2° here) puts different parts of the frame a few metres apart.
+#[test]
+fn a_half_turn_between_real_photos() {
+    let mut rel = Vec::new();
+    for first in [154, 103, 70, 93, 1] {
+        let plain = subset(&format!("turn-plain-{first}"), first..first + 2, |_, l| {
+            l.to_string()
+        });
+        let a = one_step(&plain, &tmp(&format!("turn-plain-out-{first}")));
+        let b = one_step(
+            &turned_pair(&format!("turn-{first}"), first),
+            &tmp(&format!("turn-out-{first}")),
+        );
+        assert_eq!(a.path, "klt_coarse", "pair {first} unturned");
+        assert_eq!(b.path, "coarse", "pair {first} turned");
+        assert!(b.inliers >= 12, "pair {first}: {} inliers", b.inliers);
+        let (dn, de) = (b.ne.0 - a.ne.0, b.ne.1 - a.ne.1);
+        assert!(
+            dn.abs() <= 3.0 * (a.var.0 + b.var.0).sqrt()
+                && de.abs() <= 3.0 * (a.var.1 + b.var.1).sqrt(),
+            "pair {first}: turned {:?} vs {:?}, σ² {:?} / {:?}",
+            b.ne,
+            a.ne,
+            b.var,
+            a.var
+        );
+        rel.push(dn.hypot(de) / a.ne.0.hypot(a.ne.1));
+    }
+    rel.sort_by(f64::total_cmp);
+    assert!(
+        rel[2] < 0.10,
+        "median difference {} of the step: {rel:?}",
+        rel[2]
+    );
+}
