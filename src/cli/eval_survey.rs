@@ -51,8 +51,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         Platform::Auto
     };
     let platform = a.platform.unwrap_or(default_platform).resolve(mount);
-    let stated = platform.apply(&mut cfg.uncertainty, &frames);
-    let sources = Platform::in_use(stated, &cfg.uncertainty);
+    let sources = platform.apply(&mut cfg.uncertainty, &frames);
     let detector = cfg.frontend.detector.as_str();
     if !a.json {
         eprintln!(

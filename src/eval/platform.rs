@@ -58,13 +58,6 @@ pub struct Source {
     pub why: &'static str,
 }
 
-/// The sources a platform states, in the configuration's terms.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct PlatformSources {
-    pub platform: Platform,
-    pub sources: Vec<Source>,
-}
-
 /// Every frame's height comes from a rangefinder.
 fn ranged(frames: &[SurveyFrame]) -> bool {
     frames.iter().all(|f| f.range_m.is_some_and(|r| r > 0.0))
@@ -165,14 +158,26 @@ impl Platform {
         Some(s)
     }
 
-    /// Sets `u`'s source values to this platform's (resolved) for `frames`; returns what was
-    /// set, or `None` when the configuration's values stand.
-    pub fn apply(
-        self,
-        u: &mut UncertaintyConfig,
-        frames: &[SurveyFrame],
-    ) -> Option<PlatformSources> {
-        let sources = self.sources(frames)?;
+    /// Sets `u`'s source values to this platform's (resolved) for `frames`, and returns the
+    /// sources in use: this platform's, or with [`Platform::Config`] the configuration's values
+    /// in `u`, left as they are.
+    pub fn apply(self, u: &mut UncertaintyConfig, frames: &[SurveyFrame]) -> Vec<Source> {
+        let Some(sources) = self.sources(frames) else {
+            const WHY: &str = "the configuration's [uncertainty] value";
+            let s = |source, value, unit| Source {
+                source,
+                value,
+                unit,
+                why: WHY,
+            };
+            return vec![
+                s(SourceKind::Yaw, u.u_yaw_deg, "deg"),
+                s(SourceKind::Roll, u.u_roll_deg, "deg"),
+                s(SourceKind::Pitch, u.u_pitch_deg, "deg"),
+                s(SourceKind::Height, u.u_depth_m, "m"),
+                s(SourceKind::Focal, u.u_focal_rel, "fraction"),
+            ];
+        };
         for s in &sources {
             let slot = match s.source {
                 SourceKind::Yaw => &mut u.u_yaw_deg,
@@ -183,32 +188,7 @@ impl Platform {
             };
             *slot = s.value;
         }
-        Some(PlatformSources {
-            platform: self,
-            sources,
-        })
-    }
-
-    /// The sources in use after [`Platform::apply`]: this platform's, or the configuration's
-    /// values in `u` when it states none.
-    pub fn in_use(stated: Option<PlatformSources>, u: &UncertaintyConfig) -> Vec<Source> {
-        if let Some(p) = stated {
-            return p.sources;
-        }
-        const WHY: &str = "the configuration's [uncertainty] value";
-        let s = |source, value, unit| Source {
-            source,
-            value,
-            unit,
-            why: WHY,
-        };
-        vec![
-            s(SourceKind::Yaw, u.u_yaw_deg, "deg"),
-            s(SourceKind::Roll, u.u_roll_deg, "deg"),
-            s(SourceKind::Pitch, u.u_pitch_deg, "deg"),
-            s(SourceKind::Height, u.u_depth_m, "m"),
-            s(SourceKind::Focal, u.u_focal_rel, "fraction"),
-        ]
+        sources
     }
 
     pub fn as_str(self) -> &'static str {
@@ -259,10 +239,9 @@ mod tests {
         );
         let mut u = UncertaintyConfig::default();
         let before = u.clone();
-        let stated = Platform::Config.apply(&mut u, &[frame(None)]);
-        assert!(stated.is_none());
+        let used = Platform::Config.apply(&mut u, &[frame(None)]);
+        assert!(Platform::Config.sources(&[frame(None)]).is_none());
         assert_eq!(u, before);
-        let used = Platform::in_use(stated, &u);
         assert_eq!(used[0].source, SourceKind::Yaw);
         assert_eq!(used[0].value, before.u_yaw_deg);
     }
@@ -270,16 +249,14 @@ mod tests {
     #[test]
     fn a_preset_sets_every_source_it_states() {
         let mut u = UncertaintyConfig::default();
-        let p = Platform::FixedWingLog
-            .apply(&mut u, &[frame(None), frame(None)])
-            .expect("a preset");
-        assert_eq!(p.sources.len(), 5);
+        let sources = Platform::FixedWingLog.apply(&mut u, &[frame(None), frame(None)]);
+        assert_eq!(sources.len(), 5);
         assert_eq!(u.u_yaw_deg, 15.0);
         assert_eq!(u.u_roll_deg, 2.0);
         assert_eq!(u.u_pitch_deg, 2.0);
         assert_eq!(u.u_depth_m, 3.0);
         assert_eq!(u.u_focal_rel, 0.03);
-        assert!(p.sources.iter().all(|s| !s.why.is_empty()));
+        assert!(sources.iter().all(|s| !s.why.is_empty()));
     }
 
     #[test]

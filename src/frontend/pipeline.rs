@@ -245,24 +245,10 @@ struct FrameBuf {
     kps: Vector<KeyPoint>,
     pts: Vector<Point2f>,
     desc: Mat,
-    /// This frame's features of the coarse rungs it went through (cleared when the buffer
-    /// takes a new frame): the next pair, whose earlier frame it is, reuses them.
-    coarse: Vec<CoarseFeatures>,
-}
-
-/// One coarse rung's features of one frame, in the rung's image's px.
-struct CoarseFeatures {
-    px: f64,
-    features: i32,
-    kind: CoarseKind,
-    kps: Vector<KeyPoint>,
-    desc: Mat,
-}
-
-impl CoarseFeatures {
-    fn is(&self, px: f64, features: i32, kind: CoarseKind) -> bool {
-        self.px == px && self.features == features && self.kind == kind
-    }
+    /// This frame's features per coarse rung (index of [`COARSE_RUNGS`]) it went through, in
+    /// the rung's image's px (cleared when the buffer takes a new frame): the next pair, whose
+    /// earlier frame it is, reuses them.
+    coarse: [Option<(Vector<KeyPoint>, Mat)>; COARSE_RUNGS.len()],
 }
 
 /// Camera model for undistorting keypoints.
@@ -336,9 +322,9 @@ pub struct FrontEnd {
     path: AssocPath,
     /// Where the last frame's time went.
     stages: StageTimes,
-    /// The coarse match's detector (made on first use, again when the rung changes), its
-    /// feature count and kind; its inlier matches in full-image px.
-    coarse: Option<(i32, CoarseKind, Ptr<Feature2D>)>,
+    /// Each coarse rung's detector (made on first use); the coarse match's inliers in
+    /// full-image px.
+    coarse: [Option<Ptr<Feature2D>>; COARSE_RUNGS.len()],
     coarse_src: Vector<Point2f>,
     coarse_dst: Vector<Point2f>,
     obs: PairObservation,
@@ -540,7 +526,7 @@ impl FrontEnd {
             prior: None,
             last_h: None,
             path: AssocPath::None,
-            coarse: None,
+            coarse: Default::default(),
             coarse_src: Vector::new(),
             coarse_dst: Vector::new(),
             obs: PairObservation::with_capacity(cap),
@@ -763,7 +749,7 @@ impl FrontEnd {
             // and, on a frame large enough, once more at twice it (texture the small image
             // lost: low-contrast fields, water, thermal)
             let long = f64::from(self.cur.gray.cols().max(self.cur.gray.rows()));
-            for (px, features, kind) in COARSE_RUNGS {
+            for (rung, &(px, _, kind)) in COARSE_RUNGS.iter().enumerate() {
                 let skip = match kind {
                     CoarseKind::Orb => {
                         px > COARSE_MATCH_PX && (!self.cfg.coarse_fine || long < px * 1.25)
@@ -773,7 +759,7 @@ impl FrontEnd {
                 if skip {
                     continue;
                 }
-                if let Some(own) = self.coarse_attempt(px, features, kind)? {
+                if let Some(own) = self.coarse_attempt(rung)? {
                     r = own;
                     if r.is_ok() {
                         break;
@@ -784,18 +770,16 @@ impl FrontEnd {
         Ok(r)
     }
 
-    /// One rung of the coarse fallback: the images matched by ORB (`features` per image) at
-    /// `px` on the longer side, then KLT from that homography (`klt_coarse`) or else the coarse
+    /// Rung `rung` of the coarse fallback: the images matched as [`Self::coarse_prior`] does,
+    /// then (not for descriptor pairs) KLT from that homography (`klt_coarse`) or else the coarse
     /// match's own correspondences (`coarse`), fitted with the RANSAC threshold scaled to their
     /// precision (a coarse pixel is 1/s full-size pixels). `None` when the coarse match itself
     /// finds nothing.
     fn coarse_attempt(
         &mut self,
-        px: f64,
-        features: i32,
-        kind: CoarseKind,
+        rung: usize,
     ) -> Result<Option<Result<(), NoEstimate>>, FrontEndError> {
-        let Some((h, s)) = self.coarse_prior(px, features, kind)? else {
+        let Some((h, s)) = self.coarse_prior(rung)? else {
             return Ok(None);
         };
         self.prior = Some(h);
@@ -847,7 +831,7 @@ impl FrontEnd {
     /// OpenCV failures.
     pub fn load(&mut self, img: &Mat) -> Result<Result<(), NoEstimate>, FrontEndError> {
         // the buffer takes a new frame: the last one's coarse features are not its
-        self.cur.coarse.clear();
+        self.cur.coarse = Default::default();
         let c = self.cfg.checks;
         if img.empty() || img.cols() < c.min_size_px || img.rows() < c.min_size_px {
             return Ok(Err(NoEstimate::TooSmall));
@@ -1140,31 +1124,29 @@ impl FrontEnd {
     }
 
     /// The earlier frame's motion into the current one from a coarse, rotation-invariant match:
-    /// ORB or SIFT (`kind`, `features` per image) on both images scaled so their longer side
-    /// is `px`, cross-checked Hamming matches (SIFT: L2 with the ratio test), a RANSAC homography, scaled to the full image, with the
-    /// scale s (coarse px per full-size px). `None` when it finds too few inliers (fewer than
-    /// [`COARSE_MIN_INLIERS`]) or a degenerate homography.
+    /// rung `rung` of [`COARSE_RUNGS`]: ORB or SIFT on both images scaled so their longer side
+    /// is the rung's px, cross-checked Hamming matches (SIFT: L2 with the ratio test), a RANSAC
+    /// homography, scaled to the full image, with the scale s (coarse px per full-size px).
+    /// `None` when it finds too few inliers (fewer than [`COARSE_MIN_INLIERS`]) or a degenerate
+    /// homography.
     ///
     /// # Errors
     /// OpenCV failures.
-    fn coarse_prior(
-        &mut self,
-        px: f64,
-        features: i32,
-        kind: CoarseKind,
-    ) -> Result<Option<(Homography, f64)>, FrontEndError> {
+    fn coarse_prior(&mut self, rung: usize) -> Result<Option<(Homography, f64)>, FrontEndError> {
+        let Some(&(px, features, kind)) = COARSE_RUNGS.get(rung) else {
+            return Ok(None);
+        };
         let (w, h) = (self.cur.gray.cols(), self.cur.gray.rows());
         let long = w.max(h);
         if long < 64 {
             return Ok(None);
         }
         let s = (px / f64::from(long)).min(1.0);
-        if self
-            .coarse
-            .as_ref()
-            .is_none_or(|(n, k, _)| *n != features || *k != kind)
-        {
-            let f: Ptr<Feature2D> = match kind {
+        let Some(slot) = self.coarse.get_mut(rung) else {
+            return Ok(None);
+        };
+        if slot.is_none() {
+            *slot = Some(match kind {
                 CoarseKind::Orb => opencv::features2d::ORB::create(
                     features,
                     1.2,
@@ -1181,14 +1163,16 @@ impl FrontEnd {
                 CoarseKind::Sift => {
                     opencv::features2d::SIFT::create(features, 3, 0.01, 10.0, 1.6)?.into()
                 }
-            };
-            self.coarse = Some((features, kind, f));
+            });
         }
-        let Some((_, _, detector)) = self.coarse.as_mut() else {
+        let Some(detector) = slot.as_mut() else {
             return Ok(None);
         };
         for buf in [&mut self.prev, &mut self.cur] {
-            if buf.coarse.iter().any(|c| c.is(px, features, kind)) {
+            let Some(cached) = buf.coarse.get_mut(rung) else {
+                return Ok(None);
+            };
+            if cached.is_some() {
                 continue;
             }
             imgproc::resize(
@@ -1199,29 +1183,23 @@ impl FrontEnd {
                 s,
                 imgproc::INTER_AREA,
             )?;
-            let mut c = CoarseFeatures {
-                px,
-                features,
-                kind,
-                kps: Vector::new(),
-                desc: Mat::default(),
-            };
+            let (mut kps, mut desc) = (Vector::new(), Mat::default());
             detector.detect_and_compute(
                 &self.tmp,
                 &cvcore::no_array(),
-                &mut c.kps,
-                &mut c.desc,
+                &mut kps,
+                &mut desc,
                 false,
             )?;
-            buf.coarse.push(c);
+            *cached = Some((kps, desc));
         }
-        let find = |b: &FrameBuf| b.coarse.iter().position(|c| c.is(px, features, kind));
-        let (Some(ia), Some(ib)) = (find(&self.prev), find(&self.cur)) else {
+        let (Some(Some((ka, da))), Some(Some((kb, db)))) =
+            (self.prev.coarse.get(rung), self.cur.coarse.get(rung))
+        else {
             return Ok(None);
         };
-        let (ca, cb) = (&self.prev.coarse[ia], &self.cur.coarse[ib]);
-        let kps = [&ca.kps, &cb.kps];
-        let desc = [&ca.desc, &cb.desc];
+        let kps = [ka, kb];
+        let desc = [da, db];
         if desc[0].empty() || desc[1].empty() {
             return Ok(None);
         }
