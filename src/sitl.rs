@@ -74,6 +74,8 @@ pub struct SimSettings {
     pub link: SensorPath,
     /// The simulated autopilot's firmware and EKF parameters.
     pub autopilot: vouch_sim::ekf_ingest::IngestParams,
+    /// Write every delivered frame here as a dataset `vouch eval` reads (SUBVO layout).
+    pub frames_out: Option<std::path::PathBuf>,
 }
 
 /// The path between the simulated autopilot and vouch.
@@ -192,6 +194,70 @@ pub fn turns_of(frames: &[(u64, f64, Option<f64>, u32)]) -> Vec<Turn> {
 
 /// The simulated camera's true intrinsics: the configured ones plus draws of u_c and u_pp
 /// (unless `draw_calibration_error` is off).
+/// The rendered frames as a dataset in the SUBVO layout `vouch eval` reads: `images/` named by
+/// capture time (`frame_HH_MM_SS.mmm.png`, lossless), `gt1.csv` (the vehicle's east and north,
+/// cm, one row per image) and `camera_truth.json` (the true camera the frames were rendered
+/// with; not a calibration file: `vouch eval` does not read it, so the dataset is evaluated as
+/// an uncalibrated one would be).
+struct FramesOut {
+    dir: std::path::PathBuf,
+    gt: String,
+}
+
+impl FramesOut {
+    fn io(p: &std::path::Path, e: impl std::fmt::Display) -> SitlError {
+        SitlError::Invalid(format!("--frames-out {}: {e}", p.display()))
+    }
+    fn create(dir: &std::path::Path, cam: &CameraModel) -> Result<Self, SitlError> {
+        let images = dir.join("images");
+        std::fs::create_dir_all(&images).map_err(|e| Self::io(&images, e))?;
+        if std::fs::read_dir(&images)
+            .map_err(|e| Self::io(&images, e))?
+            .next()
+            .is_some()
+        {
+            return Err(Self::io(
+                &images,
+                "not empty (a dataset is written into an empty folder)",
+            ));
+        }
+        let truth = serde_json::json!({
+            "what": "the camera these frames were rendered with (vouch sim --frames-out); not read by vouch eval",
+            "focal_px": cam.focal_px, "cx_px": cam.cx_px, "cy_px": cam.cy_px,
+            "width_px": cam.width_px, "height_px": cam.height_px,
+        });
+        let p = dir.join("camera_truth.json");
+        std::fs::write(&p, truth.to_string()).map_err(|e| Self::io(&p, e))?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            gt: "X Position (cm),Z Position (cm)\n".to_string(),
+        })
+    }
+    fn push(&mut self, t_us: u64, truth: &TruthState, img: &Mat) -> Result<(), SitlError> {
+        let ms = t_us / 1000;
+        let name = format!(
+            "frame_{:02}_{:02}_{:02}.{:03}.png",
+            ms / 3_600_000,
+            ms / 60_000 % 60,
+            ms / 1000 % 60,
+            ms % 1000
+        );
+        let p = self.dir.join("images").join(name);
+        let written = opencv::imgcodecs::imwrite(&p, img, &opencv::core::Vector::new())
+            .map_err(|e| Self::io(&p, e))?;
+        if !written {
+            return Err(Self::io(&p, "the image was not written"));
+        }
+        self.gt.push_str(&format!(
+            "{:.4},{:.4}\n",
+            truth.pos_ned_m.y * 100.0,
+            truth.pos_ned_m.x * 100.0
+        ));
+        let g = self.dir.join("gt1.csv");
+        std::fs::write(&g, &self.gt).map_err(|e| Self::io(&g, e))
+    }
+}
+
 pub fn true_camera(s: &SimSettings, est_cfg: &crate::core::EstimatorConfig) -> CameraModel {
     let intr = est_cfg.intrinsics;
     let unc = est_cfg.uncertainty;
@@ -342,6 +408,11 @@ pub fn run_recorded(
     // per frame: time, true heading, VO's own heading, VO segment
     let mut headings: Vec<(u64, f64, Option<f64>, u32)> = Vec::new();
     let mut segment = 0u32;
+    let mut dataset = s
+        .frames_out
+        .as_deref()
+        .map(|d| FramesOut::create(d, &true_cam))
+        .transpose()?;
     for (j, truth) in hist.iter().enumerate() {
         let t = j as u64 * DT_US;
         if mavlink {
@@ -415,6 +486,9 @@ pub fn run_recorded(
             s.seed ^ t.wrapping_mul(0x2545_F491_4F6C_DD1D),
             &mut scratch,
         )?;
+        if let Some(ds) = &mut dataset {
+            ds.push(t, &truth, &img)?;
+        }
         let direct;
         let sensors: &dyn SensorSource = if mavlink {
             bridge.rings()

@@ -99,6 +99,13 @@ pub struct SimArgs {
     pub json: bool,
     #[command(flatten)]
     pub record: super::RecordArgs,
+    /// Also write every delivered frame as a dataset `vouch eval --dataset DIR` reads (SUBVO
+    /// layout: images/ named by capture time, gt1.csv with the true east/north in cm), plus
+    /// camera_truth.json, the camera they were rendered with, which eval does not read: the
+    /// dataset is evaluated as an uncalibrated one (e.g. its focal length estimated from the
+    /// sequence). DIR/images must be empty or absent.
+    #[arg(long, value_name = "DIR")]
+    pub frames_out: Option<PathBuf>,
 }
 
 impl SimArgs {
@@ -136,6 +143,7 @@ impl SimArgs {
                 record_image_every: 1,
                 record_format: crate::flightlog::ImageFormat::Png,
             },
+            frames_out: None,
         }
     }
 }
@@ -253,6 +261,7 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
             sitl::SensorPath::Mavlink
         },
         autopilot: vouch_sim::ekf_ingest::IngestParams::defaults(a.autopilot),
+        frames_out: a.frames_out.clone(),
     })
 }
 
