@@ -137,6 +137,13 @@ fn subvo_floor_motion_beats_the_essential_matrix() {
     println!("ORB RMSE: E {re:.3} m, floor {rf:.3} m");
     assert!(rf < re, "floor {rf:.3} m vs E {re:.3} m");
     assert_eq!(f["results"][0]["failed_pairs"], 0);
+    // the calibration is rejected, so the sequence is asked for its focal length; the crawler's
+    // floor motion is far from rigid (measured: 6× each pair's own homography's residual), so
+    // the estimate is refused and the nominal camera kept, with the reason
+    let focal = &f["results"][0]["focal"];
+    assert_eq!(focal["source"], "nominal", "{focal}");
+    let why = focal["self_calibration"].as_str().unwrap_or_default();
+    assert!(why.contains("not rigid"), "{focal}");
 }
 
 /// Metric scale from the floor homography and a known camera height, on rendered frames of a

@@ -8,8 +8,8 @@ use crate::eval::align::{align_2d, rotation_about_first, se2_score};
 use crate::eval::metrics::{error_stats, median, Consistency};
 use crate::eval::record::{to_csv, Epoch};
 use crate::eval::sequence::{
-    prepare, run_sequence, sequence_config, sequence_normal, tilt_normal, EvalError, EvalScale,
-    Prepared, SequenceSettings,
+    floor_pairs, match_sequence, prepare, run_sequence, sequence_config, sequence_normal,
+    tilt_normal, EvalError, EvalScale, Prepared, SequenceSettings,
 };
 use crate::frontend::solvers::RobustKind;
 use crate::frontend::DetectorKind;
@@ -26,6 +26,17 @@ pub enum EvalMotion {
     /// The floor's homography with a fixed normal (rotation and t/d by Gauss–Newton); E where
     /// the floor gives no step.
     Floor,
+}
+
+/// The focal length of a sequence whose calibration is not used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum FocalChoice {
+    /// Estimated from the sequence where a turn makes it observable (the floor's motion is
+    /// rigid only with the right focal length), with its stated uncertainty as u_c; the
+    /// nominal camera where it is not.
+    Auto,
+    /// The nominal camera (--hfov-deg, --u-focal-rel).
+    Nominal,
 }
 
 #[derive(Args, Debug)]
@@ -84,6 +95,11 @@ pub struct EvalArgs {
     /// validation, degrees.
     #[arg(long, default_value_t = 80.0)]
     pub hfov_deg: f64,
+    /// Sequences whose calibration is missing or rejected: the focal length from the sequence
+    /// itself (auto: where it turns; the nominal --hfov-deg camera is the start and the
+    /// fallback) or the nominal camera.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub focal: FocalChoice,
     /// Relative standard uncertainty of the focal length used (a rejected calibration means a
     /// nominal camera: 0.15 ≈ ±12° on an 80° field of view), for the stated covariance.
     #[arg(long, default_value_t = 0.15)]
@@ -185,21 +201,24 @@ struct TrajRow {
 }
 
 /// The floor normal to run with (the camera's tilt: the tracker takes the vehicle as level
-/// on its mount): the given tilt's, or the sequence's.
+/// on its mount): the given tilt's, or the sequence's (`found`: from [`floor_pairs`], when
+/// they were computed already).
 fn floor_normal(
     a: &EvalArgs,
     p: &Prepared,
     s: &SequenceSettings,
+    found: Option<Option<(Vector3<f64>, usize, usize)>>,
 ) -> Result<Vector3<f64>, CliError> {
     if let Some(t) = a.camera_tilt_deg {
         return Ok(tilt_normal(t));
     }
-    let level = sequence_config(p, s, None);
-    let (n, agree, cands) = sequence_normal(p, &level)
-        .map_err(eval_err)?
-        .ok_or_else(|| {
-            CliError::failed("no pair's homography gives a floor normal: give --camera-tilt-deg")
-        })?;
+    let found = match found {
+        Some(f) => f,
+        None => sequence_normal(p, &sequence_config(p, s, None)).map_err(eval_err)?,
+    };
+    let (n, agree, cands) = found.ok_or_else(|| {
+        CliError::failed("no pair's homography gives a floor normal: give --camera-tilt-deg")
+    })?;
     eprintln!(
         "eval: {}: floor normal from the sequence ({agree} of {cands} candidates agree within 5°): optical axis {:.1}° below the floor's plane, roll {:.1}°",
         s.detector.as_str(),
@@ -207,6 +226,113 @@ fn floor_normal(
         n.x.atan2(n.y).to_degrees()
     );
     Ok(n)
+}
+
+/// Standard uncertainty of a nominal camera's principal point (the image centre), per axis, as
+/// a fraction of the image width: a lens centred on its sensor to about 1 % (calibrations of
+/// consumer and machine-vision cameras put it 0.5–2 % off the centre).
+const NOMINAL_PRINCIPAL_U_REL: f64 = 0.01;
+
+/// The camera of one row: with `--focal auto` and no calibration in use, the focal length the
+/// sequence's floor motion gives ([`crate::core::selfcal`]) where it is observable and better
+/// known than the nominal one; the floor normal to run with; what was decided, for the JSON.
+fn row_camera(
+    a: &EvalArgs,
+    p: &mut Prepared,
+    s: &mut SequenceSettings,
+    nominal: crate::core::Intrinsics,
+) -> Result<(Vector3<f64>, serde_json::Value), CliError> {
+    p.intrinsics = nominal;
+    s.u_focal_rel = a.u_focal_rel;
+    let calibrated = p.ds.calibration.is_some() && !p.calib_rejected;
+    if calibrated || a.focal == FocalChoice::Nominal {
+        let n = floor_normal(a, p, s, None)?;
+        let source = if calibrated { "calibration" } else { "nominal" };
+        return Ok((
+            n,
+            json!({"source": source, "focal_px": nominal.focal_px, "u_rel": a.u_focal_rel}),
+        ));
+    }
+    let level = sequence_config(p, s, None);
+    let fp = floor_pairs(p, &match_sequence(p, &level).map_err(eval_err)?).map_err(eval_err)?;
+    let n0 = floor_normal(a, p, s, Some(fp.normal))?;
+    let fixed = a.camera_tilt_deg.is_some();
+    let (cx, cy) = (nominal.cx_px, nominal.cy_px);
+    let hfov = |f: f64| 2.0 * (f64::from(nominal.width_px) / 2.0 / f).atan().to_degrees();
+    let det = s.detector.as_str();
+    let nominal_json = |why: String| {
+        json!({"source": "nominal", "focal_px": nominal.focal_px, "u_rel": a.u_focal_rel,
+               "self_calibration": why})
+    };
+    let fit = match crate::core::selfcal::estimate_focal(
+        &fp.pairs,
+        cx,
+        cy,
+        nominal.focal_px,
+        n0,
+        fixed,
+        NOMINAL_PRINCIPAL_U_REL * f64::from(nominal.width_px),
+    ) {
+        Ok(f) => f,
+        Err(why) => {
+            eprintln!("eval: {det}: focal length not estimated ({why}); the nominal camera");
+            return Ok((n0, nominal_json(why)));
+        }
+    };
+    let fit_json = json!({
+        "focal_px": fit.focal_px, "hfov_deg": hfov(fit.focal_px), "u_rel": fit.u_rel,
+        "u_rel_residuals": fit.u_rel_residuals,
+        "u_rel_jackknife": if fit.u_rel_jackknife.is_finite() { json!(fit.u_rel_jackknife) } else { json!(null) },
+        "u_rel_principal_point": fit.u_rel_principal, "homography_rms_px": fit.homography_rms_px,
+        "rms_px": fit.rms_px, "pairs": fit.pairs, "points": fit.points, "turned_deg": fit.turned_deg,
+        "normal_cam": [fit.normal_cam.x, fit.normal_cam.y, fit.normal_cam.z], "normal_fitted": !fixed,
+    });
+    let plausible = (10.0..=170.0).contains(&hfov(fit.focal_px));
+    let rejected = if !plausible {
+        Some(format!(
+            "an implausible field of view, {:.0}°",
+            hfov(fit.focal_px)
+        ))
+    } else if let Some(why) = fit.not_rigid() {
+        Some(why)
+    } else {
+        (fit.u_rel >= a.u_focal_rel).then(|| {
+            format!(
+                "u {:.1} % is not below the nominal camera's {:.1} %",
+                100.0 * fit.u_rel,
+                100.0 * a.u_focal_rel
+            )
+        })
+    };
+    if let Some(why) = rejected {
+        eprintln!(
+            "eval: {det}: focal length from the sequence {:.0} px (HFOV {:.1}°) not used: {why}",
+            fit.focal_px,
+            hfov(fit.focal_px)
+        );
+        let mut j = nominal_json(why);
+        j["estimate"] = fit_json;
+        return Ok((n0, j));
+    }
+    eprintln!(
+        "eval: {det}: focal length from the sequence: {:.0} px (HFOV {:.1}°, nominal {:.1}°), u {:.1} % (residuals {:.2} %, jackknife {:.1} %, principal point {:.1} %), {} pairs turning {:.0}° in all, {:.2} px RMS (each pair's own homography: {:.2} px)",
+        fit.focal_px,
+        hfov(fit.focal_px),
+        hfov(nominal.focal_px),
+        100.0 * fit.u_rel,
+        100.0 * fit.u_rel_residuals,
+        100.0 * fit.u_rel_jackknife,
+        100.0 * fit.u_rel_principal,
+        fit.pairs,
+        fit.turned_deg,
+        fit.rms_px,
+        fit.homography_rms_px
+    );
+    p.intrinsics.focal_px = fit.focal_px;
+    s.u_focal_rel = fit.u_rel;
+    let mut j = fit_json;
+    j["source"] = json!("self-calibration");
+    Ok((if fixed { n0 } else { fit.normal_cam }, j))
 }
 
 /// A real nadir flight: `frames.csv`, or photos (in the folder or its `images/`) with no
@@ -246,7 +372,8 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
     if !(a.unobserved_speed_m_s >= 0.0 && a.unobserved_speed_m_s.is_finite()) {
         return Err(CliError::usage("--unobserved-speed-m-s must be ≥ 0"));
     }
-    let p = prepare(&a.dataset, a.stride, a.width_px, a.hfov_deg).map_err(eval_err)?;
+    let mut p = prepare(&a.dataset, a.stride, a.width_px, a.hfov_deg).map_err(eval_err)?;
+    let nominal = p.intrinsics;
     if p.calib_rejected {
         for m in &p.calib_note {
             if !m.starts_with("using a nominal camera") {
@@ -289,7 +416,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
     }
     let mut rows = Vec::new();
     for det in dets {
-        let s = SequenceSettings {
+        let mut s = SequenceSettings {
             detector: det,
             ransac_threshold_px: a.ransac_threshold,
             robust: a.estimator,
@@ -304,7 +431,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             preprocess: !a.no_preprocess,
             unobserved_speed_m_s: a.unobserved_speed_m_s,
         };
-        let normal = floor_normal(a, &p, &s)?;
+        let (normal, focal) = row_camera(a, &mut p, &mut s, nominal)?;
         let cfg = sequence_config(&p, &s, Some(normal));
         let r = run_sequence(&p, &cfg, scale).map_err(eval_err)?;
         // eq 2.18 on the trajectory in the ground truth's frame: the estimate is in the first
@@ -428,7 +555,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             "steps_without_covariance": r.stats.no_direction_cov,
             "steps_without_floor": r.stats.no_floor,
             "floor_steps_replaced_by_e": r.stats.essential_fallback,
-            "floor_normal_cam": [normal.x, normal.y, normal.z],
+            "floor_normal_cam": [normal.x, normal.y, normal.z], "focal": focal,
         }));
     }
     let j = json!({

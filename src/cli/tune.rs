@@ -7,7 +7,7 @@ use super::CliError;
 use crate::config::{MotionModel, StepNoise};
 use crate::eval::align::se2_score;
 use crate::eval::sequence::{
-    match_sequence, prepare, sequence_config, sequence_normal, solve_matches, EvalScale,
+    floor_pairs, match_sequence, prepare, sequence_config, solve_matches, EvalScale,
     SequenceSettings,
 };
 use crate::frontend::solvers::RobustKind;
@@ -95,10 +95,11 @@ pub fn run(a: &TuneArgs) -> Result<(), CliError> {
     };
     // the camera's tilt (the tracker takes the vehicle as level on its mount)
     let level = sequence_config(&p, &settings(1.0), None);
-    let (normal, _, _) = sequence_normal(&p, &level)
-        .map_err(|e| CliError::failed(e.to_string()))?
-        .ok_or_else(|| CliError::failed("no pair's homography gives a floor normal"))?;
     let m = match_sequence(&p, &level).map_err(|e| CliError::failed(e.to_string()))?;
+    let (normal, _, _) = floor_pairs(&p, &m)
+        .map_err(|e| CliError::failed(e.to_string()))?
+        .normal
+        .ok_or_else(|| CliError::failed("no pair's homography gives a floor normal"))?;
     let n = m.len().saturating_sub(1);
     let n_train = ((n as f64) * a.train_fraction).round() as usize;
     if n_train < 5 || n - n_train < 5 {

@@ -11,6 +11,7 @@ pub mod model;
 pub mod nadir;
 pub mod observation;
 pub mod recursive;
+pub mod selfcal;
 pub mod sources;
 
 pub use covariance::{Cov2, EpochCorrelation, PositionUncertainty, StepTerms};

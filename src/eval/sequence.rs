@@ -7,6 +7,7 @@
 use super::dataset::{Dataset, DatasetError, GtFormat};
 use crate::config::{Config, MotionModel, RotationSource, StepNoise, StepScale};
 use crate::core::forward::{consensus_normal, floor_normal_candidates};
+use crate::core::selfcal::PairPx;
 use crate::core::{Attitude, FrameInput, Intrinsics};
 use crate::frontend::solvers::{floor_homography, RobustKind};
 use crate::frontend::DetectorKind;
@@ -278,18 +279,38 @@ pub fn sequence_normal(
     p: &Prepared,
     cfg: &Config,
 ) -> Result<Option<(Vector3<f64>, usize, usize)>, EvalError> {
-    let mut fe =
-        ForwardTracker::new(cfg, &p.intrinsics, Vector2::zeros()).map_err(TrackerError::from)?;
+    Ok(floor_pairs(p, &match_sequence(p, cfg)?)?.normal)
+}
+
+/// What the floor's homographies of a sequence's pairs say: their inliers (for
+/// [`crate::core::selfcal`]) and the normal their decompositions agree on, as
+/// [`sequence_normal`] returns it.
+pub struct FloorPairs {
+    pub pairs: Vec<PairPx>,
+    pub normal: Option<(Vector3<f64>, usize, usize)>,
+}
+
+/// The floor's homography of every matched pair (RANSAC: the inliers are the same whatever the
+/// camera), decomposed with the camera of `p`.
+///
+/// # Errors
+/// OpenCV errors.
+pub fn floor_pairs(p: &Prepared, matches: &[Matched]) -> Result<FloorPairs, EvalError> {
     let k = p.intrinsics.k();
     let mut cands = Vec::new();
-    for i in 0..p.ds.images.len() {
-        if let Matched::Pair(src, dst) = fe.match_frame(&p.frame(i)?).map_err(TrackerError::from)? {
-            if let Some(fh) = floor_homography(&src, &dst, &k)? {
+    let mut pairs = Vec::new();
+    for m in matches {
+        if let Matched::Pair(src, dst) = m {
+            if let Some(fh) = floor_homography(src, dst, &k)? {
                 cands.extend(floor_normal_candidates(&fh.solutions, 0.02));
+                pairs.push(PairPx::new(fh.src, fh.dst, &fh.h));
             }
         }
     }
-    Ok(consensus_normal(&cands, 5.0).map(|(n, agree)| (n, agree, cands.len())))
+    Ok(FloorPairs {
+        pairs,
+        normal: consensus_normal(&cands, 5.0).map(|(n, agree)| (n, agree, cands.len())),
+    })
 }
 
 /// The floor normal of a camera whose optical axis is `tilt_deg` below the horizontal.

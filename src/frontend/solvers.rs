@@ -146,6 +146,8 @@ pub struct FloorHomography {
     /// The inlier correspondences.
     pub src: Vec<ImagePoint>,
     pub dst: Vec<ImagePoint>,
+    /// The homography (src → dst, pixels).
+    pub h: Matrix3<f64>,
     pub solutions: Vec<FloorSolution>,
 }
 
@@ -190,6 +192,7 @@ pub fn floor_homography(
         }
     }
     Ok(Some(FloorHomography {
+        h: mat3(&h)?,
         src: s_in,
         dst: d_in,
         solutions,
