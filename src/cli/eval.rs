@@ -328,10 +328,18 @@ fn row_camera(
         fit.rms_px,
         fit.homography_rms_px
     );
+    // what to configure for the camera at its own size (the frames were processed scaled)
+    let full = fit.focal_px / p.scale_px;
+    eprintln!(
+        "eval: {det}: for this camera at its full size ({:.0} px wide): [camera] focal_px = {full:.0} (± {:.0} px, 1σ)",
+        f64::from(nominal.width_px) / p.scale_px,
+        full * fit.u_rel
+    );
     p.intrinsics.focal_px = fit.focal_px;
     s.u_focal_rel = fit.u_rel;
     let mut j = fit_json;
     j["source"] = json!("self-calibration");
+    j["focal_px_full_size"] = json!(full);
     Ok((if fixed { n0 } else { fit.normal_cam }, j))
 }
 
