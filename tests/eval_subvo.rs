@@ -144,6 +144,15 @@ fn subvo_floor_motion_beats_the_essential_matrix() {
     assert_eq!(focal["source"], "nominal", "{focal}");
     let why = focal["self_calibration"].as_str().unwrap_or_default();
     assert!(why.contains("not rigid"), "{focal}");
+    // and `vouch calibrate --sequence` refuses it with the same reason, exit status 1
+    let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args(["calibrate", "--sequence"])
+        .arg(common::shared_data("subvo-part1"))
+        .output()
+        .expect("run");
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("not rigid"), "{err}");
 }
 
 /// Metric scale from the floor homography and a known camera height, on rendered frames of a

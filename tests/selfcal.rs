@@ -106,5 +106,24 @@ fn a_rendered_pool_sequence_gives_its_focal_length() {
     );
     println!("ATE Sim(2): self-calibrated {a:.4} m, nominal {n:.4} m");
     assert!(a < n / 3.0, "self-calibrated {a} m vs nominal {n} m");
+
+    // the same fit as a calibration to configure: `vouch calibrate --sequence`
+    let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args(["calibrate", "--json", "--sequence"])
+        .arg(&ds)
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let c: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let (fc, uc) = (
+        c["focal_px"].as_f64().expect("focal"),
+        c["u_focal_rel"].as_f64().expect("u"),
+    );
+    assert!((fc / f_true - 1.0).abs() <= 2.0 * uc, "{c}");
+    let toml = c["toml"].as_str().expect("toml");
+    assert!(
+        toml.contains("focal_px = ") && toml.contains("u_focal_rel = "),
+        "{toml}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -59,13 +59,13 @@ pub struct CalibrateArgs {
     #[arg(
         long,
         value_name = "DIR",
-        required_unless_present = "from",
-        conflicts_with = "from"
+        required_unless_present_any = ["from", "sequence"],
+        conflicts_with_all = ["from", "sequence"]
     )]
     pub images: Option<PathBuf>,
     /// Inner corners of the checkerboard, COLUMNSxROWS (a board of 10 × 7 squares is 9x6).
     /// Count them: with a wrong count the search takes about a minute per image.
-    #[arg(long, value_name = "COLSxROWS", value_parser = parse_board, required_unless_present = "from")]
+    #[arg(long, value_name = "COLSxROWS", value_parser = parse_board, required_unless_present_any = ["from", "sequence"])]
     pub board: Option<(i32, i32)>,
     /// Side of one square of the board, mm (scales the board's poses; fx, fy, cx, cy and the
     /// distortion do not depend on it).
@@ -85,6 +85,21 @@ pub struct CalibrateArgs {
     /// With --from a file that does not state its image size: the size, WIDTHxHEIGHT px.
     #[arg(long, value_name = "WxH", value_parser = parse_size, requires = "from")]
     pub size: Option<(u32, u32)>,
+    /// Instead of a checkerboard: a recorded sequence of a forward or oblique camera on a vehicle
+    /// that moves over a flat floor at a constant height and turns (a crawler; a vehicle
+    /// holding its depth and attitude): the focal length from the floor's motion, which is
+    /// rigid only with the right one (`vouch eval --focal auto`'s fit, docs/underwater.md). The
+    /// frames are DIR/images or DIR, in name order. The principal point is taken at the centre
+    /// and no distortion is fitted; a sequence that does not turn, or whose floor motion is not
+    /// rigid, is refused with the reason.
+    #[arg(long, value_name = "DIR", conflicts_with = "from")]
+    pub sequence: Option<PathBuf>,
+    /// With --sequence: the field of view to start from, degrees (horizontal).
+    #[arg(long, default_value_t = 80.0, requires = "sequence")]
+    pub hfov_deg: f64,
+    /// With --sequence: the width the frames are processed at, px (0 = full size).
+    #[arg(long, default_value_t = 640, requires = "sequence")]
+    pub width_px: u32,
     /// Write the TOML here (default: standard output, unless --json).
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
@@ -143,6 +158,8 @@ struct Outcome {
     /// Where the numbers came from, one line each (TOML comments).
     origin: Vec<String>,
     warnings: Vec<String>,
+    /// What the σ are (TOML comments above `[uncertainty]`); empty: OpenCV's Jacobian estimate.
+    sigma_note: Vec<String>,
 }
 
 impl Outcome {
@@ -221,11 +238,16 @@ impl Outcome {
         ) {
             (Some(uf), Some(up), Some(sf)) => {
                 let _ = writeln!(s, "[uncertainty]");
-                let _ = writeln!(
-                    s,
-                    "# the calibration's own σ (OpenCV's Jacobian estimate: it assumes the model is right and\n\
-                     # the corner noise is what the residuals show; a lower bound, see docs/calibration.md)"
-                );
+                if self.sigma_note.is_empty() {
+                    let _ = writeln!(
+                        s,
+                        "# the calibration's own σ (OpenCV's Jacobian estimate: it assumes the model is right and\n\
+                         # the corner noise is what the residuals show; a lower bound, see docs/calibration.md)"
+                    );
+                }
+                for l in &self.sigma_note {
+                    let _ = writeln!(s, "# {l}");
+                }
                 let _ = writeln!(
                     s,
                     "# u_focal_rel = hypot(σ_f = {sf:.3} px, (fx − fy)/2 = {:.3} px) / {:.3} px",
@@ -268,10 +290,15 @@ impl Outcome {
 /// # Errors
 /// Bad arguments, a missing folder or file, too few boards found, an OpenCV failure.
 pub fn run(a: &CalibrateArgs) -> Result<(), CliError> {
-    let (res, mut extra) = match (&a.from, &a.images) {
-        (Some(f), _) => (from_file(a, f)?, json!({})),
-        (None, Some(dir)) => from_images(a, dir)?,
-        (None, None) => return Err(CliError::usage("give --images DIR or --from FILE")),
+    let (res, mut extra) = match (&a.from, &a.images, &a.sequence) {
+        (Some(f), _, _) => (from_file(a, f)?, json!({})),
+        (None, _, Some(dir)) => from_sequence(a, dir)?,
+        (None, Some(dir), None) => from_images(a, dir)?,
+        (None, None, None) => {
+            return Err(CliError::usage(
+                "give --images DIR, --from FILE or --sequence DIR",
+            ))
+        }
     };
     let toml = res.toml();
     if let Some(out) = &a.out {
@@ -289,6 +316,122 @@ pub fn run(a: &CalibrateArgs) -> Result<(), CliError> {
         print!("{toml}");
     }
     Ok(())
+}
+
+/// `--sequence`: the focal length from a sequence's floor motion.
+fn from_sequence(a: &CalibrateArgs, dir: &Path) -> Result<(Outcome, serde_json::Value), CliError> {
+    use crate::eval::sequence as seq;
+    let fail =
+        |e: &dyn std::fmt::Display| CliError::failed(format!("--sequence {}: {e}", dir.display()));
+    if !(a.hfov_deg > 1.0 && a.hfov_deg < 179.0) {
+        return Err(CliError::usage(
+            "--hfov-deg: a field of view between 1° and 179° is needed",
+        ));
+    }
+    let ds = crate::eval::dataset::Dataset::frames(dir).map_err(|e| fail(&e))?;
+    let n = ds.images.len();
+    let p = seq::prepare_dataset(ds, a.width_px, a.hfov_deg).map_err(|e| fail(&e))?;
+    let s = seq::SequenceSettings {
+        detector: crate::frontend::DetectorKind::Mef,
+        ransac_threshold_px: 1.0,
+        robust: crate::frontend::solvers::RobustKind::Usac,
+        motion: crate::config::MotionModel::Floor,
+        scale: seq::EvalScale::Truth,
+        camera_tilt_deg: None,
+        u_focal_rel: 0.15,
+        step_noise: crate::config::StepNoise::Residuals,
+        preprocess: false,
+        unobserved_speed_m_s: 0.0,
+    };
+    let mut cfg = seq::sequence_config(&p, &s, None);
+    // a user's frames carry no SUBVO time stamp to mask
+    cfg.essential.mask_rect = None;
+    eprintln!(
+        "calibrate: {n} frames of {} at {}×{} (MEF corners tracked by KLT), starting from a {}° field of view…",
+        dir.display(),
+        p.intrinsics.width_px,
+        p.intrinsics.height_px,
+        a.hfov_deg
+    );
+    let sc = seq::self_calibrate(&p, &cfg, None, s.u_focal_rel).map_err(|e| fail(&e))?;
+    let fit = match (sc.fit, sc.refused) {
+        (Some(f), None) => f,
+        (f, why) => {
+            let est = f.map_or(String::new(), |f| {
+                format!(
+                    " (the fit says {:.0} px at {} px wide)",
+                    f.focal_px, p.intrinsics.width_px
+                )
+            });
+            return Err(fail(&format!(
+                "the focal length is not found from this sequence{est}: {}",
+                why.unwrap_or_default()
+            )));
+        }
+    };
+    let scale = p.scale_px;
+    let (w, h) = (
+        (f64::from(p.intrinsics.width_px) / scale).round() as u32,
+        (f64::from(p.intrinsics.height_px) / scale).round() as u32,
+    );
+    let f = fit.focal_px / scale;
+    let u_pp = seq::NOMINAL_PRINCIPAL_U_REL * f64::from(w);
+    let focal = Param {
+        value: f,
+        sigma: Some(f * fit.u_rel),
+    };
+    let centre = |v: u32| Param {
+        value: f64::from(v) / 2.0,
+        sigma: Some(u_pp),
+    };
+    eprintln!(
+        "calibrate: focal length {f:.1} px ± {:.1} px (1σ; HFOV {:.1}°) from {} pairs turning {:.0}° in all; floor motion {:.2} px RMS against {:.2} px for each pair's own homography",
+        f * fit.u_rel,
+        seq::hfov_deg(f, w),
+        fit.pairs,
+        fit.turned_deg,
+        fit.rms_px,
+        fit.homography_rms_px
+    );
+    let res = Outcome {
+        size: (w, h),
+        fx: focal,
+        fy: focal,
+        cx: centre(w),
+        cy: centre(h),
+        dist: Vec::new(),
+        origin: vec![
+            format!(
+                "vouch camera calibration by `vouch calibrate --sequence {}`: the focal length that makes the floor's motion rigid",
+                dir.display()
+            ),
+            format!(
+                "{} of {n} frames' pairs, turning {:.0}° in all, processed at {} px wide; the principal point is the image centre (not estimated), no distortion fitted",
+                fit.pairs, fit.turned_deg, p.intrinsics.width_px
+            ),
+        ],
+        warnings: Vec::new(),
+        sigma_note: vec![
+            format!(
+                "u_focal_rel: the fit's (the larger of the residuals' {:.2} % and a block jackknife's {:.2} %, with the principal point's {:.2} % in quadrature)",
+                100.0 * fit.u_rel_residuals,
+                100.0 * fit.u_rel_jackknife,
+                100.0 * fit.u_rel_principal
+            ),
+            format!(
+                "u_principal_px: assumed, {} % of the width (a lens centred on its sensor to about that)",
+                100.0 * seq::NOMINAL_PRINCIPAL_U_REL
+            ),
+        ],
+    };
+    let extra = json!({"sequence": {
+        "frames": n, "pairs": fit.pairs, "turned_deg": fit.turned_deg, "rms_px": fit.rms_px,
+        "homography_rms_px": fit.homography_rms_px, "u_rel_residuals": fit.u_rel_residuals,
+        "u_rel_jackknife": if fit.u_rel_jackknife.is_finite() { json!(fit.u_rel_jackknife) } else { json!(null) },
+        "u_rel_principal_point": fit.u_rel_principal,
+        "normal_cam": [fit.normal_cam.x, fit.normal_cam.y, fit.normal_cam.z],
+    }});
+    Ok((res, extra))
 }
 
 fn from_file(a: &CalibrateArgs, path: &Path) -> Result<Outcome, CliError> {
@@ -330,6 +473,7 @@ fn from_file(a: &CalibrateArgs, path: &Path) -> Result<Outcome, CliError> {
             "(or, instead of these keys: [camera] calibration = \"<that file>\")".into(),
         ],
         warnings: Vec::new(),
+        sigma_note: Vec::new(),
     })
 }
 
@@ -613,6 +757,7 @@ fn from_images(a: &CalibrateArgs, dir: &Path) -> Result<(Outcome, serde_json::Va
             ),
         ],
         warnings: Vec::new(),
+        sigma_note: Vec::new(),
     };
     let warnings = crate::calib::plausibility(
         &[

@@ -8,8 +8,8 @@ use crate::eval::align::{align_2d, rotation_about_first, se2_score};
 use crate::eval::metrics::{error_stats, median, Consistency};
 use crate::eval::record::{to_csv, Epoch};
 use crate::eval::sequence::{
-    floor_pairs, match_sequence, prepare, run_sequence, sequence_config, sequence_normal,
-    tilt_normal, EvalError, EvalScale, Prepared, SequenceSettings,
+    hfov_deg, prepare, run_sequence, self_calibrate, sequence_config, sequence_normal, tilt_normal,
+    EvalError, EvalScale, Prepared, SequenceSettings,
 };
 use crate::frontend::solvers::RobustKind;
 use crate::frontend::DetectorKind;
@@ -228,11 +228,6 @@ fn floor_normal(
     Ok(n)
 }
 
-/// Standard uncertainty of a nominal camera's principal point (the image centre), per axis, as
-/// a fraction of the image width: a lens centred on its sensor to about 1 % (calibrations of
-/// consumer and machine-vision cameras put it 0.5–2 % off the centre).
-const NOMINAL_PRINCIPAL_U_REL: f64 = 0.01;
-
 /// The camera of one row: with `--focal auto` and no calibration in use, the focal length the
 /// sequence's floor motion gives ([`crate::core::selfcal`]) where it is observable and better
 /// known than the nominal one; the floor normal to run with; what was decided, for the JSON.
@@ -254,30 +249,20 @@ fn row_camera(
         ));
     }
     let level = sequence_config(p, s, None);
-    let fp = floor_pairs(p, &match_sequence(p, &level).map_err(eval_err)?).map_err(eval_err)?;
-    let n0 = floor_normal(a, p, s, Some(fp.normal))?;
-    let fixed = a.camera_tilt_deg.is_some();
-    let (cx, cy) = (nominal.cx_px, nominal.cy_px);
-    let hfov = |f: f64| 2.0 * (f64::from(nominal.width_px) / 2.0 / f).atan().to_degrees();
+    let given = a.camera_tilt_deg.map(tilt_normal);
+    let sc = self_calibrate(p, &level, given, a.u_focal_rel).map_err(eval_err)?;
+    let n0 = floor_normal(a, p, s, Some(sc.consensus))?;
+    let fixed = given.is_some();
+    let hfov = |f: f64| hfov_deg(f, nominal.width_px);
     let det = s.detector.as_str();
     let nominal_json = |why: String| {
         json!({"source": "nominal", "focal_px": nominal.focal_px, "u_rel": a.u_focal_rel,
                "self_calibration": why})
     };
-    let fit = match crate::core::selfcal::estimate_focal(
-        &fp.pairs,
-        cx,
-        cy,
-        nominal.focal_px,
-        n0,
-        fixed,
-        NOMINAL_PRINCIPAL_U_REL * f64::from(nominal.width_px),
-    ) {
-        Ok(f) => f,
-        Err(why) => {
-            eprintln!("eval: {det}: focal length not estimated ({why}); the nominal camera");
-            return Ok((n0, nominal_json(why)));
-        }
+    let Some(fit) = sc.fit else {
+        let why = sc.refused.unwrap_or_default();
+        eprintln!("eval: {det}: focal length not estimated ({why}); the nominal camera");
+        return Ok((n0, nominal_json(why)));
     };
     let fit_json = json!({
         "focal_px": fit.focal_px, "hfov_deg": hfov(fit.focal_px), "u_rel": fit.u_rel,
@@ -287,24 +272,7 @@ fn row_camera(
         "rms_px": fit.rms_px, "pairs": fit.pairs, "points": fit.points, "turned_deg": fit.turned_deg,
         "normal_cam": [fit.normal_cam.x, fit.normal_cam.y, fit.normal_cam.z], "normal_fitted": !fixed,
     });
-    let plausible = (10.0..=170.0).contains(&hfov(fit.focal_px));
-    let rejected = if !plausible {
-        Some(format!(
-            "an implausible field of view, {:.0}°",
-            hfov(fit.focal_px)
-        ))
-    } else if let Some(why) = fit.not_rigid() {
-        Some(why)
-    } else {
-        (fit.u_rel >= a.u_focal_rel).then(|| {
-            format!(
-                "u {:.1} % is not below the nominal camera's {:.1} %",
-                100.0 * fit.u_rel,
-                100.0 * a.u_focal_rel
-            )
-        })
-    };
-    if let Some(why) = rejected {
+    if let Some(why) = sc.refused {
         eprintln!(
             "eval: {det}: focal length from the sequence {:.0} px (HFOV {:.1}°) not used: {why}",
             fit.focal_px,

@@ -192,25 +192,7 @@ impl Dataset {
     /// Missing folder or files, unparsable rows, a frame/ground-truth count mismatch.
     pub fn load(dir: &Path, fmt: &GtFormat) -> Result<Self, DatasetError> {
         let img_dir = dir.join("images");
-        let rd = std::fs::read_dir(&img_dir).map_err(|e| bad(&img_dir, e.to_string()))?;
-        let mut images: Vec<PathBuf> = rd
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| {
-                p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
-                    matches!(
-                        e.to_ascii_lowercase().as_str(),
-                        "jpg" | "jpeg" | "png" | "bmp"
-                    )
-                })
-            })
-            .collect();
-        images.sort();
-        if images.len() < 2 {
-            return Err(bad(
-                &img_dir,
-                format!("{} images; need at least 2", images.len()),
-            ));
-        }
+        let images = list_images(&img_dir)?;
         let gt_path = std::fs::read_dir(dir)
             .map_err(|e| bad(dir, e.to_string()))?
             .filter_map(|e| e.ok().map(|e| e.path()))
@@ -238,16 +220,7 @@ impl Dataset {
         } else {
             None
         };
-        let times_us = images
-            .iter()
-            .map(|p| {
-                p.file_stem()
-                    .and_then(|n| n.to_str())
-                    .and_then(subvo_time_us)
-            })
-            .collect::<Option<Vec<u64>>>()
-            .filter(|t| t.windows(2).all(|w| w[1] > w[0]))
-            .map(|t| t.iter().map(|v| v - t[0]).collect());
+        let times_us = times_of(&images);
         Ok(Self {
             root: dir.to_path_buf(),
             images,
@@ -256,6 +229,67 @@ impl Dataset {
             calibration,
         })
     }
+
+    /// A folder of frames without ground truth or calibration (`dir/images`, or `dir` itself
+    /// when it has no `images/`), in name order: for what needs only the frames (the focal
+    /// length from the sequence); `gt_m` is zero.
+    ///
+    /// # Errors
+    /// A missing folder, fewer than 2 images.
+    pub fn frames(dir: &Path) -> Result<Self, DatasetError> {
+        let img_dir = if dir.join("images").is_dir() {
+            dir.join("images")
+        } else {
+            dir.to_path_buf()
+        };
+        let images = list_images(&img_dir)?;
+        Ok(Self {
+            root: dir.to_path_buf(),
+            times_us: times_of(&images),
+            gt_m: vec![[0.0; 2]; images.len()],
+            images,
+            calibration: None,
+        })
+    }
+}
+
+/// The images of a folder (jpg, jpeg, png, bmp), sorted by name; at least 2.
+fn list_images(img_dir: &Path) -> Result<Vec<PathBuf>, DatasetError> {
+    let rd = std::fs::read_dir(img_dir).map_err(|e| bad(img_dir, e.to_string()))?;
+    let mut images: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                matches!(
+                    e.to_ascii_lowercase().as_str(),
+                    "jpg" | "jpeg" | "png" | "bmp"
+                )
+            })
+        })
+        .collect();
+    images.sort();
+    if images.len() < 2 {
+        return Err(bad(
+            img_dir,
+            format!("{} images; need at least 2", images.len()),
+        ));
+    }
+    Ok(images)
+}
+
+/// Capture times from SUBVO-style names, µs from the first; `None` unless every name has one
+/// and they increase.
+fn times_of(images: &[PathBuf]) -> Option<Vec<u64>> {
+    images
+        .iter()
+        .map(|p| {
+            p.file_stem()
+                .and_then(|n| n.to_str())
+                .and_then(subvo_time_us)
+        })
+        .collect::<Option<Vec<u64>>>()
+        .filter(|t| t.windows(2).all(|w| w[1] > w[0]))
+        .map(|t| t.iter().map(|v| v - t[0]).collect())
 }
 
 impl Dataset {

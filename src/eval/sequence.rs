@@ -7,7 +7,7 @@
 use super::dataset::{Dataset, DatasetError, GtFormat};
 use crate::config::{Config, MotionModel, RotationSource, StepNoise, StepScale};
 use crate::core::forward::{consensus_normal, floor_normal_candidates};
-use crate::core::selfcal::PairPx;
+use crate::core::selfcal::{estimate_focal, FocalFit, PairPx};
 use crate::core::{Attitude, FrameInput, Intrinsics};
 use crate::frontend::solvers::{floor_homography, RobustKind};
 use crate::frontend::DetectorKind;
@@ -85,7 +85,19 @@ pub fn prepare(
             ds.images.len()
         )));
     }
-    let first = read_image(&ds.images[0])?;
+    prepare_dataset(ds, width_px, hfov_deg)
+}
+
+/// [`prepare`] for a dataset already read (e.g. [`Dataset::frames`]).
+///
+/// # Errors
+/// Fewer than 2 frames, an unreadable first frame.
+pub fn prepare_dataset(ds: Dataset, width_px: u32, hfov_deg: f64) -> Result<Prepared, EvalError> {
+    let first = ds
+        .images
+        .first()
+        .ok_or_else(|| EvalError::Invalid("no frames".into()))
+        .and_then(|p| read_image(p))?;
     let (w0, h0) = (first.cols() as u32, first.rows() as u32);
     let scale_px = if width_px > 0 {
         (f64::from(width_px) / f64::from(w0)).min(1.0)
@@ -311,6 +323,87 @@ pub fn floor_pairs(p: &Prepared, matches: &[Matched]) -> Result<FloorPairs, Eval
         pairs,
         normal: consensus_normal(&cands, 5.0).map(|(n, agree)| (n, agree, cands.len())),
     })
+}
+
+/// Standard uncertainty of a nominal camera's principal point (the image centre), per axis, as
+/// a fraction of the image width: a lens centred on its sensor to about 1 % (calibrations of
+/// consumer and machine-vision cameras put it 0.5–2 % off the centre).
+pub const NOMINAL_PRINCIPAL_U_REL: f64 = 0.01;
+
+/// What a sequence says about its camera's focal length ([`self_calibrate`]).
+pub struct SelfCalibration {
+    /// The floor normal the pairs' decompositions agree on, as [`sequence_normal`] returns it.
+    pub consensus: Option<(Vector3<f64>, usize, usize)>,
+    /// The normal the fit started from (and kept, when given).
+    pub start_normal: Option<Vector3<f64>>,
+    /// The fit, when one could be made.
+    pub fit: Option<FocalFit>,
+    /// Why the focal length is not to be used (or could not be estimated); `None`: use it.
+    pub refused: Option<String>,
+}
+
+/// The horizontal field of view of focal length `f` on an image `width_px` wide, degrees.
+pub fn hfov_deg(f: f64, width_px: u32) -> f64 {
+    2.0 * (f64::from(width_px) / 2.0 / f).atan().to_degrees()
+}
+
+/// The focal length from the sequence's floor motion ([`crate::core::selfcal`]) with the camera
+/// of `p` as the start, the floor normal `given` (kept) or the one the pairs agree on (fitted);
+/// refused unless the field of view is plausible, the floor's motion rigid
+/// ([`FocalFit::not_rigid`]) and u below `u_nominal_rel`, the start's.
+///
+/// # Errors
+/// Unreadable frames, OpenCV errors.
+pub fn self_calibrate(
+    p: &Prepared,
+    cfg: &Config,
+    given: Option<Vector3<f64>>,
+    u_nominal_rel: f64,
+) -> Result<SelfCalibration, EvalError> {
+    let fp = floor_pairs(p, &match_sequence(p, cfg)?)?;
+    let start = given.or(fp.normal.map(|n| n.0));
+    let mut out = SelfCalibration {
+        consensus: fp.normal,
+        start_normal: start,
+        fit: None,
+        refused: None,
+    };
+    let Some(n0) = start else {
+        out.refused = Some("no pair's homography gives a floor normal".into());
+        return Ok(out);
+    };
+    let i = p.intrinsics;
+    let fit = match estimate_focal(
+        &fp.pairs,
+        i.cx_px,
+        i.cy_px,
+        i.focal_px,
+        n0,
+        given.is_some(),
+        NOMINAL_PRINCIPAL_U_REL * f64::from(i.width_px),
+    ) {
+        Ok(f) => f,
+        Err(why) => {
+            out.refused = Some(why);
+            return Ok(out);
+        }
+    };
+    let hfov = hfov_deg(fit.focal_px, i.width_px);
+    out.refused = if !(10.0..=170.0).contains(&hfov) {
+        Some(format!("an implausible field of view, {hfov:.0}°"))
+    } else if let Some(why) = fit.not_rigid() {
+        Some(why)
+    } else {
+        (fit.u_rel >= u_nominal_rel).then(|| {
+            format!(
+                "u {:.1} % is not below the starting camera's {:.1} %",
+                100.0 * fit.u_rel,
+                100.0 * u_nominal_rel
+            )
+        })
+    };
+    out.fit = Some(fit);
+    Ok(out)
 }
 
 /// The floor normal of a camera whose optical axis is `tilt_deg` below the horizontal.
