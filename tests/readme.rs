@@ -52,6 +52,10 @@ const NOT_RUN: &[(&str, &str)] = &[
         "needs your own checkerboard photos (tests/calibrate.rs calibrates rendered ones)",
     ),
     (
+        "--sequence DIR",
+        "needs your own recorded sequence (tests/selfcal.rs calibrates a rendered one)",
+    ),
+    (
         "mkdir -p out/textures",
         "prepares the textures of the 40-flight run below it, which is not run",
     ),
