@@ -192,8 +192,6 @@ pub fn turns_of(frames: &[(u64, f64, Option<f64>, u32)]) -> Vec<Turn> {
     out
 }
 
-/// The simulated camera's true intrinsics: the configured ones plus draws of u_c and u_pp
-/// (unless `draw_calibration_error` is off).
 /// The rendered frames as a dataset in the SUBVO layout `vouch eval` reads: `images/` named by
 /// capture time (`frame_HH_MM_SS.mmm.png`, lossless), `gt1.csv` (the vehicle's east and north,
 /// cm, one row per image) and `camera_truth.json` (the true camera the frames were rendered
@@ -201,7 +199,8 @@ pub fn turns_of(frames: &[(u64, f64, Option<f64>, u32)]) -> Vec<Turn> {
 /// an uncalibrated one would be).
 struct FramesOut {
     dir: std::path::PathBuf,
-    gt: String,
+    gt: std::io::BufWriter<std::fs::File>,
+    gt_path: std::path::PathBuf,
 }
 
 impl FramesOut {
@@ -228,9 +227,16 @@ impl FramesOut {
         });
         let p = dir.join("camera_truth.json");
         std::fs::write(&p, truth.to_string()).map_err(|e| Self::io(&p, e))?;
+        let gt_path = dir.join("gt1.csv");
+        let mut gt = std::io::BufWriter::new(
+            std::fs::File::create(&gt_path).map_err(|e| Self::io(&gt_path, e))?,
+        );
+        use std::io::Write as _;
+        writeln!(gt, "X Position (cm),Z Position (cm)").map_err(|e| Self::io(&gt_path, e))?;
         Ok(Self {
             dir: dir.to_path_buf(),
-            gt: "X Position (cm),Z Position (cm)\n".to_string(),
+            gt,
+            gt_path,
         })
     }
     fn push(&mut self, t_us: u64, truth: &TruthState, img: &Mat) -> Result<(), SitlError> {
@@ -248,16 +254,20 @@ impl FramesOut {
         if !written {
             return Err(Self::io(&p, "the image was not written"));
         }
-        self.gt.push_str(&format!(
-            "{:.4},{:.4}\n",
+        use std::io::Write as _;
+        writeln!(
+            self.gt,
+            "{:.4},{:.4}",
             truth.pos_ned_m.y * 100.0,
             truth.pos_ned_m.x * 100.0
-        ));
-        let g = self.dir.join("gt1.csv");
-        std::fs::write(&g, &self.gt).map_err(|e| Self::io(&g, e))
+        )
+        .and_then(|()| self.gt.flush())
+        .map_err(|e| Self::io(&self.gt_path, e))
     }
 }
 
+/// The simulated camera's true intrinsics: the configured ones plus draws of u_c and u_pp
+/// (unless `draw_calibration_error` is off).
 pub fn true_camera(s: &SimSettings, est_cfg: &crate::core::EstimatorConfig) -> CameraModel {
     let intr = est_cfg.intrinsics;
     let unc = est_cfg.uncertainty;

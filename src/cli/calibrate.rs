@@ -65,15 +65,20 @@ pub struct CalibrateArgs {
     pub images: Option<PathBuf>,
     /// Inner corners of the checkerboard, COLUMNSxROWS (a board of 10 × 7 squares is 9x6).
     /// Count them: with a wrong count the search takes about a minute per image.
-    #[arg(long, value_name = "COLSxROWS", value_parser = parse_board, required_unless_present_any = ["from", "sequence"])]
+    #[arg(long, value_name = "COLSxROWS", value_parser = parse_board, required_unless_present_any = ["from", "sequence"], conflicts_with = "sequence")]
     pub board: Option<(i32, i32)>,
     /// Side of one square of the board, mm (scales the board's poses; fx, fy, cx, cy and the
     /// distortion do not depend on it).
-    #[arg(long, value_name = "MM", default_value_t = 25.0)]
+    #[arg(
+        long,
+        value_name = "MM",
+        default_value_t = 25.0,
+        conflicts_with = "sequence"
+    )]
     pub square_mm: f64,
     /// Also fit the radial coefficient k3 (default: k3 = 0; wide-angle lenses may need it, with
     /// few views it overfits).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "sequence")]
     pub k3: bool,
     /// Convert this OpenCV FileStorage, ROS camera_info or Kalibr camchain YAML instead of
     /// calibrating from photos.

@@ -296,6 +296,14 @@ fn row_camera(
         fit.rms_px,
         fit.homography_rms_px
     );
+    if !fixed {
+        let n = fit.normal_cam;
+        eprintln!(
+            "eval: {det}: the floor normal fitted with it replaces the consensus one: optical axis {:.1}° below the floor's plane, roll {:.1}°",
+            n.z.atan2(n.y).to_degrees(),
+            n.x.atan2(n.y).to_degrees()
+        );
+    }
     // what to configure for the camera at its own size (the frames were processed scaled)
     let full = fit.focal_px / p.scale_px;
     eprintln!(

@@ -374,10 +374,13 @@ fn solve(p: &Problem, f0: f64, n0: Vector3<f64>, free: &[usize]) -> Option<Solve
             jtr[a] = jac[a].iter().zip(&r0).map(|(x, y)| x * y).sum();
         }
         let pairs = layout.iter().filter(|l| l.len() >= MIN_PAIR_POINTS).count();
+        let Some(cov_unit) = jtj.try_inverse() else {
+            return result;
+        };
         result = Some(Solved {
             n,
             ln_f,
-            cov_unit: jtj.try_inverse()?,
+            cov_unit,
             rss: rss0,
             residuals: r0.len(),
             pairs,
@@ -390,7 +393,10 @@ fn solve(p: &Problem, f0: f64, n0: Vector3<f64>, free: &[usize]) -> Option<Solve
             for a in 0..dims {
                 damped[(a, a)] *= 1.0 + lambda;
             }
-            let step = damped.try_inverse()? * jtr;
+            let Some(inv) = damped.try_inverse() else {
+                return result;
+            };
+            let step = inv * jtr;
             let mut t = [ln_f, 0.0, 0.0];
             for (a, &k) in free.iter().enumerate() {
                 t[k] -= step[a];
@@ -451,6 +457,19 @@ pub fn estimate_focal(
         cy,
     };
     let free: &[usize] = if fix_normal { &[0] } else { &[0, 1, 2] };
+    let start = Camera::new(f0, cx, cy, n0);
+    let with_points = prob
+        .pairs
+        .iter()
+        .zip(&prob.keep)
+        .filter(|(pair, keep)| usable(&start, pair, keep).len() >= MIN_PAIR_POINTS)
+        .count();
+    if with_points < 3 {
+        return Err(format!(
+            "{with_points} of {} pair(s) have {MIN_PAIR_POINTS} or more floor points below the horizon: too few for the focal length",
+            pairs.len()
+        ));
+    }
     let first = solve(&prob, f0, n0, free).ok_or("the floor-rigidity fit does not converge")?;
     // drop the points beyond 3 robust σ once, then solve again
     let cam = Camera::new(first.ln_f.exp(), cx, cy, first.n);
@@ -486,13 +505,14 @@ pub fn estimate_focal(
     let turned_deg: f64 = s.phis.iter().map(|p| p.abs().to_degrees()).sum();
     if s.pairs < 3 {
         return Err(format!(
-            "{} pairs with floor points: too few for the focal length",
+            "{} pair(s) with floor points after the fit: too few for the focal length",
             s.pairs
         ));
     }
-    if turned_deg < MIN_TURNED_DEG {
+    let range = heading_range_deg(&s.phis);
+    if range < MIN_TURNED_DEG {
         return Err(format!(
-            "the sequence turns {turned_deg:.1}° in all (< {MIN_TURNED_DEG}°): a straight drive does not tell the focal length from the camera's tilt"
+            "the heading varies by {range:.1}° over the sequence (< {MIN_TURNED_DEG}°): a straight drive does not tell the focal length from the camera's tilt"
         ));
     }
     let dof = s.residuals as f64 - 3.0 * s.pairs as f64 - if fix_normal { 1.0 } else { 3.0 };
@@ -501,7 +521,8 @@ pub fn estimate_focal(
     }
     let sigma2 = s.rss / dof;
     let u_res = (sigma2 * s.cov_unit[(0, 0)]).max(0.0).sqrt();
-    // delete-a-block jackknife over contiguous blocks of pairs
+    // delete-a-block jackknife over contiguous blocks of pairs (those the final fit used)
+    let cam = Camera::new(s.ln_f.exp(), cx, cy, s.n);
     let used: Vec<usize> = (0..prob.pairs.len())
         .filter(|&i| usable(&cam, prob.pairs[i], &prob.keep[i]).len() >= MIN_PAIR_POINTS)
         .collect();
@@ -521,12 +542,7 @@ pub fn estimate_focal(
             }
             match solve(&sub, s.ln_f.exp(), s.n, free) {
                 // a block whose absence leaves too little turning: its estimate is not one
-                Some(j)
-                    if j.phis.iter().map(|p| p.abs().to_degrees()).sum::<f64>()
-                        >= MIN_TURNED_DEG =>
-                {
-                    est.push(j.ln_f)
-                }
+                Some(j) if heading_range_deg(&j.phis) >= MIN_TURNED_DEG => est.push(j.ln_f),
                 _ => {
                     est.clear();
                     break;
@@ -558,6 +574,17 @@ pub fn estimate_focal(
     } else {
         0.0
     };
+    if !u_jk.is_finite() {
+        return Err(format!(
+            "the estimate rests on too few pairs: with one of {} contiguous blocks of pairs left out, the fit fails or the heading varies by less than {MIN_TURNED_DEG}° (a jackknife needs every block's estimate)",
+            blocks.max(1)
+        ));
+    }
+    if !u_pp.is_finite() {
+        return Err(format!(
+            "the fit fails with the principal point moved by its u ({u_pp_px:.1} px)"
+        ));
+    }
     // the same points through each pair's own homography
     let cam = Camera::new(s.ln_f.exp(), cx, cy, s.n);
     let (mut h_ss, mut h_n) = (0.0, 0usize);
@@ -592,23 +619,16 @@ pub fn estimate_focal(
     })
 }
 
-/// How rigid the floor's motion is with focal length `f`: the RMS transfer residual per point,
-/// px, and the floor normal fitted for it (a profile of the fit's cost over f).
-pub fn rigidity_at(
-    pairs: &[PairPx],
-    cx: f64,
-    cy: f64,
-    f: f64,
-    n0: Vector3<f64>,
-) -> Option<(f64, Vector3<f64>)> {
-    let prob = Problem {
-        pairs: pairs.iter().collect(),
-        keep: pairs.iter().map(|p| vec![true; p.src.len()]).collect(),
-        cx,
-        cy,
-    };
-    let s = solve(&prob, f, n0, &[1, 2])?;
-    Some(((s.rss / (s.residuals / 2).max(1) as f64).sqrt(), s.n))
+/// The range of the heading integrated over the pairs' rotations, degrees: what a straight
+/// drive's noise does not add up to (Σ|φ| would).
+fn heading_range_deg(phis: &[f64]) -> f64 {
+    let (mut h, mut lo, mut hi) = (0.0f64, 0.0f64, 0.0f64);
+    for p in phis {
+        h += p;
+        lo = lo.min(h);
+        hi = hi.max(h);
+    }
+    (hi - lo).to_degrees()
 }
 
 fn median(v: &mut [f64]) -> f64 {

@@ -88,10 +88,11 @@ pub fn prepare(
     prepare_dataset(ds, width_px, hfov_deg)
 }
 
-/// [`prepare`] for a dataset already read (e.g. [`Dataset::frames`]).
+/// [`prepare`] for a dataset already read (e.g. [`Dataset::frames`], which has at least 2
+/// frames).
 ///
 /// # Errors
-/// Fewer than 2 frames, an unreadable first frame.
+/// No frames, an unreadable first frame.
 pub fn prepare_dataset(ds: Dataset, width_px: u32, hfov_deg: f64) -> Result<Prepared, EvalError> {
     let first = ds
         .images
