@@ -282,7 +282,7 @@ pub fn plausibility(k: &[[f64; 3]; 3], dist: &[f64], w: u32, h: u32) -> Vec<Stri
     let (fx, fy, cx, cy) = (k[0][0], k[1][1], k[0][2], k[1][2]);
     let (wf, hf) = (f64::from(w), f64::from(h));
     let mut out = Vec::new();
-    let hfov = 2.0 * (wf / (2.0 * fx)).atan().to_degrees();
+    let hfov = crate::core::Intrinsics::hfov_deg_of(fx, w);
     if !(15.0..=170.0).contains(&hfov) {
         out.push(format!("horizontal field of view {hfov:.1}° (fx = {fx:.1} px for {w} px wide) is implausible for a VO camera"));
     }

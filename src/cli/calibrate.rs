@@ -328,11 +328,6 @@ fn from_sequence(a: &CalibrateArgs, dir: &Path) -> Result<(Outcome, serde_json::
     use crate::eval::sequence as seq;
     let fail =
         |e: &dyn std::fmt::Display| CliError::failed(format!("--sequence {}: {e}", dir.display()));
-    if !(a.hfov_deg > 1.0 && a.hfov_deg < 179.0) {
-        return Err(CliError::usage(
-            "--hfov-deg: a field of view between 1° and 179° is needed",
-        ));
-    }
     let ds = crate::eval::dataset::Dataset::frames(dir).map_err(|e| fail(&e))?;
     let n = ds.images.len();
     let p = seq::prepare_dataset(ds, a.width_px, a.hfov_deg).map_err(|e| fail(&e))?;
@@ -392,7 +387,7 @@ fn from_sequence(a: &CalibrateArgs, dir: &Path) -> Result<(Outcome, serde_json::
     eprintln!(
         "calibrate: focal length {f:.1} px ± {:.1} px (1σ; HFOV {:.1}°) from {} pairs turning {:.0}° in all; floor motion {:.2} px RMS against {:.2} px for each pair's own homography",
         f * fit.u_rel,
-        seq::hfov_deg(f, w),
+        crate::core::Intrinsics::hfov_deg_of(f, w),
         fit.pairs,
         fit.turned_deg,
         fit.rms_px,
@@ -429,13 +424,10 @@ fn from_sequence(a: &CalibrateArgs, dir: &Path) -> Result<(Outcome, serde_json::
             ),
         ],
     };
-    let extra = json!({"sequence": {
-        "frames": n, "pairs": fit.pairs, "turned_deg": fit.turned_deg, "rms_px": fit.rms_px,
-        "homography_rms_px": fit.homography_rms_px, "u_rel_residuals": fit.u_rel_residuals,
-        "u_rel_jackknife": if fit.u_rel_jackknife.is_finite() { json!(fit.u_rel_jackknife) } else { json!(null) },
-        "u_rel_principal_point": fit.u_rel_principal,
-        "normal_cam": [fit.normal_cam.x, fit.normal_cam.y, fit.normal_cam.z],
-    }});
+    // the fit at the processing size (the TOML has it at full size)
+    let mut fitted = seq::fit_json(&fit, p.intrinsics.width_px, true);
+    fitted["frames"] = json!(n);
+    let extra = json!({ "sequence": fitted });
     Ok((res, extra))
 }
 

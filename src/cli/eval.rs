@@ -8,7 +8,7 @@ use crate::eval::align::{align_2d, rotation_about_first, se2_score};
 use crate::eval::metrics::{error_stats, median, Consistency};
 use crate::eval::record::{to_csv, Epoch};
 use crate::eval::sequence::{
-    hfov_deg, prepare, run_sequence, self_calibrate, sequence_config, sequence_normal, tilt_normal,
+    fit_json, prepare, run_sequence, self_calibrate, sequence_config, sequence_normal, tilt_normal,
     EvalError, EvalScale, Prepared, SequenceSettings,
 };
 use crate::frontend::solvers::RobustKind;
@@ -253,7 +253,7 @@ fn row_camera(
     let sc = self_calibrate(p, &level, given, a.u_focal_rel).map_err(eval_err)?;
     let n0 = floor_normal(a, p, s, Some(sc.consensus))?;
     let fixed = given.is_some();
-    let hfov = |f: f64| hfov_deg(f, nominal.width_px);
+    let hfov = |f: f64| crate::core::Intrinsics::hfov_deg_of(f, nominal.width_px);
     let det = s.detector.as_str();
     let nominal_json = |why: String| {
         json!({"source": "nominal", "focal_px": nominal.focal_px, "u_rel": a.u_focal_rel,
@@ -264,14 +264,7 @@ fn row_camera(
         eprintln!("eval: {det}: focal length not estimated ({why}); the nominal camera");
         return Ok((n0, nominal_json(why)));
     };
-    let fit_json = json!({
-        "focal_px": fit.focal_px, "hfov_deg": hfov(fit.focal_px), "u_rel": fit.u_rel,
-        "u_rel_residuals": fit.u_rel_residuals,
-        "u_rel_jackknife": if fit.u_rel_jackknife.is_finite() { json!(fit.u_rel_jackknife) } else { json!(null) },
-        "u_rel_principal_point": fit.u_rel_principal, "homography_rms_px": fit.homography_rms_px,
-        "rms_px": fit.rms_px, "pairs": fit.pairs, "points": fit.points, "turned_deg": fit.turned_deg,
-        "normal_cam": [fit.normal_cam.x, fit.normal_cam.y, fit.normal_cam.z], "normal_fitted": !fixed,
-    });
+    let fit_json = fit_json(&fit, nominal.width_px, !fixed);
     if let Some(why) = sc.refused {
         eprintln!(
             "eval: {det}: focal length from the sequence {:.0} px (HFOV {:.1}°) not used: {why}",

@@ -80,6 +80,11 @@ impl Intrinsics {
         let (g, cx, cy) = (1.0 / self.focal_px, self.cx_px, self.cy_px);
         Matrix3::new(g, 0.0, -cx * g, 0.0, g, -cy * g, 0.0, 0.0, 1.0)
     }
+    /// The horizontal field of view of focal length `focal_px` on an image `width_px` wide,
+    /// degrees (the inverse of [`Self::from_hfov`]).
+    pub fn hfov_deg_of(focal_px: f64, width_px: u32) -> f64 {
+        2.0 * (f64::from(width_px) / 2.0 / focal_px).atan().to_degrees()
+    }
     /// A nominal camera of horizontal field of view `hfov_deg`, principal point at the centre.
     pub fn from_hfov(width_px: u32, height_px: u32, hfov_deg: f64) -> Self {
         let f = f64::from(width_px) / 2.0 / (hfov_deg.to_radians() / 2.0).tan();

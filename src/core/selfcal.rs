@@ -64,8 +64,8 @@ const MIN_PAIR_POINTS: usize = 8;
 /// information is in the number of turning pairs more than in each pair's points, and the fit's
 /// cost grows with them (a 195-pair pool sequence with up to 1000 tracks per pair: minutes).
 const MAX_PAIR_POINTS: usize = 100;
-/// Less total rotation than this, degrees, and the focal length is not observable (a straight
-/// drive does not separate it from the tilt).
+/// A heading that varies by less than this over the pairs, degrees, and the focal length is not
+/// observable (a straight drive does not separate it from the tilt).
 pub const MIN_TURNED_DEG: f64 = 10.0;
 /// The floor's motion is taken as rigid when its fit leaves at most this times the RMS
 /// residual of each pair's own homography on the same points. Where it is rigid the ratio is
@@ -85,8 +85,8 @@ pub struct FocalFit {
     pub normal_cam: Vector3<f64>,
     /// Relative standard uncertainty from the residuals (independent pixel errors).
     pub u_rel_residuals: f64,
-    /// Relative standard uncertainty from the delete-a-block jackknife (infinite when a block
-    /// left out leaves the focal length unobservable).
+    /// Relative standard uncertainty from the delete-a-block jackknife (a block whose absence
+    /// leaves the focal length unobservable makes [`estimate_focal`] refuse instead).
     pub u_rel_jackknife: f64,
     /// The stated relative standard uncertainty: the larger of the two, with the principal
     /// point's part added in quadrature.
@@ -234,6 +234,8 @@ fn fit_pair(cam: &Camera, q: &[[f64; 2]], d: &[ImagePoint]) -> Option<([f64; 3],
         mb[1] - (s * ma[0] + c * ma[1]),
     ];
     let mut res = vec![0.0; 2 * q.len()];
+    // residuals (and the Jacobian) at x; after the last step or a converged one, at the solution
+    let mut converged = false;
     for it in 0..8 {
         let (c, s) = (x[0].cos(), x[0].sin());
         let mut jtj = Matrix3::<f64>::zeros();
@@ -251,24 +253,14 @@ fn fit_pair(cam: &Camera, q: &[[f64; 2]], d: &[ImagePoint]) -> Option<([f64; 3],
                 jtr += j * rr;
             }
         }
-        if it == 7 {
+        if it == 7 || converged {
             break;
         }
         let step = jtj.try_inverse()? * jtr;
         for (xi, si) in x.iter_mut().zip(step.iter()) {
             *xi -= si;
         }
-        if step.norm() < 1e-12 {
-            // one more pass fills the residuals at the solution
-            let (c, s) = (x[0].cos(), x[0].sin());
-            for (k, (a, t)) in q.iter().zip(d).enumerate() {
-                let qq = [c * a[0] - s * a[1] + x[1], s * a[0] + c * a[1] + x[2]];
-                let (px, _) = cam.project(qq)?;
-                res[2 * k] = px[0] - t[0];
-                res[2 * k + 1] = px[1] - t[1];
-            }
-            break;
-        }
+        converged = step.norm() < 1e-12;
     }
     res.iter().all(|r| r.is_finite()).then_some((x, res))
 }
@@ -585,8 +577,7 @@ pub fn estimate_focal(
             "the fit fails with the principal point moved by its u ({u_pp_px:.1} px)"
         ));
     }
-    // the same points through each pair's own homography
-    let cam = Camera::new(s.ln_f.exp(), cx, cy, s.n);
+    // the same points (at the final camera, as for the jackknife) through each pair's own homography
     let (mut h_ss, mut h_n) = (0.0, 0usize);
     for (pair, keep) in prob.pairs.iter().zip(&prob.keep) {
         let idx = usable(&cam, pair, keep);

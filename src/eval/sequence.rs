@@ -72,11 +72,6 @@ pub fn prepare(
     if stride == 0 {
         return Err(EvalError::Invalid("--stride must be ≥ 1".into()));
     }
-    if !(hfov_deg > 1.0 && hfov_deg < 179.0) {
-        return Err(EvalError::Invalid(format!(
-            "--hfov-deg {hfov_deg}: a field of view between 1° and 179° is needed"
-        )));
-    }
     let mut ds = Dataset::load(dir, &GtFormat::default())?;
     ds.stride(stride);
     if ds.images.len() < 2 {
@@ -92,8 +87,13 @@ pub fn prepare(
 /// frames).
 ///
 /// # Errors
-/// No frames, an unreadable first frame.
+/// No frames, an unreadable first frame, an implausible field of view.
 pub fn prepare_dataset(ds: Dataset, width_px: u32, hfov_deg: f64) -> Result<Prepared, EvalError> {
+    if !(hfov_deg > 1.0 && hfov_deg < 179.0) {
+        return Err(EvalError::Invalid(format!(
+            "--hfov-deg {hfov_deg}: a field of view between 1° and 179° is needed"
+        )));
+    }
     let first = ds
         .images
         .first()
@@ -335,22 +335,30 @@ pub const NOMINAL_PRINCIPAL_U_REL: f64 = 0.01;
 pub struct SelfCalibration {
     /// The floor normal the pairs' decompositions agree on, as [`sequence_normal`] returns it.
     pub consensus: Option<(Vector3<f64>, usize, usize)>,
-    /// The normal the fit started from (and kept, when given).
-    pub start_normal: Option<Vector3<f64>>,
     /// The fit, when one could be made.
     pub fit: Option<FocalFit>,
     /// Why the focal length is not to be used (or could not be estimated); `None`: use it.
     pub refused: Option<String>,
 }
 
-/// The horizontal field of view of focal length `f` on an image `width_px` wide, degrees.
-pub fn hfov_deg(f: f64, width_px: u32) -> f64 {
-    2.0 * (f64::from(width_px) / 2.0 / f).atan().to_degrees()
+/// A fit's figures for a report (`vouch eval`'s `focal`, `vouch calibrate --sequence`'s JSON),
+/// at the processing size `width_px`.
+pub fn fit_json(fit: &FocalFit, width_px: u32, normal_fitted: bool) -> serde_json::Value {
+    serde_json::json!({
+        "focal_px": fit.focal_px, "hfov_deg": Intrinsics::hfov_deg_of(fit.focal_px, width_px),
+        "u_rel": fit.u_rel, "u_rel_residuals": fit.u_rel_residuals,
+        "u_rel_jackknife": fit.u_rel_jackknife, "u_rel_principal_point": fit.u_rel_principal,
+        "homography_rms_px": fit.homography_rms_px, "rms_px": fit.rms_px, "pairs": fit.pairs,
+        "points": fit.points, "turned_deg": fit.turned_deg,
+        "normal_cam": [fit.normal_cam.x, fit.normal_cam.y, fit.normal_cam.z],
+        "normal_fitted": normal_fitted,
+    })
 }
 
 /// The focal length from the sequence's floor motion ([`crate::core::selfcal`]) with the camera
 /// of `p` as the start, the floor normal `given` (kept) or the one the pairs agree on (fitted);
-/// refused unless the field of view is plausible, the floor's motion rigid
+/// refused unless the camera passes the plausibility check of a calibration
+/// ([`crate::calib::plausibility`]: the field of view), the floor's motion is rigid
 /// ([`FocalFit::not_rigid`]) and u below `u_nominal_rel`, the start's.
 ///
 /// # Errors
@@ -365,7 +373,6 @@ pub fn self_calibrate(
     let start = given.or(fp.normal.map(|n| n.0));
     let mut out = SelfCalibration {
         consensus: fp.normal,
-        start_normal: start,
         fit: None,
         refused: None,
     };
@@ -389,9 +396,15 @@ pub fn self_calibrate(
             return Ok(out);
         }
     };
-    let hfov = hfov_deg(fit.focal_px, i.width_px);
-    out.refused = if !(10.0..=170.0).contains(&hfov) {
-        Some(format!("an implausible field of view, {hfov:.0}°"))
+    let (f, cx, cy) = (fit.focal_px, i.cx_px, i.cy_px);
+    let implausible = crate::calib::plausibility(
+        &[[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]],
+        &[],
+        i.width_px,
+        i.height_px,
+    );
+    out.refused = if !implausible.is_empty() {
+        Some(implausible.join("; "))
     } else if let Some(why) = fit.not_rigid() {
         Some(why)
     } else {
