@@ -24,6 +24,9 @@ pub enum BenchWhat {
     Transport(TransportArgs),
     /// The front end on a folder of frames, one OpenCV thread, per-stage times.
     Frontend(super::bench_frontend::FrontendBenchArgs),
+    /// The forward tracker (eq 2.17, KLT, floor step, covariance) on a folder of frames, one
+    /// OpenCV thread, per-stage times.
+    Forward(super::bench_forward::ForwardBenchArgs),
 }
 
 #[derive(Args, Debug, Clone)]
@@ -200,6 +203,7 @@ pub fn run(a: &BenchArgs) -> Result<(), CliError> {
     let t = match &a.what {
         BenchWhat::Transport(t) => t,
         BenchWhat::Frontend(f) => return super::bench_frontend::run(f),
+        BenchWhat::Forward(f) => return super::bench_forward::run(f),
     };
     let interval = Duration::try_from_secs_f64(t.interval_ms / 1000.0)
         .ok()

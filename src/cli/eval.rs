@@ -12,7 +12,7 @@ use crate::eval::sequence::{
     EvalError, EvalScale, Prepared, SequenceSettings,
 };
 use crate::frontend::solvers::RobustKind;
-use crate::frontend::DetectorKind;
+use crate::frontend::{DetectorKind, StageTimes};
 use clap::Args;
 use nalgebra::{Matrix2, Vector2, Vector3};
 use serde_json::json;
@@ -446,11 +446,21 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             _ => f64::NAN,
         };
         let ms = median(r.ms.iter().copied());
+        let stage = |f: fn(&StageTimes) -> f64| median(r.stages.iter().map(f));
+        let stages = json!({
+            "preprocess": stage(|s| s.preprocess_ms),
+            "load": stage(|s| s.load_ms),
+            "associate": stage(|s| s.associate_ms),
+            "detect": stage(|s| s.detect_ms),
+            "model": median(r.ms.iter().zip(&r.stages).map(|(t, s)| t - s.load_ms - s.associate_ms - s.detect_ms)),
+            "detection_frames": r.stages.iter().filter(|s| s.detected).count(),
+        });
         let st = se2.stats;
         eprintln!(
-            "eval: {}: {:.1} ms per frame (median, front end + model); {} steps, {} without a floor step (E instead), {} without a direction covariance",
+            "eval: {}: {:.1} ms per frame (median, front end + model: {}); {} steps, {} without a floor step (E instead), {} without a direction covariance",
             det.as_str(),
             ms,
+            stages,
             r.stats.steps,
             r.stats.essential_fallback,
             r.stats.no_direction_cov
@@ -525,7 +535,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             "detector": det.as_str(), "frames": p.ds.images.len(), "failed_pairs": r.failed,
             "rmse_m": st.rmse_m, "mean_m": st.mean_m, "std_m": st.std_m, "ate_se2_m": st.rmse_m,
             "ate_sim2_m": ate_sim2, "sim2_scale": sim2_scale,
-            "ms_per_frame": ms, "mirrored_axes": se2.mirrored,
+            "ms_per_frame": ms, "stage_ms_median": stages, "mirrored_axes": se2.mirrored,
             "coverage_k2": cons.coverage(2), "nees_mean": cons.nees_mean(),
             "coverage_epochs": cons.nees_count(), "path_m": path_m, "final_error_m": final_err,
             "final_error_pct_of_path": 100.0 * final_err / path_m, "final_sigma_m": final_sigma,

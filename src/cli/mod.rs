@@ -1,6 +1,7 @@
 //! The command line: argument types and the commands.
 
 pub mod bench;
+pub mod bench_forward;
 pub mod bench_frontend;
 pub mod calibrate;
 pub mod characterize;

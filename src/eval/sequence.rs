@@ -10,7 +10,7 @@ use crate::core::forward::{consensus_normal, floor_normal_candidates};
 use crate::core::selfcal::{estimate_focal, FocalFit, PairPx};
 use crate::core::{Attitude, FrameInput, Intrinsics};
 use crate::frontend::solvers::{floor_homography, RobustKind};
-use crate::frontend::DetectorKind;
+use crate::frontend::{DetectorKind, StageTimes};
 use crate::tracker::sensors::Given;
 use crate::tracker::{ForwardStats, ForwardTracker, FrameStatus, FrameStep, Matched, TrackerError};
 use nalgebra::{Matrix2, Vector2, Vector3};
@@ -438,6 +438,8 @@ pub struct SequenceRun {
     pub failed: usize,
     /// Wall-clock time of the per-frame step (front end + model), ms, one per pair.
     pub ms: Vec<f64>,
+    /// The front end's part of each of them, by stage.
+    pub stages: Vec<StageTimes>,
     pub stats: ForwardStats,
 }
 
@@ -451,6 +453,20 @@ pub fn run_sequence(
     p: &Prepared,
     cfg: &Config,
     scale: EvalScale,
+) -> Result<SequenceRun, EvalError> {
+    run_frames(p, cfg, scale, |i| p.frame(i))
+}
+
+/// [`run_sequence`] with the frames (at the processing size) from `frame` (e.g. decoded
+/// beforehand, for timing).
+///
+/// # Errors
+/// Unreadable frames, a tracker that cannot be made, OpenCV errors.
+pub fn run_frames(
+    p: &Prepared,
+    cfg: &Config,
+    scale: EvalScale,
+    mut frame: impl FnMut(usize) -> Result<Mat, EvalError>,
 ) -> Result<SequenceRun, EvalError> {
     let height_m = match scale {
         EvalScale::Floor(h) => h,
@@ -468,10 +484,11 @@ pub fn run_sequence(
         cov: Vec::with_capacity(n),
         failed: 0,
         ms: Vec::with_capacity(n),
+        stages: Vec::with_capacity(n),
         stats: ForwardStats::default(),
     };
     for i in 0..n {
-        let img = p.frame(i)?;
+        let img = frame(i)?;
         if scale == EvalScale::Truth && i > 0 {
             let (g0, g1) = (gt[i - 1], gt[i]);
             step.set_given_step_length(Some((g1[0] - g0[0]).hypot(g1[1] - g0[1])));
@@ -481,6 +498,9 @@ pub fn run_sequence(
         let rep = step.on_frame(t, i as u64, t, &img, &sensors)?;
         if i > 0 {
             out.ms.push(started.elapsed().as_secs_f64() * 1e3);
+            if let Some(f) = step.tracker().and_then(|t| t.forward()) {
+                out.stages.push(f.last_stages());
+            }
         }
         if matches!(
             rep.status,

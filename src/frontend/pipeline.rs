@@ -335,6 +335,8 @@ pub struct FrontEnd {
 pub struct StageTimes {
     /// Preprocessing, gray conversion, image checks, the KLT pyramid.
     pub load_ms: f64,
+    /// The part of `load_ms` a custom preprocessing step took (eq 2.17 underwater).
+    pub preprocess_ms: f64,
     /// Tracking or matching, the homography RANSAC, the fallbacks.
     pub associate_ms: f64,
     /// Detection (the next pair's features; with descriptors, this frame's).
@@ -846,7 +848,9 @@ impl FrontEnd {
         // own padded copy) is the frame's gray image
         let direct = self.custom.is_none() && img.channels() == 1 && self.assoc == Association::Klt;
         if let Some(p) = self.custom.as_mut() {
+            let t = std::time::Instant::now();
             p.apply(img, &mut self.pre)?;
+            self.stages.preprocess_ms = t.elapsed().as_secs_f64() * 1e3;
             if self.cur.gray.is_submatrix() {
                 self.cur.gray = Mat::default();
             }

@@ -36,7 +36,7 @@ use crate::core::{
 use crate::frontend::solvers::{
     essential_step, image_points, plane_scale, plane_step, RobustKind, UnderwaterPreprocess,
 };
-use crate::frontend::{FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError};
+use crate::frontend::{FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError, StageTimes};
 use nalgebra::{Matrix2, Matrix3, SMatrix, Vector2, Vector3};
 use opencv::core::{Mat, Point2f, Vector};
 
@@ -192,6 +192,11 @@ impl ForwardTracker {
 
     pub fn stats(&self) -> ForwardStats {
         self.stats
+    }
+
+    /// Where the front end's time went on the last frame.
+    pub fn last_stages(&self) -> StageTimes {
+        self.fe.last_stages()
     }
 
     pub fn position_ne_m(&self) -> Vector2<f64> {

@@ -1,0 +1,238 @@
+//! `vouch bench forward --frames DIR`: a folder of forward/oblique camera frames through the
+//! forward tracker `vouch run` flies with `model = "essential"` (eq 2.17 preprocessing, KLT
+//! tracks replenished on the grid, the floor step, the covariance), OpenCV held to one thread by
+//! default, each frame's time split by stage. The frames are decoded and scaled beforehand:
+//! decoding is the camera's work, not the estimator's.
+
+use super::CliError;
+use crate::config::{MotionModel, StepNoise};
+use crate::eval::dataset::Dataset;
+use crate::eval::metrics::{median, percentile, sorted_finite};
+use crate::eval::sequence::{
+    prepare_dataset, run_frames, sequence_config, sequence_normal, tilt_normal, EvalScale,
+    SequenceSettings,
+};
+use crate::frontend::solvers::RobustKind;
+use crate::frontend::{DetectorKind, StageTimes};
+use clap::Args;
+use opencv::prelude::*;
+use serde::Serialize;
+use std::path::PathBuf;
+
+#[derive(Args, Debug, Clone)]
+pub struct ForwardBenchArgs {
+    /// Folder of frames (jpg, png, bmp; or its `images/`), in name order: one sequence.
+    #[arg(long)]
+    pub frames: PathBuf,
+    /// Frames are scaled to this width before processing, px (0: as they are).
+    #[arg(long, default_value_t = 640)]
+    pub width_px: u32,
+    /// Corners detected on the frame scaled to this width, px (0: the processing width, as
+    /// `vouch eval` does; 320 is `vouch run`'s default).
+    #[arg(long, default_value_t = 320)]
+    pub detect_width_px: u32,
+    /// Detector (default MEF corners tracked by KLT, the forward default).
+    #[arg(long, value_parser = DetectorKind::parse, default_value = "mef")]
+    pub detector: DetectorKind,
+    /// The camera's horizontal field of view, degrees (the sequence has no calibration here).
+    #[arg(long, default_value_t = 80.0)]
+    pub hfov_deg: f64,
+    /// The optical axis's angle below the floor, degrees (default: the one the sequence's floor
+    /// homographies agree on, found in an untimed pass first).
+    #[arg(long)]
+    pub camera_tilt_deg: Option<f64>,
+    /// Skip eq 2.17's underwater preprocessing.
+    #[arg(long)]
+    pub no_preprocess: bool,
+    /// OpenCV threads (1: one core, as the targets are stated).
+    #[arg(long, default_value_t = 1)]
+    pub threads: i32,
+    /// At most this many frames.
+    #[arg(long, default_value_t = 1000)]
+    pub max_frames: usize,
+    /// Passes over the frames (the first one's times are dropped: caches warm up).
+    #[arg(long, default_value_t = 3)]
+    pub passes: usize,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Medians over the timed passes, ms.
+#[derive(Debug, Serialize)]
+pub struct StageMedians {
+    /// Eq 2.17 (part of `load`).
+    pub preprocess: f64,
+    /// Preprocessing, gray conversion, image checks, the KLT pyramid.
+    pub load: f64,
+    /// KLT forward–backward, the homography RANSAC, the fallbacks.
+    pub associate: f64,
+    /// Replenishing detection (0 on a frame that only tracked).
+    pub detect: f64,
+    /// The step and its covariance (floor homography or essential matrix, the uncertainty).
+    pub model: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct ForwardBench {
+    pub frames: usize,
+    pub width_px: u32,
+    pub height_px: u32,
+    pub detect_width_px: u32,
+    pub detector: &'static str,
+    pub preprocess: bool,
+    pub opencv_threads: i32,
+    /// The whole per-frame step (front end + model), over the timed passes.
+    pub ms_median: f64,
+    pub ms_p90: f64,
+    /// Pairs without a step (first pass).
+    pub failed: usize,
+    pub stage_ms_median: StageMedians,
+    /// Frames of the first pass on which detection ran (the first frame excluded).
+    pub detection_frames: usize,
+    pub detection_frame_ms_median: Option<f64>,
+    pub tracked_frame_ms_median: Option<f64>,
+}
+
+/// # Errors
+/// No or unreadable frames, bad arguments, no floor the tilt can come from.
+pub fn run(a: &ForwardBenchArgs) -> Result<(), CliError> {
+    if !(1..=10).contains(&a.passes) || a.max_frames < 2 || !(1..=64).contains(&a.threads) {
+        return Err(CliError::usage(
+            "--passes must be 1–10, --max-frames at least 2, --threads 1–64",
+        ));
+    }
+    let usage = |e: crate::eval::sequence::EvalError| CliError::usage(e.to_string());
+    let failed = |e: crate::eval::sequence::EvalError| CliError::failed(e.to_string());
+    let mut ds = Dataset::frames(&a.frames)
+        .map_err(|e| CliError::usage(format!("--frames {}: {e}", a.frames.display())))?;
+    ds.images.truncate(a.max_frames);
+    ds.gt_m.truncate(a.max_frames);
+    if let Some(t) = ds.times_us.as_mut() {
+        t.truncate(a.max_frames);
+    }
+    let p = prepare_dataset(ds, a.width_px, a.hfov_deg).map_err(usage)?;
+    let s = SequenceSettings {
+        detector: a.detector,
+        ransac_threshold_px: 1.0,
+        robust: RobustKind::Usac,
+        motion: MotionModel::Floor,
+        // the cost does not depend on the height: a nominal metre
+        scale: EvalScale::Floor(1.0),
+        camera_tilt_deg: a.camera_tilt_deg,
+        u_focal_rel: 0.15,
+        step_noise: StepNoise::Residuals,
+        preprocess: !a.no_preprocess,
+        unobserved_speed_m_s: 0.3,
+    };
+    let normal = match a.camera_tilt_deg {
+        Some(t) => tilt_normal(t),
+        None => {
+            eprintln!("bench forward: finding the floor's normal (an untimed pass)…");
+            sequence_normal(&p, &sequence_config(&p, &s, None))
+                .map_err(failed)?
+                .map(|(n, _, _)| n)
+                .ok_or_else(|| {
+                    CliError::usage(
+                        "the frames' floor homographies agree on no floor normal: give --camera-tilt-deg",
+                    )
+                })?
+        }
+    };
+    let mut cfg = sequence_config(&p, &s, Some(normal));
+    cfg.essential.detect_width_px = a.detect_width_px;
+    let n = p.ds.images.len();
+    eprintln!("bench forward: decoding {n} frames…");
+    let frames = (0..n)
+        .map(|i| p.frame(i))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(usage)?;
+    opencv::core::set_num_threads(a.threads).map_err(|e| CliError::failed(e.to_string()))?;
+    let threads = opencv::core::get_num_threads().unwrap_or(-1);
+    let (mut total, mut stages) = (Vec::new(), Vec::<StageTimes>::new());
+    let (mut failed_pairs, mut detection_frames) = (0, 0);
+    for pass in 0..a.passes {
+        let r = run_frames(&p, &cfg, EvalScale::Floor(1.0), |i| {
+            Ok(frames[i].try_clone()?)
+        })
+        .map_err(failed)?;
+        if pass == 0 {
+            failed_pairs = r.failed;
+            detection_frames = r.stages.iter().filter(|s| s.detected).count();
+        }
+        if pass > 0 || a.passes == 1 {
+            total.extend(r.ms);
+            stages.extend(r.stages);
+        }
+    }
+    let stage = |f: fn(&StageTimes) -> f64| median(stages.iter().map(f));
+    let by = |detected: bool| {
+        let v: Vec<f64> = total
+            .iter()
+            .zip(&stages)
+            .filter(|(_, s)| s.detected == detected)
+            .map(|(t, _)| *t)
+            .collect();
+        (!v.is_empty()).then(|| median(v))
+    };
+    let r = ForwardBench {
+        frames: n,
+        width_px: p.intrinsics.width_px,
+        height_px: p.intrinsics.height_px,
+        detect_width_px: a.detect_width_px,
+        detector: a.detector.as_str(),
+        preprocess: !a.no_preprocess,
+        opencv_threads: threads,
+        ms_median: median(total.iter().copied()),
+        ms_p90: percentile(&sorted_finite(total.clone()), 0.9),
+        failed: failed_pairs,
+        stage_ms_median: StageMedians {
+            preprocess: stage(|s| s.preprocess_ms),
+            load: stage(|s| s.load_ms),
+            associate: stage(|s| s.associate_ms),
+            detect: stage(|s| s.detect_ms),
+            model: median(
+                total
+                    .iter()
+                    .zip(&stages)
+                    .map(|(t, s)| t - s.load_ms - s.associate_ms - s.detect_ms),
+            ),
+        },
+        detection_frames,
+        detection_frame_ms_median: by(true),
+        tracked_frame_ms_median: by(false),
+    };
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&r).map_err(|e| CliError::failed(e.to_string()))?
+        );
+        return Ok(());
+    }
+    let st = &r.stage_ms_median;
+    println!(
+        "{} frames {}×{}, forward tracker, {} detected at {} px, {} OpenCV thread(s): {:.2} ms per frame median, {:.2} p90; failed pairs {}",
+        r.frames,
+        r.width_px,
+        r.height_px,
+        r.detector,
+        if r.detect_width_px == 0 { r.width_px } else { r.detect_width_px.min(r.width_px) },
+        r.opencv_threads,
+        r.ms_median,
+        r.ms_p90,
+        r.failed
+    );
+    println!(
+        "stages (median): load {:.2} ms (eq 2.17 {:.2} of it), track + RANSAC {:.2} ms, detection {:.2} ms, model {:.2} ms",
+        st.load, st.preprocess, st.associate, st.detect, st.model
+    );
+    let opt = |v: Option<f64>| v.map_or_else(|| "—".to_string(), |m| format!("{m:.2} ms"));
+    println!(
+        "detection ran on {} of {} frames; a detecting frame {}, a tracking-only frame {}",
+        r.detection_frames,
+        r.frames.saturating_sub(1),
+        opt(r.detection_frame_ms_median),
+        opt(r.tracked_frame_ms_median)
+    );
+    Ok(())
+}
