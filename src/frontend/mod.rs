@@ -1,6 +1,7 @@
 //! OpenCV front end: preprocessing, detection, matching or KLT tracking, RANSAC homography, and
 //! the per-pair statistics the models need. Mats and vectors are kept between frames and reused.
 
+pub mod corners;
 pub mod detect;
 pub mod pipeline;
 pub mod preprocess;

@@ -2,6 +2,7 @@
 //! Each stage is a public method so benchmarks can time it alone; [`FrontEnd::push_frame`] runs
 //! them in order.
 
+use super::corners::{CornerFinder, CornerParams};
 use super::detect::{
     create_describer, create_detector, scale_keypoints, unscale_point, Bucketing, Candidate,
     DetectorKind, DetectorParams,
@@ -289,7 +290,8 @@ pub struct FrontEnd {
     last_good: Option<u64>,
     raw_kps: Vector<KeyPoint>,
     raw_pts: Vector<Point2f>,
-    quality: Mat,
+    quality: Vec<f32>,
+    corners: CornerFinder,
     cands: Vec<Candidate>,
     matches: Vector<DMatch>,
     knn: Vector<Vector<DMatch>>,
@@ -505,7 +507,8 @@ impl FrontEnd {
             last_good: None,
             raw_kps: Vector::new(),
             raw_pts: Vector::new(),
-            quality: Mat::default(),
+            quality: Vec::new(),
+            corners: CornerFinder::default(),
             cands: Vec::new(),
             matches: Vector::new(),
             knn: Vector::new(),
@@ -1022,28 +1025,21 @@ impl FrontEnd {
                 })
             };
             if self.cfg.detector.is_gftt() {
-                imgproc::good_features_to_track_with_quality(
-                    img,
-                    &mut self.raw_pts,
-                    (self.cfg.max_features * 4) as i32,
-                    0.01,
-                    self.cfg.min_distance_px,
-                    &cvcore::no_array(),
-                    &mut self.quality,
-                    3,
-                    3,
-                    self.cfg.detector == DetectorKind::Harris,
-                    0.04,
-                )?;
-                for (i, p) in self.raw_pts.iter().enumerate() {
+                let p = CornerParams {
+                    max_corners: self.cfg.max_features * 4,
+                    quality: 0.01,
+                    min_distance_px: self.cfg.min_distance_px,
+                    block_size: 3,
+                    gradient_size: 3,
+                    harris: self.cfg.detector == DetectorKind::Harris,
+                    harris_k: 0.04,
+                };
+                self.corners
+                    .find(img, &p, &mut self.raw_pts, &mut self.quality)?;
+                for (p, &q) in self.raw_pts.iter().zip(&self.quality) {
                     if kept > 0 && near(&self.occupied, p.x, p.y) {
                         continue;
                     }
-                    let q = if (i as i32) < self.quality.rows() {
-                        *self.quality.at::<f32>(i as i32)?
-                    } else {
-                        0.0
-                    };
                     self.cands.push(Candidate {
                         x: p.x,
                         y: p.y,
