@@ -29,7 +29,10 @@ pub struct CornerParams {
     pub harris_k: f64,
 }
 
-/// Reused buffers of the corner search.
+const NONE: u32 = u32::MAX;
+
+/// Reused buffers of the corner search (sized for the whole image on the first frame of a
+/// size: no allocation per frame after that).
 #[derive(Default)]
 pub struct CornerFinder {
     score: Mat,
@@ -40,7 +43,10 @@ pub struct CornerFinder {
     mask: Mat,
     /// (score, linear pixel index) of the local maxima above the threshold.
     cands: Vec<(f32, u32)>,
-    grid: Vec<Vec<Point2f>>,
+    /// The minimum-distance grid: each cell's last accepted corner (an index into `kept`, or
+    /// [`NONE`]); each accepted corner links to the one accepted before it in its cell.
+    head: Vec<u32>,
+    kept: Vec<(Point2f, u32)>,
 }
 
 impl CornerFinder {
@@ -131,7 +137,16 @@ impl CornerFinder {
             self.thresholded.data_typed::<f32>()?,
             self.mask.data_bytes()?,
         );
+        let limit = if p.max_corners == 0 {
+            usize::MAX
+        } else {
+            p.max_corners
+        };
+        // every interior pixel could be a local maximum (equal neighbours both are)
+        let interior = (w - 2) * (h - 2);
         self.cands.clear();
+        self.cands.reserve(interior);
+        quality.reserve(limit.min(interior));
         for y in 1..h - 1 {
             let row = &m[y * w + 1..(y + 1) * w - 1];
             for (x, _) in row.iter().enumerate().filter(|(_, &b)| b != 0) {
@@ -142,11 +157,6 @@ impl CornerFinder {
         // strongest first; equal scores: the later pixel first (OpenCV's greaterThanPtr)
         self.cands
             .sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(b.1.cmp(&a.1)));
-        let limit = if p.max_corners == 0 {
-            usize::MAX
-        } else {
-            p.max_corners
-        };
         if p.min_distance_px < 1.0 {
             for &(v, i) in self.cands.iter().take(limit) {
                 pts.push(Point2f::new(
@@ -161,31 +171,34 @@ impl CornerFinder {
         // around its own
         let cell = p.min_distance_px.round_ties_even().max(1.0) as usize;
         let (gw, gh) = (w.div_ceil(cell), h.div_ceil(cell));
-        for g in &mut self.grid {
-            g.clear();
-        }
-        self.grid.resize_with(gw * gh, Vec::new);
+        self.head.clear();
+        self.head.resize(gw * gh, NONE);
+        self.kept.clear();
+        self.kept.reserve(limit.min(interior));
         let d2 = p.min_distance_px * p.min_distance_px;
         for &(v, i) in &self.cands {
             let (x, y) = (i as usize % w, i as usize / w);
             let (cx, cy) = (x / cell, y / cell);
-            let (fx, fy) = (x as f32, y as f32);
+            let q = Point2f::new(x as f32, y as f32);
             let (x0, x1) = (cx.saturating_sub(1), (cx + 1).min(gw - 1));
             let mut clear = true;
             'cells: for gy in cy.saturating_sub(1)..=(cy + 1).min(gh - 1) {
-                for g in &self.grid[gy * gw + x0..=gy * gw + x1] {
-                    for m in g {
-                        let (dx, dy) = (fx - m.x, fy - m.y);
+                for &first in &self.head[gy * gw + x0..=gy * gw + x1] {
+                    let mut k = first;
+                    while let Some(&(m, next)) = self.kept.get(k as usize) {
+                        let (dx, dy) = (q.x - m.x, q.y - m.y);
                         if f64::from(dx * dx + dy * dy) < d2 {
                             clear = false;
                             break 'cells;
                         }
+                        k = next;
                     }
                 }
             }
             if clear {
-                let q = Point2f::new(fx, fy);
-                self.grid[cy * gw + cx].push(q);
+                let c = cy * gw + cx;
+                self.kept.push((q, self.head[c]));
+                self.head[c] = (self.kept.len() - 1) as u32;
                 pts.push(q);
                 quality.push(v);
                 if pts.len() == limit {
