@@ -94,3 +94,65 @@ fn frontend_bench_reports_per_stage_times() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("a pair needs two"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `vouch bench forward` on real underwater colour frames (the first 10 of SUBVO part 1): the
+/// forward tracker's report (every stage timed, eq 2.17 among them), and the errors.
+#[test]
+fn forward_bench_reports_per_stage_times_on_real_frames() {
+    let dir = std::env::temp_dir().join(format!("vouch-bench-fw-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let mut src: Vec<_> = std::fs::read_dir(shared_data("subvo-part1").join("images"))
+        .expect("SUBVO images")
+        .map(|e| e.expect("entry").path())
+        .collect();
+    src.sort();
+    for f in src.iter().take(10) {
+        std::fs::copy(f, dir.join(f.file_name().expect("name"))).expect("copy");
+    }
+    let bench = |extra: &[&str]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+            .args(["bench", "forward", "--passes", "1", "--json", "--frames"])
+            .arg(&dir)
+            .args(extra)
+            .output()
+            .expect("run");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).expect("json")
+    };
+    let j = bench(&["--camera-tilt-deg", "30"]);
+    assert_eq!(j["frames"], 10);
+    assert_eq!(j["failed"], 0, "{j}");
+    assert_eq!(j["opencv_threads"], 1);
+    assert_eq!(
+        (j["width_px"].as_u64(), j["height_px"].as_u64()),
+        (Some(640), Some(360))
+    );
+    let ms = j["ms_median"].as_f64().expect("ms_median");
+    let p90 = j["ms_p90"].as_f64().expect("ms_p90");
+    assert!(ms > 0.0 && p90 >= ms, "{j}");
+    let st = &j["stage_ms_median"];
+    for k in ["preprocess", "load", "associate", "model"] {
+        let v = st[k].as_f64().expect("stage");
+        assert!(v.is_finite() && v > 0.0, "{k}: {j}");
+    }
+    assert!(st["detect"].as_f64().expect("detect") >= 0.0, "{j}");
+    // the preprocessing is part of the load stage
+    assert!(st["preprocess"].as_f64() <= st["load"].as_f64(), "{j}");
+    assert!(j["detection_frames"].as_u64().expect("detection_frames") >= 1);
+    // without eq 2.17 nothing is timed for it
+    let j = bench(&["--camera-tilt-deg", "30", "--no-preprocess"]);
+    assert_eq!(j["stage_ms_median"]["preprocess"], 0.0, "{j}");
+    assert_eq!(j["preprocess"], false);
+    // an empty folder is a usage error that says what it needs
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).expect("dir");
+    let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args(["bench", "forward", "--frames"])
+        .arg(&empty)
+        .output()
+        .expect("run");
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--frames"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
