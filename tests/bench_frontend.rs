@@ -152,7 +152,12 @@ fn forward_bench_reports_per_stage_times_on_real_frames() {
         .arg(&empty)
         .output()
         .expect("run");
-    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     assert!(String::from_utf8_lossy(&o.stderr).contains("--frames"));
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -47,15 +47,8 @@ pub struct ForwardBenchArgs {
     /// OpenCV threads (1: one core, as the targets are stated).
     #[arg(long, default_value_t = 1)]
     pub threads: i32,
-    /// At most this many frames.
-    #[arg(long, default_value_t = 1000)]
-    pub max_frames: usize,
-    /// Passes over the frames (the first one's times are dropped: caches warm up).
-    #[arg(long, default_value_t = 3)]
-    pub passes: usize,
-    /// Print JSON instead of a table.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub stream: super::bench_frontend::Stream,
 }
 
 /// Medians over the timed passes, ms.
@@ -97,19 +90,18 @@ pub struct ForwardBench {
 /// # Errors
 /// No or unreadable frames, bad arguments, no floor the tilt can come from.
 pub fn run(a: &ForwardBenchArgs) -> Result<(), CliError> {
-    if !(1..=10).contains(&a.passes) || a.max_frames < 2 || !(1..=64).contains(&a.threads) {
-        return Err(CliError::usage(
-            "--passes must be 1–10, --max-frames at least 2, --threads 1–64",
-        ));
+    a.stream.check()?;
+    if !(1..=64).contains(&a.threads) {
+        return Err(CliError::usage("--threads must be 1–64"));
     }
     let usage = |e: crate::eval::sequence::EvalError| CliError::usage(e.to_string());
     let failed = |e: crate::eval::sequence::EvalError| CliError::failed(e.to_string());
     let mut ds = Dataset::frames(&a.frames)
         .map_err(|e| CliError::usage(format!("--frames {}: {e}", a.frames.display())))?;
-    ds.images.truncate(a.max_frames);
-    ds.gt_m.truncate(a.max_frames);
+    ds.images.truncate(a.stream.max_frames);
+    ds.gt_m.truncate(a.stream.max_frames);
     if let Some(t) = ds.times_us.as_mut() {
-        t.truncate(a.max_frames);
+        t.truncate(a.stream.max_frames);
     }
     let p = prepare_dataset(ds, a.width_px, a.hfov_deg).map_err(usage)?;
     let s = SequenceSettings {
@@ -151,7 +143,7 @@ pub fn run(a: &ForwardBenchArgs) -> Result<(), CliError> {
     let threads = opencv::core::get_num_threads().unwrap_or(-1);
     let (mut total, mut stages) = (Vec::new(), Vec::<StageTimes>::new());
     let (mut failed_pairs, mut detection_frames) = (0, 0);
-    for pass in 0..a.passes {
+    for pass in 0..a.stream.passes {
         let r = run_frames(&p, &cfg, EvalScale::Floor(1.0), |i| {
             Ok(frames[i].try_clone()?)
         })
@@ -160,7 +152,7 @@ pub fn run(a: &ForwardBenchArgs) -> Result<(), CliError> {
             failed_pairs = r.failed;
             detection_frames = r.stages.iter().filter(|s| s.detected).count();
         }
-        if pass > 0 || a.passes == 1 {
+        if a.stream.timed(pass) {
             total.extend(r.ms);
             stages.extend(r.stages);
         }
@@ -202,7 +194,7 @@ pub fn run(a: &ForwardBenchArgs) -> Result<(), CliError> {
         detection_frame_ms_median: by(true),
         tracked_frame_ms_median: by(false),
     };
-    if a.json {
+    if a.stream.json {
         println!(
             "{}",
             serde_json::to_string_pretty(&r).map_err(|e| CliError::failed(e.to_string()))?

@@ -23,6 +23,13 @@ pub struct FrontendBenchArgs {
     /// TOML configuration (its [frontend]).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub stream: Stream,
+}
+
+/// How a folder of frames is streamed, for both front-end benches.
+#[derive(Args, Debug, Clone)]
+pub struct Stream {
     /// At most this many frames.
     #[arg(long, default_value_t = 1000)]
     pub max_frames: usize,
@@ -32,6 +39,24 @@ pub struct FrontendBenchArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+}
+
+impl Stream {
+    /// # Errors
+    /// Passes outside 1–10, fewer than 2 frames allowed.
+    pub fn check(&self) -> Result<(), CliError> {
+        if !(1..=10).contains(&self.passes) || self.max_frames < 2 {
+            return Err(CliError::usage(
+                "--passes must be 1–10 and --max-frames at least 2",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Whether pass `pass`'s times count (the first is dropped unless it is the only one).
+    pub fn timed(&self, pass: usize) -> bool {
+        pass > 0 || self.passes == 1
+    }
 }
 
 #[derive(Debug, Serialize)]
@@ -82,13 +107,9 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
         None => Config::default(),
     };
     super::apply_overrides(&mut cfg, a.detector, None);
-    if !(1..=10).contains(&a.passes) || a.max_frames < 2 {
-        return Err(CliError::usage(
-            "--passes must be 1–10 and --max-frames at least 2",
-        ));
-    }
+    a.stream.check()?;
     let mut files = images(&a.frames)?;
-    files.truncate(a.max_frames);
+    files.truncate(a.stream.max_frames);
     if files.len() < 2 {
         return Err(CliError::usage(format!(
             "--frames {}: {} jpg/png frames there, a pair needs two",
@@ -117,7 +138,7 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
     }
     opencv::core::set_num_threads(1).map_err(|e| CliError::failed(e.to_string()))?;
     let threads = opencv::core::get_num_threads().unwrap_or(-1);
-    let passes = a.passes.max(1);
+    let passes = a.stream.passes.max(1);
     let (mut total, mut load, mut assoc, mut detect) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut failed, mut residuals) = (0usize, Vec::new());
@@ -155,7 +176,7 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
                 }
             }
             // the first pass warms caches; a chain's first frame has no pair
-            if (pass > 0 || passes == 1) && !first_frame {
+            if a.stream.timed(pass) && !first_frame {
                 let s = fe.last_stages();
                 total.push(ms);
                 load.push(s.load_ms);
@@ -188,7 +209,7 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
         tracked_frame_ms_median: (!trk_ms.is_empty()).then(|| median(trk_ms)),
         pairs,
     };
-    if a.json {
+    if a.stream.json {
         println!(
             "{}",
             serde_json::to_string_pretty(&r).map_err(|e| CliError::failed(e.to_string()))?

@@ -456,11 +456,17 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             "detection_frames": r.stages.iter().filter(|s| s.detected).count(),
         });
         let st = se2.stats;
+        let f = |k: &str| stages[k].as_f64().unwrap_or(f64::NAN);
         eprintln!(
-            "eval: {}: {:.1} ms per frame (median, front end + model: {}); {} steps, {} without a floor step (E instead), {} without a direction covariance",
+            "eval: {}: {:.1} ms per frame (median: load {:.1} of which eq 2.17 {:.1}, KLT/matching {:.1}, detection {:.1} on {} frames, model {:.1}); {} steps, {} without a floor step (E instead), {} without a direction covariance",
             det.as_str(),
             ms,
-            stages,
+            f("load"),
+            f("preprocess"),
+            f("associate"),
+            f("detect"),
+            stages["detection_frames"],
+            f("model"),
             r.stats.steps,
             r.stats.essential_fallback,
             r.stats.no_direction_cov
