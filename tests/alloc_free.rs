@@ -219,3 +219,74 @@ fn bridge_and_vo_tracker_allocate_nothing_per_frame_after_warm_up() {
         "{counted} Rust heap allocations in 30 frames of bridge + per-frame step"
     );
 }
+
+/// The forward tracker (`model = "essential"`: eq 2.17 on colour frames, KLT tracks
+/// replenished on the grid, the floor step by Gauss–Newton with its covariance) allocates
+/// nothing per frame after warm-up either: a camera 45° down flying over a floor, 1 m per frame
+/// at 30 m.
+#[test]
+fn forward_tracker_allocates_nothing_per_frame_after_warm_up() {
+    use vouch::config::{ModelChoice, MountKind};
+    let mut cfg = vouch::config::Config {
+        model: ModelChoice::Essential,
+        ..vouch::config::Config::default()
+    };
+    cfg.camera.width_px = 640;
+    cfg.camera.height_px = 480;
+    cfg.camera.focal_px = Some(554.0);
+    cfg.camera.mount = MountKind::Forward;
+    cfg.camera.mount_pitch_deg = -45.0;
+    let tex = vouch_sim::GroundTexture::procedural(3, 4096, 0.05).unwrap();
+    let mut scene = common::Scene::new(&tex, 640, 480, 554.0);
+    scene.cam.r_cam_to_body = cfg.mount().r_cam_to_body;
+    let intr = cfg.intrinsics(640, 480).unwrap();
+    let mut tracker =
+        vouch::tracker::ForwardTracker::new(&cfg, &intr, nalgebra::Vector2::zeros()).unwrap();
+    let att = Attitude::from_deg(1.0, -3.0, 30.0);
+    let yaw = 30f64.to_radians();
+    let h = 30.0;
+    // colour frames, so eq 2.17 runs as on a real underwater camera
+    let frames: Vec<opencv::core::Mat> = (0..40)
+        .map(|i| {
+            let d = f64::from(i);
+            let gray = scene.render(
+                nalgebra::Vector3::new(d * yaw.cos(), d * yaw.sin(), -h),
+                att,
+            );
+            let mut bgr = opencv::core::Mat::default();
+            opencv::imgproc::cvt_color(&gray, &mut bgr, opencv::imgproc::COLOR_GRAY2BGR, 0)
+                .unwrap();
+            bgr
+        })
+        .collect();
+    let (mut counted, mut steps) = (0, 0);
+    for (i, img) in frames.iter().enumerate() {
+        let before = allocs();
+        let out = tracker
+            .process(
+                i as u64 * 100_000,
+                img,
+                FrameInput {
+                    attitude: att,
+                    depth_m: h,
+                },
+            )
+            .unwrap();
+        let after = allocs();
+        if let Some(o) = out {
+            assert_eq!(o.status, vouch::core::StepStatus::Updated, "frame {i}");
+            steps += 1;
+        }
+        if i >= 10 {
+            if after > before {
+                eprintln!("frame {i}: {} allocations", after - before);
+            }
+            counted += after - before;
+        }
+    }
+    assert_eq!(steps, 39);
+    assert_eq!(
+        counted, 0,
+        "{counted} Rust heap allocations in 30 frames of the forward tracker"
+    );
+}

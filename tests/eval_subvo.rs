@@ -189,9 +189,16 @@ fn floor_homography_gives_the_metric_step() {
         let r_cam_to_ned = Mount::downward().r_cam_to_ned(&att);
         let n_cam = r_cam_to_ned.transpose() * nalgebra::Vector3::new(0.0, 0.0, 1.0);
         // the perpendicular distance from the camera to the floor is the height
-        let (s, _) = vouch::frontend::solvers::plane_scale(src, dst, &k, &n_cam, height_m)
-            .expect("opencv")
-            .expect("a floor solution");
+        let (s, _) = vouch::frontend::solvers::plane_scale(
+            &mut Default::default(),
+            src,
+            dst,
+            &k,
+            &n_cam,
+            height_m,
+        )
+        .expect("opencv")
+        .expect("a floor solution");
         assert!(
             (s - step_m).abs() / step_m < 0.03,
             "pitch {pitch_deg}°: step {s:.4} m, true {step_m} m"

@@ -210,6 +210,7 @@ fn over_a_floor_the_homography_beats_the_essential_matrix() {
         });
         let n_cam = r_nc.transpose() * Vector3::z();
         let f = vouch::frontend::solvers::plane_step(
+            &mut Default::default(),
             &src,
             &dst,
             &k,

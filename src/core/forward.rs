@@ -324,18 +324,15 @@ struct PlaneFit<'a> {
 }
 
 impl PlaneFit<'_> {
-    /// Residuals at `base` into `res` and their Jacobian (central differences).
-    fn jacobian(
-        &self,
-        base: &FloorSolution,
-        res: &mut Vec<f64>,
-        scratch: &mut (Vec<f64>, Vec<f64>),
-    ) -> DMatrix<f64> {
-        transfer_px(self.s, self.d, &self.km, &self.kinv, base, res);
-        let mut j = DMatrix::<f64>::zeros(res.len(), self.np);
+    /// Residuals at `base` into `b.res` and their Jacobian (central differences) into `b.j`,
+    /// column-major (column c at `c·n..(c+1)·n`, n = the residual count).
+    fn jacobian(&self, base: &FloorSolution, b: &mut FloorFitBuffers) {
+        transfer_px(self.s, self.d, &self.km, &self.kinv, base, &mut b.res);
+        let n = b.res.len();
+        b.j.clear();
         for c in 0..self.np {
             let mut th = SVector::<f64, 8>::zeros();
-            for (sign, out) in [(1.0, &mut scratch.0), (-1.0, &mut scratch.1)] {
+            for (sign, out) in [(1.0, &mut b.s0), (-1.0, &mut b.s1)] {
                 th[c] = sign * EPS;
                 transfer_px(
                     self.s,
@@ -346,20 +343,61 @@ impl PlaneFit<'_> {
                     out,
                 );
             }
-            for i in 0..res.len() {
-                j[(i, c)] = (scratch.0[i] - scratch.1[i]) / (2.0 * EPS);
-            }
+            b.j.extend(
+                b.s0.iter()
+                    .zip(&b.s1)
+                    .take(n)
+                    .map(|(p, q)| (p - q) / (2.0 * EPS)),
+            );
         }
-        j
     }
+}
+
+/// Reused buffers of [`refine_floor_step`]: the residuals, two perturbed copies of them and
+/// the Jacobian, grown to the largest pair so far (no allocation per frame after that).
+#[derive(Clone, Debug, Default)]
+pub struct FloorFitBuffers {
+    res: Vec<f64>,
+    s0: Vec<f64>,
+    s1: Vec<f64>,
+    j: Vec<f64>,
+}
+
+/// Jᵀ·v over the first `np` columns of the column-major Jacobian `j` (n rows), padded to 8.
+fn jt_times(j: &[f64], np: usize, v: &[f64]) -> SVector<f64, 8> {
+    let n = v.len();
+    let mut out = SVector::<f64, 8>::zeros();
+    for (c, col) in j.chunks_exact(n).take(np).enumerate() {
+        out[c] = col.iter().zip(v).map(|(a, b)| a * b).sum();
+    }
+    out
+}
+
+/// (JᵀJ)⁻¹ for the first `np` columns, as the top-left block of an 8×8 matrix whose other
+/// diagonal entries are 1 (so the padding never makes it singular and stays out of every
+/// product with a padded vector); `None` if JᵀJ is singular.
+fn normal_inverse(j: &[f64], np: usize, n: usize) -> Option<SMatrix<f64, 8, 8>> {
+    let mut jtj = SMatrix::<f64, 8, 8>::identity();
+    for a in 0..np {
+        let ca = &j[a * n..(a + 1) * n];
+        for b in 0..=a {
+            let cb = &j[b * n..(b + 1) * n];
+            let v: f64 = ca.iter().zip(cb).map(|(x, y)| x * y).sum();
+            jtj[(a, b)] = v;
+            jtj[(b, a)] = v;
+        }
+    }
+    jtj.try_inverse()
 }
 
 /// The floor step from the floor homography's inliers and an initial solution `init`: with
 /// `normal_known`, the normal of `init` is kept and the rotation and τ are refined by
 /// Gauss–Newton (6 parameters); otherwise `init` is taken as it is (8 parameters in the
 /// covariance). The perpendicular distance to the floor is `height_m`. `None` when the
-/// problem is degenerate (K singular, a singular normal matrix during the iterations).
+/// problem is degenerate (K singular, a singular normal matrix during the iterations). The
+/// buffers `b` are reused between calls.
 pub fn refine_floor_step(
+    b: &mut FloorFitBuffers,
     src: &[ImagePoint],
     dst: &[ImagePoint],
     k: &Matrix3<f64>,
@@ -379,30 +417,25 @@ pub fn refine_floor_step(
         kinv,
         np: if normal_known { 6 } else { 8 },
     };
-    let mut res = Vec::with_capacity(2 * m);
-    let mut scratch = (Vec::with_capacity(2 * m), Vec::with_capacity(2 * m));
+    let np = fit.np;
+    let n = 2 * m;
     let mut sol = init;
     if normal_known {
         // Gauss–Newton on (ω, τ) with the normal fixed
         for _ in 0..10 {
-            let j = fit.jacobian(&sol, &mut res, &mut scratch);
-            let rv = DVector::from_column_slice(&res);
-            let step = (j.transpose() * &j)
-                .try_inverse()
-                .map(|inv| -(inv * (j.transpose() * rv)))?;
-            let mut th = SVector::<f64, 8>::zeros();
-            th.fixed_view_mut::<6, 1>(0, 0)
-                .copy_from(&step.fixed_view::<6, 1>(0, 0));
-            sol = sol.perturbed(&th);
+            fit.jacobian(&sol, b);
+            let inv = normal_inverse(&b.j, np, n)?;
+            // the padded entries of Jᵀr are 0, so are the step's
+            let step = -(inv * jt_times(&b.j, np, &b.res));
+            sol = sol.perturbed(&step);
             if step.norm() < 1e-10 {
                 break;
             }
         }
     }
     // covariance from the inliers' transfer residuals at the solution
-    let np = fit.np;
-    let j = fit.jacobian(&sol, &mut res, &mut scratch);
-    let sigma2 = res.iter().map(|v| v * v).sum::<f64>() / ((2 * m) as f64 - np as f64).max(1.0);
+    fit.jacobian(&sol, b);
+    let sigma2 = b.res.iter().map(|v| v * v).sum::<f64>() / (n as f64 - np as f64).max(1.0);
     let base_r = sol.r_cam0_to_cam1.transpose();
     // ∂y/∂θ over all 8 (the normal's columns for its sensitivity when it is known)
     let mut jy = SMatrix::<f64, 6, 8>::zeros();
@@ -414,32 +447,31 @@ pub fn refine_floor_step(
         let q = sol.perturbed(&th).output(height_m, &base_r);
         jy.set_column(c, &((p - q) / (2.0 * EPS)));
     }
-    let jys = jy.columns(0, np).into_owned();
+    // the solved parameters' columns (the others zero: the padded inverse's block is theirs)
+    let mut jys = jy;
+    for c in np..8 {
+        jys.column_mut(c).fill(0.0);
+    }
     let mut cov = None;
     let mut calib_sens = SMatrix::<f64, 6, 3>::zeros();
     let mut normal_sens = SMatrix::<f64, 6, 2>::zeros();
-    if let Some(inv) = (j.transpose() * &j).try_inverse() {
-        cov = Some(
-            (&jys * (&inv * sigma2) * jys.transpose())
-                .fixed_view::<6, 6>(0, 0)
-                .into_owned(),
-        );
+    if let Some(inv) = normal_inverse(&b.j, np, n) {
+        cov = Some(jys * (inv * sigma2) * jys.transpose());
         // the solution follows a change of p: ∂θ/∂p = −(JᵀJ)⁻¹Jᵀ∂r/∂p
         let mut follow =
-            |kp: &Matrix3<f64>, kn: &Matrix3<f64>, a: &FloorSolution, b: &FloorSolution| {
+            |kp: &Matrix3<f64>, kn: &Matrix3<f64>, a: &FloorSolution, c: &FloorSolution| {
                 let (Some(ip), Some(inn)) = (kp.try_inverse(), kn.try_inverse()) else {
                     return SVector::<f64, 6>::zeros();
                 };
-                transfer_px(src, dst, kp, &ip, a, &mut scratch.0);
-                transfer_px(src, dst, kn, &inn, b, &mut scratch.1);
-                let rp = DVector::from_iterator(
-                    2 * m,
-                    (0..2 * m).map(|i| (scratch.0[i] - scratch.1[i]) / (2.0 * EPS)),
-                );
-                let dth = -(&inv * (j.transpose() * rp));
-                (&jys * dth).fixed_view::<6, 1>(0, 0).into_owned()
+                transfer_px(src, dst, kp, &ip, a, &mut b.s0);
+                transfer_px(src, dst, kn, &inn, c, &mut b.s1);
+                for (p, q) in b.s0.iter_mut().zip(&b.s1) {
+                    *p = (*p - q) / (2.0 * EPS);
+                }
+                let dth = -(inv * jt_times(&b.j, np, &b.s0));
+                jys * dth
             };
-        for (col, (a, b, rel)) in [(0, 0, true), (0, 2, false), (1, 2, false)]
+        for (col, (row, entry, rel)) in [(0, 0, true), (0, 2, false), (1, 2, false)]
             .into_iter()
             .enumerate()
         {
@@ -449,7 +481,7 @@ pub fn refine_floor_step(
                     mm[(0, 0)] *= 1.0 + e;
                     mm[(1, 1)] *= 1.0 + e;
                 } else {
-                    mm[(a, b)] += e;
+                    mm[(row, entry)] += e;
                 }
                 mm
             };

@@ -4,7 +4,8 @@
 //! the OpenCV-free model in [`crate::core::forward`].
 
 use crate::core::forward::{
-    nearest_floor, refine_floor_step, EssentialStep, FloorSolution, ImagePoint, PlaneStep,
+    nearest_floor, refine_floor_step, EssentialStep, FloorFitBuffers, FloorSolution, ImagePoint,
+    PlaneStep,
 };
 use nalgebra::{Matrix3, Vector3};
 use opencv::core::{self as cvcore, Mat, Point2f, Vector};
@@ -160,13 +161,43 @@ pub fn floor_homography(
     dst: &Vector<Point2f>,
     k: &Matrix3<f64>,
 ) -> opencv::Result<Option<FloorHomography>> {
+    let mut fh = FloorHomography::empty();
+    Ok(floor_homography_into(src, dst, k, &mut fh)?.then_some(fh))
+}
+
+impl FloorHomography {
+    /// No inliers, no solutions (a buffer for [`floor_homography_into`]).
+    pub fn empty() -> Self {
+        Self {
+            src: Vec::new(),
+            dst: Vec::new(),
+            h: Matrix3::zeros(),
+            solutions: Vec::new(),
+        }
+    }
+}
+
+/// [`floor_homography`] into `fh`'s buffers (reused: no allocation per frame once they have
+/// grown); false when there is none (`fh` then holds no inliers).
+///
+/// # Errors
+/// OpenCV errors.
+pub fn floor_homography_into(
+    src: &Vector<Point2f>,
+    dst: &Vector<Point2f>,
+    k: &Matrix3<f64>,
+    fh: &mut FloorHomography,
+) -> opencv::Result<bool> {
+    fh.src.clear();
+    fh.dst.clear();
+    fh.solutions.clear();
     if src.len() < MIN_POINTS {
-        return Ok(None);
+        return Ok(false);
     }
     let mut mask = Mat::default();
     let h = calib3d::find_homography(src, dst, &mut mask, calib3d::RANSAC, FLOOR_RANSAC_PX)?;
     if h.rows() != 3 || h.cols() != 3 || (cvcore::count_non_zero(&mask)? as usize) < MIN_POINTS {
-        return Ok(None);
+        return Ok(false);
     }
     let km = mat_of(k)?;
     let (mut rs, mut ts, mut ns) = (
@@ -175,28 +206,38 @@ pub fn floor_homography(
         Vector::<Mat>::new(),
     );
     let n = calib3d::decompose_homography_mat(&h, &km, &mut rs, &mut ts, &mut ns)?;
-    let mut solutions = Vec::with_capacity(n.max(0) as usize);
     for i in 0..n.max(0) as usize {
-        solutions.push(FloorSolution {
+        fh.solutions.push(FloorSolution {
             r_cam0_to_cam1: mat3(&rs.get(i)?)?,
             tau: vec3(&ts.get(i)?)?,
             normal_cam0: vec3(&ns.get(i)?)?.normalize(),
         });
     }
-    let (mut s_in, mut d_in) = (Vec::with_capacity(src.len()), Vec::with_capacity(src.len()));
     for i in 0..src.len() {
         if *mask.at::<u8>(i as i32)? != 0 {
             let (p, q) = (src.get(i)?, dst.get(i)?);
-            s_in.push([f64::from(p.x), f64::from(p.y)]);
-            d_in.push([f64::from(q.x), f64::from(q.y)]);
+            fh.src.push([f64::from(p.x), f64::from(p.y)]);
+            fh.dst.push([f64::from(q.x), f64::from(q.y)]);
         }
     }
-    Ok(Some(FloorHomography {
-        h: mat3(&h)?,
-        src: s_in,
-        dst: d_in,
-        solutions,
-    }))
+    fh.h = mat3(&h)?;
+    Ok(true)
+}
+
+/// Reused buffers of [`plane_step`] and [`plane_scale`]: the floor homography's inliers
+/// and the Gauss–Newton's residuals and Jacobian.
+pub struct FloorWork {
+    fh: FloorHomography,
+    fit: FloorFitBuffers,
+}
+
+impl Default for FloorWork {
+    fn default() -> Self {
+        Self {
+            fh: FloorHomography::empty(),
+            fit: FloorFitBuffers::default(),
+        }
+    }
 }
 
 /// The floor's step between two frames.
@@ -208,11 +249,12 @@ pub fn floor_homography(
 /// makes the normal unobservable), from `known_rotation` and τ = 0. Without it, the
 /// decomposition's solution whose normal is nearest `normal_cam0` is taken as it is (normal
 /// within ~25° of the expected one, else `None`). The perpendicular distance to the floor is
-/// `height_m`.
+/// `height_m`. The buffers `w` are reused between calls (no allocation per frame once grown).
 ///
 /// # Errors
 /// OpenCV errors.
 pub fn plane_step(
+    w: &mut FloorWork,
     src: &Vector<Point2f>,
     dst: &Vector<Point2f>,
     k: &Matrix3<f64>,
@@ -223,9 +265,10 @@ pub fn plane_step(
     if !(height_m > 0.0 && height_m.is_finite()) {
         return Ok(None);
     }
-    let Some(fh) = floor_homography(src, dst, k)? else {
+    if !floor_homography_into(src, dst, k, &mut w.fh)? {
         return Ok(None);
-    };
+    }
+    let fh = &w.fh;
     // the floor must be recognisably the floor, on the expected side
     let plausible =
         nearest_floor(&fh.solutions, normal_cam0).filter(|b| b.0 > FLOOR_NORMAL_MIN_COS);
@@ -243,6 +286,7 @@ pub fn plane_step(
         (None, None) => return Ok(None),
     };
     Ok(refine_floor_step(
+        &mut w.fit,
         &fh.src,
         &fh.dst,
         k,
@@ -258,13 +302,14 @@ pub fn plane_step(
 /// # Errors
 /// OpenCV errors.
 pub fn plane_scale(
+    w: &mut FloorWork,
     src: &Vector<Point2f>,
     dst: &Vector<Point2f>,
     k: &Matrix3<f64>,
     normal_cam0: &Vector3<f64>,
     height_m: f64,
 ) -> opencv::Result<Option<(f64, Vector3<f64>)>> {
-    Ok(plane_step(src, dst, k, normal_cam0, height_m, None)?
+    Ok(plane_step(w, src, dst, k, normal_cam0, height_m, None)?
         .map(|p| (p.t_cam1_in_cam0_m.norm(), p.normal_cam0)))
 }
 

@@ -4,7 +4,7 @@
 //! Each frame pair gives a step of the later camera in the earlier camera's frame:
 //! - **floor motion** (default over a floor): the floor's homography between the frames, solved
 //!   for rotation and t/d with the floor normal known (from the autopilot's roll and pitch, or
-//!   the level vehicle's mount), by Gauss–Newton ([`crate::core::forward::refine_floor_step`]).
+//!   the level vehicle's mount), by Gauss–Newton ([`crate::core::forward::refine_floor_step`], in buffers kept between frames).
 //!   Over a flat floor the essential matrix is ambiguous; on rendered oblique frames its
 //!   translation direction was off by more than 10° in 11 of 19 steps (`tests/forward.rs`).
 //! - **essential matrix** (RANSAC/USAC, recoverPose, rotation clipped per eq 2.21): the
@@ -34,7 +34,8 @@ use crate::core::{
     Attitude, Cov2, FrameInput, Intrinsics, Mount, NoEstimate, StepOutput, StepStatus,
 };
 use crate::frontend::solvers::{
-    essential_step, image_points, plane_scale, plane_step, RobustKind, UnderwaterPreprocess,
+    essential_step, image_points, plane_scale, plane_step, FloorWork, RobustKind,
+    UnderwaterPreprocess,
 };
 use crate::frontend::{FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError, StageTimes};
 use nalgebra::{Matrix2, Matrix3, SMatrix, Vector2, Vector3};
@@ -110,6 +111,8 @@ pub struct ForwardTracker {
     given_length_m: Option<f64>,
     spread: StepSpread,
     pts: (Vec<ImagePoint>, Vec<ImagePoint>),
+    /// The floor step's buffers (reused between frames).
+    floor: FloorWork,
     stats: ForwardStats,
 }
 
@@ -186,6 +189,7 @@ impl ForwardTracker {
             given_length_m: None,
             spread: StepSpread::default(),
             pts: (Vec::new(), Vec::new()),
+            floor: FloorWork::default(),
             stats: ForwardStats::default(),
         })
     }
@@ -457,7 +461,15 @@ impl ForwardTracker {
         // the floor step's length with the assumed normal, m
         let mut floor_len: Option<f64> = None;
         if floor_motion {
-            match plane_step(src, dst, &self.k, &n_cam, h, Some(&r_known))? {
+            match plane_step(
+                &mut self.floor,
+                src,
+                dst,
+                &self.k,
+                &n_cam,
+                h,
+                Some(&r_known),
+            )? {
                 Some(p) => {
                     let mut cov = p.cov_m2.unwrap_or_else(|| {
                         self.stats.no_direction_cov += 1;
@@ -526,14 +538,22 @@ impl ForwardTracker {
                     // floor scale"); without parallax (a turn on the spot, a stop) it has no
                     // solution, and the floor step with the assumed normal measures the length
                     // (a few tenths of a mm), not the recent speed
-                    plane_scale(src, dst, &self.k, &n_cam, h)?
+                    plane_scale(&mut self.floor, src, dst, &self.k, &n_cam, h)?
                         .map(|(l, _)| l)
                         .or(floor_len)
                 } else if floor_motion {
                     None // the floor step with the attitude's normal failed
                 } else {
-                    plane_step(src, dst, &self.k, &n_cam, h, Some(&r_known))?
-                        .map(|p| p.t_cam1_in_cam0_m.norm())
+                    plane_step(
+                        &mut self.floor,
+                        src,
+                        dst,
+                        &self.k,
+                        &n_cam,
+                        h,
+                        Some(&r_known),
+                    )?
+                    .map(|p| p.t_cam1_in_cam0_m.norm())
                 };
                 match l {
                     Some(l) => {
