@@ -367,6 +367,9 @@ pub struct FloorFitBuffers {
 fn jt_times(j: &[f64], np: usize, v: &[f64]) -> SVector<f64, 8> {
     let n = v.len();
     let mut out = SVector::<f64, 8>::zeros();
+    if n == 0 {
+        return out;
+    }
     for (c, col) in j.chunks_exact(n).take(np).enumerate() {
         out[c] = col.iter().zip(v).map(|(a, b)| a * b).sum();
     }
@@ -377,11 +380,12 @@ fn jt_times(j: &[f64], np: usize, v: &[f64]) -> SVector<f64, 8> {
 /// diagonal entries are 1 (so the padding never makes it singular and stays out of every
 /// product with a padded vector); `None` if JᵀJ is singular.
 fn normal_inverse(j: &[f64], np: usize, n: usize) -> Option<SMatrix<f64, 8, 8>> {
+    if n == 0 || j.len() < np * n {
+        return None;
+    }
     let mut jtj = SMatrix::<f64, 8, 8>::identity();
-    for a in 0..np {
-        let ca = &j[a * n..(a + 1) * n];
-        for b in 0..=a {
-            let cb = &j[b * n..(b + 1) * n];
+    for (a, ca) in j.chunks_exact(n).take(np).enumerate() {
+        for (b, cb) in j.chunks_exact(n).take(a + 1).enumerate() {
             let v: f64 = ca.iter().zip(cb).map(|(x, y)| x * y).sum();
             jtj[(a, b)] = v;
             jtj[(b, a)] = v;
@@ -715,6 +719,51 @@ impl ForwardUncertainty {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A floor step seen by a camera 45° down, 30 m up: the exact correspondences of a known
+    /// step give it back with reused buffers, the same on a second call, and no correspondences
+    /// are no step (not a panic).
+    #[test]
+    fn the_floor_step_in_reused_buffers() {
+        let k = Matrix3::new(554.0, 0.0, 320.0, 0.0, 554.0, 240.0, 0.0, 0.0, 1.0);
+        let c = std::f64::consts::FRAC_1_SQRT_2;
+        let n = Vector3::new(0.0, c, c);
+        let h_m = 30.0;
+        // camera 1 = camera 0 moved by t (camera 0's axes), no rotation: x₁ ∝ K(I − t·nᵀ/h)K⁻¹x₀
+        let t = Vector3::new(0.3, -0.1, 1.0);
+        let hm = k * (Matrix3::identity() - t * n.transpose() / h_m) * k.try_inverse().unwrap();
+        let (mut src, mut dst) = (Vec::new(), Vec::new());
+        for yy in 0..8 {
+            for xx in 0..10 {
+                let p = Vector3::new(
+                    40.0 + 60.0 * f64::from(xx),
+                    250.0 + 30.0 * f64::from(yy),
+                    1.0,
+                );
+                let q = hm * p;
+                src.push([p.x, p.y]);
+                dst.push([q.x / q.z, q.y / q.z]);
+            }
+        }
+        let init = FloorSolution {
+            r_cam0_to_cam1: Matrix3::identity(),
+            tau: Vector3::zeros(),
+            normal_cam0: n,
+        };
+        let mut b = FloorFitBuffers::default();
+        let first = refine_floor_step(&mut b, &src, &dst, &k, init, true, h_m).expect("a step");
+        assert!(
+            (first.t_cam1_in_cam0_m - t).norm() < 1e-6,
+            "{}",
+            first.t_cam1_in_cam0_m
+        );
+        let again = refine_floor_step(&mut b, &src, &dst, &k, init, true, h_m).expect("a step");
+        assert_eq!(first.t_cam1_in_cam0_m, again.t_cam1_in_cam0_m);
+        for known in [true, false] {
+            let none = refine_floor_step(&mut b, &[], &[], &k, init, known, h_m);
+            assert!(none.is_none_or(|s| s.cov_m2.is_none()), "{none:?}");
+        }
+    }
 
     /// Identical steps have no spread; steps whose translation direction alternates ±a about
     /// a constant one give 2a² (half the mean square of their 2a differences: for white noise
