@@ -128,6 +128,7 @@ fn forward_bench_reports_per_stage_times_on_real_frames() {
         (j["width_px"].as_u64(), j["height_px"].as_u64()),
         (Some(640), Some(360))
     );
+    assert_eq!(j["detect_width_px"], 320);
     let ms = j["ms_median"].as_f64().expect("ms_median");
     let p90 = j["ms_p90"].as_f64().expect("ms_p90");
     assert!(ms > 0.0 && p90 >= ms, "{j}");
@@ -144,6 +145,20 @@ fn forward_bench_reports_per_stage_times_on_real_frames() {
     let j = bench(&["--camera-tilt-deg", "30", "--no-preprocess"]);
     assert_eq!(j["stage_ms_median"]["preprocess"], 0.0, "{j}");
     assert_eq!(j["preprocess"], false);
+    // detection on a few pixels, or a tilt that is no angle below the floor: usage errors
+    for bad in [["--detect-width-px", "5"], ["--camera-tilt-deg", "120"]] {
+        let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+            .args(["bench", "forward", "--frames"])
+            .arg(&dir)
+            .args(bad)
+            .output()
+            .expect("run");
+        assert_eq!(o.status.code(), Some(2), "{bad:?}");
+        assert!(
+            String::from_utf8_lossy(&o.stderr).contains(bad[0]),
+            "{bad:?}"
+        );
+    }
     // an empty folder is a usage error that says what it needs
     let empty = dir.join("empty");
     std::fs::create_dir_all(&empty).expect("dir");

@@ -24,7 +24,8 @@ pub struct ForwardBenchArgs {
     /// Folder of frames (jpg, png, bmp; or its `images/`), in name order: one sequence.
     #[arg(long)]
     pub frames: PathBuf,
-    /// Frames are scaled to this width before processing, px (0: as they are).
+    /// Frames wider than this are scaled down to it before processing, px (0: as they are).
+    /// Every frame is held decoded in memory (a 640×360 colour frame: 0.7 MB).
     #[arg(long, default_value_t = 640)]
     pub width_px: u32,
     /// Corners detected on the frame scaled to this width, px (0: the processing width, as
@@ -71,6 +72,7 @@ pub struct ForwardBench {
     pub frames: usize,
     pub width_px: u32,
     pub height_px: u32,
+    /// The width detection ran at, px.
     pub detect_width_px: u32,
     pub detector: &'static str,
     pub preprocess: bool,
@@ -93,6 +95,18 @@ pub fn run(a: &ForwardBenchArgs) -> Result<(), CliError> {
     a.stream.check()?;
     if !(1..=64).contains(&a.threads) {
         return Err(CliError::usage("--threads must be 1–64"));
+    }
+    if a.detect_width_px != 0 && a.detect_width_px < 32 {
+        return Err(CliError::usage(
+            "--detect-width-px must be 0 (the processing width) or at least 32",
+        ));
+    }
+    if a.camera_tilt_deg
+        .is_some_and(|t| !(0.0..=90.0).contains(&t))
+    {
+        return Err(CliError::usage(
+            "--camera-tilt-deg must be between 0 and 90 (the optical axis below the floor's plane)",
+        ));
     }
     let usage = |e: crate::eval::sequence::EvalError| CliError::usage(e.to_string());
     let failed = |e: crate::eval::sequence::EvalError| CliError::failed(e.to_string());
@@ -171,7 +185,12 @@ pub fn run(a: &ForwardBenchArgs) -> Result<(), CliError> {
         frames: n,
         width_px: p.intrinsics.width_px,
         height_px: p.intrinsics.height_px,
-        detect_width_px: a.detect_width_px,
+        // the width detection runs at (0 and anything wider: the processing width)
+        detect_width_px: if a.detect_width_px == 0 {
+            p.intrinsics.width_px
+        } else {
+            a.detect_width_px.min(p.intrinsics.width_px)
+        },
         detector: a.detector.as_str(),
         preprocess: !a.no_preprocess,
         opencv_threads: threads,
@@ -208,7 +227,7 @@ pub fn run(a: &ForwardBenchArgs) -> Result<(), CliError> {
         r.width_px,
         r.height_px,
         r.detector,
-        if r.detect_width_px == 0 { r.width_px } else { r.detect_width_px.min(r.width_px) },
+        r.detect_width_px,
         r.opencv_threads,
         r.ms_median,
         r.ms_p90,

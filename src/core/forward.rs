@@ -354,13 +354,25 @@ impl PlaneFit<'_> {
 }
 
 /// Reused buffers of [`refine_floor_step`]: the residuals, two perturbed copies of them and
-/// the Jacobian, grown to the largest pair so far (no allocation per frame after that).
+/// the Jacobian (no Rust heap allocation per call while the points fit the capacity).
 #[derive(Clone, Debug, Default)]
 pub struct FloorFitBuffers {
     res: Vec<f64>,
     s0: Vec<f64>,
     s1: Vec<f64>,
     j: Vec<f64>,
+}
+
+impl FloorFitBuffers {
+    /// Buffers for up to `points` correspondences.
+    pub fn with_capacity(points: usize) -> Self {
+        Self {
+            res: Vec::with_capacity(2 * points),
+            s0: Vec::with_capacity(2 * points),
+            s1: Vec::with_capacity(2 * points),
+            j: Vec::with_capacity(16 * points),
+        }
+    }
 }
 
 /// Jᵀ·v over the first `np` columns of the column-major Jacobian `j` (n rows), padded to 8.
@@ -423,6 +435,10 @@ pub fn refine_floor_step(
     };
     let np = fit.np;
     let n = 2 * m;
+    if n < np {
+        // fewer residuals than parameters: no step
+        return None;
+    }
     let mut sol = init;
     if normal_known {
         // Gauss–Newton on (ω, τ) with the normal fixed
@@ -761,7 +777,10 @@ mod tests {
         assert_eq!(first.t_cam1_in_cam0_m, again.t_cam1_in_cam0_m);
         for known in [true, false] {
             let none = refine_floor_step(&mut b, &[], &[], &k, init, known, h_m);
-            assert!(none.is_none_or(|s| s.cov_m2.is_none()), "{none:?}");
+            assert!(none.is_none(), "{none:?}");
+            // two points: four residuals for six or eight parameters
+            let none = refine_floor_step(&mut b, &src[..2], &dst[..2], &k, init, known, h_m);
+            assert!(none.is_none(), "{none:?}");
         }
     }
 

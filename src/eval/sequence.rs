@@ -498,9 +498,15 @@ pub fn run_frames(
         let rep = step.on_frame(t, i as u64, t, &img, &sensors)?;
         if i > 0 {
             out.ms.push(started.elapsed().as_secs_f64() * 1e3);
-            if let Some(f) = step.tracker().and_then(|t| t.forward()) {
-                out.stages.push(f.last_stages());
-            }
+            // a frame the sensors refused never reached the front end: no stages of its own
+            let ran = !matches!(rep.status, FrameStatus::Stale(..));
+            out.stages.push(
+                step.tracker()
+                    .and_then(|t| t.forward())
+                    .filter(|_| ran)
+                    .map(|f| f.last_stages())
+                    .unwrap_or_default(),
+            );
         }
         if matches!(
             rep.status,

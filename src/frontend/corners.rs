@@ -4,10 +4,11 @@
 //! OpenCV's `cornerMinEigenVal` / `cornerHarris`.
 //!
 //! OpenCV 4.6's selection thresholds and dilates the whole score image into new images, then
-//! gathers and sorts pointers: on a 640×360 frame it costs about twice the score image itself
-//! (5.0 ms against 1.75 ms, one thread). Here the local-maximum test reads the score image once
-//! and the buffers are kept between frames; the corners are the same (`tests` below compare the
-//! two on textures where thousands of corners compete).
+//! gathers and sorts pointers and allocates a vector per grid cell: on a 640×360 frame it costs
+//! about twice the score image itself (3.0–3.3 ms in all against 1.1 ms, one thread). Here the
+//! local maxima are read in one byte scan and the buffers are kept between frames (2.1–2.4 ms in
+//! all); the corners are the same (`tests` below compare the two on textures where thousands of
+//! corners compete).
 
 use opencv::core::{self as cvcore, Mat, Point2f, Vector};
 use opencv::imgproc;
@@ -50,11 +51,11 @@ pub struct CornerFinder {
 }
 
 impl CornerFinder {
-    /// The corners of the 8-bit gray image `img` into `pts`, strongest first, and their scores
-    /// into `quality`.
+    /// The corners of the gray image `img` (8-bit or 32-bit float, one channel) into `pts`,
+    /// strongest first, and their scores into `quality`; none for an empty image.
     ///
     /// # Errors
-    /// OpenCV errors (an image that is not 8-bit or 32-bit float, one channel).
+    /// OpenCV errors (another image type).
     pub fn find(
         &mut self,
         img: &Mat,
@@ -64,6 +65,9 @@ impl CornerFinder {
     ) -> opencv::Result<()> {
         pts.clear();
         quality.clear();
+        if img.empty() {
+            return Ok(());
+        }
         if p.harris {
             imgproc::corner_harris(
                 img,
@@ -97,16 +101,15 @@ impl CornerFinder {
         )?;
         // OpenCV: threshold(TOZERO) at (float)(max·quality), then a 3×3 dilation; a corner is a
         // non-zero pixel equal to its dilation (both passes are OpenCV's vectorised kernels)
-        let mut thresholded = std::mem::take(&mut self.thresholded);
         imgproc::threshold(
             &self.score,
-            &mut thresholded,
+            &mut self.thresholded,
             f64::from((max * p.quality) as f32),
             0.0,
             imgproc::THRESH_TOZERO,
         )?;
         imgproc::dilate(
-            &thresholded,
+            &self.thresholded,
             &mut self.dilated,
             &Mat::default(),
             cvcore::Point::new(-1, -1),
@@ -114,7 +117,6 @@ impl CornerFinder {
             cvcore::BORDER_CONSTANT,
             imgproc::morphology_default_border_value()?,
         )?;
-        self.thresholded = thresholded;
         cvcore::compare(
             &self.thresholded,
             &self.dilated,

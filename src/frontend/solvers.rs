@@ -177,8 +177,8 @@ impl FloorHomography {
     }
 }
 
-/// [`floor_homography`] into `fh`'s buffers (reused: no allocation per frame once they have
-/// grown); false when there is none (`fh` then holds no inliers).
+/// [`floor_homography`] into `fh`'s buffers (reused: no Rust heap allocation while the points
+/// fit their capacity); false when there is none (`fh` then holds no inliers).
 ///
 /// # Errors
 /// OpenCV errors.
@@ -233,9 +233,22 @@ pub struct FloorWork {
 
 impl Default for FloorWork {
     fn default() -> Self {
+        Self::with_capacity(0)
+    }
+}
+
+impl FloorWork {
+    /// Buffers for up to `points` correspondences (a tracker's feature count): no Rust heap
+    /// allocation per frame while a pair's points fit.
+    pub fn with_capacity(points: usize) -> Self {
+        let mut fh = FloorHomography::empty();
+        fh.src.reserve(points);
+        fh.dst.reserve(points);
+        // decomposeHomographyMat gives at most 4 solutions
+        fh.solutions.reserve(4);
         Self {
-            fh: FloorHomography::empty(),
-            fit: FloorFitBuffers::default(),
+            fh,
+            fit: FloorFitBuffers::with_capacity(points),
         }
     }
 }
@@ -249,7 +262,8 @@ impl Default for FloorWork {
 /// makes the normal unobservable), from `known_rotation` and τ = 0. Without it, the
 /// decomposition's solution whose normal is nearest `normal_cam0` is taken as it is (normal
 /// within ~25° of the expected one, else `None`). The perpendicular distance to the floor is
-/// `height_m`. The buffers `w` are reused between calls (no allocation per frame once grown).
+/// `height_m`. The buffers `w` are reused between calls (OpenCV's own buffers aside, no heap
+/// allocation while the points fit their capacity).
 ///
 /// # Errors
 /// OpenCV errors.

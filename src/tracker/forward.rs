@@ -189,7 +189,7 @@ impl ForwardTracker {
             given_length_m: None,
             spread: StepSpread::default(),
             pts: (Vec::new(), Vec::new()),
-            floor: FloorWork::default(),
+            floor: FloorWork::with_capacity(cfg.essential.max_features),
             stats: ForwardStats::default(),
         })
     }
