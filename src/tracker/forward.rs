@@ -430,6 +430,27 @@ impl ForwardTracker {
         len_m <= self.max_speed_m_s * dt_s
     }
 
+    /// The floor step with the normal `n_cam` and the rotation `r_known` known, in the
+    /// tracker's buffers.
+    fn floor_step(
+        &mut self,
+        src: &Vector<Point2f>,
+        dst: &Vector<Point2f>,
+        n_cam: &Vector3<f64>,
+        h: f64,
+        r_known: &Matrix3<f64>,
+    ) -> Result<Option<crate::core::forward::PlaneStep>, FrontEndError> {
+        Ok(plane_step(
+            &mut self.floor,
+            src,
+            dst,
+            &self.k,
+            n_cam,
+            h,
+            Some(r_known),
+        )?)
+    }
+
     /// The step in the earlier camera's frame with its covariance, or `None` without one.
     fn cam_step(
         &mut self,
@@ -461,15 +482,7 @@ impl ForwardTracker {
         // the floor step's length with the assumed normal, m
         let mut floor_len: Option<f64> = None;
         if floor_motion {
-            match plane_step(
-                &mut self.floor,
-                src,
-                dst,
-                &self.k,
-                &n_cam,
-                h,
-                Some(&r_known),
-            )? {
+            match self.floor_step(src, dst, &n_cam, h, &r_known)? {
                 Some(p) => {
                     let mut cov = p.cov_m2.unwrap_or_else(|| {
                         self.stats.no_direction_cov += 1;
@@ -544,16 +557,8 @@ impl ForwardTracker {
                 } else if floor_motion {
                     None // the floor step with the attitude's normal failed
                 } else {
-                    plane_step(
-                        &mut self.floor,
-                        src,
-                        dst,
-                        &self.k,
-                        &n_cam,
-                        h,
-                        Some(&r_known),
-                    )?
-                    .map(|p| p.t_cam1_in_cam0_m.norm())
+                    self.floor_step(src, dst, &n_cam, h, &r_known)?
+                        .map(|p| p.t_cam1_in_cam0_m.norm())
                 };
                 match l {
                     Some(l) => {
