@@ -228,6 +228,8 @@ pub fn floor_homography_into(
 /// and the Gauss–Newton's residuals and Jacobian.
 pub struct FloorWork {
     fh: FloorHomography,
+    /// `fh` holds the last measured pair's homography.
+    measured: bool,
     fit: FloorFitBuffers,
 }
 
@@ -248,6 +250,7 @@ impl FloorWork {
         fh.solutions.reserve(4);
         Self {
             fh,
+            measured: false,
             fit: FloorFitBuffers::with_capacity(points),
         }
     }
@@ -279,35 +282,8 @@ pub fn plane_step(
     if !(height_m > 0.0 && height_m.is_finite()) {
         return Ok(None);
     }
-    if !floor_homography_into(src, dst, k, &mut w.fh)? {
-        return Ok(None);
-    }
-    let fh = &w.fh;
-    // the floor must be recognisably the floor, on the expected side
-    let plausible =
-        nearest_floor(&fh.solutions, normal_cam0).filter(|b| b.0 > FLOOR_NORMAL_MIN_COS);
-    let init = match (plausible, known_rotation) {
-        (Some((_, f)), Some(_)) => FloorSolution {
-            normal_cam0: *normal_cam0,
-            ..f
-        },
-        (None, Some(r0)) => FloorSolution {
-            r_cam0_to_cam1: *r0,
-            tau: Vector3::zeros(),
-            normal_cam0: *normal_cam0,
-        },
-        (Some((_, f)), None) => f,
-        (None, None) => return Ok(None),
-    };
-    Ok(refine_floor_step(
-        &mut w.fit,
-        &fh.src,
-        &fh.dst,
-        k,
-        init,
-        known_rotation.is_some(),
-        height_m,
-    ))
+    w.measure(src, dst, k)?;
+    Ok(w.step(k, normal_cam0, height_m, known_rotation))
 }
 
 /// The step length of [`plane_step`] without a known rotation (the pair's own floor normal
@@ -323,8 +299,80 @@ pub fn plane_scale(
     normal_cam0: &Vector3<f64>,
     height_m: f64,
 ) -> opencv::Result<Option<(f64, Vector3<f64>)>> {
-    Ok(plane_step(w, src, dst, k, normal_cam0, height_m, None)?
-        .map(|p| (p.t_cam1_in_cam0_m.norm(), p.normal_cam0)))
+    w.measure(src, dst, k)?;
+    Ok(w.scale(k, normal_cam0, height_m))
+}
+
+impl FloorWork {
+    /// The floor's homography of a pair and its decompositions into the buffers ([`FloorWork::step`]
+    /// and [`FloorWork::scale`] read them, any number of times); false when there is none.
+    ///
+    /// # Errors
+    /// OpenCV errors.
+    pub fn measure(
+        &mut self,
+        src: &Vector<Point2f>,
+        dst: &Vector<Point2f>,
+        k: &Matrix3<f64>,
+    ) -> opencv::Result<bool> {
+        self.measured = floor_homography_into(src, dst, k, &mut self.fh)?;
+        Ok(self.measured)
+    }
+
+    /// No pair measured (a step or scale is then `None`).
+    pub fn forget(&mut self) {
+        self.measured = false;
+    }
+
+    /// [`plane_step`] of the pair last [measured](FloorWork::measure).
+    pub fn step(
+        &mut self,
+        k: &Matrix3<f64>,
+        normal_cam0: &Vector3<f64>,
+        height_m: f64,
+        known_rotation: Option<&Matrix3<f64>>,
+    ) -> Option<PlaneStep> {
+        if !(self.measured && height_m > 0.0 && height_m.is_finite()) {
+            return None;
+        }
+        let fh = &self.fh;
+        // the floor must be recognisably the floor, on the expected side
+        let plausible =
+            nearest_floor(&fh.solutions, normal_cam0).filter(|b| b.0 > FLOOR_NORMAL_MIN_COS);
+        let init = match (plausible, known_rotation) {
+            (Some((_, f)), Some(_)) => FloorSolution {
+                normal_cam0: *normal_cam0,
+                ..f
+            },
+            (None, Some(r0)) => FloorSolution {
+                r_cam0_to_cam1: *r0,
+                tau: Vector3::zeros(),
+                normal_cam0: *normal_cam0,
+            },
+            (Some((_, f)), None) => f,
+            (None, None) => return None,
+        };
+        refine_floor_step(
+            &mut self.fit,
+            &fh.src,
+            &fh.dst,
+            k,
+            init,
+            known_rotation.is_some(),
+            height_m,
+        )
+    }
+
+    /// [`plane_scale`] of the pair last [measured](FloorWork::measure).
+    pub fn scale(
+        &mut self,
+        k: &Matrix3<f64>,
+        normal_cam0: &Vector3<f64>,
+        height_m: f64,
+    ) -> Option<(f64, Vector3<f64>)> {
+        self.step(k, normal_cam0, height_m, None)
+            .map(|p| (p.t_cam1_in_cam0_m.norm(), p.normal_cam0))
+    }
 }
 
 /// Eq 2.17: RGB → LAB, histogram equalisation of L, back to RGB, red channel 0.75·I + 50.

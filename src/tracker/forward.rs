@@ -4,7 +4,8 @@
 //! Each frame pair gives a step of the later camera in the earlier camera's frame:
 //! - **floor motion** (default over a floor): the floor's homography between the frames, solved
 //!   for rotation and t/d with the floor normal known (from the autopilot's roll and pitch, or
-//!   the level vehicle's mount), by Gauss–Newton ([`crate::core::forward::refine_floor_step`], in buffers kept between frames).
+//!   the level vehicle's mount), by Gauss–Newton
+//!   ([`crate::core::forward::refine_floor_step`], in buffers kept between frames).
 //!   Over a flat floor the essential matrix is ambiguous; on rendered oblique frames its
 //!   translation direction was off by more than 10° in 11 of 19 steps (`tests/forward.rs`).
 //! - **essential matrix** (RANSAC/USAC, recoverPose, rotation clipped per eq 2.21): the
@@ -34,8 +35,7 @@ use crate::core::{
     Attitude, Cov2, FrameInput, Intrinsics, Mount, NoEstimate, StepOutput, StepStatus,
 };
 use crate::frontend::solvers::{
-    essential_step, image_points, plane_scale, plane_step, FloorWork, RobustKind,
-    UnderwaterPreprocess,
+    essential_step, image_points, FloorWork, RobustKind, UnderwaterPreprocess,
 };
 use crate::frontend::{FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError, StageTimes};
 use nalgebra::{Matrix2, Matrix3, SMatrix, Vector2, Vector3};
@@ -430,27 +430,6 @@ impl ForwardTracker {
         len_m <= self.max_speed_m_s * dt_s
     }
 
-    /// The floor step with the normal `n_cam` and the rotation `r_known` known, in the
-    /// tracker's buffers.
-    fn floor_step(
-        &mut self,
-        src: &Vector<Point2f>,
-        dst: &Vector<Point2f>,
-        n_cam: &Vector3<f64>,
-        h: f64,
-        r_known: &Matrix3<f64>,
-    ) -> Result<Option<crate::core::forward::PlaneStep>, FrontEndError> {
-        Ok(plane_step(
-            &mut self.floor,
-            src,
-            dst,
-            &self.k,
-            n_cam,
-            h,
-            Some(r_known),
-        )?)
-    }
-
     /// The step in the earlier camera's frame with its covariance, or `None` without one.
     fn cam_step(
         &mut self,
@@ -476,13 +455,19 @@ impl ForwardTracker {
         } else {
             self.mount.r_cam_to_ned(att1).transpose() * r_nc
         };
+        // the floor's homography of the pair, once for the floor step and the floor scale
+        if (floor_motion || self.cfg.scale == StepScale::Floor) && h > 0.0 && h.is_finite() {
+            self.floor.measure(src, dst, &self.k)?;
+        } else {
+            self.floor.forget();
+        }
         let mut raw: Option<CamStep> = None;
         // the floor step measured the whole metric step (its length too)
         let mut own_length = false;
         // the floor step's length with the assumed normal, m
         let mut floor_len: Option<f64> = None;
         if floor_motion {
-            match self.floor_step(src, dst, &n_cam, h, &r_known)? {
+            match self.floor.step(&self.k, &n_cam, h, Some(&r_known)) {
                 Some(p) => {
                     let mut cov = p.cov_m2.unwrap_or_else(|| {
                         self.stats.no_direction_cov += 1;
@@ -551,13 +536,15 @@ impl ForwardTracker {
                     // floor scale"); without parallax (a turn on the spot, a stop) it has no
                     // solution, and the floor step with the assumed normal measures the length
                     // (a few tenths of a mm), not the recent speed
-                    plane_scale(&mut self.floor, src, dst, &self.k, &n_cam, h)?
+                    self.floor
+                        .scale(&self.k, &n_cam, h)
                         .map(|(l, _)| l)
                         .or(floor_len)
                 } else if floor_motion {
                     None // the floor step with the attitude's normal failed
                 } else {
-                    self.floor_step(src, dst, &n_cam, h, &r_known)?
+                    self.floor
+                        .step(&self.k, &n_cam, h, Some(&r_known))
                         .map(|p| p.t_cam1_in_cam0_m.norm())
                 };
                 match l {
