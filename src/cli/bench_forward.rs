@@ -9,8 +9,8 @@ use crate::config::{MotionModel, StepNoise};
 use crate::eval::dataset::Dataset;
 use crate::eval::metrics::{median, percentile, sorted_finite};
 use crate::eval::sequence::{
-    prepare_dataset, run_frames, sequence_config, sequence_normal, tilt_normal, EvalScale,
-    SequenceSettings,
+    prepare_dataset, run_frames, sequence_config, sequence_normal, stage_medians, tilt_normal,
+    EvalScale, SequenceSettings, StageMedians,
 };
 use crate::frontend::solvers::RobustKind;
 use crate::frontend::{DetectorKind, StageTimes};
@@ -50,21 +50,6 @@ pub struct ForwardBenchArgs {
     pub threads: i32,
     #[command(flatten)]
     pub stream: super::bench_frontend::Stream,
-}
-
-/// Medians over the timed passes, ms.
-#[derive(Debug, Serialize)]
-pub struct StageMedians {
-    /// Eq 2.17 (part of `load`).
-    pub preprocess: f64,
-    /// Preprocessing, gray conversion, image checks, the KLT pyramid.
-    pub load: f64,
-    /// KLT forward–backward, the homography RANSAC, the fallbacks.
-    pub associate: f64,
-    /// Replenishing detection (0 on a frame that only tracked).
-    pub detect: f64,
-    /// The step and its covariance (floor homography or essential matrix, the uncertainty).
-    pub model: f64,
 }
 
 #[derive(Debug, Serialize)]
@@ -171,7 +156,6 @@ pub fn run(a: &ForwardBenchArgs) -> Result<(), CliError> {
             stages.extend(r.stages);
         }
     }
-    let stage = |f: fn(&StageTimes) -> f64| median(stages.iter().map(f));
     let by = |detected: bool| {
         let v: Vec<f64> = total
             .iter()
@@ -197,18 +181,7 @@ pub fn run(a: &ForwardBenchArgs) -> Result<(), CliError> {
         ms_median: median(total.iter().copied()),
         ms_p90: percentile(&sorted_finite(total.clone()), 0.9),
         failed: failed_pairs,
-        stage_ms_median: StageMedians {
-            preprocess: stage(|s| s.preprocess_ms),
-            load: stage(|s| s.load_ms),
-            associate: stage(|s| s.associate_ms),
-            detect: stage(|s| s.detect_ms),
-            model: median(
-                total
-                    .iter()
-                    .zip(&stages)
-                    .map(|(t, s)| t - s.load_ms - s.associate_ms - s.detect_ms),
-            ),
-        },
+        stage_ms_median: stage_medians(&total, &stages),
         detection_frames,
         detection_frame_ms_median: by(true),
         tracked_frame_ms_median: by(false),

@@ -8,11 +8,11 @@ use crate::eval::align::{align_2d, rotation_about_first, se2_score};
 use crate::eval::metrics::{error_stats, median, Consistency};
 use crate::eval::record::{to_csv, Epoch};
 use crate::eval::sequence::{
-    fit_json, prepare, run_sequence, self_calibrate, sequence_config, sequence_normal, tilt_normal,
-    EvalError, EvalScale, Prepared, SequenceSettings,
+    fit_json, prepare, run_sequence, self_calibrate, sequence_config, sequence_normal,
+    stage_medians, tilt_normal, EvalError, EvalScale, Prepared, SequenceSettings,
 };
 use crate::frontend::solvers::RobustKind;
-use crate::frontend::{DetectorKind, StageTimes};
+use crate::frontend::DetectorKind;
 use clap::Args;
 use nalgebra::{Matrix2, Vector2, Vector3};
 use serde_json::json;
@@ -446,27 +446,21 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             _ => f64::NAN,
         };
         let ms = median(r.ms.iter().copied());
-        let stage = |f: fn(&StageTimes) -> f64| median(r.stages.iter().map(f));
-        let stages = json!({
-            "preprocess": stage(|s| s.preprocess_ms),
-            "load": stage(|s| s.load_ms),
-            "associate": stage(|s| s.associate_ms),
-            "detect": stage(|s| s.detect_ms),
-            "model": median(r.ms.iter().zip(&r.stages).map(|(t, s)| t - s.load_ms - s.associate_ms - s.detect_ms)),
-            "detection_frames": r.stages.iter().filter(|s| s.detected).count(),
-        });
+        let stages = stage_medians(&r.ms, &r.stages);
+        let detection_frames = r.stages.iter().filter(|s| s.detected).count();
+        let mut stage_json = json!(stages);
+        stage_json["detection_frames"] = json!(detection_frames);
         let st = se2.stats;
-        let f = |k: &str| stages[k].as_f64().unwrap_or(f64::NAN);
         eprintln!(
             "eval: {}: {:.1} ms per frame (median: load {:.1} of which eq 2.17 {:.1}, KLT/matching {:.1}, detection {:.1} on {} frames, model {:.1}); {} steps, {} without a floor step (E instead), {} without a direction covariance",
             det.as_str(),
             ms,
-            f("load"),
-            f("preprocess"),
-            f("associate"),
-            f("detect"),
-            stages["detection_frames"],
-            f("model"),
+            stages.load,
+            stages.preprocess,
+            stages.associate,
+            stages.detect,
+            detection_frames,
+            stages.model,
             r.stats.steps,
             r.stats.essential_fallback,
             r.stats.no_direction_cov
@@ -541,7 +535,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             "detector": det.as_str(), "frames": p.ds.images.len(), "failed_pairs": r.failed,
             "rmse_m": st.rmse_m, "mean_m": st.mean_m, "std_m": st.std_m, "ate_se2_m": st.rmse_m,
             "ate_sim2_m": ate_sim2, "sim2_scale": sim2_scale,
-            "ms_per_frame": ms, "stage_ms_median": stages, "mirrored_axes": se2.mirrored,
+            "ms_per_frame": ms, "stage_ms_median": stage_json, "mirrored_axes": se2.mirrored,
             "coverage_k2": cons.coverage(2), "nees_mean": cons.nees_mean(),
             "coverage_epochs": cons.nees_count(), "path_m": path_m, "final_error_m": final_err,
             "final_error_pct_of_path": 100.0 * final_err / path_m, "final_sigma_m": final_sigma,

@@ -5,6 +5,7 @@
 //! from the sequence's floor homographies, and the height given (`floor:H`) or not needed.
 
 use super::dataset::{Dataset, DatasetError, GtFormat};
+use super::metrics::median;
 use crate::config::{Config, MotionModel, RotationSource, StepNoise, StepScale};
 use crate::core::forward::{consensus_normal, floor_normal_candidates};
 use crate::core::selfcal::{estimate_focal, FocalFit, PairPx};
@@ -441,6 +442,38 @@ pub struct SequenceRun {
     /// The front end's part of each of them, by stage.
     pub stages: Vec<StageTimes>,
     pub stats: ForwardStats,
+}
+
+/// Where the per-frame step's time went: medians over frames, ms.
+#[derive(Debug, serde::Serialize)]
+pub struct StageMedians {
+    /// Eq 2.17 (part of `load`).
+    pub preprocess: f64,
+    /// Preprocessing, gray conversion, image checks, the KLT pyramid.
+    pub load: f64,
+    /// KLT forward–backward, the homography RANSAC, the fallbacks.
+    pub associate: f64,
+    /// Replenishing detection (0 on a frame that only tracked).
+    pub detect: f64,
+    /// The step and its covariance (floor homography or essential matrix, the uncertainty).
+    pub model: f64,
+}
+
+/// The stage medians of frames whose whole step took `ms` and whose front end's stages were
+/// `stages` (one each); the model is what the front end's stages leave of the step.
+pub fn stage_medians(ms: &[f64], stages: &[StageTimes]) -> StageMedians {
+    let stage = |f: fn(&StageTimes) -> f64| median(stages.iter().map(f));
+    StageMedians {
+        preprocess: stage(|s| s.preprocess_ms),
+        load: stage(|s| s.load_ms),
+        associate: stage(|s| s.associate_ms),
+        detect: stage(|s| s.detect_ms),
+        model: median(
+            ms.iter()
+                .zip(stages)
+                .map(|(t, s)| t - s.load_ms - s.associate_ms - s.detect_ms),
+        ),
+    }
 }
 
 /// Runs every frame of `p` through the per-frame step with configuration `cfg` (from
