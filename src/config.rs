@@ -255,14 +255,18 @@ pub enum MotionModel {
     Essential,
 }
 
-/// The per-step noise of the essential-matrix step's covariance.
+/// The per-step noise of the forward pipeline's step covariance.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum StepNoise {
-    /// The inliers' Sampson residuals through the pose solution (default).
-    #[default]
+    /// The solver's residuals alone (E: the inliers' Sampson residuals through the pose
+    /// solution; floor: the transfer residuals through the Gauss–Newton).
     Residuals,
-    /// At least the Type A spread of consecutive steps' parameters along the sequence (causal).
+    /// The residuals' covariance raised, parameter by parameter, to at least the Type A spread
+    /// of consecutive steps' parameters along the sequence (causal, robust: the median
+    /// difference), default: on real frames the residuals miss most of the per-step noise
+    /// (docs/underwater.md).
+    #[default]
     Sequence,
 }
 
@@ -326,7 +330,7 @@ impl Default for EssentialConfig {
             scale: StepScale::Floor,
             rotation: RotationSource::Attitude,
             motion: MotionModel::Auto,
-            step_noise: StepNoise::Residuals,
+            step_noise: StepNoise::Sequence,
             speed_m_s: 0.0,
             u_speed_m_s: 0.0,
             u_level_deg: 1.0,

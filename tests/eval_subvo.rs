@@ -155,6 +155,40 @@ fn subvo_floor_motion_beats_the_essential_matrix() {
     assert!(err.contains("not rigid"), "{err}");
 }
 
+/// The per-step noise of real frames is mostly not in the residuals: on SUBVO part 1 (MEF,
+/// floor motion) each step's translation direction scatters by ≈ 5° where the floor step's
+/// residuals state ≈ 0.3°. The default (`--step-noise sequence`) raises each step's covariance
+/// to the Type A spread of consecutive steps; measured NEES 934 → 41, k2 0.32 → 0.38 (still not
+/// honest: what persists over many steps, docs/underwater.md). The trajectory is the same.
+#[test]
+fn subvo_sequence_spread_states_the_per_step_noise() {
+    let base = [
+        "--detector",
+        "mef",
+        "--motion",
+        "floor",
+        "--width-px",
+        "640",
+    ];
+    let (d, _) = eval_json(&base);
+    let mut res = base.to_vec();
+    res.extend(["--step-noise", "residuals"]);
+    let (r, _) = eval_json(&res);
+    let (d, r) = (&d["results"][0], &r["results"][0]);
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().expect(k);
+    println!(
+        "NEES {:.1} (sequence) vs {:.1} (residuals); k2 {:.3} vs {:.3}",
+        f(d, "nees_mean"),
+        f(r, "nees_mean"),
+        f(d, "coverage_k2"),
+        f(r, "coverage_k2")
+    );
+    assert_eq!(f(d, "ate_sim2_m"), f(r, "ate_sim2_m"));
+    assert!(f(d, "nees_mean") * 10.0 < f(r, "nees_mean"), "{d} {r}");
+    assert!(f(d, "coverage_k2") > f(r, "coverage_k2"), "{d} {r}");
+    assert!(f(d, "final_sigma_m") > f(r, "final_sigma_m"), "{d} {r}");
+}
+
 /// Metric scale from the floor homography and a known camera height, on rendered frames of a
 /// tilted camera over a flat floor: the step length is recovered without ground truth (measured
 /// 0.1 / 0.2 / 0.9 % with SIFT at full resolution; ORB's coarser keypoints gave 0.6–3.3 %).

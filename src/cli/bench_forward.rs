@@ -112,7 +112,7 @@ pub fn run(a: &ForwardBenchArgs) -> Result<(), CliError> {
         scale: EvalScale::Floor(1.0),
         camera_tilt_deg: a.camera_tilt_deg,
         u_focal_rel: 0.15,
-        step_noise: StepNoise::Residuals,
+        step_noise: StepNoise::default(),
         preprocess: !a.no_preprocess,
         unobserved_speed_m_s: 0.3,
     };

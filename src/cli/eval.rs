@@ -117,10 +117,11 @@ pub struct EvalArgs {
     /// the 5-point solver at low inlier ratios, ≈ 1.8 s per 640×360 frame here).
     #[arg(long, value_enum, default_value = "usac")]
     pub estimator: RobustKind,
-    /// Per-step noise of the stated covariance of E's steps: residuals (the inliers' Sampson
-    /// residuals through the pose solution) or sequence (at least the Type A spread of
-    /// consecutive steps' parameters along the sequence, causal, no ground truth).
-    #[arg(long, value_enum, default_value = "residuals")]
+    /// Per-step noise of the stated covariance of each step: sequence (default: the solver's
+    /// residuals raised to at least the Type A spread of consecutive steps' parameters along
+    /// the sequence — the median difference over the last 16, causal, no ground truth) or
+    /// residuals (the solver's residuals alone: E's Sampson, the floor step's transfer).
+    #[arg(long, value_enum, default_value = "sequence")]
     pub step_noise: StepNoise,
     /// Motion of each step: essential (E, recoverPose: the thesis's) or floor (the floor's
     /// homography with a fixed normal — --camera-tilt-deg, or the sequence's —, rotation and
@@ -553,7 +554,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         "results": rows,
         "covariance": "the tracker's: per step from the solver's residuals (E: Sampson, 5 dof; floor: transfer residuals, Gauss-Newton), the focal length as a run-wide systematic source, the integrated heading's error carried into later steps; no scale uncertainty with the ground truth's step length. coverage_k2 / nees_mean: start anchored, first camera heading fitted (rotation about the first point)",
         "step_noise": match a.step_noise {
-            StepNoise::Sequence => "residuals, raised per parameter to the Type A spread of consecutive steps (window 16, causal)",
+            StepNoise::Sequence => "residuals, raised per parameter to the Type A spread of consecutive steps (median difference over the last 16, causal)",
             StepNoise::Residuals => "residuals",
         },
     });

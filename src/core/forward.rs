@@ -75,7 +75,7 @@ pub fn clip_euler(r: &Matrix3<f64>, clip_deg: f64) -> (Matrix3<f64>, bool) {
 }
 
 /// An orthonormal basis of the plane perpendicular to the unit vector `t`.
-fn tangent_basis(t: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+pub fn tangent_basis(t: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
     let a = if t.x.abs() < 0.9 {
         Vector3::x()
     } else {
@@ -569,14 +569,28 @@ pub fn consensus_normal(cands: &[Vector3<f64>], tol_deg: f64) -> Option<(Vector3
 }
 
 /// Type A spread of the steps' 5 dof along the sequence (causal): for a vehicle whose motion
-/// changes little from one frame to the next, half the mean squared difference of consecutive
-/// steps' parameters (rotation vector; translation direction in the current step's tangent
-/// basis) estimates each parameter's per-step noise, whatever its cause (calibration, rolling
-/// shutter, bad matches) — and counts true changes of the motion too (conservative).
-#[derive(Clone, Debug, Default)]
+/// changes little from one frame to the next, the consecutive steps' parameters (rotation
+/// vector; translation direction in the current step's tangent basis) differ by √2 × each
+/// parameter's per-step noise, whatever its cause (calibration, rolling shutter, bad matches).
+/// The spread is taken robustly, from the median |difference| over the window (σ = median /
+/// 0.6745 for normal noise): a true change of the motion (a turn starting or ending, a stop) is
+/// one or two large differences among the window's, which a mean of squares would count as noise
+/// for the whole window (measured in the murky pool, SITL: k2 0.986 with the mean of squares,
+/// 0.969 with the median; docs/underwater.md).
+#[derive(Clone, Debug)]
 pub struct StepSpread {
     prev: Option<(Vector3<f64>, Vector3<f64>)>,
     diffs: std::collections::VecDeque<SVector<f64, 5>>,
+}
+
+impl Default for StepSpread {
+    /// An empty sequence, its window allocated up front (none per frame afterwards).
+    fn default() -> Self {
+        Self {
+            prev: None,
+            diffs: std::collections::VecDeque::with_capacity(Self::WINDOW),
+        }
+    }
 }
 
 impl StepSpread {
@@ -588,6 +602,18 @@ impl StepSpread {
     /// Adds a step; returns the per-parameter variances once `MIN` differences are seen.
     pub fn update(&mut self, st: &EssentialStep) -> Option<SVector<f64, 5>> {
         let (r, t) = st.epipolar();
+        self.update_epipolar(&r, &t)
+    }
+
+    /// [`Self::update`] for a step in OpenCV's convention: `r` = r_cam0_to_cam1, `t` the unit
+    /// t_cam0_to_cam1 (what the floor step gives, converted, so that a sequence mixing floor
+    /// steps and the essential matrix's fallback steps is differenced in one convention).
+    pub fn update_epipolar(
+        &mut self,
+        r: &Matrix3<f64>,
+        t: &Vector3<f64>,
+    ) -> Option<SVector<f64, 5>> {
+        let (r, t) = (*r, *t);
         let w = Rotation3::from_matrix_unchecked(r).scaled_axis();
         if let Some((pw, pt)) = self.prev {
             let (b1, b2) = tangent_basis(&t);
@@ -608,14 +634,24 @@ impl StepSpread {
         if self.diffs.len() < Self::MIN {
             return None;
         }
-        let n = self.diffs.len() as f64;
-        Some(
-            self.diffs
-                .iter()
-                .map(|d| d.component_mul(d))
-                .sum::<SVector<f64, 5>>()
-                / (2.0 * n),
-        )
+        let m = self.diffs.len();
+        let mut abs = [0.0f64; Self::WINDOW];
+        let mut out = SVector::<f64, 5>::zeros();
+        for (i, o) in out.iter_mut().enumerate() {
+            for (a, d) in abs.iter_mut().zip(&self.diffs) {
+                *a = d[i].abs();
+            }
+            let v = &mut abs[..m];
+            v.sort_unstable_by(f64::total_cmp);
+            let med = if m % 2 == 1 {
+                v[m / 2]
+            } else {
+                0.5 * (v[m / 2 - 1] + v[m / 2])
+            };
+            // a difference of two steps has twice a step's variance
+            *o = (med / MEDIAN_ABS_PER_SIGMA).powi(2) / 2.0;
+        }
+        Some(out)
     }
 
     /// Forgets the sequence (a new chain of frames).
@@ -624,6 +660,9 @@ impl StepSpread {
         self.diffs.clear();
     }
 }
+
+/// The median of |x| for x ~ N(0, σ²), in σ.
+const MEDIAN_ABS_PER_SIGMA: f64 = 0.674_489_750_196_081_7;
 
 /// A step covariance raised, parameter by parameter, to at least the sequence's spread.
 pub fn with_spread(c: &StepCov, spread: &SVector<f64, 5>) -> StepCov {
@@ -785,9 +824,8 @@ mod tests {
     }
 
     /// Identical steps have no spread; steps whose translation direction alternates ±a about
-    /// a constant one give 2a² (half the mean square of their 2a differences: for white noise
-    /// of variance σ² the estimate is σ², an alternating jitter is its worst case), and the
-    /// rotation's stays zero.
+    /// a constant one give (2a / 0.6745)² / 2 (every difference is 2a: the median |difference|
+    /// read as that of normal noise), and the rotation's stays zero.
     #[test]
     fn step_spread_measures_the_jitter_of_consecutive_steps() {
         let mut sp = StepSpread::default();
@@ -814,8 +852,62 @@ mod tests {
         }
         let v = last.expect("spread");
         let tangent = v[3] + v[4];
-        assert!((tangent / (a * a) - 2.0).abs() < 0.05, "spread {v:?}");
+        let expected = (2.0 * a / MEDIAN_ABS_PER_SIGMA).powi(2) / 2.0;
+        assert!((tangent / expected - 1.0).abs() < 0.05, "spread {v:?}");
         assert!(v[0] + v[1] + v[2] < 1e-15);
+    }
+
+    /// Steps with white noise of σ on the heading's rotation: the spread, averaged over the
+    /// sequence, is σ² (to the estimator's small bias at 16 differences); a turn starting (the
+    /// rotation per step jumping from 0 to 5° and staying there) leaves it near σ² in every
+    /// window, where the mean of squares would read the jump as noise.
+    #[test]
+    fn step_spread_is_the_noise_and_ignores_a_turn_starting() {
+        // a seeded normal generator (an LCG and Box–Muller)
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        let mut uniform = move || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let mut normal = move || {
+            let (u1, u2) = (uniform(), uniform());
+            (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+        };
+        let sigma = 0.002; // rad per step
+        let step = |yaw: f64| EssentialStep {
+            r_cam1_to_cam0: *Rotation3::from_axis_angle(&Vector3::y_axis(), yaw).matrix(),
+            t_cam1_in_cam0_unit: Vector3::z(),
+            inliers: 100,
+            clipped: false,
+        };
+        let mut sp = StepSpread::default();
+        let (mut sum, mut n) = (0.0, 0);
+        for _ in 0..4000 {
+            if let Some(v) = sp.update(&step(sigma * normal())) {
+                sum += v[1];
+                n += 1;
+            }
+        }
+        let mean = sum / f64::from(n);
+        assert!(
+            (mean / (sigma * sigma) - 1.0).abs() < 0.15,
+            "{mean} vs {}",
+            sigma * sigma
+        );
+        // a turn starts: 20 steps at 0, then 5° per step, each with the noise
+        let mut sp = StepSpread::default();
+        let turn = 5f64.to_radians();
+        let mut worst: f64 = 0.0;
+        for i in 0..40 {
+            let yaw = if i < 20 { 0.0 } else { turn } + sigma * normal();
+            if let Some(v) = sp.update(&step(yaw)) {
+                worst = worst.max(v[1]);
+            }
+        }
+        // the jump alone would be a mean of squares of turn²/16/2 per window: 200× σ²
+        assert!(worst < 4.0 * sigma * sigma, "{worst} vs {}", sigma * sigma);
     }
 
     /// Candidates near one normal and scattered others: the one most agree on wins, averaged.

@@ -19,8 +19,9 @@
 //! the vehicle taken as level and its heading integrated from each step's rotation.
 //!
 //! Covariance of each step, first order, every term from the data or a configured value: the
-//! solver's own (floor: Σθ = σ²(JᵀJ)⁻¹ of the transfer residuals; E: the 5-dof Sampson one,
-//! optionally raised to the sequence's Type A spread), the height's u_d, roll and pitch moving
+//! solver's own (floor: Σθ = σ²(JᵀJ)⁻¹ of the transfer residuals; E: the 5-dof Sampson one),
+//! raised by default (`step_noise = "sequence"`) to the sequence's Type A spread of consecutive
+//! steps, the height's u_d, roll and pitch moving
 //! the floor normal, roll/pitch/yaw turning the step (measured heading) or the integrated
 //! heading's own error carried forward, the unobserved-motion σ for a step without a measured
 //! length, and the camera's calibration as systematic sources of the run — all through one
@@ -28,8 +29,8 @@
 
 use crate::config::{Config, EssentialConfig, MotionModel, RotationSource, StepNoise, StepScale};
 use crate::core::forward::{
-    essential_covariance, essential_jacobian, with_spread, EssentialStep, ForwardUncertainty,
-    ImagePoint, StepSpread,
+    essential_covariance, essential_jacobian, tangent_basis, with_spread, EssentialStep,
+    ForwardUncertainty, ImagePoint, StepSpread,
 };
 use crate::core::{
     Attitude, Cov2, FrameInput, Intrinsics, Mount, NoEstimate, StepOutput, StepStatus,
@@ -38,7 +39,7 @@ use crate::frontend::solvers::{
     essential_step, image_points, FloorWork, RobustKind, UnderwaterPreprocess,
 };
 use crate::frontend::{FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError, StageTimes};
-use nalgebra::{Matrix2, Matrix3, SMatrix, Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector2, Vector3};
 use opencv::core::{Mat, Point2f, Vector};
 
 /// What the forward tracker did over a run.
@@ -483,6 +484,9 @@ impl ForwardTracker {
                         Vector2::new(self.var_att[0], self.var_att[1])
                     };
                     cov += ns * Matrix2::from_diagonal(&var_normal) * ns.transpose();
+                    if self.cfg.step_noise == StepNoise::Sequence {
+                        self.raise_to_spread(&mut cov, &p.r_cam1_to_cam0, &p.t_cam1_in_cam0_m);
+                    }
                     raw = Some(CamStep {
                         t_m: p.t_cam1_in_cam0_m,
                         r_cam1_to_cam0: p.r_cam1_to_cam0,
@@ -567,6 +571,44 @@ impl ForwardTracker {
             self.last_speed_m_s = Some(s.t_m.norm() / dt_s);
         }
         Ok(Some(s))
+    }
+
+    /// A floor step's covariance of (t, δφ) raised, parameter by parameter, to at least the
+    /// sequence's Type A spread ([`StepSpread`], which the step joins): the rotation's three
+    /// axes and the translation's two directions across it (the length is the floor's and the
+    /// height's, not a per-step noise of the direction).
+    fn raise_to_spread(
+        &mut self,
+        cov: &mut SMatrix<f64, 6, 6>,
+        r_cam1_to_cam0: &Matrix3<f64>,
+        t_m: &Vector3<f64>,
+    ) {
+        let len = t_m.norm();
+        if !(len > 1e-12 && len.is_finite()) {
+            return;
+        }
+        // the spread is kept in OpenCV's convention, the essential steps'
+        let r = r_cam1_to_cam0.transpose();
+        let t_epi = -(r * t_m / len);
+        let Some(v) = self.spread.update_epipolar(&r, &t_epi) else {
+            return;
+        };
+        let (b1, b2) = tangent_basis(&t_epi);
+        let mut dirs = [SVector::<f64, 6>::zeros(); 5];
+        for (i, d) in dirs.iter_mut().take(3).enumerate() {
+            d[3 + i] = 1.0;
+        }
+        // t_epi moved along b moves the later camera's centre along −Rᵀ·b, × the length
+        for (d, b) in dirs.iter_mut().skip(3).zip([b1, b2]) {
+            d.fixed_rows_mut::<3>(0)
+                .copy_from(&(-(r.transpose() * b) * len));
+        }
+        for (d, var) in dirs.iter().zip(v.iter()) {
+            // the stated variance of the parameter that moves the step by d per unit
+            let n2 = d.norm_squared();
+            let stated = (d.transpose() * *cov * d)[0] / (n2 * n2);
+            *cov += d * d.transpose() * (var - stated).max(0.0);
+        }
     }
 
     /// The essential step's unit direction and rotation with their covariance.
