@@ -158,8 +158,9 @@ fn subvo_floor_motion_beats_the_essential_matrix() {
 /// The per-step noise of real frames is mostly not in the residuals: on SUBVO part 1 (MEF,
 /// floor motion) each step's translation direction scatters by ≈ 5° where the floor step's
 /// residuals state ≈ 0.3°. The default (`--step-noise sequence`) raises each step's covariance
-/// to the Type A spread of consecutive steps; measured NEES 934 → 41, k2 0.32 → 0.38 (still not
-/// honest: what persists over many steps, docs/underwater.md). The trajectory is the same.
+/// to the Type A spread of consecutive steps; measured NEES 447 → 32, k2 0.335 → 0.381 (both with
+/// the floor step's cluster-robust covariance; still not honest: what persists over many steps,
+/// docs/underwater.md). The trajectory is the same.
 #[test]
 fn subvo_sequence_spread_states_the_per_step_noise() {
     let base = [

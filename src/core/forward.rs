@@ -293,8 +293,9 @@ pub struct PlaneStep {
     pub inliers: usize,
     /// Covariance of (t_cam1_in_cam0_m, δφ) — the step and a left rotation perturbation of
     /// `r_cam1_to_cam0`, camera 0's axes — from the inliers' transfer residuals
-    /// (Σθ = σ²(JᵀJ)⁻¹ over the solved parameters), without the height's uncertainty; `None`
-    /// if singular.
+    /// (Σθ = σ²(JᵀJ)⁻¹ over the solved parameters, raised to cover the cluster-robust
+    /// covariance over 4×4 regions of the image), without the height's uncertainty; `None` if
+    /// singular.
     pub cov_m2: Option<SMatrix<f64, 6, 6>>,
     /// Residual standard deviation, px.
     pub sigma_px: f64,
@@ -476,7 +477,19 @@ pub fn refine_floor_step(
     let mut calib_sens = SMatrix::<f64, 6, 3>::zeros();
     let mut normal_sens = SMatrix::<f64, 6, 2>::zeros();
     if let Some(inv) = normal_inverse(&b.j, np, n) {
-        cov = Some(jys * (inv * sigma2) * jys.transpose());
+        // the pooled residuals' σ²(JᵀJ)⁻¹, raised to cover the cluster-robust one: the smallest
+        // upward change that contains both (the positive part of their difference added)
+        let mut theta = inv * sigma2;
+        if let Some(v) = cluster_robust(src, &b.j, &b.res, np, &inv) {
+            let e = nalgebra::SymmetricEigen::new(v - theta);
+            for (i, l) in e.eigenvalues.iter().enumerate() {
+                if *l > 0.0 {
+                    let c = e.eigenvectors.column(i);
+                    theta += c * c.transpose() * *l;
+                }
+            }
+        }
+        cov = Some(jys * theta * jys.transpose());
         // the solution follows a change of p: ∂θ/∂p = −(JᵀJ)⁻¹Jᵀ∂r/∂p
         let mut follow =
             |kp: &Matrix3<f64>, kn: &Matrix3<f64>, a: &FloorSolution, c: &FloorSolution| {
@@ -530,6 +543,66 @@ pub fn refine_floor_step(
         calib_sens,
         normal_sens,
     })
+}
+
+/// The cluster-robust (sandwich) covariance of the floor step's parameters, the points grouped
+/// by a 4×4 grid over their bounding box in the earlier image: (JᵀJ)⁻¹·(G/(G−1)·Σ_g s_g·s_gᵀ)·
+/// (JᵀJ)⁻¹ with s_g = J_gᵀ·r_g over the residuals of group g. Residuals that share an error
+/// within a region of the image (a floor that is not flat there, a wall, the lens) count once
+/// per region, not once per point. `None` with fewer than 2 groups.
+fn cluster_robust(
+    src: &[ImagePoint],
+    j: &[f64],
+    res: &[f64],
+    np: usize,
+    inv: &SMatrix<f64, 8, 8>,
+) -> Option<SMatrix<f64, 8, 8>> {
+    const G: usize = 4;
+    let n = res.len();
+    let m = n / 2;
+    if m == 0 || j.len() < np * n {
+        return None;
+    }
+    let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for p in &src[..m] {
+        x0 = x0.min(p[0]);
+        y0 = y0.min(p[1]);
+        x1 = x1.max(p[0]);
+        y1 = y1.max(p[1]);
+    }
+    let cell = |v: f64, lo: f64, hi: f64| {
+        if hi > lo {
+            (((v - lo) / (hi - lo) * G as f64) as usize).min(G - 1)
+        } else {
+            0
+        }
+    };
+    let mut sg = [SVector::<f64, 8>::zeros(); G * G];
+    let mut used = [false; G * G];
+    for (i, p) in src[..m].iter().enumerate() {
+        let g = cell(p[1], y0, y1) * G + cell(p[0], x0, x1);
+        used[g] = true;
+        for c in 0..np {
+            let col = &j[c * n..(c + 1) * n];
+            sg[g][c] += col[2 * i] * res[2 * i] + col[2 * i + 1] * res[2 * i + 1];
+        }
+    }
+    let groups = used.iter().filter(|u| **u).count();
+    if groups < 2 {
+        return None;
+    }
+    let mut meat = SMatrix::<f64, 8, 8>::zeros();
+    for s in &sg {
+        meat += s * s.transpose();
+    }
+    meat *= groups as f64 / (groups as f64 - 1.0);
+    let mut v = inv * meat * inv;
+    // the padding stays out of it
+    for c in np..8 {
+        v.row_mut(c).fill(0.0);
+        v.column_mut(c).fill(0.0);
+    }
+    Some(v)
 }
 
 /// The decomposition's solution whose normal is nearest `expected` (unit, camera 0), with the
@@ -787,19 +860,7 @@ mod tests {
         // camera 1 = camera 0 moved by t (camera 0's axes), no rotation: x₁ ∝ K(I − t·nᵀ/h)K⁻¹x₀
         let t = Vector3::new(0.3, -0.1, 1.0);
         let hm = k * (Matrix3::identity() - t * n.transpose() / h_m) * k.try_inverse().unwrap();
-        let (mut src, mut dst) = (Vec::new(), Vec::new());
-        for yy in 0..8 {
-            for xx in 0..10 {
-                let p = Vector3::new(
-                    40.0 + 60.0 * f64::from(xx),
-                    250.0 + 30.0 * f64::from(yy),
-                    1.0,
-                );
-                let q = hm * p;
-                src.push([p.x, p.y]);
-                dst.push([q.x / q.z, q.y / q.z]);
-            }
-        }
+        let (src, dst) = floor_grid(&hm, (10, 40.0, 60.0), (8, 250.0, 30.0), |_, _| [0.0; 2]);
         let init = FloorSolution {
             r_cam0_to_cam1: Matrix3::identity(),
             tau: Vector3::zeros(),
@@ -820,6 +881,120 @@ mod tests {
             // two points: four residuals for six or eight parameters
             let none = refine_floor_step(&mut b, &src[..2], &dst[..2], &k, init, known, h_m);
             assert!(none.is_none(), "{none:?}");
+        }
+    }
+
+    /// Correspondences of a grid of image points (columns: count, first x, spacing; rows: the
+    /// same in y) through the homography `hm`, each later point moved by `err(x, y)`, px.
+    fn floor_grid(
+        hm: &Matrix3<f64>,
+        cols: (u32, f64, f64),
+        rows: (u32, f64, f64),
+        mut err: impl FnMut(f64, f64) -> [f64; 2],
+    ) -> (Vec<ImagePoint>, Vec<ImagePoint>) {
+        let (mut src, mut dst) = (Vec::new(), Vec::new());
+        for yy in 0..rows.0 {
+            for xx in 0..cols.0 {
+                let (x, y) = (
+                    cols.1 + cols.2 * f64::from(xx),
+                    rows.1 + rows.2 * f64::from(yy),
+                );
+                let q = hm * Vector3::new(x, y, 1.0);
+                let e = err(x, y);
+                src.push([x, y]);
+                dst.push([q.x / q.z + e[0], q.y / q.z + e[1]]);
+            }
+        }
+        (src, dst)
+    }
+
+    /// A seeded standard-normal generator for the tests (an LCG and Box–Muller).
+    fn normals(seed: u64) -> impl FnMut() -> f64 {
+        let mut state = seed;
+        let mut uniform = move || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        move || {
+            let (u1, u2) = (uniform(), uniform());
+            (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+        }
+    }
+
+    /// The floor step's stated covariance against the spread of its estimates over 200 seeded
+    /// trials of one step (a camera 45° down, 320 floor points): with independent noise per
+    /// point (0.5 px) it states what the trials show (measured error/stated 0.84–0.91), and
+    /// with an error shared by nearby points (a smooth random field of 0.5 px and ~400 px
+    /// wavelength over the image — a lens, a floor that is not flat — plus 0.1 px per point)
+    /// the cluster-robust part takes the under-statement from 6.7× (the pooled residuals
+    /// alone, measured) to 2.1×: an error correlated over more than the 4×4 regions is still
+    /// under-stated, which this test shows rather than hides.
+    #[test]
+    fn the_floor_step_states_errors_shared_by_regions_of_the_image() {
+        let k = Matrix3::new(554.0, 0.0, 320.0, 0.0, 554.0, 240.0, 0.0, 0.0, 1.0);
+        let c = std::f64::consts::FRAC_1_SQRT_2;
+        let n = Vector3::new(0.0, c, c);
+        let h_m = 2.0;
+        let t = Vector3::new(0.02, -0.01, 0.1);
+        let hm = k * (Matrix3::identity() - t * n.transpose() / h_m) * k.try_inverse().unwrap();
+        let init = FloorSolution {
+            r_cam0_to_cam1: Matrix3::identity(),
+            tau: Vector3::zeros(),
+            normal_cam0: n,
+        };
+        let mut b = FloorFitBuffers::default();
+        for (shared_px, own_px) in [(0.0, 0.5), (0.5, 0.1)] {
+            let mut g = normals(if shared_px > 0.0 { 11 } else { 7 });
+            let (mut err2, mut stated2) = (Vector3::<f64>::zeros(), Vector3::<f64>::zeros());
+            let trials = 200;
+            for _ in 0..trials {
+                // the shared field: two plane waves of ~400 px wavelength, random direction
+                // and phase, per axis
+                let waves: Vec<[f64; 4]> = (0..4)
+                    .map(|_| [g(), g(), g() * 3.0, shared_px * g()])
+                    .collect();
+                let field = |x: f64, y: f64, axis: usize| -> f64 {
+                    waves[2 * axis..2 * axis + 2]
+                        .iter()
+                        .map(|w| {
+                            let (a, bb) = (w[0], w[1]);
+                            let kk = 2.0 * std::f64::consts::PI / 400.0 / a.hypot(bb).max(1e-9);
+                            w[3] * (kk * (a * x + bb * y) + w[2]).sin()
+                        })
+                        .sum::<f64>()
+                };
+                let (src, dst) = floor_grid(&hm, (20, 16.0, 32.0), (16, 248.0, 14.0), |x, y| {
+                    [field(x, y, 0) + own_px * g(), field(x, y, 1) + own_px * g()]
+                });
+                let st = refine_floor_step(&mut b, &src, &dst, &k, init, true, h_m).expect("step");
+                let cov = st.cov_m2.expect("covariance");
+                let e = st.t_cam1_in_cam0_m - t;
+                for i in 0..3 {
+                    err2[i] += e[i] * e[i];
+                    stated2[i] += cov[(i, i)];
+                }
+            }
+            // independent noise: honest; the shared field: under-stated less than 3× (6.7×
+            // without the cluster-robust part)
+            let band = if shared_px > 0.0 {
+                0.6..=3.0
+            } else {
+                0.6..=1.5
+            };
+            for i in 0..3 {
+                let ratio = (err2[i] / stated2[i]).sqrt();
+                println!(
+                    "shared {shared_px} px, own {own_px} px, axis {i}: error/stated {ratio:.2}"
+                );
+                assert!(
+                    band.contains(&ratio),
+                    "axis {i}: RMS error {:.2e} m, stated {:.2e} m (shared {shared_px} px)",
+                    (err2[i] / f64::from(trials)).sqrt(),
+                    (stated2[i] / f64::from(trials)).sqrt()
+                );
+            }
         }
     }
 
@@ -863,18 +1038,7 @@ mod tests {
     /// window, where the mean of squares would read the jump as noise.
     #[test]
     fn step_spread_is_the_noise_and_ignores_a_turn_starting() {
-        // a seeded normal generator (an LCG and Box–Muller)
-        let mut state = 0x2545_f491_4f6c_dd1d_u64;
-        let mut uniform = move || {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-        };
-        let mut normal = move || {
-            let (u1, u2) = (uniform(), uniform());
-            (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-        };
+        let mut normal = normals(0x2545_f491_4f6c_dd1d);
         let sigma = 0.002; // rad per step
         let step = |yaw: f64| EssentialStep {
             r_cam1_to_cam0: *Rotation3::from_axis_angle(&Vector3::y_axis(), yaw).matrix(),

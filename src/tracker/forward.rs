@@ -19,7 +19,8 @@
 //! the vehicle taken as level and its heading integrated from each step's rotation.
 //!
 //! Covariance of each step, first order, every term from the data or a configured value: the
-//! solver's own (floor: Σθ = σ²(JᵀJ)⁻¹ of the transfer residuals; E: the 5-dof Sampson one),
+//! solver's own (floor: Σθ = σ²(JᵀJ)⁻¹ of the transfer residuals, at least the cluster-robust
+//! covariance over regions of the image; E: the 5-dof Sampson one),
 //! raised by default (`step_noise = "sequence"`) to the sequence's Type A spread of consecutive
 //! steps, the height's u_d, roll and pitch moving
 //! the floor normal, roll/pitch/yaw turning the step (measured heading) or the integrated
