@@ -310,7 +310,8 @@ pub struct EssentialConfig {
     pub u_speed_m_s: f64,
     /// With rotation = "vo": standard uncertainty of the level-vehicle assumption (roll and
     /// pitch each), deg: the floor normal's error, which turns each floor step and its rotation
-    /// (without an attitude source the IMU's σ says nothing about it).
+    /// (without an attitude source the IMU's σ says nothing about it); one error for the run,
+    /// a systematic source of the covariance.
     pub u_level_deg: f64,
 }
 

@@ -36,6 +36,7 @@ const SENSOR_IMU: u64 = 1;
 const SENSOR_ALT: u64 = 2;
 const SENSOR_CALIB: u64 = 3;
 const SENSOR_START: u64 = 4;
+const SENSOR_MOUNT: u64 = 5;
 /// A mission is flown for at most this long of simulated time, µs (1 h).
 pub const MAX_MISSION_US: u64 = 3_600_000_000;
 /// The fastest simulated camera, Hz (the vehicle is stepped at 200 Hz).
@@ -267,7 +268,9 @@ impl FramesOut {
 }
 
 /// The simulated camera's true intrinsics: the configured ones plus draws of u_c and u_pp
-/// (unless `draw_calibration_error` is off).
+/// (unless `draw_calibration_error` is off). A forward camera whose tracker assumes the vehicle
+/// level on its mount (`essential.rotation = "vo"`) is also mounted off by a roll and a pitch
+/// drawn from `essential.u_level_deg` each: the assumption's error, one for the flight.
 pub fn true_camera(s: &SimSettings, est_cfg: &crate::core::EstimatorConfig) -> CameraModel {
     let intr = est_cfg.intrinsics;
     let unc = est_cfg.uncertainty;
@@ -276,13 +279,23 @@ pub fn true_camera(s: &SimSettings, est_cfg: &crate::core::EstimatorConfig) -> C
     } else {
         [0.0; 3]
     };
+    let level_assumed = s.config.model == crate::config::ModelChoice::Essential
+        && s.config.essential.rotation == crate::config::RotationSource::Vo;
+    let r_cam_to_body = if s.draw_calibration_error && level_assumed {
+        let [roll, pitch] = normals::<2>(s.seed, SENSOR_MOUNT, 0)
+            .map(|z| z * s.config.essential.u_level_deg.to_radians());
+        *nalgebra::Rotation3::from_euler_angles(roll, pitch, 0.0).matrix()
+            * est_cfg.mount.r_cam_to_body
+    } else {
+        est_cfg.mount.r_cam_to_body
+    };
     CameraModel {
         focal_px: intr.focal_px * (1.0 + unc.sigmas.u_focal_rel * calib[0]),
         cx_px: intr.cx_px + unc.sigmas.u_principal_px * calib[1],
         cy_px: intr.cy_px + unc.sigmas.u_principal_px * calib[2],
         width_px: intr.width_px as i32,
         height_px: intr.height_px as i32,
-        r_cam_to_body: est_cfg.mount.r_cam_to_body,
+        r_cam_to_body,
     }
 }
 

@@ -481,10 +481,24 @@ pub fn refine_floor_step(
         // upward change that contains both (the positive part of their difference added)
         let mut theta = inv * sigma2;
         if let Some(v) = cluster_robust(src, &b.j, &b.res, np, &inv) {
-            let e = nalgebra::SymmetricEigen::new(v - theta);
-            for (i, l) in e.eigenvalues.iter().enumerate() {
+            let mut d = v - theta;
+            // the padded block is neither's: zero, so the decomposition spends nothing on it
+            for c in np..8 {
+                d.row_mut(c).fill(0.0);
+                d.column_mut(c).fill(0.0);
+            }
+            // a bounded decomposition, and none of a non-finite matrix (nalgebra's unbounded
+            // one never ends on NaN)
+            let e = d
+                .iter()
+                .all(|x| x.is_finite())
+                .then(|| nalgebra::SymmetricEigen::try_new(d, f64::EPSILON, 100))
+                .flatten();
+            for (l, c) in e
+                .iter()
+                .flat_map(|e| e.eigenvalues.iter().zip(e.eigenvectors.column_iter()))
+            {
                 if *l > 0.0 {
-                    let c = e.eigenvectors.column(i);
                     theta += c * c.transpose() * *l;
                 }
             }
@@ -746,6 +760,12 @@ pub fn with_spread(c: &StepCov, spread: &SVector<f64, 5>) -> StepCov {
     out
 }
 
+/// The forward pipeline's run-wide systematic sources, one value for a whole run: the camera's
+/// relative focal length, its principal point x and y (px), and the floor normal's two tangent
+/// components (rad) where the normal is assumed (a level vehicle on its mount, or the normal a
+/// dataset's sequence agrees on) rather than measured per frame by the autopilot.
+pub const RUN_SOURCES: usize = 5;
+
 /// The forward pipeline's position covariance and its one owner: the horizontal position
 /// (north, east) and the heading, (n, e, ψ).
 ///
@@ -763,15 +783,15 @@ pub struct ForwardUncertainty {
     /// Independent part, (n, e, ψ), m² / m·rad / rad².
     sigma: Matrix3<f64>,
     /// ∂(n, e, ψ)/∂(relative focal length, principal point x px, y px).
-    calib_sens: SMatrix<f64, 3, 3>,
-    calib_vars: [f64; 3],
+    calib_sens: SMatrix<f64, 3, RUN_SOURCES>,
+    calib_vars: [f64; RUN_SOURCES],
     initial: Matrix3<f64>,
 }
 
 impl ForwardUncertainty {
     /// Starts from the initial position uncertainty (`initial`, north/east) with the
     /// calibration variances (relative focal length², principal point x px², y px²).
-    pub fn new(initial: Cov2, calib_vars: [f64; 3]) -> Self {
+    pub fn new(initial: Cov2, calib_vars: [f64; RUN_SOURCES]) -> Self {
         let mut i = Matrix3::zeros();
         i.fixed_view_mut::<2, 2>(0, 0).copy_from(&initial.matrix());
         Self {
@@ -791,11 +811,15 @@ impl ForwardUncertainty {
     /// A step of the horizontal displacement with its covariance `step` (north/east, every
     /// per-step source included, m²) and calibration sensitivity `calib_ne`, the heading
     /// measured independently at every frame (the autopilot's).
-    pub fn add_measured_heading_step(&mut self, step: &Cov2, calib_ne: &SMatrix<f64, 2, 3>) {
+    pub fn add_measured_heading_step(
+        &mut self,
+        step: &Cov2,
+        calib_ne: &SMatrix<f64, 2, RUN_SOURCES>,
+    ) {
         let mut q = Matrix3::zeros();
         q.fixed_view_mut::<2, 2>(0, 0).copy_from(&step.matrix());
         self.sigma += q;
-        let mut s = self.calib_sens.fixed_view_mut::<2, 3>(0, 0);
+        let mut s = self.calib_sens.fixed_view_mut::<2, RUN_SOURCES>(0, 0);
         s += calib_ne;
     }
 
@@ -806,7 +830,7 @@ impl ForwardUncertainty {
         &mut self,
         d_ne_m: &Vector2<f64>,
         q: &Matrix3<f64>,
-        calib: &SMatrix<f64, 3, 3>,
+        calib: &SMatrix<f64, 3, RUN_SOURCES>,
     ) {
         // a heading error δψ turns the step: δd = (−d_e, d_n)·δψ
         let f = Matrix3::new(1.0, 0.0, -d_ne_m.y, 0.0, 1.0, d_ne_m.x, 0.0, 0.0, 1.0);
@@ -825,7 +849,10 @@ impl ForwardUncertainty {
 
     /// The stated horizontal covariance: the independent part plus the calibration's.
     pub fn cov_ne(&self) -> Cov2 {
-        let s = self.calib_sens.fixed_view::<2, 3>(0, 0).into_owned();
+        let s = self
+            .calib_sens
+            .fixed_view::<2, RUN_SOURCES>(0, 0)
+            .into_owned();
         let mut m: Matrix2<f64> = self.sigma.fixed_view::<2, 2>(0, 0).into_owned();
         for (k, v) in self.calib_vars.iter().enumerate() {
             let g = s.column(k);
@@ -838,7 +865,7 @@ impl ForwardUncertainty {
     pub fn var_heading_rad2(&self) -> f64 {
         let g = self.calib_sens.row(2);
         self.sigma[(2, 2)]
-            + (0..3)
+            + (0..RUN_SOURCES)
                 .map(|k| g[k] * g[k] * self.calib_vars[k].max(0.0))
                 .sum::<f64>()
     }
@@ -925,7 +952,8 @@ mod tests {
 
     /// The floor step's stated covariance against the spread of its estimates over 200 seeded
     /// trials of one step (a camera 45° down, 320 floor points): with independent noise per
-    /// point (0.5 px) it states what the trials show (measured error/stated 0.84–0.91), and
+    /// point (0.5 px) it states what the trials show, 10–20 % high (error/stated 0.84–0.91: the
+    /// larger of two estimates of one variance), and
     /// with an error shared by nearby points (a smooth random field of 0.5 px and ~400 px
     /// wavelength over the image — a lens, a floor that is not flat — plus 0.1 px per point)
     /// the cluster-robust part takes the under-statement from 6.7× (the pooled residuals
@@ -1070,7 +1098,7 @@ mod tests {
                 worst = worst.max(v[1]);
             }
         }
-        // the jump alone would be a mean of squares of turn²/16/2 per window: 200× σ²
+        // the jump alone would be a mean of squares of turn²/16/2 per window: 60× σ²
         assert!(worst < 4.0 * sigma * sigma, "{worst} vs {}", sigma * sigma);
     }
 
@@ -1113,14 +1141,14 @@ mod tests {
     /// cross-track variance after two 1 m steps north with σψ on the first is (1 m · σψ)².
     #[test]
     fn integrated_heading_error_carries_over() {
-        let mut u = ForwardUncertainty::new(Cov2::zero(), [0.0; 3]);
+        let mut u = ForwardUncertainty::new(Cov2::zero(), [0.0; RUN_SOURCES]);
         let d = Vector2::new(1.0, 0.0);
         let q = Matrix3::from_diagonal(&Vector3::new(0.0, 0.0, 0.01));
         u.add_integrated_heading_step(&d, &q, &SMatrix::zeros());
         u.add_integrated_heading_step(&d, &Matrix3::zeros(), &SMatrix::zeros());
         assert!((u.cov_ne().var_e_m2() - 0.01).abs() < 1e-12);
         assert!((u.var_heading_rad2() - 0.01).abs() < 1e-12);
-        let mut m = ForwardUncertainty::new(Cov2::from_sigmas(0.1, 0.1), [0.0; 3]);
+        let mut m = ForwardUncertainty::new(Cov2::from_sigmas(0.1, 0.1), [0.0; RUN_SOURCES]);
         m.add_measured_heading_step(&Cov2::from_sigmas(0.3, 0.4), &SMatrix::zeros());
         assert!((m.cov_ne().var_n_m2() - 0.1).abs() < 1e-12);
         m.reset();

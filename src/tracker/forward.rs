@@ -31,7 +31,7 @@
 use crate::config::{Config, EssentialConfig, MotionModel, RotationSource, StepNoise, StepScale};
 use crate::core::forward::{
     essential_covariance, essential_jacobian, tangent_basis, with_spread, EssentialStep,
-    ForwardUncertainty, ImagePoint, StepSpread,
+    ForwardUncertainty, ImagePoint, StepSpread, RUN_SOURCES,
 };
 use crate::core::{
     Attitude, Cov2, FrameInput, Intrinsics, Mount, NoEstimate, StepOutput, StepStatus,
@@ -85,8 +85,9 @@ struct CamStep {
     r_cam1_to_cam0: Matrix3<f64>,
     /// Covariance of (t_m, δφ) (δφ: left rotation perturbation, camera 0 axes).
     cov: SMatrix<f64, 6, 6>,
-    /// ∂(t_m, δφ)/∂(relative focal length, principal point x, y).
-    calib: SMatrix<f64, 6, 3>,
+    /// ∂(t_m, δφ)/∂(the run-wide sources, [`RUN_SOURCES`]: relative focal length, principal
+    /// point x, y, the assumed floor normal's two tangent components).
+    calib: SMatrix<f64, 6, RUN_SOURCES>,
     inliers: usize,
 }
 
@@ -163,10 +164,20 @@ impl ForwardTracker {
         let e = cfg.essential.clone();
         let u = cfg.uncertainty_model();
         let initial = Cov2::from_sigmas(u.sigmas.u_x0_m, u.sigmas.u_y0_m);
+        // the assumed floor normal (rotation = "vo": the level vehicle on its mount, or a
+        // dataset's sequence normal) errs by one value for the whole run; with the autopilot's
+        // attitude it is measured at every frame (a per-step source, not this one)
+        let level = if e.rotation == RotationSource::Vo {
+            e.u_level_deg.to_radians().powi(2)
+        } else {
+            0.0
+        };
         let calib_vars = [
             u.sigmas.u_focal_rel.powi(2),
             u.sigmas.u_principal_px.powi(2),
             u.sigmas.u_principal_px.powi(2),
+            level,
+            level,
         ];
         Ok(Self {
             fe: forward_frontend(cfg, intr)?,
@@ -412,9 +423,9 @@ impl ForwardTracker {
             let skew = d3.cross_matrix();
             m3 += skew * Matrix3::from_diagonal(&Vector3::from(self.var_att)) * skew.transpose();
             let dc = Cov2::from_sample(m3.fixed_view::<2, 2>(0, 0).into_owned());
-            let g = r_nc * step.calib.fixed_view::<3, 3>(0, 0);
+            let g = r_nc * step.calib.fixed_view::<3, RUN_SOURCES>(0, 0);
             self.unc
-                .add_measured_heading_step(&dc, &g.fixed_view::<2, 3>(0, 0).into_owned());
+                .add_measured_heading_step(&dc, &g.fixed_view::<2, RUN_SOURCES>(0, 0).into_owned());
             dc
         };
         self.pos_ne_m += d;
@@ -475,16 +486,19 @@ impl ForwardTracker {
                         self.stats.no_direction_cov += 1;
                         SMatrix::zeros()
                     });
-                    // the normal comes from roll and pitch: the autopilot's, or with VO's own
-                    // rotation the level-vehicle assumption's
+                    // the normal comes from roll and pitch: the autopilot's at every frame (a
+                    // per-step source), or with VO's own rotation the level-vehicle
+                    // assumption's, one error for the run (a run-wide source; the vehicle's
+                    // own tilting from frame to frame is in the sequence's spread)
                     let ns = p.normal_sens;
-                    let var_normal = if vo_heading {
-                        let v = self.cfg.u_level_deg.to_radians().powi(2);
-                        Vector2::new(v, v)
+                    let mut calib = SMatrix::<f64, 6, RUN_SOURCES>::zeros();
+                    calib.fixed_view_mut::<6, 3>(0, 0).copy_from(&p.calib_sens);
+                    if vo_heading {
+                        calib.fixed_view_mut::<6, 2>(0, 3).copy_from(&ns);
                     } else {
-                        Vector2::new(self.var_att[0], self.var_att[1])
-                    };
-                    cov += ns * Matrix2::from_diagonal(&var_normal) * ns.transpose();
+                        let var_normal = Vector2::new(self.var_att[0], self.var_att[1]);
+                        cov += ns * Matrix2::from_diagonal(&var_normal) * ns.transpose();
+                    }
                     if self.cfg.step_noise == StepNoise::Sequence {
                         self.raise_to_spread(&mut cov, &p.r_cam1_to_cam0, &p.t_cam1_in_cam0_m);
                     }
@@ -492,7 +506,7 @@ impl ForwardTracker {
                         t_m: p.t_cam1_in_cam0_m,
                         r_cam1_to_cam0: p.r_cam1_to_cam0,
                         cov,
-                        calib: p.calib_sens,
+                        calib,
                         inliers: p.inliers,
                     });
                     own_length = !vo_heading;
@@ -625,7 +639,10 @@ impl ForwardTracker {
             StepNoise::Sequence => self.spread.update(st),
             StepNoise::Residuals => None,
         };
-        let (mut cov, mut calib) = (SMatrix::<f64, 6, 6>::zeros(), SMatrix::<f64, 6, 3>::zeros());
+        let (mut cov, mut calib) = (
+            SMatrix::<f64, 6, 6>::zeros(),
+            SMatrix::<f64, 6, RUN_SOURCES>::zeros(),
+        );
         match essential_covariance(&self.pts.0, &self.pts.1, &self.k, st, self.tau_px) {
             Some(c) => {
                 let sig = match spread {
