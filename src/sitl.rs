@@ -221,10 +221,13 @@ impl FramesOut {
                 "not empty (a dataset is written into an empty folder)",
             ));
         }
+        let m = cam.r_cam_to_body;
+        let mount: Vec<[f64; 3]> = (0..3).map(|i| [m[(i, 0)], m[(i, 1)], m[(i, 2)]]).collect();
         let truth = serde_json::json!({
             "what": "the camera these frames were rendered with (vouch sim --frames-out); not read by vouch eval",
             "focal_px": cam.focal_px, "cx_px": cam.cx_px, "cy_px": cam.cy_px,
             "width_px": cam.width_px, "height_px": cam.height_px,
+            "r_cam_to_body": mount,
         });
         let p = dir.join("camera_truth.json");
         std::fs::write(&p, truth.to_string()).map_err(|e| Self::io(&p, e))?;

@@ -160,7 +160,7 @@ fn subvo_floor_motion_beats_the_essential_matrix() {
 /// residuals state ≈ 0.3°. The default (`--step-noise sequence`) raises each step's covariance
 /// to the Type A spread of consecutive steps; measured NEES 119 → 27, k2 0.367 → 0.404 (both with
 /// the floor step's cluster-robust covariance and the assumed floor normal as a run-wide source,
-/// which took the residuals' NEES from 934 to 119; still not honest: what persists over many
+/// which with the cluster-robust part took the residuals' NEES from 934 to 447 to 119; still not honest: what persists over many
 /// steps, docs/underwater.md). The trajectory is the same.
 #[test]
 fn subvo_sequence_spread_states_the_per_step_noise() {

@@ -333,7 +333,9 @@ fn forward_k2_coverage_over_10_seeds_between_090_and_099() {
 /// The pool crawler (configs/missions/pool-crawler.toml: level, 0.4 m above the floor, three
 /// 90° turns on the spot) with VO's own rotation: each turn is found and VO's heading change
 /// compared with the truth. Over 20 seeded flights the error was 0.21° per 90° median, 0.65° at
-/// worst (docs/underwater.md); each turn of one flight must be within the target's 1° per 90°.
+/// worst (docs/underwater.md; measured with an exact mount, before flights with VO's rotation
+/// drew a mount error from u_level_deg); each turn of one flight must be within the target's 1°
+/// per 90°.
 /// The path's length must be right to 3 %: while the crawler turns on the spot, a step without
 /// parallax once took the recent speed as its length (+4 to +11 % over 20 flights; now −1.4 to
 /// +1.3 %). With the autopilot's attitude no turn is reported (VO does not measure the heading).

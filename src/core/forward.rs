@@ -773,8 +773,9 @@ pub const RUN_SOURCES: usize = 5;
 /// - With the heading measured by the autopilot, a step's heading error is part of that step
 ///   (it does not carry over); with the heading integrated from VO, the heading error carries
 ///   into every later step: Σ ← F·Σ·Fᵀ + Q with F = ∂(n, e, ψ)ₖ/∂(n, e, ψ)ₖ₋₁.
-/// - The camera's calibration (relative focal length, principal point x, y) is one value for
-///   the whole run: its sensitivities accumulate linearly and enter once, S·diag(u²)·Sᵀ.
+/// - The run-wide sources ([`RUN_SOURCES`]: the camera's calibration — relative focal length,
+///   principal point x, y — and an assumed floor normal's two tangent components) are one value
+///   for the whole run: their sensitivities accumulate linearly and enter once, S·diag(u²)·Sᵀ.
 /// - While no step is measured the position grows by the unobserved motion.
 ///
 /// It only grows by outer products and congruences of PSD matrices, so it stays symmetric PSD.
@@ -782,15 +783,16 @@ pub const RUN_SOURCES: usize = 5;
 pub struct ForwardUncertainty {
     /// Independent part, (n, e, ψ), m² / m·rad / rad².
     sigma: Matrix3<f64>,
-    /// ∂(n, e, ψ)/∂(relative focal length, principal point x px, y px).
+    /// ∂(n, e, ψ)/∂(the run-wide sources, [`RUN_SOURCES`]).
     calib_sens: SMatrix<f64, 3, RUN_SOURCES>,
     calib_vars: [f64; RUN_SOURCES],
     initial: Matrix3<f64>,
 }
 
 impl ForwardUncertainty {
-    /// Starts from the initial position uncertainty (`initial`, north/east) with the
-    /// calibration variances (relative focal length², principal point x px², y px²).
+    /// Starts from the initial position uncertainty (`initial`, north/east) with the run-wide
+    /// sources' variances (relative focal length², principal point x px², y px², the assumed
+    /// normal's two tangent components rad²; 0 for a source that is not one).
     pub fn new(initial: Cov2, calib_vars: [f64; RUN_SOURCES]) -> Self {
         let mut i = Matrix3::zeros();
         i.fixed_view_mut::<2, 2>(0, 0).copy_from(&initial.matrix());
@@ -809,7 +811,7 @@ impl ForwardUncertainty {
     }
 
     /// A step of the horizontal displacement with its covariance `step` (north/east, every
-    /// per-step source included, m²) and calibration sensitivity `calib_ne`, the heading
+    /// per-step source included, m²) and run-wide sources' sensitivity `calib_ne`, the heading
     /// measured independently at every frame (the autopilot's).
     pub fn add_measured_heading_step(
         &mut self,
@@ -825,7 +827,7 @@ impl ForwardUncertainty {
 
     /// A step `d_ne_m` (north, east) whose heading change VO measured: the earlier heading's
     /// error turns the step, `q` is the step's own covariance of (Δn, Δe, Δψ) and `calib` its
-    /// calibration sensitivity.
+    /// run-wide sources' sensitivity.
     pub fn add_integrated_heading_step(
         &mut self,
         d_ne_m: &Vector2<f64>,
@@ -847,7 +849,7 @@ impl ForwardUncertainty {
         self.sigma[(1, 1)] += v;
     }
 
-    /// The stated horizontal covariance: the independent part plus the calibration's.
+    /// The stated horizontal covariance: the independent part plus the run-wide sources'.
     pub fn cov_ne(&self) -> Cov2 {
         let s = self
             .calib_sens

@@ -22,11 +22,11 @@
 //! solver's own (floor: Σθ = σ²(JᵀJ)⁻¹ of the transfer residuals, at least the cluster-robust
 //! covariance over regions of the image; E: the 5-dof Sampson one),
 //! raised by default (`step_noise = "sequence"`) to the sequence's Type A spread of consecutive
-//! steps, the height's u_d, roll and pitch moving
-//! the floor normal, roll/pitch/yaw turning the step (measured heading) or the integrated
-//! heading's own error carried forward, the unobserved-motion σ for a step without a measured
-//! length, and the camera's calibration as systematic sources of the run — all through one
-//! owner, [`ForwardUncertainty`].
+//! steps, the height's u_d, the autopilot's roll and pitch moving the floor normal per step,
+//! roll/pitch/yaw turning the step (measured heading) or the integrated heading's own error
+//! carried forward, the unobserved-motion σ for a step without a measured length, and as
+//! systematic sources of the run the camera's calibration and, with VO's rotation, the assumed
+//! floor normal — all through one owner, [`ForwardUncertainty`].
 
 use crate::config::{Config, EssentialConfig, MotionModel, RotationSource, StepNoise, StepScale};
 use crate::core::forward::{
@@ -489,7 +489,8 @@ impl ForwardTracker {
                     // the normal comes from roll and pitch: the autopilot's at every frame (a
                     // per-step source), or with VO's own rotation the level-vehicle
                     // assumption's, one error for the run (a run-wide source; the vehicle's
-                    // own tilting from frame to frame is in the sequence's spread)
+                    // own tilting from frame to frame is in the sequence's spread, the default,
+                    // and not covered with step_noise = "residuals")
                     let ns = p.normal_sens;
                     let mut calib = SMatrix::<f64, 6, RUN_SOURCES>::zeros();
                     calib.fixed_view_mut::<6, 3>(0, 0).copy_from(&p.calib_sens);
