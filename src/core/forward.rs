@@ -610,13 +610,8 @@ fn cluster_robust(
         meat += s * s.transpose();
     }
     meat *= groups as f64 / (groups as f64 - 1.0);
-    let mut v = inv * meat * inv;
-    // the padding stays out of it
-    for c in np..8 {
-        v.row_mut(c).fill(0.0);
-        v.column_mut(c).fill(0.0);
-    }
-    Some(v)
+    // the padded block is zero: `inv` is block-diagonal and `meat` has no padded entries
+    Some(inv * meat * inv)
 }
 
 /// The decomposition's solution whose normal is nearest `expected` (unit, camera 0), with the
@@ -882,19 +877,10 @@ mod tests {
     /// are no step (not a panic).
     #[test]
     fn the_floor_step_in_reused_buffers() {
-        let k = Matrix3::new(554.0, 0.0, 320.0, 0.0, 554.0, 240.0, 0.0, 0.0, 1.0);
-        let c = std::f64::consts::FRAC_1_SQRT_2;
-        let n = Vector3::new(0.0, c, c);
         let h_m = 30.0;
-        // camera 1 = camera 0 moved by t (camera 0's axes), no rotation: x₁ ∝ K(I − t·nᵀ/h)K⁻¹x₀
         let t = Vector3::new(0.3, -0.1, 1.0);
-        let hm = k * (Matrix3::identity() - t * n.transpose() / h_m) * k.try_inverse().unwrap();
+        let (k, hm, init) = floor_camera(h_m, &t);
         let (src, dst) = floor_grid(&hm, (10, 40.0, 60.0), (8, 250.0, 30.0), |_, _| [0.0; 2]);
-        let init = FloorSolution {
-            r_cam0_to_cam1: Matrix3::identity(),
-            tau: Vector3::zeros(),
-            normal_cam0: n,
-        };
         let mut b = FloorFitBuffers::default();
         let first = refine_floor_step(&mut b, &src, &dst, &k, init, true, h_m).expect("a step");
         assert!(
@@ -911,6 +897,22 @@ mod tests {
             let none = refine_floor_step(&mut b, &src[..2], &dst[..2], &k, init, known, h_m);
             assert!(none.is_none(), "{none:?}");
         }
+    }
+
+    /// A 640×480 camera (554 px) 45° down, `h_m` above the floor, and its step `t` (camera 0's
+    /// axes, no rotation): K, the floor's homography x₁ ∝ K(I − t·nᵀ/h)K⁻¹x₀, and the floor
+    /// step's start (no motion, the normal known).
+    fn floor_camera(h_m: f64, t: &Vector3<f64>) -> (Matrix3<f64>, Matrix3<f64>, FloorSolution) {
+        let k = Matrix3::new(554.0, 0.0, 320.0, 0.0, 554.0, 240.0, 0.0, 0.0, 1.0);
+        let c = std::f64::consts::FRAC_1_SQRT_2;
+        let n = Vector3::new(0.0, c, c);
+        let hm = k * (Matrix3::identity() - t * n.transpose() / h_m) * k.try_inverse().unwrap();
+        let init = FloorSolution {
+            r_cam0_to_cam1: Matrix3::identity(),
+            tau: Vector3::zeros(),
+            normal_cam0: n,
+        };
+        (k, hm, init)
     }
 
     /// Correspondences of a grid of image points (columns: count, first x, spacing; rows: the
@@ -963,17 +965,9 @@ mod tests {
     /// under-stated, which this test shows rather than hides.
     #[test]
     fn the_floor_step_states_errors_shared_by_regions_of_the_image() {
-        let k = Matrix3::new(554.0, 0.0, 320.0, 0.0, 554.0, 240.0, 0.0, 0.0, 1.0);
-        let c = std::f64::consts::FRAC_1_SQRT_2;
-        let n = Vector3::new(0.0, c, c);
         let h_m = 2.0;
         let t = Vector3::new(0.02, -0.01, 0.1);
-        let hm = k * (Matrix3::identity() - t * n.transpose() / h_m) * k.try_inverse().unwrap();
-        let init = FloorSolution {
-            r_cam0_to_cam1: Matrix3::identity(),
-            tau: Vector3::zeros(),
-            normal_cam0: n,
-        };
+        let (k, hm, init) = floor_camera(h_m, &t);
         let mut b = FloorFitBuffers::default();
         for (shared_px, own_px) in [(0.0, 0.5), (0.5, 0.1)] {
             let mut g = normals(if shared_px > 0.0 { 11 } else { 7 });
@@ -1011,7 +1005,7 @@ mod tests {
             let band = if shared_px > 0.0 {
                 0.6..=3.0
             } else {
-                0.6..=1.5
+                0.75..=1.15
             };
             for i in 0..3 {
                 let ratio = (err2[i] / stated2[i]).sqrt();

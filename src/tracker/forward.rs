@@ -617,7 +617,7 @@ impl ForwardTracker {
         // t_epi moved along b moves the later camera's centre along −Rᵀ·b, × the length
         for (d, b) in dirs.iter_mut().skip(3).zip([b1, b2]) {
             d.fixed_rows_mut::<3>(0)
-                .copy_from(&(-(r.transpose() * b) * len));
+                .copy_from(&(-(r_cam1_to_cam0 * b) * len));
         }
         for (d, var) in dirs.iter().zip(v.iter()) {
             // the stated variance of the parameter that moves the step by d per unit
