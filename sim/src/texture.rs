@@ -53,13 +53,13 @@ impl GroundTexture {
         // field kept per thread: a Monte Carlo worker makes one texture per flight, and fresh
         // 64 MB buffers cost more in page faults than the arithmetic
         thread_local! {
-            static SCRATCH: std::cell::RefCell<(Mat, Mat)> =
-                std::cell::RefCell::new((Mat::default(), Mat::default()));
+            static SCRATCH: std::cell::RefCell<[Mat; 4]> =
+                std::cell::RefCell::new(Default::default());
         }
         let mut img = Mat::default();
         SCRATCH.with(|sc| -> Result<(), SimError> {
-            let (field, up) = &mut *sc.borrow_mut();
-            octaves(&mut rng, size_px, field, up)?;
+            let [field, acc, up_coarse, up_full] = &mut *sc.borrow_mut();
+            octaves(&mut rng, size_px, field, acc, up_coarse, up_full)?;
             // stretched to 30–200 gray levels in the one conversion to 8 bits
             let (mut lo, mut hi) = (0.0f64, 0.0f64);
             cvcore::min_max_loc(
@@ -166,18 +166,26 @@ fn octaves(
     rng: &mut SplitMix64,
     size_px: i32,
     field: &mut Mat,
-    up: &mut Mat,
+    acc: &mut Mat,
+    up_coarse: &mut Mat,
+    up_full: &mut Mat,
 ) -> Result<(), SimError> {
+    // each buffer keeps one size from flight to flight (a buffer resized between the coarse
+    // and the full size would be freed and faulted in anew, 64 MB at 4096 px, every flight)
     let size = Size::new(size_px, size_px);
     let coarse_px = (size_px / 4).max(16);
     let coarse_size = Size::new(coarse_px, coarse_px);
-    let mut acc = Mat::new_size_with_default(coarse_size, CV_32F, Scalar::all(0.0))?;
+    if acc.size()? == coarse_size && acc.typ() == CV_32F {
+        acc.set_to(&Scalar::all(0.0), &cvcore::no_array())?;
+    } else {
+        *acc = Mat::new_size_with_default(coarse_size, CV_32F, Scalar::all(0.0))?;
+    }
     let mut cells = 4;
     let mut weight = 1.0;
     let mut at_full = false;
     while cells <= size_px / 4 {
         if !at_full && size_px / cells < 16 {
-            imgproc::resize(&acc, field, size, 0.0, 0.0, imgproc::INTER_CUBIC)?;
+            imgproc::resize(&*acc, field, size, 0.0, 0.0, imgproc::INTER_CUBIC)?;
             at_full = true;
         }
         let mut grid = Mat::new_rows_cols_with_default(cells, cells, CV_32F, Scalar::all(0.0))?;
@@ -185,15 +193,19 @@ fn octaves(
         for v in grid.data_typed_mut::<f32>()? {
             *v = (rng.uniform() * weight) as f32;
         }
-        let to = if at_full { size } else { coarse_size };
+        let (to, up) = if at_full {
+            (size, &mut *up_full)
+        } else {
+            (coarse_size, &mut *up_coarse)
+        };
         imgproc::resize(&grid, up, to, 0.0, 0.0, imgproc::INTER_CUBIC)?;
-        let dst = if at_full { &mut *field } else { &mut acc };
+        let dst = if at_full { &mut *field } else { &mut *acc };
         imgproc::accumulate(&*up, dst, &cvcore::no_array())?;
         cells *= 2;
         weight *= 0.8;
     }
     if !at_full {
-        imgproc::resize(&acc, field, size, 0.0, 0.0, imgproc::INTER_CUBIC)?;
+        imgproc::resize(&*acc, field, size, 0.0, 0.0, imgproc::INTER_CUBIC)?;
     }
     Ok(())
 }
