@@ -453,7 +453,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         stage_json["detection_frames"] = json!(detection_frames);
         let st = se2.stats;
         eprintln!(
-            "eval: {}: {:.1} ms per frame (median: load {:.1} of which eq 2.17 {:.1}, KLT/matching {:.1}, detection {:.1} on {} frames, model {:.1}); {} steps, {} without a floor step (E instead), {} without a direction covariance",
+            "eval: {}: {:.1} ms per frame (median: load {:.1} of which eq 2.17 {:.1}, KLT/matching {:.1}, detection {:.1} on {} frames, model {:.1}); {} steps, {} without a floor step (E instead), {} without a direction covariance, {} floor steps without the cluster-robust raise",
             det.as_str(),
             ms,
             stages.load,
@@ -464,7 +464,8 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             stages.model,
             r.stats.steps,
             r.stats.essential_fallback,
-            r.stats.no_direction_cov
+            r.stats.no_direction_cov,
+            r.stats.no_cluster_cov
         );
         if !a.json {
             println!(
@@ -541,6 +542,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             "coverage_epochs": cons.nees_count(), "path_m": path_m, "final_error_m": final_err,
             "final_error_pct_of_path": 100.0 * final_err / path_m, "final_sigma_m": final_sigma,
             "steps_without_covariance": r.stats.no_direction_cov,
+            "floor_steps_without_cluster_covariance": r.stats.no_cluster_cov,
             "steps_without_floor": r.stats.no_floor,
             "floor_steps_replaced_by_e": r.stats.essential_fallback,
             "floor_normal_cam": [normal.x, normal.y, normal.z], "focal": focal,

@@ -299,6 +299,10 @@ pub struct PlaneStep {
     pub cov_m2: Option<SMatrix<f64, 6, 6>>,
     /// Residual standard deviation, px.
     pub sigma_px: f64,
+    /// The covariance was raised to the cluster-robust one (false: that one could not be
+    /// formed — fewer than two regions, a non-finite matrix, no decomposition — and `cov_m2`
+    /// is the pooled residuals' alone).
+    pub cluster_raised: bool,
     /// ∂(t, δφ)/∂(relative focal length, principal point x px, y px): the camera's
     /// calibration, one value for a whole run (systematic), by the implicit function theorem at
     /// the solution.
@@ -474,6 +478,7 @@ pub fn refine_floor_step(
         jys.column_mut(c).fill(0.0);
     }
     let mut cov = None;
+    let mut cluster_raised = false;
     let mut calib_sens = SMatrix::<f64, 6, 3>::zeros();
     let mut normal_sens = SMatrix::<f64, 6, 2>::zeros();
     if let Some(inv) = normal_inverse(&b.j, np, n) {
@@ -494,6 +499,7 @@ pub fn refine_floor_step(
                 .all(|x| x.is_finite())
                 .then(|| nalgebra::SymmetricEigen::try_new(d, f64::EPSILON, 100))
                 .flatten();
+            cluster_raised = e.is_some();
             for (l, c) in e
                 .iter()
                 .flat_map(|e| e.eigenvalues.iter().zip(e.eigenvectors.column_iter()))
@@ -554,6 +560,7 @@ pub fn refine_floor_step(
         inliers: m,
         cov_m2: cov,
         sigma_px: sigma2.sqrt(),
+        cluster_raised,
         calib_sens,
         normal_sens,
     })
@@ -663,6 +670,9 @@ pub fn consensus_normal(cands: &[Vector3<f64>], tol_deg: f64) -> Option<(Vector3
 pub struct StepSpread {
     prev: Option<(Vector3<f64>, Vector3<f64>)>,
     diffs: std::collections::VecDeque<SVector<f64, 5>>,
+    /// The step last [proposed](Self::propose_epipolar) (its rotation vector, direction and
+    /// difference from `prev`), until it is accepted or discarded.
+    pending: Option<(Vector3<f64>, Vector3<f64>, Option<SVector<f64, 5>>)>,
 }
 
 impl Default for StepSpread {
@@ -671,6 +681,7 @@ impl Default for StepSpread {
         Self {
             prev: None,
             diffs: std::collections::VecDeque::with_capacity(Self::WINDOW),
+            pending: None,
         }
     }
 }
@@ -683,8 +694,15 @@ impl StepSpread {
 
     /// Adds a step; returns the per-parameter variances once `MIN` differences are seen.
     pub fn update(&mut self, st: &EssentialStep) -> Option<SVector<f64, 5>> {
+        let v = self.propose(st);
+        self.accept();
+        v
+    }
+
+    /// [`Self::propose_epipolar`] of an essential step.
+    pub fn propose(&mut self, st: &EssentialStep) -> Option<SVector<f64, 5>> {
         let (r, t) = st.epipolar();
-        self.update_epipolar(&r, &t)
+        self.propose_epipolar(&r, &t)
     }
 
     /// [`Self::update`] for a step in OpenCV's convention: `r` = r_cam0_to_cam1, `t` the unit
@@ -695,33 +713,48 @@ impl StepSpread {
         r: &Matrix3<f64>,
         t: &Vector3<f64>,
     ) -> Option<SVector<f64, 5>> {
+        let v = self.propose_epipolar(r, t);
+        self.accept();
+        v
+    }
+
+    /// The per-parameter variances as if the step (OpenCV's convention, as
+    /// [`Self::update_epipolar`]) joined the sequence, without joining it: it joins on
+    /// [`Self::accept`], so that a step refused afterwards (one the vehicle cannot fly, a
+    /// non-finite one) is not counted as the sequence's noise. A later proposal replaces it.
+    pub fn propose_epipolar(
+        &mut self,
+        r: &Matrix3<f64>,
+        t: &Vector3<f64>,
+    ) -> Option<SVector<f64, 5>> {
         let (r, t) = (*r, *t);
         let w = Rotation3::from_matrix_unchecked(r).scaled_axis();
-        if let Some((pw, pt)) = self.prev {
+        let d = self.prev.map(|(pw, pt)| {
             let (b1, b2) = tangent_basis(&t);
             let dt = t - pt;
-            let d = SVector::<f64, 5>::from_column_slice(&[
+            SVector::<f64, 5>::from_column_slice(&[
                 w.x - pw.x,
                 w.y - pw.y,
                 w.z - pw.z,
                 b1.dot(&dt),
                 b2.dot(&dt),
-            ]);
-            if self.diffs.len() == Self::WINDOW {
-                self.diffs.pop_front();
-            }
-            self.diffs.push_back(d);
-        }
-        self.prev = Some((w, t));
-        if self.diffs.len() < Self::MIN {
+            ])
+        });
+        self.pending = Some((w, t, d));
+        // the window as it would be: the oldest difference out when it is full
+        let drop = usize::from(d.is_some() && self.diffs.len() == Self::WINDOW);
+        let m = self.diffs.len() - drop + usize::from(d.is_some());
+        if m < Self::MIN {
             return None;
         }
-        let m = self.diffs.len();
         let mut abs = [0.0f64; Self::WINDOW];
         let mut out = SVector::<f64, 5>::zeros();
         for (i, o) in out.iter_mut().enumerate() {
-            for (a, d) in abs.iter_mut().zip(&self.diffs) {
-                *a = d[i].abs();
+            for (a, x) in abs
+                .iter_mut()
+                .zip(self.diffs.iter().skip(drop).chain(d.iter()))
+            {
+                *a = x[i].abs();
             }
             let v = &mut abs[..m];
             v.sort_unstable_by(f64::total_cmp);
@@ -736,10 +769,30 @@ impl StepSpread {
         Some(out)
     }
 
+    /// The step last proposed joins the sequence (nothing without one).
+    pub fn accept(&mut self) {
+        let Some((w, t, d)) = self.pending.take() else {
+            return;
+        };
+        if let Some(d) = d {
+            if self.diffs.len() == Self::WINDOW {
+                self.diffs.pop_front();
+            }
+            self.diffs.push_back(d);
+        }
+        self.prev = Some((w, t));
+    }
+
+    /// The step last proposed does not join the sequence.
+    pub fn discard(&mut self) {
+        self.pending = None;
+    }
+
     /// Forgets the sequence (a new chain of frames).
     pub fn clear(&mut self) {
         self.prev = None;
         self.diffs.clear();
+        self.pending = None;
     }
 }
 
@@ -1054,6 +1107,42 @@ mod tests {
         let expected = (2.0 * a / MEDIAN_ABS_PER_SIGMA).powi(2) / 2.0;
         assert!((tangent / expected - 1.0).abs() < 0.05, "spread {v:?}");
         assert!(v[0] + v[1] + v[2] < 1e-15);
+    }
+
+    /// A step proposed and then refused (discarded, or replaced by the next proposal before
+    /// it was accepted) does not join the sequence: the spreads that follow are those of the
+    /// sequence without it, where one that joined would have shifted every window it is in.
+    #[test]
+    fn a_refused_step_does_not_join_the_spread() {
+        let mut normal = normals(0x9e37_79b9_7f4a_7c15);
+        let step = |x: f64| EssentialStep {
+            r_cam1_to_cam0: Matrix3::identity(),
+            t_cam1_in_cam0_unit: Vector3::new(x, 0.0, 1.0).normalize(),
+            inliers: 100,
+            clipped: false,
+        };
+        let xs: Vec<f64> = (0..40).map(|_| 0.01 * normal()).collect();
+        let (mut kept, mut plain) = (StepSpread::default(), StepSpread::default());
+        for x in &xs[..12] {
+            assert_eq!(kept.update(&step(*x)), plain.update(&step(*x)));
+        }
+        let mut joined = kept.clone();
+        let outlier = step(0.5);
+        joined.update(&outlier);
+        kept.propose(&outlier);
+        kept.discard();
+        kept.propose(&outlier);
+        // the next proposal replaces the outlier's, and it is the one accepted
+        let (mut same, mut moved) = (true, false);
+        for x in &xs[12..] {
+            let a = kept.propose(&step(*x));
+            kept.accept();
+            let b = plain.update(&step(*x));
+            same &= a == b;
+            moved |= joined.update(&step(*x)) != b;
+        }
+        assert!(same, "a refused step changed the spread");
+        assert!(moved, "the test's outlier moves no spread: it tests nothing");
     }
 
     /// Steps with white noise of σ on the heading's rotation: the spread, averaged over the

@@ -56,6 +56,9 @@ pub struct ForwardStats {
     pub essential_fallback: u64,
     /// Steps whose direction had no covariance (singular normal matrix).
     pub no_direction_cov: u64,
+    /// Floor steps whose covariance could not be raised to the cluster-robust one (it is the
+    /// pooled residuals' alone: fewer than two image regions, or a non-finite matrix).
+    pub no_cluster_cov: u64,
     /// Steps refused as longer than the maximum speed allows (`implausible_motion`).
     pub implausible_motion: u64,
 }
@@ -377,6 +380,8 @@ impl ForwardTracker {
             (prev.sensors.attitude, sensors.attitude)
         };
         let r_nc = self.mount.r_cam_to_ned(&att0);
+        // the step joins the sequence's spread only once it is accepted (below)
+        self.spread.discard();
         let Some(step) = self.cam_step(src, dst, &prev, &att0, &att1, dt_s)? else {
             return Ok(Some(self.no_estimate(
                 t_us,
@@ -399,6 +404,7 @@ impl ForwardTracker {
             )));
         }
         self.stats.steps += 1;
+        self.spread.accept();
         let d3 = r_nc * step.t_m;
         let d = Vector2::new(d3.x, d3.y);
 
@@ -486,6 +492,9 @@ impl ForwardTracker {
                         self.stats.no_direction_cov += 1;
                         SMatrix::zeros()
                     });
+                    if p.cov_m2.is_some() && !p.cluster_raised {
+                        self.stats.no_cluster_cov += 1;
+                    }
                     // the normal comes from roll and pitch: the autopilot's at every frame (a
                     // per-step source), or with VO's own rotation the level-vehicle
                     // assumption's, one error for the run (a run-wide source; the vehicle's
@@ -536,6 +545,19 @@ impl ForwardTracker {
             self.last_speed_m_s.unwrap_or(0.0) * dt_s,
             (self.unobserved_speed_sigma_m_s * dt_s).powi(2),
         );
+        // with the normal only assumed (a level vehicle) each pair's own floor normal gives the
+        // better length (docs/underwater.md, "floor motion + floor scale"); without parallax (a
+        // turn on the spot, a stop) it has no solution, and the floor step with the assumed
+        // normal measures the length (a few tenths of a mm), not the recent speed: its own
+        // length then, with the sensitivities it has (to the normal, the focal length)
+        let pair_len = if self.cfg.scale == StepScale::Floor && vo_heading {
+            self.floor.scale(&self.k, &n_cam, h).map(|(l, _)| l)
+        } else {
+            None
+        };
+        if self.cfg.scale == StepScale::Floor && vo_heading && pair_len.is_none() {
+            own_length = floor_len.is_some();
+        }
         let len = match self.cfg.scale {
             StepScale::Given => Some(self.given_length_m.map_or(unmeasured, |l| (l, 0.0))),
             StepScale::Speed => Some((
@@ -551,15 +573,7 @@ impl ForwardTracker {
             }
             StepScale::Floor => {
                 let l = if vo_heading {
-                    // with the normal only assumed (a level vehicle) each pair's own floor
-                    // normal gives the better length (docs/underwater.md, "floor motion +
-                    // floor scale"); without parallax (a turn on the spot, a stop) it has no
-                    // solution, and the floor step with the assumed normal measures the length
-                    // (a few tenths of a mm), not the recent speed
-                    self.floor
-                        .scale(&self.k, &n_cam, h)
-                        .map(|(l, _)| l)
-                        .or(floor_len)
+                    pair_len
                 } else if floor_motion {
                     None // the floor step with the attitude's normal failed
                 } else {
@@ -590,9 +604,9 @@ impl ForwardTracker {
     }
 
     /// A floor step's covariance of (t, δφ) raised, parameter by parameter, to at least the
-    /// sequence's Type A spread ([`StepSpread`], which the step joins): the rotation's three
-    /// axes and the translation's two directions across it (the length is the floor's and the
-    /// height's, not a per-step noise of the direction).
+    /// sequence's Type A spread ([`StepSpread`], which the step joins once it is accepted):
+    /// the rotation's three axes and the translation's two directions across it (the length is
+    /// the floor's and the height's, not a per-step noise of the direction).
     fn raise_to_spread(
         &mut self,
         cov: &mut SMatrix<f64, 6, 6>,
@@ -606,7 +620,7 @@ impl ForwardTracker {
         // the spread is kept in OpenCV's convention, the essential steps'
         let r = r_cam1_to_cam0.transpose();
         let t_epi = -(r * t_m / len);
-        let Some(v) = self.spread.update_epipolar(&r, &t_epi) else {
+        let Some(v) = self.spread.propose_epipolar(&r, &t_epi) else {
             return;
         };
         let (b1, b2) = tangent_basis(&t_epi);
@@ -637,7 +651,7 @@ impl ForwardTracker {
         image_points(src, &mut self.pts.0);
         image_points(dst, &mut self.pts.1);
         let spread = match self.cfg.step_noise {
-            StepNoise::Sequence => self.spread.update(st),
+            StepNoise::Sequence => self.spread.propose(st),
             StepNoise::Residuals => None,
         };
         let (mut cov, mut calib) = (
