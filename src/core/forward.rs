@@ -672,8 +672,11 @@ pub struct StepSpread {
     diffs: std::collections::VecDeque<SVector<f64, 5>>,
     /// The step last [proposed](Self::propose_epipolar) (its rotation vector, direction and
     /// difference from `prev`), until it is accepted or discarded.
-    pending: Option<(Vector3<f64>, Vector3<f64>, Option<SVector<f64, 5>>)>,
+    pending: Option<PendingStep>,
 }
+
+/// A proposed step of [`StepSpread`]: rotation vector, direction, difference from the last.
+type PendingStep = (Vector3<f64>, Vector3<f64>, Option<SVector<f64, 5>>);
 
 impl Default for StepSpread {
     /// An empty sequence, its window allocated up front (none per frame afterwards).
@@ -1142,7 +1145,10 @@ mod tests {
             moved |= joined.update(&step(*x)) != b;
         }
         assert!(same, "a refused step changed the spread");
-        assert!(moved, "the test's outlier moves no spread: it tests nothing");
+        assert!(
+            moved,
+            "the test's outlier moves no spread: it tests nothing"
+        );
     }
 
     /// Steps with white noise of σ on the heading's rotation: the spread, averaged over the
