@@ -825,6 +825,13 @@ impl Config {
             " px",
         )?;
         within(
+            "frontend.klt_retrack_px",
+            f.klt_retrack_px,
+            0.0,
+            100.0,
+            " px",
+        )?;
+        within(
             "frontend.ransac_threshold_px",
             f.ransac_threshold_px,
             0.01,

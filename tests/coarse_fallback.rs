@@ -164,3 +164,85 @@ fn a_descriptor_pair_the_configured_match_loses() {
     assert_eq!(path, AssocPath::Coarse);
     honest(on, 0.01);
 }
+
+/// The image translation (px, x and y) the front end measures for the pair (`a`, `b`) when the
+/// motion prior is the pure image translation `seed_px`, tracking again from the consensus
+/// when it lands more than `retrack_px` from the seed (0: never).
+fn measured_shift(
+    a: &opencv::core::Mat,
+    b: &opencv::core::Mat,
+    seed_px: [f64; 2],
+    retrack_px: f64,
+) -> [f64; 2] {
+    let cfg = FrontEndConfig {
+        klt_retrack_px: retrack_px,
+        coarse_fallback: false,
+        ..FrontEndConfig::default()
+    };
+    let mut fe = FrontEnd::new(cfg, None).expect("front end");
+    assert!(matches!(
+        fe.push_frame(a).expect("a"),
+        FrameOutcome::First { .. }
+    ));
+    fe.set_motion_prior(Some([
+        [1.0, 0.0, seed_px[0]],
+        [0.0, 1.0, seed_px[1]],
+        [0.0, 0.0, 1.0],
+    ]));
+    let out = fe.push_frame(b).expect("b");
+    assert!(matches!(out, FrameOutcome::Pair { .. }), "{out:?}");
+    let h = fe.observation().homography;
+    // where the image centre went, less where it was: the shift at the centre
+    let (cx, cy) = (f64::from(W) / 2.0, f64::from(H) / 2.0);
+    let w = h[2][0] * cx + h[2][1] * cy + h[2][2];
+    [
+        (h[0][0] * cx + h[0][1] * cy + h[0][2]) / w - cx,
+        (h[1][0] * cx + h[1][1] * cy + h[1][2]) / w - cy,
+    ]
+}
+
+#[test]
+fn a_wrong_motion_prior_does_not_leak_into_the_measurement() {
+    // dim, noisy, blurred frames (the degraded square's sunset, 20 dB, 1 px): some tracks end
+    // where the prior started them, so a prior 3 px off moves the measured shift towards it.
+    // Tracked again from the pair's own consensus, the prior's error leaks only as that
+    // consensus' error does. Measured as the difference between priors 3 px ahead of and
+    // behind the true shift (a common bias cancels), over several noise draws.
+    use vouch_sim::conditions::{apply, ConditionBuffers};
+    let tex = caliterra(0.05);
+    let scene = Scene::new(&tex, W, H, FOCAL_PX);
+    let att = Attitude::from_deg(0.0, 0.0, 0.0);
+    let pa = Vector3::new(0.0, 0.0, -ALT_M);
+    let d = Vector3::new(0.0, 0.9, 0.0); // ≈ 10 px east: +x in the image
+    let (clean_a, clean_b) = (scene.render(pa, att), scene.render(pa + d, att));
+    let truth = measured_shift(&clean_a, &clean_b, [0.0, 0.0], 0.0);
+    let cond = vouch_sim::ImageConditions {
+        lighting: vouch_sim::Lighting::Sunset,
+        snr_db: Some(20.0),
+        blur_px: 1.0,
+        ..Default::default()
+    };
+    let mut buf = ConditionBuffers::default();
+    let (mut leak_once, mut leak_retracked) = (0.0, 0.0);
+    let draws = 6;
+    for k in 0..draws {
+        let (mut a, mut b) = (clean_a.clone(), clean_b.clone());
+        apply(&cond, &mut a, 2 * k + 11, &mut buf).expect("conditions a");
+        apply(&cond, &mut b, 2 * k + 12, &mut buf).expect("conditions b");
+        for (retrack, leak) in [(0.0, &mut leak_once), (0.5, &mut leak_retracked)] {
+            let ahead = measured_shift(&a, &b, [truth[0] + 3.0, truth[1]], retrack);
+            let behind = measured_shift(&a, &b, [truth[0] - 3.0, truth[1]], retrack);
+            // the fraction of the prior's 3 px error that reached the measurement
+            *leak += (ahead[0] - behind[0]) / 6.0 / draws as f64;
+        }
+    }
+    eprintln!("leak of the prior's error: once {leak_once:.3}, tracked again {leak_retracked:.3}");
+    assert!(
+        leak_once > 0.02,
+        "the frames are not degraded enough to show the leak: {leak_once:.3}"
+    );
+    assert!(
+        leak_retracked.abs() < 0.5 * leak_once,
+        "tracked again from the consensus the leak should shrink: {leak_retracked:.3} vs {leak_once:.3}"
+    );
+}

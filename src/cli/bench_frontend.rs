@@ -79,6 +79,9 @@ pub struct FrontendBench {
     /// Frames of the first pass on which detection ran (track and replenish detects only when
     /// the tracks run low, or after a failed pair), the chain's first frame excluded.
     pub detection_frames: usize,
+    /// Frames of the first pass whose tracks were tracked again from the pair's own consensus
+    /// (it landed away from the motion prior: `frontend.klt_retrack_px`).
+    pub retracked_frames: usize,
     /// Median cost of a frame that detected, and of one that only tracked (timed passes), ms.
     pub detection_frame_ms_median: Option<f64>,
     pub tracked_frame_ms_median: Option<f64>,
@@ -142,12 +145,14 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
     let (mut total, mut load, mut assoc, mut detect) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut failed, mut residuals) = (0usize, Vec::new());
+    let mut retracked_frames = 0usize;
     let (mut detected_frames, mut det_ms, mut trk_ms, mut pairs) =
         (0usize, Vec::new(), Vec::new(), Vec::new());
     for pass in 0..passes {
         let mut fe = FrontEnd::new(cfg.frontend.clone(), None)
             .map_err(|e| CliError::usage(e.to_string()))?;
         for img in &gray {
+            let retracks = fe.retracks();
             let t = std::time::Instant::now();
             let out = fe
                 .push_frame(img)
@@ -173,6 +178,9 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
                 }
                 if !first_frame && fe.last_stages().detected {
                     detected_frames += 1;
+                }
+                if fe.retracks() > retracks {
+                    retracked_frames += 1;
                 }
             }
             // the first pass warms caches; a chain's first frame has no pair
@@ -205,6 +213,7 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
         detect_ms_median: median(detect),
         residual_px_median: median(residuals),
         detection_frames: detected_frames,
+        retracked_frames,
         detection_frame_ms_median: (!det_ms.is_empty()).then(|| median(det_ms)),
         tracked_frame_ms_median: (!trk_ms.is_empty()).then(|| median(trk_ms)),
         pairs,
@@ -230,6 +239,10 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
             r.frames.saturating_sub(1),
             opt(r.detection_frame_ms_median),
             opt(r.tracked_frame_ms_median)
+        );
+        println!(
+            "tracked again from the pair's own consensus (away from the motion prior) on {} frames",
+            r.retracked_frames
         );
     }
     Ok(())

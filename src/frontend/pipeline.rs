@@ -86,6 +86,12 @@ pub struct FrontEndConfig {
     /// Forward-backward KLT check: tracks whose round trip misses by more than this are dropped
     /// (px); 0 turns it off.
     pub klt_fb_max_px: f32,
+    /// Track again from the pair's own consensus when it lands farther than this from where the
+    /// motion prior started the tracks (px, at any corner of the image); 0 never. On noisy,
+    /// low-contrast frames some tracks end where they started, so a prior's error leaks into
+    /// the measurement; tracked again from the consensus, only that consensus' own error does
+    /// (the leak squared).
+    pub klt_retrack_px: f64,
     /// RANSAC homography inlier threshold, px (thesis: 2).
     pub ransac_threshold_px: f64,
     /// RANSAC iterations (thesis: 100).
@@ -143,6 +149,7 @@ impl Default for FrontEndConfig {
             klt_window_px: 11,
             klt_levels: 3,
             klt_fb_max_px: 0.5,
+            klt_retrack_px: 0.5,
             ransac_threshold_px: 2.0,
             ransac_max_iters: 100,
             ransac_confidence: 0.995,
@@ -329,6 +336,12 @@ pub struct FrontEnd {
     coarse: [Option<Ptr<Feature2D>>; COARSE_RUNGS.len()],
     coarse_src: Vector<Point2f>,
     coarse_dst: Vector<Point2f>,
+    /// The first pass's tracks and inlier mask when tracking again from the consensus.
+    retrack_src: Vector<Point2f>,
+    retrack_dst: Vector<Point2f>,
+    retrack_mask: Mat,
+    /// KLT passes run from a pair's own consensus since the front end was made.
+    retracks: u64,
     obs: PairObservation,
 }
 
@@ -424,6 +437,11 @@ pub const COARSE_RANSAC_PX: f64 = 3.0;
 /// RANSAC iterations of the coarse match: enough for 20 % inliers at 0.999 confidence
 /// (log(0.001) / log(1 − 0.2⁴) ≈ 4300).
 pub const COARSE_RANSAC_ITERS: i32 = 5000;
+/// Passes of KLT from the pair's own consensus after the pass from the motion prior, at most
+/// (each only while the consensus lands more than `klt_retrack_px` from the last start). On the
+/// degraded square (docs/real-imagery.md) one pass took the 12-flight NEES from 23.1 to 6.7, two
+/// to 5.0, four did no better than two on the worst seed.
+pub const KLT_RETRACKS: usize = 2;
 /// RANSAC iterations of a second try when a pair's homography failed with the configured
 /// count (the thesis's 100 suffices above ~50 % inliers): the same 20 % inliers at 0.999 as the
 /// coarse match. Only failing pairs pay for it.
@@ -534,6 +552,10 @@ impl FrontEnd {
             coarse: Default::default(),
             coarse_src: Vector::new(),
             coarse_dst: Vector::new(),
+            retrack_src: Vector::with_capacity(cap),
+            retrack_dst: Vector::with_capacity(cap),
+            retrack_mask: Mat::default(),
+            retracks: 0,
             obs: PairObservation::with_capacity(cap),
             cfg,
         })
@@ -571,6 +593,12 @@ impl FrontEnd {
         self.stages
     }
     /// How the last pair's correspondences were found.
+    /// KLT passes run again from a pair's own consensus (the prior's error leaking into the
+    /// tracks, [`FrontEndConfig::klt_retrack_px`]) since the front end was made.
+    pub fn retracks(&self) -> u64 {
+        self.retracks
+    }
+
     pub fn last_path(&self) -> AssocPath {
         self.path
     }
@@ -1314,37 +1342,19 @@ impl FrontEnd {
             30,
             0.01,
         )?;
-        self.back.clear();
-        let mut flags = 0;
-        if let Some(h) = self.prior.take() {
-            for p in self.prev.pts.iter() {
-                let (x, y) = (f64::from(p.x), f64::from(p.y));
-                let w = h[2][0] * x + h[2][1] * y + h[2][2];
-                let q = if w.abs() > 1e-9 {
-                    Point2f::new(
-                        ((h[0][0] * x + h[0][1] * y + h[0][2]) / w) as f32,
-                        ((h[1][0] * x + h[1][1] * y + h[1][2]) / w) as f32,
-                    )
-                } else {
-                    p
-                };
-                self.back.push(q);
+        let prior = self.prior.take();
+        self.klt_forward(prior.as_ref(), w, crit)?;
+        // from a prior, tracked again from the tracks' own consensus while it lands away from
+        // where the last pass started (each pass leaks only the last start's error)
+        let mut seed = prior;
+        for _ in 0..KLT_RETRACKS {
+            let Some(h0) = seed else { break };
+            seed = self.consensus_away_from(&h0)?;
+            if let Some(h1) = seed {
+                self.klt_forward(Some(&h1), w, crit)?;
+                self.retracks += 1;
             }
-            flags = video::OPTFLOW_USE_INITIAL_FLOW;
         }
-        video::calc_optical_flow_pyr_lk(
-            &self.prev.pyr,
-            &self.cur.pyr,
-            &self.prev.pts,
-            &mut self.back, // forward result lands here first
-            &mut self.status,
-            &mut self.err,
-            w,
-            self.cfg.klt_levels,
-            crit,
-            flags,
-            1e-4,
-        )?;
         std::mem::swap(&mut self.back, &mut self.dst_u);
         let fb = self.cfg.klt_fb_max_px > 0.0;
         if fb {
@@ -1394,6 +1404,97 @@ impl FrontEnd {
             self.dst.push(q);
         }
         Ok(())
+    }
+
+    /// Forward KLT of the earlier frame's points into `back`/`status`, started from `seed`
+    /// (else where they are).
+    fn klt_forward(
+        &mut self,
+        seed: Option<&Homography>,
+        w: Size,
+        crit: TermCriteria,
+    ) -> Result<(), FrontEndError> {
+        self.back.clear();
+        let mut flags = 0;
+        if let Some(h) = seed {
+            for p in self.prev.pts.iter() {
+                let (x, y) = apply_h(h, f64::from(p.x), f64::from(p.y));
+                self.back.push(if x.is_finite() && y.is_finite() {
+                    Point2f::new(x as f32, y as f32)
+                } else {
+                    p
+                });
+            }
+            flags = video::OPTFLOW_USE_INITIAL_FLOW;
+        }
+        video::calc_optical_flow_pyr_lk(
+            &self.prev.pyr,
+            &self.cur.pyr,
+            &self.prev.pts,
+            &mut self.back, // forward result lands here first
+            &mut self.status,
+            &mut self.err,
+            w,
+            self.cfg.klt_levels,
+            crit,
+            flags,
+            1e-4,
+        )?;
+        Ok(())
+    }
+
+    /// The homography of the first pass's tracks (`back`/`status`) when it moves a corner of
+    /// the image more than `klt_retrack_px` from where `seed` put it: the start of a second pass.
+    fn consensus_away_from(
+        &mut self,
+        seed: &Homography,
+    ) -> Result<Option<Homography>, FrontEndError> {
+        if self.cfg.klt_retrack_px <= 0.0 {
+            return Ok(None);
+        }
+        self.retrack_src.clear();
+        self.retrack_dst.clear();
+        for i in 0..self.prev.pts.len() {
+            if self.status.get(i)? != 0 {
+                self.retrack_src.push(self.prev.pts.get(i)?);
+                self.retrack_dst.push(self.back.get(i)?);
+            }
+        }
+        if self.retrack_src.len() < self.cfg.min_inliers.max(4) {
+            return Ok(None);
+        }
+        let h = calib3d::find_homography_ext(
+            &self.retrack_src,
+            &self.retrack_dst,
+            calib3d::RANSAC,
+            self.cfg.ransac_threshold_px,
+            &mut self.retrack_mask,
+            self.cfg.ransac_max_iters,
+            self.cfg.ransac_confidence,
+        )?;
+        if h.empty() || h.rows() != 3 || h.cols() != 3 {
+            return Ok(None);
+        }
+        let inliers = cvcore::count_non_zero(&self.retrack_mask)?;
+        if (inliers as usize) < self.cfg.min_inliers.max(4) {
+            return Ok(None);
+        }
+        let mut hm = [[0.0f64; 3]; 3];
+        for (r, row) in hm.iter_mut().enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = *h.at_2d::<f64>(r as i32, c as i32)?;
+            }
+        }
+        let (cols, rows) = (
+            f64::from(self.prev.gray.cols()),
+            f64::from(self.prev.gray.rows()),
+        );
+        let mut away = 0.0f64;
+        for (x, y) in [(0.0, 0.0), (cols, 0.0), (0.0, rows), (cols, rows)] {
+            let (a, b) = (apply_h(&hm, x, y), apply_h(seed, x, y));
+            away = away.max(((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt());
+        }
+        Ok((away.is_finite() && away > self.cfg.klt_retrack_px).then_some(hm))
     }
 
     fn match_descriptors(&mut self) -> Result<(), FrontEndError> {
@@ -1571,4 +1672,13 @@ fn select_candidates(
         }
     }
     b.select(cands, w, h, c.grid_cols, c.grid_rows, c.max_features);
+}
+
+/// `h` applied to (x, y).
+fn apply_h(h: &Homography, x: f64, y: f64) -> (f64, f64) {
+    let w = h[2][0] * x + h[2][1] * y + h[2][2];
+    (
+        (h[0][0] * x + h[0][1] * y + h[0][2]) / w,
+        (h[1][0] * x + h[1][1] * y + h[1][2]) / w,
+    )
 }
