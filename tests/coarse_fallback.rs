@@ -246,3 +246,21 @@ fn a_wrong_motion_prior_does_not_leak_into_the_measurement() {
         "tracked again from the consensus the leak should shrink: {leak_retracked:.3} vs {leak_once:.3}"
     );
 }
+
+#[test]
+fn a_descriptor_pair_without_matches_is_tracked_from_the_prior() {
+    // ORB whose ratio test lets almost no match through (as dim, noisy or repetitive ground
+    // does to real matches): the pair's keypoints are tracked by KLT from the motion prior
+    let orb = FrontEndConfig {
+        detector: vouch::frontend::DetectorKind::Orb,
+        ratio_test: 0.05,
+        ..FrontEndConfig::default()
+    };
+    let d = Vector3::new(1.5, -0.5, 0.0);
+    let (off, path) = pair_with(orb.clone(), d, 10.0, 11.0, Some((10.0, 11.0)), false);
+    assert!(off.is_err(), "{off:?}");
+    assert_eq!(path, AssocPath::Descriptor);
+    let (on, path) = pair_with(orb, d, 10.0, 11.0, Some((10.0, 11.0)), true);
+    assert_eq!(path, AssocPath::DescriptorKlt);
+    honest(on, 0.01);
+}

@@ -251,7 +251,8 @@ pub struct PairRecord {
     /// `None` when estimated, else the reason.
     pub failure: Option<String>,
     /// How the correspondences were found: klt, klt_coarse (KLT from a coarse match after the
-    /// attitude prior failed), coarse (the coarse match's own), descriptor.
+    /// attitude prior failed), coarse (the coarse match's own), descriptor, descriptor_klt (the
+    /// descriptor match failed and KLT from the prior tracked its keypoints).
     pub path: &'static str,
     pub inliers: usize,
     pub matches: usize,

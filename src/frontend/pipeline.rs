@@ -248,8 +248,11 @@ pub enum FrameOutcome {
 #[derive(Default)]
 struct FrameBuf {
     gray: Mat,
-    /// KLT pyramid of `gray` (with derivatives), built once per frame.
+    /// KLT pyramid of `gray` (with derivatives), built once per frame (with descriptors, only
+    /// when a failed pair falls back to KLT).
     pyr: Vector<Mat>,
+    /// `pyr` is this frame's.
+    pyr_ready: bool,
     kps: Vector<KeyPoint>,
     pts: Vector<Point2f>,
     desc: Mat,
@@ -378,6 +381,8 @@ pub enum AssocPath {
     Coarse,
     /// Descriptor matching.
     Descriptor,
+    /// Descriptor matching failed, and KLT from the motion prior tracked the frame's keypoints.
+    DescriptorKlt,
 }
 
 impl AssocPath {
@@ -388,6 +393,7 @@ impl AssocPath {
             AssocPath::KltCoarse => "klt_coarse",
             AssocPath::Coarse => "coarse",
             AssocPath::Descriptor => "descriptor",
+            AssocPath::DescriptorKlt => "descriptor_klt",
         }
     }
 }
@@ -777,6 +783,17 @@ impl FrontEnd {
                 | NoEstimate::TooFewInliers
                 | NoEstimate::DegenerateHomography)
         );
+        if retry && descriptor && self.cfg.coarse_fallback && self.prior.is_some() {
+            // a descriptor pair that failed (too few distinct matches on dim, noisy or
+            // repetitive texture): its keypoints tracked by KLT from the motion prior, as the
+            // KLT path would (the two frames' pyramids built for it)
+            self.ensure_pyramids()?;
+            let again = self.associate_with(Association::Klt)?.and(self.fit()?);
+            if again.is_ok() {
+                self.path = AssocPath::DescriptorKlt;
+                return Ok(again);
+            }
+        }
         if retry && self.cfg.coarse_fallback {
             // the fallback: KLT again from a coarse match of the two images, at the coarse size
             // and, on a frame large enough, once more at twice it (texture the small image
@@ -894,6 +911,7 @@ impl FrontEnd {
             to_gray(img, &mut self.cur.gray)?;
         }
         self.small_ready = false;
+        self.cur.pyr_ready = self.assoc == Association::Klt;
         if self.assoc == Association::Klt {
             let w = Size::new(self.cfg.klt_window_px, self.cfg.klt_window_px);
             video::build_optical_flow_pyramid(
@@ -1318,13 +1336,21 @@ impl FrontEnd {
     /// # Errors
     /// OpenCV failures.
     pub fn associate(&mut self) -> Result<Result<(), NoEstimate>, FrontEndError> {
+        self.associate_with(self.assoc)
+    }
+
+    /// [`Self::associate`] by `assoc` (KLT needs both frames' pyramids).
+    fn associate_with(
+        &mut self,
+        assoc: Association,
+    ) -> Result<Result<(), NoEstimate>, FrontEndError> {
         self.src.clear();
         self.dst.clear();
         self.obs.features_prev = self.prev.pts.len();
         if self.prev.pts.len() < self.cfg.min_features {
             return Ok(Err(NoEstimate::TooFewFeatures));
         }
-        match self.assoc {
+        match assoc {
             Association::Klt | Association::Auto => self.track()?,
             Association::Descriptor => self.match_descriptors()?,
         }
@@ -1333,6 +1359,27 @@ impl FrontEnd {
             return Ok(Err(NoEstimate::TooFewMatches));
         }
         Ok(Ok(()))
+    }
+
+    /// Both frames' KLT pyramids, built where they are not yet (descriptor frames).
+    fn ensure_pyramids(&mut self) -> Result<(), FrontEndError> {
+        let w = Size::new(self.cfg.klt_window_px, self.cfg.klt_window_px);
+        for f in [&mut self.prev, &mut self.cur] {
+            if !f.pyr_ready {
+                video::build_optical_flow_pyramid(
+                    &f.gray,
+                    &mut f.pyr,
+                    w,
+                    self.cfg.klt_levels,
+                    true,
+                    cvcore::BORDER_REFLECT_101,
+                    cvcore::BORDER_CONSTANT,
+                    false,
+                )?;
+                f.pyr_ready = true;
+            }
+        }
+        Ok(())
     }
 
     fn track(&mut self) -> Result<(), FrontEndError> {
