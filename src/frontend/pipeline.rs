@@ -203,6 +203,11 @@ impl FrontEndConfig {
             coarse_fallback: association != Association::Descriptor,
             gap_frames: 0,
             keep_homography_outliers: true,
+            // the consensus of a forward camera's tracks is the floor's homography, which
+            // puts every point off the floor (the parallax E needs) at the wrong start: on
+            // SUBVO part 1 (MEF, floor motion) tracking again from it took the Sim(2) ATE
+            // from 0.059 to 0.123 m (docs/underwater.md)
+            klt_retrack_px: 0.0,
             preprocess: PreprocessKind::None,
             mask_rect,
             ..Self::default()
