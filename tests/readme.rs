@@ -64,6 +64,10 @@ const NOT_RUN: &[(&str, &str)] = &[
         "prepares the textures of the 40-flight run below it, which is not run",
     ),
     (
+        "--flights 12",
+        "12 square flights over a real photo: about a minute of both cores",
+    ),
+    (
         "--flights 40",
         "40 flights over real photos: about 90 s of both cores",
     ),
