@@ -918,18 +918,10 @@ impl FrontEnd {
         self.small_ready = false;
         self.cur.pyr_ready = self.assoc == Association::Klt;
         if self.assoc == Association::Klt {
-            let w = Size::new(self.cfg.klt_window_px, self.cfg.klt_window_px);
-            video::build_optical_flow_pyramid(
+            klt_pyramid(
+                &self.cfg,
                 if direct { img } else { &self.cur.gray },
                 &mut self.cur.pyr,
-                w,
-                self.cfg.klt_levels,
-                true,
-                cvcore::BORDER_REFLECT_101,
-                cvcore::BORDER_CONSTANT,
-                // never the caller's memory as the base level (a frame in shared memory is
-                // released after the call): always the pyramid's own copy
-                false,
             )?;
             if direct {
                 self.cur.gray = self.cur.pyr.get(0)?;
@@ -1368,19 +1360,9 @@ impl FrontEnd {
 
     /// Both frames' KLT pyramids, built where they are not yet (descriptor frames).
     fn ensure_pyramids(&mut self) -> Result<(), FrontEndError> {
-        let w = Size::new(self.cfg.klt_window_px, self.cfg.klt_window_px);
         for f in [&mut self.prev, &mut self.cur] {
             if !f.pyr_ready {
-                video::build_optical_flow_pyramid(
-                    &f.gray,
-                    &mut f.pyr,
-                    w,
-                    self.cfg.klt_levels,
-                    true,
-                    cvcore::BORDER_REFLECT_101,
-                    cvcore::BORDER_CONSTANT,
-                    false,
-                )?;
+                klt_pyramid(&self.cfg, &f.gray, &mut f.pyr)?;
                 f.pyr_ready = true;
             }
         }
@@ -1724,6 +1706,27 @@ fn select_candidates(
         }
     }
     b.select(cands, w, h, c.grid_cols, c.grid_rows, c.max_features);
+}
+
+/// The KLT pyramid of `img` (with derivatives) at the configured window and levels.
+fn klt_pyramid(
+    cfg: &FrontEndConfig,
+    img: &Mat,
+    pyr: &mut Vector<Mat>,
+) -> Result<(), FrontEndError> {
+    video::build_optical_flow_pyramid(
+        img,
+        pyr,
+        Size::new(cfg.klt_window_px, cfg.klt_window_px),
+        cfg.klt_levels,
+        true,
+        cvcore::BORDER_REFLECT_101,
+        cvcore::BORDER_CONSTANT,
+        // never the caller's memory as the base level (a frame in shared memory is released
+        // after the call): always the pyramid's own copy
+        false,
+    )?;
+    Ok(())
 }
 
 /// `h` applied to (x, y).
