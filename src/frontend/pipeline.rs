@@ -776,6 +776,9 @@ impl FrontEnd {
     /// Association and fit of the current frame with the earlier one, with the coarse fallback
     /// (sets [`Self::last_path`]).
     fn measure(&mut self, descriptor: bool) -> Result<Result<(), NoEstimate>, FrontEndError> {
+        // a descriptor match does not read the motion prior: taken here, as KLT takes it, so
+        // that only this pair's prior seeds its KLT fallback (never a stale one)
+        let descriptor_prior = if descriptor { self.prior.take() } else { None };
         let mut r = self.associate()?.and(self.fit()?);
         self.path = if descriptor {
             AssocPath::Descriptor
@@ -788,11 +791,12 @@ impl FrontEnd {
                 | NoEstimate::TooFewInliers
                 | NoEstimate::DegenerateHomography)
         );
-        if retry && descriptor && self.cfg.coarse_fallback && self.prior.is_some() {
+        if retry && descriptor && self.cfg.coarse_fallback && descriptor_prior.is_some() {
             // a descriptor pair that failed (too few distinct matches on dim, noisy or
             // repetitive texture): its keypoints tracked by KLT from the motion prior, as the
             // KLT path would (the two frames' pyramids built for it)
             self.ensure_pyramids()?;
+            self.prior = descriptor_prior;
             let again = self.associate_with(Association::Klt)?.and(self.fit()?);
             if again.is_ok() {
                 self.path = AssocPath::DescriptorKlt;
