@@ -603,13 +603,13 @@ impl FrontEnd {
     pub fn last_stages(&self) -> StageTimes {
         self.stages
     }
-    /// How the last pair's correspondences were found.
     /// KLT passes run again from a pair's own consensus (the prior's error leaking into the
     /// tracks, [`FrontEndConfig::klt_retrack_px`]) since the front end was made.
     pub fn retracks(&self) -> u64 {
         self.retracks
     }
 
+    /// How the last pair's correspondences were found.
     pub fn last_path(&self) -> AssocPath {
         self.path
     }
@@ -1456,12 +1456,9 @@ impl FrontEnd {
         let mut flags = 0;
         if let Some(h) = seed {
             for p in self.prev.pts.iter() {
-                let (x, y) = apply_h(h, f64::from(p.x), f64::from(p.y));
-                self.back.push(if x.is_finite() && y.is_finite() {
-                    Point2f::new(x as f32, y as f32)
-                } else {
-                    p
-                });
+                let q = apply_h(h, f64::from(p.x), f64::from(p.y));
+                self.back
+                    .push(q.map_or(p, |(x, y)| Point2f::new(x as f32, y as f32)));
             }
             flags = video::OPTFLOW_USE_INITIAL_FLOW;
         }
@@ -1510,18 +1507,12 @@ impl FrontEnd {
             self.cfg.ransac_max_iters,
             self.cfg.ransac_confidence,
         )?;
-        if h.empty() || h.rows() != 3 || h.cols() != 3 {
+        let Some(hm) = homography_of(&h)? else {
             return Ok(None);
-        }
+        };
         let inliers = cvcore::count_non_zero(&self.retrack_mask)?;
         if (inliers as usize) < self.cfg.min_inliers.max(4) {
             return Ok(None);
-        }
-        let mut hm = [[0.0f64; 3]; 3];
-        for (r, row) in hm.iter_mut().enumerate() {
-            for (c, v) in row.iter_mut().enumerate() {
-                *v = *h.at_2d::<f64>(r as i32, c as i32)?;
-            }
         }
         let (cols, rows) = (
             f64::from(self.prev.gray.cols()),
@@ -1529,7 +1520,9 @@ impl FrontEnd {
         );
         let mut away = 0.0f64;
         for (x, y) in [(0.0, 0.0), (cols, 0.0), (0.0, rows), (cols, rows)] {
-            let (a, b) = (apply_h(&hm, x, y), apply_h(seed, x, y));
+            let (Some(a), Some(b)) = (apply_h(&hm, x, y), apply_h(seed, x, y)) else {
+                return Ok(None);
+            };
             away = away.max(((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt());
         }
         Ok((away.is_finite() && away > self.cfg.klt_retrack_px).then_some(hm))
@@ -1631,15 +1624,9 @@ impl FrontEnd {
             iters,
             self.cfg.ransac_confidence,
         )?;
-        if h.empty() || h.rows() != 3 || h.cols() != 3 {
+        let Some(mut hm) = homography_of(&h)? else {
             return Ok(Err(NoEstimate::DegenerateHomography));
-        }
-        let mut hm = [[0.0f64; 3]; 3];
-        for (r, row) in hm.iter_mut().enumerate() {
-            for (c, v) in row.iter_mut().enumerate() {
-                *v = *h.at_2d::<f64>(r as i32, c as i32)?;
-            }
-        }
+        };
         let h22 = hm[2][2];
         if !h22.is_finite() || h22.abs() < 1e-12 {
             return Ok(Err(NoEstimate::DegenerateHomography));
@@ -1733,11 +1720,27 @@ fn klt_pyramid(
     Ok(())
 }
 
-/// `h` applied to (x, y).
-fn apply_h(h: &Homography, x: f64, y: f64) -> (f64, f64) {
+/// `h` applied to (x, y); `None` where the point maps to infinity (|w| ≤ 10⁻⁹, or not a number).
+fn apply_h(h: &Homography, x: f64, y: f64) -> Option<(f64, f64)> {
     let w = h[2][0] * x + h[2][1] * y + h[2][2];
-    (
-        (h[0][0] * x + h[0][1] * y + h[0][2]) / w,
-        (h[1][0] * x + h[1][1] * y + h[1][2]) / w,
-    )
+    (w.abs() > 1e-9).then(|| {
+        (
+            (h[0][0] * x + h[0][1] * y + h[0][2]) / w,
+            (h[1][0] * x + h[1][1] * y + h[1][2]) / w,
+        )
+    })
+}
+
+/// A 3×3 homography from OpenCV's result (`None`: empty or not 3×3).
+fn homography_of(h: &Mat) -> Result<Option<Homography>, FrontEndError> {
+    if h.empty() || h.rows() != 3 || h.cols() != 3 {
+        return Ok(None);
+    }
+    let mut hm = [[0.0f64; 3]; 3];
+    for (r, row) in hm.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = *h.at_2d::<f64>(r as i32, c as i32)?;
+        }
+    }
+    Ok(Some(hm))
 }
