@@ -158,10 +158,11 @@ fn subvo_floor_motion_beats_the_essential_matrix() {
 /// The per-step noise of real frames is mostly not in the residuals: on SUBVO part 1 (MEF,
 /// floor motion) each step's translation direction scatters by ≈ 5° where the floor step's
 /// residuals state ≈ 0.3°. The default (`--step-noise sequence`) raises each step's covariance
-/// to the Type A spread of consecutive steps; measured NEES 119 → 27, k2 0.367 → 0.404 (both with
-/// the floor step's cluster-robust covariance and the assumed floor normal as a run-wide source,
-/// which with the cluster-robust part took the residuals' NEES from 934 to 447 to 119; still not honest: what persists over many
-/// steps, docs/underwater.md). The trajectory is the same.
+/// to the Type A spread of consecutive steps; measured NEES 46.2 → 17.9, k2 0.390 → 0.422 (both
+/// with the floor step's cluster-robust covariance and the run-wide sources: the assumed floor
+/// normal and the nominal camera's principal point, u 1 % of the width, which took the
+/// residuals' NEES from 934 to 447 to 119 to 46 and the spread's from 27 to 17.9; still not
+/// honest: what persists over many steps, docs/underwater.md). The trajectory is the same.
 #[test]
 fn subvo_sequence_spread_states_the_per_step_noise() {
     let base = [
@@ -186,7 +187,7 @@ fn subvo_sequence_spread_states_the_per_step_noise() {
         f(r, "coverage_k2")
     );
     assert_eq!(f(d, "ate_sim2_m"), f(r, "ate_sim2_m"));
-    assert!(f(d, "nees_mean") * 3.0 < f(r, "nees_mean"), "{d} {r}");
+    assert!(f(d, "nees_mean") * 2.0 < f(r, "nees_mean"), "{d} {r}");
     assert!(f(d, "coverage_k2") > f(r, "coverage_k2"), "{d} {r}");
     assert!(f(d, "final_sigma_m") > f(r, "final_sigma_m"), "{d} {r}");
 }

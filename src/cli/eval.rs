@@ -240,7 +240,7 @@ fn row_camera(
 ) -> Result<(Vector3<f64>, serde_json::Value), CliError> {
     p.intrinsics = nominal;
     s.u_focal_rel = a.u_focal_rel;
-    let calibrated = p.ds.calibration.is_some() && !p.calib_rejected;
+    let calibrated = p.calibrated();
     if calibrated || a.focal == FocalChoice::Nominal {
         let n = floor_normal(a, p, s, None)?;
         let source = if calibrated { "calibration" } else { "nominal" };
@@ -554,7 +554,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         "tracker": "the forward tracker of `vouch run` (model = \"essential\") with rotation = \"vo\": the vehicle level on its mount, the heading integrated from the steps",
         "protocol": "eq 2.18 RMSE after SE(2) alignment of the first-camera frame onto the ground truth (no scale); ate_sim2 also fits one global scale",
         "results": rows,
-        "covariance": "the tracker's: per step from the solver's residuals (E: Sampson, 5 dof; floor: transfer residuals, Gauss-Newton, at least the cluster-robust covariance over 4x4 regions), raised to the sequence's spread with step_noise sequence, the focal length (and with VO's rotation the assumed floor normal) as run-wide systematic sources, the integrated heading's error carried into later steps; no scale uncertainty with the ground truth's step length. coverage_k2 / nees_mean: start anchored, first camera heading fitted (rotation about the first point)",
+        "covariance": "the tracker's: per step from the solver's residuals (E: Sampson, 5 dof; floor: transfer residuals, Gauss-Newton, at least the cluster-robust covariance over 4x4 regions), raised to the sequence's spread with step_noise sequence, the camera's focal length and principal point (and with VO's rotation the assumed floor normal) as run-wide systematic sources, the integrated heading's error carried into later steps; no scale uncertainty with the ground truth's step length. coverage_k2 / nees_mean: start anchored, first camera heading fitted (rotation about the first point)",
         "step_noise": match a.step_noise {
             StepNoise::Sequence => "residuals, raised per parameter to the Type A spread of consecutive steps (median difference over the last 16, causal)",
             StepNoise::Residuals => "residuals",

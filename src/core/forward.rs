@@ -128,8 +128,8 @@ const EPS: f64 = 1e-6;
 pub struct EssentialCov {
     /// Σθ of the step's 5 dof ([`StepCov`]).
     pub sigma_theta: StepCov,
-    /// ∂θ/∂(relative focal length).
-    pub dtheta_dfocal_rel: SVector<f64, 5>,
+    /// ∂θ/∂(relative focal length, principal point x px, y px): the camera's calibration.
+    pub dtheta_dcalib: SMatrix<f64, 5, 3>,
     /// Residual standard deviation, px.
     pub sigma_px: f64,
     pub inliers: usize,
@@ -138,8 +138,9 @@ pub struct EssentialCov {
 /// Covariance of a step's 5 dof from the data: the inliers' Sampson residuals (px) give the
 /// pixel noise σ² = Σr²/(N − 5), and the Gauss–Newton normal matrix of those residuals at the
 /// solution carries it to the pose: Σθ = σ²·(JᵀJ)⁻¹ (J by central differences). `None` when
-/// fewer than 8 inliers or a singular normal matrix. The focal sensitivity comes from the
-/// implicit function theorem at the solution: ∂θ/∂f = −(JᵀJ)⁻¹·Jᵀ·∂r/∂f.
+/// fewer than 8 inliers or a singular normal matrix. The calibration's sensitivity (focal length,
+/// principal point) comes from the implicit function theorem at the solution:
+/// ∂θ/∂p = −(JᵀJ)⁻¹·Jᵀ·∂r/∂p.
 pub fn essential_covariance(
     src: &[ImagePoint],
     dst: &[ImagePoint],
@@ -178,21 +179,32 @@ pub fn essential_covariance(
     }
     let jtj: StepCov = (j.transpose() * &j).fixed_view::<5, 5>(0, 0).into_owned();
     let inv = jtj.try_inverse()?;
-    // the residuals' sensitivity to a relative change of the focal length (fx, fy together)
-    let kf = |e: f64| {
-        let mut m = *k;
-        m[(0, 0)] *= 1.0 + e;
-        m[(1, 1)] *= 1.0 + e;
-        m.try_inverse()
-    };
-    let (kp, kn) = (kf(EPS)?, kf(-EPS)?);
-    sampson_px(&s, &d, &kp, &r, &t, &mut rp);
-    sampson_px(&s, &d, &kn, &r, &t, &mut rm);
-    let rf = DVector::from_iterator(n, (0..n).map(|i| (rp[i] - rm[i]) / (2.0 * EPS)));
-    let jtr: SVector<f64, 5> = (j.transpose() * rf).fixed_view::<5, 1>(0, 0).into_owned();
+    // the residuals' sensitivity to the calibration: a relative change of the focal length
+    // (fx, fy together), the principal point's x and y (px)
+    let mut dtheta_dcalib = SMatrix::<f64, 5, 3>::zeros();
+    for col in 0..3 {
+        let kp = |e: f64| {
+            let mut m = *k;
+            match col {
+                0 => {
+                    m[(0, 0)] *= 1.0 + e;
+                    m[(1, 1)] *= 1.0 + e;
+                }
+                1 => m[(0, 2)] += e,
+                _ => m[(1, 2)] += e,
+            }
+            m.try_inverse()
+        };
+        let (kp, kn) = (kp(EPS)?, kp(-EPS)?);
+        sampson_px(&s, &d, &kp, &r, &t, &mut rp);
+        sampson_px(&s, &d, &kn, &r, &t, &mut rm);
+        let rf = DVector::from_iterator(n, (0..n).map(|i| (rp[i] - rm[i]) / (2.0 * EPS)));
+        let jtr: SVector<f64, 5> = (j.transpose() * rf).fixed_view::<5, 1>(0, 0).into_owned();
+        dtheta_dcalib.set_column(col, &(-(inv * jtr)));
+    }
     Some(EssentialCov {
         sigma_theta: inv * sigma2,
-        dtheta_dfocal_rel: -(inv * jtr),
+        dtheta_dcalib,
         sigma_px: sigma2.sqrt(),
         inliers: n,
     })

@@ -62,6 +62,14 @@ pub struct Prepared {
     pub calib_rejected: bool,
 }
 
+impl Prepared {
+    /// The dataset's calibration is in use (present and not rejected): otherwise the camera is
+    /// the nominal one, its principal point assumed at the centre.
+    pub fn calibrated(&self) -> bool {
+        self.ds.calibration.is_some() && !self.calib_rejected
+    }
+}
+
 /// # Errors
 /// Unreadable dataset, stride 0, implausible field of view.
 pub fn prepare(
@@ -130,12 +138,12 @@ pub fn prepare_dataset(ds: Dataset, width_px: u32, hfov_deg: f64) -> Result<Prep
             } else {
                 calib_rejected = true;
                 calib_note.extend(warn);
-                calib_note.push(format!("using a nominal camera: HFOV {hfov_deg}°, principal point at the centre, no distortion"));
+                calib_note.push(format!("using a nominal camera: HFOV {hfov_deg}°, principal point at the centre (u {} % of the width), no distortion", 100.0 * NOMINAL_PRINCIPAL_U_REL));
                 (Intrinsics::from_hfov(w, h, hfov_deg), Vec::new())
             }
         }
         None => {
-            calib_note.push(format!("no calibration: nominal HFOV {hfov_deg}°"));
+            calib_note.push(format!("no calibration: nominal HFOV {hfov_deg}°, principal point at the centre (u {} % of the width)", 100.0 * NOMINAL_PRINCIPAL_U_REL));
             (Intrinsics::from_hfov(w, h, hfov_deg), Vec::new())
         }
     };
@@ -275,6 +283,12 @@ pub fn sequence_config(
         EvalScale::Floor(_) => StepScale::Floor,
     };
     c.uncertainty.u_focal_rel = s.u_focal_rel;
+    if !p.calibrated() {
+        // the nominal camera's principal point is the centre, known to the u a lens centred on
+        // its sensor has (the value self-calibration and `vouch calibrate` state), not the
+        // configuration's 1 px of a calibrated camera
+        c.uncertainty.u_principal_px = NOMINAL_PRINCIPAL_U_REL * f64::from(p.intrinsics.width_px);
+    }
     c.uncertainty.unobserved_speed_sigma_m_s = s.unobserved_speed_m_s;
     // the start is the origin of the evaluation: no initial uncertainty
     c.uncertainty.u_x0_m = 0.0;

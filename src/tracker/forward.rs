@@ -666,7 +666,9 @@ impl ForwardTracker {
                 };
                 let j = essential_jacobian(st);
                 cov = j * sig * j.transpose();
-                calib.set_column(0, &(j * c.dtheta_dfocal_rel));
+                calib
+                    .fixed_view_mut::<6, 3>(0, 0)
+                    .copy_from(&(j * c.dtheta_dcalib));
             }
             None => self.stats.no_direction_cov += 1,
         }
