@@ -234,6 +234,10 @@ pub struct FlightRecord {
     pub summary: Summary,
     /// Final error as a percentage of the distance flown.
     pub drift_pct: f64,
+    /// The same with the start's own error taken out (the first epoch's error subtracted):
+    /// VO's drift alone. Not a number in a flight flown before it was kept.
+    #[serde(default = "not_kept")]
+    pub drift_from_start_pct: f64,
     /// NEES of the last epoch (one independent χ²(2) sample per flight if honest).
     pub nees_final: f64,
     /// (distance flown, expanded horizontal uncertainty k·√(σn² + σe²)) every few epochs.
@@ -325,6 +329,8 @@ fn fly_one(
         lighting: light.into(),
         seed,
         drift_pct: 100.0 * sum.track.final_error_m / sum.track.distance_m.max(1e-9),
+        drift_from_start_pct: 100.0 * sum.track.final_error_from_start_m
+            / sum.track.distance_m.max(1e-9),
         nees_final,
         growth,
         summary: sum,
@@ -335,6 +341,10 @@ fn fly_one(
         }),
         mixed,
     })
+}
+
+fn not_kept() -> f64 {
+    f64::NAN
 }
 
 /// Statistics of one group of flights.
@@ -366,6 +376,11 @@ pub fn group_stats(recs: &[&FlightRecord]) -> serde_json::Value {
         "nees_final_inside_interval": nees_final >= lo && nees_final <= hi,
         "accepted_by_ekf": mean(recs.iter().map(|r| r.summary.accepted_by_ekf)),
     });
+    // flights resumed from a layout written before it was kept have none: no key, not a null
+    let from_start = median(recs.iter().map(|r| r.drift_from_start_pct));
+    if from_start.is_finite() {
+        st["drift_from_start_pct_median"] = json!(from_start);
+    }
     // with VO's own heading: its error over the turns (absent when no flight turned)
     let per90: Vec<f64> = recs
         .iter()
@@ -748,6 +763,7 @@ fn write_summary(spec: &RunSpec, recs: &[FlightRecord], out: &Path) -> Result<Pa
             "nees_mean": "mean over flights of the per-flight mean of e^T Sigma^-1 e (2-D); honest: 2",
             "nees_final_interval_95": "95 % interval of the mean of per-flight final-epoch NEES, chi2(2n)/n",
             "drift_pct": "final horizontal error / distance flown * 100",
+            "drift_from_start_pct": "as drift_pct with the first epoch's error subtracted from the final one (vector difference): the track's own drift, without the start's drawn error (u_x0, u_y0)",
             "failed_pairs_fraction": "frame pairs without an estimate (or with a stale sensor) / pairs, over the group's flights",
             "turn_error_per_90_deg": "with VO's own heading (essential.rotation = vo): |VO's heading change - the true one| over a turn, scaled to 90 deg; in the groups when a flight turned",
         },

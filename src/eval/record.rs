@@ -143,6 +143,11 @@ pub struct TrackSummary {
     pub rmse_m: f64,
     pub max_error_m: f64,
     pub final_error_m: f64,
+    /// The final error less the first epoch's (vector difference): the error of the
+    /// displacement since the start, what the track added to the start's own error, m. Not
+    /// a number in a summary written before it was kept.
+    #[serde(default = "not_kept")]
+    pub final_error_from_start_m: f64,
     /// (estimated path length − true path length) / true path length, %.
     pub length_error_pct: f64,
     /// Fraction of (epoch, axis) samples, axes north and east, with |error| ≤ N·σ_axis.
@@ -156,6 +161,10 @@ pub struct TrackSummary {
     /// Final stated σ north / east, m.
     pub final_sigma_n_m: f64,
     pub final_sigma_e_m: f64,
+}
+
+fn not_kept() -> f64 {
+    f64::NAN
 }
 
 /// Computes the [`TrackSummary`] of `ep`.
@@ -188,6 +197,13 @@ pub fn summarize_track(ep: &[Epoch]) -> TrackSummary {
             let (dn, de) = e.error_ne_m();
             dn.hypot(de)
         }),
+        final_error_from_start_m: match (ep.first(), last) {
+            (Some(a), Some(b)) => {
+                let ((an, ae), (bn, be)) = (a.error_ne_m(), b.error_ne_m());
+                (bn - an).hypot(be - ae)
+            }
+            _ => f64::NAN,
+        },
         length_error_pct: if lt > 0.0 {
             100.0 * (le - lt) / lt
         } else {
@@ -230,5 +246,34 @@ mod tests {
         let s = summarize_track(&[e]);
         assert_eq!(s.frames, 1);
         assert!((s.rmse_m - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_drift_from_the_start_takes_the_start_error_out() {
+        let at = |truth: [f64; 2], err: [f64; 2]| Epoch {
+            t_us: 0,
+            truth_ned_m: [truth[0], truth[1], -10.0],
+            est_ned_m: [truth[0] + err[0], truth[1] + err[1], -10.0],
+            sigma_n_m: 1.0,
+            sigma_e_m: 1.0,
+            cov_ne_m2: 0.0,
+            inliers: 100,
+            status: "ok",
+            ms: 1.0,
+        };
+        // the start 0.3 m north of the truth; the track adds 0.4 m east by the end
+        let ep = [
+            at([0.0, 0.0], [0.3, 0.0]),
+            at([5.0, 0.0], [0.3, 0.2]),
+            at([10.0, 0.0], [0.3, 0.4]),
+        ];
+        let s = summarize_track(&ep);
+        assert!((s.final_error_m - 0.5).abs() < 1e-12, "{}", s.final_error_m);
+        assert!(
+            (s.final_error_from_start_m - 0.4).abs() < 1e-12,
+            "{}",
+            s.final_error_from_start_m
+        );
+        assert!(summarize_track(&[]).final_error_from_start_m.is_nan());
     }
 }
