@@ -6,6 +6,7 @@
 use super::sim::{settings, SimArgs};
 use super::CliError;
 use crate::eval::metrics::{mean, mean_chi2_interval_95, median};
+use crate::eval::record::f64_or_nan;
 use crate::sitl::{run as fly, summarize, Summary};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -233,12 +234,14 @@ pub struct FlightRecord {
     #[serde(flatten)]
     pub summary: Summary,
     /// Final error as a percentage of the distance flown.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub drift_pct: f64,
     /// The same with the start's own error taken out (the first epoch's error subtracted):
     /// VO's drift alone. Not a number in a flight flown before it was kept.
-    #[serde(default = "not_kept")]
+    #[serde(default = "not_kept", deserialize_with = "f64_or_nan")]
     pub drift_from_start_pct: f64,
     /// NEES of the last epoch (one independent χ²(2) sample per flight if honest).
+    #[serde(deserialize_with = "f64_or_nan")]
     pub nees_final: f64,
     /// (distance flown, expanded horizontal uncertainty k·√(σn² + σe²)) every few epochs.
     pub growth: Vec<(f64, f64)>,
@@ -376,9 +379,10 @@ pub fn group_stats(recs: &[&FlightRecord]) -> serde_json::Value {
         "nees_final_inside_interval": nees_final >= lo && nees_final <= hi,
         "accepted_by_ekf": mean(recs.iter().map(|r| r.summary.accepted_by_ekf)),
     });
-    // flights resumed from a layout written before it was kept have none: no key, not a null
+    // flights resumed from a layout written before it was kept have none: no key (not a null,
+    // nor a median of only some of the group's flights)
     let from_start = median(recs.iter().map(|r| r.drift_from_start_pct));
-    if from_start.is_finite() {
+    if recs.iter().all(|r| r.drift_from_start_pct.is_finite()) {
         st["drift_from_start_pct_median"] = json!(from_start);
     }
     // with VO's own heading: its error over the turns (absent when no flight turned)

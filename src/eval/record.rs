@@ -139,32 +139,54 @@ pub fn write_trajectory_csv(path: &Path, epochs: &[Epoch]) -> Result<(), RecordE
 pub struct TrackSummary {
     pub frames: usize,
     /// Truth path length over the epochs, m.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub distance_m: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub rmse_m: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub max_error_m: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub final_error_m: f64,
     /// The final error less the first epoch's (vector difference): the error of the
     /// displacement since the start, what the track added to the start's own error, m. Not
     /// a number in a summary written before it was kept.
-    #[serde(default = "not_kept")]
+    #[serde(default = "not_kept", deserialize_with = "f64_or_nan")]
     pub final_error_from_start_m: f64,
     /// (estimated path length − true path length) / true path length, %.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub length_error_pct: f64,
     /// Fraction of (epoch, axis) samples, axes north and east, with |error| ≤ N·σ_axis.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub coverage_k1: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub coverage_k2: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub coverage_k3: f64,
     /// Mean of eᵀΣ⁻¹e for the horizontal error (χ², 2 dof: honest → 2).
+    #[serde(deserialize_with = "f64_or_nan")]
     pub nees_mean: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub ms_per_frame_median: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub ms_per_frame_p99: f64,
     /// Final stated σ north / east, m.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub final_sigma_n_m: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub final_sigma_e_m: f64,
 }
 
 fn not_kept() -> f64 {
     f64::NAN
+}
+
+/// A figure that may be not a number: JSON writes it as `null`, which reads back as NaN (a
+/// hover's length error, a track without epochs), so a summary written is a summary read.
+///
+/// # Errors
+/// Neither a number nor `null`.
+pub fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// Computes the [`TrackSummary`] of `ep`.
@@ -275,5 +297,25 @@ mod tests {
             s.final_error_from_start_m
         );
         assert!(summarize_track(&[]).final_error_from_start_m.is_nan());
+    }
+
+    #[test]
+    fn a_summary_with_figures_that_are_not_numbers_reads_back() {
+        // a track without epochs: every figure NaN, written as null
+        let s = summarize_track(&[]);
+        let text = serde_json::to_string(&s).expect("json");
+        assert!(text.contains("null"), "{text}");
+        let back: TrackSummary = serde_json::from_str(&text).expect("read back");
+        assert!(back.final_error_m.is_nan() && back.length_error_pct.is_nan());
+        assert_eq!(back.frames, 0);
+        // a summary written before final_error_from_start_m was kept
+        let mut v: serde_json::Value = serde_json::from_str(&text).expect("value");
+        v.as_object_mut()
+            .expect("object")
+            .remove("final_error_from_start_m");
+        let old: TrackSummary = serde_json::from_value(v).expect("old layout");
+        assert!(old.final_error_from_start_m.is_nan());
+        // a string is still refused
+        assert!(serde_json::from_str::<TrackSummary>(&text.replacen("null", "\"x\"", 1)).is_err());
     }
 }

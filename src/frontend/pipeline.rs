@@ -797,11 +797,20 @@ impl FrontEnd {
             // KLT path would (the two frames' pyramids built for it)
             self.ensure_pyramids()?;
             self.prior = descriptor_prior;
+            std::mem::swap(&mut self.src, &mut self.coarse_src);
+            std::mem::swap(&mut self.dst, &mut self.coarse_dst);
+            let (matches, homography) = (self.obs.matches, self.obs.homography);
             let again = self.associate_with(Association::Klt)?.and(self.fit()?);
             if again.is_ok() {
                 self.path = AssocPath::DescriptorKlt;
                 return Ok(again);
             }
+            // failed: the descriptor matches stay the pair's correspondences (what the path
+            // reported says was tried), not the tracks
+            std::mem::swap(&mut self.src, &mut self.coarse_src);
+            std::mem::swap(&mut self.dst, &mut self.coarse_dst);
+            self.obs.matches = matches;
+            self.obs.homography = homography;
         }
         if retry && self.cfg.coarse_fallback {
             // the fallback: KLT again from a coarse match of the two images, at the coarse size
@@ -841,8 +850,10 @@ impl FrontEnd {
         let Some((h, s)) = self.coarse_prior(rung)? else {
             return Ok(None);
         };
-        self.prior = Some(h);
         if self.assoc != Association::Descriptor {
+            // KLT takes the prior (a descriptor pair does not read it: set, it would stay
+            // behind as the next pair's)
+            self.prior = Some(h);
             let again = self.associate()?.and(self.fit()?);
             if again.is_ok() {
                 self.path = AssocPath::KltCoarse;
@@ -1510,6 +1521,11 @@ impl FrontEnd {
         let Some(hm) = homography_of(&h)? else {
             return Ok(None);
         };
+        // the checks the pair's own fit makes: finite, orientation kept, scale within 0.2–5
+        let det = (hm[0][0] * hm[1][1] - hm[0][1] * hm[1][0]) / (hm[2][2] * hm[2][2]);
+        if !hm.iter().flatten().all(|v| v.is_finite()) || !(0.2..=5.0).contains(&det) {
+            return Ok(None);
+        }
         let inliers = cvcore::count_non_zero(&self.retrack_mask)?;
         if (inliers as usize) < self.cfg.min_inliers.max(4) {
             return Ok(None);
@@ -1523,9 +1539,13 @@ impl FrontEnd {
             let (Some(a), Some(b)) = (apply_h(&hm, x, y), apply_h(seed, x, y)) else {
                 return Ok(None);
             };
-            away = away.max(((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt());
+            let d = ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt();
+            if !d.is_finite() {
+                return Ok(None);
+            }
+            away = away.max(d);
         }
-        Ok((away.is_finite() && away > self.cfg.klt_retrack_px).then_some(hm))
+        Ok((away > self.cfg.klt_retrack_px).then_some(hm))
     }
 
     fn match_descriptors(&mut self) -> Result<(), FrontEndError> {
