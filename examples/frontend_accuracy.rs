@@ -1,7 +1,12 @@
 //! What the real-time front end costs in accuracy: seeded random 1920×1080 pairs (thesis camera
 //! c = 1109 px, 50 m, 1.25 m moves = 5 m/s at 4 fps, roll/pitch within ±5°, ±2° change per
 //! frame) on the Caliterra photograph and a procedural texture, attitude model with the true
-//! attitude. Prints one row per configuration.
+//! attitude. Prints one row per configuration; the last four columns test whether the
+//! inliers' position errors are independent, against the true plane-induced homography of each
+//! pair: the spread of the keypoints' true errors (kp_sd_px) beside the residual σ the front
+//! end states (resid_px), the mean |mean error| of a pair's keypoints (mean_px), and the mean
+//! over pairs of z² = |mean error|² / (sd² / N) summed over both axes: 2 if the keypoints'
+//! errors are independent (what σ/√N assumes), larger if they share a part.
 //!
 //! `cargo run --release --example frontend_accuracy [PAIRS]`
 
@@ -68,6 +73,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             },
         ),
         (
+            "orb descriptors, detect@640 (--detector orb)",
+            FrontEndConfig {
+                detector: DetectorKind::Orb,
+                ..d.clone()
+            },
+        ),
+        (
             "orb + klt, detect@640",
             FrontEndConfig {
                 detector: DetectorKind::Orb,
@@ -91,13 +103,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     });
     println!("{pairs} pairs per texture, 1920x1080, one OpenCV thread");
     println!(
-        "{:40} {:>10} {:>10} {:>10} {:>8} {:>8} {:>9}",
-        "configuration", "rms_err_m", "rms_err_%", "max_err_m", "failed", "inliers", "ms_pair"
+        "{:44} {:>10} {:>10} {:>10} {:>8} {:>8} {:>9} {:>9} {:>9} {:>9} {:>8}",
+        "configuration",
+        "rms_err_m",
+        "rms_err_%",
+        "max_err_m",
+        "failed",
+        "inliers",
+        "ms_pair",
+        "kp_sd_px",
+        "resid_px",
+        "mean_px",
+        "z2_mean"
     );
     for (name, cfg) in configs {
         let (mut se, mut se_rel, mut max, mut failed, mut inl, mut n) =
             (0.0, 0.0, 0.0f64, 0, 0usize, 0);
         let mut times = Vec::new();
+        let (mut zsum, mut sdsum, mut mean_abs, mut rs, mut zn) = (0.0, 0.0, 0.0, 0.0, 0usize);
         for (_, tex) in &textures {
             let r = Renderer::new(tex)?;
             let mut rng = SplitMix64::new(42);
@@ -135,6 +158,45 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     attitude: a1,
                     depth_m: -(p0.z + step.z),
                 };
+                {
+                    let ht = vouch::core::geometry::plane_homography(
+                        &intr,
+                        &Mount::downward(),
+                        &a0,
+                        &a1,
+                        &step,
+                        -p0.z,
+                    );
+                    let ps = &fe.observation().pairs;
+                    if let FrameOutcome::Pair { .. } = o {
+                        if ps.len() > 8 {
+                            let mut es = Vec::new();
+                            for kp in ps {
+                                let (x, y) = (kp.prev_px[0], kp.prev_px[1]);
+                                let w = ht[2][0] * x + ht[2][1] * y + ht[2][2];
+                                let hx = (ht[0][0] * x + ht[0][1] * y + ht[0][2]) / w;
+                                let hy = (ht[1][0] * x + ht[1][1] * y + ht[1][2]) / w;
+                                es.push((kp.cur_px[0] - hx, kp.cur_px[1] - hy));
+                            }
+                            let nk = es.len() as f64;
+                            let (mx, my) = (
+                                es.iter().map(|e| e.0).sum::<f64>() / nk,
+                                es.iter().map(|e| e.1).sum::<f64>() / nk,
+                            );
+                            let (vx, vy) = (
+                                es.iter().map(|e| (e.0 - mx).powi(2)).sum::<f64>() / (nk - 1.0),
+                                es.iter().map(|e| (e.1 - my).powi(2)).sum::<f64>() / (nk - 1.0),
+                            );
+                            zsum += mx * mx / (vx / nk) + my * my / (vy / nk);
+                            sdsum += (vx.sqrt() + vy.sqrt()) / 2.0;
+                            mean_abs += (mx.abs() + my.abs()) / 2.0;
+                            rs += (fe.observation().residual_sigma_px[0]
+                                + fe.observation().residual_sigma_px[1])
+                                / 2.0;
+                            zn += 1;
+                        }
+                    }
+                }
                 let res = match o {
                     FrameOutcome::Pair { .. } => est.evaluate(&fa, &fb, fe.observation()).ok(),
                     _ => None,
@@ -153,15 +215,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
         times.sort_by(f64::total_cmp);
+        let zf = zn.max(1) as f64;
         let nn = n.max(1) as f64;
         println!(
-            "{name:40} {:>10.4} {:>10.3} {:>10.4} {:>8} {:>8.0} {:>9.1}",
+            "{name:44} {:>10.4} {:>10.3} {:>10.4} {:>8} {:>8.0} {:>9.1} {:>9.3} {:>9.3} {:>9.4} {:>8.2}",
             (se / nn).sqrt(),
             100.0 * (se_rel / nn).sqrt(),
             max,
             failed,
             inl as f64 / nn,
-            times[times.len() / 2]
+            times[times.len() / 2],
+            sdsum / zf,
+            rs / zf,
+            mean_abs / zf,
+            zsum / zf
         );
     }
     Ok(())

@@ -264,3 +264,33 @@ fn a_descriptor_pair_without_matches_is_tracked_from_the_prior() {
     assert_eq!(path, AssocPath::DescriptorKlt);
     honest(on, 0.01);
 }
+
+#[test]
+fn a_descriptor_pair_is_refined_by_klt_from_its_own_homography() {
+    // ORB keypoints on the 640 px detection image's grid (3 full-size pixels at 1920): the
+    // match's own fit is off by a large part of a pixel; KLT at full resolution from the
+    // match's homography measures the same pair sub-pixel
+    let orb = FrontEndConfig {
+        detector: vouch::frontend::DetectorKind::Orb,
+        ..FrontEndConfig::default()
+    };
+    let d = Vector3::new(3.0, -2.0, 0.0);
+    let raw_cfg = FrontEndConfig {
+        descriptor_refine: false,
+        ..orb.clone()
+    };
+    let (raw, path) = pair_with(raw_cfg, d, 20.0, 21.0, Some((20.0, 21.0)), true);
+    assert_eq!(path, AssocPath::Descriptor);
+    let (refined, path) = pair_with(orb, d, 20.0, 21.0, Some((20.0, 21.0)), true);
+    assert_eq!(path, AssocPath::DescriptorRefined);
+    let (raw, refined) = (raw.expect("raw match"), refined.expect("refined"));
+    println!(
+        "relative error: match {:.5}, refined {:.5}",
+        raw.0, refined.0
+    );
+    assert!(
+        refined.0 * 3.0 < raw.0,
+        "match {raw:?}, refined {refined:?}"
+    );
+    honest(Ok(refined), 0.002);
+}

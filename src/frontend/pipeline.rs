@@ -103,6 +103,13 @@ pub struct FrontEndConfig {
     /// two frames coarsely (ORB on small images, rotation-invariant) and track again from that
     /// (a large shift, a turn); descriptor pairs take the coarse match's own correspondences.
     pub coarse_fallback: bool,
+    /// A descriptor pair that succeeded is refined: its earlier frame's keypoints tracked by KLT
+    /// at full resolution from the descriptor match's own homography, and that fit kept when it
+    /// succeeds (path `descriptor_refined`). A descriptor keypoint sits on the detection
+    /// image's pixel grid (at 640 px a third of the full-size resolution), and the keypoints'
+    /// position errors of one pair share a part the residuals cannot show; KLT's are sub-pixel
+    /// and independent (the front-end accuracy example's z² column).
+    pub descriptor_refine: bool,
     /// When the coarse match at [`COARSE_MATCH_PX`] fails too, try it once more at twice that
     /// size (frames at least 1.25 times as large): texture the small image averaged away.
     pub coarse_fine: bool,
@@ -156,6 +163,7 @@ impl Default for FrontEndConfig {
             min_features: 20,
             min_inliers: 12,
             coarse_fallback: true,
+            descriptor_refine: true,
             coarse_fine: true,
             coarse_sift: true,
             gap_frames: 10,
@@ -201,6 +209,9 @@ impl FrontEndConfig {
             // descriptor matches stand when the floor's homography fails (the essential
             // matrix reads them): no coarse match replaces them
             coarse_fallback: association != Association::Descriptor,
+            // the forward pipeline's descriptor matches are measured as they are (SUBVO's
+            // figures are with them)
+            descriptor_refine: false,
             gap_frames: 0,
             keep_homography_outliers: true,
             // the consensus of a forward camera's tracks is the floor's homography, which
@@ -351,6 +362,8 @@ pub struct FrontEnd {
     /// KLT passes run from a pair's own consensus since the front end was made.
     retracks: u64,
     obs: PairObservation,
+    /// A descriptor pair's observation while its refinement is tried.
+    obs_backup: PairObservation,
 }
 
 /// Where one frame's time went in [`FrontEnd::push_frame`], ms (for benchmarks).
@@ -388,6 +401,9 @@ pub enum AssocPath {
     Descriptor,
     /// Descriptor matching failed, and KLT from the motion prior tracked the frame's keypoints.
     DescriptorKlt,
+    /// Descriptor matching, refined: the earlier frame's keypoints tracked by KLT from the
+    /// match's homography ([`FrontEndConfig::descriptor_refine`]).
+    DescriptorRefined,
 }
 
 impl AssocPath {
@@ -399,6 +415,7 @@ impl AssocPath {
             AssocPath::Coarse => "coarse",
             AssocPath::Descriptor => "descriptor",
             AssocPath::DescriptorKlt => "descriptor_klt",
+            AssocPath::DescriptorRefined => "descriptor_refined",
         }
     }
 }
@@ -568,6 +585,7 @@ impl FrontEnd {
             retrack_mask: Mat::default(),
             retracks: 0,
             obs: PairObservation::with_capacity(cap),
+            obs_backup: PairObservation::with_capacity(cap),
             cfg,
         })
     }
@@ -785,6 +803,9 @@ impl FrontEnd {
         } else {
             AssocPath::Klt
         };
+        if descriptor && r.is_ok() && self.cfg.descriptor_refine {
+            self.refine_descriptor_pair()?;
+        }
         let retry = matches!(
             r,
             Err(NoEstimate::TooFewMatches
@@ -836,6 +857,26 @@ impl FrontEnd {
             }
         }
         Ok(r)
+    }
+
+    /// A descriptor pair that succeeded, tracked again by KLT from its own homography (the
+    /// two frames' pyramids built for it); the tracks' fit replaces the match's when it
+    /// succeeds, else the match's correspondences, observation and path stand.
+    fn refine_descriptor_pair(&mut self) -> Result<(), FrontEndError> {
+        self.ensure_pyramids()?;
+        self.prior = Some(self.obs.homography);
+        std::mem::swap(&mut self.src, &mut self.coarse_src);
+        std::mem::swap(&mut self.dst, &mut self.coarse_dst);
+        self.obs_backup.clone_from(&self.obs);
+        let again = self.associate_with(Association::Klt)?.and(self.fit()?);
+        if again.is_ok() {
+            self.path = AssocPath::DescriptorRefined;
+        } else {
+            std::mem::swap(&mut self.src, &mut self.coarse_src);
+            std::mem::swap(&mut self.dst, &mut self.coarse_dst);
+            std::mem::swap(&mut self.obs, &mut self.obs_backup);
+        }
+        Ok(())
     }
 
     /// Rung `rung` of the coarse fallback: the images matched as [`Self::coarse_prior`] does,
