@@ -8,7 +8,8 @@
 //! over pairs of z² = |mean error|² / (sd² / N) summed over both axes: 2 if the keypoints'
 //! errors are independent (what σ/√N assumes), larger if they share a part.
 //!
-//! `cargo run --release --example frontend_accuracy [PAIRS]`
+//! `cargo run --release --example frontend_accuracy [PAIRS] [degraded]` (`degraded`: every
+//! frame in the degraded square's conditions, sunset, SNR 20 dB, blur σ 1 px)
 
 use nalgebra::{Vector2, Vector3};
 use opencv::core::Mat;
@@ -29,6 +30,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(|s| s.parse())
         .transpose()?
         .unwrap_or(40);
+    // `degraded`: each frame in the degraded square's conditions (sunset, SNR 20 dB, blur 1 px)
+    let degraded = std::env::args().nth(2).is_some_and(|a| a == "degraded");
+    let cond = vouch_sim::ImageConditions {
+        lighting: vouch_sim::Lighting::Sunset,
+        snr_db: Some(20.0),
+        blur_px: 1.0,
+        ..Default::default()
+    };
+    let mut cbuf = vouch_sim::conditions::ConditionBuffers::default();
+    let mut draw = 0u64;
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data/textures/caliterra_IMG_9400.jpg");
     let textures = [
@@ -101,7 +112,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         mount: Mount::downward(),
         uncertainty: UncertaintyModel::default(),
     });
-    println!("{pairs} pairs per texture, 1920x1080, one OpenCV thread");
+    println!(
+        "{pairs} pairs per texture, 1920x1080, one OpenCV thread{}",
+        if degraded {
+            ", sunset, SNR 20 dB, blur 1 px"
+        } else {
+            ""
+        }
+    );
     println!(
         "{:44} {:>10} {:>10} {:>10} {:>8} {:>8} {:>9} {:>9} {:>9} {:>9} {:>8}",
         "configuration",
@@ -139,6 +157,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 );
                 r.render(&p0, &a0.r_body_to_ned(), &cam, &mut a)?;
                 r.render(&(p0 + step), &a1.r_body_to_ned(), &cam, &mut b)?;
+                if degraded {
+                    vouch_sim::conditions::apply(&cond, &mut a, draw, &mut cbuf)?;
+                    vouch_sim::conditions::apply(&cond, &mut b, draw + 1, &mut cbuf)?;
+                    draw += 2;
+                }
                 fe.reset();
                 fe.push_frame(&a)?;
                 fe.set_motion_prior(Some(rotation_homography(
