@@ -123,7 +123,7 @@ impl std::fmt::Display for NoEstimate {
 /// Statistics of one frame pair (Type A evidence) and its inlier set.
 ///
 /// `pairs` is caller-owned and reused: cleared and refilled within its capacity each pair.
-#[derive(Clone, Debug, Default)]
+#[derive(Debug, Default)]
 pub struct PairObservation {
     pub pairs: Vec<KeypointPair>,
     /// Features detected in the earlier frame.
@@ -140,6 +140,26 @@ pub struct PairObservation {
     pub residual_sigma_px: [f64; 2],
     /// Homography mapping prev → cur, row-major.
     pub homography: [[f64; 3]; 3],
+}
+
+impl Clone for PairObservation {
+    fn clone(&self) -> Self {
+        let mut c = Self::with_capacity(self.pairs.len());
+        c.clone_from(self);
+        c
+    }
+
+    /// Field by field, `pairs` within its own capacity: no allocation once it holds as many
+    /// (a derived `clone_from` would allocate a new `Vec` every time).
+    fn clone_from(&mut self, source: &Self) {
+        self.pairs.clone_from(&source.pairs);
+        self.features_prev = source.features_prev;
+        self.matches = source.matches;
+        self.mean_disparity_px = source.mean_disparity_px;
+        self.disparity_cov_px2 = source.disparity_cov_px2;
+        self.residual_sigma_px = source.residual_sigma_px;
+        self.homography = source.homography;
+    }
 }
 
 impl PairObservation {
@@ -178,5 +198,44 @@ impl PairObservation {
         let dof = (nf - 1.0).max(1.0);
         self.mean_disparity_px = [mu, mv];
         self.disparity_cov_px2 = [[cuu / dof, cuv / dof], [cuv / dof, cvv / dof]];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clone_from_copies_every_field_within_the_capacity_it_has() {
+        let mut src = PairObservation::with_capacity(8);
+        for i in 0..5 {
+            let x = f64::from(i);
+            src.pairs.push(KeypointPair {
+                prev_px: [x, 2.0 * x],
+                cur_px: [x + 1.0, 2.0 * x - 1.0],
+            });
+        }
+        src.features_prev = 7;
+        src.matches = 6;
+        src.residual_sigma_px = [0.1, 0.2];
+        src.homography = [[1.0, 0.0, 1.0], [0.0, 1.0, -1.0], [0.0, 0.0, 1.0]];
+        src.update_disparity_stats();
+        let mut dst = PairObservation::with_capacity(8);
+        let before = dst.pairs.as_ptr();
+        dst.clone_from(&src);
+        assert_eq!(
+            dst.pairs.as_ptr(),
+            before,
+            "the pairs' buffer was reallocated"
+        );
+        assert_eq!(dst.pairs, src.pairs);
+        assert_eq!((dst.features_prev, dst.matches), (7, 6));
+        assert_eq!(dst.mean_disparity_px, src.mean_disparity_px);
+        assert_eq!(dst.disparity_cov_px2, src.disparity_cov_px2);
+        assert_eq!(dst.residual_sigma_px, src.residual_sigma_px);
+        assert_eq!(dst.homography, src.homography);
+        let c = src.clone();
+        assert_eq!(c.pairs, src.pairs);
+        assert_eq!(c.homography, src.homography);
     }
 }
