@@ -6,7 +6,7 @@
 use super::sim::{settings, SimArgs};
 use super::CliError;
 use crate::eval::metrics::{mean, mean_chi2_interval_95, median};
-use crate::eval::record::f64_or_nan;
+use crate::eval::record::{f64_or_nan, not_kept};
 use crate::sitl::{run as fly, summarize, Summary};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -346,10 +346,6 @@ fn fly_one(
     })
 }
 
-fn not_kept() -> f64 {
-    f64::NAN
-}
-
 /// Statistics of one group of flights.
 pub fn group_stats(recs: &[&FlightRecord]) -> serde_json::Value {
     let nees_final = mean(recs.iter().map(|r| r.nees_final));
@@ -381,9 +377,9 @@ pub fn group_stats(recs: &[&FlightRecord]) -> serde_json::Value {
     });
     // flights resumed from a layout written before it was kept have none: no key (not a null,
     // nor a median of only some of the group's flights)
-    let from_start = median(recs.iter().map(|r| r.drift_from_start_pct));
     if recs.iter().all(|r| r.drift_from_start_pct.is_finite()) {
-        st["drift_from_start_pct_median"] = json!(from_start);
+        st["drift_from_start_pct_median"] =
+            json!(median(recs.iter().map(|r| r.drift_from_start_pct)));
     }
     // with VO's own heading: its error over the turns (absent when no flight turned)
     let per90: Vec<f64> = recs

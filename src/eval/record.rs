@@ -176,7 +176,8 @@ pub struct TrackSummary {
     pub final_sigma_e_m: f64,
 }
 
-fn not_kept() -> f64 {
+/// The value of a figure a summary written before it was kept lacks.
+pub fn not_kept() -> f64 {
     f64::NAN
 }
 

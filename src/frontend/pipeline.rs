@@ -362,7 +362,7 @@ pub struct FrontEnd {
     /// KLT passes run from a pair's own consensus since the front end was made.
     retracks: u64,
     obs: PairObservation,
-    /// A descriptor pair's observation while its refinement is tried.
+    /// A descriptor pair's observation while KLT is tried on its keypoints.
     obs_backup: PairObservation,
 }
 
@@ -804,7 +804,10 @@ impl FrontEnd {
             AssocPath::Klt
         };
         if descriptor && r.is_ok() && self.cfg.descriptor_refine {
-            self.refine_descriptor_pair()?;
+            // refined: KLT at full resolution from the match's own homography; the pair
+            // succeeds either way (a failed refinement leaves the match as it was)
+            let h = self.obs.homography;
+            let _refined = self.klt_from(Some(h), AssocPath::DescriptorRefined)?;
         }
         let retry = matches!(
             r,
@@ -815,23 +818,11 @@ impl FrontEnd {
         if retry && descriptor && self.cfg.coarse_fallback && descriptor_prior.is_some() {
             // a descriptor pair that failed (too few distinct matches on dim, noisy or
             // repetitive texture): its keypoints tracked by KLT from the motion prior, as the
-            // KLT path would (the two frames' pyramids built for it)
-            self.ensure_pyramids()?;
-            self.prior = descriptor_prior;
-            std::mem::swap(&mut self.src, &mut self.coarse_src);
-            std::mem::swap(&mut self.dst, &mut self.coarse_dst);
-            let (matches, homography) = (self.obs.matches, self.obs.homography);
-            let again = self.associate_with(Association::Klt)?.and(self.fit()?);
+            // KLT path would; a failure leaves the descriptor matches as the pair's
+            let again = self.klt_from(descriptor_prior, AssocPath::DescriptorKlt)?;
             if again.is_ok() {
-                self.path = AssocPath::DescriptorKlt;
                 return Ok(again);
             }
-            // failed: the descriptor matches stay the pair's correspondences (what the path
-            // reported says was tried), not the tracks
-            std::mem::swap(&mut self.src, &mut self.coarse_src);
-            std::mem::swap(&mut self.dst, &mut self.coarse_dst);
-            self.obs.matches = matches;
-            self.obs.homography = homography;
         }
         if retry && self.cfg.coarse_fallback {
             // the fallback: KLT again from a coarse match of the two images, at the coarse size
@@ -859,24 +850,28 @@ impl FrontEnd {
         Ok(r)
     }
 
-    /// A descriptor pair that succeeded, tracked again by KLT from its own homography (the
-    /// two frames' pyramids built for it); the tracks' fit replaces the match's when it
-    /// succeeds, else the match's correspondences, observation and path stand.
-    fn refine_descriptor_pair(&mut self) -> Result<(), FrontEndError> {
+    /// A descriptor pair's keypoints tracked by KLT from `prior` (the two frames' pyramids
+    /// built for it) and fitted. On success that fit is the pair's and `path` its path; on
+    /// failure the pair's correspondences, observation and path are as they were.
+    fn klt_from(
+        &mut self,
+        prior: Option<Homography>,
+        path: AssocPath,
+    ) -> Result<Result<(), NoEstimate>, FrontEndError> {
         self.ensure_pyramids()?;
-        self.prior = Some(self.obs.homography);
+        self.prior = prior;
         std::mem::swap(&mut self.src, &mut self.coarse_src);
         std::mem::swap(&mut self.dst, &mut self.coarse_dst);
         self.obs_backup.clone_from(&self.obs);
         let again = self.associate_with(Association::Klt)?.and(self.fit()?);
         if again.is_ok() {
-            self.path = AssocPath::DescriptorRefined;
+            self.path = path;
         } else {
             std::mem::swap(&mut self.src, &mut self.coarse_src);
             std::mem::swap(&mut self.dst, &mut self.coarse_dst);
             std::mem::swap(&mut self.obs, &mut self.obs_backup);
         }
-        Ok(())
+        Ok(again)
     }
 
     /// Rung `rung` of the coarse fallback: the images matched as [`Self::coarse_prior`] does,
@@ -1559,14 +1554,10 @@ impl FrontEnd {
             self.cfg.ransac_max_iters,
             self.cfg.ransac_confidence,
         )?;
-        let Some(hm) = homography_of(&h)? else {
+        // the checks the pair's own fit makes (the seed stays OpenCV's scaling of it)
+        let Some(hm) = homography_of(&h)?.filter(|m| plausible(*m).is_some()) else {
             return Ok(None);
         };
-        // the checks the pair's own fit makes: finite, orientation kept, scale within 0.2–5
-        let det = (hm[0][0] * hm[1][1] - hm[0][1] * hm[1][0]) / (hm[2][2] * hm[2][2]);
-        if !hm.iter().flatten().all(|v| v.is_finite()) || !(0.2..=5.0).contains(&det) {
-            return Ok(None);
-        }
         let inliers = cvcore::count_non_zero(&self.retrack_mask)?;
         if (inliers as usize) < self.cfg.min_inliers.max(4) {
             return Ok(None);
@@ -1685,22 +1676,9 @@ impl FrontEnd {
             iters,
             self.cfg.ransac_confidence,
         )?;
-        let Some(mut hm) = homography_of(&h)? else {
+        let Some(hm) = homography_of(&h)?.and_then(plausible) else {
             return Ok(Err(NoEstimate::DegenerateHomography));
         };
-        let h22 = hm[2][2];
-        if !h22.is_finite() || h22.abs() < 1e-12 {
-            return Ok(Err(NoEstimate::DegenerateHomography));
-        }
-        for row in hm.iter_mut() {
-            for v in row.iter_mut() {
-                *v /= h22;
-            }
-        }
-        let det = hm[0][0] * hm[1][1] - hm[0][1] * hm[1][0];
-        if !hm.iter().flatten().all(|v| v.is_finite()) || !(0.2..=5.0).contains(&det) {
-            return Ok(Err(NoEstimate::DegenerateHomography));
-        }
         let (mut ru, mut rv) = (0.0, 0.0);
         for i in 0..src.len() {
             if *self.mask.at::<u8>(i as i32)? == 0 {
@@ -1790,6 +1768,21 @@ fn apply_h(h: &Homography, x: f64, y: f64) -> Option<(f64, f64)> {
             (h[1][0] * x + h[1][1] * y + h[1][2]) / w,
         )
     })
+}
+
+/// `h` scaled to h₂₂ = 1 if it is a plausible frame-to-frame homography: h₂₂ finite and not
+/// near 0, every entry finite, the orientation kept and the scale within 0.2–5 (det of the
+/// upper-left 2×2); `None` otherwise.
+fn plausible(mut h: Homography) -> Option<Homography> {
+    let h22 = h[2][2];
+    if !h22.is_finite() || h22.abs() < 1e-12 {
+        return None;
+    }
+    for v in h.iter_mut().flatten() {
+        *v /= h22;
+    }
+    let det = h[0][0] * h[1][1] - h[0][1] * h[1][0];
+    (h.iter().flatten().all(|v| v.is_finite()) && (0.2..=5.0).contains(&det)).then_some(h)
 }
 
 /// A 3×3 homography from OpenCV's result (`None`: empty or not 3×3).
