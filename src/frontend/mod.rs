@@ -3,6 +3,7 @@
 
 pub mod corners;
 pub mod detect;
+pub mod klt_pyramid;
 pub mod pipeline;
 pub mod preprocess;
 pub mod solvers;

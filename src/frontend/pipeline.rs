@@ -7,6 +7,7 @@ use super::detect::{
     create_describer, create_detector, scale_keypoints, unscale_point, Bucketing, Candidate,
     DetectorKind, DetectorParams,
 };
+use super::klt_pyramid::KltPyramid;
 use super::preprocess::{apply_builtin, to_gray, Preprocess, PreprocessKind};
 use crate::core::{KeypointPair, NoEstimate, PairObservation};
 use opencv::calib3d;
@@ -86,6 +87,11 @@ pub struct FrontEndConfig {
     /// Forward-backward KLT check: tracks whose round trip misses by more than this are dropped
     /// (px); 0 turns it off.
     pub klt_fb_max_px: f32,
+    /// Compute the earlier frame's Scharr derivatives only in the tiles its tracked points'
+    /// windows cover (the same values; `false`: every pixel of every level, as OpenCV's
+    /// `buildOpticalFlowPyramid` does). At 1080p the base level's derivatives were most of
+    /// the pyramid's cost (docs/speed.md).
+    pub klt_sparse_derivatives: bool,
     /// Track again from the pair's own consensus when it lands farther than this from where the
     /// motion prior started the tracks (px, at any corner of the image); 0 never. On noisy,
     /// low-contrast frames some tracks end where they started, so a prior's error leaks into
@@ -156,6 +162,7 @@ impl Default for FrontEndConfig {
             klt_window_px: 11,
             klt_levels: 3,
             klt_fb_max_px: 0.5,
+            klt_sparse_derivatives: true,
             klt_retrack_px: 0.5,
             ransac_threshold_px: 2.0,
             ransac_max_iters: 100,
@@ -264,9 +271,9 @@ pub enum FrameOutcome {
 #[derive(Default)]
 struct FrameBuf {
     gray: Mat,
-    /// KLT pyramid of `gray` (with derivatives), built once per frame (with descriptors, only
-    /// when a failed pair falls back to KLT).
-    pyr: Vector<Mat>,
+    /// KLT pyramid of `gray` (with derivatives where KLT reads them), built once per frame
+    /// (with descriptors, only when a failed pair falls back to KLT).
+    klt: KltPyramid,
     /// `pyr` is this frame's.
     pyr_ready: bool,
     kps: Vector<KeyPoint>,
@@ -972,10 +979,10 @@ impl FrontEnd {
             klt_pyramid(
                 &self.cfg,
                 if direct { img } else { &self.cur.gray },
-                &mut self.cur.pyr,
+                &mut self.cur.klt,
             )?;
             if direct {
-                self.cur.gray = self.cur.pyr.get(0)?;
+                self.cur.gray = self.cur.klt.image(0)?;
             }
         }
         let mut mean = Vector::<f64>::new();
@@ -985,7 +992,7 @@ impl FrontEnd {
         // detection image itself
         let level = self.check_level();
         if let Some(l) = level {
-            let img = self.cur.pyr.get(2 * l)?;
+            let img = self.cur.klt.image(l)?;
             cvcore::mean_std_dev(&img, &mut mean, &mut std, &cvcore::no_array())?;
         } else {
             self.ensure_small()?;
@@ -1012,9 +1019,8 @@ impl FrontEnd {
         }
         let s = self.scale_for(&self.cur.gray);
         let mut l = 0usize;
-        // the pyramid holds image and derivatives per level
         while (l + 1) as i32 <= self.cfg.klt_levels
-            && 2 * (l + 1) < self.cur.pyr.len()
+            && l + 1 < self.cur.klt.len()
             && 0.5f64.powi((l + 1) as i32) >= s
         {
             l += 1;
@@ -1413,7 +1419,7 @@ impl FrontEnd {
     fn ensure_pyramids(&mut self) -> Result<(), FrontEndError> {
         for f in [&mut self.prev, &mut self.cur] {
             if !f.pyr_ready {
-                klt_pyramid(&self.cfg, &f.gray, &mut f.pyr)?;
+                klt_pyramid(&self.cfg, &f.gray, &mut f.klt)?;
                 f.pyr_ready = true;
             }
         }
@@ -1451,9 +1457,12 @@ impl FrontEnd {
             // it starts where a good track ends, so it needs no pyramid: the base level alone.
             // VINS-Fusion's reverse check uses one level more; measured here, that costs ≈ 1 ms
             // per 1080p frame for the same disparity error (docs/speed.md)
+            // the current frame's derivatives where the backward track reads them (its base
+            // level: where the forward tracks ended)
+            self.cur.klt.ensure(&self.dst_u, 0)?;
             video::calc_optical_flow_pyr_lk(
-                &self.cur.pyr,
-                &self.prev.pyr,
+                &self.cur.klt.pyr,
+                &self.prev.klt.pyr,
                 &self.dst_u,
                 &mut self.back,
                 &mut self.status_back,
@@ -1509,9 +1518,10 @@ impl FrontEnd {
             }
             flags = video::OPTFLOW_USE_INITIAL_FLOW;
         }
+        self.prev.klt.ensure(&self.prev.pts, self.cfg.klt_levels)?;
         video::calc_optical_flow_pyr_lk(
-            &self.prev.pyr,
-            &self.cur.pyr,
+            &self.prev.klt.pyr,
+            &self.cur.klt.pyr,
             &self.prev.pts,
             &mut self.back, // forward result lands here first
             &mut self.status,
@@ -1738,23 +1748,14 @@ fn select_candidates(
     b.select(cands, w, h, c.grid_cols, c.grid_rows, c.max_features);
 }
 
-/// The KLT pyramid of `img` (with derivatives) at the configured window and levels.
-fn klt_pyramid(
-    cfg: &FrontEndConfig,
-    img: &Mat,
-    pyr: &mut Vector<Mat>,
-) -> Result<(), FrontEndError> {
-    video::build_optical_flow_pyramid(
+/// The KLT pyramid of `img` at the configured window and levels (its derivatives as
+/// configured: [`FrontEndConfig::klt_sparse_derivatives`]).
+fn klt_pyramid(cfg: &FrontEndConfig, img: &Mat, pyr: &mut KltPyramid) -> Result<(), FrontEndError> {
+    pyr.build(
         img,
-        pyr,
-        Size::new(cfg.klt_window_px, cfg.klt_window_px),
+        cfg.klt_window_px,
         cfg.klt_levels,
-        true,
-        cvcore::BORDER_REFLECT_101,
-        cvcore::BORDER_CONSTANT,
-        // never the caller's memory as the base level (a frame in shared memory is released
-        // after the call): always the pyramid's own copy
-        false,
+        cfg.klt_sparse_derivatives,
     )?;
     Ok(())
 }
