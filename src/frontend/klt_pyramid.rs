@@ -253,7 +253,7 @@ fn padded(mut im: Mat) -> opencv::Result<(Mat, usize, usize)> {
 /// `sstep`, pixel (0, 0) at `origin`, readable one pixel beyond each side) into `dst` (row
 /// step `dstep`, pixel (0, 0) at `dorigin`): OpenCV's `calcScharrDeriv` sums, a vertical pass
 /// (3, 10, 3) and (−1, 0, 1) then a horizontal one, in the same 16-bit arithmetic (no sum
-/// overflows: |∂| ≤ 16 · 255), eight pixels at a time.
+/// overflows: |∂| ≤ 16 · 255).
 #[allow(clippy::too_many_arguments)]
 fn scharr_row(
     src: &[u8],
@@ -265,7 +265,6 @@ fn scharr_row(
     xs: std::ops::Range<i32>,
     y: i32,
 ) {
-    const C: usize = 8;
     let (x0, n) = (xs.start as usize, (xs.end - xs.start).max(0) as usize);
     let y = y as usize;
     // rows y − 1, y, y + 1 from pixel x0 − 1 (the padding holds the reflection at the edges)
@@ -279,35 +278,37 @@ fn scharr_row(
     ) else {
         return;
     };
-    let vert = |i: usize| {
-        let (a, b, c) = (i16::from(r0[i]), i16::from(r1[i]), i16::from(r2[i]));
-        ((a + c) * 3 + b * 10, c - a)
-    };
+    // sixteen pixels at a time, then eight, then one by one
     let mut i = 0;
-    while i + C <= n {
-        // fixed lengths: one bounds check per slice, a loop the compiler vectorises
-        let (Some(a), Some(b), Some(c)) = (
-            r0.get(i..i + C + 2),
-            r1.get(i..i + C + 2),
-            r2.get(i..i + C + 2),
-        ) else {
-            return;
-        };
-        let mut t0 = [0i16; C + 2];
-        let mut t1 = [0i16; C + 2];
-        for k in 0..C + 2 {
-            let (a, b, c) = (i16::from(a[k]), i16::from(b[k]), i16::from(c[k]));
-            t0[k] = (a + c) * 3 + b * 10;
-            t1[k] = c - a;
-        }
-        for (k, o) in out[i..i + C].iter_mut().enumerate() {
-            *o = Vec2s::from([t0[k + 2] - t0[k], (t1[k + 2] + t1[k]) * 3 + t1[k + 1] * 10]);
-        }
-        i += C;
+    while i + 16 <= n {
+        scharr_chunk::<16>(&r0[i..], &r1[i..], &r2[i..], &mut out[i..i + 16]);
+        i += 16;
     }
-    for (k, o) in out.iter_mut().enumerate().skip(i) {
-        let ((l0, l1), (_, m1), (g0, g1)) = (vert(k), vert(k + 1), vert(k + 2));
-        *o = Vec2s::from([g0 - l0, (g1 + l1) * 3 + m1 * 10]);
+    if i + 8 <= n {
+        scharr_chunk::<8>(&r0[i..], &r1[i..], &r2[i..], &mut out[i..i + 8]);
+        i += 8;
+    }
+    while i < n {
+        scharr_chunk::<1>(&r0[i..], &r1[i..], &r2[i..], &mut out[i..=i]);
+        i += 1;
+    }
+}
+
+/// `C` pixels of [`scharr_row`] (`C` ≤ 16; the rows from pixel x − 1, at least `C` + 2 long):
+/// fixed lengths, so one bounds check per row and a loop the compiler vectorises.
+fn scharr_chunk<const C: usize>(r0: &[u8], r1: &[u8], r2: &[u8], out: &mut [Vec2s]) {
+    let (Some(a), Some(b), Some(c)) = (r0.get(..C + 2), r1.get(..C + 2), r2.get(..C + 2)) else {
+        return;
+    };
+    let mut t0 = [0i16; 18];
+    let mut t1 = [0i16; 18];
+    for k in 0..C + 2 {
+        let (a, b, c) = (i16::from(a[k]), i16::from(b[k]), i16::from(c[k]));
+        t0[k] = (a + c) * 3 + b * 10;
+        t1[k] = c - a;
+    }
+    for (k, o) in out.iter_mut().take(C).enumerate() {
+        *o = Vec2s::from([t0[k + 2] - t0[k], (t1[k + 2] + t1[k]) * 3 + t1[k + 1] * 10]);
     }
 }
 
