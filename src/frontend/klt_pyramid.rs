@@ -173,8 +173,8 @@ impl KltPyramid {
                     continue;
                 }
                 let (ix, iy) = (qx.floor() as i32, qy.floor() as i32);
-                let (x0, x1) = (ix.max(0), (ix + self.win).min(w - 1));
-                let (y0, y1) = (iy.max(0), (iy + self.win).min(h - 1));
+                let (x0, x1) = (ix.max(0), ix.saturating_add(self.win).min(w - 1));
+                let (y0, y1) = (iy.max(0), iy.saturating_add(self.win).min(h - 1));
                 if x0 > x1 || y0 > y1 {
                     continue;
                 }
@@ -417,6 +417,26 @@ mod tests {
             "{done} of {}",
             lv.done.len()
         );
+        // points that are not numbers or far outside the image ask for nothing
+        let mut absurd = Vector::<Point2f>::new();
+        for (x, y) in [
+            (f32::NAN, 5.0),
+            (5.0, f32::INFINITY),
+            (1e30, 1e30),
+            (-1e30, 10.0),
+            (f32::MAX, f32::MIN),
+        ] {
+            absurd.push(Point2f::new(x, y));
+        }
+        let count = |k: &KltPyramid| -> Vec<usize> {
+            k.levels
+                .iter()
+                .map(|lv| lv.done.iter().filter(|&&d| d).count())
+                .collect()
+        };
+        let before = count(&sparse);
+        sparse.ensure(&absurd, levels).expect("absurd points");
+        assert_eq!(before, count(&sparse));
         // KLT from either pyramid gives the same tracks, to the bit
         let mut next = KltPyramid::default();
         next.build(&b, win, levels, false).expect("next");
