@@ -178,7 +178,9 @@ def main() -> None:
     print(f"ratio vouch / plain OpenCV: {ratio:.3f}")
     print(
         f"vouch stages (median): load + pyramid {v['load_ms_median']:.2f} ms, track + RANSAC "
-        f"{v['associate_ms_median']:.2f} ms, detection {v['detect_ms_median']:.2f} ms"
+        f"{v['associate_ms_median']:.2f} ms (the pyramids' derivatives "
+        f"{v.get('derivatives_ms_median', float('nan')):.2f} ms of it), "
+        f"detection {v['detect_ms_median']:.2f} ms"
     )
     det = v.get("detection_frame_ms_median")
     print(

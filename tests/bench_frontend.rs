@@ -50,6 +50,10 @@ fn frontend_bench_reports_per_stage_times() {
         let v = j[k].as_f64().expect("stage");
         assert!(v.is_finite() && v > 0.0, "{k}: {j}");
     }
+    // the derivatives are part of the tracking stage
+    let d = j["derivatives_ms_median"].as_f64().expect("derivatives");
+    let a = j["associate_ms_median"].as_f64().expect("associate");
+    assert!(d.is_finite() && d > 0.0 && d < a, "{j}");
     // track and replenish: the tracks of a smooth sequence carry on, so detection (which the
     // first frame always runs) is skipped on some later frames, and both kinds are timed
     let v = j["detect_ms_median"].as_f64().expect("detect");

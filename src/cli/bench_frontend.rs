@@ -73,6 +73,9 @@ pub struct FrontendBench {
     pub failed: usize,
     pub load_ms_median: f64,
     pub associate_ms_median: f64,
+    /// The part of `associate_ms_median` the KLT pyramids' derivatives took (median of the
+    /// per-frame part).
+    pub derivatives_ms_median: f64,
     pub detect_ms_median: f64,
     /// Median disparity residual of the RANSAC inliers (first pass), px.
     pub residual_px_median: f64,
@@ -142,8 +145,8 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
     opencv::core::set_num_threads(1).map_err(|e| CliError::failed(e.to_string()))?;
     let threads = opencv::core::get_num_threads().unwrap_or(-1);
     let passes = a.stream.passes.max(1);
-    let (mut total, mut load, mut assoc, mut detect) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut total, mut load, mut assoc, mut deriv, mut detect) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut failed, mut residuals) = (0usize, Vec::new());
     let mut retracked_frames = 0usize;
     let (mut detected_frames, mut det_ms, mut trk_ms, mut pairs) =
@@ -189,6 +192,7 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
                 total.push(ms);
                 load.push(s.load_ms);
                 assoc.push(s.associate_ms);
+                deriv.push(s.derivatives_ms);
                 detect.push(s.detect_ms);
                 if s.detected {
                     det_ms.push(ms);
@@ -210,6 +214,7 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
         failed,
         load_ms_median: median(load),
         associate_ms_median: median(assoc),
+        derivatives_ms_median: median(deriv),
         detect_ms_median: median(detect),
         residual_px_median: median(residuals),
         detection_frames: detected_frames,
@@ -229,8 +234,8 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
             r.frames, r.width_px, r.height_px, r.detector, r.opencv_threads, r.ms_median, r.ms_p90, r.failed
         );
         println!(
-            "stages (median): load + pyramid {:.2} ms, track/match + RANSAC {:.2} ms, detection {:.2} ms; inlier residual {:.3} px",
-            r.load_ms_median, r.associate_ms_median, r.detect_ms_median, r.residual_px_median
+            "stages (median): load + pyramid {:.2} ms, track/match + RANSAC {:.2} ms (of which the pyramids' derivatives {:.2} ms), detection {:.2} ms; inlier residual {:.3} px",
+            r.load_ms_median, r.associate_ms_median, r.derivatives_ms_median, r.detect_ms_median, r.residual_px_median
         );
         let opt = |v: Option<f64>| v.map_or_else(|| "—".to_string(), |m| format!("{m:.2} ms"));
         println!(

@@ -382,6 +382,9 @@ pub struct StageTimes {
     pub preprocess_ms: f64,
     /// Tracking or matching, the homography RANSAC, the fallbacks.
     pub associate_ms: f64,
+    /// The part of `associate_ms` the KLT pyramids' derivatives took (computed where the
+    /// tracks read them, [`FrontEndConfig::klt_sparse_derivatives`]).
+    pub derivatives_ms: f64,
     /// Detection (the next pair's features; with descriptors, this frame's).
     pub detect_ms: f64,
     /// Whether detection ran on this frame (with track and replenish, only when the tracks
@@ -1459,7 +1462,9 @@ impl FrontEnd {
             // per 1080p frame for the same disparity error (docs/speed.md)
             // the current frame's derivatives where the backward track reads them (its base
             // level: where the forward tracks ended)
+            let t = std::time::Instant::now();
             self.cur.klt.ensure(&self.dst_u, 0)?;
+            self.stages.derivatives_ms += t.elapsed().as_secs_f64() * 1e3;
             video::calc_optical_flow_pyr_lk(
                 &self.cur.klt.pyr,
                 &self.prev.klt.pyr,
@@ -1518,7 +1523,9 @@ impl FrontEnd {
             }
             flags = video::OPTFLOW_USE_INITIAL_FLOW;
         }
+        let t = std::time::Instant::now();
         self.prev.klt.ensure(&self.prev.pts, self.cfg.klt_levels)?;
+        self.stages.derivatives_ms += t.elapsed().as_secs_f64() * 1e3;
         video::calc_optical_flow_pyr_lk(
             &self.prev.klt.pyr,
             &self.cur.klt.pyr,
