@@ -213,11 +213,11 @@ impl CornerFinder {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// A blurred random texture: thousands of corners of close strength.
-    fn texture(w: i32, h: i32, seed: u64, blur: f64) -> Mat {
+    pub(crate) fn texture(w: i32, h: i32, seed: u64, blur: f64) -> Mat {
         let mut img =
             Mat::new_rows_cols_with_default(h, w, cvcore::CV_8UC1, cvcore::Scalar::all(0.0))
                 .unwrap();

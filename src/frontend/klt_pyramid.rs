@@ -318,30 +318,6 @@ mod tests {
     use opencv::core::{TermCriteria, Vec2s};
     use opencv::imgproc;
 
-    /// A blurred noise image of an odd size (tiles cut by both edges).
-    fn texture(w: i32, h: i32, seed: u64) -> Mat {
-        let mut m =
-            Mat::new_rows_cols_with_default(h, w, cvcore::CV_8U, Scalar::all(0.0)).expect("mat");
-        let mut x = seed;
-        for v in m.data_bytes_mut().expect("bytes") {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            *v = (x >> 56) as u8;
-        }
-        let mut b = Mat::default();
-        imgproc::gaussian_blur(
-            &m,
-            &mut b,
-            Size::new(0, 0),
-            1.5,
-            1.5,
-            cvcore::BORDER_REFLECT_101,
-        )
-        .expect("blur");
-        b
-    }
-
     /// Where KLT reads an earlier frame's derivatives for a point set, a sparse pyramid holds
     /// OpenCV's own values (every level, windows cut by the image's edges included), and
     /// KLT from it tracks exactly as from OpenCV's pyramid; a point's window that was never
@@ -349,7 +325,8 @@ mod tests {
     #[test]
     fn a_sparse_pyramid_has_opencv_s_derivatives_where_klt_reads_them() {
         let (w, h, win, levels) = (333, 257, 11, 3);
-        let a = texture(w, h, 7);
+        // a blurred noise image of an odd size (tiles cut by both edges)
+        let a = crate::frontend::corners::tests::texture(w, h, 7, 1.5);
         // the next frame: the same texture shifted by (2.6, −1.3) px
         let m = Mat::from_slice_2d(&[[1.0f64, 0.0, 2.6], [0.0, 1.0, -1.3]]).expect("m");
         let mut b = Mat::default();
