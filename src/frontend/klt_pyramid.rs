@@ -142,15 +142,12 @@ impl KltPyramid {
     /// # Errors
     /// OpenCV failures; a pyramid image without its padding (an internal error).
     pub fn ensure(&mut self, pts: &Vector<Point2f>, top_level: i32) -> opencv::Result<()> {
-        if !self.sparse {
+        if !self.sparse || self.levels.is_empty() {
             return Ok(());
         }
         let half = (self.win - 1) as f32 * 0.5;
-        let top = (top_level.max(0) as usize).min(self.levels.len().saturating_sub(1));
+        let top = (top_level.max(0) as usize).min(self.levels.len() - 1);
         for l in 0..=top {
-            if self.levels.is_empty() {
-                break;
-            }
             let im = self.imgs.get(l)?;
             let (w, h) = (im.cols(), im.rows());
             // the padded image: one pixel beyond each side is read
@@ -297,6 +294,7 @@ fn scharr_row(
 /// `C` pixels of [`scharr_row`] (`C` ≤ 16; the rows from pixel x − 1, at least `C` + 2 long):
 /// fixed lengths, so one bounds check per row and a loop the compiler vectorises.
 fn scharr_chunk<const C: usize>(r0: &[u8], r1: &[u8], r2: &[u8], out: &mut [Vec2s]) {
+    const { assert!(C <= 16) };
     let (Some(a), Some(b), Some(c)) = (r0.get(..C + 2), r1.get(..C + 2), r2.get(..C + 2)) else {
         return;
     };
@@ -315,7 +313,7 @@ fn scharr_chunk<const C: usize>(r0: &[u8], r1: &[u8], r2: &[u8], out: &mut [Vec2
 #[cfg(test)]
 mod tests {
     use super::*;
-    use opencv::core::{TermCriteria, Vec2s};
+    use opencv::core::TermCriteria;
     use opencv::imgproc;
 
     /// Where KLT reads an earlier frame's derivatives for a point set, a sparse pyramid holds

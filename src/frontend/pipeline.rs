@@ -274,7 +274,7 @@ struct FrameBuf {
     /// KLT pyramid of `gray` (with derivatives where KLT reads them), built once per frame
     /// (with descriptors, only when a failed pair falls back to KLT).
     klt: KltPyramid,
-    /// `pyr` is this frame's.
+    /// `klt` is this frame's.
     pyr_ready: bool,
     kps: Vector<KeyPoint>,
     pts: Vector<Point2f>,
