@@ -556,7 +556,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         "results": rows,
         "covariance": "the tracker's: per step from the solver's residuals (E: Sampson, 5 dof; floor: transfer residuals, Gauss-Newton, at least the cluster-robust covariance over 4x4 regions), raised to the sequence's spread with step_noise sequence, the camera's focal length and principal point (and with VO's rotation the assumed floor normal) as run-wide systematic sources, the integrated heading's error carried into later steps; no scale uncertainty with the ground truth's step length. coverage_k2 / nees_mean: start anchored, first camera heading fitted (rotation about the first point)",
         "step_noise": match a.step_noise {
-            StepNoise::Sequence => "residuals, raised per parameter to the Type A spread of consecutive steps (median difference over the last 16, causal)",
+            StepNoise::Sequence => "residuals, raised per parameter to the Type A spread of consecutive steps (median difference over the last 16, causal; a floor step's translation differenced as the step in metres, so a stop is not read as noise)",
             StepNoise::Residuals => "residuals",
         },
     });

@@ -678,17 +678,42 @@ pub fn consensus_normal(cands: &[Vector3<f64>], tol_deg: f64) -> Option<(Vector3
 /// one or two large differences among the window's, which a mean of squares would count as noise
 /// for the whole window (measured in the murky pool, SITL: k2 0.986 with the mean of squares,
 /// 0.969 with the median; docs/underwater.md).
+///
+/// Where a step's length is known (the floor step is metric) the translation is differenced
+/// as the step itself, L·t across the later step's direction, in metres, and stated for the
+/// direction as that over L²: the floor's pixels give a step an error across the track of a
+/// few tenths of a millimetre whatever its length, so a stop or a turn on the spot (a step of
+/// almost no length, whose direction is that error over nothing) is not read as noise in the
+/// steps after it, as the difference of unit directions read it (the pool crawler in clear
+/// water, SITL: k2 0.994 with unit directions, 0.988 differenced as steps; docs/underwater.md).
+/// The essential matrix's steps have no length when they are proposed: they are differenced
+/// as unit directions, and only with one another.
 #[derive(Clone, Debug)]
 pub struct StepSpread {
-    prev: Option<(Vector3<f64>, Vector3<f64>)>,
-    diffs: std::collections::VecDeque<SVector<f64, 5>>,
-    /// The step last [proposed](Self::propose_epipolar) (its rotation vector, direction and
-    /// difference from `prev`), until it is accepted or discarded.
-    pending: Option<PendingStep>,
+    prev: Option<SpreadStep>,
+    diffs: std::collections::VecDeque<SpreadDiff>,
+    /// The step last [proposed](Self::propose_epipolar) and its difference from `prev`, until
+    /// it is accepted or discarded.
+    pending: Option<(SpreadStep, Option<SpreadDiff>)>,
 }
 
-/// A proposed step of [`StepSpread`]: rotation vector, direction, difference from the last.
-type PendingStep = (Vector3<f64>, Vector3<f64>, Option<SVector<f64, 5>>);
+/// One step of a [`StepSpread`]: rotation vector, unit direction, length when known (m).
+#[derive(Clone, Copy, Debug)]
+struct SpreadStep {
+    w: Vector3<f64>,
+    t: Vector3<f64>,
+    len: Option<f64>,
+}
+
+/// The difference of two consecutive steps: the rotation vectors', and the translations'
+/// across the later one (metric: both lengths known, m; else unit directions); `metric` says
+/// which, `None` when one step's length is known and the other's not (its translation is not
+/// compared).
+#[derive(Clone, Copy, Debug)]
+struct SpreadDiff {
+    d: SVector<f64, 5>,
+    metric: Option<bool>,
+}
 
 impl Default for StepSpread {
     /// An empty sequence, its window allocated up front (none per frame afterwards).
@@ -714,21 +739,23 @@ impl StepSpread {
         v
     }
 
-    /// [`Self::propose_epipolar`] of an essential step.
+    /// [`Self::propose_epipolar`] of an essential step (a unit direction: no length).
     pub fn propose(&mut self, st: &EssentialStep) -> Option<SVector<f64, 5>> {
         let (r, t) = st.epipolar();
-        self.propose_epipolar(&r, &t)
+        self.propose_epipolar(&r, &t, None)
     }
 
     /// [`Self::update`] for a step in OpenCV's convention: `r` = r_cam0_to_cam1, `t` the unit
     /// t_cam0_to_cam1 (what the floor step gives, converted, so that a sequence mixing floor
-    /// steps and the essential matrix's fallback steps is differenced in one convention).
+    /// steps and the essential matrix's fallback steps is differenced in one convention), `len`
+    /// the step's length where it is known, m.
     pub fn update_epipolar(
         &mut self,
         r: &Matrix3<f64>,
         t: &Vector3<f64>,
+        len: Option<f64>,
     ) -> Option<SVector<f64, 5>> {
-        let v = self.propose_epipolar(r, t);
+        let v = self.propose_epipolar(r, t, len);
         self.accept();
         v
     }
@@ -737,56 +764,82 @@ impl StepSpread {
     /// [`Self::update_epipolar`]) joined the sequence, without joining it: it joins on
     /// [`Self::accept`], so that a step refused afterwards (one the vehicle cannot fly, a
     /// non-finite one) is not counted as the sequence's noise. A later proposal replaces it.
+    /// The translation's two variances are of the unit direction whatever `len` is (with a
+    /// length, the metric spread over len²); 0 where fewer than `MIN` differences compare.
     pub fn propose_epipolar(
         &mut self,
         r: &Matrix3<f64>,
         t: &Vector3<f64>,
+        len: Option<f64>,
     ) -> Option<SVector<f64, 5>> {
-        let (r, t) = (*r, *t);
-        let w = Rotation3::from_matrix_unchecked(r).scaled_axis();
-        let d = self.prev.map(|(pw, pt)| {
-            let (b1, b2) = tangent_basis(&t);
-            let dt = t - pt;
-            SVector::<f64, 5>::from_column_slice(&[
-                w.x - pw.x,
-                w.y - pw.y,
-                w.z - pw.z,
-                b1.dot(&dt),
-                b2.dot(&dt),
-            ])
+        let len = len.filter(|l| *l > 1e-12 && l.is_finite());
+        let step = SpreadStep {
+            w: Rotation3::from_matrix_unchecked(*r).scaled_axis(),
+            t: *t,
+            len,
+        };
+        let d = self.prev.map(|p| {
+            let (b1, b2) = tangent_basis(&step.t);
+            let (dt, metric) = match (step.len, p.len) {
+                (Some(l), Some(pl)) => (step.t * l - p.t * pl, Some(true)),
+                (None, None) => (step.t - p.t, Some(false)),
+                _ => (Vector3::zeros(), None),
+            };
+            let dw = step.w - p.w;
+            SpreadDiff {
+                d: SVector::<f64, 5>::from_column_slice(&[
+                    dw.x,
+                    dw.y,
+                    dw.z,
+                    b1.dot(&dt),
+                    b2.dot(&dt),
+                ]),
+                metric,
+            }
         });
-        self.pending = Some((w, t, d));
+        self.pending = Some((step, d));
         // the window as it would be: the oldest difference out when it is full
         let drop = usize::from(d.is_some() && self.diffs.len() == Self::WINDOW);
         let m = self.diffs.len() - drop + usize::from(d.is_some());
         if m < Self::MIN {
             return None;
         }
+        let kind = Some(step.len.is_some());
         let mut abs = [0.0f64; Self::WINDOW];
         let mut out = SVector::<f64, 5>::zeros();
         for (i, o) in out.iter_mut().enumerate() {
-            for (a, x) in abs
-                .iter_mut()
-                .zip(self.diffs.iter().skip(drop).chain(d.iter()))
-            {
-                *a = x[i].abs();
+            // the rotation's differences all count; the translation's those of the same kind
+            let mut n = 0;
+            for x in self.diffs.iter().skip(drop).chain(d.iter()) {
+                if i < 3 || x.metric == kind {
+                    abs[n] = x.d[i].abs();
+                    n += 1;
+                }
             }
-            let v = &mut abs[..m];
+            if n < Self::MIN {
+                continue;
+            }
+            let v = &mut abs[..n];
             v.sort_unstable_by(f64::total_cmp);
-            let med = if m % 2 == 1 {
-                v[m / 2]
+            let med = if n % 2 == 1 {
+                v[n / 2]
             } else {
-                0.5 * (v[m / 2 - 1] + v[m / 2])
+                0.5 * (v[n / 2 - 1] + v[n / 2])
             };
             // a difference of two steps has twice a step's variance
             *o = (med / MEDIAN_ABS_PER_SIGMA).powi(2) / 2.0;
+            if i >= 3 {
+                if let Some(l) = step.len {
+                    *o /= l * l;
+                }
+            }
         }
         Some(out)
     }
 
     /// The step last proposed joins the sequence (nothing without one).
     pub fn accept(&mut self) {
-        let Some((w, t, d)) = self.pending.take() else {
+        let Some((step, d)) = self.pending.take() else {
             return;
         };
         if let Some(d) = d {
@@ -795,7 +848,7 @@ impl StepSpread {
             }
             self.diffs.push_back(d);
         }
-        self.prev = Some((w, t));
+        self.prev = Some(step);
     }
 
     /// The step last proposed does not join the sequence.
@@ -1203,6 +1256,47 @@ mod tests {
         }
         // the jump alone would be a mean of squares of turn²/16/2 per window: 60× σ²
         assert!(worst < 4.0 * sigma * sigma, "{worst} vs {}", sigma * sigma);
+    }
+
+    /// A crawler driving straight (3 cm steps, 0.3 mm of noise across the track), stopping
+    /// and turning on the spot for 12 steps (steps of 0.1 mm whose direction is their noise),
+    /// then driving on: with the steps' lengths the spread of the direction on the leg after
+    /// the stop is the driving noise's; differenced as unit directions, the stop's random
+    /// directions fill the window and state the next leg's direction many times too loosely.
+    #[test]
+    fn a_stop_does_not_loosen_the_direction_of_the_steps_after_it() {
+        let mut normal = normals(0x5851_f42d_4c95_7f2d);
+        let (noise_m, drive_m, stop_m) = (3e-4, 0.03, 1e-4);
+        let mut steps = Vec::new();
+        for i in 0..60 {
+            let stopped = (20..32).contains(&i);
+            let len = if stopped { stop_m } else { drive_m };
+            // the step's error across the track is the floor's pixels', whatever its length
+            let t = Vector3::new(normal() * noise_m, normal() * noise_m, len);
+            steps.push((t.normalize(), t.norm()));
+        }
+        let (mut metric, mut unit) = (StepSpread::default(), StepSpread::default());
+        let (mut worst_metric, mut worst_unit): (f64, f64) = (0.0, 0.0);
+        for (i, (t, len)) in steps.iter().enumerate() {
+            let m = metric.update_epipolar(&Matrix3::identity(), t, Some(*len));
+            let u = unit.update_epipolar(&Matrix3::identity(), t, None);
+            if (32..48).contains(&i) {
+                // the direction's variance in metres across the track, on the leg after
+                let across =
+                    |v: Option<SVector<f64, 5>>| v.map_or(0.0, |v| (v[3] + v[4]) / 2.0 * len * len);
+                worst_metric = worst_metric.max(across(m));
+                worst_unit = worst_unit.max(across(u));
+            }
+        }
+        let noise2 = noise_m * noise_m;
+        assert!(
+            worst_metric < 3.0 * noise2,
+            "metric: {worst_metric:e} vs {noise2:e}"
+        );
+        assert!(
+            worst_unit > 10.0 * noise2,
+            "unit directions are not loosened by the stop: the test tests nothing ({worst_unit:e})"
+        );
     }
 
     /// Candidates near one normal and scattered others: the one most agree on wins, averaged.

@@ -620,7 +620,7 @@ impl ForwardTracker {
         // the spread is kept in OpenCV's convention, the essential steps'
         let r = r_cam1_to_cam0.transpose();
         let t_epi = -(r * t_m / len);
-        let Some(v) = self.spread.propose_epipolar(&r, &t_epi) else {
+        let Some(v) = self.spread.propose_epipolar(&r, &t_epi, Some(len)) else {
             return;
         };
         let (b1, b2) = tangent_basis(&t_epi);
