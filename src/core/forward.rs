@@ -685,7 +685,9 @@ pub fn consensus_normal(cands: &[Vector3<f64>], tol_deg: f64) -> Option<(Vector3
 /// few tenths of a millimetre whatever its length, so a stop or a turn on the spot (a step of
 /// almost no length, whose direction is that error over nothing) is not read as noise in the
 /// steps after it, as the difference of unit directions read it (the pool crawler in clear
-/// water, SITL: k2 0.994 with unit directions, 0.988 differenced as steps; docs/underwater.md).
+/// water with its start known to 1 cm, SITL, 20 flights: k2 0.984 and final-epoch NEES 0.98
+/// with unit directions, 0.974 and 2.23 differenced as steps; over 60 flights with the default
+/// start the two differ little, 0.952 and 0.946; docs/underwater.md).
 /// The essential matrix's steps have no length when they are proposed: they are differenced
 /// as unit directions, and only with one another.
 #[derive(Clone, Debug)]
