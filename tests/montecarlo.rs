@@ -43,6 +43,11 @@ fn montecarlo_writes_summary_and_resumes() {
     }
     let c2 = s["coverage_k2"].as_f64().expect("number");
     assert!((0.0..=1.0).contains(&c2));
+    // the track's own ATE since the start, per group (a number, not a null)
+    let ate = s["all_flights"]["ate_from_start_pct_median"]
+        .as_f64()
+        .expect("ate_from_start_pct_median");
+    assert!(ate.is_finite() && ate > 0.0, "{ate}");
     assert!(out.join("drift_boxplot.png").exists() && out.join("uncertainty_growth.png").exists());
     // resume: nothing to fly; remove one flight and only that one is flown again
     let again = run();

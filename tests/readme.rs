@@ -72,6 +72,10 @@ const NOT_RUN: &[(&str, &str)] = &[
         "40 flights over real photos: about 90 s of both cores",
     ),
     (
+        "--flights 60",
+        "60 pool flights: about 50 s of both cores each (the docs give the figures)",
+    ),
+    (
         "--test fuzz",
         "the fuzz test itself: ./scripts/test runs it (the longer run takes about 11 minutes)",
     ),

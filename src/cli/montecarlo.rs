@@ -240,6 +240,11 @@ pub struct FlightRecord {
     /// VO's drift alone. Not a number in a flight flown before it was kept.
     #[serde(default = "not_kept", deserialize_with = "f64_or_nan")]
     pub drift_from_start_pct: f64,
+    /// The track's absolute trajectory error with the start's own error taken out (RMS over
+    /// the epochs, [`TrackSummary::rmse_from_start_m`](crate::eval::record::TrackSummary)) as a
+    /// percentage of the distance flown. Not a number in a flight flown before it was kept.
+    #[serde(default = "not_kept", deserialize_with = "f64_or_nan")]
+    pub ate_from_start_pct: f64,
     /// NEES of the last epoch (one independent χ²(2) sample per flight if honest).
     #[serde(deserialize_with = "f64_or_nan")]
     pub nees_final: f64,
@@ -334,6 +339,7 @@ fn fly_one(
         drift_pct: 100.0 * sum.track.final_error_m / sum.track.distance_m.max(1e-9),
         drift_from_start_pct: 100.0 * sum.track.final_error_from_start_m
             / sum.track.distance_m.max(1e-9),
+        ate_from_start_pct: 100.0 * sum.track.rmse_from_start_m / sum.track.distance_m.max(1e-9),
         nees_final,
         growth,
         summary: sum,
@@ -380,6 +386,9 @@ pub fn group_stats(recs: &[&FlightRecord]) -> serde_json::Value {
     if recs.iter().all(|r| r.drift_from_start_pct.is_finite()) {
         st["drift_from_start_pct_median"] =
             json!(median(recs.iter().map(|r| r.drift_from_start_pct)));
+    }
+    if recs.iter().all(|r| r.ate_from_start_pct.is_finite()) {
+        st["ate_from_start_pct_median"] = json!(median(recs.iter().map(|r| r.ate_from_start_pct)));
     }
     // with VO's own heading: its error over the turns (absent when no flight turned)
     let per90: Vec<f64> = recs
@@ -764,6 +773,7 @@ fn write_summary(spec: &RunSpec, recs: &[FlightRecord], out: &Path) -> Result<Pa
             "nees_final_interval_95": "95 % interval of the mean of per-flight final-epoch NEES, chi2(2n)/n",
             "drift_pct": "final horizontal error / distance flown * 100",
             "drift_from_start_pct": "as drift_pct with the first epoch's error subtracted from the final one (vector difference): the track's own drift, without the start's drawn error (u_x0, u_y0)",
+            "ate_from_start_pct": "absolute trajectory error of the track's own displacement: RMS over the epochs of |error - first epoch's error| / distance flown * 100 (the per-flight figure; the groups give its median)",
             "failed_pairs_fraction": "frame pairs without an estimate (or with a stale sensor) / pairs, over the group's flights",
             "turn_error_per_90_deg": "with VO's own heading (essential.rotation = vo): |VO's heading change - the true one| over a turn, scaled to 90 deg; in the groups when a flight turned",
         },

@@ -152,6 +152,11 @@ pub struct TrackSummary {
     /// a number in a summary written before it was kept.
     #[serde(default = "not_kept", deserialize_with = "f64_or_nan")]
     pub final_error_from_start_m: f64,
+    /// The absolute trajectory error of the displacement since the start: the RMS over the
+    /// epochs of each epoch's error less the first epoch's (vector difference), m. Not a
+    /// number in a summary written before it was kept.
+    #[serde(default = "not_kept", deserialize_with = "f64_or_nan")]
+    pub rmse_from_start_m: f64,
     /// (estimated path length − true path length) / true path length, %.
     #[serde(deserialize_with = "f64_or_nan")]
     pub length_error_pct: f64,
@@ -193,6 +198,8 @@ pub fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Erro
 /// Computes the [`TrackSummary`] of `ep`.
 pub fn summarize_track(ep: &[Epoch]) -> TrackSummary {
     let mut sq = 0.0;
+    let mut sq_from_start = 0.0;
+    let start = ep.first().map(Epoch::error_ne_m);
     let mut max = 0.0f64;
     let mut cons = Consistency::default();
     let (mut lt, mut le) = (0.0, 0.0);
@@ -200,6 +207,9 @@ pub fn summarize_track(ep: &[Epoch]) -> TrackSummary {
         let (dn, de) = e.error_ne_m();
         let err = dn.hypot(de);
         sq += err * err;
+        if let Some((sn, se)) = start {
+            sq_from_start += (dn - sn).powi(2) + (de - se).powi(2);
+        }
         max = max.max(err);
         cons.add(dn, de, e.sigma_n_m, e.sigma_e_m, e.cov_ne_m2);
         if i > 0 {
@@ -226,6 +236,11 @@ pub fn summarize_track(ep: &[Epoch]) -> TrackSummary {
                 (bn - an).hypot(be - ae)
             }
             _ => f64::NAN,
+        },
+        rmse_from_start_m: if ep.is_empty() {
+            f64::NAN
+        } else {
+            (sq_from_start / n).sqrt()
         },
         length_error_pct: if lt > 0.0 {
             100.0 * (le - lt) / lt
@@ -297,7 +312,16 @@ mod tests {
             "{}",
             s.final_error_from_start_m
         );
+        // the errors since the start are 0, 0.2 and 0.4 m east: RMS √(0.2/3)
+        let ate = (0.2f64 / 3.0).sqrt();
+        assert!(
+            (s.rmse_from_start_m - ate).abs() < 1e-12,
+            "{}",
+            s.rmse_from_start_m
+        );
+        assert!(s.rmse_m > s.rmse_from_start_m);
         assert!(summarize_track(&[]).final_error_from_start_m.is_nan());
+        assert!(summarize_track(&[]).rmse_from_start_m.is_nan());
     }
 
     #[test]
@@ -314,8 +338,11 @@ mod tests {
         v.as_object_mut()
             .expect("object")
             .remove("final_error_from_start_m");
+        v.as_object_mut()
+            .expect("object")
+            .remove("rmse_from_start_m");
         let old: TrackSummary = serde_json::from_value(v).expect("old layout");
-        assert!(old.final_error_from_start_m.is_nan());
+        assert!(old.final_error_from_start_m.is_nan() && old.rmse_from_start_m.is_nan());
         // a string is still refused
         assert!(serde_json::from_str::<TrackSummary>(&text.replacen("null", "\"x\"", 1)).is_err());
     }
