@@ -465,6 +465,9 @@ pub struct UncertaintyConfig {
     /// m/s (σ per axis; the position is held). The forward pipeline also refuses a step longer
     /// than this speed × the frame interval (`implausible_motion`).
     pub max_speed_m_s: f64,
+    /// With the heading integrated from VO (`essential.rotation = "vo"`): σ of the yaw rate
+    /// while a pair gives no step, °/s (the heading is held, its variance grows by (σ·Δt)²).
+    pub unobserved_yaw_rate_sigma_deg_s: f64,
     /// Factor on u_ε, u_η (and the nadir disparity uncertainty); 1 = as measured. For what-if
     /// analysis (`vouch sensitivity`).
     pub pixel_scale: f64,
@@ -498,6 +501,7 @@ impl Default for UncertaintyConfig {
             unobserved_speed_sigma_m_s: m.unobserved_speed_sigma_m_s,
             link_velocity_sigma_m_s: m.link_velocity_sigma_m_s,
             max_speed_m_s: m.max_speed_m_s,
+            unobserved_yaw_rate_sigma_deg_s: m.unobserved_yaw_rate_sigma_rad_s.to_degrees(),
             pixel_scale: m.pixel_scale,
         }
     }
@@ -764,6 +768,12 @@ impl Config {
                 " m/s",
             ),
             ("max_speed_m_s", u.max_speed_m_s, 1000.0, " m/s"),
+            (
+                "unobserved_yaw_rate_sigma_deg_s",
+                u.unobserved_yaw_rate_sigma_deg_s,
+                3600.0,
+                " °/s",
+            ),
             ("pixel_scale", u.pixel_scale, 100.0, ""),
         ] {
             within(&format!("uncertainty.{k}"), v, 0.0, hi, unit)?;
@@ -1045,6 +1055,7 @@ impl Config {
             unobserved_speed_sigma_m_s: u.unobserved_speed_sigma_m_s,
             link_velocity_sigma_m_s: u.link_velocity_sigma_m_s,
             max_speed_m_s: u.max_speed_m_s,
+            unobserved_yaw_rate_sigma_rad_s: u.unobserved_yaw_rate_sigma_deg_s.to_radians(),
             pixel_scale: u.pixel_scale,
         }
     }

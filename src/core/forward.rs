@@ -959,6 +959,12 @@ impl ForwardUncertainty {
         self.calib_sens = f * self.calib_sens + calib;
     }
 
+    /// No step measured over a time in which the integrated heading may have turned by
+    /// `sigma_rad` (1σ): the heading is held and its variance grows; later steps carry it.
+    pub fn add_unobserved_heading(&mut self, sigma_rad: f64) {
+        self.sigma[(2, 2)] += sigma_rad * sigma_rad;
+    }
+
     /// No step measured over a time in which the vehicle may have moved `sigma_m` (1σ, per
     /// horizontal axis).
     pub fn add_unobserved(&mut self, sigma_m: f64) {
@@ -1020,6 +1026,27 @@ mod tests {
             let none = refine_floor_step(&mut b, &src[..2], &dst[..2], &k, init, known, h_m);
             assert!(none.is_none(), "{none:?}");
         }
+    }
+
+    /// A pair without a step while the heading is VO's: the heading is held, its variance
+    /// grows by the unobserved yaw rate's, and the next step carries it across the track
+    /// (10 m north with 0.1 rad of heading σ: 1 m east); without it nothing would.
+    #[test]
+    fn a_heading_held_through_a_failed_pair_is_stated_and_turns_the_next_step() {
+        let zero = Cov2::from_sigmas(0.0, 0.0);
+        let mut u = ForwardUncertainty::new(zero, [0.0; RUN_SOURCES]);
+        u.add_unobserved_heading(0.1);
+        assert!((u.var_heading_rad2() - 0.01).abs() < 1e-15);
+        let step = Vector2::new(10.0, 0.0);
+        u.add_integrated_heading_step(&step, &Matrix3::zeros(), &SMatrix::zeros());
+        let c = u.cov_ne().matrix();
+        assert!(
+            c[(0, 0)].abs() < 1e-12 && (c[(1, 1)] - 1.0).abs() < 1e-12,
+            "{c}"
+        );
+        let mut held = ForwardUncertainty::new(zero, [0.0; RUN_SOURCES]);
+        held.add_integrated_heading_step(&step, &Matrix3::zeros(), &SMatrix::zeros());
+        assert!(held.cov_ne().matrix()[(1, 1)].abs() < 1e-12);
     }
 
     /// A 640×480 camera (554 px) 45° down, `h_m` above the floor, and its step `t` (camera 0's

@@ -111,6 +111,11 @@ pub struct UncertaintyModel {
     /// vehicle's maximum horizontal speed, taken as the σ per axis, m/s (the position is held).
     /// The forward pipeline refuses a step longer than it allows (`implausible_motion`).
     pub max_speed_m_s: f64,
+    /// With the heading integrated from VO (the forward pipeline's `rotation = "vo"`): the σ of
+    /// the vehicle's yaw rate while a pair gives no step, rad/s. The heading is held through
+    /// the pair and its variance grows by (σ·Δt)², so a turn VO does not see is stated, not
+    /// lost silently.
+    pub unobserved_yaw_rate_sigma_rad_s: f64,
     /// Factor on the keypoint/disparity uncertainty (1 = as measured or configured); for
     /// what-if analysis.
     pub pixel_scale: f64,
@@ -129,6 +134,7 @@ impl Default for UncertaintyModel {
             unobserved_speed_sigma_m_s: 2.0,
             link_velocity_sigma_m_s: 1.0,
             max_speed_m_s: 15.0,
+            unobserved_yaw_rate_sigma_rad_s: 30f64.to_radians(),
             pixel_scale: 1.0,
         }
     }

@@ -104,6 +104,8 @@ pub struct ForwardTracker {
     var_att: [f64; 3],
     u_depth_m: f64,
     unobserved_speed_sigma_m_s: f64,
+    /// With `rotation = "vo"`: σ of the yaw rate through a pair without a step, rad/s.
+    unobserved_yaw_rate_sigma_rad_s: f64,
     /// The vehicle's maximum speed: a longer step between two frames is refused, m/s.
     max_speed_m_s: f64,
     prev: Option<Prev>,
@@ -195,6 +197,7 @@ impl ForwardTracker {
             ],
             u_depth_m: u.sigmas.u_depth_m,
             unobserved_speed_sigma_m_s: u.unobserved_speed_sigma_m_s,
+            unobserved_yaw_rate_sigma_rad_s: u.unobserved_yaw_rate_sigma_rad_s,
             max_speed_m_s: u.max_speed_m_s,
             prev: None,
             pos_ne_m: start_ne_m,
@@ -285,10 +288,15 @@ impl ForwardTracker {
     }
 
     /// No step measured: the position is held and its covariance grows by the unobserved
-    /// motion over `dt_s`.
+    /// motion over `dt_s`; with VO's own heading, the heading too (held, its variance grown by
+    /// the unobserved yaw rate: a turn through a failed pair is not seen).
     fn no_estimate(&mut self, t_us: u64, dt_s: f64, why: NoEstimate) -> StepOutput {
         let s = self.unobserved_speed_sigma_m_s * dt_s;
         self.unc.add_unobserved(s);
+        if self.cfg.rotation == RotationSource::Vo {
+            self.unc
+                .add_unobserved_heading(self.unobserved_yaw_rate_sigma_rad_s * dt_s);
+        }
         self.output(
             t_us,
             StepStatus::NoEstimate(why),
