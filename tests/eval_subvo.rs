@@ -15,6 +15,8 @@ fn subvo_eval_rejects_the_calibration_and_tracks_the_crawler() {
             "eval",
             "--detector",
             "orb",
+            "--motion",
+            "essential",
             "--stride",
             "2",
             "--json",
@@ -127,7 +129,7 @@ fn eval_json(args: &[&str]) -> (serde_json::Value, String) {
 /// both).
 #[test]
 fn subvo_floor_motion_beats_the_essential_matrix() {
-    let (e, _) = eval_json(&["--detector", "orb"]);
+    let (e, _) = eval_json(&["--detector", "orb", "--motion", "essential"]);
     let (f, err) = eval_json(&["--detector", "orb", "--motion", "floor"]);
     assert!(err.contains("floor normal from the sequence"), "{err}");
     let (re, rf) = (
@@ -241,4 +243,17 @@ fn floor_homography_gives_the_metric_step() {
             "pitch {pitch_deg}°: step {s:.4} m, true {step_m} m"
         );
     }
+}
+
+/// With no flags `vouch eval` on a sequence measures what `vouch run` flies with a forward
+/// camera: MEF corners tracked by KLT and the floor's motion (measured: ATE Sim(2) 0.0586 m
+/// with the ground truth's step length, where the thesis's AKAZE + E gives 0.143 m).
+#[test]
+fn subvo_eval_defaults_are_what_flies() {
+    let (d, err) = eval_json(&[]);
+    assert_eq!(d["results"][0]["detector"], "mef", "{err}");
+    assert_eq!(d["motion"], "floor");
+    assert_eq!(d["results"][0]["failed_pairs"], 0);
+    let ate = d["results"][0]["ate_sim2_m"].as_f64().expect("ate");
+    assert!(ate < 0.07, "ATE Sim(2) {ate} m");
 }

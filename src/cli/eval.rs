@@ -48,8 +48,8 @@ pub struct EvalArgs {
     /// (GPS, focal length) and XMP (RelativeAltitude, gimbal and flight angles: DJI, Parrot, …).
     #[arg(long)]
     pub dataset: PathBuf,
-    /// Detector (default: akaze, the thesis's best underwater, on a sequence; the
-    /// configuration's on a nadir flight).
+    /// Detector (default: the configuration's — on a sequence the forward pipeline's, MEF
+    /// corners tracked by KLT, what `vouch run` flies; akaze is the thesis's best underwater).
     #[arg(long, value_parser = DetectorKind::parse)]
     pub detector: Option<DetectorKind>,
     /// Nadir flights: TOML configuration (front end, uncertainty); see configs/default.toml.
@@ -123,11 +123,11 @@ pub struct EvalArgs {
     /// residuals (the solver's residuals alone: E's Sampson, the floor step's transfer).
     #[arg(long, value_enum, default_value = "sequence")]
     pub step_noise: StepNoise,
-    /// Motion of each step: essential (E, recoverPose: the thesis's) or floor (the floor's
+    /// Motion of each step: floor (default, what `vouch run` flies over a floor: the floor's
     /// homography with a fixed normal — --camera-tilt-deg, or the sequence's —, rotation and
-    /// t/d by Gauss–Newton: for a camera over a planar floor, where E is ambiguous; E where the
-    /// floor gives no step).
-    #[arg(long, value_enum, default_value = "essential")]
+    /// t/d by Gauss–Newton, where E is ambiguous; E where the floor gives no step) or essential
+    /// (E, recoverPose: the thesis's).
+    #[arg(long, value_enum, default_value = "floor")]
     pub motion: EvalMotion,
     /// Skip the underwater preprocessing (eq 2.17).
     #[arg(long)]
@@ -368,7 +368,9 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             DetectorKind::Akaze,
         ]
     } else {
-        vec![a.detector.unwrap_or(DetectorKind::Akaze)]
+        vec![a
+            .detector
+            .unwrap_or(crate::config::EssentialConfig::default().detector)]
     };
     std::fs::create_dir_all(&a.out).map_err(|e| failed(format!("{}: {e}", a.out.display())))?;
     let gt = p.truth();
@@ -552,6 +554,10 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         "dataset": a.dataset.display().to_string(), "scale": label, "ransac_threshold_px": a.ransac_threshold,
         "preprocess": !a.no_preprocess, "processing_size": [w, h], "calibration": p.calib_note,
         "tracker": "the forward tracker of `vouch run` (model = \"essential\") with rotation = \"vo\": the vehicle level on its mount, the heading integrated from the steps",
+        "motion": match a.motion {
+            EvalMotion::Essential => "essential",
+            EvalMotion::Floor => "floor",
+        },
         "protocol": "eq 2.18 RMSE after SE(2) alignment of the first-camera frame onto the ground truth (no scale); ate_sim2 also fits one global scale",
         "results": rows,
         "covariance": "the tracker's: per step from the solver's residuals (E: Sampson, 5 dof; floor: transfer residuals, Gauss-Newton, at least the cluster-robust covariance over 4x4 regions), raised to the sequence's spread with step_noise sequence, the camera's focal length and principal point (and with VO's rotation the assumed floor normal) as run-wide systematic sources, the integrated heading's error carried into later steps; no scale uncertainty with the ground truth's step length. coverage_k2 / nees_mean: start anchored, first camera heading fitted (rotation about the first point)",
