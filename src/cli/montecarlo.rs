@@ -332,14 +332,14 @@ fn fly_one(
         }
     }
     let nees_final = out.epochs.last().and_then(|e| e.nees()).unwrap_or(f64::NAN);
+    let pct_of_path = |m: f64| 100.0 * m / sum.track.distance_m.max(1e-9);
     Ok(FlightRecord {
         detector: det.into(),
         lighting: light.into(),
         seed,
-        drift_pct: 100.0 * sum.track.final_error_m / sum.track.distance_m.max(1e-9),
-        drift_from_start_pct: 100.0 * sum.track.final_error_from_start_m
-            / sum.track.distance_m.max(1e-9),
-        ate_from_start_pct: 100.0 * sum.track.rmse_from_start_m / sum.track.distance_m.max(1e-9),
+        drift_pct: pct_of_path(sum.track.final_error_m),
+        drift_from_start_pct: pct_of_path(sum.track.final_error_from_start_m),
+        ate_from_start_pct: pct_of_path(sum.track.rmse_from_start_m),
         nees_final,
         growth,
         summary: sum,
