@@ -44,6 +44,20 @@ fn subvo_eval_rejects_the_calibration_and_tracks_the_crawler() {
     assert!(rmse < 0.25, "RMSE {rmse} m");
     assert!(out.join("trajectory_orb.csv").exists());
     assert!(out.join("trajectory_orb.png").exists());
+    // per frame the CSV also says what the tracker saw: VO's heading, the step's inliers, its
+    // status (the heading's meaning is checked with the defaults, below)
+    let csv = std::fs::read_to_string(out.join("trajectory_orb.csv")).expect("csv");
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next(),
+        Some("frame,gt_x_m,gt_z_m,est_x_m,est_z_m,vo_heading_deg,inliers,status")
+    );
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 55);
+    assert_eq!(rows[0][7], "start");
+    assert!(rows[1..]
+        .iter()
+        .all(|r| r[7] == "ok" && r[6].parse::<usize>().is_ok_and(|n| n >= 8)));
     // the stated covariance of this mode and its measured coverage are reported
     assert!(
         r["coverage_k2"]
@@ -102,6 +116,12 @@ fn subvo_eval_rejects_the_calibration_and_tracks_the_crawler() {
 }
 
 fn eval_json(args: &[&str]) -> (serde_json::Value, String) {
+    let (j, err, _) = eval_json_csv(args, "");
+    (j, err)
+}
+
+/// [`eval_json`], and the text of `trajectory_<detector>.csv` (empty `detector`: none read).
+fn eval_json_csv(args: &[&str], detector: &str) -> (serde_json::Value, String, String) {
     let ds = common::shared_data("subvo-part1");
     let out = std::env::temp_dir().join(format!(
         "vouch-eval-{}-{}",
@@ -119,8 +139,13 @@ fn eval_json(args: &[&str]) -> (serde_json::Value, String) {
         .expect("run");
     let err = String::from_utf8_lossy(&o.stderr).to_string();
     assert!(o.status.success(), "{err}");
+    let csv = if detector.is_empty() {
+        String::new()
+    } else {
+        std::fs::read_to_string(out.join(format!("trajectory_{detector}.csv"))).expect("csv")
+    };
     let _ = std::fs::remove_dir_all(&out);
-    (serde_json::from_slice(&o.stdout).expect("json"), err)
+    (serde_json::from_slice(&o.stdout).expect("json"), err, csv)
 }
 
 /// The crawler looks obliquely at a flat pool floor: the floor's homography with the normal
@@ -250,7 +275,16 @@ fn floor_homography_gives_the_metric_step() {
 /// with the ground truth's step length, where the thesis's AKAZE + E gives 0.143 m).
 #[test]
 fn subvo_eval_defaults_are_what_flies() {
-    let (d, err) = eval_json(&[]);
+    let (d, err, csv) = eval_json_csv(&[], "mef");
+    // the trajectory's VO heading column: degrees, positive to the right. The crawler turns
+    // left by ≈ 92° in part 1 (the ground truth's course at the end); measured −74°
+    let last: f64 = csv
+        .lines()
+        .last()
+        .and_then(|l| l.split(',').nth(5))
+        .and_then(|h| h.parse().ok())
+        .expect("heading");
+    assert!((-120.0..-40.0).contains(&last), "last VO heading {last}°");
     assert_eq!(d["results"][0]["detector"], "mef", "{err}");
     assert_eq!(d["motion"], "floor");
     assert_eq!(d["results"][0]["failed_pairs"], 0);

@@ -191,7 +191,10 @@ fn scale_label(a: &EvalArgs, s: EvalScale) -> String {
     }
 }
 
-/// One CSV row of `trajectory_<detector>.csv`: the ground truth and the SE(2)-aligned estimate.
+/// One CSV row of `trajectory_<detector>.csv`: the ground truth and the SE(2)-aligned estimate,
+/// with what the tracker said of the frame: VO's own heading since the first frame (degrees,
+/// positive to the camera's right; empty where the autopilot's attitude gives it), the step's
+/// inliers and its status ("ok", "start" or why there is no step).
 #[derive(serde::Serialize)]
 struct TrajRow {
     frame: usize,
@@ -199,6 +202,9 @@ struct TrajRow {
     gt_z_m: f64,
     est_x_m: f64,
     est_z_m: f64,
+    vo_heading_deg: Option<f64>,
+    inliers: usize,
+    status: &'static str,
 }
 
 /// The floor normal to run with (the camera's tilt: the tracker takes the vehicle as level
@@ -492,6 +498,9 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
                     gt_z_m: g.y,
                     est_x_m: e.x,
                     est_z_m: e.y,
+                    vo_heading_deg: r.heading_rad.get(i).copied().flatten().map(f64::to_degrees),
+                    inliers: r.inliers.get(i).copied().unwrap_or(0),
+                    status: r.status.get(i).copied().unwrap_or(""),
                 }),
         )
         .map_err(failed)?;

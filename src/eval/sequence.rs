@@ -449,6 +449,11 @@ pub struct SequenceRun {
     pub est: Vec<Vector2<f64>>,
     /// Their stated covariance, m².
     pub cov: Vec<Matrix2<f64>>,
+    /// Per frame: VO's own heading since the first frame, rad (positive to the right; `None`
+    /// where the autopilot's attitude gives it), the step's inliers, its status label.
+    pub heading_rad: Vec<Option<f64>>,
+    pub inliers: Vec<usize>,
+    pub status: Vec<&'static str>,
     /// Pairs without a step.
     pub failed: usize,
     /// Wall-clock time of the per-frame step (front end + model), ms, one per pair.
@@ -529,6 +534,9 @@ pub fn run_frames(
     let mut out = SequenceRun {
         est: Vec::with_capacity(n),
         cov: Vec::with_capacity(n),
+        heading_rad: Vec::with_capacity(n),
+        inliers: Vec::with_capacity(n),
+        status: Vec::with_capacity(n),
         failed: 0,
         ms: Vec::with_capacity(n),
         stages: Vec::with_capacity(n),
@@ -563,6 +571,13 @@ pub fn run_frames(
         }
         out.est.push(rep.pos_ne_m);
         out.cov.push(rep.cov.matrix());
+        out.heading_rad.push(
+            step.tracker()
+                .and_then(|t| t.forward())
+                .and_then(|f| f.vo_heading_rad()),
+        );
+        out.inliers.push(rep.inliers);
+        out.status.push(rep.status.label());
     }
     out.stats = step
         .tracker()
