@@ -41,6 +41,12 @@ pub struct VehicleParams {
     pub gust_sigma_m_s2: f64,
     pub gust_tau_s: f64,
     pub yaw_mode: YawMode,
+    /// A crawler's rocking on its tracks while it drives or turns (seams and grout under the
+    /// tracks): standard deviation of its pitch and roll, deg (0 = level, the default), a
+    /// seeded Ornstein–Uhlenbeck process with correlation time `rock_tau_s`, settling back to
+    /// level while the crawler stands. Multicopters ignore it (their tilt is the thrust's).
+    pub rock_sigma_deg: f64,
+    pub rock_tau_s: f64,
 }
 
 impl Default for VehicleParams {
@@ -54,6 +60,8 @@ impl Default for VehicleParams {
             gust_sigma_m_s2: 0.3,
             gust_tau_s: 2.0,
             yaw_mode: YawMode::AlongTrack,
+            rock_sigma_deg: 0.0,
+            rock_tau_s: 0.25,
         }
     }
 }
@@ -136,6 +144,8 @@ pub struct Vehicle {
     turning: bool,
     state: TruthState,
     gust: Vector3<f64>,
+    /// A crawler's rocking (pitch, roll), rad.
+    rock: (f64, f64),
     rng: SplitMix64,
     done: bool,
     /// A crawler: level, no gusts.
@@ -176,6 +186,7 @@ impl Vehicle {
                 vo: false,
             },
             gust: Vector3::zeros(),
+            rock: (0.0, 0.0),
             rng: SplitMix64::new(seed ^ 0x005E_ED0F_0A17),
             done: mission.waypoints.is_empty(),
             crawler: mission.vehicle == VehicleKind::Crawler,
@@ -231,6 +242,18 @@ impl Vehicle {
             self.gust.x = phi * self.gust.x + q * self.rng.normal();
             self.gust.y = phi * self.gust.y + q * self.rng.normal();
         }
+        // a crawler rocks while it moves (driving or turning), and settles while it stands
+        if self.crawler && self.p.rock_sigma_deg > 0.0 {
+            let moving = v_ref.norm() > 1e-3 || (yaw - self.state.yaw_rad).abs() > 1e-9;
+            let phi = (-dt / self.p.rock_tau_s.max(1e-3)).exp();
+            let q = if moving {
+                self.p.rock_sigma_deg.to_radians() * (1.0 - phi * phi).sqrt()
+            } else {
+                0.0
+            };
+            self.rock.0 = phi * self.rock.0 + q * self.rng.normal();
+            self.rock.1 = phi * self.rock.1 + q * self.rng.normal();
+        }
         let s = &mut self.state;
         let mut a_cmd =
             a_ref + (p_ref - s.pos_ned_m) * self.p.kp + (v_ref - s.vel_ned_m_s) * self.p.kd;
@@ -258,6 +281,10 @@ impl Vehicle {
         let xb = yb.cross(&zb);
         s.pitch_rad = (-xb.z).asin();
         s.roll_rad = yb.z.atan2(zb.z);
+        if self.crawler {
+            s.pitch_rad += self.rock.0;
+            s.roll_rad += self.rock.1;
+        }
         s.yaw_rad = yaw;
         s.vo = leg.vo && !self.done;
         s.t_us += dt_us;
@@ -306,6 +333,49 @@ mod tests {
             tilt = tilt.max(v.state().pitch_rad.abs());
         }
         assert!(tilt > 1f64.to_radians(), "{}", tilt.to_degrees());
+    }
+
+    #[test]
+    fn a_rocking_crawler_rocks_while_it_moves_and_settles_when_it_stands() {
+        let mut m = Mission::square();
+        m.vehicle = VehicleKind::Crawler;
+        let p = VehicleParams {
+            rock_sigma_deg: 0.6,
+            ..VehicleParams::default()
+        };
+        let mut v = Vehicle::new(&m, p, 3);
+        let (mut sq, mut n, mut standing_max) = (0.0, 0usize, 0.0f64);
+        let mut last_yaw = v.state().yaw_rad;
+        while !v.done() && v.state().t_us < 400_000_000 {
+            v.step(5_000);
+            let s = *v.state();
+            let moving = s.vel_ned_m_s.norm() > 0.05 || (s.yaw_rad - last_yaw).abs() > 1e-9;
+            last_yaw = s.yaw_rad;
+            if moving {
+                sq += s.pitch_rad.powi(2) + s.roll_rad.powi(2);
+                n += 2;
+            }
+            // the last second of the mission: standing at the end, settled (τ 0.25 s)
+            standing_max = s.pitch_rad.abs().max(s.roll_rad.abs());
+        }
+        assert!(v.done());
+        let rms = (sq / n as f64).sqrt().to_degrees();
+        println!("rocking while moving: {rms:.3}° rms");
+        // the stated σ, within what a few hundred correlation times give
+        assert!((0.45..0.75).contains(&rms), "rock {rms}°");
+        assert!(
+            standing_max.to_degrees() < 0.05,
+            "{}",
+            standing_max.to_degrees()
+        );
+        // the default does not rock (the test above), and the same seed rocks the same
+        let mut w = Vehicle::new(&m, p, 3);
+        let mut v = Vehicle::new(&m, p, 3);
+        for _ in 0..10_000 {
+            v.step(5_000);
+            w.step(5_000);
+        }
+        assert_eq!(v.state(), w.state());
     }
 
     #[test]

@@ -58,6 +58,10 @@ pub struct MonteCarloArgs {
     /// Caustics on the floor, amplitude 0–1 (as `vouch sim`).
     #[arg(long, default_value_t = 0.0)]
     pub caustics: f64,
+    /// A crawler's rocking on its tracks, σ of pitch and roll while it moves, deg (as `vouch
+    /// sim`).
+    #[arg(long, default_value_t = 0.0)]
+    pub rock_deg: f64,
     /// A tiled floor of tiles this size, m, instead of the procedural texture (as `vouch sim`;
     /// not with --textures).
     #[arg(long, default_value_t = 0.0)]
@@ -131,6 +135,8 @@ pub struct RunSpec {
     pub turbidity_per_m: f64,
     #[serde(default)]
     pub caustics: f64,
+    #[serde(default)]
+    pub rock_deg: f64,
     #[serde(default)]
     pub floor_tiles_m: f64,
     pub config: Option<String>,
@@ -283,6 +289,7 @@ fn flight_args(
         blur_px: a.blur_px,
         turbidity_per_m: a.turbidity_per_m,
         caustics: a.caustics,
+        rock_deg: a.rock_deg,
         floor_tiles_m: a.floor_tiles_m,
         config: a.config.clone(),
         exact_calibration: a.exact_calibration,
@@ -469,6 +476,7 @@ pub fn run(a: &MonteCarloArgs) -> Result<(), CliError> {
         blur_px: a.blur_px,
         turbidity_per_m: a.turbidity_per_m,
         caustics: a.caustics,
+        rock_deg: a.rock_deg,
         floor_tiles_m: a.floor_tiles_m,
         config: a.config.as_ref().map(|p| p.display().to_string()),
         exact_calibration: a.exact_calibration,

@@ -56,6 +56,11 @@ pub struct SimArgs {
     /// moving with the surface waves.
     #[arg(long, default_value_t = 0.0)]
     pub caustics: f64,
+    /// A crawler's rocking on its tracks (`vehicle = "crawler"` missions): σ of its pitch and
+    /// roll while it drives or turns, deg (0 = level; SUBVO's real crawler rocks by 0.5–1.2°
+    /// from frame to frame, docs/underwater.md), correlation time 0.25 s.
+    #[arg(long, default_value_t = 0.0)]
+    pub rock_deg: f64,
     /// Seed of everything random (texture, gusts, sensor noise, calibration error).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -126,6 +131,7 @@ impl SimArgs {
             dropped_fraction: 0.0,
             turbidity_per_m: 0.0,
             caustics: 0.0,
+            rock_deg: 0.0,
             seed,
             out,
             config: None,
@@ -166,6 +172,12 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
     }
     super::apply_overrides(&mut cfg, a.detector, a.model);
     let mission = Mission::from_arg(&a.mission).map_err(|e| CliError::usage(e.to_string()))?;
+    if a.rock_deg > 0.0 && mission.vehicle != vouch_sim::VehicleKind::Crawler {
+        return Err(CliError::usage(format!(
+            "--rock-deg is a crawler's rocking on its tracks: mission {} is flown by a multicopter (vehicle = \"crawler\" in the mission file)",
+            mission.name
+        )));
+    }
     let lighting = a.lighting;
     for (flag, v, lo, hi, unit) in [
         ("--texture-m-per-px", a.texture_m_per_px, 1e-4, 100.0, " m"),
@@ -183,6 +195,7 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
         ("--dropped-fraction", a.dropped_fraction, 0.0, 0.5, ""),
         ("--turbidity-per-m", a.turbidity_per_m, 0.0, 20.0, " per m"),
         ("--caustics", a.caustics, 0.0, 1.0, ""),
+        ("--rock-deg", a.rock_deg, 0.0, 10.0, "°"),
         ("--gust-m-s2", a.gust_m_s2, 0.0, 50.0, " m/s²"),
         ("--snr-db", a.snr_db.unwrap_or(20.0), -20.0, 120.0, " dB"),
     ] {
@@ -238,6 +251,7 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
         fps: a.fps,
         vehicle: VehicleParams {
             gust_sigma_m_s2: a.gust_m_s2.max(0.0),
+            rock_sigma_deg: a.rock_deg,
             ..VehicleParams::default()
         },
         // the simulated sensors carry the noise the model states
@@ -331,7 +345,7 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
                 "mission": s.mission.name, "model": s.config.model.as_str(),
                 "detector": s.config.frontend.detector.as_str(), "seed": s.seed,
                 "lighting": s.conditions.lighting.as_str(), "snr_db": s.conditions.snr_db, "blur_px": s.conditions.blur_px, "exposure_steps": s.conditions.exposure_steps, "dropped_fraction": s.conditions.dropped_fraction,
-                "turbidity_per_m": s.conditions.turbidity_per_m, "caustics": s.conditions.caustics, "floor_tiles_m": a.floor_tiles_m,
+                "turbidity_per_m": s.conditions.turbidity_per_m, "caustics": s.conditions.caustics, "floor_tiles_m": a.floor_tiles_m, "rock_deg": a.rock_deg,
                 "fps": s.fps, "coverage_factor_k": k,
                 "configured_focal_px": out.configured_focal_px, "true_focal_px": out.true_camera.focal_px,
                 "true_principal_px": [out.true_camera.cx_px, out.true_camera.cy_px],
