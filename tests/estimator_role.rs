@@ -81,6 +81,17 @@ impl Rig {
     }
 }
 
+/// The header of a 640×480 frame captured and published at `t_us`.
+fn vga_header(t_us: u64, seq: u64) -> FrameHeader {
+    FrameHeader {
+        capture_time_us: t_us,
+        published_us: t_us,
+        seq,
+        width_px: 640,
+        height_px: 480,
+    }
+}
+
 fn config() -> vouch::config::Config {
     let mut c = vouch::config::Config::default();
     c.camera.width_px = 640;
@@ -173,16 +184,55 @@ fn stale_attitude_camera_gap_and_restart_in_lock_step() {
     }
     assert_eq!(out, [false, true, true]);
     // a sample of another size is an error naming it, not a crash
-    let hd = FrameHeader {
-        capture_time_us: t,
-        published_us: t,
-        seq: 99,
-        width_px: 640,
-        height_px: 480,
-    };
+    let hd = vga_header(t, 99);
     let e = core
         .on_frame(t, &hd, &[0u8; 100])
         .expect_err("wrong size")
         .to_string();
     assert!(e.contains("640×480") && e.contains("100 bytes"), "{e}");
+}
+
+/// A sample of the wrong size in the middle of a flight (a bad cable, a foreign publisher) is
+/// skipped, counted and logged by the role: the next frame pairs with the last good one and
+/// poses go on; the role does not end.
+#[test]
+fn a_bad_frame_costs_a_step_not_the_flight() {
+    let mut rig = Rig::new();
+    let mut core = EstimatorCore::new(&config());
+    let mut t = 1_000_000u64;
+    let mut poses = 0;
+    for _ in 0..5 {
+        rig.sensors(&mut core, t, true, true);
+        poses += usize::from(rig.frame(&mut core, t).is_some());
+        t += FRAME_US;
+    }
+    assert_eq!(poses, 4);
+    rig.sensors(&mut core, t, true, true);
+    let hd = vga_header(t, 1000);
+    let skipped = core
+        .on_frame_or_skip(t, &hd, &[0u8; 100])
+        .expect("skipped, not an error");
+    assert!(skipped.is_none());
+    assert_eq!(core.report().frame_errors, 1);
+    t += FRAME_US;
+    let mut after = Vec::new();
+    for _ in 0..3 {
+        rig.sensors(&mut core, t, true, true);
+        after.push(rig.frame(&mut core, t));
+        t += FRAME_US;
+    }
+    assert!(
+        after.iter().all(Option::is_some),
+        "poses go on after the bad sample"
+    );
+    // across the skipped frame the step spans two frames: 1 m at 5 m/s and 10 fps
+    let p = after[0].expect("pose");
+    let moved = p.position_ned_m[0].hypot(p.position_ned_m[1]);
+    assert!((moved - 3.0).abs() < 0.1, "moved {moved:.3} m");
+    let rep = core.report();
+    assert_eq!(rep.frame_errors, 1);
+    assert_eq!(
+        rep.counts.frames, 8,
+        "the bad sample never reached the tracker"
+    );
 }

@@ -205,6 +205,12 @@ fn warnings(s: &RunSummary) -> Vec<String> {
                 c.poses_rejected
             ));
         }
+        if e.frame_errors > 0 {
+            w.push(format!(
+                "{} frames could not be processed and were skipped (a sample of the wrong size, or an OpenCV failure): see the log",
+                e.frame_errors
+            ));
+        }
     }
     w
 }

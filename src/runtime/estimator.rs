@@ -37,6 +37,10 @@ pub struct EstimatorReport {
     pub send_errors: u64,
     /// Altitude samples of a source code this build does not know.
     pub unknown_altitude_source: u64,
+    /// Frames the role could not process (a sample whose size does not match its header, an
+    /// OpenCV failure on its pixels): skipped, counted and logged; the chain restarted with
+    /// the next frame.
+    pub frame_errors: u64,
     /// With `model = "essential"`: what the forward pipeline did.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub forward: Option<crate::tracker::ForwardStats>,
@@ -188,6 +192,45 @@ impl EstimatorCore {
         Ok(r.pose)
     }
 
+    /// [`Self::on_frame`], with a frame the role cannot process skipped instead of ending the
+    /// role: a sample whose size does not match its header (the next frame pairs with the
+    /// last good one), or an OpenCV failure on its pixels (the chain restarts with the next
+    /// frame, as after a camera stall), is counted (`frame_errors`) and logged (the first and
+    /// then every power of two). One bad frame costs a step, not the flight's VO.
+    ///
+    /// # Errors
+    /// What no later frame can mend: a configuration that cannot make a tracker.
+    pub fn on_frame_or_skip(
+        &mut self,
+        now_us: u64,
+        hd: &FrameHeader,
+        px: &[u8],
+    ) -> Result<Option<PoseSample>, EstimatorError> {
+        match self.on_frame(now_us, hd, px) {
+            Err(
+                e @ (EstimatorError::FrameSize { .. }
+                | EstimatorError::OpenCv(_)
+                | EstimatorError::Tracker(TrackerError::FrontEnd(_))),
+            ) => {
+                self.rep.frame_errors += 1;
+                if !matches!(e, EstimatorError::FrameSize { .. }) {
+                    // the front end may have stopped half way through the frame
+                    self.step.interrupt();
+                }
+                let n = self.rep.frame_errors;
+                if n.is_power_of_two() {
+                    let text = format!("frame {} skipped ({n} so far): {e}", hd.seq);
+                    tracing::warn!("estimator: {text}");
+                    if let Some(rec) = &self.recorder {
+                        rec.log(hd.capture_time_us, Level::Warning, text);
+                    }
+                }
+                Ok(None)
+            }
+            r => r,
+        }
+    }
+
     /// The time the last step took, ms (measured by the role on its clock).
     pub fn record_step_ms(&mut self, ms: f64) {
         if self.step_ms.len() < STEP_KEEP {
@@ -317,7 +360,7 @@ pub fn run(
             }
             if let Some(f) = newest {
                 let started = clock.now_us();
-                match core.on_frame(started, f.user_header(), f.payload()) {
+                match core.on_frame_or_skip(started, f.user_header(), f.payload()) {
                     Ok(Some(pose)) => {
                         if pose_pub.send_copy(pose).is_err() || pose_note.notify().is_err() {
                             core.send_error();
