@@ -415,3 +415,55 @@ fn vouch_run_with_the_forward_camera() {
         "{s}"
     );
 }
+
+/// Correspondences that are not numbers (a caller of the public `solve`, as `vouch tune` is,
+/// handing over a corrupt cache) never reach the tracker's state: whatever the solvers make of
+/// them, the position, its covariance and the integrated heading stay finite, and a good pair
+/// afterwards is measured as before.
+#[test]
+fn non_finite_correspondences_leave_the_state_finite() {
+    use opencv::core::{Point2f, Vector};
+    use vouch::tracker::Matched;
+    let mut cfg = forward_config(45.0);
+    cfg.essential.rotation = vouch::config::RotationSource::Vo;
+    let intr = cfg.intrinsics(640, 480).expect("intrinsics");
+    let mut tr = EssentialTracker::new(&cfg, &intr, Vector2::zeros()).expect("tracker");
+    let input = FrameInput {
+        attitude: Attitude::from_deg(0.0, 0.0, 0.0),
+        depth_m: 2.0,
+    };
+    // a grid of points and the same grid moved 3 px down the image (the floor coming closer)
+    let grid: Vec<Point2f> = (0..12)
+        .flat_map(|i| {
+            (0..8).map(move |j| Point2f::new(40.0 + 50.0 * i as f32, 250.0 + 25.0 * j as f32))
+        })
+        .collect();
+    let moved: Vector<Point2f> = grid.iter().map(|p| Point2f::new(p.x, p.y + 3.0)).collect();
+    let grid: Vector<Point2f> = grid.into_iter().collect();
+    let nan: Vector<Point2f> = (0..96).map(|_| Point2f::new(f32::NAN, f32::NAN)).collect();
+    let inf: Vector<Point2f> = (0..96)
+        .map(|i| Point2f::new(f32::INFINITY, i as f32))
+        .collect();
+    let finite_state = |tr: &EssentialTracker| {
+        let c = tr.covariance().matrix();
+        tr.position_ne_m().iter().all(|v| v.is_finite())
+            && c.iter().all(|v| v.is_finite())
+            && tr.heading_rad().is_finite()
+    };
+    let mut t = 0u64;
+    let _ = tr.solve(t, &Matched::First, input);
+    for bad in [(&nan, &nan), (&grid, &nan), (&inf, &moved)] {
+        t += 100_000;
+        // an OpenCV error is an answer too (the runtime skips and counts it): no panic either way
+        let _ = tr.solve(t, &Matched::Pair(bad.0.clone(), bad.1.clone()), input);
+        assert!(finite_state(&tr), "state after non-finite points");
+    }
+    t += 100_000;
+    let _ = tr.solve(t, &Matched::First, input);
+    t += 100_000;
+    let out = tr
+        .solve(t, &Matched::Pair(grid.clone(), moved.clone()), input)
+        .expect("solve");
+    assert!(out.is_some(), "a good pair after the bad ones gives a step");
+    assert!(finite_state(&tr));
+}

@@ -400,7 +400,14 @@ impl ForwardTracker {
         // a few wrong correspondences (caustics, backscatter, noise in murky water) can fit a
         // step of any length: one the vehicle cannot fly is no measurement
         let len = step.t_m.norm();
-        if !(len.is_finite() && step.cov.iter().all(|v| v.is_finite())) {
+        // (the rotation too: a non-finite one would leave the integrated heading NaN for the
+        // rest of the run)
+        let finite = |m: &[f64]| m.iter().all(|v| v.is_finite());
+        if !(len.is_finite()
+            && finite(step.cov.as_slice())
+            && finite(step.r_cam1_to_cam0.as_slice())
+            && finite(step.calib.as_slice()))
+        {
             return Ok(Some(self.no_estimate(t_us, dt_s, NoEstimate::NotFinite)));
         }
         if !self.flyable(len, dt_s) {
