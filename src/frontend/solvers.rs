@@ -315,6 +315,8 @@ impl FloorWork {
         dst: &Vector<Point2f>,
         k: &Matrix3<f64>,
     ) -> opencv::Result<bool> {
+        // not measured until it is (an OpenCV error below leaves no earlier pair's flag)
+        self.measured = false;
         self.measured = floor_homography_into(src, dst, k, &mut self.fh)?;
         Ok(self.measured)
     }
