@@ -291,3 +291,41 @@ fn subvo_eval_defaults_are_what_flies() {
     let ate = d["results"][0]["ate_sim2_m"].as_f64().expect("ate");
     assert!(ate < 0.07, "ATE Sim(2) {ate} m");
 }
+
+/// The crawler's camera is ahead of the point its ground truth follows: in every turn it swings
+/// sideways, which the floor's own scale measures and the ground truth does not. `--camera-offset-m
+/// auto` fits the lever arm from the sequence's own turns (no ground truth: the crawler moves
+/// along its heading) and scores the point behind the camera. Measured on part 1 (MEF, floor
+/// scale at H = 1 m): L 0.908 (u 0.149) in the track's units, ATE Sim(2) 0.192 → 0.090 m.
+#[test]
+fn subvo_lever_arm_from_the_turns_takes_the_floor_scale_track_to_the_vehicle() {
+    let (plain, _) = eval_json(&["--scale", "floor:1"]);
+    let (moved, err) = eval_json(&["--scale", "floor:1", "--camera-offset-m", "auto"]);
+    assert!(err.contains("ahead of the ground truth's point"), "{err}");
+    let ate = |j: &serde_json::Value| j["results"][0]["ate_sim2_m"].as_f64().expect("ate");
+    let fit = &moved["results"][0]["camera_offset"]["fit"];
+    let (l, u) = (
+        fit["l_m"].as_f64().expect("l"),
+        fit["u_m"].as_f64().expect("u"),
+    );
+    println!(
+        "lever arm {l:.3} (u {u:.3}); ATE Sim(2) {:.4} -> {:.4} m",
+        ate(&plain),
+        ate(&moved)
+    );
+    assert!(l > 3.0 * u, "a lever arm the turns resolve: {l} ± {u}");
+    assert!(
+        ate(&moved) < 0.6 * ate(&plain),
+        "{} vs {}",
+        ate(&moved),
+        ate(&plain)
+    );
+    // with the ground truth's step lengths the camera's steps are not the camera's: refused
+    let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args(["eval", "--camera-offset-m", "auto", "--dataset"])
+        .arg(common::shared_data("subvo-part1"))
+        .output()
+        .expect("run");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("floor's own scale"));
+}

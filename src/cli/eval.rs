@@ -91,6 +91,16 @@ pub struct EvalArgs {
     /// homography decompositions agree on).
     #[arg(long, allow_negative_numbers = true)]
     pub camera_tilt_deg: Option<f64>,
+    /// Sequences of a ground vehicle (crawler, wheeled or tracked robot): the camera's distance
+    /// ahead of the point the ground truth follows, m, or "auto" to fit it from the sequence's
+    /// turns (the vehicle moves along its heading, so the camera's sideways swing in a turn is
+    /// the lever arm's; fitted with its u, printed and in the JSON). VO measures the camera's
+    /// path; the estimate is moved to that point before it is scored. Needs the floor's own
+    /// scale (--scale floor:H): with "gt" or metres per frame each camera step is given a length
+    /// that is not the camera's. Not given: the camera is the point (no correction). On a
+    /// vehicle the autopilot corrects the lever arm itself (VISO_POS_X, EKF2_EV_POS_X).
+    #[arg(long, allow_negative_numbers = true)]
+    pub camera_offset_m: Option<String>,
     /// Horizontal field of view for the nominal camera used when the calibration fails
     /// validation, degrees.
     #[arg(long, default_value_t = 80.0)]
@@ -151,6 +161,56 @@ fn eval_err(e: EvalError) -> CliError {
         EvalError::Invalid(m) => CliError::usage(m),
         e => failed(e),
     }
+}
+
+/// `--camera-offset-m`: the run's estimate moved from the camera to the point the ground truth
+/// follows (`r.est` replaced), and what was decided, for the JSON (`null` without the flag).
+fn lever_arm(
+    a: &EvalArgs,
+    scale: EvalScale,
+    r: &mut crate::eval::sequence::SequenceRun,
+    det: &str,
+) -> Result<serde_json::Value, CliError> {
+    use crate::eval::lever;
+    let Some(v) = &a.camera_offset_m else {
+        return Ok(serde_json::Value::Null);
+    };
+    if !matches!(scale, EvalScale::Floor(_)) {
+        return Err(CliError::usage(
+            "--camera-offset-m needs the floor's own scale (--scale floor:H): with gt or metres per frame each camera step is given a length that is not the camera's"
+                .to_string(),
+        ));
+    }
+    let (l, fit) = if v == "auto" {
+        let f = lever::fit(&r.est, &r.heading_rad).ok_or_else(|| {
+            failed(format!(
+                "--camera-offset-m auto: fewer than 3 steps of VO's own heading that turn ({det}): give the offset in metres"
+            ))
+        })?;
+        eprintln!(
+            "eval: {det}: camera {:.3} m ahead of the ground truth's point (u {:.3} m, from the sideways swing of {} turning steps; at the assumed height)",
+            f.l_m, f.u_m, f.steps
+        );
+        (f.l_m, Some(f))
+    } else {
+        let l: f64 = v
+            .parse()
+            .ok()
+            .filter(|l: &f64| l.is_finite() && l.abs() <= 100.0)
+            .ok_or_else(|| {
+                CliError::usage(format!(
+                    "--camera-offset-m '{v}': expected auto or metres in [-100, 100]"
+                ))
+            })?;
+        (l, None)
+    };
+    if r.heading_rad.iter().all(Option::is_none) {
+        return Err(failed(
+            "--camera-offset-m: the run has no VO heading to turn the offset with".to_string(),
+        ));
+    }
+    r.est = lever::to_reference(&r.est, &r.heading_rad, l);
+    Ok(json!({"m": l, "fit": fit, "source": if fit.is_some() { "auto" } else { "given" }}))
 }
 
 /// `--scale` parsed.
@@ -419,7 +479,8 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         };
         let (normal, focal) = row_camera(a, &mut p, &mut s, nominal)?;
         let cfg = sequence_config(&p, &s, Some(normal));
-        let r = run_sequence(&p, &cfg, scale).map_err(eval_err)?;
+        let mut r = run_sequence(&p, &cfg, scale).map_err(eval_err)?;
+        let lever = lever_arm(a, scale, &mut r, det.as_str())?;
         // eq 2.18 on the trajectory in the ground truth's frame: the estimate is in the first
         // camera's frame, so it is rotated into the ground truth's (SE(2), no scale) first; the
         // camera's mirror image is tried too (the ground truth's handedness is not stated)
@@ -557,6 +618,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             "steps_without_floor": r.stats.no_floor,
             "floor_steps_replaced_by_e": r.stats.essential_fallback,
             "floor_normal_cam": [normal.x, normal.y, normal.z], "focal": focal,
+            "camera_offset": lever,
         }));
     }
     let j = json!({
