@@ -292,11 +292,12 @@ fn subvo_eval_defaults_are_what_flies() {
     assert!(ate < 0.07, "ATE Sim(2) {ate} m");
 }
 
-/// The crawler's camera is ahead of the point its ground truth follows: in every turn it swings
-/// sideways, which the floor's own scale measures and the ground truth does not. `--camera-offset-m
-/// auto` fits the lever arm from the sequence's own turns (no ground truth: the crawler moves
-/// along its heading) and scores the point behind the camera. Measured on part 1 (MEF, floor
-/// scale at H = 1 m): L 0.908 (u 0.149) in the track's units, ATE Sim(2) 0.192 → 0.090 m.
+/// `--camera-offset-m auto` fits the camera's sideways motion in proportion to its yaw (a camera
+/// ahead of the point its ground truth follows swings sideways in every turn; the crawler moves
+/// along its heading, so no ground truth is needed) and scores the point behind the camera.
+/// Measured on part 1 (MEF, floor scale at H = 1 m): L 0.908 (u 0.149) in the track's units,
+/// ATE Sim(2) 0.192 → 0.090 m. On SUBVO the fitted L also takes in the turns' own sideways
+/// error (docs/underwater.md): this checks the fit and the move, not that 0.090 m flies.
 #[test]
 fn subvo_lever_arm_from_the_turns_takes_the_floor_scale_track_to_the_vehicle() {
     let (plain, _) = eval_json(&["--scale", "floor:1"]);
