@@ -94,7 +94,9 @@ pub struct EvalArgs {
     /// Sequences of a ground vehicle (crawler, wheeled or tracked robot): the camera's distance
     /// ahead of the point the ground truth follows, m, or "auto" to fit it from the sequence's
     /// turns (the vehicle moves along its heading, so the camera's sideways swing in a turn is
-    /// the lever arm's; fitted with its u, printed and in the JSON). VO measures the camera's
+    /// the lever arm's; fitted with its u, printed and in the JSON; it also takes in the
+    /// sideways error of turns VO under-rotates, so use it where turns are measured well and
+    /// give the measured offset otherwise, docs/underwater.md). VO measures the camera's
     /// path; the estimate is moved to that point before it is scored. Needs the floor's own
     /// scale (--scale floor:H): with "gt" or metres per frame each camera step is given a length
     /// that is not the camera's. Not given: the camera is the point (no correction). On a
