@@ -38,8 +38,8 @@ pub struct EstimatorReport {
     /// Altitude samples of a source code this build does not know.
     pub unknown_altitude_source: u64,
     /// Frames the role could not process (a sample whose size does not match its header, an
-    /// OpenCV failure on its pixels): skipped, counted and logged; the chain restarted with
-    /// the next frame.
+    /// OpenCV failure on its pixels): skipped, counted and logged (after an OpenCV failure the
+    /// chain restarts with the next frame; after a wrong size it pairs with the last good one).
     pub frame_errors: u64,
     /// With `model = "essential"`: what the forward pipeline did.
     #[serde(skip_serializing_if = "Option::is_none")]
