@@ -236,21 +236,15 @@ impl Vehicle {
         };
         // gusts: Ornstein–Uhlenbeck, horizontal
         if self.p.gust_sigma_m_s2 > 0.0 && !self.crawler {
-            let tau = self.p.gust_tau_s.max(1e-3);
-            let phi = (-dt / tau).exp();
-            let q = self.p.gust_sigma_m_s2 * (1.0 - phi * phi).sqrt();
+            let (phi, q) = ou_step(dt, self.p.gust_tau_s, self.p.gust_sigma_m_s2);
             self.gust.x = phi * self.gust.x + q * self.rng.normal();
             self.gust.y = phi * self.gust.y + q * self.rng.normal();
         }
         // a crawler rocks while it moves (driving or turning), and settles while it stands
         if self.crawler && self.p.rock_sigma_deg > 0.0 {
             let moving = v_ref.norm() > 1e-3 || (yaw - self.state.yaw_rad).abs() > 1e-9;
-            let phi = (-dt / self.p.rock_tau_s.max(1e-3)).exp();
-            let q = if moving {
-                self.p.rock_sigma_deg.to_radians() * (1.0 - phi * phi).sqrt()
-            } else {
-                0.0
-            };
+            let (phi, q) = ou_step(dt, self.p.rock_tau_s, self.p.rock_sigma_deg.to_radians());
+            let q = if moving { q } else { 0.0 };
             self.rock.0 = phi * self.rock.0 + q * self.rng.normal();
             self.rock.1 = phi * self.rock.1 + q * self.rng.normal();
         }
@@ -289,6 +283,13 @@ impl Vehicle {
         s.vo = leg.vo && !self.done;
         s.t_us += dt_us;
     }
+}
+
+/// One step `dt` of a stationary Ornstein–Uhlenbeck process of standard deviation `sigma` and
+/// correlation time `tau_s`: x ← φ·x + q·n with n ~ N(0, 1).
+fn ou_step(dt: f64, tau_s: f64, sigma: f64) -> (f64, f64) {
+    let phi = (-dt / tau_s.max(1e-3)).exp();
+    (phi, sigma * (1.0 - phi * phi).sqrt())
 }
 
 fn wrap(a: f64) -> f64 {
