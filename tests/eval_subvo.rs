@@ -116,12 +116,12 @@ fn subvo_eval_rejects_the_calibration_and_tracks_the_crawler() {
 }
 
 fn eval_json(args: &[&str]) -> (serde_json::Value, String) {
-    let (j, err, _) = eval_json_csv(args, "");
+    let (j, err, _) = eval_json_csv(args, None);
     (j, err)
 }
 
-/// [`eval_json`], and the text of `trajectory_<detector>.csv` (empty `detector`: none read).
-fn eval_json_csv(args: &[&str], detector: &str) -> (serde_json::Value, String, String) {
+/// [`eval_json`], and the text of `trajectory_<detector>.csv` (empty without a detector).
+fn eval_json_csv(args: &[&str], detector: Option<&str>) -> (serde_json::Value, String, String) {
     let ds = common::shared_data("subvo-part1");
     let out = std::env::temp_dir().join(format!(
         "vouch-eval-{}-{}",
@@ -139,11 +139,9 @@ fn eval_json_csv(args: &[&str], detector: &str) -> (serde_json::Value, String, S
         .expect("run");
     let err = String::from_utf8_lossy(&o.stderr).to_string();
     assert!(o.status.success(), "{err}");
-    let csv = if detector.is_empty() {
-        String::new()
-    } else {
-        std::fs::read_to_string(out.join(format!("trajectory_{detector}.csv"))).expect("csv")
-    };
+    let csv = detector.map_or_else(String::new, |d| {
+        std::fs::read_to_string(out.join(format!("trajectory_{d}.csv"))).expect("csv")
+    });
     let _ = std::fs::remove_dir_all(&out);
     (serde_json::from_slice(&o.stdout).expect("json"), err, csv)
 }
@@ -275,7 +273,7 @@ fn floor_homography_gives_the_metric_step() {
 /// with the ground truth's step length, where the thesis's AKAZE + E gives 0.143 m).
 #[test]
 fn subvo_eval_defaults_are_what_flies() {
-    let (d, err, csv) = eval_json_csv(&[], "mef");
+    let (d, err, csv) = eval_json_csv(&[], Some("mef"));
     // the trajectory's VO heading column: degrees, positive to the right. The crawler turns
     // left by ≈ 92° in part 1 (the ground truth's course at the end); measured −74°
     let last: f64 = csv
