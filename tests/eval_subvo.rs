@@ -328,3 +328,56 @@ fn subvo_lever_arm_from_the_turns_takes_the_floor_scale_track_to_the_vehicle() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("floor's own scale"));
 }
+
+/// A frame the front end cannot use (here a black one) is skipped, and the next step spans it:
+/// with the ground truth's step lengths that step is given the distance from the frame before
+/// the gap, not from the skipped frame (which would make it about half as long).
+#[test]
+fn a_step_across_an_unusable_frame_gets_the_truths_length_across_it() {
+    use opencv::prelude::*;
+    use vouch::config::StepNoise;
+    use vouch::eval::sequence::{
+        prepare, run_frames, sequence_config, tilt_normal, EvalScale, SequenceSettings,
+    };
+    let mut p = prepare(&common::shared_data("subvo-part1"), 1, 640, 80.0).expect("SUBVO");
+    p.ds.images.truncate(24);
+    p.ds.gt_m.truncate(24);
+    let s = SequenceSettings {
+        detector: vouch::frontend::DetectorKind::Mef,
+        ransac_threshold_px: 1.0,
+        robust: Default::default(),
+        motion: vouch::config::MotionModel::Floor,
+        scale: EvalScale::Truth,
+        camera_tilt_deg: Some(30.0),
+        u_focal_rel: 0.05,
+        step_noise: StepNoise::Sequence,
+        preprocess: true,
+        unobserved_speed_m_s: 0.5,
+    };
+    let cfg = sequence_config(&p, &s, Some(tilt_normal(30.0)));
+    let gap = 16;
+    let first = p.frame(0).expect("frame");
+    let r = run_frames(&p, &cfg, EvalScale::Truth, |i| {
+        if i == gap {
+            Ok(opencv::core::Mat::zeros_size(first.size()?, first.typ())?.to_mat()?)
+        } else {
+            p.frame(i)
+        }
+    })
+    .expect("run");
+    assert!(!matches!(r.status[gap], "ok" | "start"), "{:?}", r.status);
+    assert_eq!(r.status[gap + 1], "ok", "{:?}", r.status);
+    let gt = |i: usize| nalgebra::Vector2::new(p.ds.gt_m[i][0], p.ds.gt_m[i][1]);
+    let across = (gt(gap + 1) - gt(gap - 1)).norm();
+    let last = (gt(gap + 1) - gt(gap)).norm();
+    let step = (r.est[gap + 1] - r.est[gap - 1]).norm();
+    assert!(
+        across > 1.5 * last,
+        "the test needs a moving crawler: {across} vs {last} m"
+    );
+    // the step is given the 3-D length; its horizontal part is a little shorter
+    assert!(
+        step > 0.9 * across && step <= across * (1.0 + 1e-9),
+        "step across the gap {step:.4} m, the truth's across it {across:.4} m (one frame {last:.4} m)"
+    );
+}

@@ -542,15 +542,22 @@ pub fn run_frames(
         stages: Vec::with_capacity(n),
         stats: ForwardStats::default(),
     };
+    // the frame the tracker pairs the next one with: not always the one before it (a frame
+    // the front end could not use is skipped, and the step spans it)
+    let mut reference: Option<usize> = None;
     for i in 0..n {
         let img = frame(i)?;
-        if scale == EvalScale::Truth && i > 0 {
-            let (g0, g1) = (gt[i - 1], gt[i]);
-            step.set_given_step_length(Some((g1[0] - g0[0]).hypot(g1[1] - g0[1])));
+        if scale == EvalScale::Truth {
+            step.set_given_step_length(truth_step_m(gt, reference, i));
         }
         let t = p.time_us(i);
         let started = Instant::now();
         let rep = step.on_frame(t, i as u64, t, &img, &sensors)?;
+        let held = step
+            .tracker()
+            .and_then(|t| t.forward())
+            .and_then(|f| f.reference_time_us());
+        follow_reference(&mut reference, held, t, i);
         if i > 0 {
             out.ms.push(started.elapsed().as_secs_f64() * 1e3);
             // a frame the sensors refused never reached the front end: no stages of its own
@@ -620,19 +627,36 @@ pub fn solve_matches(
     let gt = &p.ds.gt_m;
     let mut est = Vec::new();
     let first = *range.start();
+    let mut reference = None;
     for i in range {
         let m = if i == first {
             &Matched::First
         } else {
             matches.get(i).unwrap_or(&Matched::First)
         };
-        if i > first {
-            let (g0, g1) = (gt[i - 1], gt[i]);
-            tr.set_given_step_length(Some((g1[0] - g0[0]).hypot(g1[1] - g0[1])));
-        }
-        tr.solve(p.time_us(i), m, sensors)
-            .map_err(TrackerError::from)?;
+        tr.set_given_step_length(truth_step_m(gt, reference, i));
+        let t = p.time_us(i);
+        tr.solve(t, m, sensors).map_err(TrackerError::from)?;
+        follow_reference(&mut reference, tr.reference_time_us(), t, i);
         est.push(tr.position_ne_m());
     }
     Ok(est)
+}
+
+/// The ground truth's distance from frame `from` (the tracker's reference frame) to frame `to`,
+/// m: a step's given length.
+fn truth_step_m(gt: &[[f64; 2]], from: Option<usize>, to: usize) -> Option<f64> {
+    let (g0, g1) = (gt.get(from?)?, gt.get(to)?);
+    Some((g1[0] - g0[0]).hypot(g1[1] - g0[1]))
+}
+
+/// After frame `i` (captured at `t_us`): the frame the tracker will pair the next one with,
+/// from the capture time of the reference it `holds` — frame `i` itself, or still the earlier
+/// one when frame `i` was unusable (the next step then spans it), or none after a restart.
+fn follow_reference(reference: &mut Option<usize>, holds: Option<u64>, t_us: u64, i: usize) {
+    match holds {
+        Some(r) if r == t_us => *reference = Some(i),
+        Some(_) => {}
+        None => *reference = None,
+    }
 }

@@ -237,6 +237,12 @@ impl ForwardTracker {
         (self.cfg.rotation == RotationSource::Vo).then_some(self.heading_rad)
     }
 
+    /// Capture time of the frame the next one is paired with (the chain's last frame that
+    /// reached the front end usable), µs; `None` before the first or after an interruption.
+    pub fn reference_time_us(&self) -> Option<u64> {
+        self.prev.map(|p| p.t_us)
+    }
+
     /// With `scale = "given"`: the length of the next step, m (evaluation against ground
     /// truth: `vouch eval --scale gt`).
     pub fn set_given_step_length(&mut self, len_m: Option<f64>) {
