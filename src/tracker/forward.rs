@@ -31,7 +31,7 @@
 use crate::config::{Config, EssentialConfig, MotionModel, RotationSource, StepNoise, StepScale};
 use crate::core::forward::{
     essential_covariance, essential_jacobian, tangent_basis, with_spread, EssentialStep,
-    ForwardUncertainty, ImagePoint, StepSpread, RUN_SOURCES,
+    ForwardUncertainty, ImagePoint, PlaneStep, StepSpread, RUN_SOURCES,
 };
 use crate::core::{
     Attitude, Cov2, FrameInput, Intrinsics, Mount, NoEstimate, StepOutput, StepStatus,
@@ -571,8 +571,11 @@ impl ForwardTracker {
         // turn on the spot, a stop) it has no solution, and the floor step with the assumed
         // normal measures the length (a few tenths of a mm), not the recent speed: its own
         // length then, with the sensitivities it has (to the normal, the focal length)
+        // (l, the variance of l from the pair's own transfer residuals, m²)
         let pair_len = if self.cfg.scale == StepScale::Floor && vo_heading {
-            self.floor.scale(&self.k, &n_cam, h).map(|(l, _)| l)
+            self.floor
+                .step(&self.k, &n_cam, h, None)
+                .map(|p| length_of(&p))
         } else {
             None
         };
@@ -600,12 +603,14 @@ impl ForwardTracker {
                 } else {
                     self.floor
                         .step(&self.k, &n_cam, h, Some(&r_known))
-                        .map(|p| p.t_cam1_in_cam0_m.norm())
+                        .map(|p| length_of(&p))
                 };
                 match l {
-                    Some(l) => {
+                    Some((l, var_px)) => {
                         own_length = true;
-                        Some((l, (l * self.u_depth_m / h.max(1e-3)).powi(2)))
+                        // the height's error scales it, and the floor step's pixels' noise
+                        // along it is the length's (the direction's is the step's it scales)
+                        Some((l, (l * self.u_depth_m / h.max(1e-3)).powi(2) + var_px))
                     }
                     None => Some(unmeasured),
                 }
@@ -705,6 +710,19 @@ impl ForwardTracker {
 
 /// The step `s` with its translation rescaled to length `len_m` (direction kept) and the
 /// length's variance `var_len_m2` added along it.
+/// A floor step's length and that length's variance from its transfer residuals (the
+/// covariance of the translation along its own direction), m and m²; 0 without a covariance.
+fn length_of(p: &PlaneStep) -> (f64, f64) {
+    let t = p.t_cam1_in_cam0_m;
+    let l = t.norm();
+    let var = match p.cov_t_m2() {
+        Some(c) if l > 1e-12 => (t.transpose() * c * t)[(0, 0)] / (l * l),
+        _ => 0.0,
+    };
+    // (a non-finite one makes the step's covariance so, which refuses the step)
+    (l, var)
+}
+
 fn rescaled(s: &CamStep, len_m: f64, var_len_m2: f64) -> CamStep {
     let n = s.t_m.norm();
     let u = if n > 1e-12 { s.t_m / n } else { s.t_m };
@@ -735,5 +753,49 @@ impl RobustKind {
             RobustKind::Usac => "usac",
             RobustKind::Ransac => "ransac",
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plane_step(t: Vector3<f64>, cov: Option<SMatrix<f64, 6, 6>>) -> PlaneStep {
+        PlaneStep {
+            t_cam1_in_cam0_m: t,
+            r_cam1_to_cam0: Matrix3::identity(),
+            normal_cam0: Vector3::y(),
+            inliers: 50,
+            cov_m2: cov,
+            sigma_px: 0.5,
+            cluster_raised: true,
+            calib_sens: SMatrix::zeros(),
+            normal_sens: SMatrix::zeros(),
+        }
+    }
+
+    #[test]
+    fn a_floor_steps_length_carries_its_own_noise_along_it() {
+        // a step along camera z (forward), 3 cm; σ 2 mm along z, 5 mm across (x), and a
+        // rotation variance that is not the length's
+        let t = Vector3::new(0.0, 0.0, 0.03);
+        let mut c = SMatrix::<f64, 6, 6>::zeros();
+        c[(0, 0)] = 0.005f64.powi(2);
+        c[(2, 2)] = 0.002f64.powi(2);
+        c[(5, 5)] = 0.01;
+        let (l, var) = length_of(&plane_step(t, Some(c)));
+        assert!((l - 0.03).abs() < 1e-15);
+        assert!((var - 4e-6).abs() < 1e-15, "{var}");
+        // oblique: the variance along the step's own direction
+        let t = Vector3::new(0.03, 0.0, 0.04);
+        let (l, var) = length_of(&plane_step(t, Some(c)));
+        let u = t / 0.05;
+        let want = u.x * u.x * 25e-6 + u.z * u.z * 4e-6;
+        assert!(
+            (l - 0.05).abs() < 1e-15 && (var - want).abs() < 1e-15,
+            "{var} vs {want}"
+        );
+        // no covariance: the length then states only the height's error (added by the caller)
+        assert_eq!(length_of(&plane_step(t, None)).1, 0.0);
     }
 }
