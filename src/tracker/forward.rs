@@ -446,9 +446,11 @@ impl ForwardTracker {
             Cov2::from_sample(q.fixed_view::<2, 2>(0, 0).into_owned())
         } else {
             let mut m3 = r_nc * step.cov.fixed_view::<3, 3>(0, 0) * r_nc.transpose();
-            // attitude: a small rotation δφ (NED axes) turns the step, δd = −[d]×·δφ
+            // attitude: a small rotation δφ (NED axes) turns the step, δd = −[d]×·δφ; roll
+            // and pitch are about the vehicle's level axes, which the heading turns in NED
             let skew = d3.cross_matrix();
-            m3 += skew * Matrix3::from_diagonal(&Vector3::from(self.var_att)) * skew.transpose();
+            let var_ned = attitude_cov_ned(&self.var_att, att0.yaw_rad);
+            m3 += skew * var_ned * skew.transpose();
             let dc = Cov2::from_sample(m3.fixed_view::<2, 2>(0, 0).into_owned());
             let g = r_nc * step.calib.fixed_view::<3, RUN_SOURCES>(0, 0);
             self.unc
@@ -710,6 +712,16 @@ impl ForwardTracker {
 
 /// The step `s` with its translation rescaled to length `len_m` (direction kept) and the
 /// length's variance `var_len_m2` added along it.
+/// The covariance of a small attitude error δφ in NED axes from the variances of roll, pitch
+/// and yaw (about the vehicle's forward and right axes, level, and down) at heading `yaw_rad`.
+fn attitude_cov_ned(var_att: &[f64; 3], yaw_rad: f64) -> Matrix3<f64> {
+    let rz = Matrix3::from(nalgebra::Rotation3::from_axis_angle(
+        &Vector3::z_axis(),
+        yaw_rad,
+    ));
+    rz * Matrix3::from_diagonal(&Vector3::from(*var_att)) * rz.transpose()
+}
+
 /// A floor step's length and that length's variance from its transfer residuals (the
 /// covariance of the translation along its own direction), m and m²; 0 without a covariance.
 fn length_of(p: &PlaneStep) -> (f64, f64) {
@@ -772,6 +784,16 @@ mod tests {
             calib_sens: SMatrix::zeros(),
             normal_sens: SMatrix::zeros(),
         }
+    }
+
+    #[test]
+    fn roll_and_pitch_errors_turn_with_the_heading() {
+        let v = [4.0, 1.0, 9.0];
+        let north = attitude_cov_ned(&v, 0.0);
+        assert!((north - Matrix3::from_diagonal(&Vector3::new(4.0, 1.0, 9.0))).norm() < 1e-12);
+        // heading east: the vehicle's forward axis (roll's) is east, its right axis south
+        let east = attitude_cov_ned(&v, std::f64::consts::FRAC_PI_2);
+        assert!((east - Matrix3::from_diagonal(&Vector3::new(1.0, 4.0, 9.0))).norm() < 1e-12);
     }
 
     #[test]
