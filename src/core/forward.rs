@@ -458,12 +458,26 @@ pub fn refine_floor_step(
     }
     let mut sol = init;
     if normal_known {
-        // Gauss–Newton on (ω, τ) with the normal fixed
-        for _ in 0..10 {
+        // Gauss–Newton on (ω, τ) with the normal fixed; an iteration that raises the sum of
+        // squared residuals is undone and ends it (from a poor start, e.g. R known and τ = 0,
+        // an undamped step can overshoot)
+        let mut last: Option<(f64, FloorSolution)> = None;
+        for it in 0..=10 {
             fit.jacobian(&sol, b);
+            let cost = b.res.iter().map(|v| v * v).sum::<f64>();
+            if let Some((c0, s0)) = last {
+                if cost > c0 || cost.is_nan() {
+                    sol = s0;
+                    break;
+                }
+            }
+            if it == 10 {
+                break;
+            }
             let inv = normal_inverse(&b.j, np, n)?;
             // the padded entries of Jᵀr are 0, so are the step's
             let step = -(inv * jt_times(&b.j, np, &b.res));
+            last = Some((cost, sol));
             sol = sol.perturbed(&step);
             if step.norm() < 1e-10 {
                 break;
@@ -1026,6 +1040,65 @@ mod tests {
             let none = refine_floor_step(&mut b, &src[..2], &dst[..2], &k, init, known, h_m);
             assert!(none.is_none(), "{none:?}");
         }
+    }
+
+    /// From a poor start (the identity and τ = 0, as when the homography's decomposition has
+    /// no floor-like solution) with a large true rotation and a few gross outliers, the
+    /// Gauss–Newton never returns a solution whose residuals are worse than its start's.
+    #[test]
+    fn the_floor_gauss_newton_never_ends_worse_than_it_started() {
+        let h_m = 2.0;
+        let mut g = normals(5);
+        let mut b = FloorFitBuffers::default();
+        fn cost(
+            b: &mut FloorFitBuffers,
+            s: &[ImagePoint],
+            d: &[ImagePoint],
+            km: Matrix3<f64>,
+            sol: &FloorSolution,
+        ) -> f64 {
+            let kinv = km.try_inverse().unwrap();
+            let fit = PlaneFit {
+                s,
+                d,
+                km,
+                kinv,
+                np: 6,
+            };
+            fit.jacobian(sol, b);
+            b.res.iter().map(|v| v * v).sum::<f64>()
+        }
+        let mut worse = 0;
+        for trial in 0..200 {
+            let t = Vector3::new(0.3 * g(), 0.3 * g(), 0.3 * g());
+            let (k, _, init) = floor_camera(h_m, &t);
+            let r = Rotation3::new(Vector3::new(0.3 * g(), 0.5 * g(), 0.3 * g())).into_inner();
+            let n = init.normal_cam0;
+            let hm = k * (r - r * t * n.transpose() / h_m) * k.try_inverse().unwrap();
+            let (src, mut dst) =
+                floor_grid(&hm, (8, 40.0, 80.0), (6, 250.0, 40.0), |_, _| [0.0; 2]);
+            for d in dst.iter_mut().take(1 + trial % 6) {
+                d[0] += 300.0 * g();
+                d[1] += 300.0 * g();
+            }
+            let Some(st) = refine_floor_step(&mut b, &src, &dst, &k, init, true, h_m) else {
+                continue;
+            };
+            let end = FloorSolution {
+                r_cam0_to_cam1: st.r_cam1_to_cam0.transpose(),
+                tau: -(st.r_cam1_to_cam0.transpose() * st.t_cam1_in_cam0_m) / h_m,
+                normal_cam0: n,
+            };
+            let (c0, c1) = (
+                cost(&mut b, &src, &dst, k, &init),
+                cost(&mut b, &src, &dst, k, &end),
+            );
+            if c1 > c0 * (1.0 + 1e-9) || c1.is_nan() {
+                worse += 1;
+                println!("trial {trial}: start {c0:.3e}, end {c1:.3e}");
+            }
+        }
+        assert_eq!(worse, 0);
     }
 
     /// A pair without a step while the heading is VO's: the heading is held, its variance
