@@ -31,7 +31,7 @@
 use crate::config::{Config, EssentialConfig, MotionModel, RotationSource, StepNoise, StepScale};
 use crate::core::forward::{
     essential_covariance, essential_jacobian, tangent_basis, with_spread, EssentialStep,
-    ForwardUncertainty, ImagePoint, PlaneStep, StepSpread, RUN_SOURCES,
+    ForwardUncertainty, ImagePoint, PlaneStep, StepCov, StepSpread, RUN_SOURCES,
 };
 use crate::core::{
     Attitude, Cov2, FrameInput, Intrinsics, Mount, NoEstimate, StepOutput, StepStatus,
@@ -54,7 +54,9 @@ pub struct ForwardStats {
     pub no_floor: u64,
     /// With floor motion: pairs whose floor step failed and whose direction came from E.
     pub essential_fallback: u64,
-    /// Steps whose direction had no covariance (singular normal matrix).
+    /// Steps whose residuals gave no covariance (singular normal matrix): a floor step is then
+    /// measured by E instead, an essential step stated with the sequence's spread alone or, with
+    /// none yet, refused.
     pub no_direction_cov: u64,
     /// Floor steps whose covariance could not be raised to the cluster-robust one (it is the
     /// pooled residuals' alone: fewer than two image regions, or a non-finite matrix).
@@ -509,13 +511,15 @@ impl ForwardTracker {
         // the floor step's length with the assumed normal, m
         let mut floor_len: Option<f64> = None;
         if floor_motion {
-            match self.floor.step(&self.k, &n_cam, h, Some(&r_known)) {
-                Some(p) => {
-                    let mut cov = p.cov_m2.unwrap_or_else(|| {
-                        self.stats.no_direction_cov += 1;
-                        SMatrix::zeros()
-                    });
-                    if p.cov_m2.is_some() && !p.cluster_raised {
+            // a floor step whose covariance cannot be formed (a singular normal matrix) is not
+            // stated as exact: E measures the pair instead
+            let step = self.floor.step(&self.k, &n_cam, h, Some(&r_known));
+            if step.is_some_and(|p| p.cov_m2.is_none()) {
+                self.stats.no_direction_cov += 1;
+            }
+            match step.and_then(|p| Some((p, p.cov_m2?))) {
+                Some((p, mut cov)) => {
+                    if !p.cluster_raised {
                         self.stats.no_cluster_cov += 1;
                     }
                     // the normal comes from roll and pitch: the autopilot's at every frame (a
@@ -558,7 +562,7 @@ impl ForwardTracker {
                 self.cfg.clip_deg,
                 self.cfg.robust,
             )?
-            .map(|st| self.essential_cam_step(src, dst, &st)),
+            .and_then(|st| self.essential_cam_step(src, dst, &st)),
         }) else {
             self.stats.no_essential += 1;
             return Ok(None);
@@ -669,49 +673,50 @@ impl ForwardTracker {
         }
     }
 
-    /// The essential step's unit direction and rotation with their covariance.
+    /// The essential step's unit direction and rotation with their covariance; `None` when the
+    /// residuals give no covariance (a singular normal matrix) and the sequence's spread none
+    /// either: a step is not stated as exact.
     fn essential_cam_step(
         &mut self,
         src: &Vector<Point2f>,
         dst: &Vector<Point2f>,
         st: &EssentialStep,
-    ) -> CamStep {
+    ) -> Option<CamStep> {
         image_points(src, &mut self.pts.0);
         image_points(dst, &mut self.pts.1);
         let spread = match self.cfg.step_noise {
             StepNoise::Sequence => self.spread.propose(st),
             StepNoise::Residuals => None,
         };
-        let (mut cov, mut calib) = (
-            SMatrix::<f64, 6, 6>::zeros(),
-            SMatrix::<f64, 6, RUN_SOURCES>::zeros(),
-        );
-        match essential_covariance(&self.pts.0, &self.pts.1, &self.k, st, self.tau_px) {
+        let j = essential_jacobian(st);
+        let mut calib = SMatrix::<f64, 6, RUN_SOURCES>::zeros();
+        let sig = match essential_covariance(&self.pts.0, &self.pts.1, &self.k, st, self.tau_px) {
             Some(c) => {
-                let sig = match spread {
-                    Some(v) => with_spread(&c.sigma_theta, &v),
-                    None => c.sigma_theta,
-                };
-                let j = essential_jacobian(st);
-                cov = j * sig * j.transpose();
                 calib
                     .fixed_view_mut::<6, 3>(0, 0)
                     .copy_from(&(j * c.dtheta_dcalib));
+                match spread {
+                    Some(v) => with_spread(&c.sigma_theta, &v),
+                    None => c.sigma_theta,
+                }
             }
-            None => self.stats.no_direction_cov += 1,
-        }
-        CamStep {
+            None => {
+                self.stats.no_direction_cov += 1;
+                // the sequence's spread alone (the calibration's sensitivities are unknown)
+                with_spread(&StepCov::zeros(), &spread?)
+            }
+        };
+        let cov = j * sig * j.transpose();
+        Some(CamStep {
             t_m: st.t_cam1_in_cam0_unit,
             r_cam1_to_cam0: st.r_cam1_to_cam0,
             cov,
             calib,
             inliers: st.inliers,
-        }
+        })
     }
 }
 
-/// The step `s` with its translation rescaled to length `len_m` (direction kept) and the
-/// length's variance `var_len_m2` added along it.
 /// The covariance of a small attitude error δφ in NED axes from the variances of roll, pitch
 /// and yaw (about the vehicle's forward and right axes, level, and down) at heading `yaw_rad`.
 fn attitude_cov_ned(var_att: &[f64; 3], yaw_rad: f64) -> Matrix3<f64> {
@@ -735,6 +740,8 @@ fn length_of(p: &PlaneStep) -> (f64, f64) {
     (l, var)
 }
 
+/// The step `s` with its translation rescaled to length `len_m` (direction kept) and the
+/// length's variance `var_len_m2` added along it.
 fn rescaled(s: &CamStep, len_m: f64, var_len_m2: f64) -> CamStep {
     let n = s.t_m.norm();
     let u = if n > 1e-12 { s.t_m / n } else { s.t_m };
@@ -784,6 +791,22 @@ mod tests {
             calib_sens: SMatrix::zeros(),
             normal_sens: SMatrix::zeros(),
         }
+    }
+
+    /// An essential step whose residuals give no covariance (here: no points at all) and
+    /// before the sequence has a spread is refused, not stated as exact; it is counted.
+    #[test]
+    fn an_essential_step_without_a_covariance_is_not_stated_exact() {
+        let cfg = Config {
+            model: crate::config::ModelChoice::Essential,
+            ..Config::default()
+        };
+        let intr = Intrinsics::centred(554.0, 640, 480);
+        let mut tr = ForwardTracker::new(&cfg, &intr, Vector2::zeros()).expect("tracker");
+        let st = EssentialStep::from_recover_pose(&Matrix3::identity(), &-Vector3::z(), 50, 40.0);
+        let none = Vector::<Point2f>::new();
+        assert!(tr.essential_cam_step(&none, &none, &st).is_none());
+        assert_eq!(tr.stats().no_direction_cov, 1);
     }
 
     #[test]
