@@ -40,9 +40,10 @@ impl EssentialStep {
         inliers: usize,
         clip_deg: f64,
     ) -> Self {
-        let r = r_cam0_to_cam1.transpose();
+        let (r, clipped) = clip_euler(&r_cam0_to_cam1.transpose(), clip_deg);
+        // the centre from the rotation kept, so that the step stays OpenCV's (R', t) pair with
+        // t as measured (the step's residuals and covariance are formed from that pair)
         let t = -(r * t_cam0_to_cam1);
-        let (r, clipped) = clip_euler(&r, clip_deg);
         Self {
             r_cam1_to_cam0: r,
             t_cam1_in_cam0_unit: t / t.norm().max(1e-12),
@@ -1434,6 +1435,14 @@ mod tests {
         // camera 1 one metre along camera 0's z, not rotated: x₁ = x₀ − (0, 0, 1)
         let st = EssentialStep::from_recover_pose(&Matrix3::identity(), &-Vector3::z(), 50, 40.0);
         assert!((st.t_cam1_in_cam0_unit - Vector3::z()).norm() < 1e-12);
+        // a clipped step is still a consistent pair: OpenCV's t comes back with the clipped R
+        let t_cv = Vector3::new(0.3, -0.1, 0.9).normalize();
+        let st = EssentialStep::from_recover_pose(&big, &t_cv, 50, 40.0);
+        assert!(st.clipped);
+        let (r_back, t_back) = st.epipolar();
+        // (a pure yaw: clipping its inverse and inverting back is clipping it)
+        assert!((r_back - c).norm() < 1e-9);
+        assert!((t_back - t_cv).norm() < 1e-12, "{t_back} vs {t_cv}");
     }
 
     /// With the heading integrated, a heading error made early turns every later step: the
