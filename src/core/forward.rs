@@ -873,6 +873,13 @@ impl StepSpread {
         self.pending = None;
     }
 
+    /// A pair gave no step: the next step is not differenced against the one before the gap
+    /// (that difference would span two pairs' change), the differences seen are kept.
+    pub fn gap(&mut self) {
+        self.prev = None;
+        self.pending = None;
+    }
+
     /// Forgets the sequence (a new chain of frames).
     pub fn clear(&mut self) {
         self.prev = None;
@@ -1278,6 +1285,38 @@ mod tests {
         let expected = (2.0 * a / MEDIAN_ABS_PER_SIGMA).powi(2) / 2.0;
         assert!((tangent / expected - 1.0).abs() < 0.05, "spread {v:?}");
         assert!(v[0] + v[1] + v[2] < 1e-15);
+    }
+
+    /// Across a failed pair no difference is formed: with constant steps before a gap and a
+    /// different constant after it (the motion changed while no step was measured), only the
+    /// differences within each run are kept, not the one across the change.
+    #[test]
+    fn step_spread_does_not_difference_across_a_gap() {
+        let st = |x: f64| EssentialStep {
+            r_cam1_to_cam0: Matrix3::identity(),
+            t_cam1_in_cam0_unit: Vector3::new(x, 0.0, 1.0).normalize(),
+            inliers: 100,
+            clipped: false,
+        };
+        for gap in [true, false] {
+            let mut sp = StepSpread::default();
+            for _ in 0..4 {
+                sp.update(&st(0.0));
+            }
+            if gap {
+                sp.gap();
+            }
+            let mut last = None;
+            for _ in 0..3 {
+                last = sp.update(&st(0.2));
+            }
+            // 3 differences before and 2 after the gap, all zero; without it a sixth, across
+            // the change (the median still reads 0 with one such difference in six)
+            assert!(last.expect("spread").norm() < 1e-15, "gap {gap}");
+            assert_eq!(sp.diffs.len(), if gap { 5 } else { 6 }, "gap {gap}");
+            let across = sp.diffs.iter().filter(|d| d.d.norm() > 1e-12).count();
+            assert_eq!(across, usize::from(!gap), "gap {gap}");
+        }
     }
 
     /// A step proposed and then refused (discarded, or replaced by the next proposal before

@@ -299,6 +299,7 @@ impl ForwardTracker {
     /// motion over `dt_s`; with VO's own heading, the heading too (held, its variance grown by
     /// the unobserved yaw rate: a turn through a failed pair is not seen).
     fn no_estimate(&mut self, t_us: u64, dt_s: f64, why: NoEstimate) -> StepOutput {
+        self.spread.gap();
         let s = self.unobserved_speed_sigma_m_s * dt_s;
         self.unc.add_unobserved(s);
         if self.cfg.rotation == RotationSource::Vo {
