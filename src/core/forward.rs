@@ -24,7 +24,8 @@ pub type StepCov = SMatrix<f64, 5, 5>;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EssentialStep {
     pub r_cam1_to_cam0: Matrix3<f64>,
-    /// Unit direction of the later camera's centre in the earlier camera's frame.
+    /// Unit direction of the later camera's centre in the earlier camera's frame (of a clipped
+    /// step, the centre with the clipped rotation: −R'ᵀ·t of OpenCV's t, not recoverPose's).
     pub t_cam1_in_cam0_unit: Vector3<f64>,
     pub inliers: usize,
     /// Rotation angles were clipped (eq 2.21).
@@ -344,6 +345,12 @@ struct PlaneFit<'a> {
 impl PlaneFit<'_> {
     /// Residuals at `base` into `b.res` and their Jacobian (central differences) into `b.j`,
     /// column-major (column c at `c·n..(c+1)·n`, n = the residual count).
+    /// The sum of squared transfer residuals at `sol` (px²; NaN where they are not finite).
+    fn cost(&self, sol: &FloorSolution, b: &mut FloorFitBuffers) -> f64 {
+        transfer_px(self.s, self.d, &self.km, &self.kinv, sol, &mut b.res);
+        b.res.iter().map(|v| v * v).sum()
+    }
+
     fn jacobian(&self, base: &FloorSolution, b: &mut FloorFitBuffers) {
         transfer_px(self.s, self.d, &self.km, &self.kinv, base, &mut b.res);
         let n = b.res.len();
@@ -459,28 +466,33 @@ pub fn refine_floor_step(
     }
     let mut sol = init;
     if normal_known {
-        // Gauss–Newton on (ω, τ) with the normal fixed; an iteration that raises the sum of
-        // squared residuals is undone and ends it (from a poor start, e.g. R known and τ = 0,
-        // an undamped step can overshoot)
-        let mut last: Option<(f64, FloorSolution)> = None;
-        for it in 0..=10 {
+        // Gauss–Newton on (ω, τ) with the normal fixed, each step halved (up to 8 times)
+        // until the sum of squared residuals does not rise, and the iteration ended where none
+        // does (from a poor start, e.g. R known and τ = 0, an undamped step can overshoot)
+        let mut cost = fit.cost(&sol, b);
+        for _ in 0..10 {
             fit.jacobian(&sol, b);
-            let cost = b.res.iter().map(|v| v * v).sum::<f64>();
-            if let Some((c0, s0)) = last {
-                if cost > c0 || cost.is_nan() {
-                    sol = s0;
-                    break;
-                }
-            }
-            if it == 10 {
-                break;
-            }
             let inv = normal_inverse(&b.j, np, n)?;
             // the padded entries of Jᵀr are 0, so are the step's
-            let step = -(inv * jt_times(&b.j, np, &b.res));
-            last = Some((cost, sol));
-            sol = sol.perturbed(&step);
-            if step.norm() < 1e-10 {
+            let full = -(inv * jt_times(&b.j, np, &b.res));
+            let mut next = None;
+            let mut a = 1.0;
+            for _ in 0..8 {
+                let step = full * a;
+                let trial = sol.perturbed(&step);
+                let c = fit.cost(&trial, b);
+                if c <= cost {
+                    next = Some((trial, c, step.norm()));
+                    break;
+                }
+                a *= 0.5;
+            }
+            let Some((trial, c, moved)) = next else {
+                break;
+            };
+            sol = trial;
+            cost = c;
+            if moved < 1e-10 {
                 break;
             }
         }
@@ -1066,15 +1078,14 @@ mod tests {
             sol: &FloorSolution,
         ) -> f64 {
             let kinv = km.try_inverse().unwrap();
-            let fit = PlaneFit {
+            PlaneFit {
                 s,
                 d,
                 km,
                 kinv,
                 np: 6,
-            };
-            fit.jacobian(sol, b);
-            b.res.iter().map(|v| v * v).sum::<f64>()
+            }
+            .cost(sol, b)
         }
         let mut worse = 0;
         for trial in 0..200 {
