@@ -629,10 +629,13 @@ pub fn solve_matches(
     let first = *range.start();
     let mut reference = None;
     for i in range {
-        let m = if i == first {
-            &Matched::First
-        } else {
-            matches.get(i).unwrap_or(&Matched::First)
+        // the range starts a chain (a frame the front end could not use starts none: the next
+        // one does)
+        let m = match matches.get(i) {
+            Some(f @ Matched::Failed { usable: false, .. }) => f,
+            _ if i == first => &Matched::First,
+            Some(m) => m,
+            None => &Matched::First,
         };
         tr.set_given_step_length(truth_step_m(gt, reference, i));
         let t = p.time_us(i);
