@@ -47,16 +47,18 @@ use opencv::core::{Mat, Point2f, Vector};
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
 pub struct ForwardStats {
     pub steps: u64,
-    /// Pairs without an essential matrix (too few matches or inliers).
+    /// Pairs without an essential matrix (too few matches or inliers), or whose essential step
+    /// had no covariance to state (see `no_direction_cov`).
     pub no_essential: u64,
     /// With `scale = "floor"`: pairs without a plausible floor homography, whose length was
     /// not measured (the step takes the recent speed, with the unobserved-motion uncertainty).
     pub no_floor: u64,
     /// With floor motion: pairs whose floor step failed and whose direction came from E.
     pub essential_fallback: u64,
-    /// Steps whose residuals gave no covariance (singular normal matrix): a floor step is then
-    /// measured by E instead, an essential step stated with the sequence's spread alone or, with
-    /// none yet, refused.
+    /// Solutions whose residuals gave no covariance (singular normal matrix; a pair may count
+    /// twice, its floor step and then its essential step): a floor step is then measured by E
+    /// instead, an essential step stated with the sequence's spread alone where it states every
+    /// parameter (never with `step_noise = "residuals"`), else refused.
     pub no_direction_cov: u64,
     /// Floor steps whose covariance could not be raised to the cluster-robust one (it is the
     /// pooled residuals' alone: fewer than two image regions, or a non-finite matrix).
@@ -452,7 +454,7 @@ impl ForwardTracker {
             // attitude: a small rotation δφ (NED axes) turns the step, δd = −[d]×·δφ; roll
             // and pitch are about the vehicle's level axes, which the heading turns in NED
             let skew = d3.cross_matrix();
-            let var_ned = attitude_cov_ned(&self.var_att, att0.yaw_rad);
+            let var_ned = attitude_cov_ned(&self.var_att, &att0);
             m3 += skew * var_ned * skew.transpose();
             let dc = Cov2::from_sample(m3.fixed_view::<2, 2>(0, 0).into_owned());
             let g = r_nc * step.calib.fixed_view::<3, RUN_SOURCES>(0, 0);
@@ -534,8 +536,8 @@ impl ForwardTracker {
                     if vo_heading {
                         calib.fixed_view_mut::<6, 2>(0, 3).copy_from(&ns);
                     } else {
-                        let var_normal = Vector2::new(self.var_att[0], self.var_att[1]);
-                        cov += ns * Matrix2::from_diagonal(&var_normal) * ns.transpose();
+                        let var_normal = normal_tangent_cov(&self.mount, att0, &self.var_att);
+                        cov += ns * var_normal * ns.transpose();
                     }
                     if self.cfg.step_noise == StepNoise::Sequence {
                         self.raise_to_spread(&mut cov, &p.r_cam1_to_cam0, &p.t_cam1_in_cam0_m);
@@ -582,7 +584,7 @@ impl ForwardTracker {
         let pair_len = if self.cfg.scale == StepScale::Floor && vo_heading {
             self.floor
                 .step(&self.k, &n_cam, h, None)
-                .map(|p| length_of(&p))
+                .and_then(|p| length_of(&p))
         } else {
             None
         };
@@ -610,7 +612,7 @@ impl ForwardTracker {
                 } else {
                     self.floor
                         .step(&self.k, &n_cam, h, Some(&r_known))
-                        .map(|p| length_of(&p))
+                        .and_then(|p| length_of(&p))
                 };
                 match l {
                     Some((l, var_px)) => {
@@ -627,7 +629,11 @@ impl ForwardTracker {
             self.stats.no_floor += 1;
         }
         if let Some((l, var_l)) = len {
-            s = rescaled(&s, l, var_l);
+            // a step with no direction cannot be given a length
+            let Some(r) = rescaled(&s, l, var_l) else {
+                return Ok(None);
+            };
+            s = r;
         }
         // (a step the vehicle cannot fly is refused by the caller and sets no speed)
         if own_length && dt_s > 0.0 && self.flyable(s.t_m.norm(), dt_s) {
@@ -703,8 +709,11 @@ impl ForwardTracker {
             }
             None => {
                 self.stats.no_direction_cov += 1;
-                // the sequence's spread alone (the calibration's sensitivities are unknown)
-                with_spread(&StepCov::zeros(), &spread?)
+                // the sequence's spread alone (the calibration's sensitivities are unknown),
+                // where it states every parameter (the direction's entries stay 0 until enough
+                // essential steps were differenced with one another)
+                let v = spread.filter(|v| v.iter().all(|x| x.is_finite() && *x > 0.0))?;
+                with_spread(&StepCov::zeros(), &v)
             }
         };
         let cov = j * sig * j.transpose();
@@ -719,51 +728,72 @@ impl ForwardTracker {
 }
 
 /// The covariance of a small attitude error δφ in NED axes from the variances of roll, pitch
-/// and yaw (about the vehicle's forward and right axes, level, and down) at heading `yaw_rad`.
-fn attitude_cov_ned(var_att: &[f64; 3], yaw_rad: f64) -> Matrix3<f64> {
-    let rz = Matrix3::from(nalgebra::Rotation3::from_axis_angle(
-        &Vector3::z_axis(),
-        yaw_rad,
-    ));
-    rz * Matrix3::from_diagonal(&Vector3::from(*var_att)) * rz.transpose()
+/// and yaw at attitude `att` (ZYX angles: roll about the body's forward axis, pitch about the
+/// level right axis, yaw about down).
+fn attitude_cov_ned(var_att: &[f64; 3], att: &Attitude) -> Matrix3<f64> {
+    let rz = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), att.yaw_rad);
+    let ry = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), att.pitch_rad);
+    let e = Matrix3::from_columns(&[rz * (ry * Vector3::x()), rz * Vector3::y(), Vector3::z()]);
+    e * Matrix3::from_diagonal(&Vector3::from(*var_att)) * e.transpose()
 }
 
 /// A floor step's length and that length's variance from its transfer residuals (the
-/// covariance of the translation along its own direction), m and m²; 0 without a covariance.
-fn length_of(p: &PlaneStep) -> (f64, f64) {
+/// covariance of the translation along its own direction), m and m²; `None` without a
+/// covariance or a direction (the length is then not stated as exact).
+fn length_of(p: &PlaneStep) -> Option<(f64, f64)> {
     let t = p.t_cam1_in_cam0_m;
     let l = t.norm();
-    let var = match p.cov_t_m2() {
-        Some(c) if l > 1e-12 => (t.transpose() * c * t)[(0, 0)] / (l * l),
-        _ => 0.0,
+    let c = p.cov_t_m2()?;
+    // (a non-finite variance makes the step's covariance so, which refuses the step)
+    (l > 1e-12).then(|| (l, (t.transpose() * c * t)[(0, 0)] / (l * l)))
+}
+
+/// The covariance of the floor normal's two tangent components (camera frame, along
+/// [`tangent_basis`] of the normal, as [`PlaneStep::normal_sens`]) from the autopilot's roll and
+/// pitch variances at attitude `att`: the normal's motion under each angle, through the mount.
+fn normal_tangent_cov(mount: &Mount, att: &Attitude, var_att: &[f64; 3]) -> Matrix2<f64> {
+    let normal = |roll: f64, pitch: f64| {
+        let a = Attitude {
+            roll_rad: att.roll_rad + roll,
+            pitch_rad: att.pitch_rad + pitch,
+            ..*att
+        };
+        mount.r_cam_to_ned(&a).transpose() * Vector3::z()
     };
-    // (a non-finite one makes the step's covariance so, which refuses the step)
-    (l, var)
+    let (b1, b2) = tangent_basis(&normal(0.0, 0.0));
+    const E: f64 = 1e-6;
+    let mut j = Matrix2::zeros();
+    for (c, (dr, dp)) in [(E, 0.0), (0.0, E)].into_iter().enumerate() {
+        let d = (normal(dr, dp) - normal(-dr, -dp)) / (2.0 * E);
+        j[(0, c)] = b1.dot(&d);
+        j[(1, c)] = b2.dot(&d);
+    }
+    j * Matrix2::from_diagonal(&Vector2::new(var_att[0], var_att[1])) * j.transpose()
 }
 
 /// The step `s` with its translation rescaled to length `len_m` (direction kept) and the
-/// length's variance `var_len_m2` added along it.
-fn rescaled(s: &CamStep, len_m: f64, var_len_m2: f64) -> CamStep {
+/// length's variance `var_len_m2` added along it; `None` for a step with no direction (a zero
+/// translation).
+fn rescaled(s: &CamStep, len_m: f64, var_len_m2: f64) -> Option<CamStep> {
     let n = s.t_m.norm();
-    let u = if n > 1e-12 { s.t_m / n } else { s.t_m };
+    if n.is_nan() || n <= 1e-12 {
+        return None;
+    }
+    let u = s.t_m / n;
     // ∂(L·t/|t|)/∂t = L/|t|·(I − u·uᵀ)
     let mut a = SMatrix::<f64, 6, 6>::identity();
-    let p = if n > 1e-12 {
-        (Matrix3::identity() - u * u.transpose()) * (len_m / n)
-    } else {
-        Matrix3::zeros()
-    };
+    let p = (Matrix3::identity() - u * u.transpose()) * (len_m / n);
     a.fixed_view_mut::<3, 3>(0, 0).copy_from(&p);
     let mut cov = a * s.cov * a.transpose();
     let mut c = cov.fixed_view_mut::<3, 3>(0, 0);
     c += u * u.transpose() * var_len_m2;
-    CamStep {
+    Some(CamStep {
         t_m: u * len_m,
         r_cam1_to_cam0: s.r_cam1_to_cam0,
         cov,
         calib: a * s.calib,
         inliers: s.inliers,
-    }
+    })
 }
 
 impl RobustKind {
@@ -808,16 +838,117 @@ mod tests {
         let none = Vector::<Point2f>::new();
         assert!(tr.essential_cam_step(&none, &none, &st).is_none());
         assert_eq!(tr.stats().no_direction_cov, 1);
+        // a spread of metric floor steps only states no unit direction's noise: still refused
+        for i in 0..6 {
+            let t = Vector3::new(0.01 * f64::from(i % 2), 0.0, 1.0).normalize();
+            tr.spread
+                .update_epipolar(&Matrix3::identity(), &t, Some(0.03));
+        }
+        assert!(tr.essential_cam_step(&none, &none, &st).is_none());
+        // with essential steps differenced among themselves, the spread alone states it
+        for i in 0..6 {
+            let t = Vector3::new(0.01 * f64::from(i % 2), 0.001, 1.0).normalize();
+            let r = nalgebra::Rotation3::new(Vector3::new(1e-3, 2e-3, 1e-3) * f64::from(i % 2));
+            tr.spread.update_epipolar(r.matrix(), &t, None);
+        }
+        let s = tr
+            .essential_cam_step(&none, &none, &st)
+            .expect("the spread's");
+        let tangent = s.cov.fixed_view::<3, 3>(0, 0).into_owned();
+        assert!(tangent[(0, 0)] > 0.0 && tangent[(1, 1)] > 0.0, "{tangent}");
     }
 
     #[test]
     fn roll_and_pitch_errors_turn_with_the_heading() {
         let v = [4.0, 1.0, 9.0];
-        let north = attitude_cov_ned(&v, 0.0);
+        let at = |roll: f64, pitch: f64, yaw: f64| Attitude {
+            roll_rad: roll,
+            pitch_rad: pitch,
+            yaw_rad: yaw,
+        };
+        let north = attitude_cov_ned(&v, &at(0.0, 0.0, 0.0));
         assert!((north - Matrix3::from_diagonal(&Vector3::new(4.0, 1.0, 9.0))).norm() < 1e-12);
         // heading east: the vehicle's forward axis (roll's) is east, its right axis south
-        let east = attitude_cov_ned(&v, std::f64::consts::FRAC_PI_2);
+        let east = attitude_cov_ned(&v, &at(0.0, 0.0, std::f64::consts::FRAC_PI_2));
         assert!((east - Matrix3::from_diagonal(&Vector3::new(1.0, 4.0, 9.0))).norm() < 1e-12);
+        // nose up 30°: roll is about the pitched forward axis (cos 30°, 0, −sin 30°)
+        let p = 30f64.to_radians();
+        let up = attitude_cov_ned(&[1.0, 0.0, 0.0], &at(0.0, p, 0.0));
+        let x = Vector3::new(p.cos(), 0.0, -p.sin());
+        assert!((up - x * x.transpose()).norm() < 1e-12, "{up}");
+        // each angle's error through a ZYX rotation: numerically (central differences),
+        // δφ from R(a + δa)·R(a)ᵀ
+        let a = at(0.1, -0.4, 2.0);
+        let r0 = a.r_body_to_ned();
+        for (k, unit) in [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+            .iter()
+            .enumerate()
+        {
+            let e = 1e-5;
+            let turn = |s: f64| {
+                let b = at(
+                    a.roll_rad + s * e * unit[0],
+                    a.pitch_rad + s * e * unit[1],
+                    a.yaw_rad + s * e * unit[2],
+                );
+                // the small rotation's vector from its skew part (acos of the trace loses
+                // precision at this size)
+                let m = b.r_body_to_ned() * r0.transpose();
+                Vector3::new(
+                    m[(2, 1)] - m[(1, 2)],
+                    m[(0, 2)] - m[(2, 0)],
+                    m[(1, 0)] - m[(0, 1)],
+                ) / 2.0
+            };
+            let w = (turn(1.0) - turn(-1.0)) / (2.0 * e);
+            let mut only = [0.0; 3];
+            only[k] = 1.0;
+            let c = attitude_cov_ned(&only, &a);
+            assert!(
+                (c - w * w.transpose()).norm() < 1e-6,
+                "angle {k}: {c} vs {w}"
+            );
+        }
+    }
+
+    /// The autopilot's roll and pitch move a forward camera's floor normal along the tangent
+    /// basis's two directions: pitch along the first (a tilt about the camera's x axis), roll
+    /// along the second (sideways), each by its own variance.
+    #[test]
+    fn roll_and_pitch_move_the_floor_normal_through_the_mount() {
+        let mount = Mount::forward().with_offset(Attitude::from_deg(0.0, -45.0, 0.0));
+        let level = Attitude::default();
+        let pitch = normal_tangent_cov(&mount, &level, &[0.0, 1.0, 0.0]);
+        let roll = normal_tangent_cov(&mount, &level, &[1.0, 0.0, 0.0]);
+        assert!(
+            (pitch - Matrix2::new(1.0, 0.0, 0.0, 0.0)).norm() < 1e-6,
+            "{pitch}"
+        );
+        assert!(
+            (roll - Matrix2::new(0.0, 0.0, 0.0, 1.0)).norm() < 1e-6,
+            "{roll}"
+        );
+    }
+
+    /// A step with no direction (a zero translation) is not given a length, which would state
+    /// a zero step with zero covariance.
+    #[test]
+    fn a_step_with_no_direction_is_not_rescaled() {
+        let s = CamStep {
+            t_m: Vector3::zeros(),
+            r_cam1_to_cam0: Matrix3::identity(),
+            cov: SMatrix::identity(),
+            calib: SMatrix::zeros(),
+            inliers: 40,
+        };
+        assert!(rescaled(&s, 0.03, 1e-6).is_none());
+        let s = CamStep {
+            t_m: Vector3::new(0.0, 0.0, 2.0),
+            ..s
+        };
+        let r = rescaled(&s, 0.03, 1e-6).expect("a direction");
+        assert!((r.t_m - Vector3::new(0.0, 0.0, 0.03)).norm() < 1e-15);
+        assert!((r.cov[(2, 2)] - 1e-6).abs() < 1e-15);
     }
 
     #[test]
@@ -829,19 +960,20 @@ mod tests {
         c[(0, 0)] = 0.005f64.powi(2);
         c[(2, 2)] = 0.002f64.powi(2);
         c[(5, 5)] = 0.01;
-        let (l, var) = length_of(&plane_step(t, Some(c)));
+        let (l, var) = length_of(&plane_step(t, Some(c))).expect("a length");
         assert!((l - 0.03).abs() < 1e-15);
         assert!((var - 4e-6).abs() < 1e-15, "{var}");
         // oblique: the variance along the step's own direction
         let t = Vector3::new(0.03, 0.0, 0.04);
-        let (l, var) = length_of(&plane_step(t, Some(c)));
+        let (l, var) = length_of(&plane_step(t, Some(c))).expect("a length");
         let u = t / 0.05;
         let want = u.x * u.x * 25e-6 + u.z * u.z * 4e-6;
         assert!(
             (l - 0.05).abs() < 1e-15 && (var - want).abs() < 1e-15,
             "{var} vs {want}"
         );
-        // no covariance: the length then states only the height's error (added by the caller)
-        assert_eq!(length_of(&plane_step(t, None)).1, 0.0);
+        // no covariance, or no direction: no length stated
+        assert!(length_of(&plane_step(t, None)).is_none());
+        assert!(length_of(&plane_step(Vector3::zeros(), Some(c))).is_none());
     }
 }
