@@ -616,6 +616,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
             "coverage_epochs": cons.nees_count(), "path_m": path_m, "final_error_m": final_err,
             "final_error_pct_of_path": 100.0 * final_err / path_m, "final_sigma_m": final_sigma,
             "steps_without_covariance": r.stats.no_direction_cov,
+            "steps_without_direction": r.stats.no_direction,
             "floor_steps_without_cluster_covariance": r.stats.no_cluster_cov,
             "steps_without_floor": r.stats.no_floor,
             "floor_steps_replaced_by_e": r.stats.essential_fallback,

@@ -34,7 +34,8 @@ pub struct EssentialStep {
 
 impl EssentialStep {
     /// The step from OpenCV's `recoverPose` convention (x₁ = R·x₀ + t), eq 2.21's Euler clip at
-    /// ±`clip_deg` applied to the rotation.
+    /// ±`clip_deg` applied to the rotation (the centre then follows the clipped rotation, so that
+    /// the step stays a pair with OpenCV's t).
     pub fn from_recover_pose(
         r_cam0_to_cam1: &Matrix3<f64>,
         t_cam0_to_cam1: &Vector3<f64>,
@@ -343,14 +344,14 @@ struct PlaneFit<'a> {
 }
 
 impl PlaneFit<'_> {
-    /// Residuals at `base` into `b.res` and their Jacobian (central differences) into `b.j`,
-    /// column-major (column c at `c·n..(c+1)·n`, n = the residual count).
     /// The sum of squared transfer residuals at `sol` (px²; NaN where they are not finite).
     fn cost(&self, sol: &FloorSolution, b: &mut FloorFitBuffers) -> f64 {
         transfer_px(self.s, self.d, &self.km, &self.kinv, sol, &mut b.res);
         b.res.iter().map(|v| v * v).sum()
     }
 
+    /// Residuals at `base` into `b.res` and their Jacobian (central differences) into `b.j`,
+    /// column-major (column c at `c·n..(c+1)·n`, n = the residual count).
     fn jacobian(&self, base: &FloorSolution, b: &mut FloorFitBuffers) {
         transfer_px(self.s, self.d, &self.km, &self.kinv, base, &mut b.res);
         let n = b.res.len();
@@ -470,6 +471,10 @@ pub fn refine_floor_step(
         // until the sum of squared residuals does not rise, and the iteration ended where none
         // does (from a poor start, e.g. R known and τ = 0, an undamped step can overshoot)
         let mut cost = fit.cost(&sol, b);
+        if !cost.is_finite() {
+            return None;
+        }
+        let mut moved_any = false;
         for _ in 0..10 {
             fit.jacobian(&sol, b);
             let inv = normal_inverse(&b.j, np, n)?;
@@ -492,9 +497,15 @@ pub fn refine_floor_step(
             };
             sol = trial;
             cost = c;
+            moved_any = true;
             if moved < 1e-10 {
                 break;
             }
+        }
+        if !moved_any && init.tau == Vector3::zeros() {
+            // from the known rotation and no translation, no step lowered the residuals: the
+            // start is not a measurement (a zero step would be stated as one)
+            return None;
         }
     }
     // covariance from the inliers' transfer residuals at the solution
@@ -1064,7 +1075,9 @@ mod tests {
 
     /// From a poor start (the identity and τ = 0, as when the homography's decomposition has
     /// no floor-like solution) with a large true rotation and a few gross outliers, the
-    /// Gauss–Newton never returns a solution whose residuals are worse than its start's.
+    /// Gauss–Newton returns a step that lowered the residuals, or none: never one whose
+    /// residuals are as bad as its start's or worse (the undamped loop ended worse in 50 of
+    /// these 200 pairs, up to 10⁴×), and not none for most pairs.
     #[test]
     fn the_floor_gauss_newton_never_ends_worse_than_it_started() {
         let h_m = 2.0;
@@ -1087,7 +1100,7 @@ mod tests {
             }
             .cost(sol, b)
         }
-        let mut worse = 0;
+        let (mut worse, mut none) = (0, 0);
         for trial in 0..200 {
             let t = Vector3::new(0.3 * g(), 0.3 * g(), 0.3 * g());
             let (k, _, init) = floor_camera(h_m, &t);
@@ -1101,6 +1114,7 @@ mod tests {
                 d[1] += 300.0 * g();
             }
             let Some(st) = refine_floor_step(&mut b, &src, &dst, &k, init, true, h_m) else {
+                none += 1;
                 continue;
             };
             let end = FloorSolution {
@@ -1112,12 +1126,14 @@ mod tests {
                 cost(&mut b, &src, &dst, k, &init),
                 cost(&mut b, &src, &dst, k, &end),
             );
-            if c1 > c0 * (1.0 + 1e-9) || c1.is_nan() {
+            if c1 >= c0 * (1.0 - 1e-9) || c1.is_nan() {
                 worse += 1;
                 println!("trial {trial}: start {c0:.3e}, end {c1:.3e}");
             }
         }
+        println!("{none} of 200 pairs without a step");
         assert_eq!(worse, 0);
+        assert!(none < 20, "{none} of 200 pairs without a step");
     }
 
     /// A pair without a step while the heading is VO's: the heading is held, its variance

@@ -63,6 +63,8 @@ pub struct ForwardStats {
     /// Floor steps whose covariance could not be raised to the cluster-robust one (it is the
     /// pooled residuals' alone: fewer than two image regions, or a non-finite matrix).
     pub no_cluster_cov: u64,
+    /// Steps with no direction (a zero translation) that could not be given their length.
+    pub no_direction: u64,
     /// Steps refused as longer than the maximum speed allows (`implausible_motion`).
     pub implausible_motion: u64,
 }
@@ -451,8 +453,8 @@ impl ForwardTracker {
             Cov2::from_sample(q.fixed_view::<2, 2>(0, 0).into_owned())
         } else {
             let mut m3 = r_nc * step.cov.fixed_view::<3, 3>(0, 0) * r_nc.transpose();
-            // attitude: a small rotation δφ (NED axes) turns the step, δd = −[d]×·δφ; roll
-            // and pitch are about the vehicle's level axes, which the heading turns in NED
+            // attitude: a small rotation δφ (NED axes) turns the step, δd = −[d]×·δφ, with each
+            // angle's error about its own ZYX axis in NED
             let skew = d3.cross_matrix();
             let var_ned = attitude_cov_ned(&self.var_att, &att0);
             m3 += skew * var_ned * skew.transpose();
@@ -477,7 +479,8 @@ impl ForwardTracker {
         len_m <= self.max_speed_m_s * dt_s
     }
 
-    /// The step in the earlier camera's frame with its covariance, or `None` without one.
+    /// The step in the earlier camera's frame with its covariance, or `None` without one (no
+    /// solution, no covariance to state, or a step with no direction to give a length).
     fn cam_step(
         &mut self,
         src: &Vector<Point2f>,
@@ -608,7 +611,7 @@ impl ForwardTracker {
                 let l = if vo_heading {
                     pair_len
                 } else if floor_motion {
-                    None // the floor step with the attitude's normal failed
+                    None // the floor step with the attitude's normal failed or had no covariance
                 } else {
                     self.floor
                         .step(&self.k, &n_cam, h, Some(&r_known))
@@ -631,6 +634,7 @@ impl ForwardTracker {
         if let Some((l, var_l)) = len {
             // a step with no direction cannot be given a length
             let Some(r) = rescaled(&s, l, var_l) else {
+                self.stats.no_direction += 1;
                 return Ok(None);
             };
             s = r;
@@ -681,8 +685,8 @@ impl ForwardTracker {
     }
 
     /// The essential step's unit direction and rotation with their covariance; `None` when the
-    /// residuals give no covariance (a singular normal matrix) and the sequence's spread none
-    /// either: a step is not stated as exact.
+    /// residuals give no covariance (a singular normal matrix) nor the sequence's spread one
+    /// that states every parameter: a step is not stated as exact.
     fn essential_cam_step(
         &mut self,
         src: &Vector<Point2f>,
@@ -776,7 +780,8 @@ fn normal_tangent_cov(mount: &Mount, att: &Attitude, var_att: &[f64; 3]) -> Matr
 /// translation).
 fn rescaled(s: &CamStep, len_m: f64, var_len_m2: f64) -> Option<CamStep> {
     let n = s.t_m.norm();
-    if n.is_nan() || n <= 1e-12 {
+    // (a NaN one goes on, to be refused as not finite)
+    if n <= 1e-12 {
         return None;
     }
     let u = s.t_m / n;
@@ -838,18 +843,26 @@ mod tests {
         let none = Vector::<Point2f>::new();
         assert!(tr.essential_cam_step(&none, &none, &st).is_none());
         assert_eq!(tr.stats().no_direction_cov, 1);
-        // a spread of metric floor steps only states no unit direction's noise: still refused
+        // a spread of metric floor steps only states the rotation's noise, no unit direction's:
+        // still refused
+        let turn = |i: i32| {
+            nalgebra::Rotation3::new(Vector3::new(1e-3, 2e-3, 1e-3) * f64::from(i % 2)).into_inner()
+        };
         for i in 0..6 {
             let t = Vector3::new(0.01 * f64::from(i % 2), 0.0, 1.0).normalize();
-            tr.spread
-                .update_epipolar(&Matrix3::identity(), &t, Some(0.03));
+            tr.spread.update_epipolar(&turn(i), &t, Some(0.03));
         }
+        let v = tr.spread.propose(&st).expect("a spread");
+        tr.spread.discard();
+        assert!(
+            v.iter().take(3).all(|x| *x > 0.0) && v[3] == 0.0 && v[4] == 0.0,
+            "{v}"
+        );
         assert!(tr.essential_cam_step(&none, &none, &st).is_none());
         // with essential steps differenced among themselves, the spread alone states it
         for i in 0..6 {
             let t = Vector3::new(0.01 * f64::from(i % 2), 0.001, 1.0).normalize();
-            let r = nalgebra::Rotation3::new(Vector3::new(1e-3, 2e-3, 1e-3) * f64::from(i % 2));
-            tr.spread.update_epipolar(r.matrix(), &t, None);
+            tr.spread.update_epipolar(&turn(i), &t, None);
         }
         let s = tr
             .essential_cam_step(&none, &none, &st)
@@ -926,6 +939,28 @@ mod tests {
         );
         assert!(
             (roll - Matrix2::new(0.0, 0.0, 0.0, 1.0)).norm() < 1e-6,
+            "{roll}"
+        );
+        // the vehicle nose up 20°: roll turns about the pitched forward axis, which is 20° off
+        // the floor's plane, so it moves the normal by cos 20° per radian
+        let up = Attitude::from_deg(0.0, 20.0, 0.0);
+        let roll = normal_tangent_cov(&mount, &up, &[1.0, 0.0, 0.0]);
+        let c2 = 20f64.to_radians().cos().powi(2);
+        assert!(
+            (roll - Matrix2::new(0.0, 0.0, 0.0, c2)).norm() < 1e-6,
+            "{roll}"
+        );
+        // a camera looking to the right: the vehicle's pitch tilts the floor sideways in the
+        // image, its roll towards the camera
+        let right = Mount::forward().with_offset(Attitude::from_deg(0.0, -45.0, 90.0));
+        let pitch = normal_tangent_cov(&right, &level, &[0.0, 1.0, 0.0]);
+        let roll = normal_tangent_cov(&right, &level, &[1.0, 0.0, 0.0]);
+        assert!(
+            (pitch - Matrix2::new(0.0, 0.0, 0.0, 1.0)).norm() < 1e-6,
+            "{pitch}"
+        );
+        assert!(
+            (roll - Matrix2::new(1.0, 0.0, 0.0, 0.0)).norm() < 1e-6,
             "{roll}"
         );
     }
