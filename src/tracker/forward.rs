@@ -929,40 +929,30 @@ mod tests {
     /// along the second (sideways), each by its own variance.
     #[test]
     fn roll_and_pitch_move_the_floor_normal_through_the_mount() {
+        // the covariance of (roll only, pitch only) at an attitude: each against its diagonal
+        let check = |mount: &Mount, att: &Attitude, roll: [f64; 2], pitch: [f64; 2]| {
+            for (var, want) in [([1.0, 0.0, 0.0], roll), ([0.0, 1.0, 0.0], pitch)] {
+                let c = normal_tangent_cov(mount, att, &var);
+                let d = Matrix2::from_diagonal(&Vector2::new(want[0], want[1]));
+                assert!((c - d).norm() < 1e-6, "{var:?}: {c} vs {d}");
+            }
+        };
         let mount = Mount::forward().with_offset(Attitude::from_deg(0.0, -45.0, 0.0));
         let level = Attitude::default();
-        let pitch = normal_tangent_cov(&mount, &level, &[0.0, 1.0, 0.0]);
-        let roll = normal_tangent_cov(&mount, &level, &[1.0, 0.0, 0.0]);
-        assert!(
-            (pitch - Matrix2::new(1.0, 0.0, 0.0, 0.0)).norm() < 1e-6,
-            "{pitch}"
-        );
-        assert!(
-            (roll - Matrix2::new(0.0, 0.0, 0.0, 1.0)).norm() < 1e-6,
-            "{roll}"
-        );
+        check(&mount, &level, [0.0, 1.0], [1.0, 0.0]);
         // the vehicle nose up 20°: roll turns about the pitched forward axis, which is 20° off
         // the floor's plane, so it moves the normal by cos 20° per radian
-        let up = Attitude::from_deg(0.0, 20.0, 0.0);
-        let roll = normal_tangent_cov(&mount, &up, &[1.0, 0.0, 0.0]);
         let c2 = 20f64.to_radians().cos().powi(2);
-        assert!(
-            (roll - Matrix2::new(0.0, 0.0, 0.0, c2)).norm() < 1e-6,
-            "{roll}"
+        check(
+            &mount,
+            &Attitude::from_deg(0.0, 20.0, 0.0),
+            [0.0, c2],
+            [1.0, 0.0],
         );
         // a camera looking to the right: the vehicle's pitch tilts the floor sideways in the
         // image, its roll towards the camera
         let right = Mount::forward().with_offset(Attitude::from_deg(0.0, -45.0, 90.0));
-        let pitch = normal_tangent_cov(&right, &level, &[0.0, 1.0, 0.0]);
-        let roll = normal_tangent_cov(&right, &level, &[1.0, 0.0, 0.0]);
-        assert!(
-            (pitch - Matrix2::new(0.0, 0.0, 0.0, 1.0)).norm() < 1e-6,
-            "{pitch}"
-        );
-        assert!(
-            (roll - Matrix2::new(1.0, 0.0, 0.0, 0.0)).norm() < 1e-6,
-            "{roll}"
-        );
+        check(&right, &level, [1.0, 0.0], [0.0, 1.0]);
     }
 
     /// A step with no direction (a zero translation) is not given a length, which would state
