@@ -7,7 +7,7 @@
 //!   the level vehicle's mount), by Gauss–Newton
 //!   ([`crate::core::forward::refine_floor_step`], in buffers kept between frames).
 //!   Over a flat floor the essential matrix is ambiguous; on rendered oblique frames its
-//!   translation direction was off by more than 10° in 11 of 19 steps (`tests/forward.rs`).
+//!   translation direction was off by more than 10° in 13 of 19 steps (`tests/forward.rs`).
 //! - **essential matrix** (RANSAC/USAC, recoverPose, rotation clipped per eq 2.21): the
 //!   direction when no floor is found, or always with `motion = "essential"`.
 //!
