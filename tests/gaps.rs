@@ -147,9 +147,14 @@ fn frames_that_match_nothing_are_bridged_from_the_last_good_keyframe() {
 }
 
 /// Estimator-level: ten measured steps at `v0`, then `n` steps without an estimate while the
-/// vehicle flies at `v1`; the autopilot reports `link` (or nothing). The largest |error|/σ
-/// per axis over the gap.
-fn worst_through_gap(v0: [f64; 2], v1: [f64; 2], link: Option<[f64; 2]>, n: u64) -> f64 {
+/// vehicle flies at `v1`; at gap frame `i` the autopilot reports `link(i)` (or nothing). The
+/// largest |error|/σ per axis over the gap, and whether σ never shrank from frame to frame.
+fn worst_through_gap(
+    v0: [f64; 2],
+    v1: [f64; 2],
+    link: impl Fn(u64) -> Option<[f64; 2]>,
+    n: u64,
+) -> (f64, bool) {
     let intr = vouch::core::Intrinsics::centred(FOCAL_PX, W as u32, H as u32);
     let cfg = estimator_config(ModelKind::Attitude, intr);
     let mut est = Estimator::new(cfg);
@@ -196,36 +201,59 @@ fn worst_through_gap(v0: [f64; 2], v1: [f64; 2], link: Option<[f64; 2]>, n: u64)
         "the measured steps are v0's: {start_err:?}"
     );
     let mut worst: f64 = 0.0;
+    let (mut last_sigma, mut grows) = (0.0, true);
     for i in 11..=10 + n {
         truth += Vector2::new(v1[0], v1[1]) * dt;
         let o = est.step(&StepInput {
             prev: frame(10),
             cur: frame(i),
             observation: Err(NoEstimate::Dark),
-            link_velocity_ne_m_s: link.map(|l| Vector2::new(l[0], l[1])),
+            link_velocity_ne_m_s: link(i).map(|l| Vector2::new(l[0], l[1])),
         });
         let e = o.pos_ne_m - truth - start_err;
         worst = worst
             .max(e.x.abs() / o.cov.sigma_n_m())
             .max(e.y.abs() / o.cov.sigma_e_m());
+        let sigma = o.cov.sigma_n_m().min(o.cov.sigma_e_m());
+        grows &= sigma >= last_sigma;
+        last_sigma = sigma;
     }
-    worst
+    (worst, grows)
 }
 
 #[test]
 fn sigma_through_a_gap_covers_the_motion() {
     // straight on at 5 m/s: the last velocity predicts it
-    let w = worst_through_gap([4.0, 3.0], [4.0, 3.0], None, 20);
+    let (w, _) = worst_through_gap([4.0, 3.0], [4.0, 3.0], |_| None, 20);
     assert!(w < 0.5, "constant velocity: {w:.2}");
     // slowing from 5 to 2.5 m/s for 2 s (a change below the stated 2 m/s per axis)
-    let w = worst_through_gap([4.0, 3.0], [2.0, 1.5], None, 20);
+    let (w, _) = worst_through_gap([4.0, 3.0], [2.0, 1.5], |_| None, 20);
     assert!(w < 2.0, "slowing: {w:.2}");
     // the autopilot's velocity, 0.5 m/s off per axis (its stated σ is 1 m/s), through a turn
     // VO's last velocity knows nothing of
-    let w = worst_through_gap([4.0, 3.0], [-3.0, 4.0], Some([-2.5, 4.5]), 20);
+    let (w, _) = worst_through_gap([4.0, 3.0], [-3.0, 4.0], |_| Some([-2.5, 4.5]), 20);
     assert!(w < 1.0, "turn, with the autopilot's velocity: {w:.2}");
     // the same turn without it: VO's last velocity is 7 m/s wrong per axis, beyond what a gap
     // is stated to allow (2 m/s): the prediction does not cover it, and this test says so
-    let w = worst_through_gap([4.0, 3.0], [-3.0, 4.0], None, 20);
+    let (w, _) = worst_through_gap([4.0, 3.0], [-3.0, 4.0], |_| None, 20);
     assert!(w > 2.0, "a turn the prediction cannot know: {w:.2}");
+}
+
+#[test]
+fn a_velocity_that_turns_up_in_a_gap_does_not_shrink_its_sigma() {
+    // the same turn, the autopilot's velocity lost for the gap's first second and back for the
+    // second: what VO's last velocity predicted before it returned is still as uncertain (its
+    // 2 m/s per axis over 1 s), the autopilot's 1 m/s only predicts from then on
+    let back = |i: u64| (i > 20).then_some([-2.5, 4.5]);
+    let (w, grows) = worst_through_gap([4.0, 3.0], [-3.0, 4.0], back, 20);
+    assert!(grows, "σ shrank when the autopilot's velocity came back");
+    // the prediction's own error stays what it was before the velocity returned (the turn
+    // VO's last velocity cannot know, 7 m/s per axis for 1 s against 2 m/s stated)
+    assert!(w < 4.0, "covered to {w:.2}σ");
+    // and the autopilot's velocity lost for good in the middle: VO's last velocity predicts
+    // the rest, and σ keeps growing from where it was
+    let lost = |i: u64| (i <= 20).then_some([4.0, 3.0]);
+    let (w, grows) = worst_through_gap([4.0, 3.0], [4.0, 3.0], lost, 20);
+    assert!(grows, "σ shrank when the autopilot's velocity was lost");
+    assert!(w < 0.5, "constant velocity: {w:.2}");
 }

@@ -96,6 +96,11 @@ struct Keyframe {
     /// The displacement predicted since it, integrated up to `pred_t_us`, m.
     pred_ne_m: Vector2<f64>,
     pred_t_us: u64,
+    /// The prediction's σ per axis from the velocities' isotropic errors, summed interval by
+    /// interval up to `pred_t_us` (each velocity's error taken as constant: σ grows linearly),
+    /// m; with VO's last velocity, the time predicted with it, s (its covariance × that²).
+    pred_sigma_m: f64,
+    pred_vo_s: f64,
 }
 
 impl Keyframe {
@@ -108,6 +113,8 @@ impl Keyframe {
             failed: 0,
             pred_ne_m: Vector2::zeros(),
             pred_t_us: f.t_us,
+            pred_sigma_m: 0.0,
+            pred_vo_s: 0.0,
         }
     }
 }
@@ -231,39 +238,40 @@ impl Estimator {
     }
 
     /// The position and covariance at `t_us` predicted from the keyframe (no-op without one):
-    /// the velocity integrated since the last prediction, the covariance grown from the
-    /// keyframe's over the whole time since it (the velocity's error taken as constant through
-    /// the gap: it grows linearly, not as a random walk).
+    /// the velocity integrated since the last prediction, and its error with it, interval by
+    /// interval (each velocity's error taken as constant through its interval: σ grows
+    /// linearly, not as a random walk). A source that turns up in the middle of a gap (the
+    /// autopilot's velocity after a dropout) predicts from then on; it does not shrink the σ of
+    /// what was predicted before it.
     fn coast(&mut self, t_us: u64, link_v: Option<Vector2<f64>>) {
         let vo_v = self.velocity;
         let Some(k) = self.keyframe.as_mut() else {
             return;
         };
-        let t = t_us.saturating_sub(k.t_us) as f64 * 1e-6;
         let dt = t_us.saturating_sub(k.pred_t_us) as f64 * 1e-6;
         let u = &self.cfg.uncertainty;
-        let (v, cov, how) = match (link_v, vo_v) {
+        let (v, how) = match (link_v, vo_v) {
             (Some(v), _) => {
-                let s = u.link_velocity_sigma_m_s * t;
-                (v, Cov2::from_sigmas(s, s), GapPrediction::Link)
+                k.pred_sigma_m += u.link_velocity_sigma_m_s * dt;
+                (v, GapPrediction::Link)
             }
-            (None, Some((v, cv))) => {
-                let s = u.unobserved_speed_sigma_m_s * t;
-                let mut c = cv.scaled(t * t);
-                c.add(&Cov2::from_sigmas(s, s));
-                (v, c, GapPrediction::LastVelocity)
+            (None, Some((v, _))) => {
+                k.pred_sigma_m += u.unobserved_speed_sigma_m_s * dt;
+                k.pred_vo_s += dt;
+                (v, GapPrediction::LastVelocity)
             }
             (None, None) => {
-                let s = u.max_speed_m_s * t;
-                (
-                    Vector2::zeros(),
-                    Cov2::from_sigmas(s, s),
-                    GapPrediction::Held,
-                )
+                k.pred_sigma_m += u.max_speed_m_s * dt;
+                (Vector2::zeros(), GapPrediction::Held)
             }
         };
         k.pred_ne_m += v * dt;
         k.pred_t_us = k.pred_t_us.max(t_us);
+        let s = k.pred_sigma_m;
+        let mut cov = Cov2::from_sigmas(s, s);
+        if let Some((_, cv)) = vo_v {
+            cov.add(&cv.scaled(k.pred_vo_s * k.pred_vo_s));
+        }
         self.pos_ne_m = k.pos_ne_m + k.pred_ne_m;
         self.unc = k.unc.clone();
         self.unc.add_unobserved(&cov);
