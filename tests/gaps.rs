@@ -257,3 +257,86 @@ fn a_velocity_that_turns_up_in_a_gap_does_not_shrink_its_sigma() {
     assert!(grows, "σ shrank when the autopilot's velocity was lost");
     assert!(w < 0.5, "constant velocity: {w:.2}");
 }
+
+/// Flies `cfg`'s tracker through the per-frame step over `scene` at 10 fps, 0.3 m per frame
+/// north at `alt_m`, the sensors stale for frames 10–29 (2 s): the σ north of each frame's report
+/// and the reset counter at frame 15.
+fn stale_second(cfg: &vouch::config::Config, scene: &Scene, alt_m: f64) -> (Vec<f64>, u32) {
+    use vouch::tracker::sensors::{Given, Unavailable};
+    use vouch::tracker::{FrameStatus, FrameStep};
+    let att = Attitude::from_deg(0.0, 0.0, 0.0);
+    let mut step = FrameStep::new(cfg);
+    let mut sigmas = Vec::new();
+    let mut counter_in_gap = u32::MAX;
+    for i in 0..36u64 {
+        let img = scene.render(Vector3::new(0.3 * i as f64, 0.0, -alt_m), att);
+        let stale = (10..30).contains(&i);
+        let given = Given(if stale {
+            Err(Unavailable::Stale)
+        } else {
+            Ok(FrameInput {
+                attitude: att,
+                depth_m: alt_m,
+            })
+        });
+        let t = 1_000_000 + i * DT_US;
+        let rep = step.on_frame(t, i, t, &img, &given).expect("frame");
+        if stale {
+            assert!(matches!(rep.status, FrameStatus::Stale(..)), "{i}");
+            assert!(rep.pose.is_none());
+        }
+        if i == 0 {
+            step.restart(Vector2::zeros());
+        }
+        if i == 15 {
+            counter_in_gap = rep.reset_counter;
+        }
+        sigmas.push(rep.cov.sigma_n_m());
+    }
+    (sigmas, counter_in_gap)
+}
+
+/// While the sensors are stale no frame is measured and no pose is sent; what the reports
+/// state is the motion not seen: σ grows through the stale frames (it was held at the last
+/// update's), and keeps what it grew to when tracking resumes. Both trackers, the reset counter
+/// the segment's.
+#[test]
+fn stale_sensors_grow_sigma_instead_of_freezing_it() {
+    let tex = vouch_sim::GroundTexture::procedural(7, 4096, 0.05).expect("texture");
+    // the ground tracker, downward camera at 50 m: VO's last velocity predicts the motion
+    // (no velocity from the autopilot), with its 2 m/s per axis unobserved
+    let mut cfg = vouch::config::Config::default();
+    cfg.camera.width_px = W as u32;
+    cfg.camera.height_px = H as u32;
+    cfg.camera.focal_px = Some(FOCAL_PX);
+    let scene = Scene::new(&tex, W, H, FOCAL_PX);
+    let (s, counter) = stale_second(&cfg, &scene, ALT_M);
+    assert!(s[10] > s[9] && s[29] > s[10], "ground σ: {:?}", &s[8..32]);
+    assert!(s.windows(2).skip(9).take(21).all(|w| w[1] >= w[0]), "{s:?}");
+    // 2 s unobserved: at least what the slowest gap model states (the last velocity's 2 m/s)
+    assert!(
+        s[29] >= 2.0 * 1.9,
+        "ground σ after the stale second: {:.2} m",
+        s[29]
+    );
+    // the first measured frames after it keep the grown σ (the chain restarts from it)
+    assert!(s[31] >= s[29] * 0.99, "{:?}", &s[28..]);
+    assert_eq!(counter, 1, "the reset counter of the restarted segment");
+    // the forward tracker, 45° down at 20 m: the held position with the unobserved motion
+    let mut fwd = cfg.clone();
+    fwd.model = vouch::config::ModelChoice::Essential;
+    fwd.camera.mount = vouch::config::MountKind::Forward;
+    fwd.camera.mount_pitch_deg = -45.0;
+    let mut scene = Scene::new(&tex, W, H, FOCAL_PX);
+    scene.cam.r_cam_to_body = fwd.mount().r_cam_to_body;
+    let (s, counter) = stale_second(&fwd, &scene, 20.0);
+    assert!(s[10] > s[9] && s[29] > s[10], "forward σ: {:?}", &s[8..32]);
+    let u = fwd.uncertainty_model().unobserved_speed_sigma_m_s;
+    assert!(
+        s[29] >= u * 1.9,
+        "forward σ after the stale second: {:.2} m",
+        s[29]
+    );
+    assert!(s[31] >= s[29] * 0.99, "{:?}", &s[28..]);
+    assert_eq!(counter, 1);
+}

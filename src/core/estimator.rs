@@ -88,7 +88,6 @@ pub enum GapPrediction {
 #[derive(Clone, Debug)]
 struct Keyframe {
     frame_id: u64,
-    t_us: u64,
     pos_ne_m: Vector2<f64>,
     unc: PositionUncertainty,
     /// Frames since this keyframe without an estimate.
@@ -107,7 +106,6 @@ impl Keyframe {
     fn at(f: &FrameSample, pos_ne_m: Vector2<f64>, unc: &PositionUncertainty) -> Self {
         Self {
             frame_id: f.frame_id,
-            t_us: f.t_us,
             pos_ne_m,
             unc: unc.clone(),
             failed: 0,
@@ -117,6 +115,43 @@ impl Keyframe {
             pred_vo_s: 0.0,
         }
     }
+}
+
+/// The keyframe's prediction carried on to `t_us` (no-op for an earlier time): the velocity
+/// integrated over the interval since its last prediction, and its error with it (each
+/// velocity's error taken as constant through its interval: σ grows linearly, not as a random
+/// walk). Returns the prediction's covariance since the keyframe and how it was predicted.
+fn predict(
+    k: &mut Keyframe,
+    u: &UncertaintyModel,
+    vo_v: Option<(Vector2<f64>, Cov2)>,
+    t_us: u64,
+    link_v: Option<Vector2<f64>>,
+) -> (Cov2, GapPrediction) {
+    let dt = t_us.saturating_sub(k.pred_t_us) as f64 * 1e-6;
+    let (v, how) = match (link_v, vo_v) {
+        (Some(v), _) => {
+            k.pred_sigma_m += u.link_velocity_sigma_m_s * dt;
+            (v, GapPrediction::Link)
+        }
+        (None, Some((v, _))) => {
+            k.pred_sigma_m += u.unobserved_speed_sigma_m_s * dt;
+            k.pred_vo_s += dt;
+            (v, GapPrediction::LastVelocity)
+        }
+        (None, None) => {
+            k.pred_sigma_m += u.max_speed_m_s * dt;
+            (Vector2::zeros(), GapPrediction::Held)
+        }
+    };
+    k.pred_ne_m += v * dt;
+    k.pred_t_us = k.pred_t_us.max(t_us);
+    let s = k.pred_sigma_m;
+    let mut cov = Cov2::from_sigmas(s, s);
+    if let Some((_, cv)) = vo_v {
+        cov.add(&cv.scaled(k.pred_vo_s * k.pred_vo_s));
+    }
+    (cov, how)
 }
 
 /// Position estimator with its recursive uncertainty.
@@ -175,6 +210,10 @@ impl Estimator {
     }
     pub fn covariance(&self) -> Cov2 {
         self.unc.cov()
+    }
+    /// Segments restarted since the estimator was made ([`Self::reset`]).
+    pub fn reset_counter(&self) -> u32 {
+        self.reset_counter
     }
     /// The last successful model evaluation (per-source contributions for sensitivity analysis).
     pub fn last_model_step(&self) -> Option<&ModelStep> {
@@ -248,34 +287,34 @@ impl Estimator {
         let Some(k) = self.keyframe.as_mut() else {
             return;
         };
-        let dt = t_us.saturating_sub(k.pred_t_us) as f64 * 1e-6;
-        let u = &self.cfg.uncertainty;
-        let (v, how) = match (link_v, vo_v) {
-            (Some(v), _) => {
-                k.pred_sigma_m += u.link_velocity_sigma_m_s * dt;
-                (v, GapPrediction::Link)
-            }
-            (None, Some((v, _))) => {
-                k.pred_sigma_m += u.unobserved_speed_sigma_m_s * dt;
-                k.pred_vo_s += dt;
-                (v, GapPrediction::LastVelocity)
-            }
-            (None, None) => {
-                k.pred_sigma_m += u.max_speed_m_s * dt;
-                (Vector2::zeros(), GapPrediction::Held)
-            }
-        };
-        k.pred_ne_m += v * dt;
-        k.pred_t_us = k.pred_t_us.max(t_us);
-        let s = k.pred_sigma_m;
-        let mut cov = Cov2::from_sigmas(s, s);
-        if let Some((_, cv)) = vo_v {
-            cov.add(&cv.scaled(k.pred_vo_s * k.pred_vo_s));
-        }
+        let (cov, how) = predict(k, &self.cfg.uncertainty, vo_v, t_us, link_v);
         self.pos_ne_m = k.pos_ne_m + k.pred_ne_m;
         self.unc = k.unc.clone();
         self.unc.add_unobserved(&cov);
         self.prediction = Some(how);
+    }
+
+    /// The position and covariance at `t_us` if no frame is measured until then (the gap
+    /// model's prediction from the keyframe, as a failed pair would state it), without
+    /// changing the state: what a frame the estimator is not given (the sensors stale) states.
+    pub fn predicted_at(
+        &self,
+        t_us: u64,
+        link_velocity_ne_m_s: Option<Vector2<f64>>,
+    ) -> (Vector2<f64>, Cov2) {
+        let Some(mut k) = self.keyframe.clone() else {
+            return (self.pos_ne_m, self.unc.cov());
+        };
+        let (cov, _) = predict(
+            &mut k,
+            &self.cfg.uncertainty,
+            self.velocity,
+            t_us,
+            link_velocity_ne_m_s,
+        );
+        let mut unc = k.unc;
+        unc.add_unobserved(&cov);
+        (k.pos_ne_m + k.pred_ne_m, unc.cov())
     }
 
     /// Evaluates the configured model for one frame pair without changing the state.

@@ -115,6 +115,10 @@ pub struct ForwardTracker {
     /// The vehicle's maximum speed: a longer step between two frames is refused, m/s.
     max_speed_m_s: f64,
     prev: Option<Prev>,
+    /// The time up to which the stated covariance accounts for the vehicle's motion (a
+    /// measured step, or the unobserved motion of a pair without one, of an interruption, of a
+    /// restarted chain); `None` before the first frame of a segment.
+    accounted_us: Option<u64>,
     pos_ne_m: Vector2<f64>,
     unc: ForwardUncertainty,
     reset_counter: u32,
@@ -206,6 +210,7 @@ impl ForwardTracker {
             unobserved_yaw_rate_sigma_rad_s: u.unobserved_yaw_rate_sigma_rad_s,
             max_speed_m_s: u.max_speed_m_s,
             prev: None,
+            accounted_us: None,
             pos_ne_m: start_ne_m,
             unc: ForwardUncertainty::new(initial, calib_vars),
             reset_counter: 0,
@@ -263,18 +268,60 @@ impl ForwardTracker {
         self.heading_rad = 0.0;
         self.reset_counter += 1;
         self.interrupt();
+        self.accounted_us = None;
     }
 
-    /// Forgets the frames (sensor gap, camera stall); the estimate and covariance are kept.
+    /// Forgets the frames (sensor gap, camera stall); the estimate and covariance are kept, and
+    /// the covariance grows by the motion unobserved until the next frame.
     pub fn interrupt(&mut self) {
         self.fe.reset();
         self.prev = None;
         self.spread.clear();
     }
 
+    /// Segments restarted since the tracker was made ([`Self::restart`]).
+    pub fn reset_counter(&self) -> u32 {
+        self.reset_counter
+    }
+
     /// The stated position covariance now.
     pub fn covariance(&self) -> Cov2 {
         self.unc.cov_ne()
+    }
+
+    /// The stated position covariance at `t_us` if nothing is measured until then: grown by the
+    /// motion unobserved since the last frame (a frame the tracker is not given, e.g. with the
+    /// sensors stale).
+    pub fn covariance_at(&self, t_us: u64) -> Cov2 {
+        let mut unc = self.unc;
+        self.grow(&mut unc, self.unaccounted_s(t_us));
+        unc.cov_ne()
+    }
+
+    /// The time since the covariance last accounted for the motion, s.
+    fn unaccounted_s(&self, t_us: u64) -> f64 {
+        self.accounted_us
+            .map_or(0.0, |a| t_us.saturating_sub(a) as f64 * 1e-6)
+    }
+
+    /// `unc` grown by `dt_s` of unobserved motion (and, with VO's own heading, of unobserved
+    /// yaw); the position σ it adds per axis.
+    fn grow(&self, unc: &mut ForwardUncertainty, dt_s: f64) -> f64 {
+        let s = self.unobserved_speed_sigma_m_s * dt_s;
+        unc.add_unobserved(s);
+        if self.cfg.rotation == RotationSource::Vo {
+            unc.add_unobserved_heading(self.unobserved_yaw_rate_sigma_rad_s * dt_s);
+        }
+        s
+    }
+
+    /// The covariance grown by the motion unobserved up to `t_us`; the σ added per axis.
+    fn account_unobserved(&mut self, t_us: u64) -> f64 {
+        let mut unc = self.unc;
+        let s = self.grow(&mut unc, self.unaccounted_s(t_us));
+        self.unc = unc;
+        self.accounted_us = Some(self.accounted_us.map_or(t_us, |a| a.max(t_us)));
+        s
     }
 
     fn output(
@@ -299,17 +346,12 @@ impl ForwardTracker {
         }
     }
 
-    /// No step measured: the position is held and its covariance grows by the unobserved
-    /// motion over `dt_s`; with VO's own heading, the heading too (held, its variance grown by
-    /// the unobserved yaw rate: a turn through a failed pair is not seen).
-    fn no_estimate(&mut self, t_us: u64, dt_s: f64, why: NoEstimate) -> StepOutput {
+    /// No step measured: the position is held and its covariance grows by the motion
+    /// unobserved since it last accounted for it; with VO's own heading, the heading too (held,
+    /// its variance grown by the unobserved yaw rate: a turn through a failed pair is not seen).
+    fn no_estimate(&mut self, t_us: u64, why: NoEstimate) -> StepOutput {
         self.spread.gap();
-        let s = self.unobserved_speed_sigma_m_s * dt_s;
-        self.unc.add_unobserved(s);
-        if self.cfg.rotation == RotationSource::Vo {
-            self.unc
-                .add_unobserved_heading(self.unobserved_yaw_rate_sigma_rad_s * dt_s);
-        }
+        let s = self.account_unobserved(t_us);
         self.output(
             t_us,
             StepStatus::NoEstimate(why),
@@ -366,6 +408,9 @@ impl ForwardTracker {
         sensors: FrameInput,
     ) -> Result<Option<StepOutput>, FrontEndError> {
         let Some(prev) = self.prev else {
+            // a new chain: after an interruption the motion since the last frame is not
+            // observed (at a segment's first frame there is none)
+            self.account_unobserved(t_us);
             if !matches!(m, Matched::Failed { usable: false, .. }) {
                 self.prev = Some(Prev { t_us, sensors });
             }
@@ -375,7 +420,9 @@ impl ForwardTracker {
         let (src, dst) = match m {
             Matched::Pair(s, d) => (s, d),
             Matched::First => {
-                // the front end started a new chain: so do we
+                // the front end started a new chain: so do we; the motion since the last
+                // frame is not measured
+                self.account_unobserved(t_us);
                 self.prev = Some(Prev { t_us, sensors });
                 self.spread.clear();
                 return Ok(None);
@@ -384,7 +431,7 @@ impl ForwardTracker {
                 if *usable {
                     self.prev = Some(Prev { t_us, sensors });
                 }
-                return Ok(Some(self.no_estimate(t_us, dt_s, *reason)));
+                return Ok(Some(self.no_estimate(t_us, *reason)));
             }
         };
         self.prev = Some(Prev { t_us, sensors });
@@ -404,11 +451,7 @@ impl ForwardTracker {
         // the step joins the sequence's spread only once it is accepted (below)
         self.spread.discard();
         let Some(step) = self.cam_step(src, dst, &prev, &att0, &att1, dt_s)? else {
-            return Ok(Some(self.no_estimate(
-                t_us,
-                dt_s,
-                NoEstimate::TooFewInliers,
-            )));
+            return Ok(Some(self.no_estimate(t_us, NoEstimate::TooFewInliers)));
         };
         // a few wrong correspondences (caustics, backscatter, noise in murky water) can fit a
         // step of any length: one the vehicle cannot fly is no measurement
@@ -421,15 +464,11 @@ impl ForwardTracker {
             && finite(step.r_cam1_to_cam0.as_slice())
             && finite(step.calib.as_slice()))
         {
-            return Ok(Some(self.no_estimate(t_us, dt_s, NoEstimate::NotFinite)));
+            return Ok(Some(self.no_estimate(t_us, NoEstimate::NotFinite)));
         }
         if !self.flyable(len, dt_s) {
             self.stats.implausible_motion += 1;
-            return Ok(Some(self.no_estimate(
-                t_us,
-                dt_s,
-                NoEstimate::ImplausibleMotion,
-            )));
+            return Ok(Some(self.no_estimate(t_us, NoEstimate::ImplausibleMotion)));
         }
         self.stats.steps += 1;
         self.spread.accept();
@@ -465,6 +504,7 @@ impl ForwardTracker {
             dc
         };
         self.pos_ne_m += d;
+        self.accounted_us = Some(t_us);
         Ok(Some(self.output(
             t_us,
             StepStatus::Updated,

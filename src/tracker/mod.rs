@@ -96,6 +96,28 @@ impl Tracker {
         }
     }
 
+    /// The position and covariance at `t_us` if nothing is measured until then (a frame the
+    /// tracker is not given: the sensors stale): the ground tracker's gap prediction, the
+    /// forward tracker's held position with the unobserved motion's covariance.
+    pub fn predicted_at(
+        &self,
+        t_us: u64,
+        link_velocity_ne_m_s: Option<Vector2<f64>>,
+    ) -> (Vector2<f64>, Cov2) {
+        match self {
+            Tracker::Ground(v) => v.estimator().predicted_at(t_us, link_velocity_ne_m_s),
+            Tracker::Forward(f) => (f.position_ne_m(), f.covariance_at(t_us)),
+        }
+    }
+
+    /// Segments restarted since the tracker was made.
+    pub fn reset_counter(&self) -> u32 {
+        match self {
+            Tracker::Ground(v) => v.estimator().reset_counter(),
+            Tracker::Forward(f) => f.reset_counter(),
+        }
+    }
+
     /// A new VO segment at `start_ne_m`.
     pub fn restart(&mut self, start_ne_m: Vector2<f64>) {
         match self {
@@ -313,6 +335,7 @@ impl FrameStep {
         self.start_ne_m = start_ne_m;
         if let Some(t) = self.tracker.as_mut() {
             t.restart(start_ne_m);
+            self.reset_counter = t.reset_counter();
         }
     }
 
@@ -401,12 +424,16 @@ impl FrameStep {
                     .then_some(Transition::SensorStale(which));
                 self.flags |= flag;
                 tracker.interrupt();
+                // what the estimate is worth at this frame: the motion since the last one is
+                // not observed (no pose is sent)
+                let link_v = sensors.velocity_at(t).map(|v| Vector2::new(v[0], v[1]));
+                let (pos_ne_m, cov) = tracker.predicted_at(t, link_v);
                 return Ok(FrameReport {
                     status: FrameStatus::Stale(which, why),
-                    pos_ne_m: tracker.position_ne_m(),
-                    cov: tracker.covariance(),
+                    pos_ne_m,
+                    cov,
                     inliers: 0,
-                    reset_counter: 0,
+                    reset_counter: tracker.reset_counter(),
                     sensors: None,
                     pose: None,
                     transition,
@@ -425,7 +452,7 @@ impl FrameStep {
                 pos_ne_m: tracker.position_ne_m(),
                 cov: tracker.covariance(),
                 inliers: 0,
-                reset_counter: 0,
+                reset_counter: tracker.reset_counter(),
                 sensors: Some(input),
                 pose: None,
                 transition: None,
