@@ -81,10 +81,11 @@ impl SurveyFrame {
                 self.flight_yaw_deg.or(self.gimbal_yaw_deg).unwrap_or(0.0),
             ),
             // a stabilised gimbal: level but for its pitch (−90 = straight down; −80 looks 10°
-            // forward, as a body pitched 10° nose down would)
+            // forward, as the downward camera of a body pitched 10° nose up would: the optical
+            // axis, body +z, is (sin θ, 0, cos θ) in NED at yaw 0)
             CameraMount::Gimbal => Attitude::from_deg(
                 0.0,
-                -(self.gimbal_pitch_deg.unwrap_or(-90.0) + 90.0),
+                self.gimbal_pitch_deg.unwrap_or(-90.0) + 90.0,
                 self.gimbal_yaw_deg.or(self.flight_yaw_deg).unwrap_or(0.0),
             ),
         }
@@ -558,7 +559,30 @@ mod tests {
         f.gimbal_pitch_deg = Some(-80.0);
         let a = f.attitude(CameraMount::Gimbal);
         assert_eq!(a.roll_rad, 0.0);
-        assert!((a.pitch_rad.to_degrees() + 10.0).abs() < 1e-9);
+        assert!((a.pitch_rad.to_degrees() - 10.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn an_oblique_gimbal_looks_the_way_its_pitch_says() {
+        use crate::core::Mount;
+        use nalgebra::Vector3;
+        // the optical axis (camera +z) in NED for a gimbal pitch, at the frame's yaw
+        let axis = |pitch: f64, yaw: f64| {
+            let mut f = frame(41.0, -83.0);
+            f.gimbal_pitch_deg = Some(pitch);
+            f.gimbal_yaw_deg = Some(yaw);
+            Mount::downward().r_cam_to_ned(&f.attitude(CameraMount::Gimbal)) * Vector3::z()
+        };
+        let (s, c) = 10f64.to_radians().sin_cos();
+        // −80: 10° from nadir towards the front (north at yaw 0, east at yaw 90)
+        let a = axis(-80.0, 0.0);
+        assert!(a.x > 0.0, "{a}");
+        assert!((a - Vector3::new(s, 0.0, c)).norm() < 1e-12, "{a}");
+        let a = axis(-80.0, 90.0);
+        assert!((a - Vector3::new(0.0, s, c)).norm() < 1e-12, "{a}");
+        // −90 straight down, −100 (past nadir) 10° towards the back
+        assert!((axis(-90.0, 0.0) - Vector3::z()).norm() < 1e-12);
+        assert!((axis(-100.0, 0.0) - Vector3::new(-s, 0.0, c)).norm() < 1e-12);
     }
 
     #[test]
