@@ -174,3 +174,43 @@ fn a_corrupt_or_foreign_file_is_a_clear_error() {
     assert_eq!(out.status.code(), Some(1));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A camera reopened in flight numbers its frames from 0 again: each recorded pose is its own
+/// frame's (not the last frame with its number), and a replay whose poses differ from the
+/// recording's is said to differ, however many of them also match.
+#[test]
+fn frames_numbered_again_are_compared_each_with_its_own_pose() {
+    let dir = tmp("twice");
+    let log = record_sim(&dir, &[]);
+    let twice = dir.join("twice.mcap");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/mcap_twice.py");
+    let out = Command::new(python())
+        .arg(&script)
+        .arg(&log)
+        .arg(&twice)
+        .output()
+        .expect("python");
+    assert!(
+        out.status.success(),
+        "mcap_twice.py (scripts/test installs `mcap` in its venv): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (_, once) = replay(&log, true);
+    let once = once.expect("replay JSON");
+    assert_eq!(once["same_poses"], true, "{once}");
+    // the second copy continues from the first's estimate 100 s later: its poses are not the
+    // ones recorded (which were the first run's)
+    let (out, r) = replay(&twice, true);
+    let r = r.expect("replay JSON");
+    assert!(!out.status.success(), "--check must fail: {r}");
+    assert_eq!(r["same_poses"], false, "{r}");
+    let twice_recorded = once["poses_recorded"].as_u64().map(|n| 2 * n);
+    assert_eq!(r["poses_recorded"].as_u64(), twice_recorded, "{r}");
+    assert!(r["poses_differing"].as_u64().unwrap_or(0) > 0, "{r}");
+    // the first copy still matches pose for pose
+    assert!(
+        r["poses_matched"].as_u64() >= once["poses_matched"].as_u64(),
+        "{r}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -61,6 +61,7 @@ pub fn run(
     let mut step = FrameStep::new(&cfg);
     let (mut replayed, mut without_image, mut undecodable) = (0u64, 0u64, 0u64);
     let (mut poses, mut matched, mut missing, mut extra) = (0u64, 0u64, 0u64, 0u64);
+    let (mut differing, mut recorded_unreplayed) = (0u64, 0u64);
     let mut max_diff_m: f64 = 0.0;
     let mut max_sigma_rel: f64 = 0.0;
     let mut first_mismatch: Option<u64> = None;
@@ -83,6 +84,7 @@ pub fn run(
             Item::Frame(f) => {
                 let Some(bytes) = &f.image else {
                     without_image += 1;
+                    recorded_unreplayed += u64::from(f.pose.is_some());
                     continue;
                 };
                 let buf = Vector::<u8>::from_slice(bytes);
@@ -91,6 +93,7 @@ pub fn run(
                         Ok(m) if !m.empty() => m,
                         _ => {
                             undecodable += 1;
+                            recorded_unreplayed += u64::from(f.pose.is_some());
                             continue;
                         }
                     };
@@ -101,8 +104,7 @@ pub fn run(
                 if let Some(r) = recorder {
                     r.frame(f.now_us, f.seq, f.capture_time_us, &img, &f.sensors, &rep);
                 }
-                let then = rec.poses.get(&f.seq);
-                match (rep.pose, then) {
+                match (rep.pose, f.pose.as_ref()) {
                     (Some(p), Some(q)) => {
                         poses += 1;
                         let d = (0..3)
@@ -120,6 +122,7 @@ pub fn run(
                         if d <= SAME_POSE_M {
                             matched += 1;
                         } else {
+                            differing += 1;
                             first_mismatch.get_or_insert(f.seq);
                         }
                     }
@@ -138,8 +141,9 @@ pub fn run(
         }
     }
     let record_summary = super::finish_record(log)?;
-    let recorded = rec.poses.len() as u64;
-    let same = matched == recorded && extra == 0 && missing == 0;
+    let recorded = rec.poses;
+    // every recorded pose replayed and within the tolerance, nothing more
+    let same = matched == recorded && differing == 0 && extra == 0 && missing == 0;
     let j = json!({
         "file": path.display().to_string(),
         "configuration": if config.is_some() { "given (--config)" } else { "the flight log's" },
@@ -147,7 +151,9 @@ pub fn run(
         "frames_undecodable": undecodable, "bad_messages": rec.bad_messages,
         "truncated": rec.truncated,
         "poses_recorded": recorded, "poses_replayed": poses, "poses_matched": matched,
-        "poses_missing": missing, "poses_extra": extra,
+        "poses_missing": missing, "poses_extra": extra, "poses_differing": differing,
+        "poses_not_replayed": recorded_unreplayed,
+        "poses_without_frame": rec.poses_without_frame,
         "max_position_difference_m": max_diff_m, "max_sigma_difference_rel": max_sigma_rel,
         "first_mismatch_seq": first_mismatch, "same_poses": same,
         "same_pose_tolerance_m": SAME_POSE_M,
@@ -164,9 +170,15 @@ pub fn run(
             path.display()
         );
         println!(
-            "poses: {poses} replayed, {recorded} recorded, {matched} within {SAME_POSE_M} m, {missing} missing, {extra} extra; largest difference {max_diff_m:.2e} m, σ {:.2e} relative",
+            "poses: {poses} replayed, {recorded} recorded, {matched} within {SAME_POSE_M} m, {differing} further, {missing} missing, {extra} extra; largest difference {max_diff_m:.2e} m, σ {:.2e} relative",
             max_sigma_rel
         );
+        if recorded_unreplayed + rec.poses_without_frame > 0 {
+            println!(
+                "note: {recorded_unreplayed} recorded poses belong to frames that could not be replayed (no image, undecodable), {} to no frame in the log: they are not reproduced",
+                rec.poses_without_frame
+            );
+        }
         if without_image > 0 {
             println!(
                 "note: frames recorded without image (--record-image-every > 1) are skipped: the replay pairs frames further apart than the run did"
@@ -183,8 +195,14 @@ pub fn run(
     }
     if check && !same {
         return Err(CliError::failed(format!(
-            "--check: the replay differs from the recording (first at frame {})",
-            first_mismatch.map_or("?".into(), |s| s.to_string())
+            "--check: the replay differs from the recording ({})",
+            first_mismatch.map_or_else(
+                || format!(
+                    "{} recorded poses not replayed",
+                    recorded_unreplayed + rec.poses_without_frame
+                ),
+                |s| format!("first at frame {s}")
+            )
         )));
     }
     Ok(())

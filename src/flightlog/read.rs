@@ -43,6 +43,8 @@ pub struct RecordedFrame {
     pub sensors: RecordedSensors,
     /// The encoded image (PNG or JPEG), when it was recorded.
     pub image: Option<Vec<u8>>,
+    /// The pose the run sent for this frame, when it sent one.
+    pub pose: Option<RecordedPose>,
 }
 
 /// A pose the run sent.
@@ -66,7 +68,11 @@ pub enum Item {
 pub struct Recording {
     pub config_toml: Option<String>,
     pub items: Vec<Item>,
-    pub poses: BTreeMap<u64, RecordedPose>,
+    /// Poses sent (each is also its frame's [`RecordedFrame::pose`]).
+    pub poses: u64,
+    /// Poses whose frame is not in the log (cut before it, or a corrupt frame record): counted,
+    /// not compared.
+    pub poses_without_frame: u64,
     /// Messages per topic.
     pub messages: BTreeMap<String, u64>,
     /// Messages of vouch's topics that did not parse (skipped, counted).
@@ -114,6 +120,7 @@ fn frame_of(v: &Value) -> Option<RecordedFrame> {
             velocity_ne_m_s,
         },
         image: None,
+        pose: None,
     })
 }
 
@@ -169,7 +176,8 @@ pub fn read(path: &Path) -> Result<Recording, FlightLogError> {
     }
     let stream = mcap::MessageStream::new(&buf).map_err(|e| bad(e.to_string()))?;
     let mut rec = Recording::default();
-    // frames by sequence number, for their images (which follow them)
+    // frames by sequence number, for their images and poses (which follow them; a sequence
+    // number seen again, after the camera was reopened, is the newer frame's)
     let mut frame_index: BTreeMap<u64, usize> = BTreeMap::new();
     for m in stream {
         let m = match m {
@@ -221,7 +229,11 @@ pub fn read(path: &Path) -> Result<Recording, FlightLogError> {
                 .is_some(),
             TOPIC_POSE => pose_of(&v)
                 .map(|p| {
-                    rec.poses.insert(p.seq, p);
+                    rec.poses += 1;
+                    match frame_index.get(&p.seq).and_then(|&i| rec.items.get_mut(i)) {
+                        Some(Item::Frame(f)) => f.pose = Some(p),
+                        _ => rec.poses_without_frame += 1,
+                    }
                 })
                 .is_some(),
             _ => true,
