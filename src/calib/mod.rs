@@ -330,6 +330,22 @@ pub(crate) fn yaml_doc(text: &str) -> Result<Yaml, String> {
         .filter(|l| !l.trim_start().starts_with("%YAML"))
         .collect::<Vec<_>>()
         .join("\n");
+    // an alias is expanded by copying its node: nested ones grow a 1 KB file without bound (a
+    // "billion laughs"); no calibration file has one, so they are refused before loading
+    let mut events = yaml_rust2::parser::Parser::new_from_str(&body);
+    loop {
+        match events.next_token() {
+            Ok((yaml_rust2::Event::Alias(_), m)) => {
+                return Err(format!(
+                    "line {}: a YAML alias: calibration files have none, and vouch does not expand them",
+                    m.line()
+                ))
+            }
+            Ok((yaml_rust2::Event::StreamEnd, _)) => break,
+            Ok(_) => {}
+            Err(e) => return Err(format!("not a YAML file: {e}")),
+        }
+    }
     let docs = YamlLoader::load_from_str(&body).map_err(|e| format!("not a YAML file: {e}"))?;
     docs.into_iter()
         .next()
@@ -705,6 +721,24 @@ mod tests {
 
     fn err(text: &str) -> String {
         p(text).expect_err("refused").to_string()
+    }
+
+    /// Nested aliases (each level ten of the one below: 10⁹ scalars from a 700-byte file) are
+    /// refused before anything is expanded, with the line of the first.
+    #[test]
+    fn yaml_aliases_are_refused_before_they_expand() {
+        let mut text = String::from("a0: &a0 [x, x, x, x, x, x, x, x, x, x]\n");
+        for n in 1..=8 {
+            let m = n - 1;
+            let row = vec![format!("*a{m}"); 10].join(", ");
+            text.push_str(&format!("a{n}: &a{n} [{row}]\n"));
+        }
+        text.push_str(&OPENCV.replace("%YAML:1.0\n---\n", ""));
+        // (without the refusal, loading it fills the memory)
+        let e = err(&text);
+        assert!(e.contains("line 2") && e.contains("alias"), "{e}");
+        // the same file without the aliases is read
+        assert!(p(OPENCV).is_ok());
     }
 
     const OPENCV: &str = "%YAML:1.0
