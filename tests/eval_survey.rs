@@ -340,3 +340,115 @@ fn a_half_turn_between_real_photos() {
         rel[2]
     );
 }
+
+/// `frames.csv` of `dir` written from the set's first three rows with its columns `keep`
+/// (in that order; "" keeps the cell empty) under the names `names`.
+fn frames_with(name: &str, names: &[&str], keep: &[&str]) -> PathBuf {
+    let d = tmp(name);
+    let src = set();
+    std::os::unix::fs::symlink(src.join("images"), d.join("images")).expect("link");
+    let text = std::fs::read_to_string(src.join("frames.csv")).expect("frames.csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let mut out = vec![names.join(",")];
+    for l in lines.take(3) {
+        let cells: Vec<&str> = l.split(',').collect();
+        let row: Vec<&str> = keep
+            .iter()
+            .map(|k| match header.iter().position(|h| h == k) {
+                Some(i) => cells[i],
+                None => "",
+            })
+            .collect();
+        out.push(row.join(","));
+    }
+    std::fs::write(d.join("frames.csv"), out.join("\n") + "\n").expect("write");
+    d
+}
+
+#[test]
+fn a_row_without_a_heading_and_unknown_columns_are_refused() {
+    use vouch::eval::survey::read_frames;
+    // the real set's header is read as it is
+    assert_eq!(read_frames(&set()).expect("seneca").len(), 167);
+    let all = [
+        "file",
+        "lat_deg",
+        "lon_deg",
+        "rel_alt_m",
+        "gimbal_pitch_deg",
+        "gimbal_yaw_deg",
+        "flight_yaw_deg",
+        "flight_roll_deg",
+        "flight_pitch_deg",
+        "focal_px",
+        "width_px",
+        "height_px",
+    ];
+    let yawless: Vec<&str> = all
+        .iter()
+        .map(|c| if c.ends_with("yaw_deg") { "" } else { *c })
+        .collect();
+    // both yaw cells empty
+    let d = frames_with("noyaw", &all, &yawless);
+    let e = read_frames(&d).expect_err("no yaw").to_string();
+    assert!(
+        e.contains("row 2")
+            && e.contains("0000_IMG_0446.jpg")
+            && e.contains("gimbal_yaw_deg")
+            && e.contains("flight_yaw_deg")
+            && e.contains("no heading"),
+        "{e}"
+    );
+    // both yaw columns left out
+    let cols: Vec<&str> = all
+        .iter()
+        .copied()
+        .filter(|c| !c.ends_with("yaw_deg"))
+        .collect();
+    let d = frames_with("nocols", &cols, &cols);
+    let e = read_frames(&d).expect_err("no yaw columns").to_string();
+    assert!(e.contains("row 2") && e.contains("no heading"), "{e}");
+    // one of them is enough; the angles and range_m may be left out
+    let cols = [
+        "file",
+        "lat_deg",
+        "lon_deg",
+        "rel_alt_m",
+        "flight_yaw_deg",
+        "focal_px",
+        "width_px",
+        "height_px",
+    ];
+    let f = read_frames(&frames_with("flightyaw", &cols, &cols)).expect("flight yaw alone");
+    assert_eq!(f[1].flight_yaw_deg, Some(30.439));
+    assert_eq!((f[1].gimbal_yaw_deg, f[1].flight_roll_deg), (None, None));
+    // a misspelt column is refused, naming it and the accepted ones
+    let mut names = all.to_vec();
+    names.push("range");
+    let mut keep = all.to_vec();
+    keep.push("");
+    let e = read_frames(&frames_with("misspelt", &names, &keep))
+        .expect_err("range for range_m")
+        .to_string();
+    assert!(
+        e.contains("\"range\"") && e.contains("column 13") && e.contains("height_px, range_m"),
+        "{e}"
+    );
+    let mut names = all.to_vec();
+    names[6] = "flight_yaw";
+    let e = read_frames(&frames_with("misspelt2", &names, &all))
+        .expect_err("flight_yaw for flight_yaw_deg")
+        .to_string();
+    assert!(
+        e.contains("\"flight_yaw\"") && e.contains("flight_yaw_deg"),
+        "{e}"
+    );
+    // a column twice
+    let mut names = all.to_vec();
+    names[5] = "flight_yaw_deg";
+    let e = read_frames(&frames_with("twice", &names, &all))
+        .expect_err("twice")
+        .to_string();
+    assert!(e.contains("appears twice"), "{e}");
+}

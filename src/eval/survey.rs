@@ -37,8 +37,27 @@ pub(crate) fn bad(path: &Path, msg: impl Into<String>) -> SurveyError {
 /// survey's few km make the flat-Earth error a few mm per km).
 pub const EARTH_RADIUS_M: f64 = 6_378_137.0;
 
+/// The columns `frames.csv` may have (the fields of [`SurveyFrame`]); any other name in its
+/// header is refused (a misspelt optional column would otherwise read as not recorded).
+pub const FRAMES_COLUMNS: [&str; 13] = [
+    "file",
+    "lat_deg",
+    "lon_deg",
+    "rel_alt_m",
+    "gimbal_pitch_deg",
+    "gimbal_yaw_deg",
+    "flight_yaw_deg",
+    "flight_roll_deg",
+    "flight_pitch_deg",
+    "focal_px",
+    "width_px",
+    "height_px",
+    "range_m",
+];
+
 /// One row of `frames.csv`.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SurveyFrame {
     pub file: String,
     pub lat_deg: f64,
@@ -164,18 +183,50 @@ impl CameraMount {
 /// Reads `dir/frames.csv` (and checks that each image exists).
 ///
 /// # Errors
-/// A missing or malformed file, a row with impossible values, a missing image, fewer than two
-/// rows.
+/// A missing or malformed file, a header with a column that is not one of [`FRAMES_COLUMNS`]
+/// (or one twice), a row with impossible values or without a heading (neither
+/// `gimbal_yaw_deg` nor `flight_yaw_deg`), a missing image, fewer than two rows.
 pub fn read_frames(dir: &Path) -> Result<Vec<SurveyFrame>, SurveyError> {
     let path = dir.join("frames.csv");
     let text = std::fs::read_to_string(&path).map_err(|e| bad(&path, e.to_string()))?;
     let mut rd = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .from_reader(text.as_bytes());
+    let header = rd
+        .headers()
+        .map_err(|e| bad(&path, format!("header: {e}")))?
+        .clone();
+    for (i, h) in header.iter().enumerate() {
+        let what = if !FRAMES_COLUMNS.contains(&h) {
+            "is not a column vouch reads"
+        } else if header.iter().take(i).any(|g| g == h) {
+            "appears twice"
+        } else {
+            continue;
+        };
+        return Err(bad(
+            &path,
+            format!(
+                "header column {} ({h:?}) {what}; the columns are {} (range_m and the angles may be left out or empty, but each row needs gimbal_yaw_deg or flight_yaw_deg)",
+                i + 1,
+                FRAMES_COLUMNS.join(", ")
+            ),
+        ));
+    }
     let mut out = Vec::new();
     for (i, r) in rd.deserialize::<SurveyFrame>().enumerate() {
         let f = r.map_err(|e| bad(&path, e.to_string()))?;
         f.check(&path, i + 2)?;
+        if f.gimbal_yaw_deg.is_none() && f.flight_yaw_deg.is_none() {
+            return Err(bad(
+                &path,
+                format!(
+                    "row {} ({}): no heading (gimbal_yaw_deg and flight_yaw_deg are both empty or absent): the direction of a step is unknown",
+                    i + 2,
+                    f.file
+                ),
+            ));
+        }
         if !dir.join("images").join(&f.file).is_file() {
             return Err(bad(
                 &path,
@@ -583,6 +634,20 @@ mod tests {
         // −90 straight down, −100 (past nadir) 10° towards the back
         assert!((axis(-90.0, 0.0) - Vector3::z()).norm() < 1e-12);
         assert!((axis(-100.0, 0.0) - Vector3::new(-s, 0.0, c)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn the_accepted_columns_are_the_fields_of_a_row() {
+        let csv = format!(
+            "{}\na.jpg,41,-83,70,-90,30,30,-2,1,1387.6,2000,1500,65.5\n",
+            FRAMES_COLUMNS.join(",")
+        );
+        let rows: Result<Vec<SurveyFrame>, _> = csv::Reader::from_reader(csv.as_bytes())
+            .deserialize()
+            .collect();
+        let mut want = frame(41.0, -83.0);
+        want.range_m = Some(65.5);
+        assert_eq!(rows.ok(), Some(vec![want]));
     }
 
     #[test]
