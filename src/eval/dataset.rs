@@ -116,7 +116,8 @@ pub struct GtFormat {
     /// Column of the lateral coordinate and of the forward coordinate (0-based).
     pub x_col: usize,
     pub z_col: usize,
-    /// Metres per unit of the file (SUBVO: cm → 0.01).
+    /// Metres per unit of the file (SUBVO: cm → 0.01), unless the header names its unit
+    /// (`X Position (cm)`: cm, mm or m).
     pub m_per_unit: f64,
     pub header_lines: usize,
 }
@@ -139,6 +140,7 @@ impl Default for GtFormat {
 /// A row whose columns are missing, not numbers, not finite or absurd.
 pub fn parse_gt(text: &str, fmt: &GtFormat, path: &Path) -> Result<Vec<[f64; 2]>, DatasetError> {
     let gt_path = path;
+    let m_per_unit = header_unit(text, fmt, path)?.unwrap_or(fmt.m_per_unit);
     let mut gt_m = Vec::new();
     for (ln, line) in text.lines().enumerate().skip(fmt.header_lines) {
         if line.trim().is_empty() {
@@ -155,10 +157,7 @@ pub fn parse_gt(text: &str, fmt: &GtFormat, path: &Path) -> Result<Vec<[f64; 2]>
                     )
                 })
         };
-        let g = [
-            get(fmt.x_col)? * fmt.m_per_unit,
-            get(fmt.z_col)? * fmt.m_per_unit,
-        ];
+        let g = [get(fmt.x_col)? * m_per_unit, get(fmt.z_col)? * m_per_unit];
         if !g.iter().all(|v| v.is_finite() && v.abs() <= MAX_GT_M) {
             return Err(bad(
                 gt_path,
@@ -171,6 +170,46 @@ pub fn parse_gt(text: &str, fmt: &GtFormat, path: &Path) -> Result<Vec<[f64; 2]>
         gt_m.push(g);
     }
     Ok(gt_m)
+}
+
+/// The unit the header lines of a ground-truth CSV name for its columns, m per unit (`None`
+/// when they name none).
+///
+/// # Errors
+/// A unit in parentheses that is not cm, mm or m, or columns in different units.
+fn header_unit(text: &str, fmt: &GtFormat, path: &Path) -> Result<Option<f64>, DatasetError> {
+    let mut unit: Option<(&str, f64)> = None;
+    for line in text.lines().take(fmt.header_lines) {
+        for (i, _) in line.match_indices('(') {
+            let Some(len) = line[i + 1..].find(')') else {
+                continue;
+            };
+            let name = line[i + 1..i + 1 + len].trim();
+            let m = match name.to_ascii_lowercase().as_str() {
+                "cm" => 0.01,
+                "mm" => 0.001,
+                "m" => 1.0,
+                _ => {
+                    return Err(bad(
+                        path,
+                        format!("header {line:?}: unit ({name}) not known (cm, mm or m)"),
+                    ))
+                }
+            };
+            match unit {
+                Some((u, v)) if v != m => {
+                    return Err(bad(
+                        path,
+                        format!(
+                            "header {line:?}: columns in ({u}) and ({name}): one unit expected"
+                        ),
+                    ))
+                }
+                _ => unit = Some((name, m)),
+            }
+        }
+    }
+    Ok(unit.map(|(_, m)| m))
 }
 
 /// A dataset: sorted frames and the ground truth per frame (x lateral, z forward, m).
@@ -193,15 +232,35 @@ impl Dataset {
     pub fn load(dir: &Path, fmt: &GtFormat) -> Result<Self, DatasetError> {
         let img_dir = dir.join("images");
         let images = list_images(&img_dir)?;
-        let gt_path = std::fs::read_dir(dir)
+        let mut candidates: Vec<PathBuf> = std::fs::read_dir(dir)
             .map_err(|e| bad(dir, e.to_string()))?
             .filter_map(|e| e.ok().map(|e| e.path()))
-            .find(|p| {
+            .filter(|p| {
                 p.file_name()
                     .and_then(|n| n.to_str())
                     .is_some_and(|n| n.starts_with("gt") && n.ends_with(".csv"))
             })
-            .ok_or_else(|| bad(dir, "no gt*.csv ground truth"))?;
+            .collect();
+        candidates.sort();
+        // which of several the folder listing gives first is the file system's choice: refused
+        let gt_path = match candidates.as_slice() {
+            [one] => one.clone(),
+            [] => return Err(bad(dir, "no gt*.csv ground truth")),
+            many => {
+                let names: Vec<String> = many
+                    .iter()
+                    .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+                    .collect();
+                return Err(bad(
+                    dir,
+                    format!(
+                        "{} ground truths ({}): keep the one to evaluate against",
+                        many.len(),
+                        names.join(", ")
+                    ),
+                ));
+            }
+        };
         let text = std::fs::read_to_string(&gt_path).map_err(|e| bad(&gt_path, e.to_string()))?;
         let gt_m = parse_gt(&text, fmt, &gt_path)?;
         if gt_m.len() != images.len() {
@@ -332,6 +391,41 @@ mod tests {
         assert_eq!(subvo_time_us("frame_01_00_00.500"), Some(3_600_500_000));
         assert_eq!(subvo_time_us("frame_00_61_00.000"), None);
         assert_eq!(subvo_time_us("IMG_0446"), None);
+    }
+
+    #[test]
+    fn the_ground_truths_header_names_its_unit() {
+        let f = GtFormat::default();
+        let at = Path::new("gt1.csv");
+        let row = |h: &str| parse_gt(&format!("{h}\n100.0,-250.0\n"), &f, at);
+        let m = |h: &str| row(h).expect("read")[0];
+        assert_eq!(m("X Position (cm),Z Position (cm)"), [1.0, -2.5]);
+        assert_eq!(m("X Position (m),Z Position (m)"), [100.0, -250.0]);
+        assert_eq!(m("x (mm),z (mm)"), [0.1, -0.25]);
+        // no unit named: the format's (SUBVO's cm)
+        assert_eq!(m("x,z"), [1.0, -2.5]);
+        let e = row("x (ft),z (ft)").expect_err("unknown unit").to_string();
+        assert!(e.contains("(ft)"), "{e}");
+        let e = row("x (m),z (cm)").expect_err("mixed").to_string();
+        assert!(e.contains("one unit"), "{e}");
+    }
+
+    #[test]
+    fn more_than_one_ground_truth_is_refused() {
+        let d = std::env::temp_dir().join(format!("vouch-two-gt-{}", std::process::id()));
+        std::fs::create_dir_all(d.join("images")).expect("dir");
+        for n in ["a.jpg", "b.jpg"] {
+            std::fs::write(d.join("images").join(n), b"").expect("image");
+        }
+        let gt = "x (cm),z (cm)\n0,0\n1,1\n";
+        std::fs::write(d.join("gt.csv"), gt).expect("gt");
+        assert!(Dataset::load(&d, &GtFormat::default()).is_ok());
+        std::fs::write(d.join("gt_old.csv"), gt).expect("gt");
+        let e = Dataset::load(&d, &GtFormat::default())
+            .expect_err("two ground truths")
+            .to_string();
+        assert!(e.contains("gt.csv, gt_old.csv"), "{e}");
+        let _ = std::fs::remove_dir_all(&d);
     }
 
     #[test]
