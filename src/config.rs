@@ -728,13 +728,14 @@ impl Config {
             "°",
         )?;
         within("camera.mount_yaw_deg", c.mount_yaw_deg, -180.0, 180.0, "°")?;
-        if c.distortion.len() > 14 {
+        let n = c.distortion.len();
+        if n > 0 && !crate::calib::OPENCV_DIST_COUNTS.contains(&n) {
             return Err(key_err(
                 path,
                 "camera.distortion",
                 format!(
-                    "OpenCV takes at most 14 coefficients, got {}",
-                    c.distortion.len()
+                    "OpenCV's model takes {:?} coefficients (k1 k2 p1 p2 [k3 ...]), got {n}",
+                    crate::calib::OPENCV_DIST_COUNTS
                 ),
             ));
         }
@@ -996,10 +997,27 @@ impl Config {
             msg: "focal length unknown: set camera.focal_px (or focal_mm + pixel_um) or pass --focal-px"
                 .into(),
         })?;
+        let (cx_px, cy_px) = (
+            c.cx_px.unwrap_or(f64::from(width) / 2.0),
+            c.cy_px.unwrap_or(f64::from(height) / 2.0),
+        );
+        // (a calibration file's principal point is checked against its image by the
+        // plausibility checks; a configured one against the frames here)
+        for (key, v, side) in [
+            ("camera.cx_px", cx_px, width),
+            ("camera.cy_px", cy_px, height),
+        ] {
+            if !(0.0..=f64::from(side)).contains(&v) {
+                return Err(ConfigError::Unusable {
+                    key,
+                    msg: format!("{v} px is outside the {width}×{height} images"),
+                });
+            }
+        }
         Ok(Intrinsics {
             focal_px,
-            cx_px: c.cx_px.unwrap_or(f64::from(width) / 2.0),
-            cy_px: c.cy_px.unwrap_or(f64::from(height) / 2.0),
+            cx_px,
+            cy_px,
             width_px: width,
             height_px: height,
         })
@@ -1174,6 +1192,28 @@ mod tests {
         let m = c.uncertainty_model();
         assert!((m.sigmas.u_yaw_rad - 0.15f64.to_radians()).abs() < 1e-15);
         assert_eq!(c.model, ModelChoice::Attitude);
+    }
+
+    #[test]
+    fn distortion_and_principal_point_the_camera_can_have() {
+        // three coefficients: no OpenCV model (it failed later, in undistortion)
+        let e = parse("[camera]\nfocal_px = 900.0\ndistortion = [-0.05, 0.01, 0.0]\n")
+            .expect_err("3 coefficients")
+            .to_string();
+        assert!(
+            e.contains("camera.distortion") && e.contains("got 3"),
+            "{e}"
+        );
+        assert!(
+            parse("[camera]\nfocal_px = 900.0\ndistortion = [-0.05, 0.01, 0.0, 0.0]\n").is_ok()
+        );
+        // a principal point outside the frames
+        let c = parse("[camera]\nfocal_px = 900.0\ncx_px = 9000.0\n").expect("parses");
+        let e = c.intrinsics(2000, 1500).expect_err("outside").to_string();
+        assert!(e.contains("camera.cx_px") && e.contains("2000×1500"), "{e}");
+        let c =
+            parse("[camera]\nfocal_px = 900.0\ncx_px = 1010.0\ncy_px = 740.0\n").expect("parses");
+        assert!(c.intrinsics(2000, 1500).is_ok());
     }
 
     #[test]

@@ -462,7 +462,7 @@ fn pinhole_k(path: &Path, field: &str, k: [[f64; 3]; 3]) -> Result<[[f64; 3]; 3]
 }
 
 /// The counts of coefficients OpenCV's distortion model takes.
-const OPENCV_DIST_COUNTS: [usize; 5] = [4, 5, 8, 12, 14];
+pub(crate) const OPENCV_DIST_COUNTS: [usize; 5] = [4, 5, 8, 12, 14];
 
 fn image_size(
     path: &Path,

@@ -67,6 +67,16 @@ impl Calibration {
                 "dist_coeff"
             };
         let dist = yaml_matrix(path, &doc, name, 14)?;
+        if !dist.is_empty() && !crate::calib::OPENCV_DIST_COUNTS.contains(&dist.len()) {
+            return Err(bad(
+                path,
+                format!(
+                    "{name} has {} coefficients; OpenCV's model takes {:?}",
+                    dist.len(),
+                    crate::calib::OPENCV_DIST_COUNTS
+                ),
+            ));
+        }
         Ok(Self { k, dist })
     }
 
