@@ -42,9 +42,17 @@ pub fn is_complete(bytes: &[u8]) -> bool {
 /// Decodes image bytes (`flags`: OpenCV's IMREAD_COLOR / IMREAD_GRAYSCALE) after the checks:
 /// a readable header, at most [`MAX_IMAGE_PIXELS`], not cut short.
 ///
+/// The pixels are returned as stored, whatever a JPEG's EXIF orientation says
+/// (`IMREAD_IGNORE_ORIENTATION` is always added): the stored axes are the sensor's, the ones its
+/// focal-plane resolution, principal point and a logged heading (image up) refer to, and the
+/// header's size is the stored one, so the decoded size can be checked against it. Turning the
+/// pixels for display would swap the image's axes against all of these.
+///
 /// # Errors
 /// `InvalidData` naming `what` and the reason.
 pub fn decode(bytes: &[u8], flags: i32, what: &str) -> HalResult<Mat> {
+    // IMREAD_UNCHANGED (−1) never turns the pixels and stays −1
+    let flags = flags | opencv::imgcodecs::IMREAD_IGNORE_ORIENTATION;
     let (w, h) =
         dims(bytes).ok_or_else(|| invalid(what, "not a decodable image (no readable header)"))?;
     if w == 0 || h == 0 || w.saturating_mul(h) > MAX_IMAGE_PIXELS {

@@ -36,10 +36,11 @@ pub struct PhotoMeta {
     /// XMP height above the take-off point, m.
     pub relative_alt_m: Option<f64>,
     pub focal_px: Option<f64>,
-    /// As stored, before the EXIF orientation (OpenCV applies it when it reads the image).
+    /// As stored: the EXIF orientation is not applied (the pixels are read as stored, see
+    /// [`vouch_hal::image::decode`]).
     pub width_px: Option<u32>,
     pub height_px: Option<u32>,
-    /// EXIF orientation 5–8: the image is turned a quarter.
+    /// EXIF orientation 5–8: a viewer shows the image turned a quarter (vouch does not turn it).
     pub quarter_turn: bool,
     pub gimbal_roll_deg: Option<f64>,
     pub gimbal_pitch_deg: Option<f64>,
@@ -288,7 +289,10 @@ pub fn read_photo_folder(
             .width_px
             .zip(m.height_px)
             .ok_or_else(|| missing("image size"))?;
-        let (width_px, height_px) = if m.quarter_turn { (h, w) } else { (w, h) };
+        // the stored size, not the one a viewer turns to for an EXIF orientation 5–8: the
+        // images are decoded as stored (the sensor's axes, which its focal-plane resolution and
+        // the heading, image up, refer to), so the camera model stays the sensor's
+        let (width_px, height_px) = (w, h);
         if m.flight_yaw_deg.is_none() && m.gimbal_yaw_deg.is_none() {
             return Err(bad(
                 p,
