@@ -59,6 +59,13 @@ pub enum Sample {
     },
 }
 
+/// Whether a time `t_us` between samples at `before` (none: `t_us` is older than the ring) and
+/// `after` is within [`STALE_US`] of one of them: as fresh as a held value may be.
+fn within_reach(t_us: u64, before: Option<u64>, after: u64) -> bool {
+    after.saturating_sub(t_us) <= STALE_US
+        || before.is_some_and(|b| t_us.saturating_sub(b) <= STALE_US)
+}
+
 /// Attitude and range ring buffers (no heap), interpolated at frame times.
 #[derive(Clone, Debug, Default)]
 pub struct SensorRings {
@@ -143,7 +150,8 @@ impl SensorRings {
     }
 
     /// Autopilot attitude at companion time `t_us`: interpolated between samples, held (up to
-    /// [`STALE_US`]) after the newest.
+    /// [`STALE_US`]) after the newest; refused where no sample is within [`STALE_US`] of it (a
+    /// frame older than the ring, a camera clock off the autopilot's, a dropout it falls in).
     ///
     /// # Errors
     /// No data, or stale.
@@ -159,6 +167,9 @@ impl SensorRings {
         let mut prev: Option<&AttSample> = None;
         for s in self.att.iter() {
             if s.t_us >= t_us {
+                if !within_reach(t_us, prev.map(|p| p.t_us), s.t_us) {
+                    return Err(Unavailable::Stale);
+                }
                 return Ok(match prev {
                     Some(p) if s.t_us > p.t_us => {
                         let f = (t_us - p.t_us) as f64 / (s.t_us - p.t_us) as f64;
@@ -195,6 +206,9 @@ impl SensorRings {
             let mut v = None;
             for s in self.range.iter() {
                 if s.t_us >= t_us {
+                    if !within_reach(t_us, prev.map(|p| p.t_us), s.t_us) {
+                        return Err(Unavailable::Stale);
+                    }
                     v = Some(match prev {
                         Some(p) if s.t_us > p.t_us => {
                             let f = (t_us - p.t_us) as f64 / (s.t_us - p.t_us) as f64;
@@ -289,6 +303,57 @@ impl<S: SensorSource + ?Sized> SensorSource for WithHeight<'_, S> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A frame older than the rings, or in a dropout between two samples, has no measured
+    /// attitude or range: refused as stale (it was given the oldest sample, or an interpolation
+    /// across the dropout, as if exact), while a time within the staleness budget of a sample
+    /// still reads it.
+    #[test]
+    fn a_time_no_sample_is_near_is_stale() {
+        let mut r = SensorRings::default();
+        let att = |deg: f64| Attitude::from_deg(0.0, 0.0, deg);
+        // 1.26 s of attitude and range from 10 s, then a 3 s dropout, then more
+        for i in 0..64u64 {
+            let t_us = 10_000_000 + i * 20_000;
+            assert!(r.push(Sample::Attitude {
+                t_us,
+                att: att(1.0)
+            }));
+            if i % 2 == 0 {
+                assert!(r.push(Sample::Range {
+                    t_us,
+                    range_m: 20.0,
+                    source: AltitudeSource::Rangefinder,
+                }));
+            }
+        }
+        assert_eq!(r.attitude_at(5_000_000), Err(Unavailable::Stale));
+        assert_eq!(r.height_at(5_000_000), Err(Unavailable::Stale));
+        assert!(
+            r.attitude_at(9_600_000).is_ok(),
+            "within 0.5 s before the oldest"
+        );
+        assert!(r.height_at(9_600_000).is_ok());
+        assert!(r.attitude_at(10_500_000).is_ok());
+        let last = 10_000_000 + 63 * 20_000;
+        for t_us in [last + 3_000_000, last + 3_020_000] {
+            assert!(r.push(Sample::Attitude {
+                t_us,
+                att: att(40.0)
+            }));
+            assert!(r.push(Sample::Range {
+                t_us,
+                range_m: 30.0,
+                source: AltitudeSource::Rangefinder,
+            }));
+        }
+        // 1.5 s from either side of the dropout: no interpolation across it
+        assert_eq!(r.attitude_at(last + 1_500_000), Err(Unavailable::Stale));
+        assert_eq!(r.height_at(last + 1_500_000), Err(Unavailable::Stale));
+        // 0.4 s from its start, 0.3 s before its end: read
+        assert!(r.attitude_at(last + 400_000).is_ok());
+        assert!(r.attitude_at(last + 2_700_000).is_ok());
+    }
 
     #[test]
     fn velocity_is_the_nearest_fresh_sample_and_absurd_ones_are_refused() {
