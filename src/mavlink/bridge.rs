@@ -64,7 +64,8 @@ pub const ORIGIN_WAIT_US: u64 = 3_000_000;
 pub const NO_HEARTBEAT_US: u64 = 3_000_000;
 /// MAVLink message id of GPS_GLOBAL_ORIGIN.
 const GPS_GLOBAL_ORIGIN_ID: u32 = 49;
-/// DISTANCE_SENSOR received within this long: RANGEFINDER is ignored, µs.
+/// A downward DISTANCE_SENSOR received within this long, in range or not: RANGEFINDER is
+/// ignored, µs.
 pub const DISTANCE_SENSOR_FRESH_US: u64 = 1_000_000;
 /// The streams asked for: (message id, interval µs): ATTITUDE 50 Hz, DISTANCE_SENSOR 20 Hz,
 /// GLOBAL_POSITION_INT 5 Hz.
@@ -107,6 +108,10 @@ pub struct BridgeStats {
     /// Ranges outside the sensor's own limits, at or below zero, or above the configured
     /// ceiling.
     pub range_rejected: u64,
+    /// RANGEFINDER readings not used because a downward DISTANCE_SENSOR, in range or not,
+    /// arrived within [`DISTANCE_SENSOR_FRESH_US`]. RANGEFINDER states no limits, and ArduPilot
+    /// sends it unchecked: a reading DISTANCE_SENSOR marks out of range would pass.
+    pub rangefinder_ignored: u64,
     /// GLOBAL_POSITION_INT velocities above a vehicle's (`MAX_VELOCITY_M_S`).
     pub velocity_rejected: u64,
     /// Messages whose time stamp did not fit the sender's clock (a lone step back).
@@ -533,6 +538,8 @@ impl<R: Read, W: Write> Bridge<R, W> {
                     self.stats.distance_sensor_not_down += 1;
                     return;
                 }
+                // the downward sensor reports, whether or not this reading is taken
+                self.last_distance_sensor_us = Some(now_us);
                 let range_m = f64::from(d.current_distance) / 100.0;
                 let (lo, hi) = (
                     f64::from(d.min_distance) / 100.0,
@@ -544,7 +551,6 @@ impl<R: Read, W: Write> Bridge<R, W> {
                 let Some(t_us) = self.boot_to_companion(now_us, h, d.time_boot_ms) else {
                     return;
                 };
-                self.last_distance_sensor_us = Some(now_us);
                 self.add(Sample::Range {
                     t_us,
                     range_m,
@@ -565,12 +571,24 @@ impl<R: Read, W: Write> Bridge<R, W> {
                 }
             }
             MavMessage::RANGEFINDER(r) => {
-                // RANGEFINDER (173) has no time stamp and no orientation: the first rangefinder,
-                // taken as downward, stamped on arrival; ignored while DISTANCE_SENSOR arrives.
+                // RANGEFINDER (173) has no time stamp, no orientation and no limits: the first
+                // rangefinder, taken as downward, stamped on arrival. Ignored while a downward
+                // DISTANCE_SENSOR arrives, in range or not: the same sensor's reading that
+                // DISTANCE_SENSOR marks out of range comes here unchecked.
                 let ds_recent = self
                     .last_distance_sensor_us
                     .is_some_and(|t| now_us.saturating_sub(t) < DISTANCE_SENSOR_FRESH_US);
-                if !ds_recent && self.range_ok(f64::from(r.distance), 0.0, f64::INFINITY) {
+                if ds_recent {
+                    self.stats.rangefinder_ignored += 1;
+                    if self.stats.rangefinder_ignored == 1 {
+                        tracing::info!(
+                            "bridge: RANGEFINDER ignored while a downward DISTANCE_SENSOR \
+                             arrives (in range or not)"
+                        );
+                    }
+                    return;
+                }
+                if self.range_ok(f64::from(r.distance), 0.0, f64::INFINITY) {
                     self.add(Sample::Range {
                         t_us: now_us,
                         range_m: f64::from(r.distance),
@@ -835,5 +853,93 @@ impl<R: Read, W: Write> Bridge<R, W> {
         if sent {
             self.stats.odometry_sent += 1;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vouch_hal::mavio::ByteQueue;
+
+    /// A bridge fed by hand from the autopilot (1, 1).
+    struct Feed {
+        q: ByteQueue,
+        bridge: Bridge<ByteQueue, ByteQueue>,
+    }
+
+    impl Feed {
+        fn new() -> Self {
+            let q = ByteQueue::default();
+            let mut f = Self {
+                bridge: Bridge::new(q.clone(), ByteQueue::default()),
+                q,
+            };
+            f.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                mavtype: MavType::MAV_TYPE_QUADROTOR,
+                ..Default::default()
+            }));
+            f
+        }
+        fn send(&mut self, m: &MavMessage) {
+            MavEncoder::new(1, 1)
+                .encode(m, &mut self.q)
+                .expect("encode");
+        }
+        /// One step: ATTITUDE at boot time `ms`, a downward DISTANCE_SENSOR of `cm` (limits
+        /// 20 cm to 40 m) when given, and RANGEFINDER at 45 m, received at companion 1 s + `ms`.
+        fn step(&mut self, ms: u32, cm: Option<u16>) {
+            self.send(&MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms: ms,
+                ..Default::default()
+            }));
+            if let Some(cm) = cm {
+                self.send(&MavMessage::DISTANCE_SENSOR(DISTANCE_SENSOR_DATA {
+                    time_boot_ms: ms,
+                    min_distance: 20,
+                    max_distance: 4000,
+                    current_distance: cm,
+                    orientation: MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270,
+                    ..Default::default()
+                }));
+            }
+            self.send(&MavMessage::RANGEFINDER(RANGEFINDER_DATA {
+                distance: 45.0,
+                voltage: 0.0,
+            }));
+            self.bridge.receive(u64::from(ms) * 1000 + 1_000_000);
+        }
+    }
+
+    /// A downward lidar at 45 m, above its 40 m maximum: DISTANCE_SENSOR is refused, and the
+    /// RANGEFINDER the autopilot sends unchecked (45 m, no limits of its own) is not taken as
+    /// the height in its place. Once no DISTANCE_SENSOR arrives for a second, RANGEFINDER is
+    /// the height again (a firmware that sends only RANGEFINDER). Before: RANGEFINDER was the
+    /// height one second after the last *accepted* DISTANCE_SENSOR, here from the start.
+    #[test]
+    fn an_out_of_range_distance_sensor_keeps_rangefinder_out_of_the_height() {
+        let mut f = Feed::new();
+        for k in 0..60u32 {
+            f.step(k * 50, Some(4500));
+        }
+        let st = &f.bridge.stats;
+        assert!(f.bridge.height_at(3_950_000).is_err(), "{st:?}");
+        assert_eq!(
+            (st.range_rejected, st.rangefinder_ignored),
+            (60, 60),
+            "{st:?}"
+        );
+        // below the minimum on the ground: the same
+        for k in 60..80u32 {
+            f.step(k * 50, Some(5));
+        }
+        assert!(f.bridge.height_at(4_950_000).is_err());
+        // DISTANCE_SENSOR stops: after a second RANGEFINDER is taken
+        for k in 80..120u32 {
+            f.step(k * 50, None);
+        }
+        let h = f.bridge.height_at(6_950_000).expect("RANGEFINDER height");
+        assert!((h - 45.0).abs() < 1e-6, "{h}");
+        assert_eq!(f.bridge.stats.rangefinder_ignored, 80 + 19);
     }
 }
