@@ -728,6 +728,9 @@ impl Config {
             "°",
         )?;
         within("camera.mount_yaw_deg", c.mount_yaw_deg, -180.0, 180.0, "°")?;
+        for (i, d) in c.distortion.iter().enumerate() {
+            within(&format!("camera.distortion[{i}]"), *d, -1.0e3, 1.0e3, "")?;
+        }
         let n = c.distortion.len();
         if n > 0 && !crate::calib::OPENCV_DIST_COUNTS.contains(&n) {
             return Err(key_err(
@@ -738,9 +741,6 @@ impl Config {
                     crate::calib::OPENCV_DIST_COUNTS
                 ),
             ));
-        }
-        for (i, d) in c.distortion.iter().enumerate() {
-            within(&format!("camera.distortion[{i}]"), *d, -1.0e3, 1.0e3, "")?;
         }
         // the uncertainty sources
         let u = &self.uncertainty;

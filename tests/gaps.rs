@@ -340,3 +340,58 @@ fn stale_sensors_grow_sigma_instead_of_freezing_it() {
     assert!(s[31] >= s[29] * 0.99, "{:?}", &s[28..]);
     assert_eq!(counter, 1);
 }
+
+/// A camera that changes its resolution in flight: the intrinsics are the first frames', so a
+/// frame of another size is refused (counted, no pose), not measured with the wrong focal
+/// length and centre; frames of the first size go on.
+#[test]
+fn a_frame_of_another_size_is_refused() {
+    use vouch::tracker::sensors::Given;
+    use vouch::tracker::{FrameStatus, FrameStep};
+    let tex = vouch_sim::GroundTexture::procedural(7, 4096, 0.05).expect("texture");
+    let mut cfg = vouch::config::Config::default();
+    cfg.camera.width_px = 0;
+    cfg.camera.height_px = 0;
+    cfg.camera.focal_px = Some(FOCAL_PX);
+    let scene = Scene::new(&tex, W, H, FOCAL_PX);
+    let given = Given(Ok(input()));
+    let mut step = FrameStep::new(&cfg);
+    let mut statuses = Vec::new();
+    for i in 0..10u64 {
+        let full = scene.render(Vector3::new(0.4 * i as f64, 0.0, -ALT_M), input().attitude);
+        let img = if (4..7).contains(&i) {
+            let mut half = Mat::default();
+            opencv::imgproc::resize(
+                &full,
+                &mut half,
+                opencv::core::Size::new(W / 2, H / 2),
+                0.0,
+                0.0,
+                opencv::imgproc::INTER_AREA,
+            )
+            .expect("resize");
+            half
+        } else {
+            full
+        };
+        let t = 1_000_000 + i * DT_US;
+        let rep = step.on_frame(t, i, t, &img, &given).expect("frame");
+        if (4..7).contains(&i) {
+            assert!(rep.pose.is_none(), "frame {i}");
+        }
+        statuses.push(rep.status);
+    }
+    // (the half-size frames were paired with one another before, at the first size's focal
+    // length and centre)
+    assert!(
+        statuses[4..7]
+            .iter()
+            .all(|s| *s == FrameStatus::NoEstimate(NoEstimate::SizeMismatch)),
+        "{statuses:?}"
+    );
+    assert!(
+        statuses[7..].iter().all(|s| *s == FrameStatus::Updated),
+        "{statuses:?}"
+    );
+    assert_eq!(step.counts().size_mismatch, 3);
+}

@@ -233,6 +233,8 @@ pub struct FrameCounts {
     pub camera_stalls: u64,
     /// Frames missing from the camera's sequence numbers.
     pub dropped: u64,
+    /// Frames of another size than the first (refused: the intrinsics are for the first size).
+    pub size_mismatch: u64,
     /// Updated steps whose pose was not sendable (not finite, not positive, out of bounds):
     /// counted, never sent.
     pub poses_rejected: u64,
@@ -267,6 +269,8 @@ pub struct FrameStep {
     given_step_length_m: Option<f64>,
     /// The reset counter of the last updated step.
     reset_counter: u32,
+    /// The frame size the tracker (its camera's intrinsics) was made for.
+    frame_size: (u32, u32),
 }
 
 impl FrameStep {
@@ -289,6 +293,7 @@ impl FrameStep {
             last_seq: None,
             given_step_length_m: None,
             reset_counter: 0,
+            frame_size: (0, 0),
         }
     }
 
@@ -387,14 +392,44 @@ impl FrameStep {
         }
         self.last_seq = Some(seq);
         let t = capture_time_us;
+        let size = (img.cols().max(0) as u32, img.rows().max(0) as u32);
         let tracker = match self.tracker {
             Some(ref mut t) => t,
             None => {
-                let (w, h) = (img.cols().max(0) as u32, img.rows().max(0) as u32);
+                self.frame_size = size;
                 self.tracker
-                    .insert(Tracker::new(&self.cfg, w, h, self.start_ne_m)?)
+                    .insert(Tracker::new(&self.cfg, size.0, size.1, self.start_ne_m)?)
             }
         };
+        if size != self.frame_size {
+            // the camera's intrinsics are the first frames': a frame of another size would be
+            // measured with another camera's focal length and centre
+            let r = NoEstimate::SizeMismatch;
+            self.counts.no_estimate += 1;
+            if self.counts.size_mismatch == 0 {
+                tracing::warn!(
+                    "estimator: a {}×{} frame after {}×{} ones: refused (the camera's intrinsics are for the first size)",
+                    size.0, size.1, self.frame_size.0, self.frame_size.1
+                );
+            }
+            self.counts.size_mismatch += 1;
+            let transition =
+                (self.flags & flags::TRACKING_LOST == 0).then_some(Transition::TrackingLost(r));
+            self.flags |= flags::TRACKING_LOST;
+            self.reason = Some(r);
+            let link_v = sensors.velocity_at(t).map(|v| Vector2::new(v[0], v[1]));
+            let (pos_ne_m, cov) = tracker.predicted_at(t, link_v);
+            return Ok(FrameReport {
+                status: FrameStatus::NoEstimate(r),
+                pos_ne_m,
+                cov,
+                inliers: 0,
+                reset_counter: tracker.reset_counter(),
+                sensors: None,
+                pose: None,
+                transition,
+            });
+        }
         let aligned = sensors
             .attitude_at(t)
             .map_err(|e| (StaleSensor::Attitude, e))
