@@ -5,7 +5,7 @@
 mod common;
 
 use common::shared_data;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 use vouch::eval::photos::{read_meta, read_photo_folder};
 use vouch::eval::survey::read_dataset;
@@ -118,17 +118,22 @@ fn what_a_photo_lacks_is_named() {
     assert!(!Path::new(&dir.join("out").join("summary.json")).exists());
 }
 
-/// A JPEG of `img` with an EXIF block (`orientation`, the stored size, GPS, the 35 mm
-/// equivalent focal length `f35`) and a DJI-style XMP packet carrying `xmp` (drone-dji
-/// attributes), both right after SOI.
-fn jpeg_with_exif(
-    img: &opencv::core::Mat,
+/// What [`jpeg_with_exif`] writes besides the image.
+struct Exif<'a> {
     orientation: u16,
     lat: f64,
     lon: f64,
+    /// FocalLengthIn35mmFilm, mm.
     f35: u16,
-    xmp: &str,
-) -> Vec<u8> {
+    /// FocalLength, mm, and FocalPlaneXResolution, px per inch.
+    focal_plane: Option<(f64, f64)>,
+    /// drone-dji XMP attributes.
+    xmp: &'a str,
+}
+
+/// A JPEG of `img` with an EXIF block (orientation, the stored size, GPS, the focal lengths)
+/// and a DJI-style XMP packet, both right after SOI.
+fn jpeg_with_exif(img: &opencv::core::Mat, e: &Exif) -> Vec<u8> {
     use exif::{Field, In, Rational, Tag, Value};
     use opencv::prelude::{MatTraitConst, VectorToVec};
     let mut enc = opencv::core::Vector::<u8>::new();
@@ -150,11 +155,12 @@ fn jpeg_with_exif(
             Rational::from(((s * 1e6).round() as u32, 1_000_000)),
         ])
     };
-    let fields = [
-        field(Tag::Orientation, Value::Short(vec![orientation])),
+    let (lat, lon) = (e.lat, e.lon);
+    let mut fields = vec![
+        field(Tag::Orientation, Value::Short(vec![e.orientation])),
         field(Tag::PixelXDimension, Value::Long(vec![img.cols() as u32])),
         field(Tag::PixelYDimension, Value::Long(vec![img.rows() as u32])),
-        field(Tag::FocalLengthIn35mmFilm, Value::Short(vec![f35])),
+        field(Tag::FocalLengthIn35mmFilm, Value::Short(vec![e.f35])),
         field(
             Tag::GPSLatitudeRef,
             Value::Ascii(vec![if lat < 0.0 {
@@ -174,6 +180,13 @@ fn jpeg_with_exif(
         ),
         field(Tag::GPSLongitude, dms(lon)),
     ];
+    if let Some((mm, per_inch)) = e.focal_plane {
+        let r = |v: f64| Value::Rational(vec![Rational::from(((v * 1e3).round() as u32, 1000))]);
+        fields.push(field(Tag::FocalLength, r(mm)));
+        fields.push(field(Tag::FocalPlaneXResolution, r(per_inch)));
+        fields.push(field(Tag::FocalPlaneYResolution, r(per_inch)));
+        fields.push(field(Tag::FocalPlaneResolutionUnit, Value::Short(vec![2])));
+    }
     let mut w = exif::experimental::Writer::new();
     for f in &fields {
         w.push_field(f);
@@ -183,7 +196,8 @@ fn jpeg_with_exif(
     let mut app1 = b"Exif\0\0".to_vec();
     app1.extend_from_slice(&tiff.into_inner());
     let xmp = format!(
-        r#"<x:xmpmeta xmlns:x="adobe:ns:meta/"><rdf:RDF xmlns:rdf="http://www.w3.org/1999/02/22-rdf-syntax-ns#"><rdf:Description rdf:about="" xmlns:drone-dji="http://www.dji.com/drone-dji/1.0/" {xmp}/></rdf:RDF></x:xmpmeta>"#
+        r#"<x:xmpmeta xmlns:x="adobe:ns:meta/"><rdf:RDF xmlns:rdf="http://www.w3.org/1999/02/22-rdf-syntax-ns#"><rdf:Description rdf:about="" xmlns:drone-dji="http://www.dji.com/drone-dji/1.0/" {}/></rdf:RDF></x:xmpmeta>"#,
+        e.xmp
     );
     let mut xmp_body = b"http://ns.adobe.com/xap/1.0/\0".to_vec();
     xmp_body.extend_from_slice(xmp.as_bytes());
@@ -198,55 +212,71 @@ fn jpeg_with_exif(
     out
 }
 
+/// The first two Seneca frames at 800×600 (focal 1387.6 px at 2000 wide: 555 px, a 35 mm
+/// equivalent of 24 mm) as photos in a fresh folder `name`, with EXIF orientation `orientation`
+/// and the focal plane's `focal_plane` (FocalLength mm, FocalPlaneXResolution px per inch).
+fn seneca_photos(
+    name: &str,
+    orientation: u16,
+    focal_plane: Option<(f64, f64)>,
+) -> (PathBuf, Vec<String>) {
+    use opencv::core::{Mat, Size};
+    let seneca = shared_data("real/seneca_swinglet");
+    let rows = vouch::eval::survey::read_frames(&seneca).expect("seneca");
+    let dir = tmp(name);
+    for f in &rows[..2] {
+        let full = opencv::imgcodecs::imread(
+            seneca.join("images").join(&f.file).to_str().expect("path"),
+            opencv::imgcodecs::IMREAD_COLOR,
+        )
+        .expect("read");
+        let mut small = Mat::default();
+        opencv::imgproc::resize(
+            &full,
+            &mut small,
+            Size::new(800, 600),
+            0.0,
+            0.0,
+            opencv::imgproc::INTER_AREA,
+        )
+        .expect("resize");
+        let xmp = format!(
+            r#"drone-dji:RelativeAltitude="{}" drone-dji:FlightYawDegree="{}" drone-dji:FlightRollDegree="{}" drone-dji:FlightPitchDegree="{}""#,
+            f.rel_alt_m,
+            f.flight_yaw_deg.expect("yaw"),
+            f.flight_roll_deg.expect("roll"),
+            f.flight_pitch_deg.expect("pitch"),
+        );
+        let b = jpeg_with_exif(
+            &small,
+            &Exif {
+                orientation,
+                lat: f.lat_deg,
+                lon: f.lon_deg,
+                f35: 24,
+                focal_plane,
+                xmp: &xmp,
+            },
+        );
+        std::fs::write(dir.join(&f.file), b).expect("write");
+    }
+    (dir, rows[..2].iter().map(|f| f.file.clone()).collect())
+}
+
 #[test]
 fn photos_with_a_quarter_turn_orientation_are_read_as_stored() {
-    use opencv::core::{Mat, Size};
+    use opencv::core::Mat;
     use opencv::prelude::MatTraitConst;
-    use vouch::eval::survey::{read_frames, run_pairs, CameraMount};
-    // the first two Seneca frames at 800×600 (focal 1387.6 px at 2000 wide: 555 px, a 35 mm
-    // equivalent of 24 mm), as photos whose EXIF says "turn a quarter to view" (6) or nothing (1)
-    let seneca = shared_data("real/seneca_swinglet");
-    let rows = read_frames(&seneca).expect("seneca");
-    let folder = |name: &str, orientation: u16| {
-        let dir = tmp(name);
-        for f in &rows[..2] {
-            let full = opencv::imgcodecs::imread(
-                seneca.join("images").join(&f.file).to_str().expect("path"),
-                opencv::imgcodecs::IMREAD_COLOR,
-            )
-            .expect("read");
-            let mut small = Mat::default();
-            opencv::imgproc::resize(
-                &full,
-                &mut small,
-                Size::new(800, 600),
-                0.0,
-                0.0,
-                opencv::imgproc::INTER_AREA,
-            )
-            .expect("resize");
-            let xmp = format!(
-                r#"drone-dji:RelativeAltitude="{}" drone-dji:FlightYawDegree="{}" drone-dji:FlightRollDegree="{}" drone-dji:FlightPitchDegree="{}""#,
-                f.rel_alt_m,
-                f.flight_yaw_deg.expect("yaw"),
-                f.flight_roll_deg.expect("roll"),
-                f.flight_pitch_deg.expect("pitch"),
-            );
-            let b = jpeg_with_exif(&small, orientation, f.lat_deg, f.lon_deg, 24, &xmp);
-            std::fs::write(dir.join(&f.file), b).expect("write");
-        }
-        dir
-    };
-    let (turned, upright) = (folder("rot6", 6), folder("rot1", 1));
+    use vouch::eval::survey::{run_pairs, CameraMount};
+    // photos whose EXIF says "turn a quarter to view" (6) or nothing (1)
+    let (turned, files) = seneca_photos("rot6", 6, None);
+    let (upright, _) = seneca_photos("rot1", 1, None);
     // the pixels are decoded as stored: the stored size, the same pixels as without EXIF
-    let b = std::fs::read(turned.join(&rows[0].file)).expect("photo");
+    let b = std::fs::read(turned.join(&files[0])).expect("photo");
     let m = vouch_hal::image::decode(&b, opencv::imgcodecs::IMREAD_COLOR, "rot6").expect("decode");
     assert_eq!((m.cols(), m.rows()), (800, 600));
-    let u = vouch_hal::image::read(
-        &upright.join(&rows[0].file),
-        opencv::imgcodecs::IMREAD_COLOR,
-    )
-    .expect("upright");
+    let u = vouch_hal::image::read(&upright.join(&files[0]), opencv::imgcodecs::IMREAD_COLOR)
+        .expect("upright");
     let mut diff = Mat::default();
     opencv::core::absdiff(&m, &u, &mut diff).expect("diff");
     let d =
@@ -268,4 +298,48 @@ fn photos_with_a_quarter_turn_orientation_are_read_as_stored() {
     assert_eq!(pt.len(), 1);
     assert!(pt[0].failure.is_none(), "{:?}", pt[0].failure);
     assert_eq!((pt[0].dn_m, pt[0].de_m), (pu[0].dn_m, pu[0].de_m));
+}
+
+#[test]
+fn a_resized_photos_focal_plane_resolution_gives_way_to_its_35mm_equivalent() {
+    use vouch::eval::photos::FocalSource;
+    // 4.3 mm at the 4000 px sensor's 16 393.44 px per inch (2775 px) on photos resized to 800
+    // wide, whose 35 mm equivalent (24 mm: 554.7 px at 800×600) is right
+    let film = 24.0 / 43.266_615 * 1000.0;
+    let (dir, files) = seneca_photos("focal", 1, Some((4.3, 16_393.44)));
+    let m = read_meta(&dir.join(&files[0])).expect("meta");
+    assert!((m.focal_px.expect("focal") - film).abs() < 0.01, "{m:?}");
+    match m.focal_source {
+        FocalSource::Film35OverFocalPlane { focal_plane_px } => {
+            assert!(
+                (focal_plane_px - 4.3 * 16_393.44 / 25.4).abs() < 0.1,
+                "{m:?}"
+            )
+        }
+        s => panic!("{s:?}"),
+    }
+    let f = read_photo_folder(&dir, None).expect("photos");
+    assert!((f[1].focal_px - film).abs() < 0.01, "{}", f[1].focal_px);
+    // vouch eval says so on stderr
+    let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args(["eval", "--dataset"])
+        .arg(&dir)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .output()
+        .expect("run");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("2 of 2 photos")
+            && err.contains("FocalPlaneXResolution gives 2775.3 px")
+            && err.contains("FocalLengthIn35mmFilm 554.7 px"),
+        "{err}"
+    );
+    // within 10 % of each other the focal plane's (the finer: the 35 mm value is whole mm)
+    let per_inch = 560.0 / 4.3 * 25.4;
+    let (dir, files) = seneca_photos("focal_agrees", 1, Some((4.3, per_inch)));
+    let m = read_meta(&dir.join(&files[0])).expect("meta");
+    assert_eq!(m.focal_source, FocalSource::FocalPlane);
+    assert!((m.focal_px.expect("focal") - 560.0).abs() < 0.01, "{m:?}");
 }

@@ -1,6 +1,7 @@
 //! A plain folder of survey photos (DJI, Autel, Parrot, senseFly, …) read as a real flight: each
 //! JPEG's EXIF (GPS latitude, longitude and altitude; focal length, from the focal-plane
-//! resolution or the 35 mm equivalent; image size and orientation) and XMP (`RelativeAltitude`,
+//! resolution or the 35 mm equivalent, the latter where the two disagree; image size and
+//! orientation) and XMP (`RelativeAltitude`,
 //! the gimbal's and the flight's roll, pitch and yaw, in whichever namespace the maker writes
 //! them: `drone-dji:`, `drone-parrot:`, …) become the rows `frames.csv` would have held.
 //!
@@ -17,6 +18,29 @@ const ENDINGS: [&str; 2] = ["jpg", "jpeg"];
 const XMP_HEADER: &[u8] = b"http://ns.adobe.com/xap/1.0/\0";
 /// The 35 mm frame's diagonal, mm.
 const FULL_FRAME_DIAGONAL_MM: f64 = 43.266_615;
+/// The focal-plane and 35 mm focal lengths disagree beyond this fraction (of the 35 mm one):
+/// more than the 35 mm value's rounding to whole mm (2 % at 24 mm) and a sensor's aspect
+/// against the diagonal's, much less than a resize leaves (1.8x on a 3600 px photo of a 2000 px
+/// one, 2x at half size).
+pub const FOCAL_DISAGREEMENT: f64 = 0.10;
+
+/// Where a photo's focal length in px came from.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum FocalSource {
+    /// None found.
+    #[default]
+    Unknown,
+    /// `FocalLength` × `FocalPlaneXResolution` (with no 35 mm equivalent, or one that agrees
+    /// within [`FOCAL_DISAGREEMENT`]).
+    FocalPlane,
+    /// `FocalLengthIn35mmFilm` scaled to the stored image's diagonal (no focal-plane resolution).
+    Film35,
+    /// `FocalLengthIn35mmFilm` scaled to the stored image, because the focal plane's value,
+    /// `focal_plane_px`, disagreed with it by more than [`FOCAL_DISAGREEMENT`]: a resized photo
+    /// keeps the sensor's `FocalPlaneXResolution` while its size and its 35 mm equivalent
+    /// (a field of view) stay right.
+    Film35OverFocalPlane { focal_plane_px: f64 },
+}
 
 /// The JPEG photos directly in `dir`, sorted by name.
 ///
@@ -36,6 +60,7 @@ pub struct PhotoMeta {
     /// XMP height above the take-off point, m.
     pub relative_alt_m: Option<f64>,
     pub focal_px: Option<f64>,
+    pub focal_source: FocalSource,
     /// As stored: the EXIF orientation is not applied (the pixels are read as stored, see
     /// [`vouch_hal::image::decode`]).
     pub width_px: Option<u32>,
@@ -144,13 +169,22 @@ fn exif_into(bytes: &[u8], m: &mut PhotoMeta) -> Result<(), exif::Error> {
     let f35 = uint(Tag::FocalLengthIn35mmFilm)
         .map(f64::from)
         .filter(|f| *f > 0.0);
-    m.focal_px = match (focal_mm, per_mm, f35, m.width_px, m.height_px) {
-        (Some(f), Some(r), ..) if f > 0.0 => Some(f * r),
-        // the 35 mm equivalent scales the diagonal
-        (_, _, Some(f35), Some(w), Some(h)) => {
-            Some(f35 / FULL_FRAME_DIAGONAL_MM * f64::from(w).hypot(f64::from(h)))
-        }
-        _ => None,
+    let plane = focal_mm
+        .zip(per_mm)
+        .filter(|(f, _)| *f > 0.0)
+        .map(|(f, r)| f * r);
+    // the 35 mm equivalent scales the diagonal
+    let film = f35
+        .zip(m.width_px.zip(m.height_px))
+        .map(|(f35, (w, h))| f35 / FULL_FRAME_DIAGONAL_MM * f64::from(w).hypot(f64::from(h)));
+    (m.focal_px, m.focal_source) = match (plane, film) {
+        (Some(p), Some(f)) if (p - f).abs() > FOCAL_DISAGREEMENT * f => (
+            Some(f),
+            FocalSource::Film35OverFocalPlane { focal_plane_px: p },
+        ),
+        (Some(p), _) => (Some(p), FocalSource::FocalPlane),
+        (None, Some(f)) => (Some(f), FocalSource::Film35),
+        (None, None) => (None, FocalSource::Unknown),
     };
     Ok(())
 }
@@ -262,8 +296,18 @@ pub fn read_photo_folder(
         ));
     }
     let mut out = Vec::with_capacity(photos.len());
+    // (photo, focal plane's px, 35 mm's px) of the first whose two focal lengths disagree, and
+    // how many do
+    let mut disagree: Option<(&Path, f64, f64)> = None;
+    let mut n_disagree = 0usize;
     for p in &photos {
         let m = read_meta(p)?;
+        if let (FocalSource::Film35OverFocalPlane { focal_plane_px }, Some(f)) =
+            (m.focal_source, m.focal_px)
+        {
+            n_disagree += 1;
+            disagree.get_or_insert((p, focal_plane_px, f));
+        }
         let missing = |what: &str| bad(p, format!("no {what} in its EXIF/XMP"));
         let (lat_deg, lon_deg) = m
             .lat_deg
@@ -318,6 +362,14 @@ pub fn read_photo_folder(
             height_px,
             range_m: None,
         });
+    }
+    if let Some((p, plane, film)) = disagree {
+        eprintln!(
+            "warning: {n_disagree} of {} photos (the first {}): FocalLength × FocalPlaneXResolution gives {plane:.1} px, FocalLengthIn35mmFilm {film:.1} px at the stored size ({:+.0} %): the 35 mm equivalent is used (a resized photo keeps the sensor's focal-plane resolution); give frames.csv with focal_px to choose",
+            photos.len(),
+            p.display(),
+            (plane / film - 1.0) * 100.0
+        );
     }
     Ok(out)
 }
