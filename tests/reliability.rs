@@ -351,6 +351,94 @@ fn signed_links_reject_unsigned_frames() {
     assert!(ap2.unsigned_rejected() > 0 && ap2.companion_heartbeats == 0);
 }
 
+/// The signature timestamps of the signed MAVLink 2 frames in `bytes`, in order.
+fn signature_timestamps(bytes: &[u8]) -> Vec<u64> {
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i + 10 <= bytes.len() {
+        if bytes[i] != 0xFD {
+            i += 1;
+            continue;
+        }
+        let len = usize::from(bytes[i + 1]);
+        let signed = bytes[i + 2] & 0x01 != 0;
+        let end = i + 10 + len + 2 + if signed { 13 } else { 0 };
+        if end > bytes.len() {
+            break;
+        }
+        if signed {
+            let ts = &bytes[i + 10 + len + 3..i + 10 + len + 9];
+            let mut b = [0u8; 8];
+            b[..6].copy_from_slice(ts);
+            out.push(u64::from_le_bytes(b));
+        }
+        i = end;
+    }
+    out
+}
+
+/// A signed link's receiver refuses a sender whose timestamps run more than a minute behind its
+/// own (ArduPilot's and mavlink's signature check): a companion without a clock, booted in the
+/// past, must sign no earlier than the newest timestamp it has received, or the autopilot
+/// ignores it for good. One signing state serves both ways.
+#[test]
+fn a_signed_link_sends_no_earlier_than_it_received() {
+    use std::io::Read;
+    let key = vouch::config::signing_key("passphrase:vouch test").expect("key");
+    let (inp, out) = (ByteQueue::default(), ByteQueue::default());
+    let cfg = vouch::mavlink::bridge::BridgeConfig {
+        signing_key: Some(key),
+        ..Default::default()
+    };
+    let mut br = Bridge::with_config(inp.clone(), out.clone(), cfg);
+    // the autopilot's clock a day ahead of this computer's (10 µs units since 2015)
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .expect("clock")
+        .as_micros();
+    let ahead = ((now - 1_420_070_400_000_000) / 10) as u64 + 86_400 * 100_000;
+    let mut raw = mavlink::MAVLinkV2MessageRaw::new();
+    raw.serialize_message_for_signing(
+        mavlink::MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        },
+        &heartbeat(
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            MavType::MAV_TYPE_QUADROTOR,
+        ),
+    );
+    raw.signature_timestamp_bytes_mut()
+        .copy_from_slice(&ahead.to_le_bytes()[..6]);
+    *raw.signature_link_id_mut() = 0;
+    let mut sig = [0u8; 6];
+    raw.calculate_signature(&key, &mut sig);
+    raw.signature_value_mut().copy_from_slice(&sig);
+    inp.clone().write_all(raw.raw_bytes()).expect("write");
+    br.receive(1_000_000);
+    assert_eq!(
+        br.stats.heartbeats, 1,
+        "the signed heartbeat is heard: {:?}",
+        br.stats
+    );
+    for k in 0..5u64 {
+        br.poll_out(1_000_000 + k * 500_000);
+    }
+    // (the queue says WouldBlock once it is empty, as a non-blocking socket)
+    let (mut sent, mut buf, mut q) = (Vec::new(), [0u8; 4096], out.clone());
+    while let Ok(n @ 1..) = q.read(&mut buf) {
+        sent.extend_from_slice(&buf[..n]);
+    }
+    let ts = signature_timestamps(&sent);
+    assert!(!ts.is_empty(), "nothing signed was sent");
+    assert!(
+        ts.iter().all(|t| *t >= ahead),
+        "sent at {:?}, received {ahead}",
+        &ts[..ts.len().min(4)]
+    );
+}
+
 fn run_fails(args: &[&str], want: &str) {
     let o = vouch().args(args).output().expect("run");
     let err = String::from_utf8_lossy(&o.stderr);

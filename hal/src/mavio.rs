@@ -208,7 +208,7 @@ pub struct MavDecoder<R: Read> {
     source: R,
     buf: Vec<u8>,
     start: usize,
-    signing: Option<Signing>,
+    signing: Option<std::sync::Arc<Signing>>,
     /// Messages decoded.
     pub decoded: u64,
     /// Frames that did not decode (bad checksum, unknown id, bad payload).
@@ -236,8 +236,11 @@ impl<R: Read> MavDecoder<R> {
         }
     }
 
-    /// Accepts only frames signed with `signing`'s key from now on.
-    pub fn require_signing(&mut self, signing: Signing) {
+    /// Accepts only frames signed with `signing`'s key from now on. Share the state with the
+    /// encoder of the same link ([`MavEncoder::sign_with`]): the newest timestamp received is
+    /// then the least one signed with, as the protocol asks (a receiver refuses a link whose
+    /// timestamps run behind its own, e.g. a companion without a clock that boots in the past).
+    pub fn require_signing(&mut self, signing: std::sync::Arc<Signing>) {
         self.signing = Some(signing);
     }
 
@@ -245,7 +248,7 @@ impl<R: Read> MavDecoder<R> {
     pub fn poll(&mut self) -> Option<(MavHeader, MavMessage)> {
         loop {
             while self.start < self.buf.len() {
-                match check_frame(&self.buf[self.start..], self.signing.as_ref()) {
+                match check_frame(&self.buf[self.start..], self.signing.as_deref()) {
                     FrameCheck::Valid {
                         header,
                         message,

@@ -86,9 +86,9 @@ impl<R: Read, W: Write> SimAutopilot<R, W> {
     /// MAVLink 2 signing with `key` both ways (as ArduPilot with `SIGNING` set up): unsigned
     /// frames from the companion are ignored, everything sent is signed.
     pub fn sign_with(&mut self, key: [u8; 32]) {
-        self.dec.require_signing(vouch_hal::mavio::signing(key, 1));
-        self.enc
-            .sign_with(std::sync::Arc::new(vouch_hal::mavio::signing(key, 1)));
+        let s = std::sync::Arc::new(vouch_hal::mavio::signing(key, 1));
+        self.dec.require_signing(std::sync::Arc::clone(&s));
+        self.enc.sign_with(s);
     }
 
     /// Frames from the companion rejected for want of a valid signature.

@@ -285,9 +285,11 @@ impl<R: Read, W: Write> Bridge<R, W> {
             b.enc.system_id = sys;
         }
         if let Some(key) = cfg.signing_key {
-            b.dec.require_signing(vouch_hal::mavio::signing(key, 0));
-            b.enc
-                .sign_with(std::sync::Arc::new(vouch_hal::mavio::signing(key, 0)));
+            // one signing state both ways: what is sent is stamped at least as late as the
+            // newest frame received
+            let s = std::sync::Arc::new(vouch_hal::mavio::signing(key, 0));
+            b.dec.require_signing(std::sync::Arc::clone(&s));
+            b.enc.sign_with(s);
         }
         b.cfg = cfg;
         b
