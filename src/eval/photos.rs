@@ -236,7 +236,23 @@ fn xmp_into(x: &str, m: &mut PhotoMeta) -> Result<(), roxmltree::Error> {
         .find("</x:xmpmeta>")
         .map_or(x.len(), |e| e + "</x:xmpmeta>".len());
     let doc = roxmltree::Document::parse(&x[start..end.max(start)])?;
-    let mut set = |name: &str, v: &str| {
+    // senseFly (eMotion) writes its own names, in its own namespace: `Height` above take-off,
+    // `Heading` (as the Seneca set's README finds: its EXIF GPSTrack, i.e. maybe the course
+    // over ground), the aircraft's `RollAngle` and `PitchAngle` (sign conventions undocumented:
+    // read as the flight angles, as that set's frames.csv reads them)
+    // (its namespace known by its URI or by the prefix the packet gives it)
+    let mut set = |ns: Option<&str>, prefix: Option<&str>, name: &str, v: &str| {
+        let sensefly = [ns, prefix]
+            .iter()
+            .flatten()
+            .any(|n| n.to_ascii_lowercase().contains("sensefly"));
+        let name = match (sensefly, name) {
+            (true, "Height") => "RelativeAltitude",
+            (true, "Heading") => "FlightYawDegree",
+            (true, "RollAngle") => "FlightRollDegree",
+            (true, "PitchAngle") => "FlightPitchDegree",
+            _ => name,
+        };
         let Some(v) = v
             .trim()
             .trim_start_matches('+')
@@ -261,11 +277,13 @@ fn xmp_into(x: &str, m: &mut PhotoMeta) -> Result<(), roxmltree::Error> {
         }
     };
     for n in doc.descendants().filter(|n| n.is_element()) {
+        let prefix = |uri: Option<&str>| uri.and_then(|u| n.lookup_prefix(u));
         for a in n.attributes() {
-            set(a.name(), a.value());
+            set(a.namespace(), prefix(a.namespace()), a.name(), a.value());
         }
         if let Some(t) = n.text() {
-            set(n.tag_name().name(), t);
+            let ns = n.tag_name().namespace();
+            set(ns, prefix(ns), n.tag_name().name(), t);
         }
     }
     Ok(())
@@ -390,6 +408,28 @@ mod tests {
         assert_eq!(m.flight_yaw_deg, Some(12.5));
         assert_eq!(m.flight_roll_deg, Some(1.5));
         assert_eq!(m.flight_pitch_deg, None);
+    }
+
+    /// senseFly's own names in its namespace (the Seneca set's photos; known here by its
+    /// prefix), and the same local names in another namespace not read as them.
+    #[test]
+    fn sensefly_xmp_is_read() {
+        let x = r#"<x:xmpmeta xmlns:x="adobe:ns:meta/"><rdf:RDF xmlns:rdf="http://www.w3.org/1999/02/22-rdf-syntax-ns#">
+<rdf:Description xmlns:Camera="http://pix4d.com/camera/1.0/" xmlns:senseFly="http://www.example.com/eMotion/1.0/" senseFly:Height="70.7" senseFly:Heading="55.3" senseFly:RollAngle="-2.3" senseFly:PitchAngle="5.4" Camera:Height="9.9"/>
+</rdf:RDF></x:xmpmeta>"#;
+        let mut m = PhotoMeta::default();
+        xmp_into(x, &mut m).expect("xmp");
+        assert_eq!(m.relative_alt_m, Some(70.7));
+        assert_eq!(m.flight_yaw_deg, Some(55.3));
+        assert_eq!(m.flight_roll_deg, Some(-2.3));
+        assert_eq!(m.flight_pitch_deg, Some(5.4));
+        let other = x
+            .replace(r#" Camera:Height="9.9""#, "")
+            .replace("senseFly:", "Camera:");
+        let mut m = PhotoMeta::default();
+        xmp_into(&other, &mut m).expect("xmp");
+        assert_eq!(m.relative_alt_m, None);
+        assert_eq!(m.flight_yaw_deg, None);
     }
 
     #[test]
