@@ -153,6 +153,29 @@ impl Tracker {
     }
 }
 
+/// The report of a frame the tracker is not given (the sensors stale, another size): what the
+/// estimate is worth at its time `t`, the motion since the last frame not observed; no pose.
+fn unmeasured(
+    tracker: &Tracker,
+    sensors: &dyn SensorSource,
+    t: u64,
+    status: FrameStatus,
+    transition: Option<Transition>,
+) -> FrameReport {
+    let link_v = sensors.velocity_at(t).map(|v| Vector2::new(v[0], v[1]));
+    let (pos_ne_m, cov) = tracker.predicted_at(t, link_v);
+    FrameReport {
+        status,
+        pos_ne_m,
+        cov,
+        inliers: 0,
+        reset_counter: tracker.reset_counter(),
+        sensors: None,
+        pose: None,
+        transition,
+    }
+}
+
 /// Which sensor was stale at a frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum StaleSensor {
@@ -417,18 +440,13 @@ impl FrameStep {
                 (self.flags & flags::TRACKING_LOST == 0).then_some(Transition::TrackingLost(r));
             self.flags |= flags::TRACKING_LOST;
             self.reason = Some(r);
-            let link_v = sensors.velocity_at(t).map(|v| Vector2::new(v[0], v[1]));
-            let (pos_ne_m, cov) = tracker.predicted_at(t, link_v);
-            return Ok(FrameReport {
-                status: FrameStatus::NoEstimate(r),
-                pos_ne_m,
-                cov,
-                inliers: 0,
-                reset_counter: tracker.reset_counter(),
-                sensors: None,
-                pose: None,
+            return Ok(unmeasured(
+                tracker,
+                sensors,
+                t,
+                FrameStatus::NoEstimate(r),
                 transition,
-            });
+            ));
         }
         let aligned = sensors
             .attitude_at(t)
@@ -459,20 +477,13 @@ impl FrameStep {
                     .then_some(Transition::SensorStale(which));
                 self.flags |= flag;
                 tracker.interrupt();
-                // what the estimate is worth at this frame: the motion since the last one is
-                // not observed (no pose is sent)
-                let link_v = sensors.velocity_at(t).map(|v| Vector2::new(v[0], v[1]));
-                let (pos_ne_m, cov) = tracker.predicted_at(t, link_v);
-                return Ok(FrameReport {
-                    status: FrameStatus::Stale(which, why),
-                    pos_ne_m,
-                    cov,
-                    inliers: 0,
-                    reset_counter: tracker.reset_counter(),
-                    sensors: None,
-                    pose: None,
+                return Ok(unmeasured(
+                    tracker,
+                    sensors,
+                    t,
+                    FrameStatus::Stale(which, why),
                     transition,
-                });
+                ));
             }
         };
         self.flags &= !(flags::ATTITUDE_STALE | flags::ALTITUDE_STALE);
