@@ -351,6 +351,45 @@ fn signed_links_reject_unsigned_frames() {
     assert!(ap2.unsigned_rejected() > 0 && ap2.companion_heartbeats == 0);
 }
 
+/// ArduPilot forwards every heartbeat it hears: an antenna tracker's (which reports
+/// ArduPilot as its autopilot) arriving first is not locked onto, and a second vehicle's,
+/// after ours, is counted and never used.
+#[test]
+fn a_tracker_or_another_vehicle_is_not_the_autopilot() {
+    let mut f = Feed::new();
+    f.send(
+        2,
+        1,
+        &heartbeat(
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            MavType::MAV_TYPE_ANTENNA_TRACKER,
+        ),
+    );
+    f.send(
+        1,
+        1,
+        &heartbeat(
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            MavType::MAV_TYPE_QUADROTOR,
+        ),
+    );
+    f.send(
+        3,
+        1,
+        &heartbeat(
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            MavType::MAV_TYPE_FIXED_WING,
+        ),
+    );
+    f.send(3, 1, &attitude(100, 0.7));
+    f.send(1, 1, &attitude(100, 0.1));
+    f.at(200_000);
+    assert_eq!(f.bridge.target(), Some((1, 1)));
+    assert_eq!(f.bridge.stats.other_autopilot_heartbeats, 1);
+    let a = f.bridge.attitude_at(200_000).expect("attitude");
+    assert!((a.roll_rad - 0.1).abs() < 1e-6, "{a:?}");
+}
+
 /// The signature timestamps of the signed MAVLink 2 frames in `bytes`, in order.
 fn signature_timestamps(bytes: &[u8]) -> Vec<u64> {
     let mut out = Vec::new();

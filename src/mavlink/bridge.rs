@@ -103,6 +103,9 @@ pub struct BridgeStats {
     pub ignored_by_sender: heapless::Vec<SenderCount, MAX_SENDERS>,
     /// Senders beyond [`MAX_SENDERS`] (their messages are in `ignored`).
     pub ignored_senders_overflow: u64,
+    /// Autopilot heartbeats from another system than the one locked onto (another vehicle on
+    /// the network, forwarded by ours): never used; the first is warned about.
+    pub other_autopilot_heartbeats: u64,
     /// Attitude outside its physical range or not finite.
     pub attitude_rejected: u64,
     /// Ranges outside the sensor's own limits, at or below zero, or above the configured
@@ -476,12 +479,19 @@ impl<R: Read, W: Write> Bridge<R, W> {
         match m {
             MavMessage::HEARTBEAT(hb) => {
                 let is_autopilot = hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
-                    && !matches!(
-                        hb.mavtype,
-                        MavType::MAV_TYPE_GCS | MavType::MAV_TYPE_ONBOARD_CONTROLLER
-                    )
+                    && flies(hb.mavtype)
                     && h.system_id <= u32::from(u8::MAX);
                 let from = (h.system_id as u8, h.component_id);
+                if is_autopilot && self.target.is_some_and(|(sys, _)| sys != from.0) {
+                    self.stats.other_autopilot_heartbeats += 1;
+                    if self.stats.other_autopilot_heartbeats == 1 {
+                        tracing::warn!(
+                            "bridge: a second autopilot, system {}, heard beside system {}: ignored (set companion.autopilot_system_id to choose)",
+                            from.0,
+                            self.target.map_or(0, |(sys, _)| sys)
+                        );
+                    }
+                }
                 if is_autopilot && self.target.is_none() {
                     self.target = Some(from);
                     self.enc.system_id = h.system_id as u8;
@@ -856,6 +866,36 @@ impl<R: Read, W: Write> Bridge<R, W> {
             self.stats.odometry_sent += 1;
         }
     }
+}
+
+/// Whether a HEARTBEAT's type is a vehicle an autopilot flies: not a ground station, a
+/// companion, or a component or peripheral that also reports an autopilot (ArduPilot forwards
+/// every heartbeat it hears: an antenna tracker's, a gimbal's, a camera's would otherwise be
+/// locked onto when it arrives first).
+fn flies(t: MavType) -> bool {
+    !matches!(
+        t,
+        MavType::MAV_TYPE_ANTENNA_TRACKER
+            | MavType::MAV_TYPE_GCS
+            | MavType::MAV_TYPE_ONBOARD_CONTROLLER
+            | MavType::MAV_TYPE_GIMBAL
+            | MavType::MAV_TYPE_ADSB
+            | MavType::MAV_TYPE_CAMERA
+            | MavType::MAV_TYPE_CHARGING_STATION
+            | MavType::MAV_TYPE_FLARM
+            | MavType::MAV_TYPE_SERVO
+            | MavType::MAV_TYPE_ODID
+            | MavType::MAV_TYPE_BATTERY
+            | MavType::MAV_TYPE_PARACHUTE
+            | MavType::MAV_TYPE_LOG
+            | MavType::MAV_TYPE_OSD
+            | MavType::MAV_TYPE_IMU
+            | MavType::MAV_TYPE_GPS
+            | MavType::MAV_TYPE_WINCH
+            | MavType::MAV_TYPE_ILLUMINATOR
+            | MavType::MAV_TYPE_GRIPPER
+            | MavType::MAV_TYPE_RADIO
+    )
 }
 
 #[cfg(test)]
