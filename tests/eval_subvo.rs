@@ -381,3 +381,68 @@ fn a_step_across_an_unusable_frame_gets_the_truths_length_across_it() {
         "step across the gap {step:.4} m, the truth's across it {across:.4} m (one frame {last:.4} m)"
     );
 }
+
+/// A sequence is one camera's frames: a frame of another size among them is an error naming it
+/// (it was stretched to the first frame's size and measured with its camera).
+#[test]
+fn a_frame_of_another_size_in_a_sequence_is_an_error() {
+    let src = common::shared_data("subvo-part1");
+    let dir = std::env::temp_dir().join(format!("vouch-seq-size-{}", std::process::id()));
+    let img = dir.join("images");
+    std::fs::create_dir_all(&img).expect("dir");
+    let mut names: Vec<_> = std::fs::read_dir(src.join("images"))
+        .expect("images")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect();
+    names.sort();
+    for (i, p) in names.iter().take(4).enumerate() {
+        let to = img.join(p.file_name().expect("name"));
+        if i == 2 {
+            let m =
+                opencv::imgcodecs::imread(&*p.to_string_lossy(), opencv::imgcodecs::IMREAD_COLOR)
+                    .expect("read");
+            let mut half = opencv::core::Mat::default();
+            opencv::imgproc::resize(
+                &m,
+                &mut half,
+                opencv::core::Size::new(640, 360),
+                0.0,
+                0.0,
+                opencv::imgproc::INTER_AREA,
+            )
+            .expect("resize");
+            opencv::imgcodecs::imwrite(&*to.to_string_lossy(), &half, &opencv::core::Vector::new())
+                .expect("write");
+        } else {
+            std::fs::copy(p, &to).expect("copy");
+        }
+    }
+    std::fs::write(
+        dir.join("gt1.csv"),
+        "X Position (cm),Z Position (cm)\n0,0\n0,3\n0,6\n0,9\n",
+    )
+    .expect("gt");
+    let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+        .args([
+            "eval",
+            "--camera-tilt-deg",
+            "30",
+            "--focal",
+            "nominal",
+            "--dataset",
+        ])
+        .arg(&dir)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .output()
+        .expect("run");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("640×360 px")
+            && err.contains("1280×720")
+            && err.contains(&*names[2].file_name().expect("name").to_string_lossy()),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -60,6 +60,8 @@ pub struct Prepared {
     pub calib_note: Vec<String>,
     /// The calibration was rejected (its reasons are in `calib_note`).
     pub calib_rejected: bool,
+    /// The frames' size on disk (the first frame's), px.
+    pub source_size: (u32, u32),
 }
 
 impl Prepared {
@@ -154,6 +156,7 @@ pub fn prepare_dataset(ds: Dataset, width_px: u32, hfov_deg: f64) -> Result<Prep
         distortion,
         calib_note,
         calib_rejected,
+        source_size: (w0, h0),
     })
 }
 
@@ -168,6 +171,19 @@ impl Prepared {
                 EvalError::Invalid(format!("frame {i} of {}", self.ds.images.len()))
             })?;
         let raw = read_image(path)?;
+        let size = (raw.cols().max(0) as u32, raw.rows().max(0) as u32);
+        if size != self.source_size {
+            // one camera's frames: another size would be stretched to the first's, or measured
+            // with its focal length
+            return Err(EvalError::Invalid(format!(
+                "{}: {}×{} px, but the sequence's first frame is {}×{}: one camera's frames are expected",
+                path.display(),
+                size.0,
+                size.1,
+                self.source_size.0,
+                self.source_size.1
+            )));
+        }
         if self.scale_px >= 1.0 {
             return Ok(raw);
         }
