@@ -242,8 +242,18 @@ fn reboot_and_corrupt_bytes_are_survived() {
     );
     // reboot: time_boot_ms restarts; streams stop until asked again
     let before = br.stats.autopilot_reboots;
+    assert!(
+        br.stats.firmware.version.is_some(),
+        "{:?}",
+        br.stats.firmware
+    );
+    let old = br.stats.firmware.version;
+    // flashed with other firmware while the companion ran (BlueOS updates it so): its version
+    // is asked again and the covariance prepared for the new one
+    ap.ingest.params.firmware = vouch_sim::ekf_ingest::SimFirmware::ArduPilot48;
     ap.reboot(4_000_000);
     run(&mut ap, &mut br, 4_005_000, 8_000_000);
+    assert_ne!(br.stats.firmware.version, old, "{:?}", br.stats.firmware);
     assert!(
         ap.interval_us(30).is_some(),
         "the bridge asked for the streams again"

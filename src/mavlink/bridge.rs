@@ -220,6 +220,9 @@ pub struct Bridge<R: Read, W: Write> {
     last_heartbeat_us: Option<u64>,
     started_us: Option<u64>,
     next_version_request_us: u64,
+    /// The autopilot rebooted since its version arrived (it may have been flashed): asked again,
+    /// the old version used until the new one arrives.
+    version_recheck: bool,
     origin_asked_us: Option<u64>,
     /// The autopilot boot (its reboot count) the origin was set for.
     origin_sent_boot: Option<u64>,
@@ -248,6 +251,7 @@ impl<R: Read, W: Write> Bridge<R, W> {
             last_heartbeat_us: None,
             started_us: None,
             next_version_request_us: 0,
+            version_recheck: false,
             origin_asked_us: None,
             origin_sent_boot: None,
             status: GcsStatus::default(),
@@ -417,6 +421,11 @@ impl<R: Read, W: Write> Bridge<R, W> {
             // a rebooted EKF has lost the origin it had
             self.origin_asked_us = None;
             self.stats.origin.present = false;
+            // and a reboot is how new firmware starts (BlueOS flashes the autopilot while the
+            // companion runs): its version is asked again
+            self.version_recheck = self.stats.firmware.version.is_some();
+            self.stats.version_requests = 0;
+            self.next_version_request_us = now_us;
         }
         Some(m.t_us)
     }
@@ -512,6 +521,9 @@ impl<R: Read, W: Write> Bridge<R, W> {
             }
             MavMessage::AUTOPILOT_VERSION(v) => {
                 let version = Version::from_flight_sw(v.flight_sw_version);
+                if version.is_some() {
+                    self.version_recheck = false;
+                }
                 if version.is_some() && self.stats.firmware.version != version {
                     self.stats.firmware.version = version;
                     let fw = self.stats.firmware;
@@ -724,7 +736,7 @@ impl<R: Read, W: Write> Bridge<R, W> {
     pub fn poll_out(&mut self, now_us: u64) {
         self.started_us.get_or_insert(now_us);
         if self.target.is_some()
-            && self.stats.firmware.version.is_none()
+            && (self.stats.firmware.version.is_none() || self.version_recheck)
             && self.stats.version_requests < MAX_VERSION_REQUESTS
             && now_us >= self.next_version_request_us
         {
