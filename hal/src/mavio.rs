@@ -499,7 +499,15 @@ pub struct TlogStats {
     /// log was paused or two logs were joined), and the longest, µs.
     pub gaps: u64,
     pub longest_gap_us: u64,
+    /// Steps back in time that persist (a ground station's clock corrected in flight, two logs
+    /// joined out of order): the later records' times are moved on to continue from the last
+    /// one (the log stays in time order), and the largest step, µs.
+    pub steps_back: u64,
+    pub largest_step_back_us: u64,
 }
+
+/// A step back in time smaller than this is records reordered in writing, not a clock step, µs.
+pub const TLOG_STEP_BACK_US: u64 = 1_000_000;
 
 /// Consecutive records more than this apart are a gap (or, if the next record comes back, a
 /// corrupt time stamp), µs.
@@ -539,8 +547,10 @@ type TlogRecordLen = (TlogRecord, usize);
 /// any reader, holding only a read buffer and two records of look-ahead. A record is a stamp
 /// followed by a frame whose checksum holds; bytes that are not are counted and skipped. A time
 /// stamp that jumps more than [`TLOG_MAX_JUMP_US`] away from its neighbours and back is
-/// corrupt (its record keeps its neighbour's time); a jump that persists is a gap, counted.
-/// Never panics on corrupt input.
+/// corrupt (its record keeps its neighbour's time); a jump forward that persists is a gap,
+/// counted; a step back of more than [`TLOG_STEP_BACK_US`] that persists is counted and the
+/// records from it on are moved on in time to continue from the one before (so the records come
+/// out in time order). Never panics on corrupt input.
 pub struct TlogReader<R: Read> {
     source: R,
     buf: Vec<u8>,
@@ -548,6 +558,8 @@ pub struct TlogReader<R: Read> {
     eof: bool,
     ahead: VecDeque<TlogRecord>,
     last_t: Option<u64>,
+    /// Added to every stamp from the last persistent step back on, µs.
+    shift_us: u64,
     pub stats: TlogStats,
 }
 
@@ -560,6 +572,7 @@ impl<R: Read> TlogReader<R> {
             eof: false,
             ahead: VecDeque::with_capacity(3),
             last_t: None,
+            shift_us: 0,
             stats: TlogStats::default(),
         }
     }
@@ -611,9 +624,12 @@ impl<R: Read> Iterator for TlogReader<R> {
             }
         }
         let mut cur = self.ahead.pop_front()?;
+        let shift = self.shift_us;
+        cur.t_us = cur.t_us.saturating_add(shift);
         let near = |a: u64, b: u64| a.abs_diff(b) <= TLOG_MAX_JUMP_US;
-        let next = self.ahead.front().map(|r| r.t_us);
-        let next2 = self.ahead.get(1).map(|r| r.t_us);
+        let next = self.ahead.front().map(|r| r.t_us.saturating_add(shift));
+        let next2 = self.ahead.get(1).map(|r| r.t_us.saturating_add(shift));
+        let back = |t: u64, prev: u64| t.saturating_add(TLOG_STEP_BACK_US) < prev;
         match (self.last_t, next) {
             (Some(prev), Some(n)) if !near(cur.t_us, prev) && near(n, prev) => {
                 // away and back: a corrupt stamp
@@ -624,6 +640,15 @@ impl<R: Read> Iterator for TlogReader<R> {
                 // the first stamp disagrees with the two after it
                 self.stats.bad_timestamps += 1;
                 cur.t_us = n;
+            }
+            (Some(prev), n) if back(cur.t_us, prev) && n.is_none_or(|n| back(n, prev)) => {
+                // back, and the next record too: the clock stepped back; the log goes on
+                // from the record before
+                let step = prev - cur.t_us;
+                self.stats.steps_back += 1;
+                self.stats.largest_step_back_us = self.stats.largest_step_back_us.max(step);
+                self.shift_us = self.shift_us.saturating_add(step);
+                cur.t_us = prev;
             }
             (Some(prev), _) if !near(cur.t_us, prev) => {
                 self.stats.gaps += 1;
@@ -740,5 +765,43 @@ mod tlog_tests {
         // streaming a reader gives the same as reading the bytes
         let streamed: Vec<u64> = TlogReader::new(&spike[..]).map(|r| r.t_us).collect();
         assert_eq!(streamed, recs.iter().map(|r| r.t_us).collect::<Vec<_>>());
+    }
+
+    /// A clock that steps back and stays back (30 s, then to before the log's start): counted,
+    /// and the records after each step continue in time from the one before, so the log stays
+    /// in time order and no time is lost; a small reorder is left as it is.
+    #[test]
+    fn a_clock_stepping_back_is_counted_and_the_log_stays_in_order() {
+        let mut log = Vec::new();
+        let mut k = 0u8;
+        let mut add = |t: u64, log: &mut Vec<u8>| {
+            log.extend(record(t, 0.1, k));
+            k = k.wrapping_add(1);
+        };
+        for i in 0..10u64 {
+            add(100_000_000 + i * 20_000, &mut log);
+        }
+        // 30 s back, for good
+        for i in 0..10u64 {
+            add(70_200_000 + i * 20_000, &mut log);
+        }
+        // then to before the log's start
+        for i in 0..10u64 {
+            add(5_000_000 + i * 20_000, &mut log);
+        }
+        // 5 ms back once (records written out of order): not a step
+        add(5_175_000, &mut log);
+        add(5_220_000, &mut log);
+        let (recs, st) = read_tlog(&log);
+        assert_eq!(recs.len(), 32);
+        assert_eq!(st.steps_back, 2, "{st:?}");
+        assert_eq!(st.gaps, 0, "{st:?}");
+        assert!(st.largest_step_back_us > 65_000_000, "{st:?}");
+        let t: Vec<u64> = recs.iter().map(|r| r.t_us).collect();
+        assert!(t[..30].windows(2).all(|w| w[1] >= w[0]), "{t:?}");
+        assert_eq!(t[30], t[29] - 5_000, "the reorder is left: {t:?}");
+        // each segment's own spacing is kept: 30 records, 27 steps of 20 ms and the two steps
+        // back made 0
+        assert_eq!(t[29] - t[0], 27 * 20_000, "{t:?}");
     }
 }

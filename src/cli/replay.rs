@@ -249,6 +249,8 @@ pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
         "bad_timestamps": st.bad_timestamps,
         "gaps": st.gaps,
         "longest_gap_s": st.longest_gap_us as f64 * 1e-6,
+        "time_steps_back": st.steps_back,
+        "largest_step_back_s": st.largest_step_back_us as f64 * 1e-6,
         "paced_time_skipped_s": skipped_us as f64 * 1e-6,
         "duration_s": duration_s,
         "counts": counts,
@@ -272,6 +274,13 @@ pub fn run(a: &ReplayArgs) -> Result<(), CliError> {
         for (k, v) in &counts {
             println!("{v:>8} {k}");
         }
+    }
+    if st.steps_back > 0 {
+        eprintln!(
+            "note: the log's clock stepped back {} times (largest {:.1} s): the records after each step were moved on in time to continue from the one before",
+            st.steps_back,
+            st.largest_step_back_us as f64 * 1e-6
+        );
     }
     Ok(())
 }
