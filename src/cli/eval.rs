@@ -420,6 +420,10 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
     }
     let mut p = prepare(&a.dataset, a.stride, a.width_px, a.hfov_deg).map_err(eval_err)?;
     let nominal = p.intrinsics;
+    if p.ds.times_us.is_none() {
+        // the frame interval sets the unobserved motion's growth and the maximum-speed check
+        eprintln!("eval: frame times {}", p.ds.times_note);
+    }
     if p.calib_rejected {
         for m in &p.calib_note {
             if !m.starts_with("using a nominal camera") {
@@ -627,6 +631,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
     let j = json!({
         "dataset": a.dataset.display().to_string(), "scale": label, "ransac_threshold_px": a.ransac_threshold,
         "preprocess": !a.no_preprocess, "processing_size": [w, h], "calibration": p.calib_note,
+        "frame_times": p.ds.times_note,
         "tracker": "the forward tracker of `vouch run` (model = \"essential\") with rotation = \"vo\": the vehicle level on its mount, the heading integrated from the steps",
         "motion": match a.motion {
             EvalMotion::Essential => "essential",

@@ -230,6 +230,8 @@ pub struct Dataset {
     /// Capture times from the file names (SUBVO's `frame_HH_MM_SS.mmm.jpg`), µs from the first;
     /// `None` when the names carry none.
     pub times_us: Option<Vec<u64>>,
+    /// Where the frames' times come from, and why when the names' are not used.
+    pub times_note: String,
     pub gt_m: Vec<[f64; 2]>,
     pub calibration: Option<Calibration>,
 }
@@ -289,11 +291,12 @@ impl Dataset {
         } else {
             None
         };
-        let times_us = times_of(&images);
+        let (times_us, times_note) = times_of(&images);
         Ok(Self {
             root: dir.to_path_buf(),
             images,
             times_us,
+            times_note,
             gt_m,
             calibration,
         })
@@ -312,9 +315,11 @@ impl Dataset {
             dir.to_path_buf()
         };
         let images = list_images(&img_dir)?;
+        let (times_us, times_note) = times_of(&images);
         Ok(Self {
             root: dir.to_path_buf(),
-            times_us: times_of(&images),
+            times_us,
+            times_note,
             gt_m: vec![[0.0; 2]; images.len()],
             images,
             calibration: None,
@@ -348,17 +353,40 @@ fn list_images(img_dir: &Path) -> Result<Vec<PathBuf>, DatasetError> {
 
 /// Capture times from SUBVO-style names, µs from the first; `None` unless every name has one
 /// and they increase.
-fn times_of(images: &[PathBuf]) -> Option<Vec<u64>> {
-    images
-        .iter()
-        .map(|p| {
-            p.file_stem()
-                .and_then(|n| n.to_str())
-                .and_then(subvo_time_us)
-        })
-        .collect::<Option<Vec<u64>>>()
-        .filter(|t| t.windows(2).all(|w| w[1] > w[0]))
-        .map(|t| t.iter().map(|v| v - t[0]).collect())
+/// With where they come from: the names, or why not (then the frames are taken 1 s apart).
+fn times_of(images: &[PathBuf]) -> (Option<Vec<u64>>, String) {
+    let name = |p: &PathBuf| {
+        p.file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
+    };
+    let mut t = Vec::with_capacity(images.len());
+    for p in images {
+        match p
+            .file_stem()
+            .and_then(|n| n.to_str())
+            .and_then(subvo_time_us)
+        {
+            Some(v) => t.push(v),
+            None => {
+                return (
+                    None,
+                    format!("1 s apart: {} carries no time in its name", name(p)),
+                )
+            }
+        }
+    }
+    if let Some(i) = t.windows(2).position(|w| w[1] <= w[0]) {
+        let at = images.get(i + 1).map(name).unwrap_or_default();
+        return (
+            None,
+            format!("1 s apart: the names' times do not increase at {at}"),
+        );
+    }
+    let t0 = t.first().copied().unwrap_or(0);
+    (
+        Some(t.iter().map(|v| v - t0).collect()),
+        "from the file names".into(),
+    )
 }
 
 impl Dataset {
@@ -418,6 +446,26 @@ mod tests {
         assert!(e.contains("(ft)"), "{e}");
         let e = row("x (m),z (cm)").expect_err("mixed").to_string();
         assert!(e.contains("one unit"), "{e}");
+    }
+
+    #[test]
+    fn frame_times_say_where_they_come_from() {
+        let names = |n: &[&str]| n.iter().map(PathBuf::from).collect::<Vec<_>>();
+        let (t, why) = times_of(&names(&[
+            "frame_00_00_21.000.jpg",
+            "frame_00_00_21.250.jpg",
+        ]));
+        assert_eq!(t, Some(vec![0, 250_000]));
+        assert_eq!(why, "from the file names");
+        let (t, why) = times_of(&names(&[
+            "frame_00_00_21.000.jpg",
+            "frame_00_00_21.000.jpg",
+        ]));
+        assert_eq!(t, None);
+        assert!(why.contains("do not increase"), "{why}");
+        let (t, why) = times_of(&names(&["a.jpg", "b.jpg"]));
+        assert_eq!(t, None);
+        assert!(why.contains("a.jpg carries no time"), "{why}");
     }
 
     #[test]
