@@ -745,6 +745,18 @@ impl Config {
         // the uncertainty sources
         let u = &self.uncertainty;
         within("uncertainty.coverage_k", u.coverage_k, 0.1, 10.0, "")?;
+        if u.depth_source == DepthSource::PerKeypoint {
+            // no input gives a depth per keypoint yet: each would get the one altimeter reading,
+            // its error stated as N independent ones (the σ of that source ~√N too small)
+            return Err(key_err(
+                path,
+                "uncertainty.depth_source",
+                "\"per_keypoint\" needs a depth per keypoint (LiDAR, RGB-D), which no input gives yet: \
+                 every keypoint would have the one altimeter reading, its error stated as independent ones; \
+                 use \"altimeter\""
+                    .to_string(),
+            ));
+        }
         for (k, v, hi, unit) in [
             ("u_roll_deg", u.u_roll_deg, 45.0, "°"),
             ("u_pitch_deg", u.u_pitch_deg, 45.0, "°"),
@@ -1192,6 +1204,15 @@ mod tests {
         let m = c.uncertainty_model();
         assert!((m.sigmas.u_yaw_rad - 0.15f64.to_radians()).abs() < 1e-15);
         assert_eq!(c.model, ModelChoice::Attitude);
+    }
+
+    #[test]
+    fn a_depth_per_keypoint_no_input_gives_is_refused() {
+        let e = parse("[uncertainty]\ndepth_source = \"per_keypoint\"\n")
+            .expect_err("no per-keypoint depth")
+            .to_string();
+        assert!(e.contains("uncertainty.depth_source"), "{e}");
+        assert!(parse("[uncertainty]\ndepth_source = \"altimeter\"\n").is_ok());
     }
 
     #[test]
