@@ -290,8 +290,6 @@ pub struct FrameStep {
     counts: FrameCounts,
     last_seq: Option<u64>,
     given_step_length_m: Option<f64>,
-    /// The reset counter of the last updated step.
-    reset_counter: u32,
     /// The frame size the tracker (its camera's intrinsics) was made for.
     frame_size: (u32, u32),
 }
@@ -315,7 +313,6 @@ impl FrameStep {
             counts: FrameCounts::default(),
             last_seq: None,
             given_step_length_m: None,
-            reset_counter: 0,
             frame_size: (0, 0),
         }
     }
@@ -352,7 +349,7 @@ impl FrameStep {
             stale_altitude: c.stale_altitude,
             camera_timeouts: c.camera_stalls,
             dropped: c.dropped,
-            reset_counter: u64::from(self.reset_counter),
+            reset_counter: u64::from(self.tracker.as_ref().map_or(0, Tracker::reset_counter)),
             reason: self.reason.map_or(0, |r| r.code()),
             ..vouch_hal::payload::Health::default()
         }
@@ -363,7 +360,6 @@ impl FrameStep {
         self.start_ne_m = start_ne_m;
         if let Some(t) = self.tracker.as_mut() {
             t.restart(start_ne_m);
-            self.reset_counter = t.reset_counter();
         }
     }
 
@@ -516,7 +512,6 @@ impl FrameStep {
         };
         match o.status {
             StepStatus::Updated => {
-                self.reset_counter = o.reset_counter;
                 if self.flags & flags::TRACKING_LOST != 0 {
                     report.transition = Some(Transition::Tracking);
                 }
