@@ -540,7 +540,7 @@ pub fn run_recorded(
         }
         if let Some(p) = rep.pose {
             if mavlink {
-                bridge.send_pose(&p);
+                bridge.send_pose(t, &p);
                 autopilot.receive(t);
                 if let Some(r) = rec {
                     r.mavlink_out(t, &bridge.writer_mut().take());

@@ -195,7 +195,7 @@ fn bridge_and_vo_tracker_allocate_nothing_per_frame_after_warm_up() {
         let rep = step.on_frame(t, i as u64, t, img, bridge.rings()).unwrap();
         let b3 = allocs();
         if let Some(p) = rep.pose {
-            bridge.send_pose(&p);
+            bridge.send_pose(t, &p);
             poses += 1;
         }
         let after = allocs();

@@ -49,16 +49,19 @@ fn fly(ap: &mut Ap, br: &mut Br, to_us: u64, pose_from_us: Option<u64>) {
         br.receive(t);
         if let Some(from) = pose_from_us.filter(|f| t >= *f && (t - f) % 100_000 == 0) {
             let c = stated((t - from) / 100_000);
-            br.send_pose(&PoseSample {
-                capture_time_us: t,
-                published_us: t,
-                position_ned_m: [3.0, -2.0, -42.0],
-                attitude_rad: [att.roll_rad, att.pitch_rad, att.yaw_rad],
-                pose_covariance: pose_cov21(&c, 0.03f64.powi(2), [1e-6, 1e-6, 4e-4]),
-                reset_counter: 0,
-                quality: 60,
-                inliers: 60,
-            });
+            br.send_pose(
+                t,
+                &PoseSample {
+                    capture_time_us: t,
+                    published_us: t,
+                    position_ned_m: [3.0, -2.0, -42.0],
+                    attitude_rad: [att.roll_rad, att.pitch_rad, att.yaw_rad],
+                    pose_covariance: pose_cov21(&c, 0.03f64.powi(2), [1e-6, 1e-6, 4e-4]),
+                    reset_counter: 0,
+                    quality: 60,
+                    inliers: 60,
+                },
+            );
         }
         br.poll_out(t);
         ap.receive(t);
@@ -96,16 +99,25 @@ fn every_firmware_takes_the_stated_sigma_when_the_bridge_knows_it() {
         assert!(known.len() >= 40, "{fw:?}: {} poses", known.len());
         for r in known {
             assert!(r.verdict.accepted, "{fw:?}: {:?}", r.verdict);
-            // what the firmware takes from the message is the stated σ: the larger
-            // horizontal one (ArduPilot: one σ for every axis; PX4: per axis)
+            // what the firmware takes from the message is the stated σ: ArduPilot has one σ
+            // for north and east, the ellipse's semi-major axis (the stated ellipse is
+            // correlated: the larger diagonal σ would not cover its major axis); PX4 reads
+            // each axis
             let c = stated((r.t_us - 1_000_000) / 100_000);
-            let want = c.var_n_m2().max(c.var_e_m2()).sqrt();
-            let got = r.verdict.var_ne_m2[0].max(r.verdict.var_ne_m2[1]).sqrt();
-            assert!(
-                (got - want).abs() < 1e-4 * want,
-                "{fw:?} at {} µs: the EKF reads σ {got:.5} m, stated {want:.5} m",
-                r.t_us
-            );
+            let want = if fw.is_px4() {
+                [c.var_n_m2().sqrt(), c.var_e_m2().sqrt()]
+            } else {
+                [c.major_var_m2().sqrt(); 2]
+            };
+            for (axis, v) in r.verdict.var_ne_m2.iter().enumerate() {
+                let got = v.sqrt();
+                assert!(
+                    (got - want[axis]).abs() < 1e-4 * want[axis],
+                    "{fw:?} at {} µs, axis {axis}: the EKF reads σ {got:.5} m, stated {:.5} m",
+                    r.t_us,
+                    want[axis]
+                );
+            }
         }
     }
 }
@@ -121,7 +133,7 @@ fn sent_as_stated_ardupilot_46_reads_another_sigma() {
     let last = ap.received.last().expect("poses");
     let sigma = last.verdict.var_ne_m2[0].sqrt();
     let c = vouch::tracker::pose::cov2_of_cov21(&last.cov21);
-    let stated = c.var_n_m2().max(c.var_e_m2()).sqrt();
+    let stated = c.major_var_m2().sqrt();
     // ∛Σc² is not a length: at σ ≈ 0.75 m it reports ≈ 0.69 m
     assert!(
         (sigma / stated - 1.0).abs() > 0.05,

@@ -124,7 +124,10 @@ fn odometry_round_trip_is_byte_for_byte() {
     // capture the bridge's bytes on their way
     let (tap_a, tap_b) = pipe();
     let mut tap_bridge = Bridge::new(tap_a.rx.clone(), tap_a.tx.clone());
-    tap_bridge.send_pose(&pose(1_234_567, [10.5, -3.25, -42.0], &c21, &att, 3, 77));
+    tap_bridge.send_pose(
+        1_234_567,
+        &pose(1_234_567, [10.5, -3.25, -42.0], &c21, &att, 3, 77),
+    );
     let mut raw = Vec::new();
     let mut q = tap_b.rx.clone();
     std::io::Read::read_to_end(&mut q, &mut raw).ok();
@@ -147,17 +150,52 @@ fn odometry_round_trip_is_byte_for_byte() {
     enc.encode(&m, &mut again).expect("encode");
     assert_eq!(again, raw, "re-encoded ODOMETRY differs");
     // and through the live pipe the autopilot (ArduCopter 4.6, which the bridge identified)
-    // accepts it under EKF3's rules, with the stated σ (the larger horizontal one)
-    br.send_pose(&pose(600_000, [1.0, 2.0, -42.0], &c21, &att, 0, 90));
+    // accepts it under EKF3's rules, with the stated σ (the ellipse's semi-major axis)
+    br.send_pose(
+        600_000,
+        &pose(600_000, [1.0, 2.0, -42.0], &c21, &att, 0, 90),
+    );
     ap.receive(600_000);
     let r = ap.received.last().expect("received");
     assert!(r.verdict.accepted, "{:?}", r.verdict);
-    let stated = cov.var_n_m2().max(cov.var_e_m2()).sqrt();
+    let stated = cov.major_var_m2().sqrt();
     assert!(
         (r.verdict.pos_err_m - stated).abs() < 1e-5,
         "{:?}",
         r.verdict
     );
+}
+
+#[test]
+fn late_repeated_and_early_poses_are_not_sent() {
+    let (mut ap, mut br) = pair();
+    run(&mut ap, &mut br, 0, 500_000);
+    let c21 = pose_cov21(&Cov2::from_sigmas(0.3, 0.2), 0.0009, [1e-7, 1e-7, 7e-6]);
+    let att = Attitude::from_deg(2.0, -3.0, 45.0);
+    let mut sent = |br: &mut Br, now_us: u64, t_us: u64| {
+        let before = br.stats.odometry_sent;
+        br.send_pose(now_us, &pose(t_us, [1.0, 2.0, -42.0], &c21, &att, 0, 90));
+        ap.receive(now_us);
+        br.stats.odometry_sent > before
+    };
+    assert!(sent(&mut br, 600_000, 580_000), "a fresh pose");
+    // the same capture time again, and an earlier one
+    assert!(!sent(&mut br, 610_000, 580_000));
+    assert!(!sent(&mut br, 620_000, 570_000));
+    // a backlog: the frame was captured 0.7 s before the bridge had its pose
+    assert!(!sent(&mut br, 1_300_000, 600_000));
+    assert_eq!(br.stats.poses_late, 1);
+    // captured 0.2 s in the companion's future: another clock
+    assert!(!sent(&mut br, 1_330_000, 1_530_000));
+    assert_eq!(br.stats.poses_out_of_time, 3);
+    // at the limits: 0.5 s old, then a few ms ahead
+    assert!(sent(&mut br, 1_400_000, 900_000));
+    assert!(sent(&mut br, 1_410_000, 1_420_000));
+    assert_eq!(br.stats.odometry_sent, 3);
+    assert_eq!(br.stats.poses_late, 1);
+    assert_eq!(br.stats.poses_out_of_time, 3);
+    let got: Vec<u64> = ap.received.iter().map(|r| r.t_us).collect();
+    assert_eq!(got, [580_000, 900_000, 1_420_000], "what the autopilot got");
 }
 
 #[test]

@@ -67,15 +67,15 @@ fn pymavlink_decodes_everything_vouch_sends() {
             inliers: quality,
         }
     };
-    bridge.send_pose(&pose(4_900_000, [12.5, -3.25, -50.0], 3, 87));
+    bridge.send_pose(4_900_000, &pose(4_900_000, [12.5, -3.25, -50.0], 3, 87));
     bridge.output = PoseOutput::VisionPositionEstimate;
-    bridge.send_pose(&pose(4_950_000, [12.75, -3.0, -50.0], 4, 90));
+    bridge.send_pose(4_950_000, &pose(4_950_000, [12.75, -3.0, -50.0], 4, 90));
     // no origin came back within 3 s: SET_GPS_GLOBAL_ORIGIN + COMMAND_INT; the state is now
     // "tracking" (a STATUSTEXT) and the NAMED_VALUE_FLOATs are due (the heartbeat is not:
     // one per second)
     enc.encode(&heartbeat, &mut ap.tx).unwrap();
     bridge.receive(8_000_000);
-    bridge.send_pose(&pose(8_050_000, [13.0, -3.0, -50.0], 4, 90));
+    bridge.send_pose(8_050_000, &pose(8_050_000, [13.0, -3.0, -50.0], 4, 90));
     bridge.poll_out(8_100_000);
 
     let mut bytes = Vec::new();
@@ -151,7 +151,7 @@ fn pymavlink_decodes_everything_vouch_sends() {
     let nv = of("NAMED_VALUE_FLOAT");
     let names: Vec<&str> = nv.iter().map(|m| m["name"].as_str().unwrap()).collect();
     assert_eq!(names, ["VO_SIG_M", "VO_INLIER"]);
-    let sigma = (h.var_n_m2().max(h.var_e_m2())).sqrt();
+    let sigma = h.major_var_m2().sqrt();
     assert!((nv[0]["value"].as_f64().unwrap() - sigma).abs() < 1e-5);
     assert_eq!(nv[1]["value"].as_f64().unwrap(), 90.0);
     let so = of("SET_GPS_GLOBAL_ORIGIN");
@@ -193,7 +193,7 @@ fn pymavlink_decodes_everything_vouch_sends() {
         .collect();
     assert_eq!(pc.len(), 21);
     let pos_err = (pc[0].powi(2) + pc[6].powi(2) + pc[11].powi(2)).cbrt();
-    let stated = (h.var_n_m2().max(h.var_e_m2())).sqrt();
+    let stated = h.major_var_m2().sqrt();
     assert!((pos_err - stated).abs() < 1e-5, "{pos_err} vs {stated}");
     for (a, b) in pc.iter().zip(sent.iter()) {
         assert!(

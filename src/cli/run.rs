@@ -184,6 +184,14 @@ fn warnings(s: &RunSummary) -> Vec<String> {
                 st.ingest_rule
             ));
         }
+        if st.poses_late + st.poses_out_of_time > 0 {
+            w.push(format!(
+                "{} poses not sent because they were older than {} ms when the bridge had them (the estimator fell behind), {} because their capture time was not after the last or lay ahead of the clock: see the log",
+                st.poses_late,
+                crate::mavlink::bridge::MAX_POSE_AGE_US / 1000,
+                st.poses_out_of_time
+            ));
+        }
         if st.unsigned_rejected > 0 {
             w.push(format!(
                 "{} unsigned or wrongly signed MAVLink frames rejected (companion.signing_key)",

@@ -19,6 +19,11 @@ impl Default for Cov2 {
     }
 }
 
+/// The larger eigenvalue of the symmetric 2×2 matrix [[a, b], [b, d]].
+pub fn major_var(a: f64, d: f64, b: f64) -> f64 {
+    0.5 * (a + d) + (0.5 * (a - d)).hypot(b)
+}
+
 impl Cov2 {
     pub fn zero() -> Self {
         Self {
@@ -85,6 +90,11 @@ impl Cov2 {
     }
     pub fn cov_ne_m2(&self) -> f64 {
         self.m[(0, 1)]
+    }
+    /// The variance along the ellipse's major axis (the larger eigenvalue), m²: the smallest
+    /// one variance that, applied to north and east alike, covers every direction.
+    pub fn major_var_m2(&self) -> f64 {
+        major_var(self.m[(0, 0)], self.m[(1, 1)], self.m[(0, 1)])
     }
     /// (var_n, var_e, cov_ne).
     pub fn triple(&self) -> [f64; 3] {

@@ -126,6 +126,14 @@ pub struct BridgeStats {
     /// Poses not sent because their position or covariance was not finite, not positive or out
     /// of bounds.
     pub poses_rejected: u64,
+    /// Poses not sent because their frame was captured more than [`MAX_POSE_AGE_US`] before
+    /// the bridge had them (a stalled estimator, a backlog of poses): the autopilot's filter
+    /// would take them as if measured at a fusion time they are not from.
+    pub poses_late: u64,
+    /// Poses not sent because their capture time was not after the last sent one's (a repeat,
+    /// or a step back), or lay ahead of the companion's clock by more than
+    /// [`MAX_POSE_AHEAD_US`] (a camera stamping on another clock).
+    pub poses_out_of_time: u64,
     /// The autopilot's firmware (family from its HEARTBEAT, version from AUTOPILOT_VERSION).
     pub firmware: Firmware,
     /// The rule the last pose's covariance was prepared for.
@@ -196,6 +204,15 @@ impl Default for BridgeConfig {
 pub use crate::config::DEFAULT_MAX_RANGE_M;
 /// The shortest range a rangefinder reports as valid, m (0 cm is "no reading").
 pub const MIN_RANGE_M: f64 = 0.01;
+/// The oldest pose the bridge sends, µs after its frame's capture. ArduPilot fuses a pose at
+/// its capture time less VISO_DELAY_MS (at most 250 ms) on a horizon that far behind, and its
+/// EKF buffers drop a sample more than 100 ms older than that horizon
+/// (`ekf_ring_buffer::recall`); PX4's EKF2_EV_DELAY reaches 300 ms. An older pose is either
+/// dropped by the filter or fused at the wrong time.
+pub const MAX_POSE_AGE_US: u64 = 500_000;
+/// How far ahead of the companion's clock a capture time may lie, µs (camera and bridge read
+/// one monotonic clock; a few ms of stamping skew is normal, more is another clock).
+pub const MAX_POSE_AHEAD_US: u64 = 50_000;
 /// Per-component boot clocks kept (the autopilot's and a rangefinder component's).
 const MAX_CLOCKS: usize = 4;
 
@@ -227,6 +244,8 @@ pub struct Bridge<R: Read, W: Write> {
     /// The autopilot boot (its reboot count) the origin was set for.
     origin_sent_boot: Option<u64>,
     status: GcsStatus,
+    /// Capture time of the last pose sent.
+    last_pose_us: Option<u64>,
     /// What pose message is sent.
     pub output: PoseOutput,
     pub stats: BridgeStats,
@@ -255,6 +274,7 @@ impl<R: Read, W: Write> Bridge<R, W> {
             origin_asked_us: None,
             origin_sent_boot: None,
             status: GcsStatus::default(),
+            last_pose_us: None,
             output: PoseOutput::Odometry,
             stats: BridgeStats::default(),
         }
@@ -814,8 +834,10 @@ impl<R: Read, W: Write> Bridge<R, W> {
 
     /// Sends one pose as [`Self::output`] says: ODOMETRY (pose in LOCAL_FRD = the estimator's
     /// north/east/down frame here, child BODY_FRD), with the autopilot's own attitude echoed
-    /// and velocity marked unknown; time_usec = the frame's capture time.
-    pub fn send_pose(&mut self, p: &PoseSample) {
+    /// and velocity marked unknown; time_usec = the frame's capture time. `now_us` is the
+    /// companion's time: a pose older than [`MAX_POSE_AGE_US`], not after the last one sent,
+    /// or ahead of the clock is not sent (counted; the first of each kind logged).
+    pub fn send_pose(&mut self, now_us: u64, p: &PoseSample) {
         if let Err(why) = crate::tracker::pose::check(p) {
             self.stats.poses_rejected += 1;
             if self.stats.poses_rejected == 1 {
@@ -823,6 +845,31 @@ impl<R: Read, W: Write> Bridge<R, W> {
             }
             return;
         }
+        let t = p.capture_time_us;
+        if now_us.saturating_sub(t) > MAX_POSE_AGE_US {
+            self.stats.poses_late += 1;
+            if self.stats.poses_late == 1 {
+                tracing::warn!(
+                    "bridge: pose not sent: its frame was captured {} ms ago (at most {} ms); the estimator is behind",
+                    (now_us - t) / 1000,
+                    MAX_POSE_AGE_US / 1000
+                );
+            }
+            return;
+        }
+        let ahead = t.saturating_sub(now_us) > MAX_POSE_AHEAD_US;
+        if ahead || self.last_pose_us.is_some_and(|last| t <= last) {
+            self.stats.poses_out_of_time += 1;
+            if self.stats.poses_out_of_time == 1 {
+                if ahead {
+                    tracing::warn!("bridge: pose not sent: captured {} ms ahead of the companion's clock (does the camera stamp on CLOCK_MONOTONIC?)", (t - now_us) / 1000);
+                } else {
+                    tracing::warn!("bridge: pose not sent: its capture time {t} µs is not after the last sent pose's");
+                }
+            }
+            return;
+        }
+        self.last_pose_us = Some(t);
         let att = Attitude {
             roll_rad: p.attitude_rad[0],
             pitch_rad: p.attitude_rad[1],

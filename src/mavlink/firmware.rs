@@ -13,11 +13,12 @@
 //!
 //! So a covariance sent as it is reaches PX4 as stated, but reaches ArduPilot as a different
 //! σ. [`ekf_covariance`] rescales the position and attitude blocks so that the firmware's
-//! formula gives back the stated per-axis σ: the larger horizontal σ for position (EKF3
-//! applies one value to north and east; the larger is the honest one) and the yaw σ for
+//! formula gives back the stated σ: the horizontal ellipse's semi-major axis for position
+//! (EKF3 applies one value to north and east; only the major axis covers every direction,
+//! the larger diagonal σ does not when north and east are correlated) and the yaw σ for
 //! attitude (EKF3 fuses only yaw from it).
 
-use crate::tracker::pose::{PITCH, ROLL, XX, YAW, YY, ZZ};
+use crate::tracker::pose::{PITCH, ROLL, XX, XY, YAW, YY, ZZ};
 use serde::{Deserialize, Serialize};
 
 /// MAV_AUTOPILOT_ARDUPILOTMEGA.
@@ -157,7 +158,8 @@ impl IngestRule {
     }
 
     /// The (position, attitude) noise σ this rule derives from `cov21`, before the firmware's
-    /// floors; per axis for [`IngestRule::PerAxis`] (the largest horizontal σ, the yaw σ).
+    /// floors; for [`IngestRule::PerAxis`] the σ vouch states: the horizontal ellipse's
+    /// semi-major axis, and the yaw σ.
     pub fn noise(self, c: &[f32; 21]) -> (f64, f64) {
         let v = |i: usize| f64::from(c[i]);
         let (pos, ang) = ([XX, YY, ZZ], [ROLL, PITCH, YAW]);
@@ -170,7 +172,10 @@ impl IngestRule {
                 pos.iter().map(|i| v(*i)).sum::<f64>().sqrt(),
                 ang.iter().map(|i| v(*i)).sum::<f64>().sqrt(),
             ),
-            IngestRule::PerAxis => (v(XX).max(v(YY)).sqrt(), v(YAW).sqrt()),
+            IngestRule::PerAxis => (
+                crate::core::covariance::major_var(v(XX), v(YY), v(XY)).sqrt(),
+                v(YAW).sqrt(),
+            ),
         }
     }
 }
@@ -194,7 +199,8 @@ const POS: [usize; 3] = [0, 1, 2];
 
 /// `cov21` prepared for `rule`: the position block scaled by `kp` and the attitude block by
 /// `ka` (cross terms by √(kp·ka), so the matrix stays positive semi-definite) such that the
-/// firmware's formula returns the stated σ: √max(c0, c6) for position, √c20 for attitude.
+/// firmware's formula returns the stated σ: the horizontal semi-major axis for position, √c20
+/// for attitude.
 /// [`IngestRule::PerAxis`] returns the covariance unchanged; so does a block that is all zero
 /// or not finite (nothing to scale).
 pub fn ekf_covariance(cov21: &[f32; 21], rule: IngestRule) -> [f32; 21] {
@@ -282,7 +288,8 @@ mod tests {
         let c = cov();
         let (p_old, _) = IngestRule::CbrtSumSquares.noise(&c);
         let (p_new, _) = IngestRule::SqrtSum.noise(&c);
-        // stated: 0.3 m; 4.1–4.7 would use 0.214 m (overconfident), 4.8 0.374 m
+        // stated: 0.303 m (the semi-major axis); 4.1–4.7 would use 0.214 m (overconfident),
+        // 4.8 0.374 m
         assert!((p_old - 0.2140).abs() < 1e-3, "{p_old}");
         assert!((p_new - 0.3742).abs() < 1e-3, "{p_new}");
     }
@@ -293,7 +300,9 @@ mod tests {
         for rule in [IngestRule::CbrtSumSquares, IngestRule::SqrtSum] {
             let s = ekf_covariance(&c, rule);
             let (p, a) = rule.noise(&s);
-            assert!((p - 0.3).abs() < 1e-5, "{rule:?}: posErr {p}");
+            // the semi-major axis of [[0.09, 0.01], [0.01, 0.04]]
+            let major = (0.065f64 + 0.025f64.hypot(0.01)).sqrt();
+            assert!((p - major).abs() < 1e-5, "{rule:?}: posErr {p}");
             assert!((a - 0.05).abs() < 1e-5, "{rule:?}: angErr {a}");
             // ratios within each block and the correlation are kept
             let r = f64::from(s[YY]) / f64::from(s[XX]);
@@ -303,6 +312,14 @@ mod tests {
             assert!(f64::from(s[PITCH]) > 0.0);
         }
         assert_eq!(ekf_covariance(&c, IngestRule::PerAxis), c);
+        // an ellipse along the north-east diagonal, σ 1 m × 0.1 m: each diagonal σ is 0.71 m,
+        // ArduPilot's one σ for both axes must be the 1 m of the major axis
+        let h = Cov2::from_sample(nalgebra::Matrix2::new(0.505, 0.495, 0.495, 0.505));
+        let d = pose_cov21(&h, 0.01, [1e-4, 4e-4, 2.5e-3]);
+        for rule in [IngestRule::CbrtSumSquares, IngestRule::SqrtSum] {
+            let (p, _) = rule.noise(&ekf_covariance(&d, rule));
+            assert!((p - 1.0).abs() < 1e-5, "{rule:?}: posErr {p}");
+        }
         // nothing to scale: a zero block stays zero, nothing becomes NaN
         let z = [0.0f32; 21];
         assert_eq!(ekf_covariance(&z, IngestRule::SqrtSum), z);

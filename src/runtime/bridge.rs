@@ -205,7 +205,7 @@ pub fn run(
         while let Ok(Some(p)) = pose_sub.receive() {
             idle = false;
             let p = *p.payload();
-            bridge.send_pose(&p);
+            bridge.send_pose(clock.now_us(), &p);
             st.poses += 1;
             tracing::debug!(
                 "pose: capture {} published +{} µs sent +{} µs",
