@@ -86,6 +86,9 @@ pub struct BridgeStats {
     pub attitude_quaternion: u64,
     pub rangefinder: u64,
     pub timesync_rtt_us: u64,
+    /// TIMESYNC answers that were not to vouch's last request (the autopilot answering a
+    /// ground station on a shared link, a late duplicate): not used for the clock.
+    pub timesync_not_ours: u64,
     pub other: u64,
     pub autopilot_reboots: u64,
     pub odometry_sent: u64,
@@ -232,6 +235,8 @@ pub struct Bridge<R: Read, W: Write> {
     /// One boot clock per (system, component).
     clocks: heapless::Vec<((u8, u8), TimeSync), MAX_CLOCKS>,
     next_timesync_us: u64,
+    /// ts1 of vouch's last TIMESYNC request not yet answered, ns.
+    timesync_asked_ns: Option<i64>,
     last_distance_sensor_us: Option<u64>,
     /// Companion time of the autopilot's last HEARTBEAT, and of the bridge's first poll.
     last_heartbeat_us: Option<u64>,
@@ -266,6 +271,7 @@ impl<R: Read, W: Write> Bridge<R, W> {
             cfg: BridgeConfig::default(),
             clocks: heapless::Vec::new(),
             next_timesync_us: 0,
+            timesync_asked_ns: None,
             last_distance_sensor_us: None,
             last_heartbeat_us: None,
             started_us: None,
@@ -665,7 +671,13 @@ impl<R: Read, W: Write> Bridge<R, W> {
                         target_component: h.component_id,
                     }));
                 } else if self.target == Some((h.system_id as u8, h.component_id)) {
-                    // the autopilot's answer to ours (not a ground station's on a shared link)
+                    // the autopilot's answer to ours: not to a ground station's request on a
+                    // shared link (its ts1 is the station's clock), not a repeat
+                    if self.timesync_asked_ns != Some(t.ts1) {
+                        self.stats.timesync_not_ours += 1;
+                        return;
+                    }
+                    self.timesync_asked_ns = None;
                     let who = (h.system_id as u8, h.component_id);
                     let rtt = self
                         .clock_mut(who)
@@ -774,10 +786,14 @@ impl<R: Read, W: Write> Bridge<R, W> {
         self.status = status;
         if self.target.is_some() && now_us >= self.next_timesync_us {
             self.next_timesync_us = now_us.saturating_add(TIMESYNC_PERIOD_US);
+            let ts1 = (now_us as i64).saturating_mul(1000).max(1);
+            let (target_system, target_component) = self.target.unwrap_or_default();
+            self.timesync_asked_ns = Some(ts1);
             self.send(&MavMessage::TIMESYNC(TIMESYNC_DATA {
                 tc1: 0,
-                ts1: (now_us as i64).saturating_mul(1000).max(1),
-                ..Default::default()
+                ts1,
+                target_system,
+                target_component,
             }));
         }
         if now_us >= self.next_heartbeat_us {
@@ -1042,5 +1058,41 @@ mod tests {
         let h = f.bridge.height_at(6_950_000).expect("RANGEFINDER height");
         assert!((h - 45.0).abs() < 1e-6, "{h}");
         assert_eq!(f.bridge.stats.rangefinder_ignored, 80 + 19);
+    }
+
+    /// On a shared link the autopilot also answers a ground station's TIMESYNC: ts1 is then
+    /// the station's clock, and (here 5 ms round trip, 100 ms from the message bound) the old
+    /// bridge took it as its own, 100 ms off. Only the answer to vouch's last request is used,
+    /// once.
+    #[test]
+    fn only_the_answer_to_our_own_timesync_sets_the_clock() {
+        let mut f = Feed::new();
+        f.step(0, Some(1000));
+        f.bridge.poll_out(1_000_000);
+        assert_eq!(f.bridge.timesync_asked_ns, Some(1_000_000_000));
+        let bound = f.bridge.clock_offset_us().expect("the message bound");
+        assert!((bound - 1_000_000).abs() <= 1_000, "{bound}");
+        let answer = |ts1: i64, tc1: i64| {
+            MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1,
+                ts1,
+                target_system: 255,
+                target_component: 190,
+            })
+        };
+        // the station's request went out at its 1.005 s, answered at the autopilot's 107.5 ms
+        f.send(&answer(1_005_000_000, 107_500_000));
+        f.bridge.receive(1_010_000);
+        assert_eq!(f.bridge.clock_offset_us(), Some(bound));
+        assert_eq!(f.bridge.stats.timesync_not_ours, 1);
+        // ours (sent at 1.000 s, answered at the autopilot's 6 ms, back at 1.012 s)
+        f.send(&answer(1_000_000_000, 6_000_000));
+        f.bridge.receive(1_012_000);
+        assert_eq!(f.bridge.clock_offset_us(), Some(1_000_000));
+        assert_eq!(f.bridge.stats.timesync_rtt_us, 12_000);
+        // the same answer again: not a second round trip
+        f.send(&answer(1_000_000_000, 6_000_000));
+        f.bridge.receive(1_020_000);
+        assert_eq!(f.bridge.stats.timesync_not_ours, 2);
     }
 }
