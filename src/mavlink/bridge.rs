@@ -114,6 +114,14 @@ pub struct BridgeStats {
     /// Ranges outside the sensor's own limits, at or below zero, or above the configured
     /// ceiling.
     pub range_rejected: u64,
+    /// Downward DISTANCE_SENSOR readings whose signal_quality says "invalid signal" (1): not
+    /// used (0 is "unknown", as most rangefinders send it).
+    pub range_invalid_signal: u64,
+    /// Downward DISTANCE_SENSOR readings of another sensor id than the one in use: not used.
+    /// One downward sensor is the height (the lowest id heard; another takes over after
+    /// [`DISTANCE_SENSOR_FRESH_US`] of silence): two interleaved, each mounted at its own
+    /// height, would make the range jump between them.
+    pub distance_sensor_other_id: u64,
     /// RANGEFINDER readings not used because a downward DISTANCE_SENSOR, in range or not,
     /// arrived within [`DISTANCE_SENSOR_FRESH_US`]. RANGEFINDER states no limits, and ArduPilot
     /// sends it unchecked: a reading DISTANCE_SENSOR marks out of range would pass.
@@ -238,6 +246,8 @@ pub struct Bridge<R: Read, W: Write> {
     /// ts1 of vouch's last TIMESYNC request not yet answered, ns.
     timesync_asked_ns: Option<i64>,
     last_distance_sensor_us: Option<u64>,
+    /// The downward DISTANCE_SENSOR id in use, and when it last reported.
+    range_id: Option<(u8, u64)>,
     /// Companion time of the autopilot's last HEARTBEAT, and of the bridge's first poll.
     last_heartbeat_us: Option<u64>,
     started_us: Option<u64>,
@@ -273,6 +283,7 @@ impl<R: Read, W: Write> Bridge<R, W> {
             next_timesync_us: 0,
             timesync_asked_ns: None,
             last_distance_sensor_us: None,
+            range_id: None,
             last_heartbeat_us: None,
             started_us: None,
             next_version_request_us: 0,
@@ -468,6 +479,23 @@ impl<R: Read, W: Write> Bridge<R, W> {
 
     /// A range measurement is physically possible: inside the sensor's own limits (when it
     /// states them), above [`MIN_RANGE_M`], at or below the configured ceiling.
+    /// Whether downward sensor `id`, heard at `now_us`, is the one in use: the lowest id
+    /// heard, or any when the one in use has been silent for [`DISTANCE_SENSOR_FRESH_US`].
+    fn range_sensor_in_use(&mut self, now_us: u64, id: u8) -> bool {
+        let take = match self.range_id {
+            None => true,
+            Some((cur, _)) if cur == id => true,
+            Some((cur, last)) => id < cur || now_us.saturating_sub(last) > DISTANCE_SENSOR_FRESH_US,
+        };
+        if take {
+            if let Some((cur, _)) = self.range_id.filter(|(cur, _)| *cur != id) {
+                tracing::info!("bridge: downward rangefinder {id} is the height now (was {cur})");
+            }
+            self.range_id = Some((id, now_us));
+        }
+        take
+    }
+
     fn range_ok(&mut self, range_m: f64, sensor_min_m: f64, sensor_max_m: f64) -> bool {
         let ok = range_m.is_finite()
             && range_m >= MIN_RANGE_M.max(sensor_min_m)
@@ -590,6 +618,14 @@ impl<R: Read, W: Write> Bridge<R, W> {
                 }
                 // the downward sensor reports, whether or not this reading is taken
                 self.last_distance_sensor_us = Some(now_us);
+                if !self.range_sensor_in_use(now_us, d.id) {
+                    self.stats.distance_sensor_other_id += 1;
+                    return;
+                }
+                if d.signal_quality == 1 {
+                    self.stats.range_invalid_signal += 1;
+                    return;
+                }
                 let range_m = f64::from(d.current_distance) / 100.0;
                 let (lo, hi) = (
                     f64::from(d.min_distance) / 100.0,
@@ -1094,5 +1130,51 @@ mod tests {
         f.send(&answer(1_000_000_000, 6_000_000));
         f.bridge.receive(1_020_000);
         assert_eq!(f.bridge.stats.timesync_not_ours, 2);
+    }
+
+    /// Two downward rangefinders (ids 0 and 1, mounted 0.3 m apart in height) and one that
+    /// flags an invalid signal: one sensor is the height, the other's readings and the
+    /// invalid ones are counted, not used; when sensor 0 falls silent, 1 takes over after 1 s.
+    #[test]
+    fn one_downward_rangefinder_is_the_height_and_an_invalid_signal_is_not() {
+        let mut f = Feed::new();
+        let ds = |ms: u32, id: u8, cm: u16, signal_quality: u8| {
+            MavMessage::DISTANCE_SENSOR(DISTANCE_SENSOR_DATA {
+                time_boot_ms: ms,
+                min_distance: 20,
+                max_distance: 4000,
+                current_distance: cm,
+                id,
+                orientation: MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270,
+                signal_quality,
+                ..Default::default()
+            })
+        };
+        for k in 0..20u32 {
+            let ms = k * 50;
+            f.send(&ds(ms, 1, 1030, 0));
+            f.send(&ds(ms, 0, 1000, 90));
+            f.step(ms, None);
+        }
+        let h = f.bridge.height_at(1_900_000).expect("height");
+        assert!((h - 10.0).abs() < 1e-9, "the lowest id's range: {h}");
+        // sensor 1's first reading came before sensor 0 was heard: it was taken, then 0 won
+        assert_eq!(f.bridge.stats.distance_sensor_other_id, 19);
+        // sensor 0 flags its signal invalid (a reflection it cannot trust): not the height
+        for k in 20..24u32 {
+            f.send(&ds(k * 50, 0, 3900, 1));
+            f.step(k * 50, None);
+        }
+        assert_eq!(f.bridge.stats.range_invalid_signal, 4);
+        assert!((f.bridge.height_at(2_000_000).expect("height") - 10.0).abs() < 1e-9);
+        // sensor 0 falls silent: sensor 1 is the height after a second, not before
+        for k in 24..60u32 {
+            f.send(&ds(k * 50, 1, 1030, 0));
+            f.step(k * 50, None);
+        }
+        let st = &f.bridge.stats;
+        assert_eq!(st.distance_sensor_other_id, 19 + 20, "{st:?}");
+        let h = f.bridge.height_at(3_950_000).expect("sensor 1");
+        assert!((h - 10.3).abs() < 1e-9, "{h}");
     }
 }
