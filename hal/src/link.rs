@@ -19,6 +19,99 @@ use std::time::Duration;
 pub trait ByteLink: Read + Write + Send {}
 impl<T: Read + Write + Send> ByteLink for T {}
 
+/// Most bytes a stream link holds back for the frame it could not finish (a MAVLink 2 frame
+/// is at most 280 bytes).
+pub const MAX_PENDING_BYTES: usize = 1024;
+
+/// A stream (TCP, serial) written a frame at a time, never cut: each `write` is one frame
+/// (the encoder hands a frame in one `write_all`). When the stream takes only part of a
+/// frame (its send buffer full), the rest is kept and written before anything else; a frame
+/// that arrives while a rest is still waiting, or when the stream takes nothing, is refused
+/// whole (`WouldBlock`, which the bridge counts as a send error). A cut frame would corrupt
+/// the next one too: the autopilot's parser takes the next frame's bytes as the cut frame's
+/// payload.
+pub struct WholeFrames<T> {
+    inner: T,
+    pending: Vec<u8>,
+}
+
+impl<T> WholeFrames<T> {
+    pub fn new(inner: T) -> Self {
+        Self {
+            inner,
+            pending: Vec::new(),
+        }
+    }
+    pub fn get_ref(&self) -> &T {
+        &self.inner
+    }
+    pub fn get_mut(&mut self) -> &mut T {
+        &mut self.inner
+    }
+    /// Bytes of a frame still to write.
+    pub fn pending_len(&self) -> usize {
+        self.pending.len()
+    }
+}
+
+fn would_block(e: &io::Error) -> bool {
+    matches!(
+        e.kind(),
+        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
+    )
+}
+
+impl<T: Write> WholeFrames<T> {
+    /// Writes what is pending; true when nothing is left.
+    fn drain(&mut self) -> io::Result<bool> {
+        while !self.pending.is_empty() {
+            match self.inner.write(&self.pending) {
+                Ok(0) => return Ok(false),
+                Ok(n) => {
+                    self.pending.drain(..n);
+                }
+                Err(e) if would_block(&e) => return Ok(false),
+                Err(e) => {
+                    self.pending.clear();
+                    return Err(e);
+                }
+            }
+        }
+        Ok(true)
+    }
+}
+
+impl<T: Write> Write for WholeFrames<T> {
+    fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+        if !self.drain()? {
+            return Err(io::ErrorKind::WouldBlock.into());
+        }
+        match self.inner.write(b) {
+            Ok(0) if !b.is_empty() => Err(io::ErrorKind::WouldBlock.into()),
+            Ok(n) if n < b.len() => {
+                let rest = &b[n..];
+                if rest.len() > MAX_PENDING_BYTES {
+                    // not a frame: nothing to keep whole
+                    return Ok(n);
+                }
+                self.pending.extend_from_slice(rest);
+                Ok(b.len())
+            }
+            Err(e) if would_block(&e) => Err(io::ErrorKind::WouldBlock.into()),
+            r => r,
+        }
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        self.drain().map(|_| ())
+    }
+}
+
+impl<T: Read> Read for WholeFrames<T> {
+    fn read(&mut self, out: &mut [u8]) -> io::Result<usize> {
+        self.inner.read(out)
+    }
+}
+
 /// A parsed link string.
 #[derive(Clone, Debug, PartialEq)]
 pub enum LinkSpec {
@@ -113,7 +206,9 @@ impl LinkSpec {
     /// Missing/busy device, bad permissions, refused connection, unreadable log.
     pub fn open(&self) -> HalResult<Box<dyn ByteLink>> {
         Ok(match self {
-            Self::Serial { device, baud } => Box::new(open_serial(device, *baud)?),
+            Self::Serial { device, baud } => {
+                Box::new(WholeFrames::new(open_serial(device, *baud)?))
+            }
             Self::UdpIn(a) => Box::new(UdpServer::bind(*a)?),
             Self::UdpOut(a) => Box::new(UdpClient::connect(*a)?),
             Self::TcpOut(a) => Box::new(TcpLink::connect(*a)?),
@@ -281,7 +376,7 @@ impl Write for UdpClient {
 
 /// A TCP client; end of stream reads as a disconnect.
 pub struct TcpLink {
-    s: TcpStream,
+    s: WholeFrames<TcpStream>,
 }
 
 impl TcpLink {
@@ -294,7 +389,9 @@ impl TcpLink {
         s.set_nodelay(true).map_err(|e| HalError::io(&what, &e))?;
         s.set_nonblocking(true)
             .map_err(|e| HalError::io(&what, &e))?;
-        Ok(Self { s })
+        Ok(Self {
+            s: WholeFrames::new(s),
+        })
     }
 }
 
@@ -324,7 +421,7 @@ impl Write for TcpLink {
 /// dropped (nobody to answer, as [`UdpServer`]).
 pub struct TcpServer {
     listener: std::net::TcpListener,
-    client: Option<TcpStream>,
+    client: Option<WholeFrames<TcpStream>>,
     /// Clients accepted so far.
     pub clients: u64,
 }
@@ -350,13 +447,13 @@ impl TcpServer {
     }
 
     /// The connected client, accepting one if there is none.
-    fn client(&mut self) -> Option<&mut TcpStream> {
+    fn client(&mut self) -> Option<&mut WholeFrames<TcpStream>> {
         if self.client.is_none() {
             if let Ok((s, _)) = self.listener.accept() {
                 if s.set_nonblocking(true).is_ok() {
                     // latency over throughput; a failure leaves Nagle on, which still works
                     let _ = s.set_nodelay(true);
-                    self.client = Some(s);
+                    self.client = Some(WholeFrames::new(s));
                     self.clients += 1;
                 }
             }
@@ -792,5 +889,93 @@ mod tests {
             .unwrap();
         assert_eq!(e.kind(), ErrorKind::NotFound, "{e}");
         assert!(e.to_string().contains("/dev/does-not-exist"));
+    }
+
+    /// A stream whose send buffer takes `budget` bytes until the peer reads more.
+    struct Throttled {
+        sent: Vec<u8>,
+        budget: usize,
+    }
+
+    impl Write for Throttled {
+        fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+            if self.budget == 0 {
+                return Err(io::ErrorKind::WouldBlock.into());
+            }
+            let n = self.budget.min(b.len());
+            self.budget -= n;
+            self.sent.extend_from_slice(&b[..n]);
+            Ok(n)
+        }
+        fn flush(&mut self) -> io::Result<()> {
+            Ok(())
+        }
+    }
+
+    /// Sends 300 ATTITUDE frames into a stream that takes 23 bytes between two of them; returns
+    /// the frames the sender was told went out, and the receiver's decoder.
+    fn send_throttled(whole: bool) -> (u64, crate::mavio::MavDecoder<io::Cursor<Vec<u8>>>) {
+        use crate::mavio::{MavDecoder, MavEncoder};
+        use mavlink::dialects::ardupilotmega::{MavMessage, ATTITUDE_DATA};
+        let mut enc = MavEncoder::new(1, 191);
+        let mut raw = Throttled {
+            sent: Vec::new(),
+            budget: 0,
+        };
+        let mut wrapped = WholeFrames::new(Throttled {
+            sent: Vec::new(),
+            budget: 0,
+        });
+        let mut ok = 0u64;
+        for i in 0..300u32 {
+            let m = MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms: i,
+                roll: 0.01 * i as f32,
+                // the last field set: the frame is not trimmed (40 bytes)
+                yawspeed: 0.5,
+                ..Default::default()
+            });
+            let r = if whole {
+                wrapped.get_mut().budget += 23;
+                enc.encode(&m, &mut wrapped)
+            } else {
+                raw.budget += 23;
+                enc.encode(&m, &mut raw)
+            };
+            ok += u64::from(r.is_ok());
+        }
+        let sent = if whole {
+            assert!(wrapped.pending_len() <= MAX_PENDING_BYTES);
+            std::mem::take(&mut wrapped.get_mut().sent)
+        } else {
+            raw.sent
+        };
+        let mut dec = MavDecoder::new(io::Cursor::new(sent));
+        while dec.poll().is_some() {}
+        (ok, dec)
+    }
+
+    #[test]
+    fn a_full_stream_refuses_whole_frames_and_never_cuts_one() {
+        // cut frames: the receiver sees broken frames
+        let (_, raw) = send_throttled(false);
+        assert!(
+            raw.bad_frames > 0,
+            "the test must cut frames: {} decoded, {} bad, {} skipped",
+            raw.decoded,
+            raw.bad_frames,
+            raw.skipped_bytes
+        );
+        // whole frames: every frame the sender was told went out arrives, none is broken
+        let (ok, dec) = send_throttled(true);
+        assert!(ok > 50 && ok < 300, "ok {ok}: some sent, some refused");
+        assert_eq!(dec.bad_frames, 0);
+        assert_eq!(dec.skipped_bytes, 0);
+        // the last accepted frame may still be partly pending
+        assert!(
+            dec.decoded + 1 >= ok && dec.decoded <= ok,
+            "{} of {ok}",
+            dec.decoded
+        );
     }
 }
