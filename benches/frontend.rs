@@ -116,6 +116,7 @@ fn bench(c: &mut Criterion) {
                 let f = FrameInput {
                     attitude: Attitude::from_deg(1.0, -1.5, 10.0),
                     depth_m: 50.0,
+                    held_var: [0.0; 4],
                 };
                 let r: [[f64; 3]; 3] = rows_of(&Mount::downward().r_cam_to_body);
                 g.bench_function(BenchmarkId::from_parameter("model"), |bch| {

@@ -176,10 +176,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let fa = FrameInput {
                     attitude: a0,
                     depth_m: -p0.z,
+                    held_var: [0.0; 4],
                 };
                 let fb = FrameInput {
                     attitude: a1,
                     depth_m: -(p0.z + step.z),
+                    held_var: [0.0; 4],
                 };
                 {
                     let ht = vouch::core::geometry::plane_homography(

@@ -522,7 +522,11 @@ pub fn run_recorded(
             direct = Given(
                 imu(t)
                     .zip(altimeter(t))
-                    .map(|(attitude, depth_m)| FrameInput { attitude, depth_m })
+                    .map(|(attitude, depth_m)| FrameInput {
+                        attitude,
+                        depth_m,
+                        held_var: [0.0; 4],
+                    })
                     .ok_or(Unavailable::NoData),
             );
             &direct

@@ -65,6 +65,7 @@ fn model_and_uncertainty_allocate_nothing_after_warm_up() {
             sensors: FrameInput {
                 attitude: Attitude::from_deg(1.0, -2.0, 30.0),
                 depth_m: 50.0,
+                held_var: [0.0; 4],
             },
         };
         let run = |est: &mut Estimator, obs: &mut PairObservation, i: u64| {
@@ -269,6 +270,7 @@ fn forward_tracker_allocates_nothing_per_frame_after_warm_up() {
                 FrameInput {
                     attitude: att,
                     depth_m: h,
+                    held_var: [0.0; 4],
                 },
             )
             .unwrap();

@@ -72,10 +72,12 @@ fn pair_with(
                 FrameInput {
                     attitude: atta,
                     depth_m: ALT_M,
+                    held_var: [0.0; 4],
                 },
                 FrameInput {
                     attitude: attb,
                     depth_m: ALT_M,
+                    held_var: [0.0; 4],
                 },
             );
             Estimator::new(est)

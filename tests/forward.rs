@@ -46,6 +46,7 @@ impl Rig {
                 FrameInput {
                     attitude: att,
                     depth_m: h,
+                    held_var: [0.0; 4],
                 },
             )
             .expect("process")
@@ -431,6 +432,7 @@ fn non_finite_correspondences_leave_the_state_finite() {
     let input = FrameInput {
         attitude: Attitude::from_deg(0.0, 0.0, 0.0),
         depth_m: 2.0,
+        held_var: [0.0; 4],
     };
     // a grid of points and the same grid moved 3 px down the image (the floor coming closer)
     let grid: Vec<Point2f> = (0..12)

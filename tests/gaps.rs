@@ -30,10 +30,26 @@ fn truth(i: u64) -> Vector2<f64> {
     Vector2::new(V[0] * t, V[1] * t)
 }
 
+/// The procedural ground the ground-tracker tests fly over.
+fn ground_texture() -> vouch_sim::GroundTexture {
+    vouch_sim::GroundTexture::procedural(7, 4096, 0.05).expect("texture")
+}
+
+/// The default configuration with the test camera's focal length and the given frame size
+/// (0 × 0: taken from the first frame).
+fn ground_config(width_px: u32, height_px: u32) -> vouch::config::Config {
+    let mut cfg = vouch::config::Config::default();
+    cfg.camera.width_px = width_px;
+    cfg.camera.height_px = height_px;
+    cfg.camera.focal_px = Some(FOCAL_PX);
+    cfg
+}
+
 fn input() -> FrameInput {
     FrameInput {
         attitude: Attitude::from_deg(0.0, 0.0, 20.0),
         depth_m: ALT_M,
+        held_var: [0.0; 4],
     }
 }
 
@@ -164,6 +180,7 @@ fn worst_through_gap(
         sensors: FrameInput {
             attitude: Attitude::default(),
             depth_m: ALT_M,
+            held_var: [0.0; 4],
         },
     };
     // a measured step of v0·dt: keypoints shifted by the ground motion in pixels (camera x =
@@ -277,6 +294,7 @@ fn stale_second(cfg: &vouch::config::Config, scene: &Scene, alt_m: f64) -> (Vec<
             Ok(FrameInput {
                 attitude: att,
                 depth_m: alt_m,
+                held_var: [0.0; 4],
             })
         });
         let t = 1_000_000 + i * DT_US;
@@ -302,13 +320,10 @@ fn stale_second(cfg: &vouch::config::Config, scene: &Scene, alt_m: f64) -> (Vec<
 /// the segment's.
 #[test]
 fn stale_sensors_grow_sigma_instead_of_freezing_it() {
-    let tex = vouch_sim::GroundTexture::procedural(7, 4096, 0.05).expect("texture");
+    let tex = ground_texture();
     // the ground tracker, downward camera at 50 m: VO's last velocity predicts the motion
     // (no velocity from the autopilot), with its 2 m/s per axis unobserved
-    let mut cfg = vouch::config::Config::default();
-    cfg.camera.width_px = W as u32;
-    cfg.camera.height_px = H as u32;
-    cfg.camera.focal_px = Some(FOCAL_PX);
+    let cfg = ground_config(W as u32, H as u32);
     let scene = Scene::new(&tex, W, H, FOCAL_PX);
     let (s, counter) = stale_second(&cfg, &scene, ALT_M);
     assert!(s[10] > s[9] && s[29] > s[10], "ground σ: {:?}", &s[8..32]);
@@ -348,11 +363,8 @@ fn stale_sensors_grow_sigma_instead_of_freezing_it() {
 fn a_frame_of_another_size_is_refused() {
     use vouch::tracker::sensors::Given;
     use vouch::tracker::{FrameStatus, FrameStep};
-    let tex = vouch_sim::GroundTexture::procedural(7, 4096, 0.05).expect("texture");
-    let mut cfg = vouch::config::Config::default();
-    cfg.camera.width_px = 0;
-    cfg.camera.height_px = 0;
-    cfg.camera.focal_px = Some(FOCAL_PX);
+    let tex = ground_texture();
+    let cfg = ground_config(0, 0);
     let scene = Scene::new(&tex, W, H, FOCAL_PX);
     let given = Given(Ok(input()));
     let mut step = FrameStep::new(&cfg);
@@ -394,4 +406,84 @@ fn a_frame_of_another_size_is_refused() {
         "{statuses:?}"
     );
     assert_eq!(step.counts().size_mismatch, 3);
+}
+
+/// An attitude held past its newest sample states what the vehicle did meanwhile. Rolling at
+/// 20°/s over the ground at 50 m, the attitude stream stops 150 ms before frame 10: the frame
+/// is measured with the roll of 150 ms earlier, 3° short, which puts it about 2 m east of
+/// where it is (50 m · tan 3° = 2.6 m at the image centre; 2.1 m measured). Its σ east states
+/// that (it stated 0.19 m before: the held roll was taken as the autopilot's u_roll of
+/// 0.025°), and the next frame, its attitude fresh again, is back to the chain's σ and error
+/// (a frame's attitude error enters the step into it and the step out of it with opposite
+/// signs).
+#[test]
+fn a_held_attitude_states_the_roll_it_missed() {
+    use vouch::tracker::sensors::{Sample, SensorRings};
+    use vouch::tracker::FrameStep;
+    use vouch_hal::payload::AltitudeSource;
+    let tex = ground_texture();
+    let cfg = ground_config(W as u32, H as u32);
+    let scene = Scene::new(&tex, W, H, FOCAL_PX);
+    let t0 = 1_000_000u64;
+    let roll_deg = |t_us: u64| 20.0 * (t_us - t0) as f64 * 1e-6;
+    let att = |t_us: u64| Attitude::from_deg(roll_deg(t_us), 0.0, 0.0);
+    let mut rings = SensorRings::default();
+    let mut step = FrameStep::new(&cfg);
+    let mut pushed_to = 0u64;
+    // (σ east, error east) of frames 9, 10, 11
+    let mut seen = Vec::new();
+    for i in 0..12u64 {
+        let t = t0 + i * DT_US;
+        // attitude at 50 Hz and range at 20 Hz up to the frame, but for frame 10 only up to
+        // 150 ms before it
+        let until = if i == 10 { t - 150_000 } else { t };
+        let mut s = pushed_to.max(t0 - 200_000);
+        while s <= until {
+            if s > pushed_to || pushed_to == 0 {
+                rings.push(Sample::Attitude {
+                    t_us: s,
+                    att: att(s),
+                });
+                if s.is_multiple_of(50_000) {
+                    let slant = ALT_M / roll_deg(s).to_radians().cos();
+                    rings.push(Sample::Range {
+                        t_us: s,
+                        range_m: slant,
+                        source: AltitudeSource::Rangefinder,
+                    });
+                }
+                pushed_to = s;
+            }
+            s += 20_000;
+        }
+        let img = scene.render(Vector3::new(0.3 * i as f64, 0.0, -ALT_M), att(t));
+        let rep = step.on_frame(t, i, t, &img, &rings).expect("frame");
+        if i == 0 {
+            step.restart(Vector2::zeros());
+        }
+        if i >= 9 {
+            assert!(rep.pose.is_some(), "frame {i}: {:?}", rep.status);
+            seen.push((rep.cov.sigma_e_m(), rep.pos_ne_m.y));
+        }
+    }
+    let (s9, e9) = seen[0];
+    let (s10, e10) = seen[1];
+    let (s11, e11) = seen[2];
+    assert!(
+        e10.abs() > 1.5,
+        "the held roll must displace frame 10 (east {e10:.2} m)"
+    );
+    assert!(
+        e10.abs() <= 2.0 * s10,
+        "frame 10: east error {e10:.2} m, σ {s10:.2} m"
+    );
+    assert!(s10 > 1.0, "σ east {s10:.2} m for 3° of roll at 50 m");
+    assert!(
+        e11.abs() < 0.5 && e9.abs() < 0.5,
+        "errors {e9:.2}, {e11:.2} m"
+    );
+    assert!(
+        s11 < 0.3 * s10 && s9 < 0.3 * s10,
+        "σ east {s9:.3}, {s10:.3}, {s11:.3} m"
+    );
 }

@@ -61,7 +61,7 @@ proptest! {
         let frame = |id: u64, att: Attitude, d: f64| FrameSample {
             frame_id: id,
             t_us: id * 100_000,
-            sensors: FrameInput { attitude: att, depth_m: d },
+            sensors: FrameInput { attitude: att, depth_m: d, held_var: [0.0; 4], },
         };
         let out = est.step(&StepInput {
             prev: frame(0, a0, d0),

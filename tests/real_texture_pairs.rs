@@ -26,6 +26,7 @@ fn check_texture(name: &str, tex: &GroundTexture) {
     let fa = FrameInput {
         attitude: att,
         depth_m: ALT_M,
+        held_var: [0.0; 4],
     };
     let mut failures = Vec::new();
     for det in ALL_DETECTORS {
@@ -117,10 +118,12 @@ fn nadir_prediction(
     let fa = FrameInput {
         attitude: aa,
         depth_m: -pa.z,
+        held_var: [0.0; 4],
     };
     let fb = FrameInput {
         attitude: ab,
         depth_m: -pb.z,
+        held_var: [0.0; 4],
     };
     vouch::core::Estimator::new(est)
         .evaluate(&fa, &fb, &obs)
@@ -142,10 +145,12 @@ fn tilted_camera_attitude_model_within_1_percent_nadir_biased_as_predicted() {
     let fa = FrameInput {
         attitude: aa,
         depth_m: ALT_M,
+        held_var: [0.0; 4],
     };
     let fb = FrameInput {
         attitude: ab,
         depth_m: ALT_M,
+        held_var: [0.0; 4],
     };
     let predicted = nadir_prediction(&scene, &pa, aa, &pb, ab);
     let predicted_bias = predicted - ne(&truth);

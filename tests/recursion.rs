@@ -30,6 +30,7 @@ fn frame(id: u64, depth_m: f64) -> FrameSample {
         sensors: FrameInput {
             attitude: Attitude::default(),
             depth_m,
+            held_var: [0.0; 4],
         },
     }
 }

@@ -119,6 +119,7 @@ pub fn run(a: &PairArgs) -> Result<(), CliError> {
             pick(&a.yaw_deg, 0),
         ),
         depth_m: a.altitude_m,
+        held_var: [0.0; 4],
     };
     let fb = FrameInput {
         attitude: Attitude::from_deg(
@@ -127,6 +128,7 @@ pub fn run(a: &PairArgs) -> Result<(), CliError> {
             pick(&a.yaw_deg, 1),
         ),
         depth_m: alt_b,
+        held_var: [0.0; 4],
     };
     let t0 = Instant::now();
     let est = Estimator::new(est_cfg);

@@ -208,18 +208,19 @@ pub fn step(input: &ModelInput<'_>) -> Result<ModelStep, NoEstimate> {
     var[EPS_PREV] = u_eps * u_eps;
     var[ETA_CUR] = u_eta * u_eta;
     var[ETA_PREV] = u_eta * u_eta;
-    var[D_PREV] = s.u_depth_m * s.u_depth_m;
-    var[D_CUR] = s.u_depth_m * s.u_depth_m;
+    var[D_PREV] = s.u_depth_m * s.u_depth_m + prev.held_var[3];
+    var[D_CUR] = s.u_depth_m * s.u_depth_m + cur.held_var[3];
     var[EPS_O] = s.u_principal_px * s.u_principal_px;
     var[ETA_O] = var[EPS_O];
     let u_c = s.u_focal_rel * intr.focal_px;
     var[FOCAL] = u_c * u_c;
-    var[YAW_CUR] = s.u_yaw_rad * s.u_yaw_rad;
-    var[YAW_PREV] = var[YAW_CUR];
-    var[PITCH_CUR] = s.u_pitch_rad * s.u_pitch_rad;
-    var[PITCH_PREV] = var[PITCH_CUR];
-    var[ROLL_CUR] = s.u_roll_rad * s.u_roll_rad;
-    var[ROLL_PREV] = var[ROLL_CUR];
+    // a frame's attitude and depth: the source's u, and what holding a value added
+    var[YAW_CUR] = s.u_yaw_rad * s.u_yaw_rad + cur.held_var[0];
+    var[YAW_PREV] = s.u_yaw_rad * s.u_yaw_rad + prev.held_var[0];
+    var[PITCH_CUR] = s.u_pitch_rad * s.u_pitch_rad + cur.held_var[1];
+    var[PITCH_PREV] = s.u_pitch_rad * s.u_pitch_rad + prev.held_var[1];
+    var[ROLL_CUR] = s.u_roll_rad * s.u_roll_rad + cur.held_var[2];
+    var[ROLL_PREV] = s.u_roll_rad * s.u_roll_rad + prev.held_var[2];
 
     let per_keypoint = |k: usize| -> bool {
         PIXEL_INPUTS.contains(&k)
@@ -265,7 +266,8 @@ pub fn step(input: &ModelInput<'_>) -> Result<ModelStep, NoEstimate> {
             col(ROLL_CUR),
             depth_col(D_CUR),
         ]),
-        frame_vars: [var[YAW_CUR], var[PITCH_CUR], var[ROLL_CUR], var[D_CUR]],
+        prev_vars: [var[YAW_PREV], var[PITCH_PREV], var[ROLL_PREV], var[D_PREV]],
+        cur_vars: [var[YAW_CUR], var[PITCH_CUR], var[ROLL_CUR], var[D_CUR]],
         calib: SMatrix::from_columns(&[col(FOCAL), col(EPS_O), col(ETA_O)]),
         calib_vars: [var[FOCAL], var[EPS_O], var[ETA_O]],
     };
@@ -323,10 +325,12 @@ mod tests {
                 let prev = FrameInput {
                     attitude: a,
                     depth_m: 50.0,
+                    held_var: [0.0; 4],
                 };
                 let cur = FrameInput {
                     attitude: b,
                     depth_m: 49.2,
+                    held_var: [0.0; 4],
                 };
                 for kp in [
                     KeypointPair {
@@ -370,6 +374,7 @@ mod tests {
         let f = FrameInput {
             attitude: Attitude::default(),
             depth_m: 50.0,
+            held_var: [0.0; 4],
         };
         let kp = KeypointPair {
             prev_px: [300.0, 200.0],

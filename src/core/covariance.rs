@@ -165,8 +165,11 @@ pub struct StepTerms {
     pub prev_frame: SMatrix<f64, 2, FRAME_SOURCES>,
     /// Sensitivities to the later frame's yaw, pitch, roll and depth.
     pub cur_frame: SMatrix<f64, 2, FRAME_SOURCES>,
-    /// Variances of the frame sources (rad², m²); the same for both frames.
-    pub frame_vars: [f64; FRAME_SOURCES],
+    /// Variances of the earlier frame's sources (rad², m²).
+    pub prev_vars: [f64; FRAME_SOURCES],
+    /// Variances of the later frame's sources: the same as the earlier one's unless one of
+    /// them was held ([`super::model::FrameInput::held_var`]).
+    pub cur_vars: [f64; FRAME_SOURCES],
     /// Sensitivities to c (px), ε_o (px), η_o (px).
     pub calib: SMatrix<f64, 2, CALIB_SOURCES>,
     /// Variances of the calibration sources (px²).
@@ -177,8 +180,8 @@ impl StepTerms {
     /// The step's own covariance, every source independent (the displacement's covariance).
     pub fn displacement_cov(&self) -> Cov2 {
         let mut c = self.independent;
-        c.add_jdj(&self.prev_frame, &self.frame_vars);
-        c.add_jdj(&self.cur_frame, &self.frame_vars);
+        c.add_jdj(&self.prev_frame, &self.prev_vars);
+        c.add_jdj(&self.cur_frame, &self.cur_vars);
         c.add_jdj(&self.calib, &self.calib_vars);
         c
     }
@@ -235,13 +238,15 @@ impl PositionUncertainty {
             EpochCorrelation::Tracked => {
                 if self.last_frame == Some(prev_frame_id) {
                     let b = self.last_sens + t.prev_frame;
-                    self.settled.add_jdj(&b, &t.frame_vars);
+                    // the shared frame: its variances as this step states them (the same
+                    // frame, the same values as when it was the later one)
+                    self.settled.add_jdj(&b, &t.prev_vars);
                 } else {
                     self.settle_last();
-                    self.settled.add_jdj(&t.prev_frame, &t.frame_vars);
+                    self.settled.add_jdj(&t.prev_frame, &t.prev_vars);
                 }
                 self.last_sens = t.cur_frame;
-                self.last_vars = t.frame_vars;
+                self.last_vars = t.cur_vars;
                 self.last_frame = Some(cur_frame_id);
                 self.calib_sens += t.calib;
                 self.calib_vars = t.calib_vars;
@@ -286,7 +291,8 @@ mod tests {
         StepTerms {
             prev_frame: g,
             cur_frame: -g,
-            frame_vars: [1.0, 0.0, 0.0, 0.0],
+            prev_vars: [1.0, 0.0, 0.0, 0.0],
+            cur_vars: [1.0, 0.0, 0.0, 0.0],
             ..Default::default()
         }
     }

@@ -11,6 +11,12 @@ pub struct FrameInput {
     pub attitude: Attitude,
     /// Vertical distance from the camera down to the ground plane, m (altimeter / LiDAR).
     pub depth_m: f64,
+    /// Variance added to this frame's yaw, pitch, roll (rad²) and depth (m²), in the order of
+    /// the frame sources ([`super::covariance::FRAME_SOURCES`]), because a value was held past
+    /// its newest sample rather than interpolated between two
+    /// ([`crate::tracker::sensors::SensorRings::held_var_at`]); 0 for a value measured at or
+    /// around the frame.
+    pub held_var: [f64; 4],
 }
 
 /// The deepest depth (height above the ground) a frame may have, m.
@@ -18,7 +24,7 @@ pub const MAX_DEPTH_M: f64 = 1.0e5;
 
 impl FrameInput {
     /// Finite sensors inside their physical range: depth in (0, [`MAX_DEPTH_M`]], |roll| ≤ π,
-    /// |pitch| ≤ π/2, |yaw| ≤ 2π.
+    /// |pitch| ≤ π/2, |yaw| ≤ 2π; held variances finite and not negative.
     pub fn is_valid(&self) -> bool {
         use std::f64::consts::{FRAC_PI_2, PI};
         let a = &self.attitude;
@@ -31,6 +37,7 @@ impl FrameInput {
             && a.roll_rad.abs() <= PI + 1e-9
             && a.pitch_rad.abs() <= FRAC_PI_2 + 1e-9
             && a.yaw_rad.abs() <= 2.0 * PI + 1e-9
+            && self.held_var.iter().all(|v| v.is_finite() && *v >= 0.0)
     }
 }
 

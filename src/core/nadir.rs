@@ -12,7 +12,7 @@
 use super::covariance::{Cov2, StepTerms};
 use super::geometry::wrap_pi;
 use super::geometry::{Intrinsics, Mount};
-use super::model::{Contributions, ModelInput, ModelStep};
+use super::model::{Contributions, FrameInput, ModelInput, ModelStep};
 use super::observation::NoEstimate;
 use super::sources::DisparityStatistic;
 use nalgebra::{Matrix2, SMatrix, Vector2};
@@ -63,11 +63,21 @@ pub fn step(input: &ModelInput<'_>) -> Result<ModelStep, NoEstimate> {
     let frame = SMatrix::<f64, 2, 4>::from_columns(&[g_yaw, zero, zero, g_h]);
     let u_c = s.u_focal_rel * intr.focal_px;
     let g_c = -disp / intr.focal_px;
+    // the model reads yaw and depth only
+    let frame_vars = |f: &FrameInput| {
+        [
+            s.u_yaw_rad.powi(2) + f.held_var[0],
+            0.0,
+            0.0,
+            s.u_depth_m.powi(2) + f.held_var[3],
+        ]
+    };
     let terms = StepTerms {
         independent,
         prev_frame: frame,
         cur_frame: frame,
-        frame_vars: [s.u_yaw_rad.powi(2), 0.0, 0.0, s.u_depth_m.powi(2)],
+        prev_vars: frame_vars(prev),
+        cur_vars: frame_vars(cur),
         calib: SMatrix::<f64, 2, 3>::from_columns(&[g_c, zero, zero]),
         calib_vars: [u_c * u_c, 0.0, 0.0],
     };

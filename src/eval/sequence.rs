@@ -543,6 +543,7 @@ pub fn run_frames(
     let sensors = Given(Ok(FrameInput {
         attitude: Attitude::default(),
         depth_m: height_m,
+        held_var: [0.0; 4],
     }));
     let mut step = FrameStep::new(cfg);
     let gt = &p.ds.gt_m;
@@ -639,6 +640,7 @@ pub fn solve_matches(
     let sensors = FrameInput {
         attitude: Attitude::default(),
         depth_m: 1.0,
+        held_var: [0.0; 4],
     };
     let gt = &p.ds.gt_m;
     let mut est = Vec::new();

@@ -376,6 +376,7 @@ pub fn run_pairs(
     let input = |f: &SurveyFrame| FrameInput {
         attitude: f.attitude(mount),
         depth_m: f.height_m(),
+        held_var: [0.0; 4],
     };
     let read = |f: &SurveyFrame| {
         let p = images.join(&f.file);

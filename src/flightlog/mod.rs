@@ -157,6 +157,7 @@ struct FrameRec {
     attitude: Result<Attitude, Unavailable>,
     height_m: Result<f64, Unavailable>,
     velocity_ne_m_s: Option<[f64; 2]>,
+    held_var: [f64; 4],
     status: &'static str,
     inliers: usize,
     pos_ne_m: [f64; 2],
@@ -262,6 +263,7 @@ impl Recorder {
             attitude: sensors.attitude_at(t),
             height_m: sensors.height_at(t),
             velocity_ne_m_s: sensors.velocity_at(t),
+            held_var: sensors.held_var_at(t),
             status: rep.status.label(),
             inliers: rep.inliers,
             pos_ne_m: [rep.pos_ne_m.x, rep.pos_ne_m.y],
@@ -539,6 +541,7 @@ impl<W: Write + Seek> McapOut<W> {
                 "height_m": f.height_m.ok(),
                 "height_unavailable": f.height_m.err().map(unavailable),
                 "velocity_ne_m_s": f.velocity_ne_m_s,
+                "held_var": f.held_var,
             }),
         )?;
         let [n, e] = f.pos_ne_m;
@@ -701,7 +704,7 @@ mod schemas {
         r#""seq":{"type":"integer"},"status":{"type":"string"},"inliers":{"type":"integer"},"north_m":{"type":["number","null"]},"east_m":{"type":["number","null"]},"sigma_north_m":{"type":["number","null"]},"sigma_east_m":{"type":["number","null"]},"cov_ne_m2":{"type":"array","items":{"type":["number","null"]}},"reset_counter":{"type":"integer"}"#
     );
     pub const SENSORS: &str = with_time!(
-        r#""seq":{"type":"integer"},"capture_time_us":{"type":"integer"},"now_us":{"type":"integer"},"attitude":{"type":["object","null"],"properties":{"roll_rad":{"type":"number"},"pitch_rad":{"type":"number"},"yaw_rad":{"type":"number"}}},"attitude_unavailable":{"type":["string","null"]},"height_m":{"type":["number","null"]},"height_unavailable":{"type":["string","null"]},"velocity_ne_m_s":{"type":["array","null"],"items":{"type":"number"}}"#
+        r#""seq":{"type":"integer"},"capture_time_us":{"type":"integer"},"now_us":{"type":"integer"},"attitude":{"type":["object","null"],"properties":{"roll_rad":{"type":"number"},"pitch_rad":{"type":"number"},"yaw_rad":{"type":"number"}}},"attitude_unavailable":{"type":["string","null"]},"height_m":{"type":["number","null"]},"height_unavailable":{"type":["string","null"]},"velocity_ne_m_s":{"type":["array","null"],"items":{"type":"number"}},"held_var":{"type":["array","null"],"items":{"type":"number"}}"#
     );
     pub const IMAGE: &str = with_time!(
         r#""frame_id":{"type":"string"},"format":{"type":"string"},"data":{"type":"string","contentEncoding":"base64"},"seq":{"type":"integer"}"#

@@ -20,6 +20,9 @@ pub struct RecordedSensors {
     pub attitude: Result<Attitude, Unavailable>,
     pub height_m: Result<f64, Unavailable>,
     pub velocity_ne_m_s: Option<[f64; 2]>,
+    /// What holding a value added to the attitude's and height's variances (0 in a log written
+    /// before it was recorded).
+    pub held_var: [f64; 4],
 }
 
 impl SensorSource for RecordedSensors {
@@ -31,6 +34,9 @@ impl SensorSource for RecordedSensors {
     }
     fn velocity_at(&self, _t_us: u64) -> Option<[f64; 2]> {
         self.velocity_ne_m_s
+    }
+    fn held_var_at(&self, _t_us: u64) -> [f64; 4] {
+        self.held_var
     }
 }
 
@@ -110,6 +116,14 @@ fn frame_of(v: &Value) -> Option<RecordedFrame> {
         .get("velocity_ne_m_s")
         .and_then(Value::as_array)
         .and_then(|a| Some([a.first()?.as_f64()?, a.get(1)?.as_f64()?]));
+    let mut held_var = [0.0; 4];
+    if let Some(a) = v.get("held_var").filter(|a| !a.is_null()) {
+        // present, it must be four variances: otherwise the record is corrupt (counted)
+        let a = a.as_array().filter(|a| a.len() == held_var.len())?;
+        for (h, x) in held_var.iter_mut().zip(a) {
+            *h = x.as_f64().filter(|x| x.is_finite() && *x >= 0.0)?;
+        }
+    }
     Some(RecordedFrame {
         now_us: v.get("now_us")?.as_u64()?,
         seq: v.get("seq")?.as_u64()?,
@@ -118,6 +132,7 @@ fn frame_of(v: &Value) -> Option<RecordedFrame> {
             attitude,
             height_m,
             velocity_ne_m_s,
+            held_var,
         },
         image: None,
         pose: None,
@@ -243,4 +258,42 @@ pub fn read(path: &Path) -> Result<Recording, FlightLogError> {
         }
     }
     Ok(rec)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A recorded frame's held variances are four finite non-negative numbers or the record is
+    /// corrupt; a log written before they were recorded reads as 0.
+    #[test]
+    fn a_frame_record_s_held_variances_are_read_or_the_record_refused() {
+        let rec = |held: Value| {
+            let mut v = serde_json::json!({
+                "now_us": 2_000_000u64, "seq": 3u64, "capture_time_us": 1_990_000u64,
+                "attitude": {"roll_rad": 0.1, "pitch_rad": 0.0, "yaw_rad": 1.0},
+                "height_m": 40.0,
+            });
+            if !held.is_null() {
+                v["held_var"] = held;
+            }
+            frame_of(&v)
+        };
+        let old = rec(Value::Null).expect("a record without held_var");
+        assert_eq!(old.sensors.held_var, [0.0; 4]);
+        let f = rec(serde_json::json!([1e-4, 0.0, 2e-4, 0.25])).expect("four variances");
+        assert_eq!(f.sensors.held_var, [1e-4, 0.0, 2e-4, 0.25]);
+        assert_eq!(
+            SensorSource::held_var_at(&f.sensors, 0),
+            [1e-4, 0.0, 2e-4, 0.25]
+        );
+        for bad in [
+            serde_json::json!([1e-4, 0.0, 2e-4]),
+            serde_json::json!([1e-4, 0.0, -2e-4, 0.25]),
+            serde_json::json!([1e-4, "x", 2e-4, 0.25]),
+            serde_json::json!("0.1"),
+        ] {
+            assert!(rec(bad.clone()).is_none(), "{bad} read as variances");
+        }
+    }
 }

@@ -453,6 +453,7 @@ impl FrameStep {
                     .map(|h| FrameInput {
                         attitude: a,
                         depth_m: h,
+                        held_var: sensors.held_var_at(t),
                     })
                     .map_err(|e| (StaleSensor::Altitude, e))
             });

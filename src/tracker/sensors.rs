@@ -227,6 +227,89 @@ impl SensorRings {
     }
 }
 
+impl SensorRings {
+    /// The variance [`Self::attitude_at`] and [`Self::height_at`] leave unstated at `t_us`
+    /// because they hold a value rather than interpolate one: yaw, pitch, roll (rad²) and height
+    /// (m²), the frame sources' order. Between two samples: 0 (interpolated). After the newest
+    /// (or before the oldest) by an age a: (rate · a)² per source, the rate being the change
+    /// over the last [`HOLD_RATE_SPAN_US`] at that end — what the vehicle turned or climbed
+    /// meanwhile if it kept the rate it had. With a single sample no rate is known: 0.
+    pub fn held_var_at(&self, t_us: u64) -> [f64; 4] {
+        let mut v = [0.0; 4];
+        if let Some((age_s, r)) = hold(
+            &self.att,
+            t_us,
+            |s| s.t_us,
+            |a, b| {
+                let d = |x: f64, y: f64| wrap_pi(y - x);
+                [
+                    d(a.att.yaw_rad, b.att.yaw_rad),
+                    d(a.att.pitch_rad, b.att.pitch_rad),
+                    d(a.att.roll_rad, b.att.roll_rad),
+                ]
+            },
+        ) {
+            for (k, rate) in r.iter().enumerate() {
+                v[k] = (rate * age_s).powi(2);
+            }
+        }
+        if let Some((age_s, r)) = hold(
+            &self.range,
+            t_us,
+            |s| s.t_us,
+            |a, b| [b.range_m - a.range_m],
+        ) {
+            v[3] = (r[0] * age_s).powi(2);
+        }
+        v
+    }
+}
+
+/// The span a held value's rate of change is taken over, µs: long enough that the samples'
+/// own noise (0.03° on an attitude 20 ms apart would read as 1.5°/s) does not pass for a rate.
+pub const HOLD_RATE_SPAN_US: u64 = 100_000;
+
+/// For a time outside a ring's span: how long its end value is held, s, and the rate of change
+/// per second at that end, over [`HOLD_RATE_SPAN_US`] (or the longest span the ring has, if
+/// shorter). `None` inside the span, for an empty ring, or with no second time to take a rate
+/// from.
+fn hold<S, const C: usize, const K: usize>(
+    ring: &heapless::Deque<S, C>,
+    t_us: u64,
+    time: impl Fn(&S) -> u64,
+    change: impl Fn(&S, &S) -> [f64; K],
+) -> Option<(f64, [f64; K])> {
+    let (first, last) = (ring.front()?, ring.back()?);
+    let (age_us, a, b) = if t_us > time(last) {
+        let end = time(last);
+        let before = ring
+            .iter()
+            .rev()
+            .find(|s| time(s) + HOLD_RATE_SPAN_US <= end)
+            .or_else(|| ring.iter().find(|s| time(s) < end))?;
+        (t_us - end, before, last)
+    } else if t_us < time(first) {
+        let start = time(first);
+        let after = ring
+            .iter()
+            .find(|s| time(s) >= start + HOLD_RATE_SPAN_US)
+            .or_else(|| ring.iter().rev().find(|s| time(s) > start))?;
+        (start - t_us, first, after)
+    } else {
+        return None;
+    };
+    let dt_s = (time(b) - time(a)) as f64 * 1e-6;
+    let mut r = change(a, b);
+    for x in &mut r {
+        *x = if x.is_finite() {
+            (*x / dt_s).abs()
+        } else {
+            0.0
+        };
+    }
+    Some((age_us as f64 * 1e-6, r))
+}
+
 /// Why no sensor value is available at a frame time.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Unavailable {
@@ -253,6 +336,12 @@ pub trait SensorSource {
     fn velocity_at(&self, _t_us: u64) -> Option<[f64; 2]> {
         None
     }
+    /// The variance of the attitude and height at `t_us` that holding a value leaves unstated
+    /// (yaw, pitch, roll rad², height m²; [`SensorRings::held_var_at`]); 0 where the source
+    /// measures at the frame.
+    fn held_var_at(&self, _t_us: u64) -> [f64; 4] {
+        [0.0; 4]
+    }
 }
 
 impl SensorSource for SensorRings {
@@ -264,6 +353,9 @@ impl SensorSource for SensorRings {
     }
     fn velocity_at(&self, t_us: u64) -> Option<[f64; 2]> {
         SensorRings::velocity_at(self, t_us)
+    }
+    fn held_var_at(&self, t_us: u64) -> [f64; 4] {
+        SensorRings::held_var_at(self, t_us)
     }
 }
 
@@ -297,6 +389,11 @@ impl<S: SensorSource + ?Sized> SensorSource for WithHeight<'_, S> {
     }
     fn velocity_at(&self, t_us: u64) -> Option<[f64; 2]> {
         self.source.velocity_at(t_us)
+    }
+    fn held_var_at(&self, t_us: u64) -> [f64; 4] {
+        // the attitude's; the height is given, not held
+        let [y, p, r, _] = self.source.held_var_at(t_us);
+        [y, p, r, 0.0]
     }
 }
 
@@ -353,6 +450,61 @@ mod tests {
         // 0.4 s from its start, 0.3 s before its end: read
         assert!(r.attitude_at(last + 400_000).is_ok());
         assert!(r.attitude_at(last + 2_700_000).is_ok());
+    }
+
+    /// A value held past the newest sample states the motion it misses: (rate · age)² per
+    /// source, the rate over the last 100 ms; an interpolated one states nothing more.
+    #[test]
+    fn a_held_value_states_what_the_vehicle_did_meanwhile() {
+        let mut r = SensorRings::default();
+        assert_eq!(r.held_var_at(1_000_000), [0.0; 4], "nothing to hold");
+        assert!(r.push(Sample::Attitude {
+            t_us: 1_000_000,
+            att: Attitude::from_deg(0.0, 0.0, 10.0),
+        }));
+        assert_eq!(r.held_var_at(1_300_000), [0.0; 4], "one sample: no rate");
+        // 1 s of attitude at 50 Hz turning at 30°/s, the roll flickering by ±0.03° (noise),
+        // and range at 20 Hz climbing at 2 m/s
+        let mut r = SensorRings::default();
+        for i in 0..50u64 {
+            let t_us = 1_000_000 + i * 20_000;
+            let flicker = if i % 2 == 0 { 0.03 } else { -0.03 };
+            assert!(r.push(Sample::Attitude {
+                t_us,
+                att: Attitude::from_deg(flicker, 2.0, 10.0 + 0.6 * i as f64),
+            }));
+            if i % 5 == 0 {
+                assert!(r.push(Sample::Range {
+                    t_us: t_us + 1,
+                    range_m: 20.0 + 2.0 * (t_us as f64 * 1e-6 - 1.0),
+                    source: AltitudeSource::Rangefinder,
+                }));
+            }
+        }
+        // between samples: interpolated, nothing added
+        assert_eq!(r.held_var_at(1_500_010), [0.0; 4]);
+        // 300 ms after the newest attitude (1.98 s): 9° of turn; range newest at 1.900001 s
+        let t = 1_980_000 + 300_000;
+        let [yaw, pitch, roll, depth] = r.held_var_at(t);
+        let yaw_deg = yaw.sqrt().to_degrees();
+        assert!((yaw_deg - 9.0).abs() < 0.05, "yaw σ {yaw_deg}°");
+        assert!(pitch < 1e-12, "pitch is steady: {pitch}");
+        // the flicker over 100 ms reads as at most 0.6°/s: 0.18° after 300 ms, far below the
+        // 1.8° the last two samples would give
+        assert!(
+            roll.sqrt().to_degrees() < 0.2,
+            "roll σ {}°",
+            roll.sqrt().to_degrees()
+        );
+        let age_s = (t - 1_900_001) as f64 * 1e-6;
+        assert!(
+            (depth.sqrt() - 2.0 * age_s).abs() < 1e-6,
+            "height σ {}",
+            depth.sqrt()
+        );
+        // before the oldest sample, held backwards likewise
+        let [yaw, ..] = r.held_var_at(1_000_000 - 100_000);
+        assert!((yaw.sqrt().to_degrees() - 3.0).abs() < 0.05);
     }
 
     #[test]
