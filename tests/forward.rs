@@ -469,3 +469,82 @@ fn non_finite_correspondences_leave_the_state_finite() {
     assert!(out.is_some(), "a good pair after the bad ones gives a step");
     assert!(finite_state(&tr));
 }
+
+/// A held attitude states what it misses in the forward pipeline too. The oblique flight of
+/// `floor_steps_follow_an_oblique_flight`, but frame 5 is given a heading 15° behind the truth
+/// (an attitude held 150 ms in a 100°/s turn): the step out of it is turned into NED by the
+/// wrong heading, a lasting cross-track error of about 1 m · tan 15° = 0.27 m (measured: −0.02
+/// → −0.28 m). Given as held (σ 15° on the yaw), the final σ across the track states it (0.27
+/// m); given as fresh, it does not (0.10 m, the error 2.7σ).
+#[test]
+fn a_held_heading_states_the_step_it_turns() {
+    let cfg = forward_config(45.0);
+    let yaw = 30f64.to_radians();
+    let att = Attitude::from_deg(1.0, -3.0, 30.0);
+    let h = 30.0;
+    let run = |off_deg: f64, held: bool| {
+        let mut r = rig(&cfg);
+        let mut last = None;
+        for i in 0..12u32 {
+            let d = f64::from(i);
+            let pos = Vector3::new(d * yaw.cos(), d * yaw.sin(), -h);
+            let img = r.scene.render(pos, att);
+            let (given, held_var) = if i == 5 {
+                let v = if held {
+                    off_deg.to_radians().powi(2)
+                } else {
+                    0.0
+                };
+                (
+                    Attitude::from_deg(1.0, -3.0, 30.0 - off_deg),
+                    [v, 0.0, 0.0, 0.0],
+                )
+            } else {
+                (att, [0.0; 4])
+            };
+            let out = r
+                .tracker
+                .process(
+                    u64::from(i) * 100_000,
+                    &img,
+                    FrameInput {
+                        attitude: given,
+                        depth_m: h,
+                        held_var,
+                    },
+                )
+                .expect("process");
+            if let Some(o) = out {
+                assert_eq!(o.status, StepStatus::Updated, "frame {i}");
+                last = Some((o, pos));
+            }
+        }
+        let (o, truth) = last.expect("steps");
+        let err = o.pos_ne_m - Vector2::new(truth.x, truth.y);
+        // across the track: the direction 90° from the heading
+        let across = Vector2::new(-yaw.sin(), yaw.cos());
+        let c = o.cov.matrix();
+        let sigma = (across.transpose() * c * across)[(0, 0)].sqrt();
+        (err.dot(&across), sigma)
+    };
+    let (e_true, _) = run(0.0, false);
+    let (e_fresh, s_fresh) = run(15.0, false);
+    let (e_held, s_held) = run(15.0, true);
+    println!(
+        "across the track: true heading {e_true:.3} m; 15° behind, fresh {e_fresh:.3} m σ \
+         {s_fresh:.3} m, held {e_held:.3} m σ {s_held:.3} m"
+    );
+    assert!((e_held - e_fresh).abs() < 1e-9, "the same estimate");
+    assert!(
+        (e_held - e_true).abs() > 0.2,
+        "the wrong heading displaces it: {e_true:.3} → {e_held:.3} m"
+    );
+    assert!(
+        e_fresh.abs() > 2.0 * s_fresh,
+        "given as fresh it is not stated"
+    );
+    assert!(
+        e_held.abs() < 2.0 * s_held,
+        "held: {e_held:.3} m, σ {s_held:.3} m"
+    );
+}

@@ -495,7 +495,7 @@ impl ForwardTracker {
             // attitude: a small rotation δφ (NED axes) turns the step, δd = −[d]×·δφ, with each
             // angle's error about its own ZYX axis in NED
             let skew = d3.cross_matrix();
-            let var_ned = attitude_cov_ned(&self.var_att, &att0);
+            let var_ned = attitude_cov_ned(&self.att_vars(&prev.sensors), &att0);
             m3 += skew * var_ned * skew.transpose();
             let dc = Cov2::from_sample(m3.fixed_view::<2, 2>(0, 0).into_owned());
             let g = r_nc * step.calib.fixed_view::<3, RUN_SOURCES>(0, 0);
@@ -512,6 +512,23 @@ impl ForwardTracker {
             dc,
             step.inliers,
         )))
+    }
+
+    /// Roll, pitch and yaw variances of frame `f`'s attitude, rad²: the autopilot's u and what
+    /// holding the attitude past its newest sample left unstated ([`FrameInput::held_var`]).
+    fn att_vars(&self, f: &FrameInput) -> [f64; 3] {
+        let [yaw, pitch, roll, _] = f.held_var;
+        [
+            self.var_att[0] + roll,
+            self.var_att[1] + pitch,
+            self.var_att[2] + yaw,
+        ]
+    }
+
+    /// The variance of frame `f`'s height, m²: the altimeter's u and what holding the range
+    /// left unstated.
+    fn depth_var(&self, f: &FrameInput) -> f64 {
+        self.u_depth_m.powi(2) + f.held_var[3]
     }
 
     /// A step of `len_m` in `dt_s` is one the vehicle can make (`uncertainty.max_speed_m_s`).
@@ -579,7 +596,8 @@ impl ForwardTracker {
                     if vo_heading {
                         calib.fixed_view_mut::<6, 2>(0, 3).copy_from(&ns);
                     } else {
-                        let var_normal = normal_tangent_cov(&self.mount, att0, &self.var_att);
+                        let var_normal =
+                            normal_tangent_cov(&self.mount, att0, &self.att_vars(&prev.sensors));
                         cov += ns * var_normal * ns.transpose();
                     }
                     if self.cfg.step_noise == StepNoise::Sequence {
@@ -644,7 +662,7 @@ impl ForwardTracker {
                 // the floor step is metric: the height scales all of it
                 let t = s.t_m;
                 let mut c = s.cov.fixed_view_mut::<3, 3>(0, 0);
-                c += t * t.transpose() * (self.u_depth_m / h.max(1e-3)).powi(2);
+                c += t * t.transpose() * (self.depth_var(&prev.sensors) / h.max(1e-3).powi(2));
                 None
             }
             StepScale::Floor => {
@@ -662,7 +680,10 @@ impl ForwardTracker {
                         own_length = true;
                         // the height's error scales it, and the floor step's pixels' noise
                         // along it is the length's (the direction's is the step's it scales)
-                        Some((l, (l * self.u_depth_m / h.max(1e-3)).powi(2) + var_px))
+                        Some((
+                            l,
+                            l * l * self.depth_var(&prev.sensors) / h.max(1e-3).powi(2) + var_px,
+                        ))
                     }
                     None => Some(unmeasured),
                 }
