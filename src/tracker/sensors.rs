@@ -229,14 +229,16 @@ impl SensorRings {
 
 impl SensorRings {
     /// The variance [`Self::attitude_at`] and [`Self::height_at`] leave unstated at `t_us`
-    /// because they hold a value rather than interpolate one: yaw, pitch, roll (rad²) and height
-    /// (m²), the frame sources' order. Between two samples: 0 (interpolated). After the newest
-    /// (or before the oldest) by an age a: (rate · a)² per source, the rate being the change
+    /// because they hold or interpolate a value rather than measure it: yaw, pitch, roll (rad²)
+    /// and height (m²), the frame sources' order. After the newest (or
+    /// before the oldest) sample by an age a: (rate · a)² per source, the rate being the change
     /// over the last [`HOLD_RATE_SPAN_US`] at that end — what the vehicle turned or climbed
-    /// meanwhile if it kept the rate it had. With a single sample no rate is known: 0.
+    /// meanwhile if it kept the rate it had. Between two samples: the square of how far a
+    /// cubic keeping the rates on either side departs from the straight line (0 where the
+    /// rates do not change; a dropout inside a turn states it). With a single sample no rate
+    /// is known: 0.
     pub fn held_var_at(&self, t_us: u64) -> [f64; 4] {
-        let mut v = [0.0; 4];
-        if let Some((age_s, r)) = hold(
+        let [yaw, pitch, roll] = unstated_var(
             &self.att,
             t_us,
             |s| s.t_us,
@@ -248,20 +250,14 @@ impl SensorRings {
                     d(a.att.roll_rad, b.att.roll_rad),
                 ]
             },
-        ) {
-            for (k, rate) in r.iter().enumerate() {
-                v[k] = (rate * age_s).powi(2);
-            }
-        }
-        if let Some((age_s, r)) = hold(
+        );
+        let [range] = unstated_var(
             &self.range,
             t_us,
             |s| s.t_us,
             |a, b| [b.range_m - a.range_m],
-        ) {
-            v[3] = (r[0] * age_s).powi(2);
-        }
-        v
+        );
+        [yaw, pitch, roll, range]
     }
 }
 
@@ -269,45 +265,90 @@ impl SensorRings {
 /// own noise (0.03° on an attitude 20 ms apart would read as 1.5°/s) does not pass for a rate.
 pub const HOLD_RATE_SPAN_US: u64 = 100_000;
 
-/// For a time outside a ring's span: how long its end value is held, s, and the rate of change
-/// per second at that end, over [`HOLD_RATE_SPAN_US`] (or the longest span the ring has, if
-/// shorter). `None` inside the span, for an empty ring, or with no second time to take a rate
-/// from.
-fn hold<S, const C: usize, const K: usize>(
+/// The variance per component that a ring's value at `t_us` leaves unstated
+/// ([`SensorRings::held_var_at`]).
+///
+/// Outside the ring's span the end value is held for an age a: (r · a)², r the rate at that end
+/// over [`HOLD_RATE_SPAN_US`] (or the longest span the ring has, if shorter). Inside it, at a
+/// fraction s of the way from sample A to sample B, Δ apart: the value is interpolated on the
+/// chord (rate c); a cubic through A and B with the rates r₀ before A and r₁ after B (each over
+/// [`HOLD_RATE_SPAN_US`]) departs from it by Δ·[(r₀ − c)·s(1 − s)² − (r₁ − c)·s²(1 − s)], whose
+/// square is stated: nothing where the rate is steady, about Δ·|r₁ − r₀|/8 at the middle of a
+/// dropout in which the rate changed. 0 for an empty ring or where no rate can be taken.
+fn unstated_var<S, const C: usize, const K: usize>(
     ring: &heapless::Deque<S, C>,
     t_us: u64,
     time: impl Fn(&S) -> u64,
     change: impl Fn(&S, &S) -> [f64; K],
-) -> Option<(f64, [f64; K])> {
-    let (first, last) = (ring.front()?, ring.back()?);
-    let (age_us, a, b) = if t_us > time(last) {
-        let end = time(last);
-        let before = ring
-            .iter()
+) -> [f64; K] {
+    let mut v = [0.0; K];
+    let (Some(first), Some(last)) = (ring.front(), ring.back()) else {
+        return v;
+    };
+    // the rate from a to b per second, per component (0 where it is not finite)
+    let rate = |a: &S, b: &S| {
+        let dt_s = time(b).saturating_sub(time(a)) as f64 * 1e-6;
+        let mut r = change(a, b);
+        for x in &mut r {
+            *x = if x.is_finite() && dt_s > 0.0 {
+                *x / dt_s
+            } else {
+                0.0
+            };
+        }
+        r
+    };
+    // the sample at least one rate span before `end` (else the oldest before it), and after
+    let before = |end: u64| {
+        ring.iter()
             .rev()
             .find(|s| time(s) + HOLD_RATE_SPAN_US <= end)
-            .or_else(|| ring.iter().find(|s| time(s) < end))?;
-        (t_us - end, before, last)
-    } else if t_us < time(first) {
-        let start = time(first);
-        let after = ring
-            .iter()
-            .find(|s| time(s) >= start + HOLD_RATE_SPAN_US)
-            .or_else(|| ring.iter().rev().find(|s| time(s) > start))?;
-        (start - t_us, first, after)
-    } else {
-        return None;
+            .or_else(|| ring.iter().find(|s| time(s) < end))
     };
-    let dt_s = (time(b) - time(a)) as f64 * 1e-6;
-    let mut r = change(a, b);
-    for x in &mut r {
-        *x = if x.is_finite() {
-            (*x / dt_s).abs()
+    let after = |start: u64| {
+        ring.iter()
+            .find(|s| time(s) >= start + HOLD_RATE_SPAN_US)
+            .or_else(|| ring.iter().rev().find(|s| time(s) > start))
+    };
+    if t_us > time(last) || t_us < time(first) {
+        let (age_us, r) = if t_us > time(last) {
+            let Some(b) = before(time(last)) else {
+                return v;
+            };
+            (t_us - time(last), rate(b, last))
         } else {
-            0.0
+            let Some(a) = after(time(first)) else {
+                return v;
+            };
+            (time(first) - t_us, rate(first, a))
         };
+        let age_s = age_us as f64 * 1e-6;
+        for (x, r) in v.iter_mut().zip(r) {
+            *x = (r * age_s).powi(2);
+        }
+        return v;
     }
-    Some((age_us as f64 * 1e-6, r))
+    // inside: the samples either side of t
+    let Some(b) = ring.iter().find(|s| time(s) >= t_us) else {
+        return v;
+    };
+    let Some(a) = ring.iter().rev().find(|s| time(s) < time(b)) else {
+        return v; // t at the first sample
+    };
+    if time(b) == t_us {
+        return v; // at a sample
+    }
+    let gap_s = (time(b) - time(a)) as f64 * 1e-6;
+    let f = (t_us - time(a)) as f64 * 1e-6 / gap_s;
+    let c = rate(a, b);
+    let r0 = before(time(a)).map_or(c, |p| rate(p, a));
+    let r1 = after(time(b)).map_or(c, |n| rate(b, n));
+    for k in 0..K {
+        let dev =
+            gap_s * ((r0[k] - c[k]) * f * (1.0 - f).powi(2) - (r1[k] - c[k]) * f * f * (1.0 - f));
+        v[k] = if dev.is_finite() { dev * dev } else { 0.0 };
+    }
+    v
 }
 
 /// Why no sensor value is available at a frame time.
@@ -481,8 +522,18 @@ mod tests {
                 }));
             }
         }
-        // between samples: interpolated, nothing added
-        assert_eq!(r.held_var_at(1_500_010), [0.0; 4]);
+        // between samples of a steady turn and climb: interpolated, nothing added but the
+        // roll's flicker, a hundredth of a degree
+        let [yaw, pitch, roll, depth] = r.held_var_at(1_500_010);
+        assert!(
+            yaw < 1e-14 && pitch < 1e-14 && depth < 1e-12,
+            "{yaw} {pitch} {depth}"
+        );
+        assert!(
+            roll.sqrt().to_degrees() < 0.02,
+            "roll σ {}°",
+            roll.sqrt().to_degrees()
+        );
         // 300 ms after the newest attitude (1.98 s): 9° of turn; range newest at 1.900001 s
         let t = 1_980_000 + 300_000;
         let [yaw, pitch, roll, depth] = r.held_var_at(t);
@@ -505,6 +556,35 @@ mod tests {
         // before the oldest sample, held backwards likewise
         let [yaw, ..] = r.held_var_at(1_000_000 - 100_000);
         assert!((yaw.sqrt().to_degrees() - 3.0).abs() < 0.05);
+    }
+
+    /// A value interpolated across a dropout in which the vehicle began to turn states how
+    /// far the turn may have left the straight line: level until 1.0 s, no sample until
+    /// 1.6 s, then turning at 30°/s from 9°. The chord (15°/s) is 4.5° off at 1.3 s if the
+    /// turn began there; a cubic keeping the rates either side (0 and 30°/s) is 2.25° off the
+    /// chord, stated as σ, and nothing at the samples themselves.
+    #[test]
+    fn a_value_interpolated_across_a_dropout_states_the_turn_it_may_have_missed() {
+        let mut r = SensorRings::default();
+        let mut push = |t_us: u64, yaw_deg: f64| {
+            assert!(r.push(Sample::Attitude {
+                t_us,
+                att: Attitude::from_deg(0.0, 0.0, yaw_deg),
+            }));
+        };
+        for i in 0..=25u64 {
+            push(500_000 + i * 20_000, 0.0);
+        }
+        for i in 0..=20u64 {
+            push(1_600_000 + i * 20_000, 9.0 + 30.0 * (i as f64 * 0.02));
+        }
+        let yaw_sigma_deg = |t_us: u64| r.held_var_at(t_us)[0].sqrt().to_degrees();
+        let mid = yaw_sigma_deg(1_300_000);
+        assert!((mid - 2.25).abs() < 0.01, "σ {mid}° in the middle");
+        assert!(yaw_sigma_deg(1_000_000) < 1e-9 && yaw_sigma_deg(1_600_000) < 1e-9);
+        assert!(yaw_sigma_deg(1_030_000) < 0.5 && yaw_sigma_deg(1_570_000) < 0.5);
+        // the steady parts on either side: nothing
+        assert!(yaw_sigma_deg(800_010) < 1e-9 && yaw_sigma_deg(1_800_010) < 1e-9);
     }
 
     #[test]
