@@ -77,6 +77,23 @@ pub struct SimSettings {
     pub autopilot: vouch_sim::ekf_ingest::IngestParams,
     /// Write every delivered frame here as a dataset `vouch eval` reads (SUBVO layout).
     pub frames_out: Option<std::path::PathBuf>,
+    /// Cut the autopilot's MAVLink stream periodically (`SensorPath::Mavlink` only).
+    pub link_outage: Option<LinkOutage>,
+}
+
+/// A periodic cut of the autopilot's MAVLink stream: nothing it sends in the last `len_us` of
+/// every `every_us` reaches vouch (a loose connector, a radio fade).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LinkOutage {
+    pub every_us: u64,
+    pub len_us: u64,
+}
+
+impl LinkOutage {
+    /// Whether the stream is cut at `t_us`.
+    pub fn cut(&self, t_us: u64) -> bool {
+        self.every_us > 0 && t_us % self.every_us >= self.every_us.saturating_sub(self.len_us)
+    }
 }
 
 /// The path between the simulated autopilot and vouch.
@@ -443,7 +460,9 @@ pub fn run_recorded(
         let t = j as u64 * DT_US;
         if mavlink {
             let lag = (s.imu.latency_us / DT_US) as usize;
-            autopilot.step(t, &hist[j.saturating_sub(lag)]);
+            if !s.link_outage.is_some_and(|o| o.cut(t)) {
+                autopilot.step(t, &hist[j.saturating_sub(lag)]);
+            }
             bridge.receive(t);
             bridge.poll_out(t);
             autopilot.receive(t);

@@ -103,3 +103,45 @@ fn k2_coverage_over_20_seeds_between_090_and_099() {
         c2 / nf
     );
 }
+
+/// A link that drops out states what it hides. The square mission with the autopilot's stream
+/// cut for 450 ms every 3 s: frames in an outage get an attitude held up to 450 ms old, the
+/// frames after it one interpolated across the gap, some of them in the square's turns. The
+/// estimate is what it is (the same with or without the held values' variance); stated with
+/// it, seeds 1 and 2 cover their errors (k2 0.998 and 1.0; without it 0.61 and 0.74, NEES 13.4
+/// and 8.8).
+#[test]
+fn a_link_outage_is_stated_not_hidden() {
+    for seed in [1, 2] {
+        let mut a = args("square", seed);
+        a.link_outage_ms = 450.0;
+        a.link_outage_every_s = 3.0;
+        let (s, _) = fly(&settings(&a).expect("settings"));
+        println!(
+            "seed {seed}: RMSE {:.3} m, k2 {:.3}, NEES {:.2}",
+            s.track.rmse_m, s.track.coverage_k2, s.track.nees_mean
+        );
+        assert!(s.track.frames > 200, "frames {}", s.track.frames);
+        assert!(
+            s.track.coverage_k2 >= 0.9 && s.track.nees_mean <= 3.0,
+            "seed {seed}: k2 {:.3}, NEES {:.2}",
+            s.track.coverage_k2,
+            s.track.nees_mean
+        );
+    }
+}
+
+/// The outage flags are checked: one as long as its period, or with the direct sensor path
+/// (no MAVLink stream to cut), is refused.
+#[test]
+fn link_outage_flags_are_checked() {
+    let mut a = args("square", 1);
+    a.link_outage_ms = 3000.0;
+    a.link_outage_every_s = 3.0;
+    assert!(settings(&a).is_err());
+    a.link_outage_ms = 300.0;
+    a.direct = true;
+    assert!(settings(&a).is_err());
+    a.direct = false;
+    assert!(settings(&a).is_ok());
+}

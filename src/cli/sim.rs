@@ -91,6 +91,16 @@ pub struct SimArgs {
     /// stamped, ms.
     #[arg(long, default_value_t = 0.0)]
     pub sensor_latency_ms: f64,
+    /// Cut the autopilot's MAVLink stream for this long, ms, once every
+    /// --link-outage-every-s (a loose connector, a radio fade): nothing it sends in that
+    /// window reaches vouch, so frames in and just after it get a held or interpolated
+    /// attitude and height. 0: never.
+    #[arg(long, default_value_t = 0.0)]
+    pub link_outage_ms: f64,
+    /// Seconds from the start of one link outage to the next (--link-outage-ms); the first
+    /// ends at this time.
+    #[arg(long, default_value_t = 5.0)]
+    pub link_outage_every_s: f64,
     /// Sample the sensor models directly instead of going through MAVLink bytes (the default
     /// runs the simulated autopilot and vouch's bridge over an in-process byte pipe).
     #[arg(long)]
@@ -141,6 +151,8 @@ impl SimArgs {
             imu_rate_hz: 100.0,
             alt_rate_hz: 20.0,
             sensor_latency_ms: 0.0,
+            link_outage_ms: 0.0,
+            link_outage_every_s: 5.0,
             direct: false,
             autopilot: vouch_sim::ekf_ingest::SimFirmware::default(),
             json: true,
@@ -191,6 +203,14 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
             10_000.0,
             " ms",
         ),
+        ("--link-outage-ms", a.link_outage_ms, 0.0, 10_000.0, " ms"),
+        (
+            "--link-outage-every-s",
+            a.link_outage_every_s,
+            0.1,
+            3600.0,
+            " s",
+        ),
         ("--blur-px", a.blur_px, 0.0, 50.0, " px"),
         ("--dropped-fraction", a.dropped_fraction, 0.0, 0.5, ""),
         ("--turbidity-per-m", a.turbidity_per_m, 0.0, 20.0, " per m"),
@@ -202,6 +222,19 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
         if !(v.is_finite() && (lo..=hi).contains(&v)) {
             return Err(CliError::usage(format!(
                 "{flag} must be between {lo} and {hi}{unit}, got {v}"
+            )));
+        }
+    }
+    if a.link_outage_ms > 0.0 {
+        if a.direct {
+            return Err(CliError::usage(
+                "--link-outage-ms cuts the MAVLink stream: --direct has none".to_string(),
+            ));
+        }
+        if a.link_outage_ms >= a.link_outage_every_s * 1000.0 {
+            return Err(CliError::usage(format!(
+                "--link-outage-ms ({} ms) must be shorter than --link-outage-every-s ({} s)",
+                a.link_outage_ms, a.link_outage_every_s
             )));
         }
     }
@@ -276,6 +309,10 @@ pub fn settings(a: &SimArgs) -> Result<SimSettings, CliError> {
         },
         autopilot: vouch_sim::ekf_ingest::IngestParams::defaults(a.autopilot),
         frames_out: a.frames_out.clone(),
+        link_outage: (a.link_outage_ms > 0.0).then_some(sitl::LinkOutage {
+            every_us: (a.link_outage_every_s * 1e6) as u64,
+            len_us: (a.link_outage_ms * 1000.0) as u64,
+        }),
     })
 }
 
@@ -352,6 +389,8 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
                 "epochs": s.config.uncertainty.epochs,
                 "link": s.link,
                 "sensor_latency_ms": a.sensor_latency_ms,
+                "link_outage_ms": a.link_outage_ms,
+                "link_outage_every_s": a.link_outage_every_s,
             }),
         );
         m.insert(

@@ -230,13 +230,11 @@ impl SensorRings {
 impl SensorRings {
     /// The variance [`Self::attitude_at`] and [`Self::height_at`] leave unstated at `t_us`
     /// because they hold or interpolate a value rather than measure it: yaw, pitch, roll (rad²)
-    /// and height (m²), the frame sources' order. After the newest (or
-    /// before the oldest) sample by an age a: (rate · a)² per source, the rate being the change
-    /// over the last [`HOLD_RATE_SPAN_US`] at that end — what the vehicle turned or climbed
-    /// meanwhile if it kept the rate it had. Between two samples: the square of how far a
-    /// cubic keeping the rates on either side departs from the straight line (0 where the
-    /// rates do not change; a dropout inside a turn states it). With a single sample no rate
-    /// is known: 0.
+    /// and height (m²), the frame sources' order, each from how the value changed over the last
+    /// second ([`unstated_var`]). After the newest (or before the oldest) sample by an age τ:
+    /// the mean square of the changes over τ — (r·τ)² in a steady turn or climb at rate r.
+    /// Between two samples: how far a cubic keeping the rates on either side departs from the
+    /// straight line (nothing in a steady turn; a dropout as a turn began states it). With a single sample nothing is known: 0.
     pub fn held_var_at(&self, t_us: u64) -> [f64; 4] {
         let [yaw, pitch, roll] = unstated_var(
             &self.att,
@@ -261,20 +259,31 @@ impl SensorRings {
     }
 }
 
-/// The span a held value's rate of change is taken over, µs: long enough that the samples'
-/// own noise (0.03° on an attitude 20 ms apart would read as 1.5°/s) does not pass for a rate.
-pub const HOLD_RATE_SPAN_US: u64 = 100_000;
+/// The shortest span a rate is taken over, µs: long enough that the samples' own noise (0.03°
+/// on an attitude 20 ms apart would read as 1.5°/s) does not pass for a change of rate.
+const RATE_SPAN_US: u64 = 100_000;
+
+/// How much of a ring's recent history the variance of a held or interpolated value is taken
+/// from, µs: the vehicle's motion over the last second says what it may do in the next
+/// fraction of one.
+pub const HELD_HISTORY_US: u64 = 1_000_000;
 
 /// The variance per component that a ring's value at `t_us` leaves unstated
-/// ([`SensorRings::held_var_at`]).
+/// ([`SensorRings::held_var_at`]), from how the value changed over the ring's recent history
+/// (its last [`HELD_HISTORY_US`] next to the time asked for).
 ///
-/// Outside the ring's span the end value is held for an age a: (r · a)², r the rate at that end
-/// over [`HOLD_RATE_SPAN_US`] (or the longest span the ring has, if shorter). Inside it, at a
-/// fraction s of the way from sample A to sample B, Δ apart: the value is interpolated on the
-/// chord (rate c); a cubic through A and B with the rates r₀ before A and r₁ after B (each over
-/// [`HOLD_RATE_SPAN_US`]) departs from it by Δ·[(r₀ − c)·s(1 − s)² − (r₁ − c)·s²(1 − s)], whose
+/// Outside the ring's span the end value is held for an age τ: the mean square of the
+/// history's changes over τ (over [`RATE_SPAN_US`] scaled to τ, if τ is shorter) — a steady
+/// rate r gives (r·τ)², a single step of the value in the history counts in the share of the
+/// windows that hold it, steady values give nothing. With less history than that, the change
+/// over the whole history scaled to τ.
+///
+/// Inside it, at a fraction s of the way from sample A to sample B, Δ apart, the value is
+/// interpolated on the chord (rate c), right if the rate did not change between them. A
+/// cubic through A and B with the rates r₀ before A and r₁ after B (each over
+/// [`RATE_SPAN_US`]) departs from it by Δ·[(r₀ − c)·s(1 − s)² − (r₁ − c)·s²(1 − s)], whose
 /// square is stated: nothing where the rate is steady, about Δ·|r₁ − r₀|/8 at the middle of a
-/// dropout in which the rate changed. 0 for an empty ring or where no rate can be taken.
+/// dropout in which the rate changed.
 fn unstated_var<S, const C: usize, const K: usize>(
     ring: &heapless::Deque<S, C>,
     t_us: u64,
@@ -285,10 +294,84 @@ fn unstated_var<S, const C: usize, const K: usize>(
     let (Some(first), Some(last)) = (ring.front(), ring.back()) else {
         return v;
     };
-    // the rate from a to b per second, per component (0 where it is not finite)
-    let rate = |a: &S, b: &S| {
-        let dt_s = time(b).saturating_sub(time(a)) as f64 * 1e-6;
-        let mut r = change(a, b);
+    // the changes over a lag `lag_us` between samples in [from, to], each scaled to the lag
+    // (pairs whose time apart is within a quarter of the lag or 25 ms of it)
+    let changes = |from: u64, to: u64, lag_us: u64, out: &mut dyn FnMut([f64; K])| {
+        let tol = (lag_us / 4).max(25_000);
+        let inside = |s: &&S| time(s) >= from && time(s) <= to;
+        for a in ring.iter().filter(inside) {
+            let Some(b) = ring
+                .iter()
+                .filter(inside)
+                .find(|b| time(b) >= time(a) + lag_us)
+                .filter(|b| time(b) - time(a) <= lag_us + tol)
+            else {
+                continue; // none that lag after it (a gap, or the history's end)
+            };
+            let f = lag_us as f64 / (time(b) - time(a)) as f64;
+            let mut d = change(a, b);
+            for x in &mut d {
+                *x = if x.is_finite() { *x * f } else { 0.0 };
+            }
+            out(d);
+        }
+    };
+    if t_us > time(last) || t_us < time(first) {
+        let (age_us, from, to) = if t_us > time(last) {
+            let end = time(last);
+            (t_us - end, end.saturating_sub(HELD_HISTORY_US), end)
+        } else {
+            let start = time(first);
+            (start - t_us, start, start + HELD_HISTORY_US)
+        };
+        // changes over the age, or over RATE_SPAN_US scaled to it if the age is shorter
+        let lag_us = age_us.max(RATE_SPAN_US);
+        let f = age_us as f64 / lag_us as f64;
+        let mut n = 0usize;
+        changes(from, to, lag_us, &mut |d| {
+            n += 1;
+            for (x, d) in v.iter_mut().zip(d) {
+                *x += (d * f).powi(2);
+            }
+        });
+        if n > 0 {
+            for x in &mut v {
+                *x /= n as f64;
+            }
+            return v;
+        }
+        // less history than the age: its whole change, scaled to the age
+        let inside: Vec<&S> = ring
+            .iter()
+            .filter(|s| time(s) >= from && time(s) <= to)
+            .collect();
+        if let (Some(a), Some(b)) = (inside.first(), inside.last()) {
+            let span_us = time(b) - time(a);
+            if span_us > 0 {
+                let f = age_us as f64 / span_us as f64;
+                for (x, d) in v.iter_mut().zip(change(a, b)) {
+                    *x = if d.is_finite() { (d * f).powi(2) } else { 0.0 };
+                }
+            }
+        }
+        return v;
+    }
+    // inside: the samples either side of t
+    let Some(b) = ring.iter().find(|s| time(s) >= t_us) else {
+        return v;
+    };
+    if time(b) == t_us {
+        return v; // at a sample
+    }
+    let Some(a) = ring.iter().rev().find(|s| time(s) < time(b)) else {
+        return v;
+    };
+    let gap_us = time(b) - time(a);
+    let f = (t_us - time(a)) as f64 / gap_us as f64;
+    // the rate from p to q per second, per component (0 where it is not finite)
+    let rate = |p: &S, q: &S| {
+        let dt_s = time(q).saturating_sub(time(p)) as f64 * 1e-6;
+        let mut r = change(p, q);
         for x in &mut r {
             *x = if x.is_finite() && dt_s > 0.0 {
                 *x / dt_s
@@ -298,51 +381,20 @@ fn unstated_var<S, const C: usize, const K: usize>(
         }
         r
     };
-    // the sample at least one rate span before `end` (else the oldest before it), and after
-    let before = |end: u64| {
-        ring.iter()
-            .rev()
-            .find(|s| time(s) + HOLD_RATE_SPAN_US <= end)
-            .or_else(|| ring.iter().find(|s| time(s) < end))
-    };
-    let after = |start: u64| {
-        ring.iter()
-            .find(|s| time(s) >= start + HOLD_RATE_SPAN_US)
-            .or_else(|| ring.iter().rev().find(|s| time(s) > start))
-    };
-    if t_us > time(last) || t_us < time(first) {
-        let (age_us, r) = if t_us > time(last) {
-            let Some(b) = before(time(last)) else {
-                return v;
-            };
-            (t_us - time(last), rate(b, last))
-        } else {
-            let Some(a) = after(time(first)) else {
-                return v;
-            };
-            (time(first) - t_us, rate(first, a))
-        };
-        let age_s = age_us as f64 * 1e-6;
-        for (x, r) in v.iter_mut().zip(r) {
-            *x = (r * age_s).powi(2);
-        }
-        return v;
-    }
-    // inside: the samples either side of t
-    let Some(b) = ring.iter().find(|s| time(s) >= t_us) else {
-        return v;
-    };
-    let Some(a) = ring.iter().rev().find(|s| time(s) < time(b)) else {
-        return v; // t at the first sample
-    };
-    if time(b) == t_us {
-        return v; // at a sample
-    }
-    let gap_s = (time(b) - time(a)) as f64 * 1e-6;
-    let f = (t_us - time(a)) as f64 * 1e-6 / gap_s;
     let c = rate(a, b);
-    let r0 = before(time(a)).map_or(c, |p| rate(p, a));
-    let r1 = after(time(b)).map_or(c, |n| rate(b, n));
+    // the rates over RATE_SPAN_US before A and after B (the longest there is, if shorter)
+    let r0 = ring
+        .iter()
+        .rev()
+        .find(|p| time(p) + RATE_SPAN_US <= time(a))
+        .or_else(|| ring.iter().find(|p| time(p) < time(a)))
+        .map_or(c, |p| rate(p, a));
+    let r1 = ring
+        .iter()
+        .find(|q| time(q) >= time(b) + RATE_SPAN_US)
+        .or_else(|| ring.iter().rev().find(|q| time(q) > time(b)))
+        .map_or(c, |q| rate(b, q));
+    let gap_s = gap_us as f64 * 1e-6;
     for k in 0..K {
         let dev =
             gap_s * ((r0[k] - c[k]) * f * (1.0 - f).powi(2) - (r1[k] - c[k]) * f * f * (1.0 - f));
@@ -562,7 +614,7 @@ mod tests {
     /// far the turn may have left the straight line: level until 1.0 s, no sample until
     /// 1.6 s, then turning at 30°/s from 9°. The chord (15°/s) is 4.5° off at 1.3 s if the
     /// turn began there; a cubic keeping the rates either side (0 and 30°/s) is 2.25° off the
-    /// chord, stated as σ, and nothing at the samples themselves.
+    /// chord, stated as σ, less towards the samples and nothing at them.
     #[test]
     fn a_value_interpolated_across_a_dropout_states_the_turn_it_may_have_missed() {
         let mut r = SensorRings::default();
@@ -582,7 +634,7 @@ mod tests {
         let mid = yaw_sigma_deg(1_300_000);
         assert!((mid - 2.25).abs() < 0.01, "σ {mid}° in the middle");
         assert!(yaw_sigma_deg(1_000_000) < 1e-9 && yaw_sigma_deg(1_600_000) < 1e-9);
-        assert!(yaw_sigma_deg(1_030_000) < 0.5 && yaw_sigma_deg(1_570_000) < 0.5);
+        assert!(yaw_sigma_deg(1_030_000) < 0.5 * mid && yaw_sigma_deg(1_570_000) < 0.5 * mid);
         // the steady parts on either side: nothing
         assert!(yaw_sigma_deg(800_010) < 1e-9 && yaw_sigma_deg(1_800_010) < 1e-9);
     }
