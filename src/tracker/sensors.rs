@@ -545,8 +545,9 @@ mod tests {
         assert!(r.attitude_at(last + 2_700_000).is_ok());
     }
 
-    /// A value held past the newest sample states the motion it misses: (rate · age)² per
-    /// source, the rate over the last 100 ms; an interpolated one states nothing more.
+    /// A value held past the newest sample states the motion it misses: the mean square of its
+    /// changes over the age in the last second, (rate · age)² in a steady turn or climb; an
+    /// interpolated one in a steady stream states next to nothing.
     #[test]
     fn a_held_value_states_what_the_vehicle_did_meanwhile() {
         let mut r = SensorRings::default();
@@ -592,8 +593,8 @@ mod tests {
         let yaw_deg = yaw.sqrt().to_degrees();
         assert!((yaw_deg - 9.0).abs() < 0.05, "yaw σ {yaw_deg}°");
         assert!(pitch < 1e-12, "pitch is steady: {pitch}");
-        // the flicker over 100 ms reads as at most 0.6°/s: 0.18° after 300 ms, far below the
-        // 1.8° the last two samples would give
+        // the flicker over the 300 ms lag is at most 0.06°, far below the 1.8° the last two
+        // samples' rate would give
         assert!(
             roll.sqrt().to_degrees() < 0.2,
             "roll σ {}°",
