@@ -341,11 +341,8 @@ fn unstated_var<S, const C: usize, const K: usize>(
             return v;
         }
         // less history than the age: its whole change, scaled to the age
-        let inside: Vec<&S> = ring
-            .iter()
-            .filter(|s| time(s) >= from && time(s) <= to)
-            .collect();
-        if let (Some(a), Some(b)) = (inside.first(), inside.last()) {
+        let inside = |s: &&S| time(s) >= from && time(s) <= to;
+        if let (Some(a), Some(b)) = (ring.iter().find(inside), ring.iter().rev().find(inside)) {
             let span_us = time(b) - time(a);
             if span_us > 0 {
                 let f = age_us as f64 / span_us as f64;
@@ -557,6 +554,16 @@ mod tests {
             att: Attitude::from_deg(0.0, 0.0, 10.0),
         }));
         assert_eq!(r.held_var_at(1_300_000), [0.0; 4], "one sample: no rate");
+        // less history than the age: its whole change scaled to the age (30°/s over 40 ms,
+        // held 300 ms: 9°)
+        for k in 1..=2u64 {
+            assert!(r.push(Sample::Attitude {
+                t_us: 1_000_000 + k * 20_000,
+                att: Attitude::from_deg(0.0, 0.0, 10.0 + 0.6 * k as f64),
+            }));
+        }
+        let yaw_deg = r.held_var_at(1_340_000)[0].sqrt().to_degrees();
+        assert!((yaw_deg - 9.0).abs() < 1e-6, "yaw σ {yaw_deg}°");
         // 1 s of attitude at 50 Hz turning at 30°/s, the roll flickering by ±0.03° (noise),
         // and range at 20 Hz climbing at 2 m/s
         let mut r = SensorRings::default();
