@@ -294,28 +294,6 @@ fn unstated_var<S, const C: usize, const K: usize>(
     let (Some(first), Some(last)) = (ring.front(), ring.back()) else {
         return v;
     };
-    // the changes over a lag `lag_us` between samples in [from, to], each scaled to the lag
-    // (pairs whose time apart is within a quarter of the lag or 25 ms of it)
-    let changes = |from: u64, to: u64, lag_us: u64, out: &mut dyn FnMut([f64; K])| {
-        let tol = (lag_us / 4).max(25_000);
-        let inside = |s: &&S| time(s) >= from && time(s) <= to;
-        for a in ring.iter().filter(inside) {
-            let Some(b) = ring
-                .iter()
-                .filter(inside)
-                .find(|b| time(b) >= time(a) + lag_us)
-                .filter(|b| time(b) - time(a) <= lag_us + tol)
-            else {
-                continue; // none that lag after it (a gap, or the history's end)
-            };
-            let f = lag_us as f64 / (time(b) - time(a)) as f64;
-            let mut d = change(a, b);
-            for x in &mut d {
-                *x = if x.is_finite() { *x * f } else { 0.0 };
-            }
-            out(d);
-        }
-    };
     if t_us > time(last) || t_us < time(first) {
         let (age_us, from, to) = if t_us > time(last) {
             let end = time(last);
@@ -324,16 +302,29 @@ fn unstated_var<S, const C: usize, const K: usize>(
             let start = time(first);
             (start - t_us, start, start + HELD_HISTORY_US)
         };
-        // changes over the age, or over RATE_SPAN_US scaled to it if the age is shorter
+        // the history's changes over the age, or over RATE_SPAN_US scaled to it if the age is
+        // shorter: between pairs of samples whose time apart is within a quarter of that lag
+        // or 25 ms of it, each scaled to the age
         let lag_us = age_us.max(RATE_SPAN_US);
-        let f = age_us as f64 / lag_us as f64;
+        let tol = (lag_us / 4).max(25_000);
+        let inside = |s: &&S| time(s) >= from && time(s) <= to;
         let mut n = 0usize;
-        changes(from, to, lag_us, &mut |d| {
+        for (i, a) in ring.iter().enumerate().filter(|(_, a)| inside(a)) {
+            let Some(b) = ring
+                .iter()
+                .skip(i + 1)
+                .filter(&inside)
+                .find(|b| time(b) >= time(a) + lag_us)
+                .filter(|b| time(b) - time(a) <= lag_us + tol)
+            else {
+                continue; // none that lag after it (a gap, or the history's end)
+            };
             n += 1;
+            let d = scaled(change(a, b), age_us as f64 / (time(b) - time(a)) as f64);
             for (x, d) in v.iter_mut().zip(d) {
-                *x += (d * f).powi(2);
+                *x += d * d;
             }
-        });
+        }
         if n > 0 {
             for x in &mut v {
                 *x /= n as f64;
@@ -341,13 +332,12 @@ fn unstated_var<S, const C: usize, const K: usize>(
             return v;
         }
         // less history than the age: its whole change, scaled to the age
-        let inside = |s: &&S| time(s) >= from && time(s) <= to;
-        if let (Some(a), Some(b)) = (ring.iter().find(inside), ring.iter().rev().find(inside)) {
+        if let (Some(a), Some(b)) = (ring.iter().find(&inside), ring.iter().rev().find(&inside)) {
             let span_us = time(b) - time(a);
             if span_us > 0 {
-                let f = age_us as f64 / span_us as f64;
-                for (x, d) in v.iter_mut().zip(change(a, b)) {
-                    *x = if d.is_finite() { (d * f).powi(2) } else { 0.0 };
+                let d = scaled(change(a, b), age_us as f64 / span_us as f64);
+                for (x, d) in v.iter_mut().zip(d) {
+                    *x = d * d;
                 }
             }
         }
@@ -368,15 +358,11 @@ fn unstated_var<S, const C: usize, const K: usize>(
     // the rate from p to q per second, per component (0 where it is not finite)
     let rate = |p: &S, q: &S| {
         let dt_s = time(q).saturating_sub(time(p)) as f64 * 1e-6;
-        let mut r = change(p, q);
-        for x in &mut r {
-            *x = if x.is_finite() && dt_s > 0.0 {
-                *x / dt_s
-            } else {
-                0.0
-            };
+        if dt_s > 0.0 {
+            scaled(change(p, q), 1.0 / dt_s)
+        } else {
+            [0.0; K]
         }
-        r
     };
     let c = rate(a, b);
     // the rates over RATE_SPAN_US before A and after B (the longest there is, if shorter)
@@ -398,6 +384,14 @@ fn unstated_var<S, const C: usize, const K: usize>(
         v[k] = if dev.is_finite() { dev * dev } else { 0.0 };
     }
     v
+}
+
+/// A change `d` times `f`, per component; 0 where the change is not finite.
+fn scaled<const K: usize>(mut d: [f64; K], f: f64) -> [f64; K] {
+    for x in &mut d {
+        *x = if x.is_finite() { *x * f } else { 0.0 };
+    }
+    d
 }
 
 /// Why no sensor value is available at a frame time.
