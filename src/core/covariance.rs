@@ -168,7 +168,7 @@ pub struct StepTerms {
     /// Variances of the earlier frame's sources (rad², m²).
     pub prev_vars: [f64; FRAME_SOURCES],
     /// Variances of the later frame's sources: the same as the earlier one's unless one of
-    /// them was held ([`super::model::FrameInput::held_var`]).
+    /// them was held or interpolated ([`super::model::FrameInput::held_var`]).
     pub cur_vars: [f64; FRAME_SOURCES],
     /// Sensitivities to c (px), ε_o (px), η_o (px).
     pub calib: SMatrix<f64, 2, CALIB_SOURCES>,

@@ -13,9 +13,9 @@ pub struct FrameInput {
     pub depth_m: f64,
     /// Variance added to this frame's yaw, pitch, roll (rad²) and depth (m²), in the order of
     /// the frame sources ([`super::covariance::FRAME_SOURCES`]), because a value was held past
-    /// its newest sample rather than interpolated between two
-    /// ([`crate::tracker::sensors::SensorRings::held_var_at`]); 0 for a value measured at or
-    /// around the frame.
+    /// its newest sample or interpolated across a gap rather than measured at the frame
+    /// ([`crate::tracker::sensors::SensorRings::held_var_at`]); 0 for a value measured at the
+    /// frame.
     pub held_var: [f64; 4],
 }
 

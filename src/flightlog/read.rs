@@ -20,8 +20,8 @@ pub struct RecordedSensors {
     pub attitude: Result<Attitude, Unavailable>,
     pub height_m: Result<f64, Unavailable>,
     pub velocity_ne_m_s: Option<[f64; 2]>,
-    /// What holding a value added to the attitude's and height's variances (0 in a log written
-    /// before it was recorded).
+    /// What holding or interpolating a value added to the attitude's and height's variances (0
+    /// in a log written before it was recorded).
     pub held_var: [f64; 4],
 }
 

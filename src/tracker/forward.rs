@@ -515,7 +515,7 @@ impl ForwardTracker {
     }
 
     /// Roll, pitch and yaw variances of frame `f`'s attitude, rad²: the autopilot's u and what
-    /// holding the attitude past its newest sample left unstated ([`FrameInput::held_var`]).
+    /// holding or interpolating the attitude left unstated ([`FrameInput::held_var`]).
     fn att_vars(&self, f: &FrameInput) -> [f64; 3] {
         let [yaw, pitch, roll, _] = f.held_var;
         [
@@ -525,8 +525,8 @@ impl ForwardTracker {
         ]
     }
 
-    /// The variance of frame `f`'s height, m²: the altimeter's u and what holding the range
-    /// left unstated.
+    /// The variance of frame `f`'s height, m²: the altimeter's u and what holding or
+    /// interpolating the range left unstated.
     fn depth_var(&self, f: &FrameInput) -> f64 {
         self.u_depth_m.powi(2) + f.held_var[3]
     }

@@ -234,7 +234,8 @@ impl SensorRings {
     /// second ([`unstated_var`]). After the newest (or before the oldest) sample by an age τ:
     /// the mean square of the changes over τ — (r·τ)² in a steady turn or climb at rate r.
     /// Between two samples: how far a cubic keeping the rates on either side departs from the
-    /// straight line (nothing in a steady turn; a dropout as a turn began states it). With a single sample nothing is known: 0.
+    /// straight line (nothing in a steady turn; a dropout as a turn began states it). With a
+    /// single sample nothing is known: 0.
     pub fn held_var_at(&self, t_us: u64) -> [f64; 4] {
         let [yaw, pitch, roll] = unstated_var(
             &self.att,
@@ -420,7 +421,8 @@ pub trait SensorSource {
     fn velocity_at(&self, _t_us: u64) -> Option<[f64; 2]> {
         None
     }
-    /// The variance of the attitude and height at `t_us` that holding a value leaves unstated
+    /// The variance of the attitude and height at `t_us` that holding or interpolating a value
+    /// leaves unstated
     /// (yaw, pitch, roll rad², height m²; [`SensorRings::held_var_at`]); 0 where the source
     /// measures at the frame.
     fn held_var_at(&self, _t_us: u64) -> [f64; 4] {
