@@ -54,6 +54,8 @@ impl<T> WholeFrames<T> {
     }
 }
 
+/// An error that means "not now" on a non-blocking stream (nothing to read, the send
+/// buffer full), not a failure of the link.
 fn would_block(e: &io::Error) -> bool {
     matches!(
         e.kind(),
@@ -473,14 +475,7 @@ impl Read for TcpServer {
                 self.client = None;
                 Err(io::ErrorKind::WouldBlock.into())
             }
-            Err(e)
-                if !matches!(
-                    e.kind(),
-                    io::ErrorKind::WouldBlock
-                        | io::ErrorKind::TimedOut
-                        | io::ErrorKind::Interrupted
-                ) =>
-            {
+            Err(e) if !would_block(&e) => {
                 self.client = None;
                 Err(io::ErrorKind::WouldBlock.into())
             }

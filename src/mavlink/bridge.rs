@@ -477,8 +477,6 @@ impl<R: Read, W: Write> Bridge<R, W> {
         self.stats.unsigned_rejected = self.dec.unsigned_rejected;
     }
 
-    /// A range measurement is physically possible: inside the sensor's own limits (when it
-    /// states them), above [`MIN_RANGE_M`], at or below the configured ceiling.
     /// Whether downward sensor `id`, heard at `now_us`, is the one in use: the lowest id
     /// heard, or any when the one in use has been silent for [`DISTANCE_SENSOR_FRESH_US`].
     fn range_sensor_in_use(&mut self, now_us: u64, id: u8) -> bool {
@@ -496,6 +494,8 @@ impl<R: Read, W: Write> Bridge<R, W> {
         take
     }
 
+    /// A range measurement is physically possible: inside the sensor's own limits (when it
+    /// states them), above [`MIN_RANGE_M`], at or below the configured ceiling.
     fn range_ok(&mut self, range_m: f64, sensor_min_m: f64, sensor_max_m: f64) -> bool {
         let ok = range_m.is_finite()
             && range_m >= MIN_RANGE_M.max(sensor_min_m)
