@@ -39,16 +39,26 @@ impl Rig {
         att: Attitude,
         h: f64,
     ) -> Option<vouch::core::StepOutput> {
+        self.feed_input(
+            i,
+            img,
+            FrameInput {
+                attitude: att,
+                depth_m: h,
+                held_var: [0.0; 4],
+            },
+        )
+    }
+
+    /// Frame `i` (10 fps) with the sensor input given.
+    fn feed_input(
+        &mut self,
+        i: u32,
+        img: &opencv::core::Mat,
+        input: FrameInput,
+    ) -> Option<vouch::core::StepOutput> {
         self.tracker
-            .process(
-                u64::from(i) * 100_000,
-                img,
-                FrameInput {
-                    attitude: att,
-                    depth_m: h,
-                    held_var: [0.0; 4],
-                },
-            )
+            .process(u64::from(i) * 100_000, img, input)
             .expect("process")
     }
 }
@@ -502,18 +512,15 @@ fn a_held_heading_states_the_step_it_turns() {
             } else {
                 (att, [0.0; 4])
             };
-            let out = r
-                .tracker
-                .process(
-                    u64::from(i) * 100_000,
-                    &img,
-                    FrameInput {
-                        attitude: given,
-                        depth_m: h,
-                        held_var,
-                    },
-                )
-                .expect("process");
+            let out = r.feed_input(
+                i,
+                &img,
+                FrameInput {
+                    attitude: given,
+                    depth_m: h,
+                    held_var,
+                },
+            );
             if let Some(o) = out {
                 assert_eq!(o.status, StepStatus::Updated, "frame {i}");
                 last = Some((o, pos));
