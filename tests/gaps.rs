@@ -425,11 +425,12 @@ fn a_held_attitude_states_the_roll_it_missed() {
     let cfg = ground_config(W as u32, H as u32);
     let scene = Scene::new(&tex, W, H, FOCAL_PX);
     let t0 = 1_000_000u64;
-    let roll_deg = |t_us: u64| 20.0 * (t_us - t0) as f64 * 1e-6;
+    let roll_deg = |t_us: u64| 20.0 * (t_us as f64 - t0 as f64) * 1e-6;
     let att = |t_us: u64| Attitude::from_deg(roll_deg(t_us), 0.0, 0.0);
     let mut rings = SensorRings::default();
     let mut step = FrameStep::new(&cfg);
-    let mut pushed_to = 0u64;
+    // the next sample time: 50 Hz from 200 ms before the first frame
+    let mut next = t0 - 200_000;
     // (σ east, error east) of frames 9, 10, 11
     let mut seen = Vec::new();
     for i in 0..12u64 {
@@ -437,24 +438,20 @@ fn a_held_attitude_states_the_roll_it_missed() {
         // attitude at 50 Hz and range at 20 Hz up to the frame, but for frame 10 only up to
         // 150 ms before it
         let until = if i == 10 { t - 150_000 } else { t };
-        let mut s = pushed_to.max(t0 - 200_000);
-        while s <= until {
-            if s > pushed_to || pushed_to == 0 {
-                rings.push(Sample::Attitude {
-                    t_us: s,
-                    att: att(s),
+        while next <= until {
+            rings.push(Sample::Attitude {
+                t_us: next,
+                att: att(next),
+            });
+            if next.is_multiple_of(50_000) {
+                let slant = ALT_M / roll_deg(next).to_radians().cos();
+                rings.push(Sample::Range {
+                    t_us: next,
+                    range_m: slant,
+                    source: AltitudeSource::Rangefinder,
                 });
-                if s.is_multiple_of(50_000) {
-                    let slant = ALT_M / roll_deg(s).to_radians().cos();
-                    rings.push(Sample::Range {
-                        t_us: s,
-                        range_m: slant,
-                        source: AltitudeSource::Rangefinder,
-                    });
-                }
-                pushed_to = s;
             }
-            s += 20_000;
+            next += 20_000;
         }
         let img = scene.render(Vector3::new(0.3 * i as f64, 0.0, -ALT_M), att(t));
         let rep = step.on_frame(t, i, t, &img, &rings).expect("frame");
