@@ -125,6 +125,77 @@ fn a_real_flight_against_gps() {
     assert!(out.join("pairs.png").is_file() && out.join("summary.json").is_file());
 }
 
+/// The set's cross-wind line and the up-wind line before it (photos 55–79): a fixed-wing crabs
+/// into the wind, and this log's heading is the course over the ground (GPSTrack), so the
+/// body-fixed camera looks up to ~30° away from it. With `frames_extra.csv`'s ground speeds and
+/// airspeeds the wind is fitted and each photo's heading gets its crab: the steps' direction
+/// against GPS comes nearer. With `--no-crab` (as without the file) the heading stays as logged,
+/// with the 15° that covers an unknown crab.
+#[test]
+fn the_wind_s_crab_turns_the_steps_toward_gps() {
+    let d = subset("crab", 55..80, |_, l| l.to_string());
+    std::fs::copy(set().join("frames_extra.csv"), d.join("frames_extra.csv")).expect("extra");
+    let run = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec!["--dataset", d.to_str().expect("path"), "--json", "--out"];
+        let out = d.join(format!("out{}", extra.len()));
+        args.push(out.to_str().expect("path"));
+        args.extend_from_slice(extra);
+        let o = eval(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).expect("json")
+    };
+    let yaw = |j: &serde_json::Value| {
+        j["stated_sources"]
+            .as_array()
+            .and_then(|v| v.iter().find(|x| x["source"] == "yaw"))
+            .and_then(|x| x["value"].as_f64())
+    };
+    let (with, without) = (run(&[]), run(&["--no-crab"]));
+    let c = &with["crab"];
+    assert_eq!(c["used"], true, "{c}");
+    assert_eq!(c["wind"]["samples"], 25, "{c}");
+    for k in ["crab_u_median_deg", "heading_jitter_deg", "crab_min_deg"] {
+        assert!(c[k].as_f64().is_some_and(f64::is_finite), "{k}: {c}");
+    }
+    // the cross-wind line's crab is tens of degrees
+    assert!(c["crab_min_deg"].as_f64().unwrap_or(0.0) < -20.0, "{c}");
+    assert_eq!(yaw(&with), Some(3.0));
+    assert!(without["crab"].is_null(), "{}", without["crab"]);
+    assert_eq!(yaw(&without), Some(15.0));
+    let dir = |j: &serde_json::Value| {
+        j["summary"]["median_direction_error_deg"]
+            .as_f64()
+            .expect("direction error")
+    };
+    assert!(
+        dir(&with) < 0.75 * dir(&without),
+        "median direction error with the crab {}°, without {}°",
+        dir(&with),
+        dir(&without)
+    );
+    // a frames_extra.csv vouch cannot read is the source's extra: reported, not fatal
+    let d = subset("crab-bad", 0..3, |_, l| l.to_string());
+    std::fs::write(d.join("frames_extra.csv"), "name,ground_speed_mps\nx,\"7\n").expect("extra");
+    let o = eval(&[
+        "--dataset",
+        d.to_str().expect("path"),
+        "--json",
+        "--out",
+        d.join("out").to_str().expect("path"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(j["crab"]["used"], false, "{}", j["crab"]);
+    assert!(
+        j["crab"]["why"]
+            .as_str()
+            .is_some_and(|w| w.contains("frames_extra.csv not read")),
+        "{}",
+        j["crab"]
+    );
+    assert_eq!(yaw(&j), Some(15.0));
+}
+
 /// `vouch eval --json` on `d` with `toml` as its configuration: the summary.
 fn summary_with(d: &Path, name: &str, toml: &str) -> serde_json::Value {
     let cfg = d.join(format!("{name}.toml"));

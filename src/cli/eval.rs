@@ -75,6 +75,13 @@ pub struct EvalArgs {
     /// summary.json.
     #[arg(long, value_enum)]
     pub platform: Option<crate::eval::platform::Platform>,
+    /// Nadir flights with a body-fixed camera and the fixed-wing-log platform: keep the logged
+    /// heading as it is. By default, where frames_extra.csv has each photo's ground speed (and
+    /// airspeed) and the log's heading is the course over the ground, one wind is fitted to the
+    /// speeds and each photo's heading becomes its course plus the crab angle the wind gives,
+    /// with the crab's u stated per photo.
+    #[arg(long)]
+    pub no_crab: bool,
     /// Evaluate orb, sift, brisk, kaze, akaze and print a Table 2.5-style table.
     #[arg(long)]
     pub all_detectors: bool,

@@ -4,10 +4,12 @@
 use super::eval::EvalArgs;
 use super::CliError;
 use crate::config::Config;
-use crate::eval::platform::Platform;
+use crate::eval::platform::{Platform, SourceKind, MOUNT_YAW};
 use crate::eval::plot::{pairs_png, PairStep};
 use crate::eval::record::to_csv;
+use crate::eval::survey::CameraMount;
 use crate::eval::survey::{read_dataset, run_pairs, summarize, PairRecord, SurveySummary};
+use crate::eval::wind::{apply_crab, CrabReport};
 use std::io::Write;
 
 fn failed(e: impl std::fmt::Display) -> CliError {
@@ -42,7 +44,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
     }
     let set =
         read_dataset(&a.dataset, a.ground_alt_m).map_err(|e| CliError::usage(e.to_string()))?;
-    let frames = set.frames;
+    let mut frames = set.frames;
     std::fs::create_dir_all(&a.out).map_err(|e| failed(format!("{}: {e}", a.out.display())))?;
     let mount = a.camera_mount.resolve(&frames);
     let default_platform = if a.config.is_some() {
@@ -51,7 +53,9 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         Platform::Auto
     };
     let platform = a.platform.unwrap_or(default_platform).resolve(mount);
-    let sources = platform.apply(&mut cfg.uncertainty, &frames);
+    let mut sources = platform.apply(&mut cfg.uncertainty, &frames);
+    let crab = (platform == Platform::FixedWingLog && mount == CameraMount::Body && !a.no_crab)
+        .then(|| crab(&a.dataset, &mut frames, &mut cfg, &mut sources));
     let detector = cfg.frontend.detector.as_str();
     if !a.json {
         eprintln!(
@@ -66,6 +70,9 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         eprintln!("  stated sources ({}):", platform.as_str());
         for x in &sources {
             eprintln!("    {:?} {} {}: {}", x.source, x.value, x.unit, x.why);
+        }
+        if let Some(c) = &crab {
+            eprintln!("  crab: {}", describe(c));
         }
     }
     let json = a.json;
@@ -100,6 +107,7 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         "camera_mount": mount,
         "platform": platform,
         "stated_sources": sources,
+        "crab": crab,
         "summary": s,
         "note": "per pair: VO's displacement against GPS's in local north/east; coverage and NEES with GPS's σ (truth_sigma_m per axis) added to the stated covariance; overlapping = GPS predicts an image shift ≤ 0.8 of the frame",
     });
@@ -111,6 +119,50 @@ pub fn run(a: &EvalArgs) -> Result<(), CliError> {
         print_summary(&s, a);
     }
     Ok(())
+}
+
+/// The wind's crab on `frames` (a body-fixed camera on a fixed-wing log): each photo's heading
+/// becomes its course plus the crab where the log's speeds allow, and the heading's source the
+/// camera's mounting yaw. A `frames_extra.csv` that cannot be read is reported, not fatal: it
+/// is the source's extra, and without it the heading keeps its u for an unknown crab.
+fn crab(
+    dir: &std::path::Path,
+    frames: &mut [crate::eval::survey::SurveyFrame],
+    cfg: &mut Config,
+    sources: &mut [crate::eval::platform::Source],
+) -> CrabReport {
+    let r = apply_crab(dir, frames).unwrap_or_else(|e| CrabReport {
+        why: format!(
+            "frames_extra.csv not read ({e}): the crab is not known, the heading's u covers it"
+        ),
+        ..CrabReport::default()
+    });
+    if r.used {
+        for x in sources.iter_mut().filter(|x| x.source == SourceKind::Yaw) {
+            *x = MOUNT_YAW;
+        }
+        cfg.uncertainty.u_yaw_deg = MOUNT_YAW.value;
+    }
+    r
+}
+
+fn describe(c: &CrabReport) -> String {
+    let Some(w) = &c.wind else {
+        return c.why.clone();
+    };
+    let (speed, from) = w.speed_from();
+    let f = |v: Option<f64>| v.map_or("—".to_string(), |x| format!("{x:.1}"));
+    format!(
+        "{}; wind {speed:.1} m/s from {from:.0}° ({}, {} photos, {} dropped, residual {:.2} m/s); crab {}..{}°, its u median {}°",
+        c.why,
+        w.airspeeds,
+        w.samples,
+        w.rejected,
+        w.residual_mps,
+        f(c.crab_min_deg),
+        f(c.crab_max_deg),
+        f(c.crab_u_median_deg)
+    )
 }
 
 fn print_summary(s: &SurveySummary, a: &EvalArgs) {

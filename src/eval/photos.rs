@@ -379,6 +379,8 @@ pub fn read_photo_folder(
             width_px,
             height_px,
             range_m: None,
+            crab_deg: 0.0,
+            crab_var_rad2: 0.0,
         });
     }
     if let Some((p, plane, film)) = disagree {

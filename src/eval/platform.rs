@@ -63,6 +63,15 @@ fn ranged(frames: &[SurveyFrame]) -> bool {
     frames.iter().all(|f| f.range_m.is_some_and(|r| r > 0.0))
 }
 
+/// The heading's source of [`Platform::FixedWingLog`] once each photo's crab comes from the
+/// wind ([`super::wind::apply_crab`]), replacing the 15° that covers an unknown crab.
+pub const MOUNT_YAW: Source = Source {
+    source: SourceKind::Yaw,
+    value: 3.0,
+    unit: "deg",
+    why: "the logged course plus each photo's crab from the wind its speeds give (the crab's own u is stated per photo on top of this: summary.json's crab); what remains is the camera's uncalibrated mounting yaw in the airframe, 2–3° for a compact camera fixed by hand",
+};
+
 const RANGEFINDER_M: Source = Source {
     source: SourceKind::Height,
     value: 0.3,
@@ -220,6 +229,8 @@ mod tests {
             width_px: 2000,
             height_px: 1500,
             range_m,
+            crab_deg: 0.0,
+            crab_var_rad2: 0.0,
         }
     }
 

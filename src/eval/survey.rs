@@ -75,6 +75,14 @@ pub struct SurveyFrame {
     /// A rangefinder's distance to the surface below, m: the height when present.
     #[serde(default)]
     pub range_m: Option<f64>,
+    /// The crab angle added to the logged heading of a body-fixed camera, degrees: 0 unless the
+    /// log's heading is the course over the ground and its speeds give the wind
+    /// ([`super::wind::apply_crab`]). Not a column.
+    #[serde(skip)]
+    pub crab_deg: f64,
+    /// The crab's variance, rad², added to the heading's stated variance at this photo.
+    #[serde(skip)]
+    pub crab_var_rad2: f64,
 }
 
 impl SurveyFrame {
@@ -97,7 +105,7 @@ impl SurveyFrame {
             CameraMount::Body | CameraMount::Auto => Attitude::from_deg(
                 self.flight_roll_deg.unwrap_or(0.0),
                 self.flight_pitch_deg.unwrap_or(0.0),
-                self.flight_yaw_deg.or(self.gimbal_yaw_deg).unwrap_or(0.0),
+                self.flight_yaw_deg.or(self.gimbal_yaw_deg).unwrap_or(0.0) + self.crab_deg,
             ),
             // a stabilised gimbal: level but for its pitch (−90 = straight down; −80 looks 10°
             // forward, as the downward camera of a body pitched 10° nose up would: the optical
@@ -376,7 +384,8 @@ pub fn run_pairs(
     let input = |f: &SurveyFrame| FrameInput {
         attitude: f.attitude(mount),
         depth_m: f.height_m(),
-        held_var: [0.0; 4],
+        // the heading's crab, where it was added, is a per-photo u of its own
+        held_var: [f.crab_var_rad2, 0.0, 0.0, 0.0],
     };
     let read = |f: &SurveyFrame| {
         let p = images.join(&f.file);
@@ -405,8 +414,9 @@ pub fn run_pairs(
         let (fa, fb) = (&w[0], &w[1]);
         let (ia, ib) = (input(fa), input(fb));
         let gps = fb.local_ne_m(lat0, lon0) - fa.local_ne_m(lat0, lon0);
-        // the shift GPS predicts in the earlier image (image up = the heading)
-        let (s, c) = ia.attitude.yaw_rad.sin_cos();
+        // the shift GPS predicts in the earlier image (image up = the logged heading, without
+        // a crab: which pairs overlap does not depend on the wind's fit)
+        let (s, c) = (ia.attitude.yaw_rad - fa.crab_deg.to_radians()).sin_cos();
         let along = c * gps.x + s * gps.y;
         let across = -s * gps.x + c * gps.y;
         let px_per_m = first.focal_px / fa.height_m();
@@ -579,6 +589,8 @@ mod tests {
             width_px: 2000,
             height_px: 1500,
             range_m: None,
+            crab_deg: 0.0,
+            crab_var_rad2: 0.0,
         }
     }
 
