@@ -129,6 +129,8 @@ struct Exif<'a> {
     focal_plane: Option<(f64, f64)>,
     /// drone-dji XMP attributes.
     xmp: &'a str,
+    /// GPSSpeed and its GPSSpeedRef (K, M, N).
+    speed: Option<(f64, u8)>,
 }
 
 /// A JPEG of `img` with an EXIF block (orientation, the stored size, GPS, the focal lengths)
@@ -180,6 +182,13 @@ fn jpeg_with_exif(img: &opencv::core::Mat, e: &Exif) -> Vec<u8> {
         ),
         field(Tag::GPSLongitude, dms(lon)),
     ];
+    if let Some((v, unit)) = e.speed {
+        fields.push(field(Tag::GPSSpeedRef, Value::Ascii(vec![vec![unit]])));
+        fields.push(field(
+            Tag::GPSSpeed,
+            Value::Rational(vec![Rational::from(((v * 1e3).round() as u32, 1000))]),
+        ));
+    }
     if let Some((mm, per_inch)) = e.focal_plane {
         let r = |v: f64| Value::Rational(vec![Rational::from(((v * 1e3).round() as u32, 1000))]);
         fields.push(field(Tag::FocalLength, r(mm)));
@@ -256,6 +265,7 @@ fn seneca_photos(
                 f35: 24,
                 focal_plane,
                 xmp: &xmp,
+                speed: None,
             },
         );
         std::fs::write(dir.join(&f.file), b).expect("write");
@@ -342,4 +352,46 @@ fn a_resized_photos_focal_plane_resolution_gives_way_to_its_35mm_equivalent() {
     let m = read_meta(&dir.join(&files[0])).expect("meta");
     assert_eq!(m.focal_source, FocalSource::FocalPlane);
     assert!((m.focal_px.expect("focal") - 560.0).abs() < 0.01, "{m:?}");
+}
+
+/// EXIF GPSSpeed is read in m/s from its unit (K km/h, M mph, N knots); an unknown unit leaves
+/// it unknown. A folder of photos gives the wind's fit these speeds where it has no
+/// frames_extra.csv (src/eval/wind.rs tests the fit on them).
+#[test]
+fn a_photo_s_gps_speed_is_read_in_metres_per_second() {
+    let img = opencv::core::Mat::new_rows_cols_with_default(
+        48,
+        64,
+        opencv::core::CV_8UC3,
+        opencv::core::Scalar::all(128.0),
+    )
+    .expect("image");
+    let dir = tmp("speed");
+    for (v, unit, want) in [
+        (36.0, b'K', Some(10.0)),
+        (10.0, b'N', Some(10.0 * 1852.0 / 3600.0)),
+        (10.0, b'M', Some(4.4704)),
+        (10.0, b'X', None),
+        (500.0, b'K', None),
+    ] {
+        let b = jpeg_with_exif(
+            &img,
+            &Exif {
+                orientation: 1,
+                lat: 41.0,
+                lon: -83.0,
+                f35: 24,
+                focal_plane: None,
+                xmp: "",
+                speed: Some((v, unit)),
+            },
+        );
+        let p = dir.join("s.jpg");
+        std::fs::write(&p, b).expect("write");
+        let m = read_meta(&p).expect("meta");
+        match (m.ground_speed_mps, want) {
+            (Some(g), Some(w)) => assert!((g - w).abs() < 1e-6, "{v} {}: {g}", unit as char),
+            (g, w) => assert_eq!(g, w, "{v} {}", unit as char),
+        }
+    }
 }

@@ -153,8 +153,9 @@ fn describe(c: &CrabReport) -> String {
     let (speed, from) = w.speed_from();
     let f = |v: Option<f64>| v.map_or("—".to_string(), |x| format!("{x:.1}"));
     format!(
-        "{}; wind {speed:.1} m/s from {from:.0}° ({}, {} photos, {} dropped, residual {:.2} m/s); crab {}..{}°, its u median {}°",
+        "{}; wind {speed:.1} m/s from {from:.0}° (speeds from {}, {}, {} photos, {} dropped, residual {:.2} m/s); crab {}..{}°, its u median {}°",
         c.why,
+        c.speeds_from,
         w.airspeeds,
         w.samples,
         w.rejected,

@@ -73,6 +73,9 @@ pub struct PhotoMeta {
     pub flight_roll_deg: Option<f64>,
     pub flight_pitch_deg: Option<f64>,
     pub flight_yaw_deg: Option<f64>,
+    /// EXIF GPSSpeed in m/s (its GPSSpeedRef: K km/h, the default, M mph, N knots); a speed
+    /// that is negative or beyond 100 m/s is left unknown.
+    pub ground_speed_mps: Option<f64>,
 }
 
 /// Reads one photo's EXIF and XMP.
@@ -151,6 +154,17 @@ fn exif_into(bytes: &[u8], m: &mut PhotoMeta) -> Result<(), exif::Error> {
     m.gps_alt_m = rationals(Tag::GPSAltitude)
         .and_then(|v| v.first().copied())
         .map(|a| if below_sea { -a } else { a });
+    let per_unit = match ascii(Tag::GPSSpeedRef) {
+        Some(b'M') => Some(0.447_04),
+        Some(b'N') => Some(1852.0 / 3600.0),
+        Some(b'K') | None => Some(1.0 / 3.6),
+        Some(_) => None,
+    };
+    m.ground_speed_mps = rationals(Tag::GPSSpeed)
+        .and_then(|v| v.first().copied())
+        .zip(per_unit)
+        .map(|(v, k)| v * k)
+        .filter(|v| (0.0..=100.0).contains(v));
     m.width_px = uint(Tag::PixelXDimension).or_else(|| uint(Tag::ImageWidth));
     m.height_px = uint(Tag::PixelYDimension).or_else(|| uint(Tag::ImageLength));
     m.quarter_turn = uint(Tag::Orientation).is_some_and(|o| (5..=8).contains(&o));
@@ -381,6 +395,7 @@ pub fn read_photo_folder(
             range_m: None,
             crab_deg: 0.0,
             crab_var_rad2: 0.0,
+            ground_speed_mps: m.ground_speed_mps,
         });
     }
     if let Some((p, plane, film)) = disagree {

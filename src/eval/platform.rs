@@ -231,6 +231,7 @@ mod tests {
             range_m,
             crab_deg: 0.0,
             crab_var_rad2: 0.0,
+            ground_speed_mps: None,
         }
     }
 

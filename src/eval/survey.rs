@@ -83,6 +83,10 @@ pub struct SurveyFrame {
     /// The crab's variance, rad², added to the heading's stated variance at this photo.
     #[serde(skip)]
     pub crab_var_rad2: f64,
+    /// The photo's own ground speed, m/s (EXIF GPSSpeed of a folder of photos): the wind's
+    /// speeds where there is no `frames_extra.csv`. Not a column.
+    #[serde(skip)]
+    pub ground_speed_mps: Option<f64>,
 }
 
 impl SurveyFrame {
@@ -591,6 +595,7 @@ mod tests {
             range_m: None,
             crab_deg: 0.0,
             crab_var_rad2: 0.0,
+            ground_speed_mps: None,
         }
     }
 

@@ -21,7 +21,9 @@
 //!
 //! The speeds come from `frames_extra.csv` beside `frames.csv` (columns `file`,
 //! `ground_speed_mps`, optional `air_speed_mps`; other columns are the source's own and are not
-//! read).
+//! read), else from each photo's EXIF GPSSpeed (a folder of photos; no airspeeds, so the circle
+//! fit). A vehicle that holds its ground speed whatever the wind (a multicopter) shows no wind
+//! in its speeds, and gets no crab.
 
 use super::survey::SurveyFrame;
 use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
@@ -325,6 +327,8 @@ pub struct CrabReport {
     pub used: bool,
     /// Why it was or was not.
     pub why: String,
+    /// Where the speeds came from: "frames_extra.csv" or "the photos' EXIF GPSSpeed".
+    pub speeds_from: &'static str,
     pub wind: Option<WindFit>,
     /// Median |logged heading − GPS course| and |logged − (GPS course + crab)| over straight
     /// flight, degrees: which one the log wrote.
@@ -412,10 +416,26 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
 /// # Errors
 /// An unreadable or malformed `frames_extra.csv`.
 pub fn apply_crab(dir: &Path, frames: &mut [SurveyFrame]) -> Result<CrabReport, String> {
-    let Some((speeds, skipped)) = read_speeds(dir, frames)? else {
-        return Ok(CrabReport::not_used(
-            "no frames_extra.csv with a ground_speed_mps column: the crab angle is not known, the heading's u covers it",
-        ));
+    let (speeds, skipped, from) = match read_speeds(dir, frames)? {
+        Some((s, k)) => (s, k, "frames_extra.csv"),
+        None if frames.iter().any(|f| f.ground_speed_mps.is_some()) => (
+            frames
+                .iter()
+                .map(|f| {
+                    f.ground_speed_mps.map(|g| Speeds {
+                        ground_mps: g,
+                        air_mps: None,
+                    })
+                })
+                .collect(),
+            0,
+            "the photos' EXIF GPSSpeed",
+        ),
+        None => {
+            return Ok(CrabReport::not_used(
+                "no speeds (neither a frames_extra.csv with a ground_speed_mps column nor the photos' EXIF GPSSpeed): the crab angle is not known, the heading's u covers it",
+            ))
+        }
     };
     let logged: Vec<Option<f64>> = frames
         .iter()
@@ -452,6 +472,7 @@ pub fn apply_crab(dir: &Path, frames: &mut [SurveyFrame]) -> Result<CrabReport, 
     let mut report = CrabReport {
         used: false,
         why: String::new(),
+        speeds_from: from,
         wind: Some(wind.clone()),
         logged_vs_course_deg: vc,
         logged_vs_heading_deg: vh,
@@ -616,6 +637,7 @@ mod tests {
                     range_m: None,
                     crab_deg: 0.0,
                     crab_var_rad2: 0.0,
+                    ground_speed_mps: Some(g),
                 });
                 extra.push(format!("{file},2013:06:04 13:37:{i:02},{g},{a}"));
                 at += 30.0 * Vector2::new(c[0].cos(), c[0].sin());
@@ -654,9 +676,33 @@ mod tests {
         assert!(frames
             .iter()
             .all(|f| f.crab_deg == 0.0 && f.crab_var_rad2 == 0.0));
-        // no speeds, no crab
+        // without frames_extra.csv the photos' own ground speeds give the wind (no airspeeds:
+        // the circle fit), and the same crab
         std::fs::remove_file(dir.join("frames_extra.csv")).expect("rm");
-        let r = apply_crab(&dir, &mut frames).expect("no extra");
+        let mut frames = flight(&dir, wind, true);
+        std::fs::remove_file(dir.join("frames_extra.csv")).expect("rm");
+        let r = apply_crab(&dir, &mut frames).expect("photo speeds");
+        assert!(r.used && r.speeds_from.contains("EXIF"), "{r:?}");
+        let w = r.wind.as_ref().expect("wind");
+        assert!((w.wind_n_mps - wind.x).abs() < 1e-6 && (w.wind_e_mps - wind.y).abs() < 1e-6);
+        assert!((w.airspeed_mps.unwrap_or(0.0) - 9.0).abs() < 1e-6, "{w:?}");
+        assert!(
+            (frames[30].crab_deg
+                - true_crab(
+                    wind,
+                    150f64.to_radians(),
+                    frames[30].ground_speed_mps.unwrap_or(0.0)
+                )
+                .to_degrees())
+            .abs()
+                < 1e-6
+        );
+        // no speeds, no crab
+        for f in &mut frames {
+            f.ground_speed_mps = None;
+            f.crab_deg = 0.0;
+        }
+        let r = apply_crab(&dir, &mut frames).expect("no speeds");
         assert!(!r.used && r.wind.is_none(), "{r:?}");
         let _ = std::fs::remove_dir_all(&dir);
     }
