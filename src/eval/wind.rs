@@ -39,6 +39,23 @@ const MIN_GROUND_MPS: f64 = 1.0;
 /// Speeds above this (m/s) are not a survey aircraft's: the row's sample is skipped.
 const MAX_SPEED_MPS: f64 = 100.0;
 
+/// An airspeed below this (m/s) is a pitot dropout, not flight: that photo's airspeed is taken
+/// as not logged.
+const MIN_AIR_MPS: f64 = 3.0;
+
+/// The courses' spread the wind needs, before any fit: the smaller eigenvalue of the mean
+/// outer product of the courses' unit vectors (0 for one axis flown back and forth, 0.5 for
+/// courses all round). Along one axis the speeds give the crosswind's size but not its side
+/// (two mirrored winds fit alike), so a few photos across it must break the tie.
+const MIN_COURSE_SPREAD: f64 = 0.05;
+
+/// Two winds whose fits differ by less than this in χ² (the residuals' sum of squares over s²)
+/// are not told apart: 3σ.
+const MIN_MIRROR_CHI2: f64 = 9.0;
+
+/// The logged heading's scatter is never stated below a log's 1° resolution: 1°/√12.
+const MIN_JITTER_DEG: f64 = 0.29;
+
 /// The fitted wind is refused when its own standard uncertainty (per axis, the larger) is at
 /// least this fraction of the airspeed: the courses flown do not determine it.
 const MAX_WIND_U_OF_AIRSPEED: f64 = 0.25;
@@ -82,8 +99,11 @@ impl WindFit {
     }
 
     /// The crab angle (heading − course, rad) of a photo flying `course_rad` at `ground_mps`
-    /// (with `air_mps` if logged), and its variance (rad²).
-    pub fn crab(&self, course_rad: f64, ground_mps: f64, air_mps: Option<f64>) -> (f64, f64) {
+    /// (with `air_mps` if logged), its variance (rad²: the fit's, and the sample's own — the
+    /// larger of the fit's residual s and this sample's, across an air velocity of length A),
+    /// and ∂ψ/∂course, the heading's sensitivity to an error of the logged course
+    /// (g·cos(crab)/|v_g − w|: not 1, the wind is fixed while the course turns).
+    pub fn crab(&self, course_rad: f64, ground_mps: f64, air_mps: Option<f64>) -> Crab {
         let (s, c) = course_rad.sin_cos();
         let a = Vector2::new(
             ground_mps * c - self.wind_n_mps,
@@ -101,9 +121,22 @@ impl WindFit {
             self.wind_cov[2],
         );
         let airspeed = air_mps.or(self.airspeed_mps).unwrap_or(n2.sqrt()).max(1.0);
-        let var = (g.transpose() * cov * g)[(0, 0)] + (self.residual_mps / airspeed).powi(2);
-        (crab, var)
+        let own = self.residual_mps.max((n2.sqrt() - airspeed).abs());
+        let var = (g.transpose() * cov * g)[(0, 0)] + (own / airspeed).powi(2);
+        Crab {
+            crab_rad: crab,
+            var_rad2: var,
+            d_heading_d_course: ground_mps * crab.cos() / n2.sqrt(),
+        }
     }
+}
+
+/// One photo's crab ([`WindFit::crab`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Crab {
+    pub crab_rad: f64,
+    pub var_rad2: f64,
+    pub d_heading_d_course: f64,
 }
 
 fn wrap(a: f64) -> f64 {
@@ -111,11 +144,12 @@ fn wrap(a: f64) -> f64 {
 }
 
 /// Reads `dir/frames_extra.csv`'s speeds for `frames` (by file name). `Ok(None)` when there is
-/// no such file or it has no `ground_speed_mps` column; a row whose speeds are not finite or
-/// beyond [`MAX_SPEED_MPS`] gives that photo no sample (counted in the second value).
+/// no such file or it has no `ground_speed_mps` column; a row whose ground speed is empty, not
+/// finite or beyond [`MAX_SPEED_MPS`] gives that photo no sample, and an airspeed below
+/// [`MIN_AIR_MPS`] is taken as not logged (each counted in the second value).
 ///
 /// # Errors
-/// A file that cannot be read or parsed, or without a `file` column.
+/// A file that cannot be read or parsed, without a `file` column, or with a photo twice.
 pub fn read_speeds(dir: &Path, frames: &[SurveyFrame]) -> Result<Option<PhotoSpeeds>, String> {
     let path = dir.join("frames_extra.csv");
     if !path.is_file() {
@@ -133,7 +167,8 @@ pub fn read_speeds(dir: &Path, frames: &[SurveyFrame]) -> Result<Option<PhotoSpe
         return Ok(None);
     };
     let air = col("air_speed_mps");
-    let mut by_file = std::collections::HashMap::new();
+    let mut by_file: std::collections::HashMap<String, (f64, Option<f64>)> =
+        std::collections::HashMap::new();
     let mut skipped = 0;
     for (i, r) in rd.records().enumerate() {
         let r = r.map_err(|e| what(&format!("row {}: {e}", i + 2)))?;
@@ -148,12 +183,21 @@ pub fn read_speeds(dir: &Path, frames: &[SurveyFrame]) -> Result<Option<PhotoSpe
             }
         };
         let g = num(ground);
-        let a = air.map_or(Some(None), num);
+        // a pitot dropout (0, or near it) is an airspeed not logged, counted
+        let a = air.map_or(Some(None), num).map(|a| {
+            a.filter(|v| {
+                let ok = *v >= MIN_AIR_MPS;
+                skipped += usize::from(!ok);
+                ok
+            })
+        });
+        let name = r.get(file).unwrap_or_default().to_string();
         match (g, a) {
             (Some(Some(g)), Some(a)) => {
-                by_file.insert(r.get(file).unwrap_or_default().to_string(), (g, a));
+                if by_file.insert(name.clone(), (g, a)).is_some() {
+                    return Err(what(&format!("row {}: {name} appears twice", i + 2)));
+                }
             }
-            (Some(None), _) => {}
             _ => skipped += 1,
         }
     }
@@ -183,8 +227,31 @@ pub fn fit(course_rad: &[f64], speeds: &[Speeds]) -> Result<WindFit, String> {
         .filter(|(c, s)| c.is_finite() && s.ground_mps >= MIN_GROUND_MPS)
         .map(|(c, s)| (*c, *s))
         .collect();
-    let with_air = samples.iter().all(|(_, s)| s.air_mps.is_some());
-    let first = solve(&samples, with_air)?;
+    // the courses' spread first, whatever the speeds say
+    let (sxx, sxy, syy) = samples.iter().fold((0.0, 0.0, 0.0), |(a, b, c), (t, _)| {
+        let (s, co) = t.sin_cos();
+        (a + co * co, b + co * s, c + s * s)
+    });
+    let n = samples.len().max(1) as f64;
+    let spread = Matrix2::new(sxx / n, sxy / n, sxy / n, syy / n).symmetric_eigenvalues();
+    let lo = spread.min();
+    if samples.len() >= MIN_SAMPLES && (lo.is_nan() || lo < MIN_COURSE_SPREAD) {
+        return Err(format!(
+            "the courses flown lie along one axis (their spread {lo:.3} across it, below {MIN_COURSE_SPREAD}): the speeds give the crosswind's size, not its side"
+        ));
+    }
+    // the photos with a logged airspeed fit |v_g − w| = A_i where there are enough of them
+    let with_air_n = samples.iter().filter(|(_, s)| s.air_mps.is_some()).count();
+    let with_air = with_air_n >= MIN_SAMPLES;
+    let samples: Vec<(f64, Speeds)> = if with_air {
+        samples
+            .into_iter()
+            .filter(|(_, s)| s.air_mps.is_some())
+            .collect()
+    } else {
+        samples
+    };
+    let first = solve(&samples, with_air, None)?;
     let keep: Vec<(f64, Speeds)> = samples
         .iter()
         .zip(&first.residuals)
@@ -193,10 +260,35 @@ pub fn fit(course_rad: &[f64], speeds: &[Speeds]) -> Result<WindFit, String> {
         .collect();
     let rejected = samples.len() - keep.len();
     let sol = if rejected > 0 {
-        solve(&keep, with_air)?
+        solve(&keep, with_air, None)?
     } else {
         first
     };
+    // the mirrored wind (reflected across the courses' main axis) as a second start: if it
+    // fits as well, the speeds do not tell the two apart
+    let axis = {
+        let e = Matrix2::new(sxx / n, sxy / n, sxy / n, syy / n).symmetric_eigen();
+        let k = if e.eigenvalues[0] >= e.eigenvalues[1] {
+            0
+        } else {
+            1
+        };
+        Vector2::new(e.eigenvectors[(0, k)], e.eigenvectors[(1, k)])
+    };
+    let mirror = 2.0 * sol.w.dot(&axis) * axis - sol.w;
+    if let Ok(other) = solve(&keep, with_air, Some(mirror)) {
+        let s2 = sol.s * sol.s;
+        let gap = (other.sse - sol.sse) / s2.max(1e-12);
+        let apart = (other.w - sol.w).norm() > 3.0 * sol.cov[0].max(sol.cov[2]).sqrt();
+        if apart && gap < MIN_MIRROR_CHI2 {
+            return Err(format!(
+                "two mirrored winds fit the speeds alike ({:.1} and {:.1} m/s across the courses' axis, χ² apart by {gap:.1}): the courses flown do not tell the crosswind's side",
+                sol.w.dot(&Vector2::new(-axis.y, axis.x)),
+                other.w.dot(&Vector2::new(-axis.y, axis.x))
+            ));
+        }
+    }
+
     let airspeed = sol.airspeed.unwrap_or_else(|| {
         keep.iter().filter_map(|(_, s)| s.air_mps).sum::<f64>() / keep.len() as f64
     });
@@ -204,6 +296,12 @@ pub fn fit(course_rad: &[f64], speeds: &[Speeds]) -> Result<WindFit, String> {
     if u.is_nan() || u >= MAX_WIND_U_OF_AIRSPEED * airspeed {
         return Err(format!(
             "the courses flown do not determine the wind: its u {u:.2} m/s is at least a quarter of the airspeed {airspeed:.1} m/s"
+        ));
+    }
+    let speed = sol.w.norm();
+    if speed.is_nan() || speed >= airspeed {
+        return Err(format!(
+            "the fitted wind {speed:.1} m/s is not below the airspeed {airspeed:.1} m/s: the aircraft could not have flown its upwind lines"
         ));
     }
     Ok(WindFit {
@@ -227,10 +325,17 @@ struct Solution {
     airspeed: Option<f64>,
     cov: [f64; 3],
     s: f64,
+    /// The residuals' sum of squares.
+    sse: f64,
     residuals: Vec<f64>,
 }
 
-fn solve(samples: &[(f64, Speeds)], with_air: bool) -> Result<Solution, String> {
+/// Gauss–Newton from `start` (else calm air).
+fn solve(
+    samples: &[(f64, Speeds)],
+    with_air: bool,
+    start: Option<Vector2<f64>>,
+) -> Result<Solution, String> {
     let p = if with_air { 2 } else { 3 };
     let n = samples.len();
     if n < MIN_SAMPLES.max(p + 2) {
@@ -243,11 +348,12 @@ fn solve(samples: &[(f64, Speeds)], with_air: bool) -> Result<Solution, String> 
         .map(|(c, s)| Vector2::new(s.ground_mps * c.cos(), s.ground_mps * c.sin()))
         .collect();
     let mean_g = samples.iter().map(|(_, s)| s.ground_mps).sum::<f64>() / n as f64;
-    // x = (w_n, w_e[, A]): start in calm air
+    // x = (w_n, w_e[, A]): start in calm air unless told
+    let w0 = start.unwrap_or_else(Vector2::zeros);
     let mut x = DVector::from_vec(if with_air {
-        vec![0.0, 0.0]
+        vec![w0.x, w0.y]
     } else {
-        vec![0.0, 0.0, mean_g]
+        vec![w0.x, w0.y, mean_g]
     });
     let eval = |x: &DVector<f64>| -> (DVector<f64>, DMatrix<f64>) {
         let w = Vector2::new(x[0], x[1]);
@@ -316,6 +422,7 @@ fn solve(samples: &[(f64, Speeds)], with_air: bool) -> Result<Solution, String> 
         airspeed: (!with_air).then(|| x[2]),
         cov,
         s: s2.sqrt(),
+        sse: r.norm_squared(),
         residuals: r.iter().copied().collect(),
     })
 }
@@ -330,8 +437,8 @@ pub struct CrabReport {
     /// Where the speeds came from: "frames_extra.csv" or "the photos' EXIF GPSSpeed".
     pub speeds_from: &'static str,
     pub wind: Option<WindFit>,
-    /// Median |logged heading − GPS course| and |logged − (GPS course + crab)| over straight
-    /// flight, degrees: which one the log wrote.
+    /// The spread (MAD as σ, about its own median) of logged heading − GPS course and of
+    /// logged − (GPS course + crab) over straight flight, degrees: which one the log wrote.
     pub logged_vs_course_deg: Option<f64>,
     pub logged_vs_heading_deg: Option<f64>,
     /// The crab's range over the photos and its standard uncertainty's median, degrees.
@@ -362,7 +469,10 @@ const STRAIGHT_DEG: f64 = 30.0;
 /// Each photo's course over the ground from its GPS neighbours (the central difference), where
 /// the two steps around it turn by less than [`STRAIGHT_DEG`]; `None` elsewhere.
 fn gps_courses(frames: &[SurveyFrame]) -> Vec<Option<f64>> {
-    let (lat0, lon0) = (frames[0].lat_deg, frames[0].lon_deg);
+    let Some(first) = frames.first() else {
+        return Vec::new();
+    };
+    let (lat0, lon0) = (first.lat_deg, first.lon_deg);
     let p: Vec<Vector2<f64>> = frames.iter().map(|f| f.local_ne_m(lat0, lon0)).collect();
     let dir = |a: Vector2<f64>, b: Vector2<f64>| {
         let d = b - a;
@@ -398,7 +508,19 @@ fn heading_jitter(frames: &[SurveyFrame], straight: &[Option<f64>]) -> Option<(f
         })
         .collect();
     let n = d.len();
-    (n >= MIN_JITTER_PAIRS).then(|| median(d).map(|m| (m / 0.6745 / 2f64.sqrt(), n)))?
+    (n >= MIN_JITTER_PAIRS).then(|| {
+        median(d).map(|m| {
+            let sigma = m / 0.6745 / 2f64.sqrt();
+            (sigma.max(MIN_JITTER_DEG.to_radians()), n)
+        })
+    })?
+}
+
+/// The spread of angles `d` (rad) about their own median, degrees: the MAD scaled to σ for
+/// normal noise (a constant offset does not count).
+fn spread_deg(d: &[f64]) -> Option<f64> {
+    let m = median(d.to_vec())?;
+    median(d.iter().map(|x| wrap(x - m).abs()).collect()).map(|v| (v / 0.6745).to_degrees())
 }
 
 fn median(mut v: Vec<f64>) -> Option<f64> {
@@ -450,7 +572,7 @@ pub fn apply_crab(dir: &Path, frames: &mut [SurveyFrame]) -> Result<CrabReport, 
         Ok(w) => w,
         Err(e) => return Ok(CrabReport::not_used(format!("no wind: {e}"))),
     };
-    let crabs: Vec<Option<(f64, f64)>> = logged
+    let crabs: Vec<Option<Crab>> = logged
         .iter()
         .zip(&speeds)
         .map(|(c, s)| {
@@ -461,14 +583,19 @@ pub fn apply_crab(dir: &Path, frames: &mut [SurveyFrame]) -> Result<CrabReport, 
     let gps = gps_courses(frames);
     let (mut as_course, mut as_heading) = (Vec::new(), Vec::new());
     for ((g, l), c) in gps.iter().zip(&logged).zip(&crabs) {
-        if let (Some(g), Some(l), Some((crab, _))) = (g, l, c) {
-            as_course.push(wrap(l - g).abs().to_degrees());
-            as_heading.push(wrap(l - g - crab).abs().to_degrees());
+        if let (Some(g), Some(l), Some(c)) = (g, l, c) {
+            as_course.push(wrap(l - g));
+            as_heading.push(wrap(l - g - c.crab_rad));
         }
     }
-    let (vc, vh) = (median(as_course), median(as_heading));
+    let compared = as_course.len();
+    let (vc, vh) = (spread_deg(&as_course), spread_deg(&as_heading));
     let jitter = heading_jitter(frames, &gps);
-    let deg: Vec<f64> = crabs.iter().flatten().map(|c| c.0.to_degrees()).collect();
+    let deg: Vec<f64> = crabs
+        .iter()
+        .flatten()
+        .map(|c| c.crab_rad.to_degrees())
+        .collect();
     let mut report = CrabReport {
         used: false,
         why: String::new(),
@@ -482,7 +609,7 @@ pub fn apply_crab(dir: &Path, frames: &mut [SurveyFrame]) -> Result<CrabReport, 
             crabs
                 .iter()
                 .flatten()
-                .map(|c| c.1.sqrt().to_degrees())
+                .map(|c| c.var_rad2.sqrt().to_degrees())
                 .collect(),
         ),
         heading_jitter_deg: jitter.map(|j| j.0.to_degrees()),
@@ -493,8 +620,12 @@ pub fn apply_crab(dir: &Path, frames: &mut [SurveyFrame]) -> Result<CrabReport, 
     } else {
         String::new()
     };
+    // which the log wrote, each compared after its constant offset (a mounting yaw, the
+    // declination) is removed, and only when the two spreads differ by more than their own
+    // noise: the log-ratio of two MADs of n samples has a standard error ≤ 1.65/√n
+    let margin = (2.0 * 1.65 / (compared.max(1) as f64).sqrt()).exp();
     match (vc, vh) {
-        (Some(c), Some(h)) if c < h => {
+        (Some(c), Some(h)) if c * margin < h => {
             let Some((jitter, _)) = jitter else {
                 report.why = format!(
                     "fewer than {MIN_JITTER_PAIRS} consecutive photos on straight flight: the logged heading's own scatter is not known, so no photo's heading is changed"
@@ -509,20 +640,25 @@ pub fn apply_crab(dir: &Path, frames: &mut [SurveyFrame]) -> Result<CrabReport, 
                 return Ok(report);
             }
             for (f, c) in frames.iter_mut().zip(&crabs) {
-                if let Some((crab, var)) = c {
-                    f.crab_deg = crab.to_degrees();
-                    f.crab_var_rad2 = var + jitter * jitter;
+                if let Some(c) = c {
+                    f.crab_deg = c.crab_rad.to_degrees();
+                    f.crab_var_rad2 = c.var_rad2 + (c.d_heading_d_course * jitter).powi(2);
                 }
             }
             report.used = true;
             report.why = format!(
-                "the log's heading is the course over the ground (median {c:.1}° from the GPS track's, {h:.1}° from the heading the wind gives): each photo's heading is its course plus the crab from the wind, its u the crab's and the log's own heading scatter of {:.1}° per photo{skipped}",
+                "the log's heading is the course over the ground (its spread about the GPS track's course {c:.1}°, about the heading the wind gives {h:.1}°, {compared} photos on straight flight): each photo's heading is its course plus the crab from the wind, its u the crab's and the log's own heading scatter of {:.1}° per photo{skipped}",
                 jitter.to_degrees()
+            );
+        }
+        (Some(c), Some(h)) if h * margin < c => {
+            report.why = format!(
+                "the log's heading is a heading, not the course (its spread about the heading the wind gives {h:.1}°, about the GPS track's course {c:.1}°, {compared} photos on straight flight): it holds the crab already{skipped}"
             );
         }
         (Some(c), Some(h)) => {
             report.why = format!(
-                "the log's heading is a heading, not the course (median {h:.1}° from the heading the wind gives, {c:.1}° from the GPS track's course): it holds the crab already{skipped}"
+                "whether the log's heading is the course or the heading is not told (its spread about the GPS track's course {c:.1}°, about the heading the wind gives {h:.1}°, {compared} photos on straight flight: closer than ×{margin:.2}): left as logged{skipped}"
             );
         }
         _ => {
@@ -583,7 +719,7 @@ mod tests {
         assert!((f.airspeed_mps.expect("airspeed") - 9.0).abs() < 1e-6);
         // the crab across the wind: a course of 90° with the wind from the north-east
         let (g, a) = (s[9].ground_mps, s[9].air_mps);
-        let (crab, _) = f.crab(c[9], g, a);
+        let crab = f.crab(c[9], g, a).crab_rad;
         assert!((crab - true_crab(wind, c[9], g)).abs() < 1e-6);
         assert!(crab.to_degrees().abs() > 5.0);
     }
@@ -603,6 +739,22 @@ mod tests {
     /// through the air in `wind`, their log's heading the course (`logged_course`) or the
     /// heading; the speeds in `dir/frames_extra.csv`.
     fn flight(dir: &Path, wind: Vector2<f64>, logged_course: bool) -> Vec<SurveyFrame> {
+        flight_logged(dir, wind, logged_course, 0.0, 0.0)
+    }
+
+    /// A pseudo-random number of variance 1 for photo `i` (uniform, deterministic).
+    fn noise(i: usize) -> f64 {
+        ((i * 7919 + 13) % 101) as f64 / 101.0 * 12f64.sqrt() - 12f64.sqrt() / 2.0
+    }
+
+    /// As [`flight`], the log's heading off by `bias_deg` and by `jitter_deg` of noise per photo.
+    fn flight_logged(
+        dir: &Path,
+        wind: Vector2<f64>,
+        logged_course: bool,
+        bias_deg: f64,
+        jitter_deg: f64,
+    ) -> Vec<SurveyFrame> {
         let (mut frames, mut extra) = (
             Vec::new(),
             vec!["file,time,ground_speed_mps,air_speed_mps".to_string()],
@@ -611,12 +763,13 @@ mod tests {
         for (l, course) in [60.0f64, 240.0, 150.0].iter().enumerate() {
             let (c, s) = samples(wind, 9.0, &[*course]);
             let (g, a) = (s[0].ground_mps, s[0].air_mps.unwrap_or(0.0));
-            let yaw = if logged_course {
+            let base = if logged_course {
                 *course
             } else {
                 course + true_crab(wind, c[0], g).to_degrees()
             };
             for i in 0..12 {
+                let yaw = base + bias_deg + jitter_deg * noise(12 * l + i);
                 let file = format!("{l}_{i}.jpg");
                 let r = crate::eval::survey::EARTH_RADIUS_M;
                 let lat = 41.0 + (at.x / r).to_degrees();
@@ -665,7 +818,13 @@ mod tests {
             let (c, s) = samples(wind, 9.0, &[f.flight_yaw_deg.unwrap_or(0.0)]);
             let want = true_crab(wind, c[0], s[0].ground_mps).to_degrees();
             assert!((f.crab_deg - want).abs() < 1e-6, "{} {want}", f.crab_deg);
-            assert!(f.crab_var_rad2 < 1e-12, "{}", f.crab_var_rad2);
+            // what is left is the floor of the heading's scatter, 1°/√12, through ∂ψ/∂course
+            let floor = (2.0 * MIN_JITTER_DEG.to_radians()).powi(2);
+            assert!(
+                f.crab_var_rad2 > 0.0 && f.crab_var_rad2 < floor,
+                "{}",
+                f.crab_var_rad2
+            );
         }
         // the cross-wind line's crab is large: asin(crosswind / airspeed)
         assert!(frames[30].crab_deg.abs() > 10.0, "{}", frames[30].crab_deg);
@@ -704,6 +863,89 @@ mod tests {
         }
         let r = apply_crab(&dir, &mut frames).expect("no speeds");
         assert!(!r.used && r.wind.is_none(), "{r:?}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_compass_heading_with_an_offset_is_not_taken_for_the_course() {
+        // a compass heading 4° off (declination, mounting): its offset from the heading the
+        // wind gives is constant, from the course it changes with every line's crab
+        let dir = std::env::temp_dir().join(format!("vouch-wind-bias-{}", std::process::id()));
+        let mut frames = flight_logged(&dir, Vector2::new(-2.5, -1.9), false, 4.0, 0.0);
+        let r = apply_crab(&dir, &mut frames).expect("crab");
+        assert!(!r.used && r.why.contains("not the course"), "{r:?}");
+        assert!(frames.iter().all(|f| f.crab_deg == 0.0));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_logged_heading_s_own_scatter_is_measured_and_stated() {
+        let dir = std::env::temp_dir().join(format!("vouch-wind-jitter-{}", std::process::id()));
+        let wind = Vector2::new(-2.5, -1.9);
+        let mut frames = flight_logged(&dir, wind, true, 0.0, 3.0);
+        let r = apply_crab(&dir, &mut frames).expect("crab");
+        assert!(r.used, "{r:?}");
+        let j = r.heading_jitter_deg.expect("jitter");
+        assert!((2.0..4.5).contains(&j), "scatter {j}° for 3° drawn");
+        // each photo states it, through ∂ψ/∂course (0.3–1.8 here), beside the fit's
+        let w = r.wind.as_ref().expect("wind");
+        for f in &frames {
+            let c = w.crab(
+                f.flight_yaw_deg.unwrap_or(0.0).to_radians(),
+                f.ground_speed_mps.unwrap_or(0.0),
+                Some(9.0),
+            );
+            let want = c.var_rad2 + (c.d_heading_d_course * j.to_radians()).powi(2);
+            assert!(
+                (f.crab_var_rad2 - want).abs() < 1e-12,
+                "{} {want}",
+                f.crab_var_rad2
+            );
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn one_axis_flown_back_and_forth_leaves_the_crosswind_s_side_open_even_with_airspeeds() {
+        // a corridor: 60° and 240° with a few degrees of weaving and noisy speeds; the two
+        // mirrored winds fit alike, so none is taken
+        let wind = Vector2::new(-2.0, 3.0);
+        let courses: Vec<f64> = (0..30)
+            .map(|i| if i % 2 == 0 { 60.0 } else { 240.0 } + 2.0 * noise(i))
+            .collect();
+        let (c, mut s) = samples(wind, 9.0, &courses);
+        for (i, x) in s.iter_mut().enumerate() {
+            x.ground_mps += 0.3 * noise(i + 50);
+        }
+        let e = fit(&c, &s).expect_err("one axis");
+        assert!(e.contains("one axis"), "{e}");
+        assert!(fit(&c, &without_airspeeds(&s)).is_err());
+    }
+
+    #[test]
+    fn frames_extra_csv_s_rows_are_checked() {
+        let dir = std::env::temp_dir().join(format!("vouch-wind-rows-{}", std::process::id()));
+        let mut frames = flight(&dir, Vector2::new(-2.5, -1.9), true);
+        // a photo twice: refused, naming it
+        let text = std::fs::read_to_string(dir.join("frames_extra.csv")).expect("extra");
+        let twice = format!("{text}0_3.jpg,t,7.0,9.0\n");
+        std::fs::write(dir.join("frames_extra.csv"), twice).expect("write");
+        let e = read_speeds(&dir, &frames).expect_err("twice");
+        assert!(e.contains("0_3.jpg appears twice"), "{e}");
+        // a pitot dropout (0 m/s), an empty and an impossible ground speed: counted, not used
+        let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+        lines[1] = "0_0.jpg,t,7.0,0".into();
+        lines[2] = "0_1.jpg,t,,9.0".into();
+        lines[3] = "0_2.jpg,t,inf,9.0".into();
+        std::fs::write(dir.join("frames_extra.csv"), lines.join("\n") + "\n").expect("write");
+        let (sp, skipped) = read_speeds(&dir, &frames).expect("read").expect("speeds");
+        assert_eq!(skipped, 3);
+        assert_eq!(sp[0].map(|x| x.air_mps), Some(None));
+        assert!(sp[1].is_none() && sp[2].is_none());
+        // those photos still fit (their ground speed where it is one): the crab is applied
+        // to every photo that has a speed, and none without, so none is changed
+        let r = apply_crab(&dir, &mut frames).expect("crab");
+        assert!(!r.used && r.why.contains("0_1.jpg"), "{r:?}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 
