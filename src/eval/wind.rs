@@ -568,9 +568,18 @@ pub fn apply_crab(dir: &Path, frames: &mut [SurveyFrame]) -> Result<CrabReport, 
         .zip(&speeds)
         .filter_map(|(c, s)| Some(((*c)?, (*s)?)))
         .unzip();
+    let matched = speeds.iter().filter(|s| s.is_some()).count();
     let wind = match fit(&courses, &sp) {
         Ok(w) => w,
-        Err(e) => return Ok(CrabReport::not_used(format!("no wind: {e}"))),
+        Err(e) => {
+            return Ok(CrabReport {
+                speeds_from: from,
+                ..CrabReport::not_used(format!(
+                    "no wind: {e} ({matched} of {} photos have a speed from {from}; {skipped} rows skipped)",
+                    frames.len()
+                ))
+            })
+        }
     };
     let crabs: Vec<Option<Crab>> = logged
         .iter()
@@ -634,8 +643,9 @@ pub fn apply_crab(dir: &Path, frames: &mut [SurveyFrame]) -> Result<CrabReport, 
             };
             if let Some(i) = crabs.iter().position(Option::is_none) {
                 report.why = format!(
-                    "{} has no ground speed of at least {MIN_GROUND_MPS} m/s (or no heading): its crab is unknown, so no photo's heading is changed",
-                    frames[i].file
+                    "{} has no ground speed of at least {MIN_GROUND_MPS} m/s from {from} (or no heading; {matched} of {} photos have a speed): its crab is unknown, so no photo's heading is changed",
+                    frames[i].file,
+                    frames.len()
                 );
                 return Ok(report);
             }
