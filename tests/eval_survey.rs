@@ -173,6 +173,47 @@ fn the_wind_s_crab_turns_the_steps_toward_gps() {
         dir(&with),
         dir(&without)
     );
+    // the same speeds as frames.csv's own columns (no frames_extra.csv): the same crab
+    let extra = std::fs::read_to_string(set().join("frames_extra.csv")).expect("extra");
+    let mut rd = csv::Reader::from_reader(extra.as_bytes());
+    let hdr = rd.headers().expect("header").clone();
+    let col = |n: &str| hdr.iter().position(|h| h == n).expect(n);
+    let (file, g, a) = (col("file"), col("ground_speed_mps"), col("air_speed_mps"));
+    let speeds: std::collections::HashMap<String, (String, String)> = rd
+        .records()
+        .map(|r| r.expect("row"))
+        .map(|r| (r[file].to_string(), (r[g].to_string(), r[a].to_string())))
+        .collect();
+    let own = subset("crab-own", 55..80, |_, l| {
+        let f = l.split(',').next().unwrap_or_default();
+        let (g, a) = &speeds[f];
+        format!("{l},{g},{a}")
+    });
+    let frames = std::fs::read_to_string(own.join("frames.csv")).expect("frames");
+    let (head, rows) = frames.split_once('\n').expect("rows");
+    std::fs::write(
+        own.join("frames.csv"),
+        format!("{head},ground_speed_mps,air_speed_mps\n{rows}"),
+    )
+    .expect("write");
+    let o = eval(&[
+        "--dataset",
+        own.to_str().expect("path"),
+        "--json",
+        "--out",
+        own.join("out").to_str().expect("path"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(j["crab"]["used"], true, "{}", j["crab"]);
+    assert!(
+        j["crab"]["speeds_from"]
+            .as_str()
+            .is_some_and(|s| s.contains("own speeds")),
+        "{}",
+        j["crab"]
+    );
+    assert_eq!(dir(&j), dir(&with));
     // a frames_extra.csv vouch cannot read is the source's extra: reported, not fatal
     let d = subset("crab-bad", 0..3, |_, l| l.to_string());
     std::fs::write(d.join("frames_extra.csv"), "name,ground_speed_mps\nx,\"7\n").expect("extra");

@@ -396,6 +396,7 @@ pub fn read_photo_folder(
             crab_deg: 0.0,
             crab_var_rad2: 0.0,
             ground_speed_mps: m.ground_speed_mps,
+            air_speed_mps: None,
         });
     }
     if let Some((p, plane, film)) = disagree {

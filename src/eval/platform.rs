@@ -232,6 +232,7 @@ mod tests {
             crab_deg: 0.0,
             crab_var_rad2: 0.0,
             ground_speed_mps: None,
+            air_speed_mps: None,
         }
     }
 

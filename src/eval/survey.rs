@@ -39,7 +39,7 @@ pub const EARTH_RADIUS_M: f64 = 6_378_137.0;
 
 /// The columns `frames.csv` may have (the fields of [`SurveyFrame`]); any other name in its
 /// header is refused (a misspelt optional column would otherwise read as not recorded).
-pub const FRAMES_COLUMNS: [&str; 13] = [
+pub const FRAMES_COLUMNS: [&str; 15] = [
     "file",
     "lat_deg",
     "lon_deg",
@@ -53,6 +53,8 @@ pub const FRAMES_COLUMNS: [&str; 13] = [
     "width_px",
     "height_px",
     "range_m",
+    "ground_speed_mps",
+    "air_speed_mps",
 ];
 
 /// One row of `frames.csv`.
@@ -83,10 +85,13 @@ pub struct SurveyFrame {
     /// The crab's variance, rad², added to the heading's stated variance at this photo.
     #[serde(skip)]
     pub crab_var_rad2: f64,
-    /// The photo's own ground speed, m/s (EXIF GPSSpeed of a folder of photos): the wind's
-    /// speeds where there is no `frames_extra.csv`. Not a column.
-    #[serde(skip)]
+    /// The photo's own ground speed and airspeed, m/s (optional columns, or EXIF GPSSpeed of a
+    /// folder of photos): the wind's speeds where there is no `frames_extra.csv`
+    /// ([`super::wind::apply_crab`]).
+    #[serde(default)]
     pub ground_speed_mps: Option<f64>,
+    #[serde(default)]
+    pub air_speed_mps: Option<f64>,
 }
 
 impl SurveyFrame {
@@ -149,6 +154,12 @@ impl SurveyFrame {
             Some("a focal length outside 1…1e6 px or a zero image size")
         } else if self.range_m.is_some_and(|r| !r.is_finite() || r < 0.0) {
             Some("a range that is negative or not finite")
+        } else if [self.ground_speed_mps, self.air_speed_mps]
+            .iter()
+            .flatten()
+            .any(|v| !(0.0..=100.0).contains(v))
+        {
+            Some("a ground speed or airspeed outside 0…100 m/s")
         } else {
             None
         };
@@ -219,7 +230,7 @@ pub fn read_frames(dir: &Path) -> Result<Vec<SurveyFrame>, SurveyError> {
         return Err(bad(
             &path,
             format!(
-                "header column {} ({h:?}) {what}; the columns are {} (range_m and the angles may be left out or empty, but each row needs gimbal_yaw_deg or flight_yaw_deg)",
+                "header column {} ({h:?}) {what}; the columns are {} (range_m, the speeds and the angles may be left out or empty, but each row needs gimbal_yaw_deg or flight_yaw_deg)",
                 i + 1,
                 FRAMES_COLUMNS.join(", ")
             ),
@@ -596,6 +607,7 @@ mod tests {
             crab_deg: 0.0,
             crab_var_rad2: 0.0,
             ground_speed_mps: None,
+            air_speed_mps: None,
         }
     }
 
@@ -657,7 +669,7 @@ mod tests {
     #[test]
     fn the_accepted_columns_are_the_fields_of_a_row() {
         let csv = format!(
-            "{}\na.jpg,41,-83,70,-90,30,30,-2,1,1387.6,2000,1500,65.5\n",
+            "{}\na.jpg,41,-83,70,-90,30,30,-2,1,1387.6,2000,1500,65.5,8.5,9.1\n",
             FRAMES_COLUMNS.join(",")
         );
         let rows: Result<Vec<SurveyFrame>, _> = csv::Reader::from_reader(csv.as_bytes())
@@ -665,6 +677,8 @@ mod tests {
             .collect();
         let mut want = frame(41.0, -83.0);
         want.range_m = Some(65.5);
+        want.ground_speed_mps = Some(8.5);
+        want.air_speed_mps = Some(9.1);
         assert_eq!(rows.ok(), Some(vec![want]));
     }
 
@@ -681,6 +695,14 @@ mod tests {
         let mut f = frame(95.0, -83.0);
         f.lon_deg = 0.0;
         assert!(f.check(p, 2).is_err());
+        for v in [-1.0, f64::NAN, 200.0] {
+            let mut f = frame(41.0, -83.0);
+            f.ground_speed_mps = Some(v);
+            assert!(f.check(p, 2).is_err(), "ground speed {v}");
+            let mut f = frame(41.0, -83.0);
+            f.air_speed_mps = Some(v);
+            assert!(f.check(p, 2).is_err(), "airspeed {v}");
+        }
     }
 
     #[test]

@@ -21,7 +21,8 @@
 //!
 //! The speeds come from `frames_extra.csv` beside `frames.csv` (columns `file`,
 //! `ground_speed_mps`, optional `air_speed_mps`; other columns are the source's own and are not
-//! read), else from each photo's EXIF GPSSpeed (a folder of photos; no airspeeds, so the circle
+//! read), else from each photo's own (`frames.csv`'s optional `ground_speed_mps` and
+//! `air_speed_mps` columns, or a folder of photos' EXIF GPSSpeed: no airspeeds, so the circle
 //! fit). A vehicle that holds its ground speed whatever the wind (a multicopter) shows no wind
 //! in its speeds, and gets no crab.
 
@@ -434,7 +435,7 @@ pub struct CrabReport {
     pub used: bool,
     /// Why it was or was not.
     pub why: String,
-    /// Where the speeds came from: "frames_extra.csv" or "the photos' EXIF GPSSpeed".
+    /// Where the speeds came from: "frames_extra.csv" or each photo's own.
     pub speeds_from: &'static str,
     pub wind: Option<WindFit>,
     /// The spread (MAD as σ, about its own median) of logged heading − GPS course and of
@@ -546,16 +547,19 @@ pub fn apply_crab(dir: &Path, frames: &mut [SurveyFrame]) -> Result<CrabReport, 
                 .map(|f| {
                     f.ground_speed_mps.map(|g| Speeds {
                         ground_mps: g,
-                        air_mps: None,
+                        air_mps: f.air_speed_mps.filter(|a| *a >= MIN_AIR_MPS),
                     })
                 })
                 .collect(),
-            0,
-            "the photos' EXIF GPSSpeed",
+            frames
+                .iter()
+                .filter(|f| f.air_speed_mps.is_some_and(|a| a < MIN_AIR_MPS))
+                .count(),
+            "each photo's own speeds (frames.csv's columns, or EXIF GPSSpeed)",
         ),
         None => {
             return Ok(CrabReport::not_used(
-                "no speeds (neither a frames_extra.csv with a ground_speed_mps column nor the photos' EXIF GPSSpeed): the crab angle is not known, the heading's u covers it",
+                "no speeds (no frames_extra.csv with a ground_speed_mps column, no ground_speed_mps column in frames.csv, no EXIF GPSSpeed): the crab angle is not known, the heading's u covers it",
             ))
         }
     };
@@ -801,6 +805,7 @@ mod tests {
                     crab_deg: 0.0,
                     crab_var_rad2: 0.0,
                     ground_speed_mps: Some(g),
+                    air_speed_mps: None,
                 });
                 extra.push(format!("{file},2013:06:04 13:37:{i:02},{g},{a}"));
                 at += 30.0 * Vector2::new(c[0].cos(), c[0].sin());
@@ -851,7 +856,7 @@ mod tests {
         let mut frames = flight(&dir, wind, true);
         std::fs::remove_file(dir.join("frames_extra.csv")).expect("rm");
         let r = apply_crab(&dir, &mut frames).expect("photo speeds");
-        assert!(r.used && r.speeds_from.contains("EXIF"), "{r:?}");
+        assert!(r.used && r.speeds_from.contains("own speeds"), "{r:?}");
         let w = r.wind.as_ref().expect("wind");
         assert!((w.wind_n_mps - wind.x).abs() < 1e-6 && (w.wind_e_mps - wind.y).abs() < 1e-6);
         assert!((w.airspeed_mps.unwrap_or(0.0) - 9.0).abs() < 1e-6, "{w:?}");
