@@ -135,7 +135,7 @@ fn a_real_flight_against_gps() {
 fn the_wind_s_crab_turns_the_steps_toward_gps() {
     let d = subset("crab", 55..80, |_, l| l.to_string());
     std::fs::copy(set().join("frames_extra.csv"), d.join("frames_extra.csv")).expect("extra");
-    let run = |extra: &[&str]| -> serde_json::Value {
+    let run = |d: &Path, extra: &[&str]| -> serde_json::Value {
         let mut args = vec!["--dataset", d.to_str().expect("path"), "--json", "--out"];
         let out = d.join(format!("out{}", extra.len()));
         args.push(out.to_str().expect("path"));
@@ -150,7 +150,7 @@ fn the_wind_s_crab_turns_the_steps_toward_gps() {
             .and_then(|v| v.iter().find(|x| x["source"] == "yaw"))
             .and_then(|x| x["value"].as_f64())
     };
-    let (with, without) = (run(&[]), run(&["--no-crab"]));
+    let (with, without) = (run(&d, &[]), run(&d, &["--no-crab"]));
     let c = &with["crab"];
     assert_eq!(c["used"], true, "{c}");
     assert_eq!(c["wind"]["samples"], 25, "{c}");
@@ -196,15 +196,7 @@ fn the_wind_s_crab_turns_the_steps_toward_gps() {
         format!("{head},ground_speed_mps,air_speed_mps\n{rows}"),
     )
     .expect("write");
-    let o = eval(&[
-        "--dataset",
-        own.to_str().expect("path"),
-        "--json",
-        "--out",
-        own.join("out").to_str().expect("path"),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let j = run(&own, &[]);
     assert_eq!(j["crab"]["used"], true, "{}", j["crab"]);
     assert!(
         j["crab"]["speeds_from"]
@@ -217,15 +209,7 @@ fn the_wind_s_crab_turns_the_steps_toward_gps() {
     // a frames_extra.csv vouch cannot read is the source's extra: reported, not fatal
     let d = subset("crab-bad", 0..3, |_, l| l.to_string());
     std::fs::write(d.join("frames_extra.csv"), "name,ground_speed_mps\nx,\"7\n").expect("extra");
-    let o = eval(&[
-        "--dataset",
-        d.to_str().expect("path"),
-        "--json",
-        "--out",
-        d.join("out").to_str().expect("path"),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let j = run(&d, &[]);
     assert_eq!(j["crab"]["used"], false, "{}", j["crab"]);
     assert!(
         j["crab"]["why"]
