@@ -2,8 +2,8 @@
 //! re-implementing it. Dataset readers ([`dataset`]), alignment ([`align`]), the figures of
 //! merit each defined once ([`metrics`]), trajectory records and their CSV ([`record`]), plots
 //! ([`plot`]), recorded sequences through the tracker that flies ([`sequence`]) with a ground
-//! vehicle's camera lever arm ([`lever`]), and real nadir flights against GPS ([`survey`]) with a fixed-wing
-//! log's crab angle from its wind ([`wind`]).
+//! vehicle's camera lever arm ([`lever`]), and real nadir flights against GPS ([`survey`]) with
+//! a fixed-wing log's crab angle from its wind ([`wind`]).
 
 pub mod align;
 pub mod dataset;

@@ -74,7 +74,7 @@ pub struct PhotoMeta {
     pub flight_pitch_deg: Option<f64>,
     pub flight_yaw_deg: Option<f64>,
     /// EXIF GPSSpeed in m/s (its GPSSpeedRef: K km/h, the default, M mph, N knots); a speed
-    /// that is negative or beyond 100 m/s is left unknown.
+    /// beyond [`super::wind::MAX_SPEED_MPS`] is left unknown.
     pub ground_speed_mps: Option<f64>,
 }
 
@@ -164,7 +164,7 @@ fn exif_into(bytes: &[u8], m: &mut PhotoMeta) -> Result<(), exif::Error> {
         .and_then(|v| v.first().copied())
         .zip(per_unit)
         .map(|(v, k)| v * k)
-        .filter(|v| (0.0..=100.0).contains(v));
+        .filter(|v| (0.0..=super::wind::MAX_SPEED_MPS).contains(v));
     m.width_px = uint(Tag::PixelXDimension).or_else(|| uint(Tag::ImageWidth));
     m.height_px = uint(Tag::PixelYDimension).or_else(|| uint(Tag::ImageLength));
     m.quarter_turn = uint(Tag::Orientation).is_some_and(|o| (5..=8).contains(&o));

@@ -157,7 +157,7 @@ impl SurveyFrame {
         } else if [self.ground_speed_mps, self.air_speed_mps]
             .iter()
             .flatten()
-            .any(|v| !(0.0..=100.0).contains(v))
+            .any(|v| !(0.0..=super::wind::MAX_SPEED_MPS).contains(v))
         {
             Some("a ground speed or airspeed outside 0…100 m/s")
         } else {

@@ -16,8 +16,9 @@
 //! (its covariance s²(JᵀJ)⁻¹ carried to the angle) plus the sample's own: gusts and the speeds'
 //! noise, whose size is the fit's residual s, across an air velocity of length A_i turn it by
 //! s / A_i rad. The logged heading's own scatter from photo to photo over straight flight (a
-//! Type A estimate from consecutive differences) is stated per photo beside it. Nothing here is fitted to VO or to a pair's GPS step: the wind is what the
-//! autopilot itself estimates in flight, from the same speeds.
+//! Type A estimate from consecutive differences) is stated per photo beside it. Nothing here is
+//! fitted to VO or to a pair's GPS step: the wind is what the autopilot itself estimates in
+//! flight, from the same speeds.
 //!
 //! The speeds come from `frames_extra.csv` beside `frames.csv` (columns `file`,
 //! `ground_speed_mps`, optional `air_speed_mps`; other columns are the source's own and are not
@@ -37,8 +38,9 @@ pub const MIN_SAMPLES: usize = 10;
 /// A ground speed below this (m/s) has no course worth the name (on the ground, a hover).
 const MIN_GROUND_MPS: f64 = 1.0;
 
-/// Speeds above this (m/s) are not a survey aircraft's: the row's sample is skipped.
-const MAX_SPEED_MPS: f64 = 100.0;
+/// Speeds above this (m/s) are not a survey aircraft's: `frames_extra.csv`'s sample is skipped,
+/// a `frames.csv` row refused, an EXIF speed left unknown.
+pub const MAX_SPEED_MPS: f64 = 100.0;
 
 /// An airspeed below this (m/s) is a pitot dropout, not flight: that photo's airspeed is taken
 /// as not logged.
@@ -140,6 +142,15 @@ pub struct Crab {
     pub d_heading_d_course: f64,
 }
 
+/// A logged airspeed as the fit takes it: one below [`MIN_AIR_MPS`] is a dropout, not logged
+/// (the second value says it was dropped).
+fn flying(air_mps: Option<f64>) -> (Option<f64>, bool) {
+    match air_mps {
+        Some(a) if a < MIN_AIR_MPS => (None, true),
+        a => (a, false),
+    }
+}
+
 fn wrap(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI
 }
@@ -179,18 +190,16 @@ pub fn read_speeds(dir: &Path, frames: &[SurveyFrame]) -> Result<Option<PhotoSpe
                 Some(t) => t
                     .parse::<f64>()
                     .ok()
-                    .filter(|v| v.is_finite() && (0.0..=MAX_SPEED_MPS).contains(v))
+                    .filter(|v| (0.0..=MAX_SPEED_MPS).contains(v))
                     .map(Some),
             }
         };
         let g = num(ground);
         // a pitot dropout (0, or near it) is an airspeed not logged, counted
         let a = air.map_or(Some(None), num).map(|a| {
-            a.filter(|v| {
-                let ok = *v >= MIN_AIR_MPS;
-                skipped += usize::from(!ok);
-                ok
-            })
+            let (a, dropped) = flying(a);
+            skipped += usize::from(dropped);
+            a
         });
         let name = r.get(file).unwrap_or_default().to_string();
         match (g, a) {
@@ -215,8 +224,9 @@ pub fn read_speeds(dir: &Path, frames: &[SurveyFrame]) -> Result<Option<PhotoSpe
 }
 
 /// Fits one wind to photos flying `course_rad` at `speeds` (those with a ground speed of at
-/// least 1 m/s). With an airspeed on every such photo, |v_g − w| = A_i; else one airspeed for
-/// all. One pass drops samples beyond 3 s and refits.
+/// least 1 m/s). Where at least [`MIN_SAMPLES`] of them have an airspeed, those fit
+/// |v_g − w| = A_i; else one airspeed is fitted for all. One pass drops samples beyond 3 s and
+/// refits.
 ///
 /// # Errors
 /// Fewer than [`MIN_SAMPLES`] samples, a fit that does not converge, or a wind whose own u is
@@ -234,8 +244,8 @@ pub fn fit(course_rad: &[f64], speeds: &[Speeds]) -> Result<WindFit, String> {
         (a + co * co, b + co * s, c + s * s)
     });
     let n = samples.len().max(1) as f64;
-    let spread = Matrix2::new(sxx / n, sxy / n, sxy / n, syy / n).symmetric_eigenvalues();
-    let lo = spread.min();
+    let spread = Matrix2::new(sxx / n, sxy / n, sxy / n, syy / n).symmetric_eigen();
+    let lo = spread.eigenvalues.min();
     if samples.len() >= MIN_SAMPLES && (lo.is_nan() || lo < MIN_COURSE_SPREAD) {
         return Err(format!(
             "the courses flown lie along one axis (their spread {lo:.3} across it, below {MIN_COURSE_SPREAD}): the speeds give the crosswind's size, not its side"
@@ -268,13 +278,8 @@ pub fn fit(course_rad: &[f64], speeds: &[Speeds]) -> Result<WindFit, String> {
     // the mirrored wind (reflected across the courses' main axis) as a second start: if it
     // fits as well, the speeds do not tell the two apart
     let axis = {
-        let e = Matrix2::new(sxx / n, sxy / n, sxy / n, syy / n).symmetric_eigen();
-        let k = if e.eigenvalues[0] >= e.eigenvalues[1] {
-            0
-        } else {
-            1
-        };
-        Vector2::new(e.eigenvectors[(0, k)], e.eigenvectors[(1, k)])
+        let k = usize::from(spread.eigenvalues[0] < spread.eigenvalues[1]);
+        Vector2::new(spread.eigenvectors[(0, k)], spread.eigenvectors[(1, k)])
     };
     let mirror = 2.0 * sol.w.dot(&axis) * axis - sol.w;
     if let Ok(other) = solve(&keep, with_air, Some(mirror)) {
@@ -547,13 +552,13 @@ pub fn apply_crab(dir: &Path, frames: &mut [SurveyFrame]) -> Result<CrabReport, 
                 .map(|f| {
                     f.ground_speed_mps.map(|g| Speeds {
                         ground_mps: g,
-                        air_mps: f.air_speed_mps.filter(|a| *a >= MIN_AIR_MPS),
+                        air_mps: flying(f.air_speed_mps).0,
                     })
                 })
                 .collect(),
             frames
                 .iter()
-                .filter(|f| f.air_speed_mps.is_some_and(|a| a < MIN_AIR_MPS))
+                .filter(|f| flying(f.air_speed_mps).1)
                 .count(),
             "each photo's own speeds (frames.csv's columns, or EXIF GPSSpeed)",
         ),
