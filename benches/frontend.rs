@@ -4,8 +4,10 @@
 //! `cargo bench --bench frontend` runs all; `cargo bench --bench frontend -- 1920x1080/mef` one
 //! group. Stages: `detect` (gray conversion, checks, detection, bucketing, descriptors),
 //! `associate` (matching or KLT), `ransac` (homography + inlier statistics), `pair` (a whole
-//! frame pushed in stream mode = the per-frame-pair cost), `model` (eq 2.15 values) and
-//! `uncertainty` (the attitude model step with its 15 exact sensitivities and their combination).
+//! frame pushed in stream mode = the per-frame-pair cost), `model` (eq 2.15 values),
+//! `uncertainty` (the attitude model step with its 15 exact sensitivities and their combination)
+//! and, for the default, `prior_phase` (the motion prior's translation corrected by phase
+//! correlation before KLT: part of `pair`).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use nalgebra::Vector3;
@@ -18,6 +20,7 @@ use vouch::core::{
     Attitude, Estimator, EstimatorConfig, FrameInput, Intrinsics, ModelKind, Mount,
     UncertaintyModel,
 };
+use vouch::frontend::phase::PhaseAligner;
 use vouch::frontend::{FrontEnd, FrontEndConfig, ALL_DETECTORS};
 use vouch_sim::{CameraModel, GroundTexture, Renderer};
 
@@ -90,6 +93,12 @@ fn bench(c: &mut Criterion) {
                     black_box(fe.push_frame(if flip { &b } else { &a }).expect("push"))
                 })
             });
+            if name == "default" {
+                let mut p = PhaseAligner::default();
+                g.bench_function(BenchmarkId::from_parameter("prior_phase"), |bch| {
+                    bch.iter(|| black_box(p.refine(&a, &b, &IDENTITY).expect("phase")))
+                });
+            }
             let mut fe = FrontEnd::new(cfg.clone(), None).expect("front end");
             fe.push_frame(&a).expect("a");
             g.bench_function(BenchmarkId::from_parameter("detect"), |bch| {
@@ -98,6 +107,9 @@ fn bench(c: &mut Criterion) {
                     fe.detect_cur().expect("detect");
                 })
             });
+            // the later frame loaded whether or not a filter skipped `detect` (associate reads it)
+            let _ = fe.load(&b).expect("load");
+            fe.detect_cur().expect("detect");
             g.bench_function(BenchmarkId::from_parameter("associate"), |bch| {
                 bch.iter(|| black_box(fe.associate().expect("assoc")))
             });

@@ -169,15 +169,18 @@ fn a_descriptor_pair_the_configured_match_loses() {
 
 /// The image translation (px, x and y) the front end measures for the pair (`a`, `b`) when the
 /// motion prior is the pure image translation `seed_px`, tracking again from the consensus
-/// when it lands more than `retrack_px` from the seed (0: never).
+/// when it lands more than `retrack_px` from the seed (0: never), the seed corrected by phase
+/// correlation first with `phase`.
 fn measured_shift(
     a: &opencv::core::Mat,
     b: &opencv::core::Mat,
     seed_px: [f64; 2],
     retrack_px: f64,
+    phase: bool,
 ) -> [f64; 2] {
     let cfg = FrontEndConfig {
         klt_retrack_px: retrack_px,
+        klt_prior_phase: phase,
         coarse_fallback: false,
         ..FrontEndConfig::default()
     };
@@ -208,8 +211,10 @@ fn a_wrong_motion_prior_does_not_leak_into_the_measurement() {
     // dim, noisy, blurred frames (the degraded square's sunset, 20 dB, 1 px): some tracks end
     // where the prior started them, so a prior 3 px off moves the measured shift towards it.
     // Tracked again from the pair's own consensus, the prior's error leaks only as that
-    // consensus' error does. Measured as the difference between priors 3 px ahead of and
-    // behind the true shift (a common bias cancels), over several noise draws.
+    // consensus' error does; with the prior's translation corrected by phase correlation
+    // first (the default), the start no longer depends on the prior. Measured as the
+    // difference between priors 3 px ahead of and behind the true shift (a common bias
+    // cancels), over several noise draws.
     use vouch_sim::conditions::{apply, ConditionBuffers};
     let tex = caliterra(0.05);
     let scene = Scene::new(&tex, W, H, FOCAL_PX);
@@ -217,7 +222,7 @@ fn a_wrong_motion_prior_does_not_leak_into_the_measurement() {
     let pa = Vector3::new(0.0, 0.0, -ALT_M);
     let d = Vector3::new(0.0, 0.9, 0.0); // ≈ 10 px east: +x in the image
     let (clean_a, clean_b) = (scene.render(pa, att), scene.render(pa + d, att));
-    let truth = measured_shift(&clean_a, &clean_b, [0.0, 0.0], 0.0);
+    let truth = measured_shift(&clean_a, &clean_b, [0.0, 0.0], 0.0, false);
     let cond = vouch_sim::ImageConditions {
         lighting: vouch_sim::Lighting::Sunset,
         snr_db: Some(20.0),
@@ -225,20 +230,27 @@ fn a_wrong_motion_prior_does_not_leak_into_the_measurement() {
         ..Default::default()
     };
     let mut buf = ConditionBuffers::default();
-    let (mut leak_once, mut leak_retracked) = (0.0, 0.0);
+    let (mut leak_once, mut leak_retracked, mut leak_phase) = (0.0, 0.0, 0.0);
     let draws = 6;
     for k in 0..draws {
         let (mut a, mut b) = (clean_a.clone(), clean_b.clone());
         apply(&cond, &mut a, 2 * k + 11, &mut buf).expect("conditions a");
         apply(&cond, &mut b, 2 * k + 12, &mut buf).expect("conditions b");
-        for (retrack, leak) in [(0.0, &mut leak_once), (0.5, &mut leak_retracked)] {
-            let ahead = measured_shift(&a, &b, [truth[0] + 3.0, truth[1]], retrack);
-            let behind = measured_shift(&a, &b, [truth[0] - 3.0, truth[1]], retrack);
+        for (retrack, phase, leak) in [
+            (0.0, false, &mut leak_once),
+            (0.5, false, &mut leak_retracked),
+            (0.5, true, &mut leak_phase),
+        ] {
+            let ahead = measured_shift(&a, &b, [truth[0] + 3.0, truth[1]], retrack, phase);
+            let behind = measured_shift(&a, &b, [truth[0] - 3.0, truth[1]], retrack, phase);
             // the fraction of the prior's 3 px error that reached the measurement
             *leak += (ahead[0] - behind[0]) / 6.0 / draws as f64;
         }
     }
-    eprintln!("leak of the prior's error: once {leak_once:.3}, tracked again {leak_retracked:.3}");
+    eprintln!(
+        "leak of the prior's error: once {leak_once:.3}, tracked again {leak_retracked:.3}, \
+         from the phase-corrected prior {leak_phase:.3}"
+    );
     assert!(
         leak_once > 0.02,
         "the frames are not degraded enough to show the leak: {leak_once:.3}"
@@ -246,6 +258,13 @@ fn a_wrong_motion_prior_does_not_leak_into_the_measurement() {
     assert!(
         leak_retracked.abs() < 0.5 * leak_once,
         "tracked again from the consensus the leak should shrink: {leak_retracked:.3} vs {leak_once:.3}"
+    );
+    // what is left is the correlation's own lean towards whole half-resolution pixels, which
+    // differs a little between the two priors (measured: 0.011 against 0.076 tracked again)
+    assert!(
+        leak_phase.abs() < 0.25 * leak_retracked.abs(),
+        "from the phase-corrected prior almost none of its error should reach the step: \
+         {leak_phase:.3} vs {leak_retracked:.3}"
     );
 }
 

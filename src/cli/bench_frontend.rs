@@ -85,6 +85,11 @@ pub struct FrontendBench {
     /// Frames of the first pass whose tracks were tracked again from the pair's own consensus
     /// (it landed away from the motion prior: `frontend.klt_retrack_px`).
     pub retracked_frames: usize,
+    /// Frames of the first pass whose motion prior phase correlation corrected, and frames
+    /// whose correlation was refused (a weak peak or a large offset: the prior kept),
+    /// `frontend.klt_prior_phase`.
+    pub phase_corrected_frames: usize,
+    pub phase_refused_frames: usize,
     /// Median cost of a frame that detected, and of one that only tracked (timed passes), ms.
     pub detection_frame_ms_median: Option<f64>,
     pub tracked_frame_ms_median: Option<f64>,
@@ -149,6 +154,7 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut failed, mut residuals) = (0usize, Vec::new());
     let mut retracked_frames = 0usize;
+    let (mut phase_corrected_frames, mut phase_refused_frames) = (0usize, 0usize);
     let (mut detected_frames, mut det_ms, mut trk_ms, mut pairs) =
         (0usize, Vec::new(), Vec::new(), Vec::new());
     for pass in 0..passes {
@@ -156,6 +162,7 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
             .map_err(|e| CliError::usage(e.to_string()))?;
         for img in &gray {
             let retracks = fe.retracks();
+            let phase = fe.phase_corrections();
             let t = std::time::Instant::now();
             let out = fe
                 .push_frame(img)
@@ -185,6 +192,9 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
                 if fe.retracks() > retracks {
                     retracked_frames += 1;
                 }
+                let (corrected, refused) = fe.phase_corrections();
+                phase_corrected_frames += usize::from(corrected > phase.0);
+                phase_refused_frames += usize::from(refused > phase.1);
             }
             // the first pass warms caches; a chain's first frame has no pair
             if a.stream.timed(pass) && !first_frame {
@@ -219,6 +229,8 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
         residual_px_median: median(residuals),
         detection_frames: detected_frames,
         retracked_frames,
+        phase_corrected_frames,
+        phase_refused_frames,
         detection_frame_ms_median: (!det_ms.is_empty()).then(|| median(det_ms)),
         tracked_frame_ms_median: (!trk_ms.is_empty()).then(|| median(trk_ms)),
         pairs,
@@ -246,8 +258,8 @@ pub fn run(a: &FrontendBenchArgs) -> Result<(), CliError> {
             opt(r.tracked_frame_ms_median)
         );
         println!(
-            "tracked again from the pair's own consensus (away from the motion prior) on {} frames",
-            r.retracked_frames
+            "the motion prior corrected by phase correlation on {} frames (refused on {}); tracked again from the pair's own consensus (away from the prior) on {} frames",
+            r.phase_corrected_frames, r.phase_refused_frames, r.retracked_frames
         );
     }
     Ok(())

@@ -4,6 +4,7 @@
 pub mod corners;
 pub mod detect;
 pub mod klt_pyramid;
+pub mod phase;
 pub mod pipeline;
 pub mod preprocess;
 pub mod solvers;

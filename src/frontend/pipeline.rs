@@ -8,6 +8,7 @@ use super::detect::{
     DetectorKind, DetectorParams,
 };
 use super::klt_pyramid::KltPyramid;
+use super::phase::PhaseAligner;
 use super::preprocess::{apply_builtin, to_gray, Preprocess, PreprocessKind};
 use crate::core::{KeypointPair, NoEstimate, PairObservation};
 use opencv::calib3d;
@@ -98,6 +99,12 @@ pub struct FrontEndConfig {
     /// the measurement; tracked again from the consensus, only that consensus' own error does
     /// (the leak squared).
     pub klt_retrack_px: f64,
+    /// Before KLT starts from a motion prior, correct the prior's translation by phase
+    /// correlation of the two frames (the earlier warped by the prior, over a central square,
+    /// [`super::phase`]): the start then no longer carries the prior's own error (an
+    /// autopilot's velocity bias), which tracks on dim, noisy frames keep part of. A weak peak
+    /// or a large offset leaves the prior as it is.
+    pub klt_prior_phase: bool,
     /// RANSAC homography inlier threshold, px (thesis: 2).
     pub ransac_threshold_px: f64,
     /// RANSAC iterations (thesis: 100).
@@ -164,6 +171,7 @@ impl Default for FrontEndConfig {
             klt_fb_max_px: 0.5,
             klt_sparse_derivatives: true,
             klt_retrack_px: 0.5,
+            klt_prior_phase: true,
             ransac_threshold_px: 2.0,
             ransac_max_iters: 100,
             ransac_confidence: 0.995,
@@ -226,6 +234,9 @@ impl FrontEndConfig {
             // SUBVO part 1 (MEF, floor motion) tracking again from it took the Sim(2) ATE
             // from 0.059 to 0.123 m (docs/underwater.md)
             klt_retrack_px: 0.0,
+            // a forward camera's image does not move as one translation: the prior (the
+            // attitude's rotation) is not corrected by one
+            klt_prior_phase: false,
             preprocess: PreprocessKind::None,
             mask_rect,
             ..Self::default()
@@ -368,6 +379,11 @@ pub struct FrontEnd {
     retrack_mask: Mat,
     /// KLT passes run from a pair's own consensus since the front end was made.
     retracks: u64,
+    /// The motion prior's translation corrected by phase correlation.
+    phase: PhaseAligner,
+    /// `prior` is a homography measured between the pair's own frames (a descriptor or coarse
+    /// match), not a prediction: its translation is not corrected.
+    prior_measured: bool,
     obs: PairObservation,
     /// A descriptor pair's observation while KLT is tried on its keypoints.
     obs_backup: PairObservation,
@@ -594,6 +610,8 @@ impl FrontEnd {
             retrack_dst: Vector::with_capacity(cap),
             retrack_mask: Mat::default(),
             retracks: 0,
+            phase: PhaseAligner::default(),
+            prior_measured: false,
             obs: PairObservation::with_capacity(cap),
             obs_backup: PairObservation::with_capacity(cap),
             cfg,
@@ -635,6 +653,13 @@ impl FrontEnd {
     /// tracks, [`FrontEndConfig::klt_retrack_px`]) since the front end was made.
     pub fn retracks(&self) -> u64 {
         self.retracks
+    }
+
+    /// Motion priors whose translation phase correlation corrected, and correlations refused
+    /// (a weak peak or a large offset: the prior kept), since the front end was made
+    /// ([`FrontEndConfig::klt_prior_phase`]).
+    pub fn phase_corrections(&self) -> (u64, u64) {
+        (self.phase.corrected, self.phase.refused)
     }
 
     /// How the last pair's correspondences were found.
@@ -870,6 +895,7 @@ impl FrontEnd {
     ) -> Result<Result<(), NoEstimate>, FrontEndError> {
         self.ensure_pyramids()?;
         self.prior = prior;
+        self.prior_measured = path == AssocPath::DescriptorRefined;
         std::mem::swap(&mut self.src, &mut self.coarse_src);
         std::mem::swap(&mut self.dst, &mut self.coarse_dst);
         self.obs_backup.clone_from(&self.obs);
@@ -900,6 +926,7 @@ impl FrontEnd {
             // KLT takes the prior (a descriptor pair does not read it: set, it would stay
             // behind as the next pair's)
             self.prior = Some(h);
+            self.prior_measured = true;
             let again = self.associate()?.and(self.fit()?);
             if again.is_ok() {
                 self.path = AssocPath::KltCoarse;
@@ -1436,7 +1463,13 @@ impl FrontEnd {
             30,
             0.01,
         )?;
-        let prior = self.prior.take();
+        let mut prior = self.prior.take();
+        let measured = std::mem::take(&mut self.prior_measured);
+        if let (true, false, Some(h)) = (self.cfg.klt_prior_phase, measured, prior) {
+            if let Some(c) = self.phase.refine(&self.prev.gray, &self.cur.gray, &h)? {
+                prior = Some(c);
+            }
+        }
         self.klt_forward(prior.as_ref(), w, crit)?;
         // from a prior, tracked again from the tracks' own consensus while it lands away from
         // where the last pass started (each pass leaks only the last start's error)
