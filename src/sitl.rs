@@ -120,6 +120,8 @@ pub struct SimOutput {
     pub failed_pairs: usize,
     /// The tracking gaps: bridged, and how the position was predicted through them.
     pub gaps: GapSummary,
+    /// How often the motion prior's translation was corrected by phase correlation.
+    pub prior_phase: PriorPhaseSummary,
     /// True focal length and principal point of the simulated camera.
     pub true_camera: CameraModel,
     pub configured_focal_px: f64,
@@ -640,6 +642,13 @@ pub fn run_recorded(
         bridge: mavlink.then(|| bridge.stats.clone()),
         failed_pairs: failed,
         gaps: GapSummary::of(&step.counts()),
+        prior_phase: step.tracker().and_then(|t| t.ground()).map_or_else(
+            PriorPhaseSummary::default,
+            |g| {
+                let (corrected, refused) = g.phase_corrections();
+                PriorPhaseSummary { corrected, refused }
+            },
+        ),
         true_camera: true_cam,
         configured_focal_px: intr.focal_px,
         contributions,
@@ -676,6 +685,15 @@ impl GapSummary {
     }
 }
 
+/// The frames whose motion prior phase correlation corrected before KLT started from it, and
+/// those whose correlation was refused (a weak peak or a large offset: the prior kept);
+/// `frontend.klt_prior_phase`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
+pub struct PriorPhaseSummary {
+    pub corrected: u64,
+    pub refused: u64,
+}
+
 /// Figures of merit of a flight (DESIGN.md definitions).
 #[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Summary {
@@ -684,6 +702,8 @@ pub struct Summary {
     pub failed_pairs: usize,
     #[serde(default)]
     pub gaps: GapSummary,
+    #[serde(default)]
+    pub prior_phase: PriorPhaseSummary,
     /// Fraction of estimates ArduPilot 4.7's EKF3 ingest rules accept (frame ids, covariance,
     /// rate, time order; not its innovation gate).
     pub accepted_by_ekf: f64,
@@ -705,6 +725,7 @@ pub fn summarize(o: &SimOutput) -> Summary {
         track: summarize_track(&o.epochs),
         failed_pairs: o.failed_pairs,
         gaps: o.gaps,
+        prior_phase: o.prior_phase,
         accepted_by_ekf: o.accepted_by_ekf,
         mission_complete: o.mission_complete,
         turns: o.turns.clone(),

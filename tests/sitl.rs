@@ -49,6 +49,15 @@ fn delivery_length_error_within_1_percent() {
     );
     assert_eq!(s.failed_pairs, 0);
     assert_eq!(s.accepted_by_ekf, 1.0);
+    // clean frames at noon: every pair's motion prior is corrected from the images (the
+    // chain's first frame has none)
+    let p = s.prior_phase;
+    assert_eq!(
+        (p.corrected, p.refused),
+        (s.track.frames as u64 - 1, 0),
+        "{p:?} for {} frames",
+        s.track.frames
+    );
 }
 
 #[test]

@@ -432,6 +432,13 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
             100.0 * sum.accepted_by_ekf,
             sum.failed_pairs
         );
+        let p = &sum.prior_phase;
+        if p.corrected + p.refused > 0 {
+            println!(
+                "motion prior corrected by phase correlation on {} frames (refused on {}: the prior kept)",
+                p.corrected, p.refused
+            );
+        }
         let g = &sum.gaps;
         if sum.failed_pairs > 0 {
             println!(

@@ -81,6 +81,12 @@ impl VoTracker {
         &self.est
     }
 
+    /// Motion priors the front end corrected by phase correlation, and correlations it
+    /// refused, since the tracker was made ([`FrontEnd::phase_corrections`]).
+    pub fn phase_corrections(&self) -> (u64, u64) {
+        self.fe.phase_corrections()
+    }
+
     /// Re-initialises the estimate at `start_ne_m` (a new VO segment; reset_counter + 1).
     pub fn restart(&mut self, start_ne_m: Vector2<f64>) {
         self.est.reset(start_ne_m);
