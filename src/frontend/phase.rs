@@ -5,9 +5,8 @@
 //! an EKF can have biased for a whole flight, then biases every step the same way. The earlier
 //! frame is warped by the prior onto a central square of the later one and the two are phase
 //! correlated at half resolution: the peak's offset is what the prior missed, measured from the
-//! images alone, so
-//! the corrected start no longer carries the prior's error (only the correlation's own, which
-//! does not persist from pair to pair).
+//! images alone, so the corrected start no longer carries the prior's error (only the
+//! correlation's own, which does not persist from pair to pair).
 
 use opencv::core::{self as cvcore, Mat, Point2d, Rect, Scalar, Size};
 use opencv::imgproc;
