@@ -8,6 +8,7 @@
 //! images alone, so the corrected start no longer carries the prior's error (only the
 //! correlation's own, which does not persist from pair to pair).
 
+use crate::core::geometry::matmul3;
 use opencv::core::{self as cvcore, Mat, Point2d, Rect, Scalar, Size};
 use opencv::imgproc;
 use opencv::prelude::*;
@@ -79,20 +80,7 @@ impl PhaseAligner {
         let side = 2 * n;
         let (ox, oy) = ((cur.cols() - side) / 2, (cur.rows() - side) / 2);
         // earlier-frame px → square px: the square's origin subtracted after h
-        let (fx, fy) = (f64::from(ox), f64::from(oy));
-        let m = Mat::from_slice_2d(&[
-            [
-                h[0][0] - fx * h[2][0],
-                h[0][1] - fx * h[2][1],
-                h[0][2] - fx * h[2][2],
-            ],
-            [
-                h[1][0] - fy * h[2][0],
-                h[1][1] - fy * h[2][1],
-                h[1][2] - fy * h[2][2],
-            ],
-            h[2],
-        ])?;
+        let m = Mat::from_slice_2d(&then_translated(h, -f64::from(ox), -f64::from(oy)))?;
         imgproc::warp_perspective(
             prev,
             &mut self.warped,
@@ -145,14 +133,13 @@ impl PhaseAligner {
             return Ok(None);
         }
         self.corrected += 1;
-        // T(dx, dy) · h
-        let mut out = *h;
-        for c in 0..3 {
-            out[0][c] += s.dx * h[2][c];
-            out[1][c] += s.dy * h[2][c];
-        }
-        Ok(Some(out))
+        Ok(Some(then_translated(h, s.dx, s.dy)))
     }
+}
+
+/// `h` followed by the image translation (tx, ty): T(tx, ty) · h.
+fn then_translated(h: &[[f64; 3]; 3], tx: f64, ty: f64) -> [[f64; 3]; 3] {
+    matmul3(&[[1.0, 0.0, tx], [0.0, 1.0, ty], [0.0, 0.0, 1.0]], h)
 }
 
 #[cfg(test)]

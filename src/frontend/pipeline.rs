@@ -709,6 +709,9 @@ impl FrontEnd {
         let prev_index = self.has_prev.then_some(self.prev_index);
         self.path = AssocPath::None;
         self.stages = StageTimes::default();
+        // a measured homography left by the last frame's fallbacks (one that never reached
+        // KLT) does not make this frame's prediction a measurement
+        self.prior_measured = false;
         let ms = |t: std::time::Instant| t.elapsed().as_secs_f64() * 1e3;
         let t0 = std::time::Instant::now();
         let loaded = self.load(img)?;
