@@ -310,6 +310,8 @@ impl Pacer {
 /// A folder of images (sorted by name: png, jpg, jpeg, bmp, tif, tiff, pgm), paced.
 pub struct ImageFolder {
     files: Vec<PathBuf>,
+    /// A wide (16-bit) frame's gain, held along the folder.
+    gain: crate::image::WideGain,
     next: usize,
     size: (u32, u32),
     pacer: Pacer,
@@ -352,18 +354,19 @@ impl ImageFolder {
     /// Missing folder, no images, or a first image that cannot be read.
     pub fn open(dir: &Path, fps: f64) -> HalResult<Self> {
         let files = list_images(dir)?;
-        let first = read_gray(&files[0])?;
+        let first = read_gray(&files[0], &mut crate::image::WideGain::default())?;
         Ok(Self {
             size: (first.cols() as u32, first.rows() as u32),
             files,
+            gain: crate::image::WideGain::default(),
             next: 0,
             pacer: Pacer::new(fps),
         })
     }
 }
 
-fn read_gray(p: &Path) -> HalResult<Mat> {
-    crate::image::read(p, opencv::imgcodecs::IMREAD_GRAYSCALE)
+fn read_gray(p: &Path, gain: &mut crate::image::WideGain) -> HalResult<Mat> {
+    crate::image::read_with(p, opencv::imgcodecs::IMREAD_GRAYSCALE, gain)
 }
 
 impl FrameSource for ImageFolder {
@@ -380,7 +383,7 @@ impl FrameSource for ImageFolder {
         let seq = self.next as u64;
         self.next += 1;
         let t = self.pacer.wait(seq);
-        let img = read_gray(p)?;
+        let img = read_gray(p, &mut self.gain)?;
         gray_into(
             &img,
             dst,

@@ -51,8 +51,24 @@ pub fn is_complete(bytes: &[u8]) -> bool {
 /// # Errors
 /// `InvalidData` naming `what` and the reason.
 pub fn decode(bytes: &[u8], flags: i32, what: &str) -> HalResult<Mat> {
-    // IMREAD_UNCHANGED (−1) never turns the pixels and stays −1
-    let flags = flags | opencv::imgcodecs::IMREAD_IGNORE_ORIENTATION;
+    decode_with(bytes, flags, what, &mut WideGain::default())
+}
+
+/// [`decode`], with a wide image's samples mapped to 8 bits by `gain` (held along a sequence;
+/// [`decode`] maps each image on its own).
+///
+/// # Errors
+/// As [`decode`].
+pub fn decode_with(bytes: &[u8], flags: i32, what: &str, gain: &mut WideGain) -> HalResult<Mat> {
+    // IMREAD_UNCHANGED (−1) never turns the pixels and stays −1; the other modes keep a 16-bit
+    // or float image's samples (OpenCV would otherwise keep only a 16-bit sample's top byte:
+    // a radiometric thermal frame's few hundred counts of scene become one or two grey levels)
+    let unchanged = flags < 0;
+    let flags = if unchanged {
+        flags
+    } else {
+        flags | opencv::imgcodecs::IMREAD_ANYDEPTH
+    } | opencv::imgcodecs::IMREAD_IGNORE_ORIENTATION;
     let (w, h) =
         dims(bytes).ok_or_else(|| invalid(what, "not a decodable image (no readable header)"))?;
     if w == 0 || h == 0 || w.saturating_mul(h) > MAX_IMAGE_PIXELS {
@@ -75,7 +91,109 @@ pub fn decode(bytes: &[u8], flags: i32, what: &str) -> HalResult<Mat> {
             format!("header says {w}×{h}, decoded {}×{}", m.cols(), m.rows()),
         ));
     }
-    Ok(m)
+    if unchanged || m.depth() == opencv::core::CV_8U {
+        return Ok(m);
+    }
+    gain.map(&m).map_err(|e| invalid(what, e))
+}
+
+/// The fraction of a wide image's samples at each end of the range a [`WideGain`] is fitted to.
+pub const WIDE_CLIP_FRACTION: f64 = 0.01;
+/// At most this many samples are sorted to find a wide image's quantiles (a strided subset).
+const WIDE_SAMPLES: usize = 200_000;
+/// A [`WideGain`]'s window is the range it is fitted to widened by this fraction of it each
+/// side (the range then spans half of the 256 grey levels).
+const WIDE_MARGIN: f64 = 0.5;
+/// A frame whose range is less than this fraction of the held window fits a new one (it would
+/// keep fewer than ~75 grey levels).
+const WIDE_MIN_FILL: f64 = 0.3;
+/// A frame with more than this fraction of its samples outside the held window fits a new one.
+const WIDE_MAX_OUTSIDE: f64 = 0.05;
+
+/// How the samples of images wider than 8 bits (a 16-bit radiometric thermal frame, a 16-bit
+/// PNG, a float TIFF) become 8 bits, as a thermal camera's own 8-bit output does it, but with
+/// the gain held along a sequence: the first frame's [`WIDE_CLIP_FRACTION`] and
+/// 1 − [`WIDE_CLIP_FRACTION`] quantiles (all channels together), widened by [`WIDE_MARGIN`] of
+/// their span each side, map linearly onto 0–255, and later frames keep that mapping while at
+/// most [`WIDE_MAX_OUTSIDE`] of their samples fall outside it (saturated at 0 or 255) and their
+/// own range fills at least [`WIDE_MIN_FILL`] of it. A radiometric
+/// frame's counts are the scene's temperature, so a held mapping keeps a surface's grey level
+/// from frame to frame, as KLT needs (a gain fitted to each frame on its own changes it whenever
+/// the view's hottest or coldest part changes). A frame outside the window fits a new one (one
+/// step in brightness, counted). A frame with no spread becomes uniform grey (128: the front end
+/// calls it featureless); non-finite samples become 0. 8-bit images pass unchanged.
+#[derive(Debug, Default, Clone)]
+pub struct WideGain {
+    window: Option<(f64, f64)>,
+    wide: u64,
+    fits: u64,
+}
+
+impl WideGain {
+    /// Frames mapped from wider than 8 bits so far.
+    pub fn wide_frames(&self) -> u64 {
+        self.wide
+    }
+
+    /// How many times a window was fitted (the first wide frame's included).
+    pub fn fits(&self) -> u64 {
+        self.fits
+    }
+
+    /// `m` in 8 bits (unchanged when it already is).
+    ///
+    /// # Errors
+    /// OpenCV failures, or a wide image without a finite sample.
+    pub fn map(&mut self, m: &Mat) -> Result<Mat, String> {
+        if m.depth() == opencv::core::CV_8U {
+            return m.try_clone().map_err(|e| e.to_string());
+        }
+        let mut f = Mat::default();
+        m.convert_to(&mut f, opencv::core::CV_32F, 1.0, 0.0)
+            .map_err(|e| e.to_string())?;
+        let f = if f.is_continuous() {
+            f
+        } else {
+            f.try_clone().map_err(|e| e.to_string())?
+        };
+        let bytes = f.data_bytes().map_err(|e| e.to_string())?;
+        let stride = (bytes.len() / 4).div_ceil(WIDE_SAMPLES).max(1);
+        let mut v: Vec<f32> = bytes
+            .chunks_exact(4)
+            .step_by(stride)
+            .map(|b| f32::from_ne_bytes([b[0], b[1], b[2], b[3]]))
+            .filter(|x| x.is_finite())
+            .collect();
+        if v.is_empty() {
+            return Err("no finite sample in the image".into());
+        }
+        v.sort_unstable_by(f32::total_cmp);
+        let at = |q: f64| f64::from(v[((v.len() - 1) as f64 * q).round() as usize]);
+        let (lo, hi) = (at(WIDE_CLIP_FRACTION), at(1.0 - WIDE_CLIP_FRACTION));
+        self.wide += 1;
+        let span = hi - lo;
+        let (alpha, beta) = if span > 0.0 {
+            let fits = self.window.is_some_and(|(a, b)| {
+                let below = v.partition_point(|&x| f64::from(x) < a);
+                let above = v.len() - v.partition_point(|&x| f64::from(x) <= b);
+                (below + above) as f64 <= WIDE_MAX_OUTSIDE * v.len() as f64
+                    && span >= WIDE_MIN_FILL * (b - a)
+            });
+            if !fits {
+                self.window = Some((lo - WIDE_MARGIN * span, hi + WIDE_MARGIN * span));
+                self.fits += 1;
+            }
+            let (a, b) = self.window.unwrap_or((lo, hi));
+            let g = 255.0 / (b - a);
+            (g, -a * g)
+        } else {
+            (0.0, 128.0)
+        };
+        let mut out = Mat::default();
+        f.convert_to(&mut out, opencv::core::CV_8U, alpha, beta)
+            .map_err(|e| e.to_string())?;
+        Ok(out)
+    }
 }
 
 /// Reads and decodes an image file ([`decode`]), at most [`MAX_IMAGE_BYTES`].
@@ -83,6 +201,14 @@ pub fn decode(bytes: &[u8], flags: i32, what: &str) -> HalResult<Mat> {
 /// # Errors
 /// A missing or unreadable file (`NotFound`, …), or `InvalidData` as [`decode`].
 pub fn read(path: &Path, flags: i32) -> HalResult<Mat> {
+    read_with(path, flags, &mut WideGain::default())
+}
+
+/// [`read`], with a wide image's samples mapped to 8 bits by `gain` (held along a sequence).
+///
+/// # Errors
+/// As [`read`].
+pub fn read_with(path: &Path, flags: i32, gain: &mut WideGain) -> HalResult<Mat> {
     let what = path.display().to_string();
     if !path.exists() {
         return Err(HalError::new(
@@ -101,7 +227,7 @@ pub fn read(path: &Path, flags: i32) -> HalResult<Mat> {
         ));
     }
     let bytes = std::fs::read(path).map_err(|e| HalError::io(&what, &e))?;
-    decode(&bytes, flags, &what)
+    decode_with(&bytes, flags, &what, gain)
 }
 
 #[cfg(test)]
@@ -136,6 +262,90 @@ mod tests {
             .to_string();
         assert!(e.contains("cut short"), "{e}");
         assert!(decode(b"not an image", 0, "x").is_err());
+    }
+
+    /// A 16-bit frame: a ramp of `span` counts from `base` across 200 columns, plus `patch`
+    /// counts on columns 0–9 of every row.
+    fn wide(base: f64, span: f64, patch: f64) -> Mat {
+        let mut m = Mat::new_rows_cols_with_default(50, 200, opencv::core::CV_16UC1, 0.0.into())
+            .expect("mat");
+        for r in 0..50 {
+            for c in 0..200 {
+                let v = base + span * f64::from(c) / 199.0 + if c < 10 { patch } else { 0.0 };
+                *m.at_2d_mut::<u16>(r, c).expect("px") = v.round() as u16;
+            }
+        }
+        m
+    }
+
+    fn px(m: &Mat, c: i32) -> u8 {
+        *m.at_2d::<u8>(25, c).expect("px")
+    }
+
+    #[test]
+    fn sixteen_bit_frames_keep_their_contrast_and_a_held_gain() {
+        // decoded from a 16-bit PNG: OpenCV alone would keep the top byte (30 000–31 000 → 117–121)
+        let mut png = Vector::<u8>::new();
+        opencv::imgcodecs::imencode(
+            ".png",
+            &wide(30_000.0, 1_000.0, 0.0),
+            &mut png,
+            &Vector::new(),
+        )
+        .expect("png");
+        let m =
+            decode(png.as_slice(), opencv::imgcodecs::IMREAD_GRAYSCALE, "t.png").expect("decodes");
+        assert_eq!(m.depth(), opencv::core::CV_8U);
+        // the range spans half the grey levels, centred (the window's margins)
+        let (lo, hi) = (px(&m, 2), px(&m, 197));
+        assert!(
+            (60..=68).contains(&lo) && (187..=195).contains(&hi),
+            "{lo}..{hi}"
+        );
+        let mut g = WideGain::default();
+        let a = g.map(&wide(30_000.0, 1_000.0, 0.0)).expect("a");
+        // the next frame sees a warm patch beyond the first frame's range (a twentieth of it):
+        // the same counts stay the same grey level
+        let b = g.map(&wide(30_000.0, 1_000.0, 1_200.0)).expect("b");
+        assert_eq!((g.wide_frames(), g.fits()), (2, 1));
+        assert_eq!(px(&a, 100), px(&b, 100));
+        assert_eq!(px(&a, 150), px(&b, 150));
+        assert!(px(&b, 5) > px(&a, 5) + 100);
+        // a frame far outside the window fits a new one
+        let c = g.map(&wide(40_000.0, 1_000.0, 0.0)).expect("c");
+        assert_eq!(g.fits(), 2);
+        assert_eq!((px(&c, 2), px(&c, 197)), (lo, hi));
+        // so does one whose range is a small part of it
+        let _ = g.map(&wide(40_400.0, 100.0, 0.0)).expect("d");
+        assert_eq!(g.fits(), 3);
+        // no spread: uniform grey, the window kept
+        let u = g.map(&wide(35_000.0, 0.0, 0.0)).expect("u");
+        assert_eq!((px(&u, 0), px(&u, 199), g.fits()), (128, 128, 3));
+        // 8 bits pass as they are, not counted
+        let e = g.map(&png_mat()).expect("8 bit");
+        assert_eq!((px(&e, 3), g.wide_frames()), (128, 5));
+    }
+
+    fn png_mat() -> Mat {
+        Mat::new_rows_cols_with_default(50, 200, opencv::core::CV_8UC1, 128.0.into()).expect("mat")
+    }
+
+    #[test]
+    fn float_frames_skip_non_finite_samples() {
+        let mut m = Mat::new_rows_cols_with_default(10, 10, opencv::core::CV_32FC1, 20.5.into())
+            .expect("mat");
+        for c in 0..10 {
+            *m.at_2d_mut::<f32>(0, c).expect("px") = f32::NAN;
+            *m.at_2d_mut::<f32>(9, c).expect("px") = 21.5;
+        }
+        let mut g = WideGain::default();
+        let out = g.map(&m).expect("maps");
+        assert_eq!(out.depth(), opencv::core::CV_8U);
+        assert!(*out.at_2d::<u8>(9, 0).expect("px") > *out.at_2d::<u8>(5, 0).expect("px"));
+        let nan = Mat::new_rows_cols_with_default(4, 4, opencv::core::CV_32FC1, f64::NAN.into())
+            .expect("mat");
+        let e = g.map(&nan).expect_err("no finite sample");
+        assert!(e.contains("no finite sample"), "{e}");
     }
 }
 

@@ -12,6 +12,7 @@ use opencv::prelude::*;
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use vouch_hal::image::WideGain;
 
 #[derive(Args, Debug)]
 pub struct PairArgs {
@@ -62,7 +63,15 @@ fn pick(v: &[f64], i: usize) -> f64 {
 /// # Errors
 /// Missing file, unreadable or undecodable image.
 pub fn read_image(p: &Path) -> Result<Mat, CliError> {
-    vouch_hal::image::read(p, imgcodecs::IMREAD_COLOR)
+    read_image_with(p, &mut WideGain::default())
+}
+
+/// [`read_image`] of one of a sequence's images: a wide (16-bit) image's gain held by `gain`.
+///
+/// # Errors
+/// As [`read_image`].
+pub fn read_image_with(p: &Path, gain: &mut WideGain) -> Result<Mat, CliError> {
+    vouch_hal::image::read_with(p, imgcodecs::IMREAD_COLOR, gain)
         .map_err(|e| CliError::failed(format!("image {e}")))
 }
 
@@ -104,8 +113,10 @@ pub fn run(a: &PairArgs) -> Result<(), CliError> {
             )));
         }
     }
-    let img_a = read_image(&a.a)?;
-    let img_b = read_image(&a.b)?;
+    // one gain for both: a wide pair's grey levels stay comparable
+    let mut gain = WideGain::default();
+    let img_a = read_image_with(&a.a, &mut gain)?;
+    let img_b = read_image_with(&a.b, &mut gain)?;
     let est_cfg = cfg
         .estimator(img_a.cols() as u32, img_a.rows() as u32)
         .map_err(|e| CliError::usage(e.to_string()))?;

@@ -104,6 +104,8 @@ struct ReplayVo {
     step: FrameStep,
     renderer: Option<(vouch_sim::Renderer, vouch_sim::CameraModel)>,
     files: Vec<PathBuf>,
+    /// A wide (16-bit) frame's gain, held along the folder.
+    gain: vouch_hal::image::WideGain,
     period_us: u64,
     next_us: u64,
     seq: u64,
@@ -363,6 +365,7 @@ fn replay_vo(a: &ReplayArgs, track: &[TrackSample], t0: u64) -> Result<ReplayVo,
         step: FrameStep::new(&cfg),
         renderer,
         files,
+        gain: vouch_hal::image::WideGain::default(),
         period_us,
         // the first frame once the track has begun
         next_us: track[0].t_us.saturating_sub(t0) + period_us,
@@ -414,7 +417,7 @@ impl ReplayVo {
             let Some(f) = self.files.get(seq as usize) else {
                 return Ok(());
             };
-            self.img = super::pair::read_image(f)?;
+            self.img = super::pair::read_image_with(f, &mut self.gain)?;
         }
         let start = *self.start_ne.get_or_insert([p[0], p[1]]);
         let rep = self

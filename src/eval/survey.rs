@@ -402,10 +402,16 @@ pub fn run_pairs(
         // the heading's crab, where it was added, is a per-photo u of its own
         held_var: [f.crab_var_rad2, 0.0, 0.0, 0.0],
     };
+    // a wide (16-bit radiometric) photo's gain is held along the flight, as KLT needs
+    let gain = std::cell::RefCell::new(vouch_hal::image::WideGain::default());
     let read = |f: &SurveyFrame| {
         let p = images.join(&f.file);
-        let img = vouch_hal::image::read(&p, opencv::imgcodecs::IMREAD_COLOR)
-            .map_err(|e| bad(&p, e.to_string()))?;
+        let img = vouch_hal::image::read_with(
+            &p,
+            opencv::imgcodecs::IMREAD_COLOR,
+            &mut gain.borrow_mut(),
+        )
+        .map_err(|e| bad(&p, e.to_string()))?;
         use opencv::prelude::MatTraitConst;
         if img.cols() as u32 != f.width_px || img.rows() as u32 != f.height_px {
             return Err(bad(
