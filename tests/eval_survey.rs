@@ -237,12 +237,13 @@ fn summary_with(d: &Path, name: &str, toml: &str) -> serde_json::Value {
     j["summary"].clone()
 }
 
-/// Two real pairs whose low-contrast fields the coarse match at 640 px does not find (bare soil
-/// and crop rows, 39–42 % of the frame apart, turned): with the coarse match tried again at
-/// twice the size they are estimated, near GPS (whose scale this set matches to ~15 %).
+/// Two real pairs the coarse match at 640 px does not find (fields 38–44 % of the frame
+/// apart): with the coarse match tried again at
+/// twice the size they are estimated, near GPS (whose scale this set matches to ~15 %). (Pair
+/// 104 was one of them until the coarse images' contrast was stretched: 640 px finds it now.)
 #[test]
 fn the_finer_coarse_match_finds_what_the_small_one_loses() {
-    for (first, name) in [(104, "p104"), (40, "p40")] {
+    for (first, name) in [(83, "p83"), (40, "p40")] {
         let d = subset(name, first..first + 2, |_, l| l.to_string());
         let off = summary_with(
             &d,
@@ -323,8 +324,8 @@ struct Step {
     inliers: usize,
 }
 
-/// The one pair of `d` through `vouch eval --out`, from its pairs.csv.
-fn one_step(d: &Path, out: &Path) -> Step {
+/// `vouch eval --out` on `d`: its pairs.csv's header and rows.
+fn eval_pairs(d: &Path, out: &Path) -> (csv::StringRecord, Vec<csv::StringRecord>) {
     let o = eval(&[
         "--dataset",
         d.to_str().expect("path"),
@@ -336,8 +337,15 @@ fn one_step(d: &Path, out: &Path) -> Step {
     let csv = std::fs::read_to_string(out.join("pairs.csv")).expect("pairs.csv");
     let mut rd = csv::Reader::from_reader(csv.as_bytes());
     let hdr = rd.headers().expect("header").clone();
+    let rows = rd.records().map(|r| r.expect("row")).collect();
+    (hdr, rows)
+}
+
+/// The one pair of `d` through `vouch eval --out`, from its pairs.csv.
+fn one_step(d: &Path, out: &Path) -> Step {
+    let (hdr, rows) = eval_pairs(d, out);
     let col = |n: &str| hdr.iter().position(|h| h == n).expect(n);
-    let r = rd.records().next().expect("a row").expect("row");
+    let r = rows.first().expect("a row");
     let f = |n: &str| r[col(n)].parse::<f64>().unwrap_or(f64::NAN);
     assert!(r[col("failure")].is_empty(), "no estimate: {:?}", r);
     Step {
@@ -547,4 +555,112 @@ fn a_row_without_a_heading_and_unknown_columns_are_refused() {
         .expect_err("twice")
         .to_string();
     assert!(e.contains("appears twice"), "{e}");
+}
+
+/// Rows `rows` of the set as grey photos: each photo's 8-bit grey image through `map`, written
+/// with the file ending `ext` (OpenCV's encoder for it: 16-bit TIFF and PNG keep 16 bits).
+fn rewritten(
+    name: &str,
+    rows: std::ops::Range<usize>,
+    ext: &str,
+    map: impl Fn(&opencv::core::Mat) -> opencv::core::Mat,
+) -> PathBuf {
+    use opencv::core::Vector;
+    use opencv::imgcodecs::{imread, imwrite, IMREAD_GRAYSCALE};
+    let d = tmp(name);
+    std::fs::create_dir_all(d.join("images")).expect("images");
+    let src = set();
+    let text = std::fs::read_to_string(src.join("frames.csv")).expect("frames.csv");
+    let mut lines = text.lines();
+    let mut out = vec![lines.next().expect("header").to_string()];
+    for l in lines.skip(rows.start).take(rows.len()) {
+        let mut f: Vec<String> = l.split(',').map(str::to_string).collect();
+        let gray = imread(
+            src.join("images").join(&f[0]).to_str().expect("path"),
+            IMREAD_GRAYSCALE,
+        )
+        .expect("read");
+        f[0] = format!("{}.{ext}", f[0].trim_end_matches(".jpg"));
+        let p = d.join("images").join(&f[0]);
+        imwrite(p.to_str().expect("path"), &map(&gray), &Vector::new()).expect("write");
+        out.push(f.join(","));
+    }
+    std::fs::write(d.join("frames.csv"), out.join("\n") + "\n").expect("frames.csv");
+    d
+}
+
+/// The estimated steps of `d` (pairs.csv): (north, east, σ²n, σ²e) per pair, None where it failed.
+fn steps(d: &Path, out: &Path) -> Vec<Option<(f64, f64, f64, f64)>> {
+    let (hdr, rows) = eval_pairs(d, out);
+    let col = |n: &str| hdr.iter().position(|h| h == n).expect(n);
+    rows.iter()
+        .map(|r| {
+            let f = |n: &str| r[col(n)].parse::<f64>().ok();
+            Some((f("dn_m")?, f("de_m")?, f("var_n_m2")?, f("var_e_m2")?))
+        })
+        .collect()
+}
+
+/// Seneca's rows 0–4 as 8-bit grey PNGs and through `map` as `ext` files: every pair of the
+/// originals but `missing` at most is estimated from the mapped ones too, each within 3σ of the
+/// two stated covariances.
+fn measured_as_the_originals(
+    name: &str,
+    ext: &str,
+    missing: usize,
+    map: impl Fn(&opencv::core::Mat) -> opencv::core::Mat,
+) {
+    let rows = 0..5;
+    let originals = rewritten(&format!("{name}-8"), rows.clone(), "png", |g| g.clone());
+    let mapped = rewritten(name, rows, ext, map);
+    let a = steps(&originals, &tmp(&format!("{name}-8-out")));
+    let b = steps(&mapped, &tmp(&format!("{name}-out")));
+    assert_eq!(a.len(), 4);
+    let n = a.iter().flatten().count();
+    assert!(n >= 3, "the 8-bit originals: {a:?}");
+    let both: Vec<_> = a
+        .iter()
+        .zip(&b)
+        .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
+        .collect();
+    assert!(both.len() + missing >= n, "{name}: {b:?} against {a:?}");
+    for (x, y) in both {
+        let (dn, de) = (y.0 - x.0, y.1 - x.1);
+        assert!(
+            dn.abs() <= 3.0 * (x.2 + y.2).sqrt() && de.abs() <= 3.0 * (x.3 + y.3).sqrt(),
+            "{name}: {y:?} against the 8-bit original's {x:?}"
+        );
+    }
+}
+
+/// A radiometric thermal camera's 16-bit frames (here real photos' grey levels as counts, 4 per
+/// level above 30 000: a 1 000-count scene, 10 K at 0.01 K per count) are measured as their
+/// 8-bit originals: every pair, near the same step. Read with OpenCV's default conversion (the
+/// top byte of each sample), the scene was 4 grey levels and every frame featureless.
+#[test]
+fn sixteen_bit_thermal_frames_are_measured_as_their_eight_bit_originals() {
+    use opencv::prelude::*;
+    measured_as_the_originals("gray16", "tif", 0, |g| {
+        let mut w = opencv::core::Mat::default();
+        g.convert_to(&mut w, opencv::core::CV_16U, 4.0, 30_000.0)
+            .expect("16 bit");
+        w
+    });
+}
+
+/// Real photos at a tenth of their contrast (a hazy or thermal scene a few grey levels deep:
+/// grey level 120 + (g − mean) / 10) are measured as at their own, one pair lost at most: the
+/// coarse match's detector sees the contrast stretched to the range. With the raw grey levels
+/// ORB's fixed corner threshold found too few corners there (no pair of these; 1 of 10 pairs of
+/// the noisier set in docs/real-imagery.md, against 9 of 10 now).
+#[test]
+fn low_contrast_photos_are_measured_as_their_originals() {
+    use opencv::prelude::*;
+    measured_as_the_originals("contrast-low", "png", 1, |g| {
+        let m = opencv::core::mean(g, &opencv::core::no_array()).expect("mean")[0];
+        let mut w = opencv::core::Mat::default();
+        g.convert_to(&mut w, opencv::core::CV_8U, 0.1, 120.0 - 0.1 * m)
+            .expect("low contrast");
+        w
+    });
 }

@@ -9,7 +9,7 @@ use super::detect::{
 };
 use super::klt_pyramid::KltPyramid;
 use super::phase::PhaseAligner;
-use super::preprocess::{apply_builtin, to_gray, Preprocess, PreprocessKind};
+use super::preprocess::{apply_builtin, stretch_contrast, to_gray, Preprocess, PreprocessKind};
 use crate::core::{KeypointPair, NoEstimate, PairObservation};
 use opencv::calib3d;
 use opencv::core::{
@@ -350,6 +350,7 @@ pub struct FrontEnd {
     mask: Mat,
     pre: Mat,
     tmp: Mat,
+    tmp2: Mat,
     small: Mat,
     /// The kept tracks a replenishing detection starts from (full-resolution positions).
     kept_pts: Vector<Point2f>,
@@ -595,6 +596,7 @@ impl FrontEnd {
             mask: Mat::default(),
             pre: Mat::default(),
             tmp: Mat::default(),
+            tmp2: Mat::default(),
             small: Mat::default(),
             small_ready: false,
             occupied: Vec::new(),
@@ -1316,6 +1318,11 @@ impl FrontEnd {
                 s,
                 imgproc::INTER_AREA,
             )?;
+            // the contrast stretched to the full range, so the detector's fixed threshold finds
+            // corners on low-contrast ground (haze, thermal, bare soil) as on a bright field
+            // (CLAHE instead: Seneca 133 of 151 pairs, against 138 stretched and 137 raw)
+            stretch_contrast(&self.tmp, &mut self.tmp2)?;
+            std::mem::swap(&mut self.tmp, &mut self.tmp2);
             let (mut kps, mut desc) = (Vector::new(), Mat::default());
             detector.detect_and_compute(
                 &self.tmp,

@@ -75,3 +75,81 @@ pub fn apply_builtin(
         }
     }
 }
+
+/// The fraction of a gray image's pixels [`stretch_contrast`] saturates at each end.
+pub const STRETCH_CLIP_FRACTION: f64 = 0.01;
+
+/// A gray 8-bit image's contrast stretched linearly so its [`STRETCH_CLIP_FRACTION`] and
+/// 1 − [`STRETCH_CLIP_FRACTION`] quantiles become 0 and 255, into `dst` (a global, monotonic
+/// map: unlike CLAHE it keeps every region's relative grey levels, and an image already spread
+/// over the range is left nearly as it is). An image with less than one grey level between the
+/// quantiles, or not gray 8-bit, is copied.
+///
+/// # Errors
+/// OpenCV errors.
+pub fn stretch_contrast(src: &Mat, dst: &mut Mat) -> opencv::Result<()> {
+    if src.typ() != opencv::core::CV_8UC1 || src.empty() {
+        return src.copy_to(dst);
+    }
+    let owned;
+    let c = if src.is_continuous() {
+        src
+    } else {
+        owned = src.try_clone()?;
+        &owned
+    };
+    let mut hist = [0u64; 256];
+    for &b in c.data_bytes()? {
+        hist[usize::from(b)] += 1;
+    }
+    let n: u64 = hist.iter().sum();
+    let quantile = |f: f64| {
+        let t = (n as f64 * f) as u64;
+        let mut acc = 0;
+        for (i, h) in hist.iter().enumerate() {
+            acc += h;
+            if acc > t {
+                return i as f64;
+            }
+        }
+        255.0
+    };
+    let (lo, hi) = (
+        quantile(STRETCH_CLIP_FRACTION),
+        quantile(1.0 - STRETCH_CLIP_FRACTION),
+    );
+    if hi - lo < 1.0 {
+        return src.copy_to(dst);
+    }
+    let g = 255.0 / (hi - lo);
+    src.convert_to(dst, opencv::core::CV_8U, g, -lo * g)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_low_contrast_image_is_stretched_to_the_range() {
+        // a ramp over 20 grey levels (100–119) across 200 columns
+        let mut m = Mat::new_rows_cols_with_default(20, 200, opencv::core::CV_8UC1, 0.0.into())
+            .expect("mat");
+        for r in 0..20 {
+            for c in 0..200 {
+                *m.at_2d_mut::<u8>(r, c).expect("px") = 100 + (c / 10) as u8;
+            }
+        }
+        let mut out = Mat::default();
+        stretch_contrast(&m, &mut out).expect("stretch");
+        let px = |c: i32| *out.at_2d::<u8>(5, c).expect("px");
+        assert_eq!((px(0), px(199)), (0, 255));
+        // monotonic, each level apart
+        assert!((1..200).all(|c| px(c) >= px(c - 1)));
+        assert!(px(105) > px(95) + 10);
+        // uniform: copied
+        let u =
+            Mat::new_rows_cols_with_default(8, 8, opencv::core::CV_8UC1, 77.0.into()).expect("mat");
+        stretch_contrast(&u, &mut out).expect("uniform");
+        assert_eq!(*out.at_2d::<u8>(3, 3).expect("px"), 77);
+    }
+}
