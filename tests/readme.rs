@@ -76,6 +76,18 @@ const NOT_RUN: &[(&str, &str)] = &[
         "60 pool flights: about 50 s of both cores each (the docs give the figures)",
     ),
     (
+        "scripts/thermal-sets.py",
+        "needs numpy and Pillow (target/test-peers); tests/eval_survey.rs makes its own 16-bit and low-contrast sets",
+    ),
+    (
+        "--dataset out/strip16",
+        "reads the set scripts/thermal-sets.py writes, which is not run",
+    ),
+    (
+        "--dataset out/lowcontrast",
+        "reads the set scripts/thermal-sets.py writes, which is not run",
+    ),
+    (
         "--test fuzz",
         "the fuzz test itself: ./scripts/test runs it (the longer run takes about 11 minutes)",
     ),
