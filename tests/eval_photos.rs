@@ -133,15 +133,10 @@ struct Exif<'a> {
     speed: Option<(f64, u8)>,
 }
 
-/// A JPEG of `img` with an EXIF block (orientation, the stored size, GPS, the focal lengths)
-/// and a DJI-style XMP packet, both right after SOI.
-fn jpeg_with_exif(img: &opencv::core::Mat, e: &Exif) -> Vec<u8> {
+/// The EXIF fields of [`Exif`] for an image of `cols` × `rows` (orientation, the stored size,
+/// GPS, the focal lengths).
+fn exif_fields(cols: u32, rows: u32, e: &Exif) -> Vec<exif::Field> {
     use exif::{Field, In, Rational, Tag, Value};
-    use opencv::prelude::{MatTraitConst, VectorToVec};
-    let mut enc = opencv::core::Vector::<u8>::new();
-    opencv::imgcodecs::imencode(".jpg", img, &mut enc, &opencv::core::Vector::new())
-        .expect("encode");
-    let enc = enc.to_vec();
     let field = |tag: Tag, value: Value| Field {
         tag,
         ifd_num: In::PRIMARY,
@@ -160,8 +155,8 @@ fn jpeg_with_exif(img: &opencv::core::Mat, e: &Exif) -> Vec<u8> {
     let (lat, lon) = (e.lat, e.lon);
     let mut fields = vec![
         field(Tag::Orientation, Value::Short(vec![e.orientation])),
-        field(Tag::PixelXDimension, Value::Long(vec![img.cols() as u32])),
-        field(Tag::PixelYDimension, Value::Long(vec![img.rows() as u32])),
+        field(Tag::PixelXDimension, Value::Long(vec![cols])),
+        field(Tag::PixelYDimension, Value::Long(vec![rows])),
         field(Tag::FocalLengthIn35mmFilm, Value::Short(vec![e.f35])),
         field(
             Tag::GPSLatitudeRef,
@@ -196,6 +191,26 @@ fn jpeg_with_exif(img: &opencv::core::Mat, e: &Exif) -> Vec<u8> {
         fields.push(field(Tag::FocalPlaneYResolution, r(per_inch)));
         fields.push(field(Tag::FocalPlaneResolutionUnit, Value::Short(vec![2])));
     }
+    fields
+}
+
+/// [`Exif`]'s DJI-style XMP packet.
+fn xmp_of(e: &Exif) -> String {
+    format!(
+        r#"<x:xmpmeta xmlns:x="adobe:ns:meta/"><rdf:RDF xmlns:rdf="http://www.w3.org/1999/02/22-rdf-syntax-ns#"><rdf:Description rdf:about="" xmlns:drone-dji="http://www.dji.com/drone-dji/1.0/" {}/></rdf:RDF></x:xmpmeta>"#,
+        e.xmp
+    )
+}
+
+/// A JPEG of `img` with an EXIF block ([`exif_fields`]) and a DJI-style XMP packet, both right
+/// after SOI.
+fn jpeg_with_exif(img: &opencv::core::Mat, e: &Exif) -> Vec<u8> {
+    use opencv::prelude::{MatTraitConst, VectorToVec};
+    let mut enc = opencv::core::Vector::<u8>::new();
+    opencv::imgcodecs::imencode(".jpg", img, &mut enc, &opencv::core::Vector::new())
+        .expect("encode");
+    let enc = enc.to_vec();
+    let fields = exif_fields(img.cols() as u32, img.rows() as u32, e);
     let mut w = exif::experimental::Writer::new();
     for f in &fields {
         w.push_field(f);
@@ -204,10 +219,7 @@ fn jpeg_with_exif(img: &opencv::core::Mat, e: &Exif) -> Vec<u8> {
     w.write(&mut tiff, false).expect("exif");
     let mut app1 = b"Exif\0\0".to_vec();
     app1.extend_from_slice(&tiff.into_inner());
-    let xmp = format!(
-        r#"<x:xmpmeta xmlns:x="adobe:ns:meta/"><rdf:RDF xmlns:rdf="http://www.w3.org/1999/02/22-rdf-syntax-ns#"><rdf:Description rdf:about="" xmlns:drone-dji="http://www.dji.com/drone-dji/1.0/" {}/></rdf:RDF></x:xmpmeta>"#,
-        e.xmp
-    );
+    let xmp = xmp_of(e);
     let mut xmp_body = b"http://ns.adobe.com/xap/1.0/\0".to_vec();
     xmp_body.extend_from_slice(xmp.as_bytes());
     let mut out = enc[..2].to_vec();
@@ -221,6 +233,52 @@ fn jpeg_with_exif(img: &opencv::core::Mat, e: &Exif) -> Vec<u8> {
     out
 }
 
+/// A 16-bit grey TIFF of `img` (8-bit grey; each level stored as 4 counts above 30 000, as a
+/// radiometric thermal camera's counts) in one uncompressed strip, with [`exif_fields`] in its
+/// EXIF and GPS IFDs and the XMP packet in its XMLPacket field (tag 700), as thermal and
+/// multispectral survey cameras write them.
+fn tiff16_with_exif(img: &opencv::core::Mat, e: &Exif) -> Vec<u8> {
+    use exif::{Field, In, Tag, Value};
+    use opencv::prelude::MatTraitConst;
+    let (cols, rows) = (img.cols() as u32, img.rows() as u32);
+    let mut strip = Vec::with_capacity((cols * rows * 2) as usize);
+    for r in 0..img.rows() {
+        for c in 0..img.cols() {
+            let g = *img.at_2d::<u8>(r, c).expect("px");
+            strip.extend_from_slice(&(30_000 + 4 * u16::from(g)).to_le_bytes());
+        }
+    }
+    let field = |tag: Tag, value: Value| Field {
+        tag,
+        ifd_num: In::PRIMARY,
+        value,
+    };
+    let mut fields = exif_fields(cols, rows, e);
+    fields.extend([
+        field(Tag::ImageWidth, Value::Long(vec![cols])),
+        field(Tag::ImageLength, Value::Long(vec![rows])),
+        field(Tag::BitsPerSample, Value::Short(vec![16])),
+        field(Tag::Compression, Value::Short(vec![1])),
+        field(Tag::PhotometricInterpretation, Value::Short(vec![1])),
+        field(Tag::SamplesPerPixel, Value::Short(vec![1])),
+        field(Tag::RowsPerStrip, Value::Long(vec![rows])),
+        field(Tag::PlanarConfiguration, Value::Short(vec![1])),
+        field(
+            Tag(exif::Context::Tiff, 700),
+            Value::Byte(xmp_of(e).into_bytes()),
+        ),
+    ]);
+    let strips = [strip.as_slice()];
+    let mut w = exif::experimental::Writer::new();
+    for f in &fields {
+        w.push_field(f);
+    }
+    w.set_strips(&strips, In::PRIMARY);
+    let mut out = std::io::Cursor::new(Vec::new());
+    w.write(&mut out, true).expect("tiff");
+    out.into_inner()
+}
+
 /// The first two Seneca frames at 800×600 (focal 1387.6 px at 2000 wide: 555 px, a 35 mm
 /// equivalent of 24 mm) as photos in a fresh folder `name`, with EXIF orientation `orientation`
 /// and the focal plane's `focal_plane` (FocalLength mm, FocalPlaneXResolution px per inch).
@@ -229,10 +287,21 @@ fn seneca_photos(
     orientation: u16,
     focal_plane: Option<(f64, f64)>,
 ) -> (PathBuf, Vec<String>) {
+    seneca_photos_as(name, orientation, focal_plane, false)
+}
+
+/// [`seneca_photos`], as 16-bit grey TIFFs ([`tiff16_with_exif`]) where `tiff16`.
+fn seneca_photos_as(
+    name: &str,
+    orientation: u16,
+    focal_plane: Option<(f64, f64)>,
+    tiff16: bool,
+) -> (PathBuf, Vec<String>) {
     use opencv::core::{Mat, Size};
     let seneca = shared_data("real/seneca_swinglet");
     let rows = vouch::eval::survey::read_frames(&seneca).expect("seneca");
     let dir = tmp(name);
+    let mut files = Vec::new();
     for f in &rows[..2] {
         let full = opencv::imgcodecs::imread(
             seneca.join("images").join(&f.file).to_str().expect("path"),
@@ -256,21 +325,78 @@ fn seneca_photos(
             f.flight_roll_deg.expect("roll"),
             f.flight_pitch_deg.expect("pitch"),
         );
-        let b = jpeg_with_exif(
-            &small,
-            &Exif {
-                orientation,
-                lat: f.lat_deg,
-                lon: f.lon_deg,
-                f35: 24,
-                focal_plane,
-                xmp: &xmp,
-                speed: None,
-            },
-        );
-        std::fs::write(dir.join(&f.file), b).expect("write");
+        let e = Exif {
+            orientation,
+            lat: f.lat_deg,
+            lon: f.lon_deg,
+            f35: 24,
+            focal_plane,
+            xmp: &xmp,
+            speed: None,
+        };
+        let (b, file) = if tiff16 {
+            let mut gray = Mat::default();
+            opencv::imgproc::cvt_color(&small, &mut gray, opencv::imgproc::COLOR_BGR2GRAY, 0)
+                .expect("gray");
+            let file = f.file.replace(".jpg", ".tif");
+            (tiff16_with_exif(&gray, &e), file)
+        } else {
+            (jpeg_with_exif(&small, &e), f.file.clone())
+        };
+        std::fs::write(dir.join(&file), b).expect("write");
+        files.push(file);
     }
-    (dir, rows[..2].iter().map(|f| f.file.clone()).collect())
+    (dir, files)
+}
+
+/// A folder of 16-bit TIFFs carrying EXIF GPS and a drone XMP packet (a thermal survey
+/// camera's) is a flight as its JPEGs are: the same rows, and the pair estimated near the JPEG
+/// pair's step (the TIFFs' grey levels are the JPEGs' before their compression).
+#[test]
+fn a_folder_of_16_bit_tiffs_with_exif_is_a_flight() {
+    let (tiffs, files) = seneca_photos_as("tiff16", 1, None, true);
+    let (jpegs, _) = seneca_photos("tiff16-jpeg", 1, None);
+    assert!(files.iter().all(|f| f.ends_with(".tif")), "{files:?}");
+    let t = read_photo_folder(&tiffs, None).expect("tiffs");
+    let j = read_photo_folder(&jpegs, None).expect("jpegs");
+    assert_eq!(t.len(), 2);
+    for (a, b) in t.iter().zip(&j) {
+        assert_eq!(
+            (a.lat_deg, a.lon_deg, a.rel_alt_m, a.flight_yaw_deg),
+            (b.lat_deg, b.lon_deg, b.rel_alt_m, b.flight_yaw_deg)
+        );
+        assert_eq!(
+            (a.width_px, a.height_px, a.focal_px),
+            (b.width_px, b.height_px, b.focal_px)
+        );
+    }
+    // through vouch eval, with the stated covariance of a photo log (--platform auto)
+    let step = |dir: &Path| {
+        let o = Command::new(env!("CARGO_BIN_EXE_vouch"))
+            .args(["eval", "--dataset"])
+            .arg(dir)
+            .arg("--out")
+            .arg(dir.join("out"))
+            .output()
+            .expect("run");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let csv = std::fs::read_to_string(dir.join("out/pairs.csv")).expect("pairs.csv");
+        let mut rd = csv::Reader::from_reader(csv.as_bytes());
+        let hdr = rd.headers().expect("header").clone();
+        let r = rd.records().next().expect("a pair").expect("row");
+        let f = |n: &str| {
+            let k = hdr.iter().position(|h| h == n).expect(n);
+            r[k].parse::<f64>()
+                .unwrap_or_else(|_| panic!("{n}: {:?} ({})", &r[k], dir.display()))
+        };
+        [f("dn_m"), f("de_m"), f("var_n_m2"), f("var_e_m2")]
+    };
+    let (a, b) = (step(&tiffs), step(&jpegs));
+    let (sn, se) = ((a[2] + b[2]).sqrt(), (a[3] + b[3]).sqrt());
+    assert!(
+        (a[0] - b[0]).abs() <= 3.0 * sn && (a[1] - b[1]).abs() <= 3.0 * se,
+        "TIFF {a:?} against JPEG {b:?}"
+    );
 }
 
 #[test]

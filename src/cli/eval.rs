@@ -44,8 +44,9 @@ pub struct EvalArgs {
     /// Dataset folder. A forward/underwater sequence (SUBVO layout: images/, gt*.csv,
     /// camera_calibration.yaml), or a real nadir flight whose consecutive pairs go through the
     /// ground tracker against GPS: images/ + frames.csv (GPS, height, angles, focal; the format
-    /// of ../shared/data/README.md), or a plain folder of survey JPEGs read through their EXIF
-    /// (GPS, focal length) and XMP (RelativeAltitude, gimbal and flight angles: DJI, Parrot, …).
+    /// of ../shared/data/README.md), or a plain folder of survey JPEGs (or TIFFs, 8 or 16 bits,
+    /// as thermal cameras write them) read through their EXIF (GPS, focal length) and XMP
+    /// (RelativeAltitude, gimbal and flight angles: DJI, Parrot, …).
     #[arg(long)]
     pub dataset: PathBuf,
     /// Detector (default: the configuration's — on a sequence the forward pipeline's, MEF

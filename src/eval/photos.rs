@@ -1,19 +1,21 @@
-//! A plain folder of survey photos (DJI, Autel, Parrot, senseFly, …) read as a real flight: each
-//! JPEG's EXIF (GPS latitude, longitude and altitude; focal length, from the focal-plane
+//! A plain folder of survey photos (DJI, Autel, Parrot, senseFly, …; JPEG, or TIFF as thermal
+//! and multispectral cameras write it) read as a real flight: each photo's EXIF (GPS latitude, longitude and altitude; focal length, from the focal-plane
 //! resolution or the 35 mm equivalent, the latter where the two disagree; image size and
 //! orientation) and XMP (`RelativeAltitude`,
 //! the gimbal's and the flight's roll, pitch and yaw, in whichever namespace the maker writes
 //! them: `drone-dji:`, `drone-parrot:`, …) become the rows `frames.csv` would have held.
 //!
-//! EXIF through `kamadak-exif`, XMP through `roxmltree`; the XMP packet is found by walking the
-//! JPEG's segments up to the image data (bounds-checked: a truncated or corrupt file is an
-//! error naming it, never a panic).
+//! EXIF through `kamadak-exif`, XMP through `roxmltree`; a JPEG's XMP packet is found by walking
+//! its segments up to the image data (bounds-checked: a truncated or corrupt file is an error
+//! naming it, never a panic), a TIFF's is its XMLPacket field (tag 700).
 
 use super::survey::{bad, SurveyError, SurveyFrame};
 use std::path::{Path, PathBuf};
 
 /// Photo file endings read from a folder (case-insensitive).
-const ENDINGS: [&str; 2] = ["jpg", "jpeg"];
+const ENDINGS: [&str; 4] = ["jpg", "jpeg", "tif", "tiff"];
+/// A TIFF's XMLPacket field, where it carries its XMP.
+const TIFF_XMP_TAG: u16 = 700;
 /// The XMP APP1 segment's header.
 const XMP_HEADER: &[u8] = b"http://ns.adobe.com/xap/1.0/\0";
 /// The 35 mm frame's diagonal, mm.
@@ -42,7 +44,7 @@ pub enum FocalSource {
     Film35OverFocalPlane { focal_plane_px: f64 },
 }
 
-/// The JPEG photos directly in `dir`, sorted by name.
+/// The JPEG and TIFF photos directly in `dir`, sorted by name.
 ///
 /// # Errors
 /// An unreadable folder.
@@ -81,35 +83,43 @@ pub struct PhotoMeta {
 /// Reads one photo's EXIF and XMP.
 ///
 /// # Errors
-/// An unreadable file, a file that is not a JPEG, EXIF that cannot be parsed.
+/// An unreadable file, a file that is neither a JPEG nor a TIFF, EXIF that cannot be parsed.
 pub fn read_meta(path: &Path) -> Result<PhotoMeta, SurveyError> {
     let bytes = std::fs::read(path).map_err(|e| bad(path, e.to_string()))?;
     parse_meta(&bytes).map_err(|e| bad(path, e))
 }
 
-/// A JPEG's EXIF and XMP from its bytes; values that are not finite are left unknown.
+/// A JPEG's or TIFF's EXIF and XMP from its bytes; values that are not finite are left unknown.
 ///
 /// # Errors
-/// Not a JPEG, a corrupt segment structure, EXIF or XMP that cannot be parsed.
+/// Neither a JPEG nor a TIFF, a corrupt segment structure, EXIF or XMP that cannot be parsed.
 pub fn parse_meta(bytes: &[u8]) -> Result<PhotoMeta, String> {
     let mut m = PhotoMeta::default();
-    let packet = xmp_packet(bytes)?;
-    exif_into(bytes, &mut m).map_err(|e| format!("EXIF: {e}"))?;
-    if let Some(x) = packet {
+    let tiff = bytes.starts_with(b"II*\0") || bytes.starts_with(b"MM\0*");
+    let packet = if tiff { None } else { xmp_packet(bytes)? };
+    let tiff_packet = exif_into(bytes, &mut m).map_err(|e| format!("EXIF: {e}"))?;
+    if let Some(x) = packet.or(tiff_packet) {
         xmp_into(&x, &mut m).map_err(|e| format!("XMP: {e}"))?;
     }
     Ok(m)
 }
 
-fn exif_into(bytes: &[u8], m: &mut PhotoMeta) -> Result<(), exif::Error> {
+/// The EXIF fields vouch reads into `m`; a TIFF's XMP packet (its tag 700) where it has one.
+fn exif_into(bytes: &[u8], m: &mut PhotoMeta) -> Result<Option<String>, exif::Error> {
     use exif::{In, Tag, Value};
     let e = match exif::Reader::new().read_from_container(&mut std::io::Cursor::new(bytes)) {
         Ok(e) => e,
         // no EXIF at all: every field stays unknown (and is reported as missing)
-        Err(exif::Error::NotFound(_)) => return Ok(()),
+        Err(exif::Error::NotFound(_)) => return Ok(None),
         Err(err) => return Err(err),
     };
     let field = |t: Tag| e.get_field(t, In::PRIMARY);
+    let xmp = match field(Tag(exif::Context::Tiff, TIFF_XMP_TAG)).map(|f| &f.value) {
+        Some(Value::Byte(v) | Value::Undefined(v, _)) => {
+            Some(String::from_utf8_lossy(v).into_owned())
+        }
+        _ => None,
+    };
     let rationals = |t: Tag| -> Option<Vec<f64>> {
         match &field(t)?.value {
             Value::Rational(v) => Some(v.iter().map(|r| r.to_f64()).collect::<Vec<_>>()),
@@ -200,7 +210,7 @@ fn exif_into(bytes: &[u8], m: &mut PhotoMeta) -> Result<(), exif::Error> {
         (None, Some(f)) => (Some(f), FocalSource::Film35),
         (None, None) => (None, FocalSource::Unknown),
     };
-    Ok(())
+    Ok(xmp)
 }
 
 /// The XMP packet of a JPEG: the APP1 segment with Adobe's XMP header, found by walking the
@@ -322,7 +332,7 @@ pub fn read_photo_folder(
         return Err(bad(
             dir,
             format!(
-                "{} JPEG photos here and no frames.csv: a pair needs two",
+                "{} photos (JPEG, TIFF) here and no frames.csv: a pair needs two",
                 photos.len()
             ),
         ));

@@ -274,7 +274,7 @@ pub struct SurveySet {
 }
 
 /// `dir` as a real flight: `dir/frames.csv` with `dir/images/` when there is one, else the
-/// JPEG photos in `dir` (or in `dir/images/`) read through their EXIF/XMP
+/// JPEG or TIFF photos in `dir` (or in `dir/images/`) read through their EXIF/XMP
 /// ([`super::photos::read_photo_folder`]; `ground_alt_m` where they carry no relative
 /// altitude).
 ///
