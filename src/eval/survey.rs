@@ -474,6 +474,15 @@ pub fn run_pairs(
         });
         progress(i + 1, total);
     }
+    let g = gain.borrow();
+    if g.wide_frames() > 0 {
+        eprintln!(
+            "{} of {} images wider than 8 bits (16-bit or float samples): mapped to 8 bits by a gain held along the flight, {} window(s) fitted",
+            g.wide_frames(),
+            frames.len(),
+            g.fits()
+        );
+    }
     Ok(out)
 }
 
