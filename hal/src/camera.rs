@@ -674,20 +674,25 @@ enum PixFmt {
     Grey,
     Yuyv,
     Mjpeg,
+    Y16,
 }
 
-/// A V4L2 camera: mmap streaming with 4 buffers; GREY, YUYV (the Y plane) or MJPEG (decoded to
-/// gray); the driver's capture timestamps (CLOCK_MONOTONIC for UVC and most CSI drivers).
+/// A V4L2 camera: mmap streaming with 4 buffers; GREY, YUYV (the Y plane), MJPEG (decoded to
+/// gray) or, where a camera offers none of these, Y16 (a thermal core's raw 16-bit counts,
+/// mapped to 8 bits by a gain held along the stream, [`crate::image::WideGain`]); the driver's
+/// capture timestamps (CLOCK_MONOTONIC for UVC and most CSI drivers).
 pub struct V4l2Camera {
     stream: v4l::io::mmap::Stream<'static>,
     size: (u32, u32),
     fmt: PixFmt,
     name: String,
+    /// Y16 frames' gain, held along the stream.
+    gain: crate::image::WideGain,
     _dev: v4l::Device,
 }
 
 impl V4l2Camera {
-    /// Opens `device`, asks for `size` (or keeps the current size) in GREY, YUYV or MJPEG.
+    /// Opens `device`, asks for `size` (or keeps the current size) in GREY, YUYV, MJPEG or Y16.
     ///
     /// # Errors
     /// Missing device, permission (video group), busy, or no format this back end converts.
@@ -744,6 +749,7 @@ impl V4l2Camera {
             (b"GREY", PixFmt::Grey),
             (b"YUYV", PixFmt::Yuyv),
             (b"MJPG", PixFmt::Mjpeg),
+            (b"Y16 ", PixFmt::Y16),
         ] {
             fmt.fourcc = v4l::FourCC::new(cc);
             if let Ok(got) = dev.set_format(&fmt) {
@@ -756,7 +762,7 @@ impl V4l2Camera {
         let (got, pf) = chosen.ok_or_else(|| {
             HalError::new(
                 ErrorKind::Unsupported,
-                format!("{name}: offers none of GREY, YUYV, MJPG"),
+                format!("{name}: offers none of GREY, YUYV, MJPG, Y16"),
             )
         })?;
         let stream = v4l::io::mmap::Stream::with_buffers(&dev, v4l::buffer::Type::VideoCapture, 4)
@@ -766,6 +772,7 @@ impl V4l2Camera {
             size: (got.width, got.height),
             fmt: pf,
             name,
+            gain: crate::image::WideGain::default(),
             _dev: dev,
         })
     }
@@ -822,6 +829,7 @@ impl FrameSource for V4l2Camera {
                 )?;
                 gray_into(&img, dst, w, h, &self.name)?;
             }
+            PixFmt::Y16 => y16_into(buf, w, h, &mut self.gain, dst, &self.name)?,
         }
         let ts = meta.timestamp;
         Ok(FrameMeta {
@@ -831,9 +839,71 @@ impl FrameSource for V4l2Camera {
     }
 }
 
+/// A Y16 frame (little-endian 16-bit samples, row after row) to gray in `dst`, through `gain`.
+fn y16_into(
+    buf: &[u8],
+    w: u32,
+    h: u32,
+    gain: &mut crate::image::WideGain,
+    dst: &mut [MaybeUninit<u8>],
+    what: &str,
+) -> HalResult<()> {
+    let n = (w as usize) * (h as usize);
+    if buf.len() < 2 * n {
+        return Err(HalError::new(
+            ErrorKind::InvalidData,
+            format!("{what}: short Y16 frame ({} of {} bytes)", buf.len(), 2 * n),
+        ));
+    }
+    let fail = |e: String| HalError::new(ErrorKind::InvalidData, format!("{what}: Y16 frame: {e}"));
+    let mut m =
+        Mat::new_rows_cols_with_default(h as i32, w as i32, opencv::core::CV_16UC1, 0.0.into())
+            .map_err(|e| fail(e.to_string()))?;
+    let px = m.data_typed_mut::<u16>().map_err(|e| fail(e.to_string()))?;
+    for (d, s) in px.iter_mut().zip(buf.chunks_exact(2)) {
+        *d = u16::from_le_bytes([s[0], s[1]]);
+    }
+    let img = gain.map(&m).map_err(fail)?;
+    gray_into(&img, dst, w, h, what)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn y16_frames_keep_their_contrast_and_a_held_gain() {
+        // a 64×8 ramp of 64 counts above 30 000, then the same scene 20 counts warmer
+        let frame = |base: u16| -> Vec<u8> {
+            (0..8)
+                .flat_map(|_| (0..64u16).flat_map(move |c| (base + c).to_le_bytes()))
+                .collect()
+        };
+        let mut gain = crate::image::WideGain::default();
+        let mut dst = vec![MaybeUninit::<u8>::uninit(); 64 * 8];
+        let mut grey = |buf: &[u8], gain: &mut crate::image::WideGain| {
+            y16_into(buf, 64, 8, gain, &mut dst, "cam").expect("y16");
+            // SAFETY: y16_into wrote every pixel
+            dst.iter()
+                .map(|p| unsafe { p.assume_init() })
+                .collect::<Vec<u8>>()
+        };
+        let a = grey(&frame(30_000), &mut gain);
+        // the 64 counts span half the grey levels, in order
+        assert!(
+            a[63] > a[0] + 100 && a[63] < 200 && a[0] > 50,
+            "{} .. {}",
+            a[0],
+            a[63]
+        );
+        assert!(a.windows(2).take(63).all(|p| p[1] >= p[0]));
+        // 20 counts warmer: the same counts keep their grey level (the window is held)
+        let b = grey(&frame(30_020), &mut gain);
+        assert_eq!(b[10], a[30]);
+        assert_eq!(gain.fits(), 1);
+        let short = y16_into(&[0u8; 10], 64, 8, &mut gain, &mut dst, "cam").expect_err("short");
+        assert!(short.to_string().contains("short Y16 frame"), "{short}");
+    }
 
     #[test]
     fn camera_strings() {
