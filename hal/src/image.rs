@@ -145,23 +145,38 @@ impl WideGain {
     /// # Errors
     /// OpenCV failures, or a wide image without a finite sample.
     pub fn map(&mut self, m: &Mat) -> Result<Mat, String> {
-        if m.depth() == opencv::core::CV_8U {
+        let depth = m.depth();
+        if depth == opencv::core::CV_8U {
             return m.try_clone().map_err(|e| e.to_string());
         }
-        let mut f = Mat::default();
-        m.convert_to(&mut f, opencv::core::CV_32F, 1.0, 0.0)
-            .map_err(|e| e.to_string())?;
-        let f = if f.is_continuous() {
-            f
+        // 16-bit samples are read as they are (no float copy of a large frame); other depths
+        // through 32-bit float
+        let owned;
+        let src: &Mat = if depth == opencv::core::CV_16U && m.is_continuous() {
+            m
         } else {
-            f.try_clone().map_err(|e| e.to_string())?
+            owned = if depth == opencv::core::CV_16U {
+                // a copy is continuous
+                m.try_clone()
+            } else {
+                let mut f = Mat::default();
+                m.convert_to(&mut f, opencv::core::CV_32F, 1.0, 0.0)
+                    .map(|()| f)
+            }
+            .map_err(|e| e.to_string())?;
+            &owned
         };
-        let bytes = f.data_bytes().map_err(|e| e.to_string())?;
-        let stride = (bytes.len() / 4).div_ceil(WIDE_SAMPLES).max(1);
+        let bytes = src.data_bytes().map_err(|e| e.to_string())?;
+        let width = if depth == opencv::core::CV_16U { 2 } else { 4 };
+        let stride = (bytes.len() / width).div_ceil(WIDE_SAMPLES).max(1);
         let mut v: Vec<f32> = bytes
-            .chunks_exact(4)
+            .chunks_exact(width)
             .step_by(stride)
-            .map(|b| f32::from_ne_bytes([b[0], b[1], b[2], b[3]]))
+            .map(|b| match *b {
+                [x, y] => f32::from(u16::from_ne_bytes([x, y])),
+                [x, y, z, w] => f32::from_ne_bytes([x, y, z, w]),
+                _ => f32::NAN,
+            })
             .filter(|x| x.is_finite())
             .collect();
         if v.is_empty() {
@@ -190,7 +205,7 @@ impl WideGain {
             (0.0, 128.0)
         };
         let mut out = Mat::default();
-        f.convert_to(&mut out, opencv::core::CV_8U, alpha, beta)
+        src.convert_to(&mut out, opencv::core::CV_8U, alpha, beta)
             .map_err(|e| e.to_string())?;
         Ok(out)
     }
