@@ -109,6 +109,8 @@ const WIDE_MARGIN: f64 = 0.5;
 const WIDE_MIN_FILL: f64 = 0.3;
 /// A frame with more than this fraction of its samples outside the held window fits a new one.
 const WIDE_MAX_OUTSIDE: f64 = 0.05;
+/// The narrowest window of a 16-bit image, counts (at most 4 grey levels per count).
+const WIDE_MIN_WINDOW_COUNTS: f64 = 64.0;
 
 /// How the samples of images wider than 8 bits (a 16-bit radiometric thermal frame, a 16-bit
 /// PNG, a float TIFF) become 8 bits, as a thermal camera's own 8-bit output does it, but with
@@ -120,8 +122,10 @@ const WIDE_MAX_OUTSIDE: f64 = 0.05;
 /// frame's counts are the scene's temperature, so a held mapping keeps a surface's grey level
 /// from frame to frame, as KLT needs (a gain fitted to each frame on its own changes it whenever
 /// the view's hottest or coldest part changes). A frame outside the window fits a new one (one
-/// step in brightness, counted). A frame with no spread becomes uniform grey (128: the front end
-/// calls it featureless); non-finite samples become 0. 8-bit images pass unchanged.
+/// step in brightness, counted). A 16-bit window is at least [`WIDE_MIN_WINDOW_COUNTS`] wide, so
+/// a flat frame's noise stays a few grey levels (the front end calls it featureless); a float
+/// frame with no spread goes through the held window, or becomes uniform grey (128) when there
+/// is none. Non-finite samples become 0. 8-bit images pass unchanged.
 #[derive(Debug, Default, Clone)]
 pub struct WideGain {
     window: Option<(f64, f64)>,
@@ -150,34 +154,48 @@ impl WideGain {
             return m.try_clone().map_err(|e| e.to_string());
         }
         // 16-bit samples are read as they are (no float copy of a large frame); other depths
-        // through 32-bit float
+        // through 32-bit float, their non-finite samples set to the lowest finite value (so
+        // they map to 0 whatever the platform's conversion makes of NaN and infinity)
+        let wide16 = depth == opencv::core::CV_16U;
         let owned;
-        let src: &Mat = if depth == opencv::core::CV_16U && m.is_continuous() {
+        let src: &Mat = if wide16 && m.is_continuous() {
             m
         } else {
-            owned = if depth == opencv::core::CV_16U {
+            owned = if wide16 {
                 // a copy is continuous
-                m.try_clone()
+                m.try_clone().map_err(|e| e.to_string())?
             } else {
                 let mut f = Mat::default();
                 m.convert_to(&mut f, opencv::core::CV_32F, 1.0, 0.0)
-                    .map(|()| f)
-            }
-            .map_err(|e| e.to_string())?;
+                    .map_err(|e| e.to_string())?;
+                for b in f
+                    .data_bytes_mut()
+                    .map_err(|e| e.to_string())?
+                    .chunks_exact_mut(4)
+                {
+                    if !f32::from_ne_bytes([b[0], b[1], b[2], b[3]]).is_finite() {
+                        b.copy_from_slice(&f32::MIN.to_ne_bytes());
+                    }
+                }
+                f
+            };
             &owned
         };
         let bytes = src.data_bytes().map_err(|e| e.to_string())?;
-        let width = if depth == opencv::core::CV_16U { 2 } else { 4 };
-        let stride = (bytes.len() / width).div_ceil(WIDE_SAMPLES).max(1);
+        let width = if wide16 { 2 } else { 4 };
+        // whole pixels, every channel of each (a stride over samples could land on one channel)
+        let pixel = width * src.channels().max(1) as usize;
+        let stride = (bytes.len() / pixel).div_ceil(WIDE_SAMPLES).max(1);
         let mut v: Vec<f32> = bytes
-            .chunks_exact(width)
+            .chunks_exact(pixel)
             .step_by(stride)
+            .flat_map(|px| px.chunks_exact(width))
             .map(|b| match *b {
                 [x, y] => f32::from(u16::from_ne_bytes([x, y])),
                 [x, y, z, w] => f32::from_ne_bytes([x, y, z, w]),
                 _ => f32::NAN,
             })
-            .filter(|x| x.is_finite())
+            .filter(|x| x.is_finite() && *x > f32::MIN)
             .collect();
         if v.is_empty() {
             return Err("no finite sample in the image".into());
@@ -187,22 +205,30 @@ impl WideGain {
         let (lo, hi) = (at(WIDE_CLIP_FRACTION), at(1.0 - WIDE_CLIP_FRACTION));
         self.wide += 1;
         let span = hi - lo;
-        let (alpha, beta) = if span > 0.0 {
+        // integer counts: at most 255 / WIDE_MIN_WINDOW_COUNTS grey levels per count, so a flat
+        // frame's few counts of noise are not spread over the whole range
+        let min_window = if wide16 { WIDE_MIN_WINDOW_COUNTS } else { 0.0 };
+        if span > 0.0 || min_window > 0.0 {
             let fits = self.window.is_some_and(|(a, b)| {
                 let below = v.partition_point(|&x| f64::from(x) < a);
                 let above = v.len() - v.partition_point(|&x| f64::from(x) <= b);
                 (below + above) as f64 <= WIDE_MAX_OUTSIDE * v.len() as f64
-                    && span >= WIDE_MIN_FILL * (b - a)
+                    && (span >= WIDE_MIN_FILL * (b - a) || b - a <= min_window)
             });
             if !fits {
-                self.window = Some((lo - WIDE_MARGIN * span, hi + WIDE_MARGIN * span));
+                let half = (0.5 * (1.0 + 2.0 * WIDE_MARGIN) * span).max(0.5 * min_window);
+                let c = 0.5 * (lo + hi);
+                self.window = Some((c - half, c + half));
                 self.fits += 1;
             }
-            let (a, b) = self.window.unwrap_or((lo, hi));
-            let g = 255.0 / (b - a);
-            (g, -a * g)
-        } else {
-            (0.0, 128.0)
+        }
+        // a float frame with no spread: through the held window, or uniform grey
+        let (alpha, beta) = match self.window {
+            Some((a, b)) if b > a => {
+                let g = 255.0 / (b - a);
+                (g, -a * g)
+            }
+            _ => (0.0, 128.0),
         };
         let mut out = Mat::default();
         src.convert_to(&mut out, opencv::core::CV_8U, alpha, beta)
@@ -280,17 +306,22 @@ mod tests {
     }
 
     /// A 16-bit frame: a ramp of `span` counts from `base` across 200 columns, plus `patch`
-    /// counts on columns 0–9 of every row.
-    fn wide(base: f64, span: f64, patch: f64) -> Mat {
+    /// counts on its first `cols` columns of every row.
+    fn wide_cols(base: f64, span: f64, patch: f64, cols: i32) -> Mat {
         let mut m = Mat::new_rows_cols_with_default(50, 200, opencv::core::CV_16UC1, 0.0.into())
             .expect("mat");
         for r in 0..50 {
             for c in 0..200 {
-                let v = base + span * f64::from(c) / 199.0 + if c < 10 { patch } else { 0.0 };
+                let v = base + span * f64::from(c) / 199.0 + if c < cols { patch } else { 0.0 };
                 *m.at_2d_mut::<u16>(r, c).expect("px") = v.round() as u16;
             }
         }
         m
+    }
+
+    /// [`wide_cols`] with the patch on the first 10 columns (5 % of the samples).
+    fn wide(base: f64, span: f64, patch: f64) -> Mat {
+        wide_cols(base, span, patch, 10)
     }
 
     fn px(m: &Mat, c: i32) -> u8 {
@@ -319,28 +350,75 @@ mod tests {
         );
         let mut g = WideGain::default();
         let a = g.map(&wide(30_000.0, 1_000.0, 0.0)).expect("a");
-        // the next frame sees a warm patch beyond the first frame's range (a twentieth of it):
-        // the same counts stay the same grey level
+        // the window is 29 500–31 500; the next frame sees a warm patch beyond the first frame's
+        // range, inside the window: the same counts stay the same grey level
         let b = g.map(&wide(30_000.0, 1_000.0, 1_200.0)).expect("b");
         assert_eq!((g.wide_frames(), g.fits()), (2, 1));
         assert_eq!(px(&a, 100), px(&b, 100));
         assert_eq!(px(&a, 150), px(&b, 150));
         assert!(px(&b, 5) > px(&a, 5) + 100);
+        // a hot patch beyond the window on 4 % of the samples: kept (saturated there) ...
+        let h = g
+            .map(&wide_cols(30_000.0, 1_000.0, 3_000.0, 8))
+            .expect("4 %");
+        assert_eq!((g.fits(), px(&h, 3), px(&h, 100)), (1, 255, px(&a, 100)));
+        // ... on 6 %: a new window
+        let _ = g
+            .map(&wide_cols(30_000.0, 1_000.0, 3_000.0, 12))
+            .expect("6 %");
+        assert_eq!(g.fits(), 2);
         // a frame far outside the window fits a new one
         let c = g.map(&wide(40_000.0, 1_000.0, 0.0)).expect("c");
-        assert_eq!(g.fits(), 2);
+        assert_eq!(g.fits(), 3);
         assert_eq!((px(&c, 2), px(&c, 197)), (lo, hi));
         // so does one whose range is a small part of it
         let _ = g.map(&wide(40_400.0, 100.0, 0.0)).expect("d");
-        assert_eq!(g.fits(), 3);
-        // no spread: uniform grey, the window kept
+        assert_eq!(g.fits(), 4);
+        // a flat frame's 6 counts of noise: at most 4 grey levels per count (the window's
+        // narrowest, 64 counts), not the whole range
+        let n = g.map(&wide(35_000.0, 6.0, 0.0)).expect("noise");
+        assert_eq!(g.fits(), 5);
+        let spread = px(&n, 199) - px(&n, 0);
+        assert!((20..=26).contains(&spread), "{spread} grey levels");
+        // no spread, inside the held window: through it (the noise frame's grey at the count)
         let u = g.map(&wide(35_000.0, 0.0, 0.0)).expect("u");
-        assert_eq!((px(&u, 0), px(&u, 199), g.fits()), (128, 128, 3));
+        assert_eq!(
+            (px(&u, 0), px(&u, 199), g.fits()),
+            (px(&n, 0), px(&n, 0), 5)
+        );
+        // no spread, outside it: a window of its own, centred (mid-grey)
+        let u = g.map(&wide(50_000.0, 0.0, 0.0)).expect("u");
+        assert_eq!((px(&u, 0), px(&u, 199), g.fits()), (128, 128, 6));
         // 8 bits pass as they are, not counted
         let e = g.map(&png_mat()).expect("8 bit");
-        assert_eq!((px(&e, 3), g.wide_frames()), (128, 5));
+        assert_eq!((px(&e, 3), g.wide_frames()), (128, 9));
     }
 
+    /// A colour 16-bit frame's quantiles are of all its channels: a stride over samples that
+    /// is a multiple of 3 would read the first channel alone.
+    #[test]
+    fn every_channel_of_a_colour_frame_is_sampled() {
+        // 3000 × 400 px (above the 200 000 samples taken: a stride of 18 samples, 6 pixels),
+        // blue at 1 000 counts, green and red ramps over 30 000–31 000: sampled together, the
+        // window spans both, so neither saturates (blue alone: green and red at 255)
+        let mut m = Mat::new_rows_cols_with_default(400, 3000, opencv::core::CV_16UC3, 0.0.into())
+            .expect("mat");
+        for r in 0..400 {
+            for c in 0..3000 {
+                let v = (30_000 + c / 3) as u16;
+                *m.at_2d_mut::<opencv::core::Vec3w>(r, c).expect("px") =
+                    opencv::core::Vec3w::from([1_000, v, v]);
+            }
+        }
+        let mut g = WideGain::default();
+        let out = g.map(&m).expect("maps");
+        let p = |c: i32| *out.at_2d::<opencv::core::Vec3b>(200, c).expect("px");
+        let (b, g1, r1) = (p(1500)[0], p(2999)[1], p(2999)[2]);
+        assert!(
+            b > 0 && g1 < 255 && r1 < 255,
+            "blue {b}, green {g1}, red {r1}"
+        );
+    }
     fn png_mat() -> Mat {
         Mat::new_rows_cols_with_default(50, 200, opencv::core::CV_8UC1, 128.0.into()).expect("mat")
     }
@@ -361,6 +439,27 @@ mod tests {
             .expect("mat");
         let e = g.map(&nan).expect_err("no finite sample");
         assert!(e.contains("no finite sample"), "{e}");
+        // NaN and infinity become 0
+        assert_eq!(*out.at_2d::<u8>(0, 3).expect("px"), 0);
+        let mut inf = m.try_clone().expect("mat");
+        *inf.at_2d_mut::<f32>(0, 0).expect("px") = f32::INFINITY;
+        *inf.at_2d_mut::<f32>(0, 1).expect("px") = f32::NEG_INFINITY;
+        let o = g.map(&inf).expect("maps");
+        assert_eq!(
+            (
+                *o.at_2d::<u8>(0, 0).expect("px"),
+                *o.at_2d::<u8>(0, 1).expect("px")
+            ),
+            (0, 0)
+        );
+        // no spread: through the held window (20.5 where it was before), not reset
+        let flat = Mat::new_rows_cols_with_default(10, 10, opencv::core::CV_32FC1, 20.5.into())
+            .expect("mat");
+        let fl = g.map(&flat).expect("flat");
+        assert_eq!(
+            *fl.at_2d::<u8>(4, 4).expect("px"),
+            *out.at_2d::<u8>(5, 0).expect("px")
+        );
     }
 }
 

@@ -44,12 +44,23 @@ pub enum FocalSource {
     Film35OverFocalPlane { focal_plane_px: f64 },
 }
 
-/// The JPEG and TIFF photos directly in `dir`, sorted by name.
+/// The photos directly in `dir`, sorted by name: its JPEGs, or its TIFFs where it has no JPEG
+/// (a camera that writes both, as a multispectral drone's RGB JPEGs beside its band TIFFs, is
+/// read as the JPEGs' camera, one camera per set).
 ///
 /// # Errors
 /// An unreadable folder.
 pub fn list_photos(dir: &Path) -> Result<Vec<PathBuf>, SurveyError> {
-    vouch_hal::image::files_ending(dir, &ENDINGS).map_err(|e| bad(dir, e.to_string()))
+    let all = vouch_hal::image::files_ending(dir, &ENDINGS).map_err(|e| bad(dir, e.to_string()))?;
+    let is_jpeg = |p: &PathBuf| {
+        p.extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"))
+    };
+    if all.iter().any(is_jpeg) {
+        return Ok(all.into_iter().filter(is_jpeg).collect());
+    }
+    Ok(all)
 }
 
 /// What one photo's metadata says.
@@ -217,7 +228,7 @@ fn exif_into(bytes: &[u8], m: &mut PhotoMeta) -> Result<Option<String>, exif::Er
 /// segments from SOI to SOS.
 fn xmp_packet(b: &[u8]) -> Result<Option<String>, String> {
     if b.len() < 4 || b[0] != 0xFF || b[1] != 0xD8 {
-        return Err("not a JPEG (no SOI marker)".into());
+        return Err("neither a JPEG (no SOI marker) nor a TIFF".into());
     }
     let mut i = 2usize;
     while i + 4 <= b.len() {
@@ -408,6 +419,21 @@ pub fn read_photo_folder(
             ground_speed_mps: m.ground_speed_mps,
             air_speed_mps: None,
         });
+    }
+    // a multispectral camera writes each capture as one photo per band, at one position: those
+    // are not a flight's consecutive photos
+    let same = out
+        .windows(2)
+        .filter(|w| (w[0].lat_deg, w[0].lon_deg) == (w[1].lat_deg, w[1].lon_deg))
+        .count();
+    if out.len() > 2 && 2 * same >= out.len() - 1 {
+        return Err(bad(
+            dir,
+            format!(
+                "{same} of {} consecutive photos share their GPS position: the bands of one capture (a multispectral camera's)? Give one band's photos in a folder of their own",
+                out.len() - 1
+            ),
+        ));
     }
     if let Some((p, plane, film)) = disagree {
         eprintln!(

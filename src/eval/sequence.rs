@@ -62,6 +62,8 @@ pub struct Prepared {
     pub calib_rejected: bool,
     /// The frames' size on disk (the first frame's), px.
     pub source_size: (u32, u32),
+    /// A wide (16-bit) frame's gain, held along the sequence in the order frames are read.
+    pub gain: std::sync::Mutex<vouch_hal::image::WideGain>,
 }
 
 impl Prepared {
@@ -157,6 +159,7 @@ pub fn prepare_dataset(ds: Dataset, width_px: u32, hfov_deg: f64) -> Result<Prep
         calib_note,
         calib_rejected,
         source_size: (w0, h0),
+        gain: std::sync::Mutex::new(vouch_hal::image::WideGain::default()),
     })
 }
 
@@ -170,7 +173,14 @@ impl Prepared {
             self.ds.images.get(i).ok_or_else(|| {
                 EvalError::Invalid(format!("frame {i} of {}", self.ds.images.len()))
             })?;
-        let raw = read_image(path)?;
+        let raw = {
+            // a poisoned lock is a panic elsewhere; the gain itself is still whole
+            let mut g = self
+                .gain
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+            vouch_hal::image::read_with(path, opencv::imgcodecs::IMREAD_COLOR, &mut g)?
+        };
         let size = (raw.cols().max(0) as u32, raw.rows().max(0) as u32);
         if size != self.source_size {
             // one camera's frames: another size would be stretched to the first's, or measured

@@ -78,12 +78,15 @@ pub fn apply_builtin(
 
 /// The fraction of a gray image's pixels [`stretch_contrast`] saturates at each end.
 pub const STRETCH_CLIP_FRACTION: f64 = 0.01;
+/// [`stretch_contrast`]'s narrowest range, grey levels: a gain of at most 255 / 8, so an
+/// image that is two or three levels of noise is not turned into salt and pepper.
+pub const STRETCH_MIN_SPAN: f64 = 8.0;
 
 /// A gray 8-bit image's contrast stretched linearly so its [`STRETCH_CLIP_FRACTION`] and
 /// 1 − [`STRETCH_CLIP_FRACTION`] quantiles become 0 and 255, into `dst` (a global, monotonic
 /// map: unlike CLAHE it keeps every region's relative grey levels, and an image already spread
-/// over the range is left nearly as it is). An image with less than one grey level between the
-/// quantiles, or not gray 8-bit, is copied.
+/// over the range is left nearly as it is), the gain at most 255 / [`STRETCH_MIN_SPAN`]. An
+/// image with less than one grey level between the quantiles, or not gray 8-bit, is copied.
 ///
 /// # Errors
 /// OpenCV errors.
@@ -121,7 +124,7 @@ pub fn stretch_contrast(src: &Mat, dst: &mut Mat) -> opencv::Result<()> {
     if hi - lo < 1.0 {
         return src.copy_to(dst);
     }
-    let g = 255.0 / (hi - lo);
+    let g = 255.0 / (hi - lo).max(STRETCH_MIN_SPAN);
     src.convert_to(dst, opencv::core::CV_8U, g, -lo * g)
 }
 
@@ -146,6 +149,18 @@ mod tests {
         // monotonic, each level apart
         assert!((1..200).all(|c| px(c) >= px(c - 1)));
         assert!(px(105) > px(95) + 10);
+        // two grey levels of noise (100 and 102): at most the narrowest range's gain
+        for r in 0..20 {
+            for c in 0..200 {
+                *m.at_2d_mut::<u8>(r, c).expect("px") = if (r + c) % 2 == 0 { 100 } else { 102 };
+            }
+        }
+        stretch_contrast(&m, &mut out).expect("noise");
+        let (a, b) = (
+            *out.at_2d::<u8>(0, 0).expect("px"),
+            *out.at_2d::<u8>(0, 1).expect("px"),
+        );
+        assert_eq!((a, b), (0, 64), "{a} {b}");
         // uniform: copied
         let u =
             Mat::new_rows_cols_with_default(8, 8, opencv::core::CV_8UC1, 77.0.into()).expect("mat");
