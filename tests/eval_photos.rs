@@ -521,3 +521,29 @@ fn a_photo_s_gps_speed_is_read_in_metres_per_second() {
         }
     }
 }
+
+/// A folder with both JPEGs and TIFFs (a multispectral drone's RGB photos beside its band
+/// TIFFs) is read as its JPEGs; a folder whose consecutive photos share their GPS position (one
+/// capture written as one TIFF per band) is refused with that reason.
+#[test]
+fn mixed_and_multiband_folders() {
+    let (dir, files) = seneca_photos_as("mixed", 1, None, true);
+    let (jpegs, jfiles) = seneca_photos("mixed-jpeg", 1, None);
+    for f in &jfiles {
+        std::fs::copy(jpegs.join(f), dir.join(f)).expect("copy");
+    }
+    let rows = read_photo_folder(&dir, None).expect("mixed");
+    assert_eq!(
+        rows.iter().map(|r| r.file.as_str()).collect::<Vec<_>>(),
+        jfiles.iter().map(String::as_str).collect::<Vec<_>>()
+    );
+    // bands: the first capture twice, then the second
+    let bands = tmp("bands");
+    for (i, f) in [&files[0], &files[0], &files[1]].iter().enumerate() {
+        std::fs::copy(dir.join(f), bands.join(format!("IMG_{i}_1.tif"))).expect("copy");
+    }
+    let e = read_photo_folder(&bands, None)
+        .expect_err("bands")
+        .to_string();
+    assert!(e.contains("share their GPS position"), "{e}");
+}
