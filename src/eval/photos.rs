@@ -12,8 +12,10 @@
 use super::survey::{bad, SurveyError, SurveyFrame};
 use std::path::{Path, PathBuf};
 
-/// Photo file endings read from a folder (case-insensitive).
-const ENDINGS: [&str; 4] = ["jpg", "jpeg", "tif", "tiff"];
+/// JPEG photo file endings read from a folder (case-insensitive).
+const JPEG_ENDINGS: [&str; 2] = ["jpg", "jpeg"];
+/// TIFF photo file endings, read where a folder has no JPEG.
+const TIFF_ENDINGS: [&str; 2] = ["tif", "tiff"];
 /// A TIFF's XMLPacket field, where it carries its XMP.
 const TIFF_XMP_TAG: u16 = 700;
 /// The XMP APP1 segment's header.
@@ -51,16 +53,15 @@ pub enum FocalSource {
 /// # Errors
 /// An unreadable folder.
 pub fn list_photos(dir: &Path) -> Result<Vec<PathBuf>, SurveyError> {
-    let all = vouch_hal::image::files_ending(dir, &ENDINGS).map_err(|e| bad(dir, e.to_string()))?;
-    let is_jpeg = |p: &PathBuf| {
-        p.extension()
-            .and_then(|e| e.to_str())
-            .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"))
+    let list = |endings: &[&str]| {
+        vouch_hal::image::files_ending(dir, endings).map_err(|e| bad(dir, e.to_string()))
     };
-    if all.iter().any(is_jpeg) {
-        return Ok(all.into_iter().filter(is_jpeg).collect());
+    let jpegs = list(&JPEG_ENDINGS)?;
+    if jpegs.is_empty() {
+        list(&TIFF_ENDINGS)
+    } else {
+        Ok(jpegs)
     }
-    Ok(all)
 }
 
 /// What one photo's metadata says.
