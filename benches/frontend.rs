@@ -7,11 +7,14 @@
 //! frame pushed in stream mode = the per-frame-pair cost), `model` (eq 2.15 values),
 //! `uncertainty` (the attitude model step with its 15 exact sensitivities and their combination)
 //! and, for the default, `prior_phase` (the motion prior's translation corrected by phase
-//! correlation before KLT: part of `pair`).
+//! correlation before KLT: part of `pair`) and `pair_exposure` (`pair` with the later frame at
+//! 1.4 times the gain: the earlier frame's grey levels matched to it before KLT,
+//! `frontend.klt_gain`).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use nalgebra::Vector3;
 use opencv::core::Mat;
+use opencv::prelude::MatTraitConst;
 use std::hint::black_box;
 use std::time::Duration;
 use vouch::core::attitude::{inputs, keypoint_displacement};
@@ -94,6 +97,22 @@ fn bench(c: &mut Criterion) {
                 })
             });
             if name == "default" {
+                let mut brighter = Mat::default();
+                b.convert_to(&mut brighter, -1, 1.4, 0.0).expect("gain");
+                let mut fe = FrontEnd::new(cfg.clone(), None).expect("front end");
+                g.bench_function(BenchmarkId::from_parameter("pair_exposure"), |bch| {
+                    let mut flip = false;
+                    fe.push_frame(&a).expect("a");
+                    bch.iter(|| {
+                        flip = !flip;
+                        fe.set_motion_prior(Some(IDENTITY));
+                        black_box(
+                            fe.push_frame(if flip { &brighter } else { &a })
+                                .expect("push"),
+                        )
+                    })
+                });
+                assert!(fe.gain_matches() > 0, "the exposure step was not matched");
                 let mut p = PhaseAligner::default();
                 g.bench_function(BenchmarkId::from_parameter("prior_phase"), |bch| {
                     bch.iter(|| black_box(p.refine(&a, &b, &IDENTITY).expect("phase")))

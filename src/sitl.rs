@@ -18,6 +18,7 @@ use crate::tracker::{FrameStatus, FrameStep, TrackerError};
 use nalgebra::Vector2;
 use opencv::core::Mat;
 use serde::Serialize;
+use std::collections::BTreeMap;
 use std::time::Instant;
 use vouch_hal::mavio::pipe;
 use vouch_sim::autopilot::SimAutopilot;
@@ -122,6 +123,10 @@ pub struct SimOutput {
     pub gaps: GapSummary,
     /// How often the motion prior's translation was corrected by phase correlation.
     pub prior_phase: PriorPhaseSummary,
+    /// Measured pairs by the path their correspondences took (klt, klt_coarse, coarse, …).
+    pub paths: BTreeMap<String, u64>,
+    /// KLT passes whose earlier frame's grey levels were matched to the later one's.
+    pub gain_matched: u64,
     /// True focal length and principal point of the simulated camera.
     pub true_camera: CameraModel,
     pub configured_focal_px: f64,
@@ -649,6 +654,16 @@ pub fn run_recorded(
                 PriorPhaseSummary { corrected, refused }
             },
         ),
+        paths: step
+            .tracker()
+            .map(|t| {
+                t.path_counts()
+                    .into_iter()
+                    .map(|(p, n)| (p.as_str().to_string(), n))
+                    .collect()
+            })
+            .unwrap_or_default(),
+        gain_matched: step.tracker().map_or(0, |t| t.gain_matches()),
         true_camera: true_cam,
         configured_focal_px: intr.focal_px,
         contributions,
@@ -704,6 +719,14 @@ pub struct Summary {
     pub gaps: GapSummary,
     #[serde(default)]
     pub prior_phase: PriorPhaseSummary,
+    /// Measured pairs by the path their correspondences took: `klt` the fast path, the rest
+    /// fallbacks (`klt_coarse`, `coarse`) or descriptor paths.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub paths: BTreeMap<String, u64>,
+    /// KLT passes whose earlier frame's grey levels were matched to the later one's first (an
+    /// exposure change between them, `frontend.klt_gain`).
+    #[serde(default)]
+    pub gain_matched: u64,
     /// Fraction of estimates ArduPilot 4.7's EKF3 ingest rules accept (frame ids, covariance,
     /// rate, time order; not its innovation gate).
     pub accepted_by_ekf: f64,
@@ -726,6 +749,8 @@ pub fn summarize(o: &SimOutput) -> Summary {
         failed_pairs: o.failed_pairs,
         gaps: o.gaps,
         prior_phase: o.prior_phase,
+        paths: o.paths.clone(),
+        gain_matched: o.gain_matched,
         accepted_by_ekf: o.accepted_by_ekf,
         mission_complete: o.mission_complete,
         turns: o.turns.clone(),

@@ -196,8 +196,11 @@ fn measured_shift(
     ]));
     let out = fe.push_frame(b).expect("b");
     assert!(matches!(out, FrameOutcome::Pair { .. }), "{out:?}");
-    let h = fe.observation().homography;
-    // where the image centre went, less where it was: the shift at the centre
+    centre_shift(&fe.observation().homography)
+}
+
+/// Where the image centre went under `h`, less where it was: the shift at the centre, px.
+fn centre_shift(h: &[[f64; 3]; 3]) -> [f64; 2] {
     let (cx, cy) = (f64::from(W) / 2.0, f64::from(H) / 2.0);
     let w = h[2][0] * cx + h[2][1] * cy + h[2][2];
     [
@@ -314,4 +317,80 @@ fn a_descriptor_pair_is_refined_by_klt_from_its_own_homography() {
         "match {raw:?}, refined {refined:?}"
     );
     honest(Ok(refined), 0.002);
+}
+
+/// The pair (`a`, `b`) from a motion prior 2 px off the true shift `truth` (a prediction:
+/// corrected by phase correlation), KLT's grey-level match on or off, the coarse fallback on:
+/// the path it took, its inliers and the shift it measured (px).
+fn exposure_pair(
+    a: &opencv::core::Mat,
+    b: &opencv::core::Mat,
+    truth: [f64; 2],
+    klt_gain: bool,
+) -> (AssocPath, usize, [f64; 2]) {
+    let cfg = FrontEndConfig {
+        klt_gain,
+        ..FrontEndConfig::default()
+    };
+    let mut fe = FrontEnd::new(cfg, None).expect("front end");
+    assert!(matches!(
+        fe.push_frame(a).expect("a"),
+        FrameOutcome::First { .. }
+    ));
+    fe.set_motion_prior(Some([
+        [1.0, 0.0, truth[0] + 2.0],
+        [0.0, 1.0, truth[1] - 2.0],
+        [0.0, 0.0, 1.0],
+    ]));
+    let out = fe.push_frame(b).expect("b");
+    assert!(matches!(out, FrameOutcome::Pair { .. }), "{out:?}");
+    let shift = centre_shift(&fe.observation().homography);
+    (fe.last_path(), fe.observation().inliers(), shift)
+}
+
+#[test]
+fn an_exposure_step_between_frames_keeps_the_fast_path() {
+    // the camera's gain jumps between two frames (auto-exposure, a thermal camera's AGC), as
+    // the simulator's exposure steps do: KLT compares grey levels as they are, so without the
+    // match the pair falls to the coarse fallback; with it, the fast path tracks it as it
+    // tracks the pair at one exposure, to the same shift
+    use vouch_sim::conditions::{apply, ConditionBuffers};
+    let tex = caliterra(0.05);
+    let scene = Scene::new(&tex, W, H, FOCAL_PX);
+    let att = Attitude::from_deg(0.0, 0.0, 0.0);
+    let pa = Vector3::new(0.0, 0.0, -ALT_M);
+    let d = Vector3::new(1.5, 2.0, 0.0); // the ground ≈ 22 px left and 17 px down the image
+    let (a, b) = (scene.render(pa, att), scene.render(pa + d, att));
+    // the steady pair's own shift is the reference (the prior 2 px off the nominal one)
+    let (path, steady, truth) = exposure_pair(&a, &b, [-22.2, 16.6], true);
+    assert_eq!(path, AssocPath::Klt);
+    let mut buf = ConditionBuffers::default();
+    for gain in [0.6, 1.6] {
+        let mut stepped = b.clone();
+        let cond = vouch_sim::ImageConditions {
+            exposure_gain: gain,
+            ..Default::default()
+        };
+        apply(&cond, &mut stepped, 5, &mut buf).expect("exposure");
+        let (off_path, _, _) = exposure_pair(&a, &stepped, truth, false);
+        let (on_path, inliers, shift) = exposure_pair(&a, &stepped, truth, true);
+        eprintln!(
+            "gain {gain}: without the match {off_path:?}; with it {on_path:?}, {inliers} inliers \
+             (steady {steady}), shift {shift:?} (steady {truth:?})"
+        );
+        assert_ne!(
+            off_path,
+            AssocPath::Klt,
+            "gain {gain}: the step should defeat KLT without the match"
+        );
+        assert_eq!(on_path, AssocPath::Klt, "gain {gain}");
+        assert!(
+            inliers as f64 >= 0.8 * steady as f64,
+            "gain {gain}: {inliers} inliers against {steady} at one exposure"
+        );
+        assert!(
+            (shift[0] - truth[0]).hypot(shift[1] - truth[1]) < 0.1,
+            "gain {gain}: shift {shift:?} against {truth:?}"
+        );
+    }
 }

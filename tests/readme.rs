@@ -88,6 +88,10 @@ const NOT_RUN: &[(&str, &str)] = &[
         "reads the set scripts/thermal-sets.py writes, which is not run",
     ),
     (
+        "--dataset out/agc",
+        "reads the set scripts/thermal-sets.py writes, which is not run",
+    ),
+    (
         "--test fuzz",
         "the fuzz test itself: ./scripts/test runs it (the longer run takes about 11 minutes)",
     ),

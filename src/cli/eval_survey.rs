@@ -180,6 +180,18 @@ fn print_summary(s: &SurveySummary, a: &EvalArgs) {
         let list: Vec<String> = s.failures.iter().map(|(k, v)| format!("{k} {v}")).collect();
         println!("failures: {}", list.join(", "));
     }
+    if !s.paths.is_empty() {
+        let list: Vec<String> = s.paths.iter().map(|(k, v)| format!("{v} {k}")).collect();
+        let grey = if s.grey_matched > 0 {
+            format!(
+                "; the earlier photo's grey levels matched to the later one's before KLT on {} pairs (exposure changes)",
+                s.grey_matched
+            )
+        } else {
+            String::new()
+        };
+        println!("estimated pairs by path: {}{grey}", list.join(", "));
+    }
     println!(
         "error against GPS: median {} %, p90 {} %; of the length alone {} % (|VO|/|GPS| median {}), of the direction {}°",
         f(s.median_rel_error_pct, 1),

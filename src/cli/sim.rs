@@ -439,6 +439,18 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
                 p.corrected, p.refused
             );
         }
+        if !sum.paths.is_empty() {
+            let list: Vec<String> = sum.paths.iter().map(|(p, n)| format!("{n} {p}")).collect();
+            let gain = if sum.gain_matched > 0 {
+                format!(
+                    "; the earlier frame's grey levels matched to the later one's before KLT on {} (exposure changes)",
+                    sum.gain_matched
+                )
+            } else {
+                String::new()
+            };
+            println!("pairs by path: {}{gain}", list.join(", "));
+        }
         let g = &sum.gaps;
         if sum.failed_pairs > 0 {
             println!(

@@ -329,6 +329,9 @@ pub struct PairRecord {
     /// attitude prior failed), coarse (the coarse match's own), descriptor, descriptor_klt (the
     /// descriptor match failed and KLT from the prior tracked its keypoints).
     pub path: &'static str,
+    /// The earlier photo's grey levels were matched to the later one's before KLT (an
+    /// exposure change between them, `frontend.klt_gain`).
+    pub grey_matched: bool,
     pub inliers: usize,
     pub matches: usize,
     pub ms: f64,
@@ -445,6 +448,7 @@ pub fn run_pairs(
             .max(along.abs() * px_per_m / f64::from(first.height_px));
         let img = read(fb)?;
         let t0 = Instant::now();
+        let matched_before = fe.gain_matches();
         let result = pair_step(&mut fe, &est, &img, &ia, &ib)
             .map_err(|e| SurveyError::Setup(e.to_string()))?
             .map(|s| (s.displacement_ne_m, s.terms.displacement_cov()));
@@ -468,6 +472,7 @@ pub fn run_pairs(
             cov_ne_m2: cov.map(|c| c.cov_ne_m2()),
             failure,
             path: fe.last_path().as_str(),
+            grey_matched: fe.gain_matches() > matched_before,
             inliers: obs.inliers(),
             matches: obs.matches,
             ms,
@@ -500,6 +505,8 @@ pub struct SurveySummary {
     pub failures: BTreeMap<String, usize>,
     /// Estimated pairs by the path that found their correspondences.
     pub paths: BTreeMap<String, usize>,
+    /// Pairs whose earlier photo's grey levels were matched to the later one's before KLT.
+    pub grey_matched: usize,
     /// |VO − GPS| / |GPS| over the estimated overlapping pairs, %.
     pub median_rel_error_pct: Option<f64>,
     pub p90_rel_error_pct: Option<f64>,
@@ -581,6 +588,7 @@ pub fn summarize(pairs: &[PairRecord], truth_sigma_m: f64) -> SurveySummary {
         },
         failures,
         paths,
+        grey_matched: pairs.iter().filter(|p| p.grey_matched).count(),
         median_rel_error_pct: some(&rel, 0.5),
         p90_rel_error_pct: some(&rel, 0.9),
         median_length_ratio: some(&ratio, 0.5),
@@ -736,6 +744,7 @@ mod tests {
             cov_ne_m2: dn.map(|_| 0.0),
             failure: failure.map(String::from),
             path: "klt",
+            grey_matched: false,
             inliers: 50,
             matches: 80,
             ms: 10.0,

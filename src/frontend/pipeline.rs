@@ -105,6 +105,13 @@ pub struct FrontEndConfig {
     /// autopilot's velocity bias), which tracks on dim, noisy frames keep part of. A weak peak
     /// or a large offset leaves the prior as it is.
     pub klt_prior_phase: bool,
+    /// Before KLT, match the earlier frame's grey levels to the later one's where the prior
+    /// says they overlap (a gain and an offset, from the two regions' means and spreads; only
+    /// where the prior was measured or corrected by phase correlation, so that the two regions
+    /// are one): an
+    /// auto-exposure step or a thermal camera's AGC between the frames otherwise defeats KLT,
+    /// which compares grey levels as they are, and sends the pair to the slow fallbacks.
+    pub klt_gain: bool,
     /// RANSAC homography inlier threshold, px (thesis: 2).
     pub ransac_threshold_px: f64,
     /// RANSAC iterations (thesis: 100).
@@ -172,6 +179,7 @@ impl Default for FrontEndConfig {
             klt_sparse_derivatives: true,
             klt_retrack_px: 0.5,
             klt_prior_phase: true,
+            klt_gain: true,
             ransac_threshold_px: 2.0,
             ransac_max_iters: 100,
             ransac_confidence: 0.995,
@@ -380,6 +388,12 @@ pub struct FrontEnd {
     retrack_mask: Mat,
     /// KLT passes run from a pair's own consensus since the front end was made.
     retracks: u64,
+    /// Earlier frames whose grey levels were matched to the later one's before KLT
+    /// ([`FrontEndConfig::klt_gain`]) since the front end was made.
+    gain_matched: u64,
+    /// Measured pairs by the path their correspondences took ([`AssocPath::ALL`] order), since
+    /// the front end was made.
+    path_counts: [u64; AssocPath::ALL.len()],
     /// The motion prior's translation corrected by phase correlation.
     phase: PhaseAligner,
     /// `prior` is a homography measured between the pair's own frames (a descriptor or coarse
@@ -434,6 +448,17 @@ pub enum AssocPath {
 }
 
 impl AssocPath {
+    /// Every path, in declaration order.
+    pub const ALL: [AssocPath; 7] = [
+        AssocPath::None,
+        AssocPath::Klt,
+        AssocPath::KltCoarse,
+        AssocPath::Coarse,
+        AssocPath::Descriptor,
+        AssocPath::DescriptorKlt,
+        AssocPath::DescriptorRefined,
+    ];
+
     pub fn as_str(self) -> &'static str {
         match self {
             AssocPath::None => "none",
@@ -497,6 +522,25 @@ pub const COARSE_RANSAC_ITERS: i32 = 5000;
 /// degraded square (docs/real-imagery.md) one pass took the 12-flight NEES from 23.1 to 6.7, two
 /// to 5.0, four did no better than two on the worst seed.
 pub const KLT_RETRACKS: usize = 2;
+
+/// The grey-level match before KLT ([`FrontEndConfig::klt_gain`]) samples a grid of this many
+/// points a side over the earlier frame, on the pyramid level nearest [`GAIN_LEVEL_PX`].
+const GAIN_GRID: i32 = 32;
+/// Longer side of the pyramid level the grey levels are sampled on, px: a few pixels of the
+/// prior's error are a fraction of a pixel there, and 1 024 samples cost nothing.
+const GAIN_LEVEL_PX: i32 = 320;
+/// Fewer samples than this in both frames' overlap (unsaturated in both): no grey-level match.
+const GAIN_MIN_SAMPLES: usize = 64;
+/// A gain within this of 1 and a mean moved by less than [`GAIN_NEGLIGIBLE_SPREAD`] of the
+/// earlier frame's spread: the frames are left as they are. A steady exposure gives up to
+/// ≈ 5 % on dim, noisy frames (sunset, 20 dB: a spread of 5 grey levels, the two sample sets'
+/// own noise), and re-quantising such a frame to 8 bits costs more than KLT loses to a change
+/// that small.
+const GAIN_NEGLIGIBLE: f64 = 0.10;
+const GAIN_NEGLIGIBLE_SPREAD: f64 = 0.5;
+/// A gain outside 1/4–4 is not an exposure change between two frames of one camera (a frame
+/// gone dark or white is the image checks' to refuse): the frames are left as they are.
+const GAIN_MAX: f64 = 4.0;
 /// RANSAC iterations of a second try when a pair's homography failed with the configured
 /// count (the thesis's 100 suffices above ~50 % inliers): the same 20 % inliers at 0.999 as the
 /// coarse match. Only failing pairs pay for it.
@@ -612,6 +656,8 @@ impl FrontEnd {
             retrack_dst: Vector::with_capacity(cap),
             retrack_mask: Mat::default(),
             retracks: 0,
+            gain_matched: 0,
+            path_counts: [0; AssocPath::ALL.len()],
             phase: PhaseAligner::default(),
             prior_measured: false,
             obs: PairObservation::with_capacity(cap),
@@ -664,9 +710,26 @@ impl FrontEnd {
         (self.phase.corrected, self.phase.refused)
     }
 
+    /// KLT passes whose earlier frame's grey levels were matched to the later one's (an
+    /// exposure change between them, [`FrontEndConfig::klt_gain`]) since the front end was made.
+    pub fn gain_matches(&self) -> u64 {
+        self.gain_matched
+    }
+
     /// How the last pair's correspondences were found.
     pub fn last_path(&self) -> AssocPath {
         self.path
+    }
+
+    /// How many measured pairs took each path since the front end was made (paths no pair
+    /// took left out), in [`AssocPath::ALL`] order.
+    pub fn path_counts(&self) -> Vec<(AssocPath, u64)> {
+        AssocPath::ALL
+            .iter()
+            .zip(self.path_counts)
+            .filter(|(_, n)| *n > 0)
+            .map(|(p, n)| (*p, n))
+            .collect()
     }
 
     /// The tentative correspondences of the last pair (earlier px, later px), before RANSAC and
@@ -769,6 +832,7 @@ impl FrontEnd {
             match r {
                 Ok(()) => {
                     self.anchor_index = None;
+                    self.path_counts[self.path as usize] += 1;
                     FrameOutcome::Pair {
                         prev_index: from,
                         cur_index: index,
@@ -1475,9 +1539,21 @@ impl FrontEnd {
         )?;
         let mut prior = self.prior.take();
         let measured = std::mem::take(&mut self.prior_measured);
+        // the prior's translation is known to a few pixels: measured between the two frames,
+        // or corrected by their phase correlation
+        let mut placed = measured && prior.is_some();
         if let (true, false, Some(h)) = (self.cfg.klt_prior_phase, measured, prior) {
             if let Some(c) = self.phase.refine(&self.prev.gray, &self.cur.gray, &h)? {
                 prior = Some(c);
+                placed = true;
+            }
+        }
+        // only where the prior places the overlap: two regions a fifth of the frame apart
+        // differ in their grey levels by more than an exposure step does (a warm roof in one)
+        if self.cfg.klt_gain && placed {
+            if let Some((a, b)) = prior.map_or(Ok(None), |h| self.grey_level_match(&h))? {
+                self.prev.klt.map_intensity(a, b)?;
+                self.gain_matched += 1;
             }
         }
         self.klt_forward(prior.as_ref(), w, crit)?;
@@ -1546,6 +1622,72 @@ impl FrontEnd {
             self.dst.push(q);
         }
         Ok(())
+    }
+
+    /// The gain `a` and offset `b` that take the earlier frame's grey levels to the later one's
+    /// (`a · g + b`) over where `h` (earlier px → later px) says they overlap: the two regions' means and standard deviations matched, on a grid of samples
+    /// of a small pyramid level, samples saturated in either frame left out. Means and spreads,
+    /// not a pixel-wise fit, so a prior a few pixels off does not bias it. `None` when the
+    /// change is negligible, the samples too few, or the gain not an exposure change's.
+    fn grey_level_match(&self, h: &Homography) -> Result<Option<(f64, f64)>, FrontEndError> {
+        let n = self.prev.klt.len().min(self.cur.klt.len());
+        if n == 0 {
+            return Ok(None);
+        }
+        let mut l = 0usize;
+        let long = |l: usize| -> Result<i32, FrontEndError> {
+            let m = self.prev.klt.image(l)?;
+            Ok(m.cols().max(m.rows()))
+        };
+        while l + 1 < n && long(l + 1)? >= GAIN_LEVEL_PX {
+            l += 1;
+        }
+        let (p, c) = (self.prev.klt.image(l)?, self.cur.klt.image(l)?);
+        let scale = f64::from(1u32 << l);
+        let (pw, ph, cw, ch) = (p.cols(), p.rows(), c.cols(), c.rows());
+        let (mut k, mut sp, mut sc, mut spp, mut scc) = (0usize, 0.0, 0.0, 0.0, 0.0);
+        for gy in 0..GAIN_GRID {
+            for gx in 0..GAIN_GRID {
+                let u = (f64::from(gx) + 0.5) * f64::from(pw) / f64::from(GAIN_GRID);
+                let v = (f64::from(gy) + 0.5) * f64::from(ph) / f64::from(GAIN_GRID);
+                let Some((x, y)) = apply_h(h, u * scale, v * scale) else {
+                    continue;
+                };
+                let (x, y) = (x / scale, y / scale);
+                if !(x >= 0.0 && y >= 0.0 && x < f64::from(cw) && y < f64::from(ch)) {
+                    continue;
+                }
+                let a = f64::from(*p.at_2d::<u8>(v as i32, u as i32)?);
+                let b = f64::from(*c.at_2d::<u8>(y as i32, x as i32)?);
+                if a.min(b) <= 1.0 || a.max(b) >= 254.0 {
+                    continue;
+                }
+                k += 1;
+                sp += a;
+                sc += b;
+                spp += a * a;
+                scc += b * b;
+            }
+        }
+        if k < GAIN_MIN_SAMPLES {
+            return Ok(None);
+        }
+        let kf = k as f64;
+        let (mp, mc) = (sp / kf, sc / kf);
+        let (vp, vc) = (spp / kf - mp * mp, scc / kf - mc * mc);
+        if !(vp > 0.25 && vc > 0.25) {
+            return Ok(None);
+        }
+        let a = (vc / vp).sqrt();
+        let b = mc - a * mp;
+        if !(a.is_finite() && b.is_finite() && (1.0 / GAIN_MAX..=GAIN_MAX).contains(&a)) {
+            return Ok(None);
+        }
+        if (a - 1.0).abs() < GAIN_NEGLIGIBLE && (mc - mp).abs() < GAIN_NEGLIGIBLE_SPREAD * vp.sqrt()
+        {
+            return Ok(None);
+        }
+        Ok(Some((a, b)))
     }
 
     /// Forward KLT of the earlier frame's points into `back`/`status`, started from `seed`
@@ -1848,4 +1990,21 @@ fn homography_of(h: &Mat) -> Result<Option<Homography>, FrontEndError> {
         }
     }
     Ok(Some(hm))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `AssocPath::ALL` lists every path once, in declaration order, so that a path's
+    /// discriminant indexes the front end's counts.
+    #[test]
+    fn every_path_is_listed_at_its_own_index() {
+        for (i, p) in AssocPath::ALL.iter().enumerate() {
+            assert_eq!(*p as usize, i, "{}", p.as_str());
+        }
+        let names: std::collections::BTreeSet<&str> =
+            AssocPath::ALL.iter().map(|p| p.as_str()).collect();
+        assert_eq!(names.len(), AssocPath::ALL.len());
+    }
 }

@@ -39,7 +39,9 @@ use crate::core::{
 use crate::frontend::solvers::{
     essential_step, image_points, FloorWork, RobustKind, UnderwaterPreprocess,
 };
-use crate::frontend::{FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError, StageTimes};
+use crate::frontend::{
+    AssocPath, FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError, StageTimes,
+};
 use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector2, Vector3};
 use opencv::core::{Mat, Point2f, Vector};
 
@@ -231,6 +233,17 @@ impl ForwardTracker {
     /// Where the front end's time went on the last frame.
     pub fn last_stages(&self) -> StageTimes {
         self.fe.last_stages()
+    }
+
+    /// Measured pairs by the path their correspondences took ([`FrontEnd::path_counts`]).
+    pub fn path_counts(&self) -> Vec<(AssocPath, u64)> {
+        self.fe.path_counts()
+    }
+
+    /// KLT passes whose earlier frame's grey levels were matched to the later one's
+    /// ([`FrontEnd::gain_matches`]).
+    pub fn gain_matches(&self) -> u64 {
+        self.fe.gain_matches()
     }
 
     pub fn position_ne_m(&self) -> Vector2<f64> {

@@ -8,7 +8,7 @@ use crate::core::{
     StepOutput, StepStatus,
 };
 use crate::frontend::pipeline::Undistort;
-use crate::frontend::{FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError};
+use crate::frontend::{AssocPath, FrameOutcome, FrontEnd, FrontEndConfig, FrontEndError};
 use nalgebra::{Vector2, Vector3};
 use opencv::core::Mat;
 
@@ -85,6 +85,17 @@ impl VoTracker {
     /// refused, since the tracker was made ([`FrontEnd::phase_corrections`]).
     pub fn phase_corrections(&self) -> (u64, u64) {
         self.fe.phase_corrections()
+    }
+
+    /// Measured pairs by the path their correspondences took ([`FrontEnd::path_counts`]).
+    pub fn path_counts(&self) -> Vec<(AssocPath, u64)> {
+        self.fe.path_counts()
+    }
+
+    /// KLT passes whose earlier frame's grey levels were matched to the later one's
+    /// ([`FrontEnd::gain_matches`]).
+    pub fn gain_matches(&self) -> u64 {
+        self.fe.gain_matches()
     }
 
     /// Re-initialises the estimate at `start_ne_m` (a new VO segment; reset_counter + 1).

@@ -82,6 +82,24 @@ impl Tracker {
         }
     }
 
+    /// Measured pairs by the path their correspondences took (klt, klt_coarse, coarse, …),
+    /// since the tracker was made.
+    pub fn path_counts(&self) -> Vec<(crate::frontend::AssocPath, u64)> {
+        match self {
+            Tracker::Ground(v) => v.path_counts(),
+            Tracker::Forward(f) => f.path_counts(),
+        }
+    }
+
+    /// KLT passes whose earlier frame's grey levels were matched to the later one's (an
+    /// exposure change), since the tracker was made.
+    pub fn gain_matches(&self) -> u64 {
+        match self {
+            Tracker::Ground(v) => v.gain_matches(),
+            Tracker::Forward(f) => f.gain_matches(),
+        }
+    }
+
     pub fn position_ne_m(&self) -> Vector2<f64> {
         match self {
             Tracker::Ground(v) => v.estimator().position_ne_m(),
