@@ -5,6 +5,7 @@ There is no thermal set in ../shared/data; these two stand in for what a thermal
 that the Seneca photos do not (docs/real-imagery.md, "Thermal and low-contrast frames"):
 
     python3 scripts/thermal-sets.py strip16 OUT     # 16-bit TIFFs, a warming scene
+    python3 scripts/thermal-sets.py agc OUT         # 8-bit, each frame through its own AGC
     python3 scripts/thermal-sets.py lowcontrast OUT [GAIN] [NOISE]
 
 strip16: 14 frames of 640x480 cut along an east-going strip of the Caliterra photo
@@ -35,30 +36,70 @@ HEADER = (
 EARTH_RADIUS_M = 6378137.0
 
 
-def strip16(out):
+def strip(out, hot_spots=False):
+    """The strip's frames as a radiometric camera's counts (uint16 arrays), and its frames.csv
+    rows; `hot_spots` adds warm objects fixed on the ground (roofs, vehicles in the sun)."""
     tex = Image.open(os.path.join(SHARED, "textures", "caliterra_IMG_9400.jpg")).convert("L")
+    hot = None
+    if hot_spots:
+        # discs 80-140 texture px across at +6 000 counts, seeded, along the strip: one in
+        # view takes 1-3 % of the frame, so a camera's AGC compresses the rest when it enters
+        rng = np.random.default_rng(7)
+        yy, xx = np.mgrid[0 : tex.size[1], 0 : tex.size[0]]
+        mask = np.zeros((tex.size[1], tex.size[0]), np.uint8)
+        for _ in range(8):
+            x0, y0 = rng.uniform(400, 3400), rng.uniform(1150, 1850)
+            r = rng.uniform(40, 70)
+            mask[(xx - x0) ** 2 + (yy - y0) ** 2 < r * r] = 255
+        hot = Image.fromarray(mask)
     os.makedirs(os.path.join(out, "images"), exist_ok=True)
     crop_w, crop_h, w, h = 1000, 750, 640, 480
     gsd, height = 0.05, 60.0
     focal = height / (gsd * crop_w / w)
     lat0, lon0 = 30.0, -98.0
-    rows = [HEADER + ",range_m"]
+    frames = []
     for i in range(14):
         cx, cy = 600 + 200 * i, 1500 + 20 * (i % 3)
-        im = tex.crop((cx - crop_w // 2, cy - crop_h // 2, cx + crop_w // 2, cy + crop_h // 2))
-        counts = np.asarray(im.resize((w, h), Image.BILINEAR)).astype(np.uint16) * 40 + 20000
-        name = f"{i:04d}.tif"
-        Image.fromarray(counts).save(os.path.join(out, "images", name))
+        box = (cx - crop_w // 2, cy - crop_h // 2, cx + crop_w // 2, cy + crop_h // 2)
+        grey = np.asarray(tex.crop(box).resize((w, h), Image.BILINEAR))
+        counts = grey.astype(np.float32) * 40 + 20000
+        if hot is not None:
+            counts += np.asarray(hot.crop(box).resize((w, h), Image.BILINEAR)) * (6000 / 255)
         east, north = (cx - 600) * gsd, -(cy - 1500) * gsd
         lat = lat0 + math.degrees(north / EARTH_RADIUS_M)
         lon = lon0 + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
         yaw = 5.0 if i % 2 else -5.0
-        rows.append(
-            f"{name},{lat:.8f},{lon:.8f},{height + 2:.2f},-90.0,0.0,{yaw},,,{focal:.2f},{w},{h},"
-            f"{height:.2f}"
-        )
+        row = f"{lat:.8f},{lon:.8f},{height + 2:.2f},-90.0,0.0,{yaw},,,{focal:.2f},{w},{h},{height:.2f}"
+        frames.append((i, counts.round().clip(0, 65535).astype(np.uint16), row))
+    return frames
+
+
+def write_rows(out, rows):
     with open(os.path.join(out, "frames.csv"), "w") as f:
-        f.write("\n".join(rows) + "\n")
+        f.write("\n".join([HEADER + ",range_m"] + rows) + "\n")
+
+
+def strip16(out):
+    rows = []
+    for i, counts, row in strip(out):
+        name = f"{i:04d}.tif"
+        Image.fromarray(counts).save(os.path.join(out, "images", name))
+        rows.append(f"{name},{row}")
+    write_rows(out, rows)
+
+
+def agc(out):
+    rows = []
+    for i, counts, row in strip(out, hot_spots=True):
+        # a thermal core's linear AGC: each frame's own 1st-99th percentiles onto 0-255
+        lo, hi = np.percentile(counts, [1, 99])
+        grey = (counts.astype(np.float32) - lo) * (255.0 / max(hi - lo, 1.0))
+        name = f"{i:04d}.png"
+        Image.fromarray(grey.round().clip(0, 255).astype(np.uint8)).save(
+            os.path.join(out, "images", name)
+        )
+        rows.append(f"{name},{row}")
+    write_rows(out, rows)
 
 
 def lowcontrast(out, gain, noise):
@@ -84,10 +125,12 @@ def lowcontrast(out, gain, noise):
 
 
 def main():
-    if len(sys.argv) < 3 or sys.argv[1] not in ("strip16", "lowcontrast"):
+    if len(sys.argv) < 3 or sys.argv[1] not in ("strip16", "agc", "lowcontrast"):
         sys.exit(__doc__)
     if sys.argv[1] == "strip16":
         strip16(sys.argv[2])
+    elif sys.argv[1] == "agc":
+        agc(sys.argv[2])
     else:
         gain = float(sys.argv[3]) if len(sys.argv) > 3 else 0.1
         noise = float(sys.argv[4]) if len(sys.argv) > 4 else 1.0
