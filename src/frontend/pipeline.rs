@@ -523,6 +523,61 @@ pub const COARSE_RANSAC_ITERS: i32 = 5000;
 /// to 5.0, four did no better than two on the worst seed.
 pub const KLT_RETRACKS: usize = 2;
 
+/// Sums of grey levels of samples at the same ground in two frames (earlier `p`, later `c`).
+#[derive(Clone, Copy, Debug, Default)]
+struct GreyMoments {
+    k: usize,
+    sp: f64,
+    sc: f64,
+    spp: f64,
+    scc: f64,
+}
+
+/// The gain and offset that take the earlier frame's samples to the later one's, the later
+/// mean less the earlier, and the earlier samples' spread (standard deviation).
+#[derive(Clone, Copy, Debug)]
+struct GreyFit {
+    gain: f64,
+    offset: f64,
+    mean_change: f64,
+    spread: f64,
+}
+
+impl GreyMoments {
+    fn add(&mut self, p: f64, c: f64) {
+        self.k += 1;
+        self.sp += p;
+        self.sc += c;
+        self.spp += p * p;
+        self.scc += c * c;
+    }
+    fn merged(self, o: &GreyMoments) -> GreyMoments {
+        GreyMoments {
+            k: self.k + o.k,
+            sp: self.sp + o.sp,
+            sc: self.sc + o.sc,
+            spp: self.spp + o.spp,
+            scc: self.scc + o.scc,
+        }
+    }
+    /// Means and spreads matched; `None` without samples or where either spread is under
+    /// half a grey level (no texture to compare).
+    fn fit(&self) -> Option<GreyFit> {
+        let k = self.k as f64;
+        let (mp, mc) = (self.sp / k, self.sc / k);
+        let (vp, vc) = (self.spp / k - mp * mp, self.scc / k - mc * mc);
+        (self.k > 0 && vp > 0.25 && vc > 0.25).then(|| {
+            let gain = (vc / vp).sqrt();
+            GreyFit {
+                gain,
+                offset: mc - gain * mp,
+                mean_change: mc - mp,
+                spread: vp.sqrt(),
+            }
+        })
+    }
+}
+
 /// The grey-level match before KLT ([`FrontEndConfig::klt_gain`]) samples a grid of this many
 /// points a side over the earlier frame, on the pyramid level nearest [`GAIN_LEVEL_PX`].
 const GAIN_GRID: i32 = 32;
@@ -535,7 +590,9 @@ const GAIN_MIN_SAMPLES: usize = 64;
 /// earlier frame's spread: the frames are left as they are. A steady exposure gives up to
 /// ≈ 5 % on dim, noisy frames (sunset, 20 dB: a spread of 5 grey levels, the two sample sets'
 /// own noise), and re-quantising such a frame to 8 bits costs more than KLT loses to a change
-/// that small.
+/// that small. A larger change is taken only where the overlap's four quarters agree on it
+/// better than it differs from none (the same frames read 0.89 and 1.13 from a descriptor
+/// match's homography, the quarters scattering as far).
 const GAIN_NEGLIGIBLE: f64 = 0.10;
 const GAIN_NEGLIGIBLE_SPREAD: f64 = 0.5;
 /// A gain outside 1/4–4 is not an exposure change between two frames of one camera (a frame
@@ -1645,7 +1702,8 @@ impl FrontEnd {
         let (p, c) = (self.prev.klt.image(l)?, self.cur.klt.image(l)?);
         let scale = f64::from(1u32 << l);
         let (pw, ph, cw, ch) = (p.cols(), p.rows(), c.cols(), c.rows());
-        let (mut k, mut sp, mut sc, mut spp, mut scc) = (0usize, 0.0, 0.0, 0.0, 0.0);
+        // the overlap's four quarters each on their own, and all of it
+        let mut quarters = [GreyMoments::default(); 4];
         for gy in 0..GAIN_GRID {
             for gx in 0..GAIN_GRID {
                 let u = (f64::from(gx) + 0.5) * f64::from(pw) / f64::from(GAIN_GRID);
@@ -1662,29 +1720,43 @@ impl FrontEnd {
                 if a.min(b) <= 1.0 || a.max(b) >= 254.0 {
                     continue;
                 }
-                k += 1;
-                sp += a;
-                sc += b;
-                spp += a * a;
-                scc += b * b;
+                let q = usize::from(gx >= GAIN_GRID / 2) + 2 * usize::from(gy >= GAIN_GRID / 2);
+                quarters[q].add(a, b);
             }
         }
-        if k < GAIN_MIN_SAMPLES {
+        let all = quarters
+            .iter()
+            .fold(GreyMoments::default(), |m, q| m.merged(q));
+        if all.k < GAIN_MIN_SAMPLES {
             return Ok(None);
         }
-        let kf = k as f64;
-        let (mp, mc) = (sp / kf, sc / kf);
-        let (vp, vc) = (spp / kf - mp * mp, scc / kf - mc * mc);
-        if !(vp > 0.25 && vc > 0.25) {
+        let Some(fit) = all.fit() else {
             return Ok(None);
-        }
-        let a = (vc / vp).sqrt();
-        let b = mc - a * mp;
+        };
+        let (a, b) = (fit.gain, fit.offset);
         if !(a.is_finite() && b.is_finite() && (1.0 / GAIN_MAX..=GAIN_MAX).contains(&a)) {
             return Ok(None);
         }
-        if (a - 1.0).abs() < GAIN_NEGLIGIBLE && (mc - mp).abs() < GAIN_NEGLIGIBLE_SPREAD * vp.sqrt()
-        {
+        // an exposure change is the same over the whole frame: the quarters' own fits
+        // (those with samples enough) must agree on it better than it differs from none
+        let parts: Vec<GreyFit> = quarters
+            .iter()
+            .filter(|q| q.k >= GAIN_MIN_SAMPLES / 4)
+            .filter_map(GreyMoments::fit)
+            .collect();
+        if parts.len() < 2 {
+            return Ok(None);
+        }
+        let range = |f: fn(&GreyFit) -> f64| {
+            parts.iter().map(f).fold(f64::INFINITY, f64::min)
+                ..=parts.iter().map(f).fold(f64::NEG_INFINITY, f64::max)
+        };
+        let (gains, shifts) = (range(|f| f.gain.ln()), range(|f| f.mean_change));
+        let gain_seen =
+            a.ln().abs() >= GAIN_NEGLIGIBLE.ln_1p() && a.ln().abs() > gains.end() - gains.start();
+        let shift_seen = fit.mean_change.abs() >= GAIN_NEGLIGIBLE_SPREAD * fit.spread
+            && fit.mean_change.abs() > shifts.end() - shifts.start();
+        if !(gain_seen || shift_seen) {
             return Ok(None);
         }
         Ok(Some((a, b)))
