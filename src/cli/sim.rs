@@ -443,7 +443,7 @@ pub fn run(a: &SimArgs) -> Result<(), CliError> {
             let list: Vec<String> = sum.paths.iter().map(|(p, n)| format!("{n} {p}")).collect();
             let gain = if sum.gain_matched > 0 {
                 format!(
-                    "; the earlier frame's grey levels matched to the later one's before KLT on {} (exposure changes)",
+                    "; the earlier frame's grey levels matched to the later one's before {} KLT passes (exposure changes)",
                     sum.gain_matched
                 )
             } else {

@@ -108,7 +108,7 @@ pub struct FrontEndConfig {
     /// Before KLT, match the earlier frame's grey levels to the later one's where the prior
     /// says they overlap (a gain and an offset, from the two regions' means and spreads; only
     /// where the prior was measured or corrected by phase correlation, so that the two regions
-    /// are one): an
+    /// are one, and only where the overlap's four quarters agree on the change). An
     /// auto-exposure step or a thermal camera's AGC between the frames otherwise defeats KLT,
     /// which compares grey levels as they are, and sends the pair to the slow fallbacks.
     pub klt_gain: bool,
@@ -1682,10 +1682,12 @@ impl FrontEnd {
     }
 
     /// The gain `a` and offset `b` that take the earlier frame's grey levels to the later one's
-    /// (`a · g + b`) over where `h` (earlier px → later px) says they overlap: the two regions' means and standard deviations matched, on a grid of samples
-    /// of a small pyramid level, samples saturated in either frame left out. Means and spreads,
-    /// not a pixel-wise fit, so a prior a few pixels off does not bias it. `None` when the
-    /// change is negligible, the samples too few, or the gain not an exposure change's.
+    /// (`a · g + b`) over where `h` (earlier px → later px) says they overlap: the two regions'
+    /// means and standard deviations matched, on a grid of samples of a small pyramid level,
+    /// samples saturated in either frame left out. Means and spreads, not a pixel-wise fit, so
+    /// a prior a few pixels off does not bias it. `None` when the change is negligible, the
+    /// samples too few, the quarters of the overlap disagree about it, or the gain is not an
+    /// exposure change's.
     fn grey_level_match(&self, h: &Homography) -> Result<Option<(f64, f64)>, FrontEndError> {
         let n = self.prev.klt.len().min(self.cur.klt.len());
         if n == 0 {
