@@ -184,7 +184,7 @@ fn print_summary(s: &SurveySummary, a: &EvalArgs) {
         let list: Vec<String> = s.paths.iter().map(|(k, v)| format!("{v} {k}")).collect();
         let grey = if s.grey_matched > 0 {
             format!(
-                "; the earlier photo's grey levels matched to the later one's before KLT on {} pairs (exposure changes)",
+                "; {} of them with the earlier photo's grey levels matched to the later one's before KLT (exposure changes)",
                 s.grey_matched
             )
         } else {

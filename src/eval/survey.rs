@@ -505,7 +505,8 @@ pub struct SurveySummary {
     pub failures: BTreeMap<String, usize>,
     /// Estimated pairs by the path that found their correspondences.
     pub paths: BTreeMap<String, usize>,
-    /// Pairs whose earlier photo's grey levels were matched to the later one's before KLT.
+    /// Estimated pairs whose earlier photo's grey levels were matched to the later one's
+    /// before KLT.
     pub grey_matched: usize,
     /// |VO − GPS| / |GPS| over the estimated overlapping pairs, %.
     pub median_rel_error_pct: Option<f64>,
@@ -588,7 +589,10 @@ pub fn summarize(pairs: &[PairRecord], truth_sigma_m: f64) -> SurveySummary {
         },
         failures,
         paths,
-        grey_matched: pairs.iter().filter(|p| p.grey_matched).count(),
+        grey_matched: pairs
+            .iter()
+            .filter(|p| p.grey_matched && p.failure.is_none())
+            .count(),
         median_rel_error_pct: some(&rel, 0.5),
         p90_rel_error_pct: some(&rel, 0.9),
         median_length_ratio: some(&ratio, 0.5),

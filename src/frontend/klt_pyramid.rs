@@ -136,33 +136,6 @@ impl KltPyramid {
         self.pyr.get(2 * l)
     }
 
-    /// Maps every level's grey levels to `a · g + b` (saturating), padding included, as if the
-    /// pyramid had been built from the mapped image: the derivatives scale by `a` (a dense
-    /// pyramid's in place; a sparse pyramid's are computed again where KLT next reads them).
-    /// Pyramid downsampling is linear, so only the rounding differs from building it again.
-    ///
-    /// # Errors
-    /// OpenCV failures.
-    pub fn map_intensity(&mut self, a: f64, b: f64) -> opencv::Result<()> {
-        for k in 0..self.pyr.len() {
-            let image = k % 2 == 0;
-            if !image && self.sparse {
-                continue;
-            }
-            let src = whole(self.pyr.get(k)?)?;
-            let mut dst = whole(self.pyr.get(k)?)?;
-            if image {
-                src.convert_to(&mut dst, -1, a, b)?;
-            } else {
-                src.convert_to(&mut dst, -1, a, 0.0)?;
-            }
-        }
-        for lv in &mut self.levels {
-            lv.done.iter_mut().for_each(|d| *d = false);
-        }
-        Ok(())
-    }
-
     /// Derivatives wherever KLT reads them for `pts` (base-level px) on levels 0 to
     /// `top_level`, this frame being the earlier one. Nothing to do on a dense pyramid.
     ///
@@ -243,18 +216,6 @@ impl KltPyramid {
         }
         Ok(())
     }
-}
-
-/// The whole buffer behind a view (its padding included), sharing its memory.
-fn whole(mut im: Mat) -> opencv::Result<Mat> {
-    let mut size = Size::default();
-    let mut ofs = cvcore::Point::default();
-    im.locate_roi(&mut size, &mut ofs)?;
-    let (below, right) = (
-        size.height - ofs.y - im.rows(),
-        size.width - ofs.x - im.cols(),
-    );
-    im.adjust_roi(ofs.y, below, ofs.x, right)
 }
 
 /// The padded buffer behind a pyramid level's image view (a view of all of it), its row step
@@ -488,106 +449,5 @@ mod tests {
             (c.x - 166.4 - 2.6).abs() < 0.05 && (c.y - 128.7 + 1.3).abs() < 0.05,
             "{c:?}"
         );
-    }
-
-    /// A pyramid mapped to `a · g + b` is the pyramid of the mapped image (every level, its
-    /// padding included, to a grey level of rounding), and KLT tracks from it as from that
-    /// one; dense or sparse.
-    #[test]
-    fn a_mapped_pyramid_is_the_mapped_image_s() {
-        let (w, h, win, levels) = (333, 257, 11, 3);
-        let img = crate::frontend::corners::tests::texture(w, h, 5, 1.5);
-        let (a, b) = (0.6, 30.0);
-        let mut mapped = Mat::default();
-        img.convert_to(&mut mapped, -1, a, b).expect("map");
-        let m = Mat::from_slice_2d(&[[1.0f64, 0.0, 1.7], [0.0, 1.0, -2.2]]).expect("m");
-        let mut next = Mat::default();
-        imgproc::warp_affine(
-            &mapped,
-            &mut next,
-            &m,
-            Size::new(w, h),
-            imgproc::INTER_LINEAR,
-            cvcore::BORDER_REFLECT_101,
-            Scalar::all(0.0),
-        )
-        .expect("warp");
-        let mut nxt = KltPyramid::default();
-        nxt.build(&next, win, levels, false).expect("next");
-        let mut pts = Vector::<Point2f>::new();
-        for k in 0..40 {
-            pts.push(Point2f::new(
-                20.0 + (k % 8) as f32 * 38.0,
-                20.0 + (k / 8) as f32 * 50.0,
-            ));
-        }
-        let crit = TermCriteria::new(
-            cvcore::TermCriteria_COUNT + cvcore::TermCriteria_EPS,
-            30,
-            0.01,
-        )
-        .expect("crit");
-        for sparse in [false, true] {
-            let mut built = KltPyramid::default();
-            built.build(&mapped, win, levels, sparse).expect("built");
-            let mut by_map = KltPyramid::default();
-            by_map.build(&img, win, levels, sparse).expect("by map");
-            // derivatives already computed before the map must not survive it
-            by_map.ensure(&pts, levels).expect("ensure");
-            by_map.map_intensity(a, b).expect("map_intensity");
-            for l in 0..built.len() {
-                let (x, y) = (
-                    whole(built.image(l).expect("l")).expect("whole"),
-                    whole(by_map.image(l).expect("l")).expect("whole"),
-                );
-                assert_eq!((x.rows(), x.cols()), (y.rows(), y.cols()));
-                let mut diff = Mat::default();
-                cvcore::absdiff(&x, &y, &mut diff).expect("diff");
-                let mut max = 0.0;
-                cvcore::min_max_loc(&diff, None, Some(&mut max), None, None, &cvcore::no_array())
-                    .expect("max");
-                assert!(
-                    max <= 1.0,
-                    "sparse {sparse}, level {l}: {max} grey levels apart"
-                );
-            }
-            let track = |p: &mut KltPyramid| {
-                p.ensure(&pts, levels).expect("ensure");
-                let mut out = Vector::<Point2f>::new();
-                let mut st = Vector::<u8>::new();
-                let mut err = Vector::<f32>::new();
-                video::calc_optical_flow_pyr_lk(
-                    &p.pyr,
-                    &nxt.pyr,
-                    &pts,
-                    &mut out,
-                    &mut st,
-                    &mut err,
-                    Size::new(win, win),
-                    levels,
-                    crit,
-                    0,
-                    1e-4,
-                )
-                .expect("klt");
-                (out.to_vec(), st.to_vec())
-            };
-            let ((ta, sa), (tb, sb)) = (track(&mut built), track(&mut by_map));
-            assert_eq!(sa, sb, "sparse {sparse}");
-            for (i, (p, q)) in ta.iter().zip(&tb).enumerate() {
-                if sa[i] == 0 {
-                    continue;
-                }
-                assert!(
-                    (p.x - q.x).hypot(p.y - q.y) < 0.02,
-                    "sparse {sparse}, point {i}: {p:?} against {q:?}"
-                );
-                let s = pts.get(i).expect("pt");
-                assert!(
-                    (q.x - s.x - 1.7).hypot(q.y - s.y + 2.2) < 0.1,
-                    "sparse {sparse}, point {i}: tracked to {q:?} from {s:?}"
-                );
-            }
-        }
     }
 }

@@ -388,6 +388,10 @@ pub struct FrontEnd {
     retrack_mask: Mat,
     /// KLT passes run from a pair's own consensus since the front end was made.
     retracks: u64,
+    /// The earlier frame's base image mapped to the later one's grey levels, and its pyramid
+    /// (tracked from in place of the earlier frame's own for one KLT pass).
+    gain_img: Mat,
+    gain_pyr: KltPyramid,
     /// Earlier frames whose grey levels were matched to the later one's before KLT
     /// ([`FrontEndConfig::klt_gain`]) since the front end was made.
     gain_matched: u64,
@@ -448,7 +452,7 @@ pub enum AssocPath {
 }
 
 impl AssocPath {
-    /// Every path, in declaration order.
+    /// Every path, each at its [`Self::index`].
     pub const ALL: [AssocPath; 7] = [
         AssocPath::None,
         AssocPath::Klt,
@@ -458,6 +462,19 @@ impl AssocPath {
         AssocPath::DescriptorKlt,
         AssocPath::DescriptorRefined,
     ];
+
+    /// This path's place in [`Self::ALL`].
+    pub fn index(self) -> usize {
+        match self {
+            AssocPath::None => 0,
+            AssocPath::Klt => 1,
+            AssocPath::KltCoarse => 2,
+            AssocPath::Coarse => 3,
+            AssocPath::Descriptor => 4,
+            AssocPath::DescriptorKlt => 5,
+            AssocPath::DescriptorRefined => 6,
+        }
+    }
 
     pub fn as_str(self) -> &'static str {
         match self {
@@ -579,7 +596,8 @@ impl GreyMoments {
 }
 
 /// The grey-level match before KLT ([`FrontEndConfig::klt_gain`]) samples a grid of this many
-/// points a side over the earlier frame, on the pyramid level nearest [`GAIN_LEVEL_PX`].
+/// points a side over the earlier frame, on the smallest pyramid level at least
+/// [`GAIN_LEVEL_PX`] on its longer side (480 px of a 1080p frame).
 const GAIN_GRID: i32 = 32;
 /// Longer side of the pyramid level the grey levels are sampled on, px: a few pixels of the
 /// prior's error are a fraction of a pixel there, and 1 024 samples cost nothing.
@@ -713,6 +731,8 @@ impl FrontEnd {
             retrack_dst: Vector::with_capacity(cap),
             retrack_mask: Mat::default(),
             retracks: 0,
+            gain_img: Mat::default(),
+            gain_pyr: KltPyramid::default(),
             gain_matched: 0,
             path_counts: [0; AssocPath::ALL.len()],
             phase: PhaseAligner::default(),
@@ -889,7 +909,7 @@ impl FrontEnd {
             match r {
                 Ok(()) => {
                     self.anchor_index = None;
-                    self.path_counts[self.path as usize] += 1;
+                    self.path_counts[self.path.index()] += 1;
                     FrameOutcome::Pair {
                         prev_index: from,
                         cur_index: index,
@@ -1607,12 +1627,37 @@ impl FrontEnd {
         }
         // only where the prior places the overlap: two regions a fifth of the frame apart
         // differ in their grey levels by more than an exposure step does (a warm roof in one)
+        let mut mapped = false;
         if self.cfg.klt_gain && placed {
             if let Some((a, b)) = prior.map_or(Ok(None), |h| self.grey_level_match(&h))? {
-                self.prev.klt.map_intensity(a, b)?;
+                // this pass tracks from a mapped copy of the earlier frame's pyramid; the frame
+                // itself stays as it was taken (a gap's anchor, the coarse rungs and the next
+                // pass read it, so a mapping is never mapped again)
+                self.prev
+                    .klt
+                    .image(0)?
+                    .convert_to(&mut self.gain_img, -1, a, b)?;
+                klt_pyramid(&self.cfg, &self.gain_img, &mut self.gain_pyr)?;
+                std::mem::swap(&mut self.prev.klt, &mut self.gain_pyr);
+                mapped = true;
                 self.gain_matched += 1;
             }
         }
+        let r = self.track_from(prior, w, crit);
+        if mapped {
+            std::mem::swap(&mut self.prev.klt, &mut self.gain_pyr);
+        }
+        r
+    }
+
+    /// KLT from `prior` (tracked again from the consensus while it moves), the backward check,
+    /// the surviving tracks into `src`/`dst`.
+    fn track_from(
+        &mut self,
+        prior: Option<Homography>,
+        w: Size,
+        crit: TermCriteria,
+    ) -> Result<(), FrontEndError> {
         self.klt_forward(prior.as_ref(), w, crit)?;
         // from a prior, tracked again from the tracks' own consensus while it lands away from
         // where the last pass started (each pass leaks only the last start's error)
@@ -2070,12 +2115,12 @@ fn homography_of(h: &Mat) -> Result<Option<Homography>, FrontEndError> {
 mod tests {
     use super::*;
 
-    /// `AssocPath::ALL` lists every path once, in declaration order, so that a path's
-    /// discriminant indexes the front end's counts.
+    /// `AssocPath::ALL` lists every path once, each at its own index (the front end's counts
+    /// are indexed by it).
     #[test]
     fn every_path_is_listed_at_its_own_index() {
         for (i, p) in AssocPath::ALL.iter().enumerate() {
-            assert_eq!(*p as usize, i, "{}", p.as_str());
+            assert_eq!(p.index(), i, "{}", p.as_str());
         }
         let names: std::collections::BTreeSet<&str> =
             AssocPath::ALL.iter().map(|p| p.as_str()).collect();
