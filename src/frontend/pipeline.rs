@@ -1786,17 +1786,18 @@ impl FrontEnd {
         }
         // an exposure change is the same over the whole frame: the quarters' own fits
         // (those with samples enough) must agree on it better than it differs from none
-        let parts: Vec<GreyFit> = quarters
-            .iter()
-            .filter(|q| q.k >= GAIN_MIN_SAMPLES / 4)
-            .filter_map(GreyMoments::fit)
-            .collect();
-        if parts.len() < 2 {
+        // (no allocation: the per-frame path allocates nothing after warm-up)
+        let parts = quarters.map(|q| (q.k >= GAIN_MIN_SAMPLES / 4).then(|| q.fit()).flatten());
+        if parts.iter().flatten().count() < 2 {
             return Ok(None);
         }
         let range = |f: fn(&GreyFit) -> f64| {
-            parts.iter().map(f).fold(f64::INFINITY, f64::min)
-                ..=parts.iter().map(f).fold(f64::NEG_INFINITY, f64::max)
+            parts.iter().flatten().map(f).fold(f64::INFINITY, f64::min)
+                ..=parts
+                    .iter()
+                    .flatten()
+                    .map(f)
+                    .fold(f64::NEG_INFINITY, f64::max)
         };
         let (gains, shifts) = (range(|f| f.gain.ln()), range(|f| f.mean_change));
         let gain_seen =
